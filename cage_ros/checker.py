@@ -1,0 +1,304 @@
+"""The caging check that ties the engine together (no ROS here).
+
+``check_cage(hand, obj, position, orientation)`` discretises the object's C-space
+(position voxels × an orientation grid reduced by the object's symmetry), rasterises the
+C-obstacle per orientation, labels the free voxels, links components of neighbouring
+orientations and decides:
+
+* ``IN_COLLISION`` — the object's start pose overlaps the hand (exact test);
+* ``ESCAPES`` — the object's component is linked to the box boundary ("infinity");
+* ``CAGED`` — it is not;
+* ``UNCERTAIN`` — the discretisation cannot place the start pose in one component.
+
+``mode='nominal'`` is the paper's method (each cell classified by its centre); its verdicts
+carry ``certified=False``.  ``mode='certified'`` (see :mod:`cage_ros.certify`) proves its
+CAGED / ESCAPES answers.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import time
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+
+from . import orientations
+from .cobstacle import VoxelGrid, point_in_collision, rasterize
+from .connectivity import ComponentGraph, OrientationSlice, summarize
+from .geometry import HandGeometry, quat_to_matrix
+from .objects import ObjectShape
+
+MODES = ("nominal", "certified")
+#: the mode used when a caller does not choose one
+DEFAULT_MODE = "nominal"
+#: default memory budget for one query (bytes)
+DEFAULT_MEMORY_BUDGET = 4 * 1024**3
+#: what a query needs besides its grids: interpreter, libraries, the orientation graph (bytes)
+BASE_MEMORY = 64 * 1024**2
+
+
+class Verdict(enum.IntEnum):
+    """Same values as the constants of ``cage_ros_interfaces/msg/CageVerdict``."""
+
+    UNKNOWN = 0
+    CAGED = 1
+    ESCAPES = 2
+    UNCERTAIN = 3
+    IN_COLLISION = 4
+
+
+class QueryError(ValueError):
+    """A query that cannot be answered (bad pose, grid, budget …); the message says why."""
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """How the C-space is discretised.
+
+    voxel_size : voxel edge (metres).
+    box_size : edge of the cubic position box (metres); ``None`` = the smallest sound box
+        (the hand's bounding box grown by the object's circumradius and one voxel).
+    orientations : size of the SO(3) grid, ``72 * 8**k`` (72, 576, 4608, 36864).
+    box_center : centre of the box (metres, hand base frame); ``None`` = the centre of the
+        hand's bounding box.
+    """
+
+    voxel_size: float = 0.001
+    box_size: float | None = 0.1
+    orientations: int = 576
+    box_center: tuple[float, float, float] | None = None
+
+    def validate(self) -> None:
+        if not (isinstance(self.voxel_size, (int, float)) and math.isfinite(self.voxel_size)
+                and self.voxel_size > 0):
+            raise QueryError(f"voxel_size must be a finite number > 0 (metres), got {self.voxel_size!r}")
+        if self.box_size is not None and not (math.isfinite(self.box_size) and self.box_size > 0):
+            raise QueryError(f"box_size must be a finite number > 0 (metres), got {self.box_size!r}")
+        if self.orientations not in orientations.VALID_SIZES:
+            raise QueryError(f"orientations must be one of {list(orientations.VALID_SIZES)}, "
+                             f"got {self.orientations!r}")
+        if self.box_center is not None:
+            c = np.asarray(self.box_center, dtype=float)
+            if c.shape != (3,) or not np.all(np.isfinite(c)):
+                raise QueryError(f"box_center must be 3 finite numbers (metres), got {self.box_center!r}")
+
+
+@dataclass
+class CageResult:
+    """The answer to one caging query.  Units: metres, m³, seconds."""
+
+    verdict: Verdict
+    certified: bool
+    free_components: int
+    caged_volume: float
+    orientation_samples: int
+    orientations_evaluated: int
+    voxel_size: float
+    mode: str
+    compute_time: float = 0.0
+    detail: str = ""
+    escape_path: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    box_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    box_size: float = 0.0
+    covering_radius: float = 0.0
+    caged_voxels: np.ndarray | None = None  # (K, 3) voxel centres of the caged region
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the ``cage-ros check --json`` schema)."""
+        return {
+            "verdict": self.verdict.name,
+            "certified": bool(self.certified),
+            "free_components": int(self.free_components),
+            "caged_volume": float(self.caged_volume),
+            "orientation_samples": int(self.orientation_samples),
+            "orientations_evaluated": int(self.orientations_evaluated),
+            "voxel_size": float(self.voxel_size),
+            "mode": self.mode,
+            "escape_path": [{"position": [float(v) for v in p], "orientation": [float(v) for v in q]}
+                            for p, q in self.escape_path],
+            "compute_time": float(self.compute_time),
+            "detail": self.detail,
+            "box_origin": [float(v) for v in self.box_origin],
+            "box_size": float(self.box_size),
+            "covering_radius": float(self.covering_radius),
+        }
+
+
+def normalize_quaternion(q, what: str = "orientation") -> np.ndarray:
+    """``q`` (x, y, z, w) as a unit quaternion; refuses NaN, zero and far-from-unit input."""
+    q = np.asarray(q, dtype=float).reshape(-1)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise QueryError(f"{what} must be 4 finite numbers (x, y, z, w), got {q.tolist()}")
+    n = float(np.linalg.norm(q))
+    if abs(n - 1.0) > 1e-3:
+        raise QueryError(f"{what} quaternion is not unit length (norm {n:.6g}); "
+                         "send a normalised (x, y, z, w)")
+    return q / n
+
+
+def make_voxel_grid(hand: HandGeometry, obj: ObjectShape, spec: GridSpec) -> VoxelGrid:
+    """The position grid of a query: the spec's box, or the smallest sound box."""
+    lo, hi = hand.bounds()
+    if spec.box_size is None:
+        margin = obj.circumradius + spec.voxel_size
+        size = float(np.max(hi - lo) + 2 * margin)
+        center = (lo + hi) / 2 if spec.box_center is None else np.asarray(spec.box_center, float)
+        return VoxelGrid.cube(center, size, spec.voxel_size)
+    center = (lo + hi) / 2 if spec.box_center is None else np.asarray(spec.box_center, float)
+    return VoxelGrid.cube(center, spec.box_size, spec.voxel_size)
+
+
+def estimate_memory(grid: VoxelGrid, n_orientations: int) -> int:
+    """Bytes a query needs: working arrays of one orientation plus a bit-packed mask per orientation."""
+    n = grid.size
+    working = n * (1 + 4 + 4 + 4 + 1) + grid.shape[0] * grid.shape[1] * 4
+    return int(working + n_orientations * (n // 8 + 64) + BASE_MEMORY)
+
+
+def format_bytes(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
+def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
+               grid: GridSpec = GridSpec(), mode: str = DEFAULT_MODE,
+               progress: Callable[[int, int], None] | None = None,
+               memory_budget: int = DEFAULT_MEMORY_BUDGET,
+               time_budget: float = 30.0) -> CageResult:
+    """Decide whether ``hand`` cages ``obj`` at ``position`` (metres) / ``orientation`` (x, y, z, w).
+
+    Parameters
+    ----------
+    hand : the hand's geometry at the joint configuration of interest (base frame).
+    obj : the object.
+    position, orientation : the object's start pose in the hand's base frame.
+    grid : the discretisation.
+    mode : ``'nominal'`` (the paper's centre-sample test) or ``'certified'``.
+    progress : called as ``progress(done, total)`` while orientations are evaluated.
+    memory_budget : refuse (``QueryError``) a query whose estimate exceeds this many bytes.
+    time_budget : certified mode refines the orientation grid while the predicted cost
+        fits in this many seconds.
+    """
+    t0 = time.perf_counter()
+    if mode not in MODES:
+        raise QueryError(f"mode must be one of {MODES}, got {mode!r}")
+    grid.validate()
+    x = np.asarray(position, dtype=float).reshape(-1)
+    if x.shape != (3,) or not np.all(np.isfinite(x)):
+        raise QueryError(f"position must be 3 finite numbers (metres), got {x.tolist()}")
+    q = normalize_quaternion(orientation)
+    rot = quat_to_matrix(q)
+    vgrid = make_voxel_grid(hand, obj, grid)
+    start_voxel = vgrid.index_of(x)
+    if start_voxel is None:
+        raise QueryError(f"object position {x.tolist()} m is outside the position box "
+                         f"(origin {list(vgrid.origin)}, edge {vgrid.edge_length:g} m)")
+    reduced = orientations.reduce(orientations.grid(grid.orientations), obj.symmetry)
+    need = estimate_memory(vgrid, len(reduced.quaternions))
+    if need > memory_budget:
+        raise QueryError(f"this grid needs about {format_bytes(need)} "
+                         f"({vgrid.shape[0]}^3 voxels x {len(reduced.quaternions)} orientations), "
+                         f"more than the budget of {format_bytes(memory_budget)}")
+    base = dict(orientation_samples=int(reduced.samples_represented), voxel_size=vgrid.voxel_size,
+                mode=mode, box_origin=vgrid.origin, box_size=vgrid.edge_length,
+                covering_radius=float(reduced.covering_radius))
+
+    if point_in_collision(hand, obj, x, rot):
+        return CageResult(Verdict.IN_COLLISION, True, 0, 0.0, orientations_evaluated=0,
+                          compute_time=time.perf_counter() - t0,
+                          detail="the object's start pose overlaps the hand", **base)
+    if mode == "certified":
+        from .certify import certified_check
+
+        return certified_check(hand, obj, x, q, vgrid, grid.orientations, base, t0, progress,
+                               time_budget=time_budget)
+
+    graph, slices = evaluate_all(hand, obj, vgrid, reduced, progress)
+    result = classify(graph, slices, vgrid, reduced, start_voxel, q, base)
+    result.compute_time = time.perf_counter() - t0
+    return result
+
+
+def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
+                 progress=None, grow: float = 0.0) -> tuple[ComponentGraph, list[OrientationSlice]]:
+    """Rasterise and label every representative orientation, then link neighbours."""
+    rots = quat_to_matrix(reduced.quaternions)
+    slices: list[OrientationSlice] = []
+    total = len(rots)
+    for i, r in enumerate(rots):
+        slices.append(summarize(rasterize(hand, obj, r, vgrid, grow=grow)))
+        if progress is not None:
+            progress(i + 1, total)
+    return ComponentGraph(slices, reduced.edges), slices
+
+
+def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_index: int,
+               voxel: tuple[int, int, int]) -> tuple[int | None, str]:
+    """The graph node of the start cell.
+
+    When the start cell's centre is blocked (the object is free but the voxel centre is
+    not), the free 26-neighbours decide if they all lie in one component; otherwise the
+    start cannot be placed (``None``).
+    """
+    s = slices[orientation_index]
+    flat = np.ravel_multi_index(voxel, vgrid.shape)
+    if s.is_free(np.array([flat]))[0]:
+        return graph.node(orientation_index, int(s.label_at(np.array([flat]))[0])), ""
+    offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
+                        if (a, b, c) != (0, 0, 0)])
+    nb = np.asarray(voxel) + offsets
+    nb = nb[np.all((nb >= 0) & (nb < np.asarray(vgrid.shape)), axis=1)]
+    flats = np.ravel_multi_index(nb.T, vgrid.shape)
+    free = s.is_free(flats)
+    if not free.any():
+        return None, "the start cell and all its neighbours are blocked at this resolution"
+    nodes = {graph.uf.find(graph.node(orientation_index, int(lab)))
+             for lab in s.label_at(flats[free])}
+    if len(nodes) > 1:
+        return None, "the start cell is blocked and its free neighbours lie in different components"
+    return nodes.pop(), "start cell blocked at this resolution; placed by its free neighbours"
+
+
+def classify(graph: ComponentGraph, slices, vgrid: VoxelGrid, reduced, start_voxel, q,
+             base: dict) -> CageResult:
+    """The nominal verdict from a linked component graph."""
+    oi = int(reduced.nearest(q[None])[0])
+    node, note = start_node(graph, slices, vgrid, oi, start_voxel)
+    count = graph.component_count()
+    evaluated = sum(s is not None for s in slices)
+    if node is None:
+        return CageResult(Verdict.UNCERTAIN, False, count, 0.0, orientations_evaluated=evaluated,
+                          detail=f"nominal: {note}", **base)
+    if graph.same(node, graph.infinity):
+        detail = "nominal: the object's component reaches the box boundary"
+        return CageResult(Verdict.ESCAPES, False, count, 0.0, orientations_evaluated=evaluated,
+                          detail=(detail + f" ({note})" if note else detail), **base)
+    members = graph.members(node)
+    voxels = np.unique(np.concatenate([slices[i].bounded_index[slices[i].bounded_label == lab]
+                                       for i, lab in members]))
+    volume = len(voxels) * vgrid.voxel_size ** 3
+    centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
+    detail = (f"nominal: the object's component is bounded ({len(members)} components over "
+              f"{len({i for i, _ in members})} orientations, {len(voxels)} voxels)")
+    return CageResult(Verdict.CAGED, False, count, volume, orientations_evaluated=evaluated,
+                      detail=(detail + f"; {note}" if note else detail), caged_voxels=centres, **base)
+
+
+def sound_box_note(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid) -> str:
+    """Empty when the box holds the hand grown by the object's circumradius, else a warning."""
+    lo, hi = hand.bounds()
+    r = obj.circumradius
+    if vgrid.contains_box(lo - r, hi + r):
+        return ""
+    return ("the position box does not hold the hand grown by the object's circumradius; "
+            "boundary cells may not really connect to infinity")
+
+
+__all__ = ["Verdict", "GridSpec", "CageResult", "QueryError", "check_cage", "MODES",
+           "estimate_memory", "make_voxel_grid", "normalize_quaternion", "replace"]

@@ -1,0 +1,139 @@
+"""The ``cage-ros`` command line.
+
+Subcommands:
+
+* ``cage-ros check SCENE.yaml [--json] [--mode M] [--orientations N]`` — answer one query;
+* ``cage-ros demo`` — the paper's two cubes, then (with ROS) the live node demo.
+
+Exit status: 0 for any verdict, 2 for a bad scene or query, 1 for an internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EXAMPLES = Path(__file__).resolve().parent / "data" / "examples"
+
+
+class _Progress:
+    """A one-line progress bar on stderr, shown only when stderr is a terminal."""
+
+    def __init__(self, label: str, enabled: bool | None = None):
+        self.label = label
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self.shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled or total <= 0:
+            return
+        width = 30
+        filled = int(width * done / total)
+        sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total}")
+        sys.stderr.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+
+
+def format_result(result, scene=None) -> str:
+    """A short human summary of a :class:`cage_ros.checker.CageResult`."""
+    cert = "certified" if result.certified else "not certified"
+    lines = [f"verdict: {result.verdict.name} ({cert}, {result.mode} mode)"]
+    if scene is not None:
+        lines.append(f"object: {scene.obj.source} at {[round(float(v), 6) for v in scene.position]} m")
+    lines.append(f"free components: {result.free_components}")
+    if result.caged_volume:
+        lines.append(f"caged volume: {result.caged_volume:.3e} m^3")
+    lines.append(f"orientations: {result.orientation_samples} samples, {result.orientations_evaluated} "
+                 f"evaluated (covering radius {result.covering_radius * 57.29577951308232:.2f} deg)")
+    lines.append(f"voxels: {result.voxel_size:g} m in a {result.box_size:g} m box")
+    if result.escape_path:
+        lines.append(f"escape path: {len(result.escape_path)} poses")
+    lines.append(f"time: {result.compute_time:.3f} s")
+    if result.detail:
+        lines.append(f"detail: {result.detail}")
+    return "\n".join(lines)
+
+
+def run_scene(path: str | Path, mode: str | None = None, orientations: int | None = None,
+              progress=None):
+    """Load a scene file and answer it; returns ``(scene, result)``."""
+    from dataclasses import replace
+
+    from .checker import check_cage
+    from .scene import load_scene
+
+    scene = load_scene(path)
+    grid = scene.grid if orientations is None else replace(scene.grid, orientations=orientations)
+    result = check_cage(scene.geometry(), scene.obj, scene.position, scene.orientation, grid=grid,
+                        mode=mode or scene.mode, progress=progress)
+    return scene, result
+
+
+def cmd_check(args) -> int:
+    progress = _Progress(f"checking {Path(args.scene).name}", enabled=None if not args.quiet else False)
+    try:
+        scene, result = run_scene(args.scene, args.mode, args.orientations, progress)
+    finally:
+        progress.close()
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2))
+    else:
+        print(format_result(result, scene))
+    return 0
+
+
+def cmd_demo(args) -> int:
+    print("cage_ros demo: the paper's eight-fingered hand (joints 50/40/40/40 deg)\n")
+    for name in ("paper_cube_20mm.yaml", "paper_cube_15mm.yaml"):
+        path = EXAMPLES / name
+        print(f"== {name}")
+        progress = _Progress("  evaluating orientations")
+        try:
+            scene, result = run_scene(path, progress=progress)
+        finally:
+            progress.close()
+        print(format_result(result, scene))
+        print()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cage-ros", description=(
+        "Decide whether a robot hand cages an object (discretised 6-D configuration space)."))
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("check", help="answer the caging query in a scene file")
+    p.add_argument("scene", help="scene YAML file (see README: scene file schema)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+    p.add_argument("--mode", choices=("nominal", "certified"), help="override the scene's mode")
+    p.add_argument("--orientations", type=int, help="override grid.orientations (72, 576, 4608, 36864)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_check)
+    p = sub.add_parser("demo", help="run the paper's two cubes (and the live node demo when ROS is present)")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from .checker import QueryError
+    from .scene import SceneError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (SceneError, QueryError) as exc:
+        print(f"cage-ros {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,332 @@
+"""Convex pieces and the Minkowski-sum half-space test that the C-obstacle is built from.
+
+Conventions
+-----------
+* All coordinates are metres, in the hand's base frame unless stated otherwise.
+* An object at position ``x`` (its reference point) with rotation matrix ``R`` occupies
+  ``x + R @ O`` where ``O`` is the object's body in its own frame.
+* A robot piece ``P`` (a convex set) and the object overlap iff ``x`` lies in the
+  C-obstacle ``P ⊕ (−R·O)`` (Minkowski sum).  For convex polytopes this set is again a
+  convex polytope whose facet normals are among: the facet normals of ``P``, the facet
+  normals of ``R·O`` and the cross products of an edge direction of ``P`` with an edge
+  direction of ``R·O``.  Testing ``n·x <= h(n)`` for every candidate normal ``n``, with the
+  support function ``h(n) = h_P(n) + h_O(−Rᵀn)``, is therefore an *exact* membership test
+  (extra normals only add valid supporting half-spaces).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+_EPS = 1e-12
+
+
+def _unique_directions(dirs: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Unit directions with duplicates removed, ``d`` and ``-d`` counted as one."""
+    dirs = np.asarray(dirs, dtype=float).reshape(-1, 3)
+    if len(dirs) == 0:
+        return np.zeros((0, 3))
+    norms = np.linalg.norm(dirs, axis=1)
+    dirs = dirs[norms > tol] / norms[norms > tol, None]
+    # canonical sign: first non-negligible component positive
+    out: list[np.ndarray] = []
+    for d in dirs:
+        k = int(np.argmax(np.abs(d) > 1e-9))
+        if d[k] < 0:
+            d = -d
+        if not any(abs(float(np.dot(d, e))) > 1.0 - tol for e in out):
+            out.append(d)
+    return np.array(out).reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class ConvexPiece:
+    """A convex polytope (possibly degenerate: a point, a segment, a flat polygon).
+
+    Attributes
+    ----------
+    vertices : (V, 3) float array, metres.
+    face_normals : (F, 3) unit outward normals of the facets.  A flat polygon has its two
+        normals ``±n``; a segment or a point has none.
+    edge_dirs : (E, 3) unit edge directions, each listed once (sign is irrelevant).
+    """
+
+    vertices: np.ndarray
+    face_normals: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    edge_dirs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @staticmethod
+    def from_points(points: np.ndarray, tol: float = 1e-10) -> "ConvexPiece":
+        """The convex hull of ``points`` (N, 3), with its facet normals and edge directions.
+
+        Handles the degenerate cases: one point, collinear points (a segment) and coplanar
+        points (a flat convex polygon).
+        """
+        from scipy.spatial import ConvexHull
+
+        pts = np.asarray(points, dtype=float).reshape(-1, 3)
+        if len(pts) == 0:
+            raise ValueError("a convex piece needs at least one point")
+        centred = pts - pts.mean(axis=0)
+        scale = max(float(np.abs(centred).max()), _EPS)
+        _, s, vt = np.linalg.svd(centred / scale, full_matrices=False)
+        s = np.concatenate([s, np.zeros(3 - len(s))])
+        rank = int(np.sum(s > 1e-9))
+        if rank == 0:
+            return ConvexPiece(pts[:1].copy())
+        if rank == 1:
+            t = centred @ vt[0]
+            ends = pts[[int(np.argmin(t)), int(np.argmax(t))]]
+            return ConvexPiece(ends, np.zeros((0, 3)), _unique_directions(ends[1] - ends[0]))
+        if rank == 2:
+            normal = vt[2]
+            uv = centred @ vt[:2].T
+            hull = ConvexHull(uv)
+            verts = pts[hull.vertices]
+            ring = np.roll(verts, -1, axis=0) - verts
+            return ConvexPiece(verts, np.array([normal, -normal]), _unique_directions(ring))
+        hull = ConvexHull(pts)
+        verts = pts[hull.vertices]
+        normals = hull.equations[:, :3]
+        normals = _unique_facet_normals(normals)
+        # true polytope edges only: qhull triangulates facets, and the diagonals it adds
+        # would be harmless extra candidate normals but cost time.
+        edges = _true_edges(pts, hull, tol)
+        return ConvexPiece(verts, normals, _unique_directions(edges))
+
+    @staticmethod
+    def segment(a, b) -> "ConvexPiece":
+        return ConvexPiece.from_points(np.array([a, b], dtype=float))
+
+    @property
+    def is_segment(self) -> bool:
+        return len(self.vertices) == 2 and len(self.face_normals) == 0
+
+    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "ConvexPiece":
+        """This piece moved by ``p -> rotation @ p + translation``."""
+        r = np.asarray(rotation, dtype=float)
+        t = np.asarray(translation, dtype=float)
+        return ConvexPiece(self.vertices @ r.T + t, self.face_normals @ r.T, self.edge_dirs @ r.T)
+
+    def support(self, directions: np.ndarray) -> np.ndarray:
+        """Support function ``h(n) = max_v n·v`` for each row of ``directions`` (N, 3)."""
+        return np.max(np.asarray(directions) @ self.vertices.T, axis=1)
+
+
+def _unique_facet_normals(normals: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    out: list[np.ndarray] = []
+    for n in normals:
+        n = n / np.linalg.norm(n)
+        if not any(float(np.dot(n, m)) > 1.0 - tol for m in out):
+            out.append(n)
+    return np.array(out).reshape(-1, 3)
+
+
+def _true_edges(pts: np.ndarray, hull, tol: float) -> np.ndarray:
+    """Edge vectors shared by two hull triangles whose planes differ."""
+    from collections import defaultdict
+
+    owners: dict[tuple[int, int], list[int]] = defaultdict(list)
+    for f, simplex in enumerate(hull.simplices):
+        for i in range(3):
+            a, b = int(simplex[i]), int(simplex[(i + 1) % 3])
+            owners[(min(a, b), max(a, b))].append(f)
+    edges = []
+    for (a, b), fs in owners.items():
+        if len(fs) == 2:
+            n1 = hull.equations[fs[0], :3]
+            n2 = hull.equations[fs[1], :3]
+            if float(np.dot(n1, n2)) < 1.0 - 1e-9:
+                edges.append(pts[b] - pts[a])
+    return np.array(edges).reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class HandGeometry:
+    """The hand's collision geometry at one joint configuration, in the hand's base frame.
+
+    Attributes
+    ----------
+    pieces : convex pieces (segments for volume-less limbs, boxes, prisms, mesh triangles…).
+    spheres : (K, 4) array of ``[cx, cy, cz, radius]`` (metres).
+    piece_links : name of the URDF link each piece belongs to (same order as ``pieces``).
+    sphere_links : name of the URDF link of each sphere.
+    under_approximation : how far (metres) the true geometry may reach beyond the pieces
+        (e.g. a cylinder represented by its inscribed prism); checks of escape paths
+        demand this much extra clearance.
+    """
+
+    pieces: tuple[ConvexPiece, ...] = ()
+    spheres: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    piece_links: tuple[str, ...] = ()
+    sphere_links: tuple[str, ...] = ()
+    under_approximation: float = 0.0
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounding box ``(lo, hi)`` of all geometry (metres)."""
+        pts = [p.vertices for p in self.pieces]
+        if len(self.spheres):
+            c, r = self.spheres[:, :3], self.spheres[:, 3:]
+            pts += [c - r, c + r]
+        if not pts:
+            raise ValueError("the hand has no collision geometry")
+        allp = np.concatenate(pts, axis=0)
+        return allp.min(axis=0), allp.max(axis=0)
+
+    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "HandGeometry":
+        r = np.asarray(rotation, dtype=float)
+        t = np.asarray(translation, dtype=float)
+        sph = self.spheres.copy()
+        if len(sph):
+            sph[:, :3] = sph[:, :3] @ r.T + t
+        return HandGeometry(tuple(p.transformed(r, t) for p in self.pieces), sph,
+                            self.piece_links, self.sphere_links, self.under_approximation)
+
+
+# --------------------------------------------------------------------------------------
+# The Minkowski half-space test
+# --------------------------------------------------------------------------------------
+
+def minkowski_halfspaces(piece: ConvexPiece, part: ConvexPiece, rotation: np.ndarray):
+    """Half-spaces ``n·x <= h`` whose intersection is the C-obstacle ``piece ⊕ (−R·part)``.
+
+    Parameters
+    ----------
+    piece : a convex robot piece, hand base frame.
+    part : a convex object part, object frame.
+    rotation : (3, 3) object orientation ``R``.
+
+    Returns
+    -------
+    normals : (N, 3) unit normals; offsets : (N,) support values ``h`` (metres).
+    The object's reference point ``x`` puts the part in contact or overlap with the piece
+    iff ``normals @ x <= offsets`` holds row by row.
+    """
+    r = np.asarray(rotation, dtype=float)
+    part_vertices = part.vertices @ r.T
+    candidates = [piece.face_normals, part.face_normals @ r.T]
+    if len(piece.edge_dirs) and len(part.edge_dirs):
+        cross = np.cross(piece.edge_dirs[:, None, :], (part.edge_dirs @ r.T)[None, :, :]).reshape(-1, 3)
+        norms = np.linalg.norm(cross, axis=1)
+        keep = norms > 1e-9
+        candidates.append(cross[keep] / norms[keep, None])
+    normals = np.concatenate(candidates, axis=0)
+    normals = np.concatenate([normals, -normals], axis=0)
+    offsets = np.max(normals @ piece.vertices.T, axis=1) + np.max(-normals @ part_vertices.T, axis=1)
+    return normals, offsets
+
+
+def point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Euclidean distance from each of ``points`` (P, 3) to the segment ``[a, b]``."""
+    ab = np.asarray(b, float) - np.asarray(a, float)
+    ap = np.asarray(points, float) - a
+    denom = float(ab @ ab)
+    t = np.clip(ap @ ab / denom, 0.0, 1.0) if denom > 0 else np.zeros(len(ap))
+    return np.linalg.norm(ap - t[:, None] * ab, axis=1)
+
+
+def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Distance from each point (P, 3) to each triangle (T, 3, 3): a (P, T) array.
+
+    Closest-point computation of Ericson, *Real-Time Collision Detection*, §5.1.5,
+    vectorised; exact up to rounding.
+    """
+    p = np.asarray(points, float)[:, None, :]
+    a, b, c = (np.asarray(tris, float)[None, :, k, :] for k in range(3))
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = _dot(ab, ap), _dot(ac, ap)
+    bp = p - b
+    d3, d4 = _dot(ab, bp), _dot(ac, bp)
+    cp = p - c
+    d5, d6 = _dot(ab, cp), _dot(ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    denom = va + vb + vc
+    safe = np.where(np.abs(denom) > 1e-300, denom, 1.0)
+    v = vb / safe
+    w = vc / safe
+    closest = a + ab * v[..., None] + ac * w[..., None]  # interior
+    # edge regions
+    def _edge(origin, direction, t):
+        return origin + direction * np.clip(t, 0.0, 1.0)[..., None]
+
+    def _tparam(dn, dd):
+        return np.where(np.abs(dd) > 1e-300, dn / np.where(np.abs(dd) > 1e-300, dd, 1.0), 0.0)
+
+    on_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    on_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    on_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+    # Ericson tests the regions in the order a, b, ab, c, ac, bc, interior and returns at
+    # the first that holds; apply them in reverse so that earlier tests win.
+    closest = np.where(on_bc[..., None], _edge(b, c - b, _tparam(d4 - d3, (d4 - d3) + (d5 - d6))), closest)
+    closest = np.where(on_ac[..., None], _edge(a, ac, _tparam(d2, d2 - d6)), closest)
+    closest = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, closest)
+    closest = np.where(on_ab[..., None], _edge(a, ab, _tparam(d1, d1 - d3)), closest)
+    closest = np.where(((d3 >= 0) & (d4 <= d3))[..., None], b, closest)
+    closest = np.where(((d1 <= 0) & (d2 <= 0))[..., None], a, closest)
+    # a degenerate (zero-area) triangle: fall back to its three edges
+    degenerate = np.abs(denom) <= 1e-300
+    dist = np.linalg.norm(p - closest, axis=-1)
+    if np.any(degenerate):
+        pts = np.asarray(points, float)
+        for t in np.flatnonzero(degenerate.any(axis=0)):
+            tri = np.asarray(tris, float)[t]
+            e = np.minimum.reduce([point_segment_distance(pts, tri[i], tri[(i + 1) % 3]) for i in range(3)])
+            dist[:, t] = np.where(degenerate[:, t], e, dist[:, t])
+    return dist
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.einsum("...k,...k->...", u, v)
+
+
+def point_piece_distance(points: np.ndarray, piece: ConvexPiece) -> np.ndarray:
+    """Euclidean distance from each point (P, 3) to a convex piece (0 inside it)."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    v = piece.vertices
+    if len(v) == 1:
+        return np.linalg.norm(pts - v[0], axis=1)
+    if piece.is_segment:
+        return point_segment_distance(pts, v[0], v[1])
+    tris = piece_triangles(piece)
+    dist = point_triangle_distance(pts, tris).min(axis=1)
+    if len(piece.face_normals) > 2:  # a solid: points inside are at distance 0
+        h = piece.support(piece.face_normals)
+        inside = np.all(pts @ piece.face_normals.T <= h + 1e-15, axis=1)
+        dist = np.where(inside, 0.0, dist)
+    return dist
+
+
+def piece_triangles(piece: ConvexPiece) -> np.ndarray:
+    """A triangulation (T, 3, 3) of the boundary of a flat or solid convex piece."""
+    from scipy.spatial import ConvexHull
+
+    v = piece.vertices
+    if len(piece.face_normals) == 2 and np.allclose(piece.face_normals[0], -piece.face_normals[1]):
+        # flat convex polygon, vertices in hull order: a fan
+        return np.stack([np.repeat(v[:1], len(v) - 2, axis=0), v[1:-1], v[2:]], axis=1)
+    hull = ConvexHull(v)
+    return v[hull.simplices]
+
+
+def quat_to_matrix(q) -> np.ndarray:
+    """Rotation matrix (3, 3) — or (N, 3, 3) — of unit quaternion(s) in (x, y, z, w) order."""
+    q = np.asarray(q, dtype=float)
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    m = np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ], axis=-1)
+    return m.reshape(q.shape[:-1] + (3, 3))
+
+
+def matrix_to_quat(m) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (3, 3)."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(np.asarray(m, dtype=float)).as_quat()
+    return q if q[3] >= 0 else -q
