@@ -26,8 +26,9 @@ from typing import Callable
 import numpy as np
 
 from . import orientations
-from .cobstacle import VoxelGrid, point_in_collision, rasterize
-from .connectivity import ComponentGraph, OrientationSlice, summarize
+from .cobstacle import VoxelGrid, point_in_collision
+from .connectivity import ComponentGraph, OrientationSlice
+from .parallel import evaluate_slices
 from .geometry import HandGeometry, quat_to_matrix
 from .objects import ObjectShape
 
@@ -194,19 +195,21 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
         raise QueryError(f"position must be 3 finite numbers (metres), got {x.tolist()}")
     q = normalize_quaternion(orientation)
     rot = quat_to_matrix(q)
-    vgrid = make_voxel_grid(hand, obj, grid)
-    start_voxel = vgrid.index_of(x)
-    if start_voxel is None:
+    box = make_voxel_grid(hand, obj, grid)
+    if box.index_of(x) is None:
         raise QueryError(f"object position {x.tolist()} m is outside the position box "
-                         f"(origin {list(vgrid.origin)}, edge {vgrid.edge_length:g} m)")
+                         f"(origin {list(box.origin)}, edge {box.edge_length:g} m)")
+    vgrid = region_of_interest(hand, obj, box, x)
+    start_voxel = vgrid.index_of(x)
     reduced = orientations.reduce(orientations.grid(grid.orientations), obj.symmetry)
     need = estimate_memory(vgrid, len(reduced.quaternions))
     if need > memory_budget:
+        shape = "x".join(str(v) for v in vgrid.shape)
         raise QueryError(f"this grid needs about {format_bytes(need)} "
-                         f"({vgrid.shape[0]}^3 voxels x {len(reduced.quaternions)} orientations), "
+                         f"({shape} voxels x {len(reduced.quaternions)} orientations), "
                          f"more than the budget of {format_bytes(memory_budget)}")
     base = dict(orientation_samples=int(reduced.samples_represented), voxel_size=vgrid.voxel_size,
-                mode=mode, box_origin=vgrid.origin, box_size=vgrid.edge_length,
+                mode=mode, box_origin=box.origin, box_size=box.edge_length,
                 covering_radius=float(reduced.covering_radius))
 
     if point_in_collision(hand, obj, x, rot):
@@ -221,21 +224,43 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
 
     graph, slices = evaluate_all(hand, obj, vgrid, reduced, progress)
     result = classify(graph, slices, vgrid, reduced, start_voxel, q, base)
+    note = sound_box_note(hand, obj, box)
+    if note:
+        result.detail += f"; warning: {note}"
     result.compute_time = time.perf_counter() - t0
     return result
 
 
 def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
                  progress=None, grow: float = 0.0) -> tuple[ComponentGraph, list[OrientationSlice]]:
-    """Rasterise and label every representative orientation, then link neighbours."""
-    rots = quat_to_matrix(reduced.quaternions)
-    slices: list[OrientationSlice] = []
-    total = len(rots)
-    for i, r in enumerate(rots):
-        slices.append(summarize(rasterize(hand, obj, r, vgrid, grow=grow)))
-        if progress is not None:
-            progress(i + 1, total)
+    """Rasterise and label every representative orientation, then link neighbours.
+
+    Free components that touch the boundary of ``vgrid`` count as unbounded, so ``vgrid``
+    may be a :func:`region_of_interest` of the user's box.
+    """
+    slices = evaluate_slices(hand, obj, vgrid, quat_to_matrix(reduced.quaternions), grow=grow,
+                             progress=progress)
     return ComponentGraph(slices, reduced.edges), slices
+
+
+def region_of_interest(hand: HandGeometry, obj: ObjectShape, box: VoxelGrid, position,
+                       margin: float | None = None) -> VoxelGrid:
+    """The part of ``box`` where anything can happen.
+
+    Outside the hand's bounding box grown by the object's circumradius the object touches
+    nothing, and that outer shell is connected and reaches the box boundary.  Labelling
+    only the region inside it (plus ``margin``, default two voxels, and the start
+    position) therefore gives the same bounded components, and a component touching the
+    region's boundary is exactly one that reaches the box boundary.
+    """
+    h = box.voxel_size
+    margin = 2 * h if margin is None else margin
+    lo, hi = hand.bounds()
+    grow = obj.circumradius + margin
+    x = np.asarray(position, dtype=float)
+    lo = np.minimum(lo - grow, x - margin)
+    hi = np.maximum(hi + grow, x + margin)
+    return box.crop(lo, hi)
 
 
 def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_index: int,

@@ -61,7 +61,21 @@ class VoxelGrid:
 
     @property
     def edge_length(self) -> float:
+        """Edge of the box along x (metres); the boxes users ask for are cubes."""
         return self.shape[0] * self.voxel_size
+
+    @property
+    def upper(self) -> np.ndarray:
+        """The box's corner opposite ``origin`` (metres)."""
+        return np.asarray(self.origin) + np.asarray(self.shape) * self.voxel_size
+
+    def crop(self, lo, hi) -> "VoxelGrid":
+        """The sub-grid on the same voxel lattice that covers ``[lo, hi]`` (clipped to this box)."""
+        o, h = np.asarray(self.origin), self.voxel_size
+        a = np.clip(np.floor((np.asarray(lo, float) - o) / h).astype(int), 0, np.asarray(self.shape))
+        b = np.clip(np.ceil((np.asarray(hi, float) - o) / h).astype(int), 0, np.asarray(self.shape))
+        b = np.maximum(b, a + 1)
+        return VoxelGrid(tuple(float(v) for v in o + a * h), h, tuple(int(v) for v in b - a))
 
     def axis_centres(self, axis: int) -> np.ndarray:
         return self.origin[axis] + (np.arange(self.shape[axis]) + 0.5) * self.voxel_size
@@ -87,7 +101,7 @@ class VoxelGrid:
 
     def contains_box(self, lo, hi) -> bool:
         o = np.asarray(self.origin)
-        return bool(np.all(np.asarray(lo) >= o) and np.all(np.asarray(hi) <= o + self.edge_length))
+        return bool(np.all(np.asarray(lo) >= o) and np.all(np.asarray(hi) <= self.upper))
 
 
 def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: VoxelGrid,

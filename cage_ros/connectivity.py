@@ -138,11 +138,13 @@ class ComponentGraph:
         in_bounded = lab_j >= 0
         to_inf = ~in_bounded & sj.is_free(idx)
         if in_bounded.any():
-            pairs = np.unique(np.stack([si.bounded_label[in_bounded], lab_j[in_bounded]], axis=1), axis=0)
-            for a, b in pairs:
-                self.uf.union(self.node(i, int(a)), self.node(j, int(b)))
+            # distinct (label in i, label in j) pairs, by counting keys (no sort)
+            key = si.bounded_label[in_bounded].astype(np.int64) * sj.n_bounded + lab_j[in_bounded]
+            for k in np.flatnonzero(np.bincount(key, minlength=si.n_bounded * sj.n_bounded)):
+                a, b = divmod(int(k), sj.n_bounded)
+                self.uf.union(self.node(i, a), self.node(j, b))
         if to_inf.any():
-            for a in np.unique(si.bounded_label[to_inf]):
+            for a in np.flatnonzero(np.bincount(si.bounded_label[to_inf], minlength=si.n_bounded)):
                 self.uf.union(self.node(i, int(a)), self.infinity)
 
     def component_count(self) -> int:

@@ -131,7 +131,7 @@ def test_refusals(paper):
     with pytest.raises(QueryError, match="voxel_size"):
         check_cage(paper, cube, START, IDENTITY, grid=GridSpec(voxel_size=-1.0), mode="nominal")
     with pytest.raises(QueryError, match=r"needs about .*GiB"):
-        check_cage(paper, cube, START, IDENTITY, grid=GridSpec(voxel_size=0.0002, box_size=0.1),
+        check_cage(paper, cube, START, IDENTITY, grid=GridSpec(voxel_size=0.0001, box_size=0.1),
                    mode="nominal", memory_budget=1024 ** 3)
 
 
