@@ -159,3 +159,40 @@ def _quat_mul(a, b):
     bx, by, bz, bw = b
     return [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz]
+
+
+def test_region_of_interest_gives_the_same_components(paper):
+    """Labelling only the region around the hand changes no bounded component."""
+    from cage_ros import orientations
+    from cage_ros.checker import evaluate_all, region_of_interest
+
+    cube = objects.box([0.020] * 3)
+    box = make_voxel_grid(paper, cube, GridSpec(voxel_size=0.002))
+    roi = region_of_interest(paper, cube, box, START)
+    assert roi.size < box.size
+    red = orientations.reduce(orientations.grid(576), cube.symmetry)
+    g_full, s_full = evaluate_all(paper, cube, box, red)
+    g_roi, s_roi = evaluate_all(paper, cube, roi, red)
+    assert g_full.component_count() == g_roi.component_count()
+    shift = np.round((np.asarray(roi.origin) - box.origin) / box.voxel_size).astype(int)
+    for a, b in zip(s_full, s_roi):
+        assert a.n_bounded == b.n_bounded
+        full_voxels = np.stack(np.unravel_index(a.bounded_index, box.shape), axis=1)
+        roi_voxels = np.stack(np.unravel_index(b.bounded_index, roi.shape), axis=1) + shift
+        assert np.array_equal(np.sort(np.ravel_multi_index(full_voxels.T, box.shape)),
+                              np.sort(np.ravel_multi_index(roi_voxels.T, box.shape)))
+
+
+def test_parallel_evaluation_equals_serial(paper):
+    from cage_ros import orientations
+    from cage_ros.parallel import evaluate_slices
+
+    cube = objects.box([0.015] * 3)
+    box = make_voxel_grid(paper, cube, GridSpec(voxel_size=0.002))
+    rots = quat_to_matrix(orientations.grid(72).quaternions[:24])
+    serial = evaluate_slices(paper, cube, box, rots, workers=1)
+    parallel = evaluate_slices(paper, cube, box, rots, workers=2)
+    for a, b in zip(serial, parallel):
+        assert np.array_equal(a.free_bits, b.free_bits)
+        assert np.array_equal(a.bounded_index, b.bounded_index)
+        assert a.n_bounded == b.n_bounded and a.has_unbounded == b.has_unbounded
