@@ -18,11 +18,12 @@ DEMO_ARGS ?=
 # CAGE_TEST_DOMAIN_ID is given: parallel runs do not hear each other.
 TEST_DOMAIN := $${CAGE_TEST_DOMAIN_ID:-$$(( $$$$ % 100 + 1 ))}
 
-.PHONY: help setup test demo clean distclean lock
+.PHONY: help setup test demo bench clean distclean lock
 
 help:
 	@echo "make demo       set up (if needed) and run the demo:   .venv/bin/cage-ros demo"
 	@echo "make test       set up (if needed) and run the tests:  pytest test/"
+	@echo "make bench      set up (if needed) and print the benchmark tables (bench/run.py)"
 	@echo "make setup      only the set-up (.venv/, requirements.lock, msg_defs, cage_ros)"
 	@echo "make clean      remove build products, caches and set-up stamps (keeps .venv/)"
 	@echo "make distclean  clean, and remove .venv/"
@@ -39,6 +40,9 @@ test: setup
 
 demo: setup
 	@$(ENV) && cd $(ROOT) && $(VENV)/bin/cage-ros demo $(DEMO_ARGS)
+
+bench: setup
+	@$(ENV) && cd $(ROOT) && $(VENV)/bin/python bench/run.py $(BENCH_ARGS)
 
 clean:
 	rm -rf $(ROOT)/build $(ROOT)/install $(ROOT)/log $(ROOT)/.pytest_cache $(ROOT)/.hypothesis \

@@ -18,7 +18,9 @@ CAGED / ESCAPES answers.
 from __future__ import annotations
 
 import enum
+import hashlib
 import math
+import threading
 import time
 from dataclasses import dataclass, field, replace
 from typing import Callable
@@ -34,7 +36,10 @@ from .objects import ObjectShape
 
 MODES = ("nominal", "certified")
 #: the mode used when a caller does not choose one
-DEFAULT_MODE = "nominal"
+DEFAULT_MODE = "certified"
+#: default time budget of a certified query (seconds): refinement stops past it.  The
+#: paper's cases take a few seconds; undecidable-at-this-resolution ones use it all.
+DEFAULT_TIME_BUDGET = 20.0
 #: default memory budget for one query (bytes)
 DEFAULT_MEMORY_BUDGET = 4 * 1024**3
 #: what a query needs besides its grids: interpreter, libraries, the orientation graph (bytes)
@@ -167,11 +172,48 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
+@dataclass(frozen=True)
+class QueryPlan:
+    """What a query will compute: its box, the labelled region, the orientation classes,
+    and the memory it needs (bytes)."""
+
+    box: VoxelGrid
+    region: VoxelGrid
+    start_voxel: tuple[int, int, int]
+    reduced: object  # orientations.ReducedGrid
+    memory: int
+
+    def memory_message(self, budget: int) -> str:
+        shape = "x".join(str(v) for v in self.region.shape)
+        return (f"this grid needs about {format_bytes(self.memory)} ({shape} voxels x "
+                f"{len(self.reduced.quaternions)} orientations), more than the budget of "
+                f"{format_bytes(budget)}")
+
+
+def plan_query(hand: HandGeometry, obj: ObjectShape, position, grid: GridSpec) -> QueryPlan:
+    """Validate the discretisation of a query and size it, without computing it.
+
+    Raises :class:`QueryError` for a bad grid or a position outside the box.
+    """
+    grid.validate()
+    x = np.asarray(position, dtype=float).reshape(-1)
+    if x.shape != (3,) or not np.all(np.isfinite(x)):
+        raise QueryError(f"position must be 3 finite numbers (metres), got {x.tolist()}")
+    box = make_voxel_grid(hand, obj, grid)
+    if box.index_of(x) is None:
+        raise QueryError(f"object position {x.tolist()} m is outside the position box "
+                         f"(origin {list(box.origin)}, edge {box.edge_length:g} m)")
+    region = region_of_interest(hand, obj, box, x)
+    reduced = orientations.reduce(orientations.grid(grid.orientations), obj.symmetry)
+    return QueryPlan(box, region, region.index_of(x), reduced,
+                     estimate_memory(region, len(reduced.quaternions)))
+
+
 def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
                grid: GridSpec = GridSpec(), mode: str = DEFAULT_MODE,
                progress: Callable[[int, int], None] | None = None,
                memory_budget: int = DEFAULT_MEMORY_BUDGET,
-               time_budget: float = 30.0) -> CageResult:
+               time_budget: float = DEFAULT_TIME_BUDGET) -> CageResult:
     """Decide whether ``hand`` cages ``obj`` at ``position`` (metres) / ``orientation`` (x, y, z, w).
 
     Parameters
@@ -189,25 +231,13 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
     t0 = time.perf_counter()
     if mode not in MODES:
         raise QueryError(f"mode must be one of {MODES}, got {mode!r}")
-    grid.validate()
     x = np.asarray(position, dtype=float).reshape(-1)
-    if x.shape != (3,) or not np.all(np.isfinite(x)):
-        raise QueryError(f"position must be 3 finite numbers (metres), got {x.tolist()}")
     q = normalize_quaternion(orientation)
     rot = quat_to_matrix(q)
-    box = make_voxel_grid(hand, obj, grid)
-    if box.index_of(x) is None:
-        raise QueryError(f"object position {x.tolist()} m is outside the position box "
-                         f"(origin {list(box.origin)}, edge {box.edge_length:g} m)")
-    vgrid = region_of_interest(hand, obj, box, x)
-    start_voxel = vgrid.index_of(x)
-    reduced = orientations.reduce(orientations.grid(grid.orientations), obj.symmetry)
-    need = estimate_memory(vgrid, len(reduced.quaternions))
-    if need > memory_budget:
-        shape = "x".join(str(v) for v in vgrid.shape)
-        raise QueryError(f"this grid needs about {format_bytes(need)} "
-                         f"({shape} voxels x {len(reduced.quaternions)} orientations), "
-                         f"more than the budget of {format_bytes(memory_budget)}")
+    plan = plan_query(hand, obj, x, grid)
+    if plan.memory > memory_budget:
+        raise QueryError(plan.memory_message(memory_budget))
+    box, vgrid, start_voxel, reduced = plan.box, plan.region, plan.start_voxel, plan.reduced
     base = dict(orientation_samples=int(reduced.samples_represented), voxel_size=vgrid.voxel_size,
                 mode=mode, box_origin=box.origin, box_size=box.edge_length,
                 covering_radius=float(reduced.covering_radius))
@@ -238,9 +268,65 @@ def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced
     Free components that touch the boundary of ``vgrid`` count as unbounded, so ``vgrid``
     may be a :func:`region_of_interest` of the user's box.
     """
+    key = (_fingerprint(hand, obj), vgrid, id(reduced), float(grow))
+    hit = _EVALUATIONS.get(key)
+    if hit is not None and hit[0] is reduced:
+        if progress is not None:
+            progress(len(hit[2]), len(hit[2]))
+        return hit[1], hit[2]
     slices = evaluate_slices(hand, obj, vgrid, quat_to_matrix(reduced.quaternions), grow=grow,
                              progress=progress)
-    return ComponentGraph(slices, reduced.edges), slices
+    graph = ComponentGraph(slices, reduced.edges)
+    _EVALUATIONS.put(key, (reduced, graph, slices), sum(s.nbytes for s in slices))
+    return graph, slices
+
+
+class _EvaluationCache:
+    """The last few evaluations (slices and graph), bounded in bytes; thread-safe.
+
+    A query that changes only the object's start pose (or mode) reuses them.
+    """
+
+    def __init__(self, max_bytes: int = 512 * 1024**2):
+        self.max_bytes = max_bytes
+        self._items: dict = {}
+        self._lock = threading.Lock()
+
+    def get(self, key):
+        with self._lock:
+            item = self._items.pop(key, None)
+            if item is not None:
+                self._items[key] = item  # most recent last
+            return None if item is None else item[0]
+
+    def put(self, key, value, nbytes: int) -> None:
+        with self._lock:
+            self._items.pop(key, None)
+            if nbytes > self.max_bytes:
+                return
+            self._items[key] = (value, nbytes)
+            while sum(n for _, n in self._items.values()) > self.max_bytes:
+                self._items.pop(next(iter(self._items)))
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+
+_EVALUATIONS = _EvaluationCache()
+
+
+def _fingerprint(hand: HandGeometry, obj: ObjectShape) -> str:
+    """A digest of the geometry that determines the C-obstacle."""
+    h = hashlib.sha1()
+    for piece in hand.pieces:
+        h.update(np.ascontiguousarray(piece.vertices).tobytes())
+    h.update(np.ascontiguousarray(hand.spheres).tobytes())
+    h.update(repr((obj.kind, obj.dimensions, obj.radius, obj.source)).encode())
+    for part in obj.parts:
+        h.update(np.ascontiguousarray(part.vertices).tobytes())
+    h.update(np.ascontiguousarray(obj.solid_triangles).tobytes())
+    return h.hexdigest()
 
 
 def region_of_interest(hand: HandGeometry, obj: ObjectShape, box: VoxelGrid, position,

@@ -101,7 +101,15 @@ def cmd_demo(args) -> int:
             progress.close()
         print(format_result(result, scene))
         print()
-    return 0
+    # --- live node demo (issue 4, cage_ros/live_demo.py): runs when ROS 2 is present ---
+    from .live_demo import live_demo_available, run_live_demo
+
+    available, why = live_demo_available()
+    if not available:
+        print(f"(live node demo skipped: {why})")
+        return 0
+    return run_live_demo()
+    # --- end live node demo ---
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -117,6 +125,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_check)
     p = sub.add_parser("demo", help="run the paper's two cubes (and the live node demo when ROS is present)")
     p.set_defaults(func=cmd_demo)
+    # --- ROS subcommands (issue 4): `call` (cage_ros/call_cli.py), `replay` (cage_ros/replay.py) ---
+    from . import call_cli, replay
+
+    call_cli.add_parser(sub)
+    replay.add_parser(sub)
+    # --- end ROS subcommands ---
     return parser
 
 

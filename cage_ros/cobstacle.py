@@ -170,7 +170,9 @@ def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: Convex
     counts[gi, gj, khi[ci, cj] + 1] -= 1
 
 
-def _box_slices(grid: VoxelGrid, lo, hi):
+def box_slices(grid: VoxelGrid, lo, hi):
+    """Index slices and centres (N, 3) of the voxels of ``grid`` whose centres lie in
+    ``[lo, hi]``; ``(None, None)`` when there are none."""
     ranges = [grid.index_range(lo[a], hi[a], a) for a in range(3)]
     if any(a >= b for a, b in ranges):
         return None, None
@@ -181,7 +183,7 @@ def _box_slices(grid: VoxelGrid, lo, hi):
 
 
 def _sphere_object_piece(blocked: np.ndarray, piece: ConvexPiece, radius: float, grid: VoxelGrid) -> None:
-    sl, pts = _box_slices(grid, piece.vertices.min(axis=0) - radius, piece.vertices.max(axis=0) + radius)
+    sl, pts = box_slices(grid, piece.vertices.min(axis=0) - radius, piece.vertices.max(axis=0) + radius)
     if sl is None:
         return
     d = point_piece_distance(pts, piece)
@@ -190,7 +192,7 @@ def _sphere_object_piece(blocked: np.ndarray, piece: ConvexPiece, radius: float,
 
 def _ball(blocked: np.ndarray, centre, radius: float, grid: VoxelGrid) -> None:
     c = np.asarray(centre, dtype=float)
-    sl, pts = _box_slices(grid, c - radius, c + radius)
+    sl, pts = box_slices(grid, c - radius, c + radius)
     if sl is None:
         return
     blocked[sl] |= (np.linalg.norm(pts - c, axis=1) <= radius).reshape(blocked[sl].shape)
@@ -200,7 +202,7 @@ def _robot_sphere(blocked, centre, radius, part: ConvexPiece, rotation, grid) ->
     """Positions x where the ball (centre, radius) meets ``x + R·part``."""
     c = np.asarray(centre, dtype=float)
     part_rot = part.vertices @ rotation.T
-    sl, pts = _box_slices(grid, c - part_rot.max(axis=0) - radius, c - part_rot.min(axis=0) + radius)
+    sl, pts = box_slices(grid, c - part_rot.max(axis=0) - radius, c - part_rot.min(axis=0) + radius)
     if sl is None:
         return
     local = (c - pts) @ rotation  # R^T (c - x), row-vector form

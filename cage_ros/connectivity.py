@@ -41,6 +41,10 @@ class OrientationSlice:
     has_unbounded: bool
     free_count: int
 
+    @property
+    def nbytes(self) -> int:
+        return int(self.free_bits.nbytes + self.bounded_index.nbytes + self.bounded_label.nbytes)
+
     def is_free(self, flat_index: np.ndarray) -> np.ndarray:
         idx = np.asarray(flat_index, dtype=np.int64)
         return ((self.free_bits[idx >> 3] >> (7 - (idx & 7))) & 1).astype(bool)

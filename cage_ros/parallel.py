@@ -14,6 +14,7 @@ import multiprocessing
 import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 import numpy as np
 
@@ -47,12 +48,28 @@ def _get_pool(workers: int) -> ProcessPoolExecutor:
         return _pool
 
 
-def shutdown() -> None:
+def worker_peak_rss() -> int:
+    """Largest peak resident memory (bytes) among the live worker processes (Linux), else 0."""
+    with _pool_lock:
+        procs = list(getattr(_pool, "_processes", {}).values()) if _pool is not None else []
+    peak = 0
+    for proc in procs:
+        try:
+            with open(f"/proc/{proc.pid}/status") as fh:
+                for line in fh:
+                    if line.startswith("VmHWM:"):
+                        peak = max(peak, int(line.split()[1]) * 1024)
+        except OSError:
+            continue
+    return peak
+
+
+def shutdown(wait: bool = False) -> None:
     """Stop the worker pool (it restarts on the next parallel evaluation)."""
     global _pool
     with _pool_lock:
         if _pool is not None:
-            _pool.shutdown(wait=False, cancel_futures=True)
+            _pool.shutdown(wait=wait, cancel_futures=True)
             _pool = None
 
 
@@ -77,13 +94,32 @@ def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: flo
     pool = _get_pool(workers)
     size = max(1, min(16, total // (4 * workers)))
     chunks = [rotations[k:k + size] for k in range(0, total, size)]
+    futures = []
     try:
         futures = [pool.submit(_chunk, (hand, obj, grid, c, grow)) for c in chunks]
         for f in futures:
-            out.extend(f.result())
+            try:
+                out.extend(f.result())
+            except BrokenProcessPool:
+                shutdown()  # a worker died: finish in this process
+                done = len(out)
+                out.extend(summarize(rasterize(hand, obj, r, grid, grow=grow)) for r in rotations[done:])
+                return out
             if progress is not None:
                 progress(len(out), total)
-    except Exception:
-        shutdown()  # a broken pool (a worker died): fall back to this process
-        out = [summarize(rasterize(hand, obj, r, grid, grow=grow)) for r in rotations]
+    finally:
+        for f in futures:
+            f.cancel()  # leaving early (an exception from progress, say): drop queued chunks
     return out
+
+
+def _noop(_=None) -> int:
+    return os.getpid()
+
+
+def warm_up(workers: int | None = None) -> None:
+    """Start the worker pool now (its first use otherwise pays for the start-up)."""
+    workers = worker_count() if workers is None else workers
+    if workers > 1:
+        pool = _get_pool(workers)
+        list(pool.map(_noop, range(workers)))

@@ -1,0 +1,927 @@
+"""``cage_node``: the live caging monitor and the ``~/check_cage`` service.
+
+A thin ROS shell over the engine (:mod:`cage_ros.checker`): messages are converted at the
+edges (:mod:`cage_ros.ros_convert`), the computation runs outside the executor.
+
+Threads
+-------
+* The executor (a ``MultiThreadedExecutor``) runs the intake (``joint_states``,
+  ``~/object_pose``, the diagnostics timer) in one mutually exclusive callback group and
+  the service in a reentrant group, so a long query never delays the intake.
+* One **monitor worker** thread keeps the verdict current.  The intake only merges the
+  newest joint positions into the state and wakes the worker; the worker takes a snapshot
+  of the *newest* state whenever it is free, so there is never a queue of stale work.
+  Motions below ``joint_tolerance`` / ``pose_tolerance`` cause no recomputation.
+* Service calls compute in the executor thread that took them; at most
+  ``max_concurrent_queries`` run at once and at most ``max_queued_queries`` are accepted
+  (running or waiting) — more are refused at once as busy.  The executor has enough
+  threads for that many calls plus the intake.
+
+Failure policy (for issue 7): no input can crash the node or corrupt its state.  Every
+entry point validates and refuses with a reason (a throttled warning for topics,
+``success=false`` + ``message`` for the service, ``SetParametersResult.reason`` for
+parameters), keeping the previous good state.  A computation that raises publishes an
+``UNKNOWN`` verdict with the reason and is reported on ``/diagnostics``; the node keeps
+serving.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                ParameterType, SetParametersResult)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from sensor_msgs.msg import JointState
+from std_msgs.msg import UInt32
+from visualization_msgs.msg import MarkerArray
+
+from cage_ros_interfaces.msg import CageVerdict
+from cage_ros_interfaces.srv import CheckCage
+
+from . import checker, objects, orientations, parallel
+from .checker import GridSpec, QueryError, check_cage
+from .hand import Hand, HandError
+from .objects import ShapeError
+from .ros_convert import (IntakeError, build_markers, joint_update, max_joint_change,
+                          ns_to_stamp, object_from_msg, pose_change, pose_to_arrays,
+                          stamp_to_ns, unknown_verdict, verdict_to_msg)
+
+NODE_NAME = "cage_node"
+
+#: joint_states: the sensor-data profile (best effort, keep last 5) accepts both reliable
+#: publishers (joint_state_broadcaster, joint_state_publisher) and best-effort ones.
+JOINT_STATES_QOS = qos_profile_sensor_data
+#: ~/object_pose: a stream of poses (a tracker); best effort accepts both kinds of publisher.
+OBJECT_POSE_QOS = qos_profile_sensor_data
+#: ~/verdict, ~/free_components, ~/markers: latest state — a late subscriber gets it at once.
+LATEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: /diagnostics: as diagnostic_updater publishes it.
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
+
+OBJECT_TYPES = ("box", "sphere", "cylinder", "cone", "mesh")
+#: seconds between repeats of the same throttled warning
+WARN_THROTTLE_S = 5.0
+#: most results kept for reuse (identical inputs are answered from here)
+RESULT_CACHE_SIZE = 16
+
+
+# =============================================================================== parameters
+
+
+#: GIL switch interval of the node's process (s; Python's default is 0.005)
+GIL_SWITCH_INTERVAL = 0.0005
+#: default time budget of one certified answer in the node (s); `cage-ros check` uses
+#: checker.DEFAULT_TIME_BUDGET, the node must keep up with a moving hand
+MONITOR_TIME_BUDGET = 2.0
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name, default, type, description and range (the README lists them)."""
+
+    name: str
+    default: object
+    type: int
+    description: str
+    unit: str = ""
+    read_only: bool = False
+    float_range: tuple[float, float] | None = None
+    int_range: tuple[int, int] | None = None
+    constraints: str = ""
+
+    def descriptor(self) -> ParameterDescriptor:
+        d = ParameterDescriptor(name=self.name, type=self.type, read_only=self.read_only,
+                                description=self.description + (f" [{self.unit}]" if self.unit else ""),
+                                additional_constraints=self.constraints)
+        if self.float_range is not None:
+            d.floating_point_range = [FloatingPointRange(from_value=float(self.float_range[0]),
+                                                         to_value=float(self.float_range[1]), step=0.0)]
+        if self.int_range is not None:
+            d.integer_range = [IntegerRange(from_value=int(self.int_range[0]),
+                                            to_value=int(self.int_range[1]), step=1)]
+        return d
+
+
+_S, _D, _I, _B = (ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_DOUBLE,
+                  ParameterType.PARAMETER_INTEGER, ParameterType.PARAMETER_BOOL)
+_DA = ParameterType.PARAMETER_DOUBLE_ARRAY
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("hand", "paper", _S,
+              "The hand: 'paper' (the built-in eight-finger hand), a URDF file path, or the URDF "
+              "XML text itself (as published on robot_description)."),
+    ParamSpec("base_frame", "", _S,
+              "Frame of the hand's geometry, verdicts and markers, and the only frame accepted for "
+              "object poses; empty: the URDF's root link."),
+    ParamSpec("object_type", "box", _S,
+              "The monitored object: box, sphere, cylinder, cone (shape_msgs/SolidPrimitive) or mesh.",
+              constraints="one of: " + ", ".join(OBJECT_TYPES)),
+    ParamSpec("object_dimensions", [0.02, 0.02, 0.02], _DA,
+              "SolidPrimitive dimensions: box [x, y, z], sphere [radius], cylinder and cone "
+              "[height, radius].", unit="m"),
+    ParamSpec("object_mesh", "", _S,
+              "Mesh file (STL, OBJ, PLY) of the object, used when object_type is mesh."),
+    ParamSpec("object_mesh_scale", 1.0, _D,
+              "Factor from the mesh file's units to metres (0.001 for millimetres).",
+              float_range=(1e-6, 1000.0)),
+    ParamSpec("object_position", [0.0, 0.0, 0.015], _DA,
+              "Initial position of the monitored object's reference point in base_frame; "
+              "~/object_pose moves it.", unit="m"),
+    ParamSpec("object_orientation", [0.0, 0.0, 0.0, 1.0], _DA,
+              "Initial orientation of the monitored object: a unit quaternion (x, y, z, w)."),
+    ParamSpec("voxel_size", 0.001, _D, "Edge of the position voxels.", unit="m",
+              float_range=(1e-5, 1.0)),
+    ParamSpec("box_size", 0.1, _D,
+              "Edge of the cubic position box centred on the hand; 0: the smallest sound box "
+              "(the hand's bounds grown by the object's circumradius).", unit="m",
+              float_range=(0.0, 10.0)),
+    ParamSpec("orientation_samples", 576, _I,
+              "Number of orientation samples (unit quaternions, q and -q counted once).",
+              constraints="one of: " + ", ".join(str(n) for n in orientations.VALID_SIZES)),
+    ParamSpec("mode", checker.DEFAULT_MODE, _S,
+              "The monitor's test: nominal (the paper's method, not certified) or certified.",
+              constraints="one of: " + ", ".join(checker.MODES)),
+    ParamSpec("joint_tolerance", 0.001, _D,
+              "Recompute only when some joint moved more than this since the last computation.",
+              unit="rad (m for prismatic joints)", float_range=(0.0, 10.0)),
+    ParamSpec("pose_tolerance", 0.0001, _D,
+              "Recompute only when some point of the object moved more than this since the last "
+              "computation.", unit="m", float_range=(0.0, 10.0)),
+    ParamSpec("require_all_joints", True, _B,
+              "Compute only once every joint of the hand has been received on joint_states; "
+              "false: joints not received yet take their URDF defaults."),
+    ParamSpec("memory_budget", checker.DEFAULT_MEMORY_BUDGET, _I,
+              "Most memory one computation may need; larger grids are refused, saying how much "
+              "they need.", unit="bytes", int_range=(1 << 20, 1 << 40)),
+    ParamSpec("time_budget", MONITOR_TIME_BUDGET, _D,
+              "Certified mode: the most time one answer may take; refinement stops there and the "
+              "answer is UNCERTAIN if nothing was proved (short, so the monitor keeps up with the hand).",
+              unit="s", float_range=(0.1, 3600.0)),
+    ParamSpec("publish_markers", True, _B, "Publish ~/markers (visualization_msgs/MarkerArray) for RViz."),
+    ParamSpec("max_marker_voxels", 20000, _I,
+              "Most voxels of the caged region drawn in ~/markers (evenly subsampled beyond).",
+              int_range=(0, 1_000_000)),
+    ParamSpec("diagnostics_period", 1.0, _D, "Period of /diagnostics.", unit="s",
+              read_only=True, float_range=(0.05, 60.0)),
+    ParamSpec("max_concurrent_queries", 2, _I, "~/check_cage computations that run at once.",
+              read_only=True, int_range=(1, 16)),
+    ParamSpec("max_queued_queries", 8, _I,
+              "~/check_cage calls accepted at once (running or waiting); more are refused as busy.",
+              read_only=True, int_range=(1, 64)),
+)
+PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
+
+
+class ConfigError(ValueError):
+    """A parameter set that cannot be used; the message names the parameter."""
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """Everything the node computes with, built from the parameters (and immutable)."""
+
+    values: dict
+    hand: Hand
+    base_frame: str
+    obj: objects.ObjectShape
+    obj_key: tuple
+    position: np.ndarray
+    orientation: np.ndarray
+    grid: GridSpec
+    mode: str
+    limits: dict  # the hand's joint limits, (lower, upper) by joint name
+    version: int = 0
+
+    def __getattr__(self, name):  # parameter values by name: cfg.joint_tolerance …
+        values = object.__getattribute__(self, "values")
+        if name in values:
+            return values[name]
+        raise AttributeError(name)
+
+
+def _finite_list(values, count: int, name: str, unit: str) -> np.ndarray:
+    arr = np.asarray(list(values), dtype=float)
+    if arr.shape != (count,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"{name} must be {count} finite numbers ({unit}), got {list(values)}")
+    return arr
+
+
+def build_config(values: dict, previous: NodeConfig | None = None) -> NodeConfig:
+    """A :class:`NodeConfig` from parameter values; reuses the hand and object of ``previous``.
+
+    Raises
+    ------
+    ConfigError : naming the parameter and saying why (nothing is changed).
+    """
+    v = dict(values)
+    spec = str(v["hand"])
+    if previous is not None and previous.values["hand"] == spec:
+        hand = previous.hand
+    else:
+        if not spec.strip():
+            raise ConfigError("hand must be 'paper', a URDF file path or URDF XML text, got ''")
+        try:
+            hand = Hand.load(spec)
+        except (HandError, OSError, ValueError) as exc:
+            raise ConfigError(f"hand: {exc}") from None
+    if not hand.joint_names:
+        raise ConfigError(f"hand: {hand.name!r} has no actuated joints to monitor")
+    base_frame = str(v["base_frame"]).strip() or hand.base_frame
+    if any(c.isspace() for c in base_frame):
+        raise ConfigError(f"base_frame must not contain white space, got {base_frame!r}")
+
+    kind = str(v["object_type"]).strip()
+    if kind not in OBJECT_TYPES:
+        raise ConfigError(f"object_type must be one of {', '.join(OBJECT_TYPES)}, got {kind!r}")
+    if kind == "mesh":
+        path = str(v["object_mesh"])
+        if not path:
+            raise ConfigError("object_type is mesh but object_mesh (the file) is empty")
+        try:
+            mtime = _mtime(path)
+            key = ("mesh", path, float(v["object_mesh_scale"]), mtime)
+            obj = (previous.obj if previous is not None and previous.obj_key == key
+                   else objects.mesh(path, float(v["object_mesh_scale"])))
+        except (ShapeError, OSError, ValueError) as exc:
+            raise ConfigError(f"object_mesh: {exc}") from None
+    else:
+        dims = tuple(float(d) for d in v["object_dimensions"])
+        key = ("primitive", kind, dims)
+        try:
+            obj = objects.from_name(kind, dims)
+        except ShapeError as exc:
+            raise ConfigError(f"object_dimensions: {exc}") from None
+
+    position = _finite_list(v["object_position"], 3, "object_position", "m")
+    try:
+        orientation = checker.normalize_quaternion(
+            _finite_list(v["object_orientation"], 4, "object_orientation", "x, y, z, w"),
+            "object_orientation")
+    except QueryError as exc:
+        raise ConfigError(str(exc)) from None
+
+    n = int(v["orientation_samples"])
+    if n not in orientations.VALID_SIZES:
+        raise ConfigError(f"orientation_samples must be one of "
+                          f"{', '.join(map(str, orientations.VALID_SIZES))}, got {n}")
+    box = float(v["box_size"])
+    grid = GridSpec(voxel_size=float(v["voxel_size"]), box_size=box if box > 0 else None,
+                    orientations=n)
+    try:
+        grid.validate()
+    except QueryError as exc:
+        raise ConfigError(str(exc)) from None
+    mode = str(v["mode"]).strip()
+    if mode not in checker.MODES:
+        raise ConfigError(f"mode must be one of {', '.join(checker.MODES)}, got {mode!r}")
+
+    # The grid must fit the memory budget, estimated as the engine does for a query at the
+    # URDF's default posture (the position box cropped to where the hand can matter, the
+    # orientations reduced by the object's symmetry).
+    try:
+        plan = checker.plan_query(hand.geometry(), obj, position, grid)
+    except (ValueError, MemoryError) as exc:
+        raise ConfigError(f"voxel_size/box_size/initial pose: cannot build the position grid: {exc}") from None
+    budget = int(v["memory_budget"])
+    if plan.memory > budget:
+        shape = "x".join(str(k) for k in plan.region.shape)
+        raise ConfigError(
+            f"voxel_size {grid.voxel_size:g} m with {n} orientations needs about "
+            f"{checker.format_bytes(plan.memory)} ({shape} voxels x {len(plan.reduced.quaternions)} "
+            f"orientations), more than memory_budget {checker.format_bytes(budget)}")
+    return NodeConfig(values=v, hand=hand, base_frame=base_frame, obj=obj, obj_key=key,
+                      position=position, orientation=orientation, grid=grid, mode=mode,
+                      limits=hand.limits(), version=0 if previous is None else previous.version + 1)
+
+
+def _mtime(path: str) -> float:
+    return os.stat(path).st_mtime
+
+
+# =============================================================================== node state
+
+
+class _Cancelled(BaseException):
+    """Raised from the engine's progress callback to abandon a computation.
+
+    A ``BaseException`` (like ``KeyboardInterrupt``) so that the engine's own
+    ``except Exception`` fallbacks do not swallow it and carry on.
+    """
+
+
+class _Refusal(Exception):
+    """A service request that is refused; ``str()`` is the message for the client."""
+
+
+@dataclass
+class _Snapshot:
+    """The monitor's inputs at one moment (copied under the lock)."""
+
+    config: NodeConfig
+    joints: dict
+    stamp_ns: int
+    received: float  # time.monotonic() when the newest joint state was accepted
+    position: np.ndarray
+    orientation: np.ndarray
+
+
+@dataclass
+class _Stats:
+    joint_states_accepted: int = 0
+    joint_states_refused: int = 0
+    joint_states_clamped: int = 0
+    object_poses_accepted: int = 0
+    object_poses_refused: int = 0
+    computations: int = 0
+    computations_failed: int = 0
+    cache_hits: int = 0
+    queries_answered: int = 0
+    queries_refused: int = 0
+    queries_in_flight: int = 0
+    last_compute_time: float = math.nan
+    last_latency: float = math.nan
+    last_verdict: str = "UNKNOWN"
+    last_detail: str = ""
+    last_error: str = ""
+    last_error_time: float | None = None
+    last_failed: bool = False
+
+    def copy(self) -> "_Stats":
+        return _Stats(**self.__dict__)
+
+
+class _ResultCache:
+    """A small LRU of results keyed by every input of a computation (thread-safe)."""
+
+    def __init__(self, size: int = RESULT_CACHE_SIZE):
+        self._size = size
+        self._items: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key):
+        with self._lock:
+            hit = self._items.get(key)
+            if hit is not None:
+                self._items.move_to_end(key)
+            return hit
+
+    def put(self, key, value) -> None:
+        with self._lock:
+            self._items[key] = value
+            self._items.move_to_end(key)
+            while len(self._items) > self._size:
+                self._items.popitem(last=False)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+
+# =============================================================================== the node
+
+
+class CageNode(Node):
+    """The live caging monitor (see the module docstring)."""
+
+    def __init__(self, node_name: str = NODE_NAME, **kwargs):
+        super().__init__(node_name, **kwargs)
+        # The computation runs in a thread of this process; a short GIL switch interval lets
+        # the executor's threads take joint states in between its Python steps.
+        sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_INTERVAL))
+        for spec in PARAMETERS:
+            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+        try:
+            self._config = build_config(self._current_values())
+        except ConfigError as exc:
+            self.get_logger().fatal(f"cannot start: {exc}")
+            self.destroy_node()
+            raise
+
+        self._cond = threading.Condition()
+        self._stopping = threading.Event()
+        self._dirty = False
+        self._joints: dict[str, float] = {}
+        self._stamp_ns = 0
+        self._received: float | None = None
+        self._position = self._config.position.copy()
+        self._orientation = self._config.orientation.copy()
+        self._stats = _Stats()
+        self._cache = _ResultCache()
+        self._last_inputs: tuple | None = None  # (version, joints, position, orientation)
+        self._last_unknown_detail: str | None = None
+        self._query_slots = threading.BoundedSemaphore(int(self._config.max_concurrent_queries))
+
+        self._intake_group = MutuallyExclusiveCallbackGroup()
+        self._service_group = ReentrantCallbackGroup()
+        self._verdict_pub = self.create_publisher(CageVerdict, "~/verdict", LATEST_STATE_QOS)
+        self._components_pub = self.create_publisher(UInt32, "~/free_components", LATEST_STATE_QOS)
+        self._markers_pub = self.create_publisher(MarkerArray, "~/markers", LATEST_STATE_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state,
+                                 JOINT_STATES_QOS, callback_group=self._intake_group)
+        self.create_subscription(PoseStamped, "~/object_pose", self._on_object_pose,
+                                 OBJECT_POSE_QOS, callback_group=self._intake_group)
+        self.create_service(CheckCage, "~/check_cage", self._on_check_cage,
+                            callback_group=self._service_group)
+        self.create_timer(float(self._config.diagnostics_period), self._publish_diagnostics,
+                          callback_group=self._intake_group)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._publish_verdict(unknown_verdict(
+            "waiting for joint_states", self._config.base_frame, self.get_clock().now().to_msg()))
+        self._worker = threading.Thread(target=self._worker_loop, name="cage_monitor", daemon=True)
+        self._worker.start()
+        cfg = self._config
+        self.get_logger().info(
+            f"monitoring hand {cfg.hand.name!r} ({len(cfg.hand.joint_names)} joints, frame "
+            f"{cfg.base_frame!r}), object {cfg.obj.source}, grid {cfg.grid.voxel_size:g} m x "
+            f"{cfg.grid.orientations} orientations, {cfg.mode} mode")
+
+    # ------------------------------------------------------------------ public helpers
+
+    @property
+    def config(self) -> NodeConfig:
+        return self._config
+
+    def executor_threads(self) -> int:
+        """Threads an executor needs so that queued service calls never starve the intake."""
+        return int(self._config.max_queued_queries) + 3
+
+    def joint_positions(self) -> dict[str, float]:
+        """The merged joint positions received so far (hand joints only), a copy."""
+        with self._cond:
+            return dict(self._joints)
+
+    def stats(self) -> _Stats:
+        """Counters and the last computation's figures, a copy."""
+        with self._cond:
+            return self._stats.copy()
+
+    def destroy_node(self):
+        """Stop the monitor worker (abandoning a running computation), then destroy."""
+        stopping = getattr(self, "_stopping", None)
+        if stopping is not None:
+            stopping.set()
+            with self._cond:
+                self._cond.notify_all()
+            if self._worker.is_alive() and self._worker is not threading.current_thread():
+                self._worker.join(timeout=5.0)
+        return super().destroy_node()
+
+    # ------------------------------------------------------------------ parameters
+
+    def _current_values(self) -> dict:
+        return {name: self.get_parameter(name).value for name in PARAMETER_NAMES}
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        """Validate a parameter change by building the whole new configuration."""
+        changed = {p.name: p.value for p in params if p.name in PARAMETER_NAMES}
+        if not changed:
+            return SetParametersResult(successful=True)
+        values = dict(self._config.values)
+        values.update(changed)
+        try:
+            cfg = build_config(values, previous=self._config)
+        except ConfigError as exc:
+            self.get_logger().warning(f"parameter change refused: {exc}")
+            return SetParametersResult(successful=False, reason=str(exc))
+        except Exception as exc:  # a bug must not take the parameter service down
+            self.get_logger().error(f"parameter change refused (internal error): {exc!r}")
+            return SetParametersResult(successful=False, reason=f"internal error: {exc!r}")
+        with self._cond:
+            hand_changed = cfg.hand is not self._config.hand
+            self._config = cfg
+            if hand_changed:
+                keep = set(cfg.hand.joint_names)
+                self._joints = {k: q for k, q in self._joints.items() if k in keep}
+            if {"object_position", "object_orientation"} & changed.keys():
+                self._position = cfg.position.copy()
+                self._orientation = cfg.orientation.copy()
+            self._dirty = True
+            self._cond.notify_all()
+        self.get_logger().info(f"parameters changed: {', '.join(sorted(changed))}")
+        return SetParametersResult(successful=True)
+
+    # ------------------------------------------------------------------ intake
+
+    def _on_joint_state(self, msg: JointState) -> None:
+        cfg = self._config
+        try:
+            update = joint_update(msg.name, msg.position, cfg.limits)
+        except IntakeError as exc:
+            with self._cond:
+                self._stats.joint_states_refused += 1
+            self.get_logger().warning(f"joint_states: {exc}", throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        if update.clamped:
+            self.get_logger().warning(
+                f"joint_states: position(s) of {', '.join(update.clamped)} outside the URDF limits; "
+                "clamped into them", throttle_duration_sec=WARN_THROTTLE_S)
+        if not update.positions:
+            return  # none of the hand's joints: another robot's joint states
+        stamp_ns = stamp_to_ns(msg.header.stamp) or self.get_clock().now().nanoseconds
+        with self._cond:
+            self._joints.update(update.positions)
+            self._stamp_ns = stamp_ns
+            self._received = time.monotonic()
+            self._stats.joint_states_accepted += 1
+            self._stats.joint_states_clamped += bool(update.clamped)
+            self._dirty = True
+            self._cond.notify_all()
+
+    def _on_object_pose(self, msg: PoseStamped) -> None:
+        cfg = self._config
+        try:
+            position, orientation = self._pose_in_base(msg, cfg, "~/object_pose")
+        except _Refusal as exc:
+            with self._cond:
+                self._stats.object_poses_refused += 1
+            self.get_logger().warning(str(exc), throttle_duration_sec=WARN_THROTTLE_S)
+            return
+        with self._cond:
+            self._position, self._orientation = position, orientation
+            self._stats.object_poses_accepted += 1
+            self._dirty = True
+            self._cond.notify_all()
+
+    @staticmethod
+    def _pose_in_base(msg: PoseStamped, cfg: NodeConfig, what: str) -> tuple[np.ndarray, np.ndarray]:
+        frame = msg.header.frame_id
+        if frame not in ("", cfg.base_frame):
+            raise _Refusal(f"{what}: header.frame_id is {frame!r}, but poses must be in the hand's "
+                           f"base frame {cfg.base_frame!r} (or empty); transform the pose first")
+        position, orientation = pose_to_arrays(msg.pose)
+        if not np.all(np.isfinite(position)):
+            raise _Refusal(f"{what}: position must be 3 finite numbers (m), got {position.tolist()}")
+        try:
+            orientation = checker.normalize_quaternion(orientation, f"{what}: orientation")
+        except QueryError as exc:
+            raise _Refusal(str(exc)) from None
+        return position, orientation
+
+    # ------------------------------------------------------------------ the monitor worker
+
+    def _worker_loop(self) -> None:
+        while not self._stopping.is_set():
+            with self._cond:
+                self._cond.wait_for(lambda: self._dirty or self._stopping.is_set())
+                if self._stopping.is_set():
+                    return
+                self._dirty = False
+                snap = _Snapshot(self._config, dict(self._joints), self._stamp_ns, self._received,
+                                 self._position.copy(), self._orientation.copy())
+            try:
+                self._monitor_step(snap)
+            except _Cancelled:
+                continue
+            except Exception as exc:  # never let the worker die
+                self._record_failure(f"internal error in the monitor: {exc!r}", snap)
+                self.get_logger().error(f"monitor: {exc!r}")
+
+    def _monitor_step(self, snap: _Snapshot) -> None:
+        cfg = snap.config
+        stamp = ns_to_stamp(snap.stamp_ns)
+        if not snap.joints:
+            return  # the latched "waiting for joint_states" verdict stands
+        missing = [j for j in cfg.hand.joint_names if j not in snap.joints]
+        if missing and cfg.require_all_joints:
+            detail = (f"waiting for {len(missing)} of the hand's {len(cfg.hand.joint_names)} joints on "
+                      f"joint_states: {_short_list(missing)}")
+            if detail != self._last_unknown_detail:
+                self._last_unknown_detail = detail
+                self._publish_verdict(unknown_verdict(detail, cfg.base_frame, stamp))
+            return
+        joints = self._full_posture(cfg, snap.joints)
+        last = self._last_inputs
+        if (last is not None and last[0] == cfg.version
+                and max_joint_change(joints, last[1]) <= cfg.joint_tolerance
+                and pose_change(cfg.obj, last[2], last[3], snap.position, snap.orientation)
+                <= cfg.pose_tolerance):
+            return
+        self._last_inputs = (cfg.version, joints, snap.position, snap.orientation)
+        self._last_unknown_detail = None
+
+        def cancel(_done, _total):
+            if self._stopping.is_set() or self._config.version != cfg.version:
+                raise _Cancelled()
+
+        try:
+            result, geometry = self._evaluate(cfg, joints, cfg.obj, cfg.obj_key, snap.position,
+                                              snap.orientation, cfg.grid, cfg.mode, cancel)
+        except _Cancelled:
+            self._last_inputs = None
+            raise
+        except (QueryError, HandError, ShapeError, ValueError, MemoryError) as exc:
+            self._record_failure(str(exc), snap)
+            return
+        msg = verdict_to_msg(result, cfg.base_frame, stamp)
+        self._publish_verdict(msg)
+        latency = time.monotonic() - snap.received if snap.received is not None else math.nan
+        with self._cond:
+            s = self._stats
+            s.computations += 1
+            s.last_compute_time = float(result.compute_time)
+            s.last_latency = latency
+            s.last_verdict = result.verdict.name
+            s.last_detail = result.detail
+            s.last_failed = False
+        if cfg.publish_markers:
+            self._publish(self._markers_pub, build_markers(
+                geometry, cfg.obj, snap.position, snap.orientation, result, cfg.base_frame, stamp,
+                max_voxels=int(cfg.max_marker_voxels)))
+
+    def _record_failure(self, reason: str, snap: _Snapshot) -> None:
+        cfg = snap.config
+        self._publish_verdict(unknown_verdict(f"cannot compute: {reason}", cfg.base_frame,
+                                              ns_to_stamp(snap.stamp_ns)))
+        with self._cond:
+            s = self._stats
+            s.computations_failed += 1
+            s.last_error = reason
+            s.last_error_time = time.monotonic()
+            s.last_failed = True
+            s.last_verdict = "UNKNOWN"
+        self.get_logger().warning(f"monitor: {reason}", throttle_duration_sec=WARN_THROTTLE_S)
+
+    @staticmethod
+    def _full_posture(cfg: NodeConfig, given: dict) -> dict:
+        defaults = cfg.hand.default_positions()
+        return {j: float(given.get(j, defaults[j])) for j in cfg.hand.joint_names}
+
+    def _evaluate(self, cfg: NodeConfig, joints: dict, obj, obj_key, position, orientation,
+                  grid: GridSpec, mode: str, progress):
+        """``(CageResult, HandGeometry)`` of one query; identical inputs come from the cache."""
+        key = (cfg.hand, obj_key, tuple(joints[j] for j in cfg.hand.joint_names),
+               tuple(np.round(position, 12)), tuple(np.round(orientation, 12)), grid, mode,
+               int(cfg.memory_budget), float(cfg.time_budget))
+        hit = self._cache.get(key)
+        if hit is not None:
+            with self._cond:
+                self._stats.cache_hits += 1
+            return hit
+        geometry = cfg.hand.geometry(joints)
+        result = check_cage(geometry, obj, position, orientation, grid=grid, mode=mode,
+                            progress=progress, memory_budget=int(cfg.memory_budget),
+                            time_budget=float(cfg.time_budget))
+        self._cache.put(key, (result, geometry))
+        return result, geometry
+
+    # ------------------------------------------------------------------ outputs
+
+    def _publish(self, publisher, msg) -> None:
+        if self._stopping.is_set() or not self.context.ok():
+            return
+        try:
+            publisher.publish(msg)
+        except Exception as exc:  # the context may be shutting down under us
+            if not self._stopping.is_set() and self.context.ok():
+                self.get_logger().error(f"publish failed: {exc!r}")
+
+    def _publish_verdict(self, msg: CageVerdict) -> None:
+        self._publish(self._verdict_pub, msg)
+        self._publish(self._components_pub, UInt32(data=int(msg.free_components)))
+
+    def _publish_diagnostics(self) -> None:
+        cfg = self._config
+        with self._cond:
+            s = self._stats.copy()
+            received = self._received
+            n_missing = sum(1 for j in cfg.hand.joint_names if j not in self._joints)
+        now = time.monotonic()
+        status = DiagnosticStatus(name=f"{self.get_name()}: caging monitor",
+                                  hardware_id=cfg.hand.name)
+        if s.last_failed:
+            status.level, status.message = DiagnosticStatus.ERROR, f"computation failed: {s.last_error}"
+        elif received is None:
+            status.level, status.message = DiagnosticStatus.WARN, "no joint state received yet"
+        elif n_missing and cfg.require_all_joints:
+            status.level, status.message = DiagnosticStatus.WARN, f"waiting for {n_missing} joints"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, f"verdict {s.last_verdict}"
+        values = {
+            "verdict": s.last_verdict,
+            "state_age": "" if received is None else f"{now - received:.3f}",
+            "compute_time": _fmt(s.last_compute_time),
+            "verdict_latency": _fmt(s.last_latency),
+            "last_error": s.last_error,
+            "last_error_age": "" if s.last_error_time is None else f"{now - s.last_error_time:.1f}",
+            "joints_missing": str(n_missing),
+            "joint_states_accepted": str(s.joint_states_accepted),
+            "joint_states_refused": str(s.joint_states_refused),
+            "joint_states_clamped": str(s.joint_states_clamped),
+            "object_poses_accepted": str(s.object_poses_accepted),
+            "object_poses_refused": str(s.object_poses_refused),
+            "computations": str(s.computations),
+            "computations_failed": str(s.computations_failed),
+            "cache_hits": str(s.cache_hits),
+            "queries_answered": str(s.queries_answered),
+            "queries_refused": str(s.queries_refused),
+            "queries_in_flight": str(s.queries_in_flight),
+            "grid": f"{cfg.grid.voxel_size:g} m x {cfg.grid.orientations} orientations, {cfg.mode}",
+        }
+        status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._publish(self._diag_pub, msg)
+
+    # ------------------------------------------------------------------ the service
+
+    def _on_check_cage(self, request: CheckCage.Request, response: CheckCage.Response):
+        cfg = self._config
+        with self._cond:
+            busy = self._stats.queries_in_flight >= int(cfg.max_queued_queries)
+            if not busy:
+                self._stats.queries_in_flight += 1
+        if busy:
+            return self._refuse(response, cfg, f"busy: {cfg.max_queued_queries} queries are being "
+                                               "answered or waiting; try again later")
+        try:
+            query = self._prepare_query(request, cfg)
+
+            def cancel(_done, _total):
+                if self._stopping.is_set():
+                    raise _Cancelled()
+
+            with self._query_slots:
+                if self._stopping.is_set():
+                    raise _Cancelled()
+                result, _ = self._evaluate(cfg, query["joints"], query["obj"], query["obj_key"],
+                                           query["position"], query["orientation"], query["grid"],
+                                           query["mode"], cancel)
+            response.success = True
+            response.message = ""
+            response.verdict = verdict_to_msg(result, cfg.base_frame, query["stamp"])
+            with self._cond:
+                self._stats.queries_answered += 1
+            return response
+        except _Refusal as exc:
+            return self._refuse(response, cfg, str(exc))
+        except (QueryError, HandError, ShapeError) as exc:
+            return self._refuse(response, cfg, str(exc))
+        except _Cancelled:
+            return self._refuse(response, cfg, "the node is shutting down")
+        except MemoryError:
+            return self._refuse(response, cfg, "out of memory while answering; use a coarser grid")
+        except Exception as exc:  # a bug must not take the service down
+            self.get_logger().error(f"check_cage: internal error: {exc!r}")
+            return self._refuse(response, cfg, f"internal error: {exc!r}")
+        finally:
+            with self._cond:
+                self._stats.queries_in_flight -= 1
+
+    def _refuse(self, response, cfg: NodeConfig, message: str):
+        response.success = False
+        response.message = message
+        response.verdict = unknown_verdict(message, cfg.base_frame)
+        with self._cond:
+            self._stats.queries_refused += 1
+        return response
+
+    def _prepare_query(self, req: CheckCage.Request, cfg: NodeConfig) -> dict:
+        """Validate a request and resolve its defaults; raises :class:`_Refusal`."""
+        position, orientation = self._pose_in_base(req.object_pose, cfg, "object_pose")
+        hand = cfg.hand
+        js = req.joint_state
+        if len(js.name) == 0:
+            if len(js.position):
+                raise _Refusal(f"joint_state has {len(js.position)} positions but no names")
+            with self._cond:
+                latest = dict(self._joints)
+                stamp_ns = self._stamp_ns
+                received = self._received is not None
+            if not received:
+                raise _Refusal("no joint state received yet on joint_states; send the posture to "
+                               "test in joint_state (a what-if query) or wait for the hand's joint states")
+            given: dict = {}
+            stamp = ns_to_stamp(stamp_ns)
+        else:
+            given = self._what_if_joints(js, cfg)
+            with self._cond:
+                latest = dict(self._joints)
+            stamp = js.header.stamp
+        merged = {**latest, **given}
+        missing = [j for j in hand.joint_names if j not in merged]
+        if missing and cfg.require_all_joints:
+            raise _Refusal(f"joint_state: {len(missing)} of the hand's joints are neither in the request "
+                           f"nor received on joint_states: {_short_list(missing)} (send them, or set "
+                           "require_all_joints to false to use their URDF defaults)")
+        joints = self._full_posture(cfg, merged)
+
+        if req.object.type == 0:
+            obj, obj_key = cfg.obj, cfg.obj_key
+        else:
+            try:
+                obj = object_from_msg(req.object)
+            except ShapeError as exc:
+                raise _Refusal(f"object: {exc}") from None
+            obj_key = ("primitive", obj.kind, tuple(obj.dimensions))
+
+        n = int(req.orientation_samples) or cfg.grid.orientations
+        if n not in orientations.VALID_SIZES:
+            raise _Refusal(f"orientation_samples must be 0 (the node's default, {cfg.grid.orientations}) "
+                           f"or one of {', '.join(map(str, orientations.VALID_SIZES))}; got {n}")
+        voxel = float(req.voxel_size)
+        if not math.isfinite(voxel) or voxel < 0:
+            raise _Refusal(f"voxel_size must be 0 (the node's default, {cfg.grid.voxel_size:g} m) or a "
+                           f"finite size > 0 in metres; got {voxel}")
+        grid = GridSpec(voxel_size=voxel or cfg.grid.voxel_size, box_size=cfg.grid.box_size,
+                        orientations=n)
+        mode = "nominal" if req.nominal else "certified"
+        return dict(joints=joints, obj=obj, obj_key=obj_key, position=position,
+                    orientation=orientation, grid=grid, mode=mode, stamp=stamp)
+
+    @staticmethod
+    def _what_if_joints(js: JointState, cfg: NodeConfig) -> dict:
+        hand = cfg.hand
+        names, values = list(js.name), list(js.position)
+        if len(names) != len(values):
+            raise _Refusal(f"joint_state has {len(names)} names but {len(values)} positions")
+        if len(set(names)) != len(names):
+            dups = sorted({n for n in names if names.count(n) > 1})
+            raise _Refusal(f"joint_state: duplicate joint name(s) {', '.join(map(repr, dups))}")
+        known = set(hand.joint_names)
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise _Refusal(f"joint_state: unknown joint name(s) {', '.join(map(repr, unknown))}; hand "
+                           f"{hand.name!r} has {len(known)} joints: {_short_list(hand.joint_names)}")
+        bad = [f"{n}={v}" for n, v in zip(names, values) if not math.isfinite(v)]
+        if bad:
+            raise _Refusal(f"joint_state: positions must be finite numbers: {', '.join(bad)}")
+        limits = hand.limits()
+        out = [f"{n}={v:g} not in [{limits[n][0]:g}, {limits[n][1]:g}]"
+               for n, v in zip(names, values) if not limits[n][0] <= v <= limits[n][1]]
+        if out:
+            raise _Refusal(f"joint_state: outside the joint limits (rad or m): {', '.join(out)}")
+        return {n: float(v) for n, v in zip(names, values)}
+
+
+def _short_list(names, limit: int = 6) -> str:
+    names = list(names)
+    shown = ", ".join(names[:limit])
+    return shown + (f", … ({len(names)} in all)" if len(names) > limit else "")
+
+
+def _fmt(x: float) -> str:
+    return "" if x is None or not math.isfinite(x) else f"{x:.3f}"
+
+
+# =============================================================================== main
+
+
+def make_executor(node: CageNode) -> MultiThreadedExecutor:
+    """A ``MultiThreadedExecutor`` with enough threads for ``node`` (see :meth:`executor_threads`)."""
+    executor = MultiThreadedExecutor(num_threads=node.executor_threads(), context=node.context)
+    executor.add_node(node)
+    return executor
+
+
+def main(args=None) -> int:
+    """``cage_node``: spin until SIGINT/SIGTERM or shutdown; exit 2 for bad parameters."""
+    import sys
+
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    status = 0
+    try:
+        node = CageNode()
+        # start the engine's worker processes now, not on the first query
+        threading.Thread(target=parallel.warm_up, name="cage_warm_up", daemon=True).start()
+        executor = make_executor(node)
+        try:
+            executor.spin()
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as exc:
+        print(f"cage_node: {exc}", file=sys.stderr)
+        status = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        parallel.shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

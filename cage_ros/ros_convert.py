@@ -1,0 +1,364 @@
+"""Messages ↔ engine types: the edge between ROS and the (ROS-free) caging engine.
+
+Everything here is a plain function over message objects and numpy arrays; nothing
+imports rclpy, so it is tested without a ROS graph.  The node (:mod:`cage_ros.node`)
+calls these at its edges.
+
+Units: metres, radians (metres for prismatic joints), seconds; quaternions (x, y, z, w).
+
+Joint-state intake rules (:func:`joint_update`)
+-----------------------------------------------
+* ``name`` and ``position`` must have the same length, the names must be distinct and
+  there may be at most :data:`MAX_JOINT_NAMES` of them — otherwise the whole message is
+  refused (:class:`IntakeError`).
+* Names the hand does not have are ignored (joint_states usually carry an arm's joints too).
+* A non-finite (NaN/inf) position of one of the hand's joints refuses the whole message:
+  applying only part of it could produce a posture that never existed.
+* A position outside the joint's URDF limits is clamped into them and reported
+  (``JointUpdate.clamped``): encoders overshoot limits by noise; the geometry is
+  computed at the nearest posture the URDF allows.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseArray
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cage_ros_interfaces.msg import CageVerdict
+
+from .checker import CageResult, Verdict
+from .geometry import HandGeometry
+from .objects import ObjectShape, from_primitive
+
+#: refuse joint_states messages with more names than this (a malformed or hostile message)
+MAX_JOINT_NAMES = 10_000
+#: most voxels drawn in the caged-region CUBE_LIST (a subsample beyond this)
+DEFAULT_MAX_MARKER_VOXELS = 20_000
+
+
+class IntakeError(ValueError):
+    """A joint_states message that is refused as a whole; the message says why."""
+
+
+# ----------------------------------------------------------------------------- time
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """``builtin_interfaces/Time`` → integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    """Integer nanoseconds (≥ 0) → ``builtin_interfaces/Time``."""
+    ns = max(int(ns), 0)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+# ----------------------------------------------------------------------------- joints
+
+
+@dataclass(frozen=True)
+class JointUpdate:
+    """What one joint_states message says about the hand.
+
+    positions : the hand's joints named in the message → position (rad or m), clamped.
+    ignored : names in the message that the hand does not have.
+    clamped : hand joints whose position was outside the URDF limits (and was clamped).
+    """
+
+    positions: dict[str, float]
+    ignored: tuple[str, ...] = ()
+    clamped: tuple[str, ...] = ()
+
+
+def joint_update(names: Sequence[str], positions: Sequence[float],
+                 limits: Mapping[str, tuple[float, float]]) -> JointUpdate:
+    """The hand's part of a ``sensor_msgs/JointState`` (see the module docstring for the rules).
+
+    Parameters
+    ----------
+    names, positions : the message's ``name`` and ``position`` arrays.
+    limits : the hand's actuated joints → ``(lower, upper)`` (``Hand.limits()``).
+
+    Raises
+    ------
+    IntakeError : mismatched lengths, too many or duplicate names, a non-finite position of
+        one of the hand's joints.
+    """
+    n_names, n_pos = len(names), len(positions)
+    if n_names > MAX_JOINT_NAMES:
+        raise IntakeError(f"{n_names} joint names (more than {MAX_JOINT_NAMES}); message dropped")
+    if n_names != n_pos:
+        raise IntakeError(f"{n_names} joint names but {n_pos} positions; message dropped")
+    if len(set(names)) != n_names:
+        seen: set[str] = set()
+        dups = sorted({n for n in names if n in seen or seen.add(n)})
+        raise IntakeError(f"duplicate joint name(s) {', '.join(map(repr, dups))}; message dropped")
+    accepted: dict[str, float] = {}
+    ignored: list[str] = []
+    clamped: list[str] = []
+    bad: list[str] = []
+    for name, value in zip(names, positions):
+        bounds = limits.get(name)
+        if bounds is None:
+            ignored.append(name)
+            continue
+        x = float(value)
+        if not math.isfinite(x):
+            bad.append(f"{name}={x}")
+            continue
+        lo, hi = bounds
+        if x < lo or x > hi:
+            clamped.append(name)
+            x = min(max(x, lo), hi)
+        accepted[name] = x
+    if bad:
+        raise IntakeError(f"non-finite position(s) {', '.join(bad)}; message dropped")
+    return JointUpdate(accepted, tuple(ignored), tuple(clamped))
+
+
+def max_joint_change(a: Mapping[str, float], b: Mapping[str, float]) -> float:
+    """Largest ``|a[j] - b[j]|`` over the joints of either mapping (``inf`` if one lacks a joint)."""
+    if a.keys() != b.keys():
+        return math.inf
+    return max((abs(a[k] - b[k]) for k in a), default=0.0)
+
+
+# ----------------------------------------------------------------------------- poses
+
+
+def pose_to_arrays(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """``geometry_msgs/Pose`` → ``(position (3,), quaternion (4,) x y z w)``, unchecked."""
+    p, q = pose.position, pose.orientation
+    return (np.array([p.x, p.y, p.z], dtype=float),
+            np.array([q.x, q.y, q.z, q.w], dtype=float))
+
+
+def arrays_to_pose(position, quaternion) -> Pose:
+    """``position (3,)`` (m) and ``quaternion (4,)`` (x, y, z, w) → ``geometry_msgs/Pose``."""
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in position)
+    (pose.orientation.x, pose.orientation.y, pose.orientation.z,
+     pose.orientation.w) = (float(v) for v in quaternion)
+    return pose
+
+
+def pose_change(obj: ObjectShape, p0, q0, p1, q1) -> float:
+    """Bound (m) on how far any point of ``obj`` moves between two poses.
+
+    ``|Δposition| + circumradius · Δangle`` (the rotation angle between the quaternions).
+    """
+    dp = float(np.linalg.norm(np.asarray(p1, float) - np.asarray(p0, float)))
+    dot = min(abs(float(np.dot(q0, q1))), 1.0)
+    return dp + obj.circumradius * 2.0 * math.acos(dot)
+
+
+# ----------------------------------------------------------------------------- objects
+
+
+def object_from_msg(primitive) -> ObjectShape:
+    """``shape_msgs/SolidPrimitive`` → :class:`ObjectShape` (raises ``ShapeError``)."""
+    return from_primitive(int(primitive.type), [float(d) for d in primitive.dimensions])
+
+
+# ----------------------------------------------------------------------------- verdicts
+
+
+def verdict_to_msg(result: CageResult, frame_id: str, stamp: Time) -> CageVerdict:
+    """A :class:`CageResult` as ``cage_ros_interfaces/CageVerdict``."""
+    msg = CageVerdict()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.verdict = int(result.verdict)
+    msg.certified = bool(result.certified)
+    msg.free_components = int(result.free_components)
+    msg.caged_volume = float(result.caged_volume)
+    msg.orientation_samples = int(result.orientation_samples)
+    msg.voxel_size = float(result.voxel_size)
+    msg.escape_path = escape_path_msg(result.escape_path, frame_id, stamp)
+    msg.compute_time = float(result.compute_time)
+    msg.detail = result.detail
+    return msg
+
+
+def unknown_verdict(detail: str, frame_id: str, stamp: Time | None = None) -> CageVerdict:
+    """An ``UNKNOWN`` verdict that says why there is no answer."""
+    msg = CageVerdict()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.verdict = CageVerdict.UNKNOWN
+    msg.detail = detail
+    return msg
+
+
+def escape_path_msg(path, frame_id: str, stamp: Time) -> PoseArray:
+    """A list of ``(position (3,), quaternion (4,))`` as ``geometry_msgs/PoseArray``."""
+    out = PoseArray()
+    out.header.frame_id = frame_id
+    out.header.stamp = stamp
+    out.poses = [arrays_to_pose(p, q) for p, q in path]
+    return out
+
+
+VERDICT_NAMES = {int(v): v.name for v in Verdict}
+
+
+def verdict_name(value: int) -> str:
+    """``2`` → ``'ESCAPES'`` (the name of a CageVerdict constant)."""
+    return VERDICT_NAMES.get(int(value), f"<{int(value)}>")
+
+
+# ----------------------------------------------------------------------------- markers
+
+_GREY = (0.65, 0.65, 0.7, 1.0)
+_VERDICT_COLOURS = {
+    Verdict.CAGED: (0.1, 0.75, 0.2, 0.85),
+    Verdict.ESCAPES: (0.9, 0.2, 0.15, 0.85),
+    Verdict.IN_COLLISION: (0.6, 0.1, 0.6, 0.85),
+}
+_UNDECIDED = (0.95, 0.8, 0.1, 0.85)
+_CAGED_REGION = (0.2, 0.45, 1.0, 0.25)
+_ESCAPE_PATH = (1.0, 0.35, 0.0, 1.0)
+#: line width (m) of hand segments and the escape path in RViz
+LINE_WIDTH = 0.0008
+
+
+def _colour(rgba) -> ColorRGBA:
+    r, g, b, a = rgba
+    return ColorRGBA(r=float(r), g=float(g), b=float(b), a=float(a))
+
+
+def _points(xyz: np.ndarray) -> list[Point]:
+    return [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in np.asarray(xyz, float).reshape(-1, 3)]
+
+
+def convex_triangles(vertices: np.ndarray) -> np.ndarray:
+    """Triangles (T, 3, 3) of the convex hull of ``vertices`` (V, 3); flat hulls are fanned.
+
+    Points and segments give no triangles.
+    """
+    from scipy.spatial import ConvexHull
+
+    pts = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    if len(pts) < 3:
+        return np.zeros((0, 3, 3))
+    centred = pts - pts.mean(axis=0)
+    scale = max(float(np.abs(centred).max()), 1e-12)
+    _, s, vt = np.linalg.svd(centred / scale, full_matrices=False)
+    rank = int(np.sum(s > 1e-9))
+    if rank < 2:
+        return np.zeros((0, 3, 3))
+    if rank == 2:
+        ring = pts[ConvexHull(centred @ vt[:2].T).vertices]
+        return np.stack([np.repeat(ring[:1], len(ring) - 2, axis=0), ring[1:-1], ring[2:]], axis=1)
+    return pts[ConvexHull(pts).simplices]
+
+
+def _marker(ns: str, mid: int, mtype: int, frame_id: str, stamp: Time, rgba) -> Marker:
+    m = Marker()
+    m.header.frame_id = frame_id
+    m.header.stamp = stamp
+    m.ns = ns
+    m.id = mid
+    m.type = mtype
+    m.action = Marker.ADD
+    m.pose.orientation.w = 1.0
+    m.color = _colour(rgba)
+    m.frame_locked = False
+    return m
+
+
+def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
+                  result: CageResult | None, frame_id: str, stamp: Time,
+                  max_voxels: int = DEFAULT_MAX_MARKER_VOXELS) -> MarkerArray:
+    """RViz markers of one answer, all in ``frame_id`` (the hand's base frame).
+
+    The array starts with a ``DELETEALL`` so that markers of an earlier answer (an escape
+    path, a caged region) disappear.  Namespaces: ``hand`` (segments as a LINE_LIST,
+    solid pieces as a TRIANGLE_LIST, spheres), ``object`` (coloured by verdict),
+    ``caged_region`` (a translucent CUBE_LIST of voxel centres, at most ``max_voxels`` of
+    them), ``escape_path`` (a LINE_STRIP of the object's reference point).
+    """
+    out = MarkerArray()
+    clear = Marker()
+    clear.header.frame_id = frame_id
+    clear.header.stamp = stamp
+    clear.action = Marker.DELETEALL
+    out.markers.append(clear)
+
+    segments = [p.vertices for p in hand.pieces if p.is_segment]
+    if segments:
+        m = _marker("hand", 0, Marker.LINE_LIST, frame_id, stamp, _GREY)
+        m.scale.x = LINE_WIDTH
+        m.points = _points(np.concatenate(segments, axis=0))
+        out.markers.append(m)
+    solids = [convex_triangles(p.vertices) for p in hand.pieces if not p.is_segment]
+    solids = [t for t in solids if len(t)]
+    if solids:
+        m = _marker("hand", 1, Marker.TRIANGLE_LIST, frame_id, stamp, _GREY)
+        m.scale.x = m.scale.y = m.scale.z = 1.0
+        m.points = _points(np.concatenate(solids, axis=0))
+        out.markers.append(m)
+    for k, (cx, cy, cz, r) in enumerate(np.asarray(hand.spheres, float).reshape(-1, 4)):
+        m = _marker("hand", 2 + k, Marker.SPHERE, frame_id, stamp, _GREY)
+        m.pose.position = Point(x=float(cx), y=float(cy), z=float(cz))
+        m.scale.x = m.scale.y = m.scale.z = 2.0 * float(r)
+        out.markers.append(m)
+
+    out.markers.append(object_marker(obj, position, quaternion, result, frame_id, stamp))
+
+    if result is not None and result.caged_voxels is not None and len(result.caged_voxels):
+        centres = np.asarray(result.caged_voxels, float).reshape(-1, 3)
+        if len(centres) > max_voxels > 0:
+            centres = centres[np.linspace(0, len(centres) - 1, max_voxels).astype(int)]
+        m = _marker("caged_region", 0, Marker.CUBE_LIST, frame_id, stamp, _CAGED_REGION)
+        m.scale.x = m.scale.y = m.scale.z = float(result.voxel_size)
+        m.points = _points(centres)
+        out.markers.append(m)
+    if result is not None and len(result.escape_path) >= 2:
+        m = _marker("escape_path", 0, Marker.LINE_STRIP, frame_id, stamp, _ESCAPE_PATH)
+        m.scale.x = 2 * LINE_WIDTH
+        m.points = _points(np.array([p for p, _ in result.escape_path], dtype=float))
+        out.markers.append(m)
+    return out
+
+
+def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | None,
+                  frame_id: str, stamp: Time) -> Marker:
+    """The object at its pose, coloured by the verdict (green caged, red escapes, yellow otherwise)."""
+    rgba = _UNDECIDED if result is None else _VERDICT_COLOURS.get(result.verdict, _UNDECIDED)
+    pose = arrays_to_pose(position, quaternion)
+    primitive = {"box": Marker.CUBE, "sphere": Marker.SPHERE, "cylinder": Marker.CYLINDER}
+    if obj.kind in primitive:
+        m = _marker("object", 0, primitive[obj.kind], frame_id, stamp, rgba)
+        m.pose = pose
+        if obj.kind == "box":
+            m.scale.x, m.scale.y, m.scale.z = (float(d) for d in obj.dimensions)
+        elif obj.kind == "sphere":
+            m.scale.x = m.scale.y = m.scale.z = 2.0 * float(obj.radius)
+        else:  # cylinder: dimensions (height, radius), axis z
+            h, r = obj.dimensions
+            m.scale.x = m.scale.y = 2.0 * float(r)
+            m.scale.z = float(h)
+        return m
+    # cone, mesh: triangles in the object frame, placed by the marker pose
+    if len(obj.solid_triangles):
+        tris = np.asarray(obj.solid_triangles, float)
+    else:
+        parts = [convex_triangles(p.vertices) for p in obj.parts]
+        parts = [t for t in parts if len(t)]
+        tris = np.concatenate(parts, axis=0) if parts else np.zeros((0, 3, 3))
+    m = _marker("object", 0, Marker.TRIANGLE_LIST, frame_id, stamp, rgba)
+    m.pose = pose
+    m.scale.x = m.scale.y = m.scale.z = 1.0
+    m.points = _points(tris)
+    return m
+

@@ -1,0 +1,259 @@
+"""Test harness for the ROS tests: an rclpy context spinning in a background thread,
+recorders that wait for conditions (bounded, with clear failure messages), and helpers
+that build joint states of the paper hand.
+
+Each :class:`Graph` has its own ``rclpy.Context``, so tests do not share state; conftest.py
+keeps DDS on localhost and in a private domain.
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import sys
+import threading
+import time
+from contextlib import contextmanager
+
+import pytest
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+from cage_ros.hand import Hand
+
+#: fast grid for tests: 2 mm voxels, 576 orientations (about 0.2 s per query here)
+# The node's mechanics (intake, worker, outputs, service) are tested with the paper's
+# nominal test at 2 mm: fast and deterministic.  Certified answers: test_node.py asks for them.
+FAST_PARAMS = {"voxel_size": 0.002, "orientation_samples": 576, "mode": "nominal"}
+PAPER = Hand.paper()
+PAPER_JOINTS = PAPER.joint_names
+CLOSED = PAPER.default_positions()          # 50/40/40/40 degrees: cages the 0.020 m cube
+OPEN = {j: 0.0 for j in PAPER_JOINTS}      # flat hand: the cube escapes
+HALF = {j: 0.5 * q for j, q in CLOSED.items()}
+
+
+#: a ROS test that runs longer than this is stuck: dump every thread's stack and end the run
+WATCHDOG_S = 240.0
+
+
+@pytest.fixture(autouse=True)
+def watchdog():
+    """Turn a hang into a stack dump and an exit instead of a CI job that never ends.
+
+    (Every wait in these tests is bounded; this guards against a deadlock in the layers
+    below.)  Test modules use it with ``from node_harness import watchdog``.
+    """
+    faulthandler.dump_traceback_later(WATCHDOG_S, exit=True, file=sys.stderr)
+    try:
+        yield
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
+def wait_until(predicate, timeout: float, what: str, poll: float = 0.01):
+    """Poll ``predicate`` until it returns a truthy value; fail with ``what`` after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(poll)
+
+
+class Recorder:
+    """Collects the messages of one topic; :meth:`wait_for` blocks on a condition."""
+
+    def __init__(self, node, msg_type, topic: str, qos):
+        self.messages: list = []
+        self.times: list[float] = []
+        self._cond = threading.Condition()
+        self.sub = node.create_subscription(msg_type, topic, self._on_msg, qos)
+
+    def _on_msg(self, msg) -> None:
+        with self._cond:
+            self.messages.append(msg)
+            self.times.append(time.monotonic())
+            self._cond.notify_all()
+
+    def wait_for(self, predicate, timeout: float, what: str):
+        """Wait until ``predicate(messages)`` is truthy; returns its value."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                value = predicate(self.messages)
+                if value:
+                    return value
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    last = self.messages[-1] if self.messages else None
+                    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}; "
+                                         f"{len(self.messages)} messages, last: {last!r:.400}")
+                self._cond.wait(min(left, 0.5))  # re-check now and then (predicates may act)
+
+    def snapshot(self) -> list:
+        with self._cond:
+            return list(self.messages)
+
+
+class Graph:
+    """One rclpy context with a ``MultiThreadedExecutor`` spinning in a thread."""
+
+    def __init__(self, threads: int = 16):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.executor = MultiThreadedExecutor(num_threads=threads, context=self.context)
+        self.nodes = []
+        self._thread = threading.Thread(target=self._spin, name="test_executor", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        # spin_once in a loop, not spin(): an entity destroyed by a test while the executor
+        # waits on it can make one wait raise (rclpy's InvalidHandle, say); that must not end
+        # the executor thread, or every later test in the module would time out.
+        while self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.1)
+            except ExternalShutdownException:
+                return
+            except Exception:  # noqa: BLE001 - a transient race; the next wait is clean
+                if not self.context.ok():
+                    return
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def cage_node(self, name: str = "cage_node", **params):
+        from cage_ros.node import CageNode
+
+        values = {**FAST_PARAMS, **params}
+        overrides = [Parameter(k, value=v) for k, v in values.items()]
+        return self.add(CageNode(name, context=self.context, parameter_overrides=overrides))
+
+    def helper(self, name: str = "test_helper"):
+        return self.add(rclpy.create_node(name, context=self.context))
+
+    def close(self) -> None:
+        self.executor.shutdown(timeout_sec=5.0)
+        for node in self.nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
+        assert not self._thread.is_alive(), "the executor thread did not stop"
+
+
+@contextmanager
+def graph(threads: int = 16):
+    g = Graph(threads)
+    try:
+        yield g
+    finally:
+        g.close()
+
+
+def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):
+    """A sensor_msgs/JointState with ``positions`` (and ``extra`` joints of another robot)."""
+    from sensor_msgs.msg import JointState
+
+    from cage_ros.ros_convert import ns_to_stamp
+
+    msg = JointState()
+    items = list(positions.items()) + list((extra or {}).items())
+    msg.name = [k for k, _ in items]
+    msg.position = [float(v) for _, v in items]
+    if stamp_ns:
+        msg.header.stamp = ns_to_stamp(stamp_ns)
+    return msg
+
+
+def reliable(depth: int = 10) -> QoSProfile:
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Cage:
+    """A ``CageNode`` in ``g`` with its own joint_states topic, and the helper's ends of its
+    topics and service (all discovered before the constructor returns)."""
+
+    def __init__(self, g: Graph, helper, name: str, **params):
+        from geometry_msgs.msg import PoseStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import UInt32
+        from visualization_msgs.msg import MarkerArray
+
+        from cage_ros.node import LATEST_STATE_QOS, CageNode
+        from cage_ros_interfaces.msg import CageVerdict
+        from cage_ros_interfaces.srv import CheckCage
+
+        self.g, self.helper, self.name = g, helper, name
+        self.joint_topic = f"/{name}/joint_states_in"
+        values = {**FAST_PARAMS, **params}
+        self.node = g.add(CageNode(name, context=g.context,
+                                   parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
+                                   cli_args=["--ros-args", "-r", f"joint_states:={self.joint_topic}"]))
+        self.js_pub = helper.create_publisher(JointState, self.joint_topic, reliable())
+        self.pose_pub = helper.create_publisher(PoseStamped, f"/{name}/object_pose", reliable())
+        self.verdicts = Recorder(helper, CageVerdict, f"/{name}/verdict", LATEST_STATE_QOS)
+        self.components = Recorder(helper, UInt32, f"/{name}/free_components", LATEST_STATE_QOS)
+        self.markers = Recorder(helper, MarkerArray, f"/{name}/markers", LATEST_STATE_QOS)
+        self.client = helper.create_client(CheckCage, f"/{name}/check_cage")
+        self.Request = CheckCage.Request
+        wait_until(lambda: self.js_pub.get_subscription_count() >= 1
+                   and self.pose_pub.get_subscription_count() >= 1, 10, f"{name} to subscribe")
+        assert self.client.wait_for_service(timeout_sec=10), f"{name}/check_cage did not appear"
+        self.verdicts.wait_for(lambda ms: ms, 10, f"{name}'s latched first verdict")
+        self._stamp = 1_000_000_000
+
+    def next_stamp(self) -> int:
+        self._stamp += 1_000_000
+        return self._stamp
+
+    def publish(self, positions: dict, extra: dict | None = None, stamp_ns: int | None = None) -> int:
+        """Publish a joint state; returns its stamp (ns)."""
+        stamp = self.next_stamp() if stamp_ns is None else stamp_ns
+        self.js_pub.publish(joint_state(positions, stamp, extra))
+        return stamp
+
+    def publish_raw(self, msg) -> None:
+        self.js_pub.publish(msg)
+
+    def verdict_for(self, stamp_ns: int, timeout: float = 30.0):
+        """Wait for the verdict computed for the joint state stamped ``stamp_ns``."""
+        from cage_ros.ros_convert import stamp_to_ns
+
+        found = self.verdicts.wait_for(
+            lambda ms: [m for m in ms if stamp_to_ns(m.header.stamp) == stamp_ns],
+            timeout, f"{self.name}'s verdict for the joint state stamped {stamp_ns}")
+        return found[-1]
+
+    def wait_stats(self, predicate, timeout: float, what: str):
+        return wait_until(lambda: predicate(self.node.stats()), timeout, f"{self.name}: {what}")
+
+    def call(self, request=None, timeout: float = 60.0):
+        future = self.client.call_async(request if request is not None else self.Request())
+        wait_until(future.done, timeout, f"{self.name}/check_cage to answer")
+        return future.result()
+
+    def request(self, *, joints: dict | None = None, z: float = 0.015, nominal: bool = True, **fields):
+        """A CheckCage request: the object at (0, 0, z), a what-if posture when ``joints``."""
+        req = self.Request()
+        req.object_pose.pose.position.z = z
+        req.nominal = nominal
+        if joints is not None:
+            req.joint_state = joint_state(joints)
+        for key, value in fields.items():
+            setattr(req, key, value)
+        return req
+
+    def close(self) -> None:
+        for ent in (self.js_pub, self.pose_pub):
+            self.helper.destroy_publisher(ent)
+        for rec in (self.verdicts, self.components, self.markers):
+            self.helper.destroy_subscription(rec.sub)
+        self.helper.destroy_client(self.client)
+        self.g.executor.remove_node(self.node)
+        self.g.nodes.remove(self.node)
+        self.node.destroy_node()
