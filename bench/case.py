@@ -19,7 +19,7 @@ def main() -> None:
     a = ap.parse_args()
 
     from cage_ros import objects, orientations, parallel
-    from cage_ros.checker import GridSpec, check_cage, make_voxel_grid, region_of_interest
+    from cage_ros.checker import GridSpec, check_cage, clear_cache, make_voxel_grid, region_of_interest
     from cage_ros.hand import Hand
 
     hand = Hand.paper().geometry()
@@ -40,6 +40,7 @@ def main() -> None:
         t = time.perf_counter()
         r = check_cage(hand, obj, start, ident, grid=spec, mode=a.mode, time_budget=600.0)
         cold = time.perf_counter() - t
+        clear_cache()  # warm: grids loaded and workers started, but the C-obstacle recomputed
         t = time.perf_counter()
         r = check_cage(hand, obj, start, ident, grid=spec, mode=a.mode, time_budget=600.0)
         warm = time.perf_counter() - t

@@ -4,8 +4,10 @@
     .venv/bin/python bench/run.py --quick      # skip the baseline and 36864
 
 Each case runs in a fresh worker process (``bench/case.py``) so that its peak resident
-memory is its own; times are wall-clock on this machine, so compare ratios measured in
-the same run, not absolute figures across runs.
+memory is its own.  "cold" is the first query of that process (it loads the orientation
+grids and starts the worker pool); "warm" is the same query again with the evaluation
+cache cleared (what a running node pays for a new posture).  Times are wall-clock on this
+machine, so compare ratios measured in the same run, not absolute figures across runs.
 """
 
 from __future__ import annotations

@@ -316,6 +316,11 @@ class _EvaluationCache:
 _EVALUATIONS = _EvaluationCache()
 
 
+def clear_cache() -> None:
+    """Forget cached evaluations (the next query recomputes its C-obstacle)."""
+    _EVALUATIONS.clear()
+
+
 def _fingerprint(hand: HandGeometry, obj: ObjectShape) -> str:
     """A digest of the geometry that determines the C-obstacle."""
     h = hashlib.sha1()

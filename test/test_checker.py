@@ -196,3 +196,24 @@ def test_parallel_evaluation_equals_serial(paper):
         assert np.array_equal(a.free_bits, b.free_bits)
         assert np.array_equal(a.bounded_index, b.bounded_index)
         assert a.n_bounded == b.n_bounded and a.has_unbounded == b.has_unbounded
+
+
+def test_pose_only_change_reuses_the_evaluation(paper):
+    """A second query that differs only in the start pose is answered from the cached
+    C-obstacle, with the same verdict as a fresh computation."""
+    from cage_ros import checker
+
+    cube = objects.box([0.020] * 3)
+    g = GridSpec(orientations=576, voxel_size=0.002)
+    checker.clear_cache()
+    first = nominal(paper, cube, grid=g)
+    moved = [0.001, -0.001, 0.016]
+    cached = nominal(paper, cube, position=moved, grid=g)
+    checker.clear_cache()
+    fresh = nominal(paper, cube, position=moved, grid=g)
+    assert first.verdict == Verdict.CAGED
+    assert cached.verdict == fresh.verdict and cached.free_components == fresh.free_components
+    assert cached.caged_volume == fresh.caged_volume
+    # the other hand posture is not served from the cache
+    open_hand = Hand.paper().geometry({j: 0.0 for j in Hand.paper().joint_names})
+    assert nominal(open_hand, cube, position=[0.0, 0.0, 0.02], grid=g).verdict == Verdict.ESCAPES

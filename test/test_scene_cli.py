@@ -134,3 +134,17 @@ def test_joints_override_defaults():
 def test_help_exits_zero():
     proc = run_cli("--help")
     assert proc.returncode == 0 and "check" in proc.stdout
+
+
+def test_the_engine_imports_no_ros():
+    """The core is plain numpy/scipy: importing it (and running a check) loads no rclpy."""
+    code = ("import sys\n"
+            "from cage_ros import certify, checker, cobstacle, connectivity, escape, geometry, hand, "
+            "objects, orientations, parallel, scene, cli\n"
+            "from cage_ros.cli import main\n"
+            f"main(['check', {str(CUBE20)!r}, '--quiet'])\n"
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('rclpy', 'rosidl_runtime_py', 'cage_ros_interfaces', 'sensor_msgs'))\n"
+            "assert not bad, bad\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr + proc.stdout
