@@ -30,6 +30,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <!-- `cage-ros render` (issue 8) -->
+  <exec_depend>python3-matplotlib</exec_depend>
+  <!-- launch/cage.launch.py (issue 8); rviz2 is only needed for its rviz:=true option -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-catkin-pkg</test_depend>

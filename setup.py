@@ -27,7 +27,7 @@ def package_data_files(package, subdir):
 def share_tree(subdir):
     """data_files entries that install ``<subdir>/**`` into ``share/cage_ros/<subdir>``.
 
-    A missing directory gives no entries, so launch/ and config/ can come later.
+    A missing directory gives no entries, so launch/, config/ and rviz/ can come later.
     """
     entries = []
     for dirpath, _dirnames, filenames in sorted(os.walk(os.path.join(HERE, subdir))):
@@ -54,6 +54,7 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
         *share_tree("launch"),
         *share_tree("config"),
+        *share_tree("rviz"),  # issue 8: rviz/cage.rviz
     ],
     install_requires=["setuptools"],
     zip_safe=False,

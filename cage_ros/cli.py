@@ -3,6 +3,7 @@
 Subcommands:
 
 * ``cage-ros check SCENE.yaml [--json] [--mode M] [--orientations N]`` — answer one query;
+* ``cage-ros render SCENE.yaml -o OUT.png [--slice z=Z]`` — a picture of the query;
 * ``cage-ros demo`` — the paper's two cubes, then (with ROS) the live node demo.
 
 Exit status: 0 for any verdict, 2 for a bad scene or query, 1 for an internal error.
@@ -131,6 +132,11 @@ def build_parser() -> argparse.ArgumentParser:
     call_cli.add_parser(sub)
     replay.add_parser(sub)
     # --- end ROS subcommands ---
+    # --- pictures (issue 8): `render` (cage_ros/render.py) ---
+    from . import render
+
+    render.add_parser(sub)
+    # --- end pictures ---
     return parser
 
 

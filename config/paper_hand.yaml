@@ -1,0 +1,30 @@
+# cage_node parameters for the paper's case: the built-in eight-fingered hand ("paper",
+# joints 50/40/40/40 deg from joint_states) monitoring a 0.020 m cube at the hand's centre.
+# Expected verdict once all joints are received at the closed pose: CAGED (certified).
+# Loaded by launch/cage.launch.py; by hand:
+#   ros2 run cage_ros cage_node --ros-args --params-file config/paper_hand.yaml
+# Units: metres, radians, seconds, bytes.  The table in README.md ("Parameters") explains each.
+cage_node:
+  ros__parameters:
+    hand: paper
+    base_frame: ""                       # empty: the URDF's root link (hand_base)
+    object_type: box
+    object_dimensions: [0.02, 0.02, 0.02]
+    object_mesh: ""
+    object_mesh_scale: 1.0
+    object_position: [0.0, 0.0, 0.015]
+    object_orientation: [0.0, 0.0, 0.0, 1.0]
+    voxel_size: 0.001
+    box_size: 0.1
+    orientation_samples: 576
+    mode: certified
+    joint_tolerance: 0.001
+    pose_tolerance: 0.0001
+    require_all_joints: true
+    memory_budget: 4294967296
+    time_budget: 2.0
+    publish_markers: true
+    max_marker_voxels: 20000
+    diagnostics_period: 1.0
+    max_concurrent_queries: 2
+    max_queued_queries: 8
