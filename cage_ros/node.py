@@ -364,6 +364,7 @@ class _Stats:
     last_error: str = ""
     last_error_time: float | None = None
     last_failed: bool = False
+    verdict_changes: int = 0  # computed verdicts that differ from the one before (each logged once)
 
     def copy(self) -> "_Stats":
         return _Stats(**self.__dict__)
@@ -638,12 +639,18 @@ class CageNode(Node):
         latency = time.monotonic() - snap.received if snap.received is not None else math.nan
         with self._cond:
             s = self._stats
+            changed = result.verdict.name != s.last_verdict
+            s.verdict_changes += int(changed)
             s.computations += 1
             s.last_compute_time = float(result.compute_time)
             s.last_latency = latency
             s.last_verdict = result.verdict.name
             s.last_detail = result.detail
             s.last_failed = False
+        if changed:  # one line per verdict change, not one per message
+            self.get_logger().info(
+                f"verdict {result.verdict.name}{' (certified)' if result.certified else ''}: "
+                f"{result.free_components} free components, {result.compute_time:.2f} s — {result.detail}")
         if cfg.publish_markers:
             self._publish(self._markers_pub, build_markers(
                 geometry, cfg.obj, snap.position, snap.orientation, result, cfg.base_frame, stamp,

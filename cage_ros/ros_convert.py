@@ -34,7 +34,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from cage_ros_interfaces.msg import CageVerdict
 
 from .checker import CageResult, Verdict
-from .geometry import HandGeometry
+from .geometry import HandGeometry, quat_to_matrix
 from .objects import ObjectShape, from_primitive
 
 #: refuse joint_states messages with more names than this (a malformed or hostile message)
@@ -285,7 +285,8 @@ def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
     path, a caged region) disappear.  Namespaces: ``hand`` (segments as a LINE_LIST,
     solid pieces as a TRIANGLE_LIST, spheres), ``object`` (coloured by verdict),
     ``caged_region`` (a translucent CUBE_LIST of voxel centres, at most ``max_voxels`` of
-    them), ``escape_path`` (a LINE_STRIP of the object's reference point).
+    them), ``escape_path`` (a LINE_STRIP of the object's reference point, and a LINE_LIST of
+    the object's outline at a few poses along it).
     """
     out = MarkerArray()
     clear = Marker()
@@ -328,7 +329,59 @@ def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
         m.scale.x = 2 * LINE_WIDTH
         m.points = _points(np.array([p for p, _ in result.escape_path], dtype=float))
         out.markers.append(m)
+        outlines = escape_path_outlines(obj, result.escape_path)
+        if len(outlines):
+            m = _marker("escape_path", 1, Marker.LINE_LIST, frame_id, stamp, _ESCAPE_PATH)
+            m.scale.x = LINE_WIDTH
+            m.points = _points(outlines)
+            out.markers.append(m)
     return out
+
+
+#: poses along an escape path at which the object's outline is drawn
+PATH_OUTLINES = 5
+
+
+def object_edges(obj: ObjectShape) -> np.ndarray:
+    """Line-segment end points (2K, 3) of the object's outline in its own frame: the edges of
+    its polytope parts (three great circles for a sphere)."""
+    from scipy.spatial import ConvexHull
+
+    if obj.is_sphere:
+        a = np.linspace(0.0, 2 * np.pi, 25)
+        c, s_ = np.cos(a) * obj.radius, np.sin(a) * obj.radius
+        z = np.zeros_like(a)
+        rings = [np.stack(v, axis=1) for v in ((c, s_, z), (c, z, s_), (z, c, s_))]
+        return np.concatenate([np.stack([r[:-1], r[1:]], axis=1).reshape(-1, 3) for r in rings])
+    pairs = []
+    for part in obj.parts:
+        v = part.vertices
+        if len(v) < 4 or len(part.face_normals) <= 2:  # a point, segment or flat polygon
+            ring = np.roll(v, -1, axis=0)
+            pairs.append(np.stack([v, ring], axis=1).reshape(-1, 3))
+            continue
+        hull = ConvexHull(v)
+        edges = set()
+        for tri in hull.simplices:
+            for i in range(3):
+                a, b = int(tri[i]), int(tri[(i + 1) % 3])
+                edges.add((min(a, b), max(a, b)))
+        idx = np.array(sorted(edges))
+        pairs.append(v[idx].reshape(-1, 3))
+    return np.concatenate(pairs) if pairs else np.zeros((0, 3))
+
+
+def escape_path_outlines(obj: ObjectShape, path, count: int = PATH_OUTLINES) -> np.ndarray:
+    """The object's outline (LINE_LIST points) at ``count`` poses spread along ``path``."""
+    edges = object_edges(obj)
+    if not len(edges) or len(path) < 2:
+        return np.zeros((0, 3))
+    picks = np.unique(np.linspace(0, len(path) - 1, min(count, len(path))).round().astype(int))
+    out = []
+    for k in picks:
+        position, quaternion = path[k]
+        out.append(edges @ quat_to_matrix(np.asarray(quaternion, float)).T + np.asarray(position, float))
+    return np.concatenate(out)
 
 
 def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | None,

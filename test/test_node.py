@@ -110,8 +110,13 @@ def test_markers_of_every_kind():
         arr = build_markers(hand, obj, [0, 0, 0.015], [0, 0, 0, 1], escapes, "hand_base", Time())
         types = {m.ns: m for m in arr.markers if m.action == Marker.ADD}
         assert types["object"].type == kind
-        line = types["escape_path"]
-        assert line.type == Marker.LINE_STRIP and [p.z for p in line.points] == [0.015, 0.08]
+        line = next(m for m in arr.markers if m.ns == "escape_path" and m.type == Marker.LINE_STRIP)
+        assert [p.z for p in line.points] == [0.015, 0.08]
+        outline = next(m for m in arr.markers if m.ns == "escape_path" and m.type == Marker.LINE_LIST)
+        assert len(outline.points) % 2 == 0 and len(outline.points) >= 4
+        # the outline is drawn at the path's poses: at the start and at the end
+        zs = np.array([p.z for p in outline.points])
+        assert zs.min() < 0.015 < zs.max() and np.any(zs > 0.06)
         assert "caged_region" not in types
     caged = CageResult(Verdict.CAGED, False, 2, 1e-6, 480, 20, 0.001, "nominal",
                        caged_voxels=np.random.default_rng(0).random((5000, 3)) * 0.01)
@@ -179,6 +184,16 @@ def test_intake_refuses_nan_and_mismatched_lengths(closed_cage):
     # the node still works: the open posture is taken and computed
     v = c.verdict_for(c.publish(OPEN))
     assert v.verdict == ESCAPES and v.free_components == 1, v.detail
+
+
+def test_verdict_changes_are_counted_once_each(make_cage):
+    """The node logs one line per verdict change: repeated answers are not changes."""
+    c = make_cage()
+    c.verdict_for(c.publish(CLOSED))
+    c.verdict_for(c.publish({j: q + 0.01 for j, q in CLOSED.items()}))  # still CAGED
+    assert c.node.stats().verdict_changes == 1  # UNKNOWN -> CAGED
+    c.verdict_for(c.publish(OPEN))
+    assert c.node.stats().verdict_changes == 2  # -> ESCAPES
 
 
 def test_small_motions_below_tolerance_do_not_recompute(make_cage):
