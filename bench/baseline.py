@@ -71,7 +71,6 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
     lo, hi = hand_geometry.bounds()
     n = int(round(box_size / voxel_size))
     origin = (lo + hi) / 2 - n * voxel_size / 2
-    centres = [origin[k] + (np.arange(n) + 0.5) * voxel_size for k in range(3)]
     points = robot_points(hand_geometry, voxel_size)
     occupied = np.zeros((n, n, n), dtype=np.float32)
     idx = np.floor((points - origin) / voxel_size).astype(int)

@@ -512,6 +512,14 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
         return result(Verdict.UNCERTAIN, False)
 
     per_orientation = None
+    def chain_planner(red, oi, slices, label):
+        """A ``try_plan`` job: an escape path along a chain of free cells of ``slices``."""
+        def run():
+            pl = planner(red.covering_radius)
+            path, note = pl.plan_chain(slices, red, vgrid, oi, label)
+            return path, note, pl.stats.summary() if pl.stats.legs else ""
+        return run
+
     direct_tried = False
     ball_level = 1
     for n in [s for s in orientations.VALID_SIZES if s >= n_orientations]:
@@ -560,12 +568,7 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             attempts.append(Attempt("escape path", red.samples_represented, h,
                                     "the start cell cannot be placed at this resolution"))
         else:
-            def run():
-                pl = planner(red.covering_radius)
-                path, note = pl.plan_chain(slices, red, vgrid, oi, label)
-                return path, note, pl.stats.summary() if pl.stats.legs else ""
-
-            path, note = try_plan("escape", run)
+            path, note = try_plan("escape", chain_planner(red, oi, slices, label))
             attempts.append(Attempt("escape path", red.samples_represented, h, note))
             if path is not None:
                 return result(Verdict.ESCAPES, True, path=path, extra=note)
@@ -595,13 +598,7 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
                 return res
             if not ok and guide is not None and remaining() > 0:
                 gslices, glabel = guide
-
-                def run():
-                    pl = planner(red.covering_radius)
-                    path, note = pl.plan_chain(gslices, red, vgrid, oi, glabel)
-                    return path, note, pl.stats.summary() if pl.stats.legs else ""
-
-                path, gnote = try_plan("guide", run)
+                path, gnote = try_plan("guide", chain_planner(red, oi, gslices, glabel))
                 attempts.append(Attempt("escape path along the over-approximated chain",
                                         red.samples_represented, h, gnote))
                 if path is not None:

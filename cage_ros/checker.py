@@ -22,7 +22,7 @@ import hashlib
 import math
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -417,4 +417,4 @@ def sound_box_note(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid) -> st
 
 
 __all__ = ["Verdict", "GridSpec", "CageResult", "QueryError", "check_cage", "MODES",
-           "estimate_memory", "make_voxel_grid", "normalize_quaternion", "replace"]
+           "estimate_memory", "make_voxel_grid", "normalize_quaternion", "plan_query", "clear_cache"]

@@ -223,7 +223,6 @@ def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid)
     ja, jb = grid.index_range(lo[1], hi[1], 1)
     if ia >= ib or ja >= jb:
         return
-    xs, ys = grid.axis_centres(0)[ia:ib], grid.axis_centres(1)[ja:jb]
     o, h, n = grid.origin[2], grid.voxel_size, grid.shape[2]
     toggles = np.zeros((ib - ia, jb - ja, n + 1), dtype=np.int32)
     a, b, c = t[:, 0], t[:, 1], t[:, 2]

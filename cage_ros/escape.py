@@ -64,6 +64,7 @@ import numpy as np
 
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
 from .geometry import HandGeometry, minkowski_halfspaces, point_piece_distance, quat_to_matrix
+from .orientations import quat_conjugate, quat_multiply
 from .objects import ObjectShape
 
 #: a pose whose clearance is below this (metres) counts as touching: not free
@@ -373,19 +374,6 @@ def verify_path(hand: HandGeometry, obj: ObjectShape, poses, start=None) -> tupl
 # ======================================================================================
 # Quaternion helpers
 # ======================================================================================
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return np.array([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz])
-
-
-def quat_conjugate(q: np.ndarray) -> np.ndarray:
-    return np.array([-q[0], -q[1], -q[2], q[3]])
-
 
 def exp_rotation(v: np.ndarray) -> np.ndarray:
     """Quaternion of the rotation vector ``v`` (axis · angle, rad)."""

@@ -322,11 +322,3 @@ def quat_to_matrix(q) -> np.ndarray:
         2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
     ], axis=-1)
     return m.reshape(q.shape[:-1] + (3, 3))
-
-
-def matrix_to_quat(m) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix (3, 3)."""
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_matrix(np.asarray(m, dtype=float)).as_quat()
-    return q if q[3] >= 0 else -q

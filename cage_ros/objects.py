@@ -135,7 +135,7 @@ def cone(dims) -> ObjectShape:
     piece = ConvexPiece.from_points(pts)
     # inscribed ball about the origin: distance from the origin to the base plane and to
     # the slanted surface (a line from (r, -h/2) to (0, h/2) in the (rho, z) half-plane)
-    slant = abs(h / 2 * r - 0.0) / math.hypot(h, r)  # distance from origin to the slant line
+    slant = h * r / (2 * math.hypot(h, r))
     return ObjectShape("cone", (h, r), (piece,), float(np.max(np.linalg.norm(pts, axis=1))),
                        min(h / 2, slant), "axial", f"cone h={h:g} r={r:g} m")
 

@@ -54,6 +54,8 @@ from typing import NamedTuple, Union
 
 import numpy as np
 
+from .geometry import quat_to_matrix  # noqa: F401 - part of this module's API
+
 __all__ = [
     "VALID_SIZES", "healpix_centres", "hopf_grid", "HopfGrid", "OrientationGrid", "grid",
     "ReducedGrid", "reduce", "cube_group", "box_group", "identity_group",
@@ -98,17 +100,6 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
     q = np.array(q, dtype=float)
     q[..., :3] *= -1.0
     return q
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)`` (x, y, z, w)."""
-    q = np.asarray(q, dtype=float)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], axis=-2)
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:

@@ -124,11 +124,12 @@ def test_joints_override_defaults():
     data = {"object": {"type": "sphere", "dimensions": [0.005]}, "pose": {"position": [0, 0, 0.015]},
             "joints": {"finger0_joint1": 0.0}}
     s = parse_scene(data)
-    g_default = s.hand.geometry()
-    g = s.geometry()
-    assert not np.allclose(g.pieces[0].vertices, g_default.pieces[0].vertices) or \
-        not np.allclose(np.concatenate([p.vertices for p in g.pieces]),
-                        np.concatenate([p.vertices for p in g_default.pieces]))
+    default, moved = s.hand.geometry(), s.geometry()
+    links = default.piece_links
+    for piece_d, piece_m, link in zip(default.pieces, moved.pieces, links):
+        same = np.allclose(piece_d.vertices, piece_m.vertices)
+        # finger 0 (all its links follow joint 1) moved; every other piece stayed
+        assert same != link.startswith("finger0_"), link
 
 
 def test_help_exits_zero():
