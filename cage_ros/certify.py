@@ -42,7 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import orientations
-from .checker import DEFAULT_TIME_BUDGET, CageResult, Verdict, evaluate_all
+from .checker import DEFAULT_TIME_BUDGET, CageResult, Verdict, evaluate_all, slice_store
 from .cobstacle import VoxelGrid, rasterize
 from .connectivity import summarize
 from .escape import verify_path
@@ -429,8 +429,9 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
     def remaining():
         return deadline - time.perf_counter()
 
-    def planner(theta, max_refine=3):
-        return EscapePlanner(hand, obj, x0, q0, h, theta, deadline, max_refine=max_refine)
+    def planner(theta, max_refine=3, until=None):
+        return EscapePlanner(hand, obj, x0, q0, h, theta, deadline if until is None else until,
+                             max_refine=max_refine)
 
     ball_state = {"cost": None, "level": 0}
 
@@ -486,6 +487,16 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             return result(Verdict.ESCAPES, True, path=path, extra=dnote)
         return None
 
+    # the cheapest escape: one straight translation out of the hand at the start orientation
+    def run_straight():
+        return planner(0.0).straight_exit(), "no straight translation out is free", ""
+
+    path, note = try_plan("straight", run_straight)
+    if path is not None:
+        return result(Verdict.ESCAPES, True, path=path,
+                      extra=f"a straight translation out of the hand: {note}")
+    attempts.append(Attempt("straight escape (26 directions)", 1, h, note))
+
     res, _ = try_ball(0)
     if res is not None:
         return res
@@ -512,11 +523,12 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
         return result(Verdict.UNCERTAIN, False)
 
     per_orientation = None
-    def chain_planner(red, oi, slices, label):
-        """A ``try_plan`` job: an escape path along a chain of free cells of ``slices``."""
+    def chain_planner(red, oi, slices, label, ensure=None, until=None):
+        """A ``try_plan`` job: an escape path along a chain of free cells of ``slices``
+        (planning stops at ``until``, default the query's deadline)."""
         def run():
-            pl = planner(red.covering_radius)
-            path, note = pl.plan_chain(slices, red, vgrid, oi, label)
+            pl = planner(red.covering_radius, until=until)
+            path, note = pl.plan_chain(slices, red, vgrid, oi, label, ensure=ensure)
             return path, note, pl.stats.summary() if pl.stats.legs else ""
         return run
 
@@ -528,17 +540,64 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
         t_reduce = time.perf_counter()
         red = orientations.reduce(orientations.grid(n), obj.symmetry)
         passes = 2 if obj.kind == "box" else 1
+        level_start = time.perf_counter()
+        store = slice_store(hand, obj, vgrid, red)
+        oi = int(red.nearest(q0[None])[0])
         if per_orientation is None:
             # the first level: time one orientation to predict the nominal evaluation
             t_one = time.perf_counter()
-            summarize(rasterize(hand, obj, quat_to_matrix(q0), vgrid))
+            if store.slices[oi] is None:
+                store.ensure([oi], progress)
+            else:
+                summarize(rasterize(hand, obj, quat_to_matrix(q0), vgrid))
             per_orientation = (time.perf_counter() - t_one) / max(1, min(worker_count(), 4))
             predicted = per_orientation * red.n
             label_level = "nominal graph"
         else:
             predicted = per_orientation * red.n * passes + (time.perf_counter() - t_reduce)
             label_level = "refinement"
-        if predicted > remaining():
+        fits = predicted <= remaining()
+        saved_base = dict(base)
+        base["orientation_samples"] = int(red.samples_represented)
+        base["covering_radius"] = float(red.covering_radius)
+        # The chain search evaluates orientations lazily: only those its breadth-first
+        # search reaches (all of them only when the start's component is bounded).  When
+        # the whole level is predicted not to fit, it gets half of the time left.
+        until = deadline if fits else time.perf_counter() + remaining() / 2
+
+        def past_until():
+            if time.perf_counter() > until:
+                raise PlanTimeout()
+
+        def batch_size():  # what fits before `until`, at least one round of the workers
+            return min(store.BATCH, max(worker_count(), int((until - time.perf_counter())
+                                                            / max(per_orientation, 1e-4))))
+
+        def ensure(idx):
+            store.ensure(idx, progress, check=past_until, batch_size=batch_size)
+
+        plan_time = 0.0
+        store.ensure([oi], progress)
+        label = _start_label(store, vgrid, oi, start_voxel := vgrid.index_of(x0))
+        if label is None:
+            attempts.append(Attempt("escape path", red.samples_represented, h,
+                                    "the start cell cannot be placed at this resolution"))
+        else:
+            t_plan = time.perf_counter()
+            path, note = try_plan("escape", chain_planner(red, oi, store, label, ensure, until))
+            plan_time = time.perf_counter() - t_plan
+            attempts.append(Attempt("escape path", red.samples_represented, h,
+                                    f"{note} ({store.evaluated} of {red.n} orientations evaluated)"))
+            if path is not None:
+                state["evaluated"] += store.evaluated
+                state["count"] = store.partial_graph().component_count()
+                return result(Verdict.ESCAPES, True, path=path, extra=note)
+        if not fits or remaining() <= 0:
+            state["evaluated"] += store.evaluated
+            state["count"] = max(state["count"], store.partial_graph().component_count())
+            base.clear()
+            base.update(saved_base)
+        if not fits:
             attempts.append(Attempt(label_level, red.samples_represented, h,
                                     f"skipped: predicted {predicted:.0f} s exceeds the "
                                     f"{max(remaining(), 0):.0f} s left of the budget"))
@@ -555,23 +614,12 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
                     break
                 ball_level += 1
             break
-        level_start = time.perf_counter()
-        base["orientation_samples"] = int(red.samples_represented)
-        base["covering_radius"] = float(red.covering_radius)
-        graph, slices = evaluate_all(hand, obj, vgrid, red, progress)
+        if remaining() <= 0:
+            break
+        graph, slices = evaluate_all(hand, obj, vgrid, red, progress)  # the rest of the level
         state["evaluated"] += red.n
         state["count"] = graph.component_count()
-        oi = int(red.nearest(q0[None])[0])
-        label = _start_label(slices, vgrid, oi, start_voxel := vgrid.index_of(x0))
-        nominal_cost = time.perf_counter() - level_start
-        if label is None:
-            attempts.append(Attempt("escape path", red.samples_represented, h,
-                                    "the start cell cannot be placed at this resolution"))
-        else:
-            path, note = try_plan("escape", chain_planner(red, oi, slices, label))
-            attempts.append(Attempt("escape path", red.samples_represented, h, note))
-            if path is not None:
-                return result(Verdict.ESCAPES, True, path=path, extra=note)
+        nominal_cost = time.perf_counter() - level_start - plan_time
         if remaining() <= 0:
             break
         res, ran = try_ball(ball_level)

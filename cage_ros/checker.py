@@ -269,16 +269,109 @@ def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced
     may be a :func:`region_of_interest` of the user's box.
     """
     key = (_fingerprint(hand, obj), vgrid, id(reduced), float(grow))
+    store = slice_store(hand, obj, vgrid, reduced, grow)
+    hit = _EVALUATIONS.get(key)
+    if hit is not None and hit[1] is store and hit[2] is not None:
+        if progress is not None:
+            progress(len(store), len(store))
+        return hit[2], list(store.slices)
+    slices = store.complete(progress)
+    graph = ComponentGraph(slices, reduced.edges)
+    _EVALUATIONS.put(key, (reduced, store, graph), store.nbytes)
+    return graph, slices
+
+
+class SliceStore:
+    """The orientation slices of one (hand, object, region, orientation grid), evaluated
+    lazily: only the orientations a search asks for (:meth:`ensure`), in parallel batches.
+
+    ``store[i]`` is slice ``i`` (evaluated on demand); :meth:`complete` evaluates the rest.
+    Thread-safe; kept in the evaluation cache, so a later query reuses what is done.
+    """
+
+    def __init__(self, hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
+                 grow: float = 0.0):
+        self.hand, self.obj, self.vgrid, self.reduced, self.grow = hand, obj, vgrid, reduced, grow
+        self.slices: list[OrientationSlice | None] = [None] * reduced.n
+        self.cache_key = None  # set by slice_store: the evaluation cache's key
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self.slices)
+
+    def __getitem__(self, i: int) -> OrientationSlice:
+        s = self.slices[i]
+        if s is None:
+            self.ensure([i])
+            s = self.slices[i]
+        return s
+
+    @property
+    def evaluated(self) -> int:
+        return sum(s is not None for s in self.slices)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(s.nbytes for s in self.slices if s is not None)
+
+    #: orientations evaluated per batch of :meth:`ensure` (``check`` runs between batches)
+    BATCH = 32
+
+    def ensure(self, indices, progress=None, check=None, batch_size=None) -> None:
+        """Evaluate the orientations ``indices`` that are not evaluated yet (in parallel
+        batches; what a batch computed is kept even if a later one fails).
+
+        ``progress(done, total)`` counts evaluated orientations of the whole grid;
+        ``check()`` runs before each batch and may raise to stop (a deadline);
+        ``batch_size()`` (default :attr:`BATCH`) is asked before each batch.
+        """
+        with self._lock:
+            todo = sorted({int(i) for i in indices if self.slices[int(i)] is None})
+            try:
+                k = 0
+                while k < len(todo):
+                    if check is not None:
+                        check()
+                    size = self.BATCH if batch_size is None else max(1, int(batch_size()))
+                    batch = todo[k:k + size]
+                    k += len(batch)
+                    done0 = self.evaluated
+                    total = len(self.slices)
+                    step = None if progress is None else (lambda d, _n: progress(done0 + d, total))
+                    rotations = quat_to_matrix(self.reduced.quaternions[batch])
+                    for i, s in zip(batch, evaluate_slices(self.hand, self.obj, self.vgrid, rotations,
+                                                           grow=self.grow, progress=step)):
+                        self.slices[i] = s
+            finally:
+                if todo and self.cache_key is not None:
+                    _EVALUATIONS.resize(self.cache_key, self.nbytes)
+
+    def complete(self, progress=None) -> list[OrientationSlice]:
+        """Every slice (evaluating the missing ones)."""
+        self.ensure(range(len(self.slices)), progress)
+        if progress is not None:
+            progress(len(self.slices), len(self.slices))
+        return list(self.slices)
+
+    def partial_graph(self) -> ComponentGraph:
+        """The component graph of the orientations evaluated so far."""
+        slices = list(self.slices)
+        done = np.array([s is not None for s in slices])
+        edges = np.asarray(self.reduced.edges, dtype=np.int64).reshape(-1, 2)
+        return ComponentGraph(slices, edges[done[edges[:, 0]] & done[edges[:, 1]]])
+
+
+def slice_store(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
+                grow: float = 0.0) -> SliceStore:
+    """The (cached) :class:`SliceStore` of this hand, object, region and grid."""
+    key = (_fingerprint(hand, obj), vgrid, id(reduced), float(grow))
     hit = _EVALUATIONS.get(key)
     if hit is not None and hit[0] is reduced:
-        if progress is not None:
-            progress(len(hit[2]), len(hit[2]))
-        return hit[1], hit[2]
-    slices = evaluate_slices(hand, obj, vgrid, quat_to_matrix(reduced.quaternions), grow=grow,
-                             progress=progress)
-    graph = ComponentGraph(slices, reduced.edges)
-    _EVALUATIONS.put(key, (reduced, graph, slices), sum(s.nbytes for s in slices))
-    return graph, slices
+        return hit[1]
+    store = SliceStore(hand, obj, vgrid, reduced, grow)
+    store.cache_key = key
+    _EVALUATIONS.put(key, (reduced, store, None), 0)
+    return store
 
 
 class _EvaluationCache:
@@ -305,6 +398,18 @@ class _EvaluationCache:
             if nbytes > self.max_bytes:
                 return
             self._items[key] = (value, nbytes)
+            while sum(n for _, n in self._items.values()) > self.max_bytes:
+                self._items.pop(next(iter(self._items)))
+
+    def resize(self, key, nbytes: int) -> None:
+        """Record that the value under ``key`` now holds ``nbytes`` (it grew in place)."""
+        with self._lock:
+            item = self._items.get(key)
+            if item is None:
+                return
+            self._items[key] = (item[0], nbytes)
+            if nbytes > self.max_bytes:
+                self._items.pop(key)
             while sum(n for _, n in self._items.values()) > self.max_bytes:
                 self._items.pop(next(iter(self._items)))
 

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import ConvexPiece, HandGeometry, minkowski_halfspaces, point_piece_distance
+from .geometry import (ConvexPiece, HandGeometry, minkowski_halfspaces, pair_halfspace_table,
+                       point_piece_distance)
 from .objects import ObjectShape
 
 _NZ_EPS = 1e-12
@@ -120,9 +121,16 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
         for sphere in hand.spheres:
             _ball(blocked, sphere[:3], sphere[3] + obj.radius + grow, grid)
         return blocked
-    for piece in hand.pieces:
-        for part in obj.parts:
-            _add_polytope_intervals(counts, piece, part, rotation, grid, grow)
+    if hand.pieces:
+        table = pair_halfspace_table(hand.pieces, obj.parts, rotation)
+        k = 0
+        for piece in hand.pieces:
+            for part in obj.parts:
+                normals, offsets = table.pair(k)
+                k += 1
+                # the table's last six rows (the bounding box) add nothing to the intersection
+                _add_polytope_intervals(counts, piece, part, rotation, grid, grow,
+                                        (normals[:-6], offsets[:-6]))
     blocked = np.cumsum(counts, axis=2, dtype=np.int32)[:, :, :-1] > 0
     for sphere in hand.spheres:
         for part in obj.parts:
@@ -136,8 +144,13 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
 
 
 def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: ConvexPiece,
-                            rotation: np.ndarray, grid: VoxelGrid, grow: float) -> None:
-    normals, offsets = minkowski_halfspaces(piece, part, rotation)
+                            rotation: np.ndarray, grid: VoxelGrid, grow: float,
+                            halfspaces=None) -> None:
+    """Add the z intervals of the C-obstacle ``piece ⊕ (−R·part)`` (grown by ``grow``) to
+    ``counts``; ``halfspaces``: its ``(normals, offsets)`` if already computed (rows with
+    an infinite offset constrain nothing)."""
+    normals, offsets = (minkowski_halfspaces(piece, part, rotation) if halfspaces is None
+                        else halfspaces)
     offsets = offsets + grow
     part_rot = part.vertices @ rotation.T
     lo = piece.vertices.min(axis=0) - part_rot.max(axis=0) - grow

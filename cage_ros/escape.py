@@ -57,13 +57,16 @@ around their convex hull (cautious) and checked with their real triangles.
 from __future__ import annotations
 
 import math
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
-from .geometry import HandGeometry, minkowski_halfspaces, point_piece_distance, quat_to_matrix
+from .geometry import (HandGeometry, PairTable, minkowski_halfspaces, pair_halfspace_table,
+                       point_piece_distance, quat_to_matrix)
 from .orientations import quat_conjugate, quat_multiply
 from .objects import ObjectShape
 
@@ -96,6 +99,30 @@ def pair_halfspaces(piece, part, rotation):
     pv = part.vertices @ r.T
     hax = np.max(_AXES @ piece.vertices.T, axis=1) + np.max(-_AXES @ pv.T, axis=1)
     return np.concatenate([n, _AXES]), np.concatenate([h, hax])
+
+
+#: most cached pair tables (one per rotation; a leg, a shortcut and a check share theirs)
+_PAIR_TABLE_CACHE_SIZE = 256
+_PAIR_TABLES: "OrderedDict[tuple, tuple]" = OrderedDict()
+_PAIR_TABLES_LOCK = threading.Lock()
+
+
+def pair_table(hand: HandGeometry, obj: ObjectShape, rotation) -> PairTable:
+    """The :class:`~cage_ros.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
+    (cached by rotation: a leg, its shortcuts and its checks share one)."""
+    r = np.ascontiguousarray(rotation, dtype=float)
+    key = (id(hand), id(obj), r.tobytes())
+    with _PAIR_TABLES_LOCK:
+        hit = _PAIR_TABLES.get(key)
+        if hit is not None and hit[0] is hand and hit[1] is obj:
+            _PAIR_TABLES.move_to_end(key)
+            return hit[2]
+    table = pair_halfspace_table(hand.pieces, obj.parts, r)
+    with _PAIR_TABLES_LOCK:
+        _PAIR_TABLES[key] = (hand, obj, table)
+        while len(_PAIR_TABLES) > _PAIR_TABLE_CACHE_SIZE:
+            _PAIR_TABLES.popitem(last=False)
+    return table
 
 
 _PART_SPHERES: dict[int, tuple] = {}
@@ -149,12 +176,9 @@ def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> floa
                     break
                 n, h = pair_halfspaces(piece, parts[k], r)
                 best = min(best, max(float(np.max(n @ x - h)), float(lb[k])))
-    else:
-        for piece in hand.pieces:
-            for part in parts:
-                n, h = pair_halfspaces(piece, part, r)
-                # every point y of the polytope has n·y <= h, so |x - y| >= n·x - h
-                best = min(best, float(np.max(n @ x - h)))
+    elif hand.pieces:
+        # every point y of a pair's polytope has n·y <= h, so |x - y| >= n·x - h
+        best = min(best, float(pair_table(hand, obj, r).max_violation(x).min()))
     for sphere in hand.spheres:
         local = (sphere[:3] - x) @ r
         for part in parts:
@@ -225,12 +249,9 @@ def translation_is_free(hand: HandGeometry, obj: ObjectShape, xa, xb, rotation,
                 if _segment_hits_polytope(xa, xb, n, h, u):
                     return False
         return True
-    for piece in hand.pieces:
-        for part in parts:
-            n, h = pair_halfspaces(piece, part, r)
-            if _segment_hits_polytope(xa, xb, n, h, u):
-                return False
-    return True
+    if not hand.pieces:
+        return True
+    return not pair_table(hand, obj, r).segment_hits(xa, xb, u + CONTACT_TOL)
 
 
 def normalize(q) -> np.ndarray:
@@ -442,7 +463,7 @@ def local_grid(anchor, h: float, lo, hi) -> tuple[VoxelGrid, tuple[int, int, int
 
 
 def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelGrid,
-                    cap: float) -> np.ndarray:
+                    cap: float, check=None) -> np.ndarray:
     """The clearance lower bound (metres, as :func:`clearance` without the hand's
     ``under_approximation``) at every voxel centre of ``grid`` for the object at
     ``rotation``, capped at ``cap``.  Negative inside the C-obstacle.  A planning aid.
@@ -481,21 +502,23 @@ def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelG
             d = np.linalg.norm(pts - s[:3], axis=1) - s[3] - obj.radius
             f[sl] = np.minimum(f[sl], d.reshape(f[sl].shape))
         return f
-    for piece in hand.pieces:
-        for part in obj.parts:
-            n, h = pair_halfspaces(piece, part, r)
-            # the six axis half-spaces are the last rows: the C-obstacle's bounding box
-            lo, hi = -h[-3:] - cap, h[-6:-3] + cap
-            ranges = [grid.index_range(lo[a], hi[a], a) for a in range(3)]
-            if any(a >= b for a, b in ranges):
-                continue
-            xs, ys, zs = (centres[a][ranges[a][0]:ranges[a][1]] for a in range(3))
-            acc = np.full((len(xs), len(ys), len(zs)), -np.inf)
-            for m in range(len(n)):  # n·x − h is separable in x, y, z
-                xy = (n[m, 0] * xs - h[m])[:, None] + (n[m, 1] * ys)[None, :]
-                np.maximum(acc, xy[:, :, None] + (n[m, 2] * zs)[None, None, :], out=acc)
-            sl = tuple(slice(a, b) for a, b in ranges)
-            np.minimum(f[sl], acc, out=f[sl])
+    table = pair_table(hand, obj, r) if hand.pieces else None
+    for k in range(len(hand.pieces) * len(obj.parts)):
+        if check is not None:
+            check()
+        n, h = table.pair(k)
+        # the six axis half-spaces are the last rows: the C-obstacle's bounding box
+        lo, hi = -h[-3:] - cap, h[-6:-3] + cap
+        ranges = [grid.index_range(lo[a], hi[a], a) for a in range(3)]
+        if any(a >= b for a, b in ranges):
+            continue
+        xs, ys, zs = (centres[a][ranges[a][0]:ranges[a][1]] for a in range(3))
+        acc = np.full((len(xs), len(ys), len(zs)), -np.inf)
+        for m in np.flatnonzero(np.isfinite(h)):  # n·x − h is separable in x, y, z
+            xy = (n[m, 0] * xs - h[m])[:, None] + (n[m, 1] * ys)[None, :]
+            np.maximum(acc, xy[:, :, None] + (n[m, 2] * zs)[None, None, :], out=acc)
+        sl = tuple(slice(a, b) for a, b in ranges)
+        np.minimum(f[sl], acc, out=f[sl])
     for s in hand.spheres:
         for part in obj.parts:
             pr = part.vertices @ r.T
@@ -530,11 +553,12 @@ def _connected(mask: np.ndarray, start: int, goal: np.ndarray) -> bool:
 
 
 def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = True,
-                roomy: float | None = None):
+                roomy: float | None = None, check=None):
     """The largest ``τ`` such that ``start`` and some ``goal`` voxel are 26-connected through
     voxels with ``field >= τ``, and a voxel path through them: the shortest, or with
     ``roomy`` (metres) the cheapest when steps near the obstacles cost more.  ``None``
-    without a goal."""
+    without a goal.  ``check()`` runs at every step of the searches (it may raise: a
+    deadline)."""
     shape = fieldv.shape
     s = int(np.ravel_multi_index(start, shape))
     if not goal.any():
@@ -543,6 +567,8 @@ def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = T
     vals = np.unique(fieldv[fieldv <= top])
     lo, hi = 0, len(vals) - 1
     while lo < hi:
+        if check is not None:
+            check()
         mid = (lo + hi + 1) // 2
         if _connected(fieldv >= vals[mid], s, goal):
             lo = mid
@@ -552,16 +578,16 @@ def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = T
     if not want_path:
         return tau, None
     if roomy is None:
-        path = bfs_voxels(fieldv >= tau, tuple(int(v) for v in start), goal)
+        path = bfs_voxels(fieldv >= tau, tuple(int(v) for v in start), goal, check=check)
     else:
         # prefer voxels far from the obstacles: steps cost 1 (clearance >= roomy) to 4
         frac = np.clip((roomy - fieldv) / roomy, 0.0, 1.0)
         cost = (1 + np.rint(3 * frac)).astype(np.int64)
-        path = weighted_bfs(fieldv >= tau, cost, tuple(int(v) for v in start), goal)
+        path = weighted_bfs(fieldv >= tau, cost, tuple(int(v) for v in start), goal, check=check)
     return tau, path
 
 
-def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray):
+def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray, check=None):
     """Cheapest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel,
     entering voxel ``v`` costing ``cost[v]`` (small positive integers; Dial's buckets)."""
     shape = free.shape
@@ -576,6 +602,8 @@ def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray):
     buckets: dict[int, list[np.ndarray]] = {0: [np.array([s], dtype=np.int64)]}
     dims = np.asarray(shape)
     while buckets:
+        if check is not None:
+            check()
         d = min(buckets)
         nodes = np.unique(np.concatenate(buckets.pop(d)))
         nodes = nodes[dist[nodes] == d]
@@ -615,7 +643,8 @@ def _trace_back(parent: np.ndarray, node: int, shape) -> list[tuple[int, int, in
     return [tuple(int(v) for v in np.unravel_index(p, shape)) for p in reversed(path)]
 
 
-def bfs_voxels(free: np.ndarray, start: tuple[int, int, int], goal: np.ndarray | None = None):
+def bfs_voxels(free: np.ndarray, start: tuple[int, int, int], goal: np.ndarray | None = None,
+               check=None):
     """Shortest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel
     (default: any voxel on the box boundary).  Returns a list of index triples or None."""
     shape = free.shape
@@ -632,6 +661,8 @@ def bfs_voxels(free: np.ndarray, start: tuple[int, int, int], goal: np.ndarray |
     frontier = np.array([s], dtype=np.int64)
     dims = np.asarray(shape)
     while len(frontier):
+        if check is not None:
+            check()
         hit = frontier[flat_goal[frontier]]
         if len(hit):
             return _trace_back(parent, int(hit[0]), shape)
@@ -765,7 +796,8 @@ class EscapePlanner:
     def field(self, q, grid: VoxelGrid) -> np.ndarray:
         self._check_time()
         cap = max(4 * grid.voxel_size, 0.002)
-        return clearance_field(self.hand, self.plan_obj, quat_to_matrix(q), grid, cap) \
+        return clearance_field(self.hand, self.plan_obj, quat_to_matrix(q), grid, cap,
+                               check=self._check_time) \
             - self.hand.under_approximation
 
     # ---------------------------------------------------------------- translations
@@ -775,7 +807,7 @@ class EscapePlanner:
         grid, start = self._leg_grid(leg, h)
         f = self.field(q, grid)
         goal = self._goal_mask(grid, leg, h)
-        res = widest_path(f, start, goal, want_path, roomy=2.0 * h)
+        res = widest_path(f, start, goal, want_path, roomy=2.0 * h, check=self._check_time)
         if res is None:
             return -math.inf, grid, f, start, goal, None
         return res[0], grid, f, start, goal, res[1]
@@ -926,37 +958,52 @@ class EscapePlanner:
 
         Returns ``(q, poses after the start)`` or ``None``.  ``q`` is ``q_nominal`` or, when
         the leg's bottleneck clearance is small there, an orientation near it with a wider
-        passage (local orientation search).
+        passage (local orientation search).  When the passage is open at ``q_nominal``
+        (bottleneck clearance >= 0 at the voxel centres) that orientation is tried first and
+        the search runs only if its path cannot be checked; a closed passage is searched
+        first.
         """
         self.stats.legs += 1
         h = self.h
+        q_nominal = normalize(q_nominal)
         pre = self.leg_bottleneck(q_nominal, leg, h)
-        candidates = [(normalize(q_nominal), pre)]
-        if optimise and pre[0] < self.good_clearance and not self.obj.is_sphere:
-            sub = self._narrow_part(pre, leg, h)
-            q_opt, res = self.optimise_orientation(q_nominal, sub, h, target=self.good_clearance)
-            if rotation_angle(q_opt, q_nominal) > 0:
-                full = self.leg_bottleneck(q_opt, leg, h)
-                if full[0] > pre[0]:
-                    candidates.insert(0, (q_opt, full))
-        for q, res in candidates:
-            if res[5] is None:
-                continue
-            turn = rotation_angle(q_prev, q) > 0
-            if turn and not self.rotation_ok(leg.start, q_prev, q):
-                self.stats.notes.append("rotation at a leg start failed")
-                continue
-            self.margins = []
-            pts = self.plan_translation(q, leg, h, 0, res)
-            if pts is None:
-                continue
-            pts = self.shortcut(pts, quat_to_matrix(q), max(min(self.margins, default=0.0), 0.25 * h))
-            poses = []
-            if turn:
-                poses.append((np.asarray(leg.start, float), q))
-            poses.extend((p, q) for p in pts[1:])
-            return q, poses
-        return None
+        search = optimise and pre[0] < self.good_clearance and not self.obj.is_sphere
+        if not search or pre[0] >= 0:
+            out = self._try_orientation(q_prev, q_nominal, leg, pre)
+            if out is not None or not search:
+                return out
+            search_first = False
+        else:
+            search_first = True
+        sub = self._narrow_part(pre, leg, h)
+        q_opt, _ = self.optimise_orientation(q_nominal, sub, h, target=self.good_clearance)
+        if rotation_angle(q_opt, q_nominal) > 0:
+            full = self.leg_bottleneck(q_opt, leg, h)
+            if full[0] > pre[0]:
+                out = self._try_orientation(q_prev, q_opt, leg, full)
+                if out is not None:
+                    return out
+        return self._try_orientation(q_prev, q_nominal, leg, pre) if search_first else None
+
+    def _try_orientation(self, q_prev, q, leg: Leg, res):
+        """The leg at orientation ``q`` (its :meth:`leg_bottleneck` is ``res``), rotating
+        there from ``q_prev`` at the leg's start: ``(q, poses)`` or ``None``."""
+        if res[5] is None:
+            return None
+        turn = rotation_angle(q_prev, q) > 0
+        if turn and not self.rotation_ok(leg.start, q_prev, q):
+            self.stats.notes.append("rotation at a leg start failed")
+            return None
+        self.margins = []
+        pts = self.plan_translation(q, leg, self.h, 0, res)
+        if pts is None:
+            return None
+        pts = self.shortcut(pts, quat_to_matrix(q), max(min(self.margins, default=0.0), 0.25 * self.h))
+        poses = []
+        if turn:
+            poses.append((np.asarray(leg.start, float), q))
+        poses.extend((p, q) for p in pts[1:])
+        return q, poses
 
     @property
     def good_clearance(self) -> float:
@@ -987,6 +1034,29 @@ class EscapePlanner:
         """The point of the start pose's lattice (spacing ``h``) nearest to ``p``."""
         return self.x0 + np.round((np.asarray(p, float) - self.x0) / self.h) * self.h
 
+    def straight_exit(self):
+        """A straight translation at the start orientation from the start to outside the
+        hand's bounding box (one of the 26 lattice directions, those pointing away from the
+        hand's centre first), checked exactly: ``[(x0, q0), (x1, q0)]`` or ``None``."""
+        rot = quat_to_matrix(self.q0)
+        clear = reach_radius(self.obj) + self.hand.under_approximation + self.h
+        centre = (self.hand_lo + self.hand_hi) / 2
+        dirs = _OFFSETS26 / np.linalg.norm(_OFFSETS26, axis=1, keepdims=True)
+        for d in dirs[np.argsort(-(dirs @ (self.x0 - centre)), kind="stable")]:
+            self._check_time()
+            # leave the box grown by `clear` through the first slab face along d
+            with np.errstate(divide="ignore", invalid="ignore"):
+                exits = np.where(d > 0, (self.hand_hi + clear - self.x0) / d,
+                                 np.where(d < 0, (self.hand_lo - clear - self.x0) / d, np.inf))
+            t = float(np.min(exits))
+            if not math.isfinite(t) or t <= 0:
+                continue
+            x1 = self.x0 + t * d
+            if final_pose_is_clear(self.hand, self.obj, x1) and \
+                    translation_is_free(self.hand, self.obj, self.x0, x1, rot):
+                return [(self.x0.copy(), self.q0.copy()), (x1, self.q0.copy())]
+        return None
+
     def trivial_exit(self):
         """When the start pose is already clear of the hand: one short step away from it."""
         if not final_pose_is_clear(self.hand, self.obj, self.x0):
@@ -1005,8 +1075,10 @@ class EscapePlanner:
         return path
 
     def plan_chain(self, slices, reduced, vgrid: VoxelGrid, start_orientation: int,
-                   start_label: int, n_witnesses: int = 3):
-        """A checked escape path along the nominal chain of cells, or ``(None, why)``."""
+                   start_label: int, n_witnesses: int = 3, ensure=None):
+        """A checked escape path along the nominal chain of cells, or ``(None, why)``.
+
+        ``slices`` may be a lazy store (see :func:`node_chain` for ``ensure``)."""
         trivial = self.trivial_exit()
         if trivial is not None:
             return trivial, ""
@@ -1014,7 +1086,7 @@ class EscapePlanner:
         for i, j in np.asarray(reduced.edges).reshape(-1, 2):
             adjacency[int(i)].append(int(j))
             adjacency[int(j)].append(int(i))
-        hops = node_chain(slices, adjacency, start_orientation, start_label)
+        hops = node_chain(slices, adjacency, start_orientation, start_label, ensure)
         if hops is None:
             return None, "no chain of free cells reaches the boundary"
         nodes = [(start_orientation, start_label)] + [(j, b) for j, b, _ in hops]
@@ -1079,7 +1151,7 @@ class EscapePlanner:
         if goal_voxel is not None:
             goal = np.zeros(mask.shape, dtype=bool)
             goal[tuple(goal_voxel)] = True
-        path = bfs_voxels(m, start, goal)
+        path = bfs_voxels(m, start, goal, check=self._check_time)
         if path is None:
             pts = [np.asarray(x_from, float)]
             if goal_voxel is not None:
@@ -1139,41 +1211,47 @@ def _top_witnesses(inter: np.ndarray, vgrid: VoxelGrid, k: int, spread: float):
     return out
 
 
-def node_chain(slices, adjacency, start_orientation: int, start_label: int):
+def node_chain(slices, adjacency, start_orientation: int, start_label: int, ensure=None):
     """Breadth-first search over (orientation, bounded label) nodes to infinity.
 
     Returns the hops ``[(orientation, label, witness_flat_voxel), …]`` after the start; the
     last hop has label -1 (an unbounded component of that orientation).  ``[]`` when the
     start itself is unbounded; ``None`` when infinity is unreachable.
+
+    ``ensure(orientations)``, when given, is called before each BFS level with the
+    neighbour orientations that level will look at (a lazy slice store evaluates them
+    then, in one batch); ``slices[j] is None`` means orientation ``j`` is left out.
     """
     if start_label < 0:
         return []
     start = (start_orientation, start_label)
     parent = {start: None}
-    queue = [start]
-    head = 0
-    while head < len(queue):
-        i, a = queue[head]
-        head += 1
-        si = slices[i]
-        idx = si.bounded_index[si.bounded_label == a]
-        for j in adjacency[i]:
-            sj = slices[j]
-            if sj is None:
-                continue
-            lab = sj.label_at(idx)
-            unbounded = (lab < 0) & sj.is_free(idx)
-            if unbounded.any():
-                hops = [(j, -1, int(idx[np.argmax(unbounded)]))]
-                node = (i, a)
-                while parent[node] is not None:
-                    prev, witness = parent[node]
-                    hops.append((node[0], node[1], witness))
-                    node = prev
-                return list(reversed(hops))
-            for b in np.unique(lab[lab >= 0]):
-                nxt = (int(j), int(b))
-                if nxt not in parent:
-                    parent[nxt] = ((i, a), int(idx[np.argmax(lab == b)]))
-                    queue.append(nxt)
+    level = [start]
+    while level:
+        if ensure is not None:
+            ensure(sorted({j for i, _ in level for j in adjacency[i]}))
+        nxt_level = []
+        for i, a in level:
+            si = slices[i]
+            idx = si.bounded_index[si.bounded_label == a]
+            for j in adjacency[i]:
+                sj = slices[j]
+                if sj is None:
+                    continue
+                lab = sj.label_at(idx)
+                unbounded = (lab < 0) & sj.is_free(idx)
+                if unbounded.any():
+                    hops = [(j, -1, int(idx[np.argmax(unbounded)]))]
+                    node = (i, a)
+                    while parent[node] is not None:
+                        prev, witness = parent[node]
+                        hops.append((node[0], node[1], witness))
+                        node = prev
+                    return list(reversed(hops))
+                for b in np.unique(lab[lab >= 0]):
+                    nxt = (int(j), int(b))
+                    if nxt not in parent:
+                        parent[nxt] = ((i, a), int(idx[np.argmax(lab == b)]))
+                        nxt_level.append(nxt)
+        level = nxt_level
     return None

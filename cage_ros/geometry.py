@@ -218,6 +218,110 @@ def minkowski_halfspaces(piece: ConvexPiece, part: ConvexPiece, rotation: np.nda
     return normals, offsets
 
 
+#: the six coordinate directions (+x, +y, +z, -x, -y, -z)
+_AXES = np.concatenate([np.eye(3), -np.eye(3)])
+
+
+class PairTable:
+    """The half-spaces of every (piece, part) C-obstacle of a hand and an object at one
+    rotation, stacked (:func:`pair_halfspace_table`): rows ``starts[k]:ends[k]`` belong to
+    pair ``k`` (piece-major: pair ``k`` is piece ``k // n_parts``, part ``k % n_parts``).
+    Each pair's rows are those of :func:`minkowski_halfspaces`, then the six axis
+    directions (exact support values: the polytope's bounding box).  Rows that
+    :func:`minkowski_halfspaces` drops (a degenerate edge cross product) have offset
+    ``+inf``: they constrain nothing.
+    """
+
+    __slots__ = ("normals", "offsets", "starts", "ends", "n_parts")
+
+    def __init__(self, normals, offsets, starts, n_parts):
+        self.normals = normals
+        self.offsets = offsets
+        self.starts = starts
+        self.ends = np.append(starts[1:], len(offsets)).astype(np.intp)[:len(starts)]
+        self.n_parts = n_parts
+
+    def pair(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        s, e = int(self.starts[k]), int(self.ends[k])
+        return self.normals[s:e], self.offsets[s:e]
+
+    def max_violation(self, x: np.ndarray) -> np.ndarray:
+        """``max_rows (n·x − h)`` per pair: a lower bound on each pair's distance (m)."""
+        return np.maximum.reduceat(self.normals @ x - self.offsets, self.starts)
+
+    def segment_hits(self, xa: np.ndarray, xb: np.ndarray, grow: float = 0.0) -> bool:
+        """Does the segment ``[xa, xb]`` meet any pair's polytope with every half-space
+        grown by ``grow`` (metres)?  Cyrus–Beck clipping for all pairs at once; a row
+        parallel to the segment excludes it only when the segment lies outside it."""
+        n, starts = self.normals, self.starts
+        num = self.offsets + grow - n @ xa
+        den = n @ (xb - xa)
+        pos, neg = den > 1e-18, den < -1e-18
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = num / den
+        t1 = np.minimum(np.minimum.reduceat(np.where(pos, ratio, np.inf), starts), 1.0)
+        t0 = np.maximum(np.maximum.reduceat(np.where(neg, ratio, -np.inf), starts), 0.0)
+        outside = np.logical_or.reduceat(~(pos | neg) & (num < 0), starts)
+        return bool(np.any(~outside & (t0 <= t1 + 1e-12)))
+
+
+def pair_halfspace_table(pieces, parts, rotation) -> PairTable:
+    """The :class:`PairTable` of robot ``pieces`` and object ``parts`` at ``rotation``.
+
+    Pieces with the same numbers of vertices, facets and edges (the segments of a hand's
+    limbs, say) are computed together, as :func:`minkowski_halfspaces` would one by one.
+    """
+    r = np.asarray(rotation, dtype=float)
+    n_parts = len(parts)
+    groups: dict[tuple, list[int]] = {}
+    for i, piece in enumerate(pieces):
+        sig = (len(piece.vertices), len(piece.face_normals), len(piece.edge_dirs))
+        groups.setdefault(sig, []).append(i)
+    blocks: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+    for j, part in enumerate(parts):
+        pv = part.vertices @ r.T
+        pf = part.face_normals @ r.T
+        pe = part.edge_dirs @ r.T
+        part_axes = np.max(-_AXES @ pv.T, axis=1)
+        for idx in groups.values():
+            v = np.stack([pieces[i].vertices for i in idx])          # (G, nv, 3)
+            f = np.stack([pieces[i].face_normals for i in idx])      # (G, nf, 3)
+            e = np.stack([pieces[i].edge_dirs for i in idx])         # (G, ne, 3)
+            g = len(idx)
+            cand = [f, np.broadcast_to(pf, (g, *pf.shape))]
+            degenerate = np.zeros((g, f.shape[1] + pf.shape[0]), dtype=bool)
+            if e.shape[1] and len(pe):
+                cross = np.cross(e[:, :, None, :], pe[None, None, :, :]).reshape(g, -1, 3)
+                norms = np.linalg.norm(cross, axis=2)
+                bad = norms <= 1e-9
+                cross = cross / np.where(bad, 1.0, norms)[:, :, None]
+                cand.append(cross)
+                degenerate = np.concatenate([degenerate, bad], axis=1)
+            normals = np.concatenate(cand, axis=1)
+            normals = np.concatenate([normals, -normals], axis=1)            # (G, K, 3)
+            degenerate = np.concatenate([degenerate, degenerate], axis=1)
+            offsets = (np.einsum("gkc,gvc->gkv", normals, v).max(axis=2)
+                       + (-normals @ pv.T).max(axis=2))
+            offsets[degenerate] = np.inf
+            hax = (np.einsum("kc,gvc->gkv", _AXES, v).max(axis=2) + part_axes[None, :])
+            for row, i in enumerate(idx):
+                blocks[(i, j)] = (np.concatenate([normals[row], _AXES]),
+                                  np.concatenate([offsets[row], hax[row]]))
+    ns, hs, starts = [], [], []
+    k = 0
+    for i in range(len(pieces)):
+        for j in range(n_parts):
+            n, h = blocks[(i, j)]
+            starts.append(k)
+            k += len(h)
+            ns.append(n)
+            hs.append(h)
+    if not ns:
+        return PairTable(np.zeros((0, 3)), np.zeros(0), np.zeros(0, dtype=np.intp), n_parts)
+    return PairTable(np.concatenate(ns), np.concatenate(hs), np.asarray(starts, dtype=np.intp),
+                     n_parts)
+
+
 def point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Euclidean distance from each of ``points`` (P, 3) to the segment ``[a, b]``."""
     ab = np.asarray(b, float) - np.asarray(a, float)
