@@ -4,8 +4,9 @@ Starts ``cage_node`` as its own process (paper hand, 0.020 m cube, 0.001 m voxel
 orientations, certified mode), publishes the paper hand's posture scaled from open to
 closed and back at 100 Hz for ``DURATION_S`` seconds with ``header.stamp`` = the wall clock
 at publication, and records when each verdict arrives.  Latency = arrival − the stamp of the
-joint state it answers.  Printed: median and p95 latency, verdicts, and whether the verdict
-for the last state arrived (no backlog: the node always takes the newest state).
+joint state it answers.  Printed: median and p95 latency of the first verdict for each state, the verdicts, how many
+were refined afterwards (an UNCERTAIN first answer refined when no newer state came), and
+whether the verdict for the last state arrived (no backlog: the node takes the newest state).
 """
 
 from __future__ import annotations
@@ -82,16 +83,34 @@ def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = "certifi
         except subprocess.TimeoutExpired:
             proc.kill()
     sent_set = set(sent)
-    lat = [arr - stamp / 1e9 for stamp, arr, _ in arrivals if stamp in sent_set]
+    names = {0: "UNKNOWN", 1: "CAGED", 2: "ESCAPES", 3: "UNCERTAIN", 4: "IN_COLLISION"}
+    first: dict[int, tuple[float, int]] = {}
+    final: dict[int, tuple[float, int]] = {}
+    for stamp, arr, verdict in arrivals:
+        if stamp in sent_set:
+            first.setdefault(stamp, (arr, verdict))
+            final[stamp] = (arr, verdict)
+    lat = sorted(a - s / 1e9 for s, (a, _) in first.items())
+    refined = sorted(final[s][0] - s / 1e9 for s in final if final[s][0] != first[s][0])
+    counts: dict[str, int] = {}
+    for _, v in first.values():
+        counts[names.get(v, str(v))] = counts.get(names.get(v, str(v)), 0) + 1
     out = {"sent": len(sent), "verdicts": len(lat),
            "median_s": statistics.median(lat) if lat else None,
-           "p95_s": sorted(lat)[int(0.95 * (len(lat) - 1))] if lat else None,
-           "last_answered": any(a[0] == sent[-1] for a in arrivals)}
+           "p95_s": lat[int(0.95 * (len(lat) - 1))] if lat else None,
+           "first_verdicts": counts,
+           "refined": len(refined),
+           "refined_median_s": statistics.median(refined) if refined else None,
+           "last_answered": sent[-1] in first if sent else False}
     print(f"\nNode latency ({orientations} orientations, {voxel:g} m, {mode}; joint_states at "
           f"{RATE_HZ:.0f} Hz for {DURATION_S:.0f} s, hand closing and opening)")
-    print(f"  states sent {out['sent']}, verdicts for them {out['verdicts']}, "
-          f"median latency {_s(out['median_s'])}, p95 {_s(out['p95_s'])}, "
-          f"verdict for the last state: {'yes' if out['last_answered'] else 'NO (backlog or lost)'}")
+    print(f"  states sent {out['sent']}, states answered {out['verdicts']} (the node skips states "
+          f"that arrive while it computes: it always takes the newest)")
+    print(f"  first verdict per state: median latency {_s(out['median_s'])}, p95 {_s(out['p95_s'])}; "
+          f"verdicts {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}")
+    tail = "" if not refined else f", median latency of the refined verdict {_s(out['refined_median_s'])}"
+    print(f"  refined afterwards (UNCERTAIN first, no newer state came): {out['refined']}{tail}")
+    print(f"  verdict for the last state: {'yes' if out['last_answered'] else 'NO (backlog or lost)'}")
     return out
 
 

@@ -562,16 +562,17 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
         base["covering_radius"] = float(red.covering_radius)
         # The chain search evaluates orientations lazily: only those its breadth-first
         # search reaches (all of them only when the start's component is bounded).  When
-        # the whole level is predicted not to fit, it gets half of the time left.
-        until = deadline if fits else time.perf_counter() + remaining() / 2
+        # the whole level is predicted not to fit, it gets a third of the time left (the
+        # rest is for the finer ball tests, which may prove CAGED instead).
+        until = deadline if fits else time.perf_counter() + remaining() / 3
 
         def past_until():
             if time.perf_counter() > until:
                 raise PlanTimeout()
 
         def batch_size():  # what fits before `until`, at least one round of the workers
-            return min(store.BATCH, max(worker_count(), int((until - time.perf_counter())
-                                                            / max(per_orientation, 1e-4))))
+            rate = max(per_orientation, store.seconds_per_orientation or 0.0, 1e-4)
+            return min(store.BATCH, max(worker_count(), int((until - time.perf_counter()) / rate)))
 
         def ensure(idx):
             store.ensure(idx, progress, check=past_until, batch_size=batch_size)

@@ -294,6 +294,7 @@ class SliceStore:
         self.hand, self.obj, self.vgrid, self.reduced, self.grow = hand, obj, vgrid, reduced, grow
         self.slices: list[OrientationSlice | None] = [None] * reduced.n
         self.cache_key = None  # set by slice_store: the evaluation cache's key
+        self.seconds_per_orientation: float | None = None  # wall time of the last batch, per orientation
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
@@ -339,9 +340,11 @@ class SliceStore:
                     total = len(self.slices)
                     step = None if progress is None else (lambda d, _n: progress(done0 + d, total))
                     rotations = quat_to_matrix(self.reduced.quaternions[batch])
+                    t = time.perf_counter()
                     for i, s in zip(batch, evaluate_slices(self.hand, self.obj, self.vgrid, rotations,
                                                            grow=self.grow, progress=step)):
                         self.slices[i] = s
+                    self.seconds_per_orientation = (time.perf_counter() - t) / len(batch)
             finally:
                 if todo and self.cache_key is not None:
                     _EVALUATIONS.resize(self.cache_key, self.nbytes)

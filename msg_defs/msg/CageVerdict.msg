@@ -19,7 +19,10 @@ uint8 verdict
 # escape_path has been checked to be collision-free. False for nominal (uncertified) answers.
 bool certified
 
-# Number of connected components of the discretised free space (the unbounded one included).
+# Number of connected components of the discretised free space (the unbounded one included),
+# over the orientations the verdict's test evaluated: a certified answer may need only some of
+# them; the orientation-free ball test counts the components of its own region; 0 when nothing
+# was labelled (an ESCAPES proved by one straight translation out of the hand).
 uint32 free_components
 
 # Position-space volume (m^3) swept by the object's free component when it is bounded; 0 otherwise.
