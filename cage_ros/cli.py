@@ -6,7 +6,8 @@ Subcommands:
 * ``cage-ros render SCENE.yaml -o OUT.png [--slice z=Z]`` — a picture of the query;
 * ``cage-ros demo`` — the paper's two cubes, then (with ROS) the live node demo.
 
-Exit status: 0 for any verdict, 2 for a bad scene or query, 1 for an internal error.
+Exit status: 0 for any verdict, 2 for a bad scene or query (a one-line message says what and
+why), 1 for an internal error, 130 when interrupted; never a traceback.
 """
 
 from __future__ import annotations
@@ -140,19 +141,52 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line(text, limit: int = 1000) -> str:
+    """An error message on one line (library messages may span several), at most ``limit``
+    characters."""
+    line = " ".join(str(text).split())
+    return line if len(line) <= limit else line[:limit - 3] + "..."
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run ``cage-ros``; returns the exit status.
+
+    Every failure is one line on stderr, never a traceback: 2 for bad input (a scene, URDF,
+    mesh, bag or query that is refused, with the reason), 1 for an internal error (set
+    ``CAGE_ROS_DEBUG=1`` to see its traceback), 130 when interrupted.
+    """
+    import os
+
     from .checker import QueryError
+    from .hand import HandError
+    from .objects import ShapeError
+    from .replay import BagError
     from .scene import SceneError
 
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SceneError, QueryError) as exc:
-        print(f"cage-ros {args.command}: error: {exc}", file=sys.stderr)
+    except (SceneError, QueryError, HandError, ShapeError, BagError) as exc:
+        print(f"cage-ros {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `cage-ros check … --json | head -1`
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - no flush error at exit
+        except OSError:
+            pass
+        return 1
+    except MemoryError:
+        print(f"cage-ros {args.command}: error: out of memory", file=sys.stderr)
+        return 1
+    except Exception as exc:  # noqa: BLE001 - one line, not a traceback, for a user
+        if os.environ.get("CAGE_ROS_DEBUG"):
+            raise
+        print(f"cage-ros {args.command}: internal error: {type(exc).__name__}: {one_line(exc)} "
+              "(set CAGE_ROS_DEBUG=1 to see the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

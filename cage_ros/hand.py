@@ -40,7 +40,7 @@ URDF conventions used
   are not actuated and cannot be set directly.
 * Default positions: the ``initial_value`` of a joint's position ``<state_interface>``
   in a ``<ros2_control>`` block when present (the paper hand stores its posture there),
-  otherwise 0 clamped into the joint limits.
+  otherwise 0; either clamped into the joint limits (as the node clamps joint states).
 
 File safety
 -----------
@@ -49,7 +49,12 @@ the URDF file's folder (and below), this package's folder (``package://cage_ros/
 and folders the caller names explicitly (``base_dir``, ``package_dirs``).  Anything
 else — another ``package://``, ``http://``, a path escaping those folders, also through
 a symbolic link — raises :class:`HandError` naming the file.  Visual meshes are never
-read.  XML entity declarations are refused.
+read.  XML entity declarations are refused.  Meshes are read as
+:func:`cage_ros.objects.read_mesh` reads them (STL, OBJ, PLY, OFF, COLLADA; at most
+``MAX_MESH_TRIANGLES`` each, the header's claims checked before parsing, no other file
+opened).  A URDF is read only from a regular file (never a FIFO or a device) of at most
+:data:`MAX_URDF_BYTES`; it may have at most :data:`MAX_URDF_ELEMENTS` links, joints and
+collision elements each, and its meshes at most :data:`MAX_HAND_TRIANGLES` triangles in all.
 """
 
 from __future__ import annotations
@@ -57,6 +62,8 @@ from __future__ import annotations
 import io
 import math
 import os
+import stat
+from collections import Counter, deque
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -67,7 +74,8 @@ import numpy as np
 
 from .geometry import ConvexPiece, HandGeometry
 
-__all__ = ["Hand", "HandError", "PACKAGE_DIR", "PAPER_HAND_URDF", "CYLINDER_SIDES"]
+__all__ = ["Hand", "HandError", "PACKAGE_DIR", "PAPER_HAND_URDF", "CYLINDER_SIDES", "MAX_URDF_BYTES",
+           "MAX_URDF_ELEMENTS", "MAX_HAND_TRIANGLES"]
 
 #: Folder of the ``cage_ros`` Python package: where ``package://cage_ros/`` points.
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -76,12 +84,33 @@ PAPER_HAND_URDF = PACKAGE_DIR / "data" / "hands" / "paper_hand.urdf"
 #: Number of sides of the prism inscribed in a cylinder of radius > 0.
 CYLINDER_SIDES = 16
 
+#: the largest URDF read (bytes), as a file or as text
+MAX_URDF_BYTES = 8 * 1024 * 1024
+#: at most this many <link>, <joint> and <collision> elements (each)
+MAX_URDF_ELEMENTS = 10_000
+#: at most this many mesh triangles in all (each becomes an obstacle piece)
+MAX_HAND_TRIANGLES = 100_000
+#: the largest length (m) a URDF may give: origins, sizes, mesh coordinates, prismatic limits
+#: (a hand larger than a kilometre is a unit error; it also keeps the kinematics finite)
+MAX_URDF_LENGTH = 1000.0
+#: the largest |multiplier| of a mimic joint (after following its chain)
+MAX_MIMIC_MULTIPLIER = 1e6
+
 _SUPPORTED_JOINTS = ("revolute", "continuous", "prismatic", "fixed")
 _BUILTIN = {"paper": PAPER_HAND_URDF}
 
 
 class HandError(ValueError):
-    """A hand cannot be loaded, or a joint query is invalid.  The message says why."""
+    """A hand cannot be loaded, or a joint query is invalid.  The message says why, on one
+    line (line breaks of wrapped library messages are joined)."""
+
+    def __init__(self, message="", *args):
+        super().__init__(_one_line(message), *args)
+
+
+def _one_line(message) -> str:
+    lines = [line.strip() for line in str(message).splitlines()]
+    return " ".join(line for line in lines if line)
 
 
 # --------------------------------------------------------------------------- model
@@ -200,8 +229,8 @@ class Hand:
             if name == "paper" and not kwargs:
                 return Hand.paper()
             return Hand.from_urdf(_BUILTIN[name], **kwargs)
-        if isinstance(spec, str) and not spec.lstrip().startswith("<") and not os.path.exists(spec):
-            raise HandError(f"no built-in hand or URDF file named {spec!r} "
+        if isinstance(spec, str) and not _is_xml_text(spec) and not os.path.exists(spec):
+            raise HandError(f"no built-in hand or URDF file named {_show(spec)} "
                             f"(built-in hands: {', '.join(sorted(_BUILTIN))})")
         return Hand.from_urdf(spec, **kwargs)
 
@@ -377,20 +406,64 @@ def _paper_hand() -> Hand:
 # --------------------------------------------------------------------------- reading
 
 
+def _show(value, limit: int = 80) -> str:
+    """``repr(value)`` cut to ``limit`` characters (error messages stay short)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _names(names, limit: int = 8) -> str:
+    """``'a', 'b', … (N in all)``: a list of names for an error message, cut after ``limit``."""
+    names = list(names)
+    shown = ", ".join(_show(n, 60) for n in names[:limit])
+    return shown if len(names) <= limit else f"{shown}, … ({len(names)} in all)"
+
+
+def _is_xml_text(text: str) -> bool:
+    """A string is URDF text (not a file name) when it starts with '<' (after white space and
+    a byte-order mark)."""
+    return text.lstrip("\ufeff \t\r\n").startswith("<")
+
+
 def _read_source(source) -> tuple[bytes, Path | None]:
     """(XML bytes, file path or None) of a URDF given as a path, text or bytes."""
     if isinstance(source, (bytes, bytearray)):
-        return bytes(source), None
-    if isinstance(source, str) and source.lstrip().startswith("<"):
-        return source.encode("utf-8"), None
-    if isinstance(source, (str, os.PathLike)):
-        path = Path(source).expanduser()
+        data = bytes(source)
+        if len(data) > MAX_URDF_BYTES:
+            raise HandError(f"the URDF text is {len(data)} bytes; at most {MAX_URDF_BYTES} are supported")
+        return data, None
+    if isinstance(source, str) and _is_xml_text(source):
+        if len(source) > MAX_URDF_BYTES:
+            raise HandError(f"the URDF text is {len(source)} characters; at most {MAX_URDF_BYTES} "
+                            "are supported")
         try:
-            data = path.read_bytes()
+            return source.encode("utf-8"), None
+        except UnicodeEncodeError as e:
+            raise HandError(f"the URDF text is not valid Unicode: {e.reason}") from None
+    if isinstance(source, str) and not source.strip():
+        raise HandError("the URDF source is empty (expected a file path or the XML text)")
+    if isinstance(source, (str, os.PathLike)):
+        try:
+            path = Path(source).expanduser()
+            st = os.stat(path)
         except FileNotFoundError:
-            raise HandError(f"URDF file not found: {str(path)!r}") from None
+            raise HandError(f"URDF file not found: {_show(str(source))}") from None
+        except (OSError, ValueError, RuntimeError) as e:  # a name too long, a NUL byte, no HOME
+            why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+            raise HandError(f"cannot read URDF file {_show(str(source))}: {why}") from None
+        if not stat.S_ISREG(st.st_mode):
+            kind = "a directory" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+            raise HandError(f"URDF file {_show(str(path))} is {kind}")
+        if st.st_size > MAX_URDF_BYTES:
+            raise HandError(f"URDF file {_show(str(path))} is {st.st_size} bytes; at most "
+                            f"{MAX_URDF_BYTES} are supported")
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read(MAX_URDF_BYTES + 1)
         except OSError as e:
-            raise HandError(f"cannot read URDF file {str(path)!r}: {e.strerror or e}") from None
+            raise HandError(f"cannot read URDF file {_show(str(path))}: {e.strerror or e}") from None
+        if len(data) > MAX_URDF_BYTES:
+            raise HandError(f"URDF file {_show(str(path))} is larger than {MAX_URDF_BYTES} bytes")
         return data, path.resolve()
     raise HandError(f"a URDF source must be a file path or the XML text, got {type(source).__name__}")
 
@@ -413,7 +486,11 @@ def _parse_xml(xml_bytes: bytes, label: str):
     if docinfo.internalDTD is not None or any(True for _ in root.iter(etree.Entity)):
         raise HandError(f"{label}: XML entity / DTD declarations are not allowed in a URDF")
     if not isinstance(root.tag, str) or etree.QName(root).localname != "robot":
-        raise HandError(f"{label}: the root element must be <robot>, found <{root.tag}>")
+        raise HandError(f"{label}: the root element must be <robot>, found <{_show(root.tag, 40)}>")
+    for tag in ("link", "joint", "collision"):
+        count = sum(1 for _ in root.iter(tag))
+        if count > MAX_URDF_ELEMENTS:
+            raise HandError(f"{label}: {count} <{tag}> elements; at most {MAX_URDF_ELEMENTS} are supported")
     return root
 
 
@@ -458,6 +535,15 @@ class _MeshRoots:
         """The real path of a mesh, or HandError if it is not inside an allowed folder."""
         if not filename:
             raise HandError(f"{self.label}: a <mesh> has no filename")
+        try:
+            return self._resolve(filename)
+        except (OSError, ValueError) as e:  # a NUL byte (%00), a name too long, …
+            if isinstance(e, HandError):
+                raise
+            why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+            raise HandError(f"{self.label}: mesh {_show(filename)}: cannot use this file name: {why}") from None
+
+    def _resolve(self, filename: str) -> Path:
         parsed = urlparse(filename)
         scheme = parsed.scheme.lower()
         if scheme == "package":
@@ -484,8 +570,11 @@ class _MeshRoots:
             raise HandError(f"{self.label}: mesh {filename!r} resolves to {str(real)!r}, outside the "
                             f"allowed folders ({', '.join(str(r) for r in self.allowed_roots())}); "
                             "refusing to read it")
+        if not real.exists():
+            raise HandError(f"{self.label}: mesh file not found: {_show(filename)} ({_show(str(real))})")
         if not real.is_file():
-            raise HandError(f"{self.label}: mesh file not found: {filename!r} ({str(real)!r})")
+            kind = "a directory" if real.is_dir() else "not a regular file"
+            raise HandError(f"{self.label}: mesh {_show(filename)} ({_show(str(real))}) is {kind}")
         return real
 
 
@@ -496,23 +585,39 @@ def _is_within(path: Path, root: Path) -> bool:
         return False
 
 
+def _mesh_scale(scale, label: str, filename: str) -> np.ndarray | None:
+    """The ``scale`` of a <mesh> as 3 finite factors (one number applies to all axes)."""
+    if scale is None:
+        return None
+    try:
+        s = np.asarray(scale, dtype=float).reshape(-1)
+    except (TypeError, ValueError, OverflowError):
+        s = np.zeros(0)
+    if s.size == 1:
+        s = np.repeat(s, 3)
+    if s.shape != (3,) or not np.all(np.isfinite(s)):
+        raise HandError(f"{label}: mesh {_show(filename)}: scale must be 1 or 3 finite numbers, "
+                        f"got {_show(scale.tolist() if hasattr(scale, 'tolist') else scale)}")
+    return s
+
+
 def _load_mesh_triangles(path: Path, scale, label: str, filename: str) -> np.ndarray:
     """(T, 3, 3) triangle vertices of a mesh file in its own frame, scaled (metres)."""
-    import trimesh
+    from .objects import ShapeError, read_mesh
 
+    s = _mesh_scale(scale, label, filename)
     try:
-        mesh = trimesh.load(str(path), force="mesh")
-    except Exception as e:
-        raise HandError(f"{label}: cannot load mesh {filename!r}: {type(e).__name__}: {e}") from None
-    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=int)
-    if len(faces) == 0:
-        raise HandError(f"{label}: mesh {filename!r} has no triangles")
+        mesh = read_mesh(path)
+    except ShapeError as e:
+        raise HandError(f"{label}: {e}" if path.name in filename else f"{label}: {_show(filename)}: {e}") from None
+    faces = np.asarray(mesh.faces, dtype=int)
     verts = np.asarray(mesh.vertices, dtype=float)
-    if scale is not None:
-        s = np.broadcast_to(np.asarray(scale, dtype=float).reshape(-1), (3,))
-        if not np.all(np.isfinite(s)):
-            raise HandError(f"{label}: mesh {filename!r} has a non-finite scale")
-        verts = verts * s
+    if s is not None:
+        with np.errstate(over="ignore", invalid="ignore"):
+            verts = verts * s
+        if not np.all(np.isfinite(verts)):
+            raise HandError(f"{label}: mesh {_show(filename)}: non-finite vertices after scale {s.tolist()}")
+    _check_lengths(verts, f"{label}: mesh {_show(filename)}: vertex coordinates")
     return verts[faces]
 
 
@@ -550,8 +655,11 @@ def _cylinder_prism(radius: float, length: float) -> np.ndarray:
 
 
 def _collision_shapes(link, label: str, roots: _MeshRoots, solid_convex: bool,
-                      mesh_cache: dict) -> tuple[_LinkShapes, float]:
-    """A link's primitives in the link frame, and the largest under-approximation (m)."""
+                      mesh_cache: dict, budget: list[int] | None = None) -> tuple[_LinkShapes, float]:
+    """A link's primitives in the link frame, and the largest under-approximation (m).
+
+    ``budget`` is ``[triangles left]``: mesh triangles that become pieces count against it."""
+    budget = [MAX_HAND_TRIANGLES] if budget is None else budget
     shapes = _LinkShapes()
     worst = 0.0
     for c in link.collisions:
@@ -560,47 +668,74 @@ def _collision_shapes(link, label: str, roots: _MeshRoots, solid_convex: bool,
         if g is None:
             raise HandError(f"{where}: a <collision> has no <geometry>")
         t = _matrix(c.origin)
-        if not np.all(np.isfinite(t)):
+        if t.shape != (4, 4) or not np.all(np.isfinite(t)):
             raise HandError(f"{where}: non-finite collision origin")
+        _check_lengths(t[:3, 3], f"{where}: collision origin xyz")
         r, p = t[:3, :3], t[:3, 3]
         if g.cylinder is not None:
             rad, length = float(g.cylinder.radius), float(g.cylinder.length)
             if not (math.isfinite(rad) and math.isfinite(length)) or rad < 0 or length < 0:
                 raise HandError(f"{where}: bad cylinder radius={rad} length={length}")
+            _check_lengths([rad, length], f"{where}: cylinder")
             if rad == 0.0:
                 a = r @ np.array([0.0, 0.0, -length / 2]) + p
                 b = r @ np.array([0.0, 0.0, length / 2]) + p
                 shapes.pieces.append(ConvexPiece.segment(a, b))
             else:
                 pts = _cylinder_prism(rad, length) @ r.T + p
-                shapes.pieces.append(ConvexPiece.from_points(pts))
+                shapes.pieces.append(_hull(pts, where, "cylinder"))
                 worst = max(worst, rad * (1.0 - math.cos(math.pi / CYLINDER_SIDES)))
         elif g.box is not None:
             size = np.asarray(g.box.size, dtype=float).reshape(-1)
             if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size < 0):
                 raise HandError(f"{where}: bad box size {g.box.size}")
+            _check_lengths(size, f"{where}: box size")
             corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
                                dtype=float) * (size / 2)
-            shapes.pieces.append(ConvexPiece.from_points(corners @ r.T + p))
+            shapes.pieces.append(_hull(corners @ r.T + p, where, "box"))
         elif g.sphere is not None:
             rad = float(g.sphere.radius)
             if not math.isfinite(rad) or rad < 0:
                 raise HandError(f"{where}: bad sphere radius {rad}")
+            _check_lengths([rad], f"{where}: sphere radius")
             shapes.spheres.append((float(p[0]), float(p[1]), float(p[2]), rad))
         elif g.mesh is not None:
             path = roots.resolve(g.mesh.filename)
-            scale = g.mesh.scale
-            key = (str(path), None if scale is None else tuple(np.atleast_1d(scale).tolist()))
+            scale = _mesh_scale(g.mesh.scale, where, g.mesh.filename)
+            key = (str(path), None if scale is None else tuple(scale.tolist()))
             if key not in mesh_cache:
                 mesh_cache[key] = _load_mesh_triangles(path, scale, where, g.mesh.filename)
             tris = mesh_cache[key] @ r.T + p
             if solid_convex and _is_closed_convex(tris):
-                shapes.pieces.append(ConvexPiece.from_points(tris.reshape(-1, 3)))
+                shapes.pieces.append(_hull(tris.reshape(-1, 3), where, "convex mesh"))
             else:
+                budget[0] -= len(tris)
+                if budget[0] < 0:
+                    raise HandError(f"{where}: the hand's collision meshes have more than "
+                                    f"{MAX_HAND_TRIANGLES} triangles in all; simplify them")
                 shapes.pieces.extend(_triangle_pieces(tris))
         else:
             raise HandError(f"{where}: a <collision> has no supported geometry")
     return shapes, worst
+
+
+def _check_lengths(values, what: str) -> None:
+    """HandError unless every value is at most MAX_URDF_LENGTH (m) in magnitude."""
+    a = np.abs(np.asarray(values, dtype=float))
+    if a.size and not float(a.max()) <= MAX_URDF_LENGTH:
+        raise HandError(f"{what}: {float(a.max()):g} m is larger than {MAX_URDF_LENGTH:g} m "
+                        "(URDF lengths are in metres)")
+
+
+def _hull(points: np.ndarray, where: str, what: str) -> ConvexPiece:
+    """``ConvexPiece.from_points``, with Qhull's failures (a shape too thin or too large for
+    its floating-point precision) refused as HandError."""
+    try:
+        return ConvexPiece.from_points(points)
+    except Exception as e:  # noqa: BLE001 - scipy's QhullError, numpy's LinAlgError …
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise HandError(f"{where}: a {what} that cannot be made a convex piece (degenerate or out of "
+                        f"floating-point range): {type(e).__name__}: {_show(first, 120)}") from None
 
 
 def _is_closed_convex(tris: np.ndarray) -> bool:
@@ -641,13 +776,14 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
     if not links:
         raise HandError(f"{label}: the URDF has no <link>")
     link_names = [l.name for l in links]
-    dup = sorted({n for n in link_names if link_names.count(n) > 1})
+    dup = sorted(str(n) for n, k in Counter(link_names).items() if k > 1)
     if dup:
-        raise HandError(f"{label}: duplicate link name(s) {', '.join(map(repr, dup))}")
+        raise HandError(f"{label}: duplicate link name(s) {_names(dup)}")
+    link_set = set(link_names)
     joint_names = [j.name for j in robot.joints]
-    dup = sorted({n for n in joint_names if joint_names.count(n) > 1})
+    dup = sorted(str(n) for n, k in Counter(joint_names).items() if k > 1)
     if dup:
-        raise HandError(f"{label}: duplicate joint name(s) {', '.join(map(repr, dup))}")
+        raise HandError(f"{label}: duplicate joint name(s) {_names(dup)}")
 
     # --- joints
     joints: dict[str, _Joint] = {}
@@ -659,16 +795,18 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
             raise HandError(f"{where}: joint type {j.type!r} is not supported "
                             f"(supported: {', '.join(_SUPPORTED_JOINTS)})")
         for role, link in (("parent", j.parent), ("child", j.child)):
-            if link not in link_names:
-                raise HandError(f"{where}: {role} link {link!r} is not defined")
+            if link not in link_set:
+                raise HandError(f"{where}: {role} link {_show(link)} is not defined")
         if j.child in parent_of:
             raise HandError(f"{where}: link {j.child!r} already has a parent joint "
                             f"({parent_of[j.child]!r})")
         parent_of[j.child] = j.name
         origin = _matrix(j.origin)
         axis = np.asarray(j.axis if j.axis is not None else [1.0, 0.0, 0.0], dtype=float).reshape(-1)
-        if not np.all(np.isfinite(origin)) or axis.shape != (3,) or not np.all(np.isfinite(axis)):
+        if (origin.shape != (4, 4) or not np.all(np.isfinite(origin)) or axis.shape != (3,)
+                or not np.all(np.isfinite(axis))):
             raise HandError(f"{where}: non-finite or malformed origin / axis")
+        _check_lengths(origin[:3, 3], f"{where}: origin xyz")
         norm = float(np.linalg.norm(axis))
         if j.type != "fixed" and norm < 1e-12:
             raise HandError(f"{where}: zero joint axis")
@@ -691,22 +829,45 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
                 hi = 0.0 if j.limit.upper is None else float(j.limit.upper)
                 if math.isnan(lo) or math.isnan(hi) or lo > hi:
                     raise HandError(f"{where}: bad limits lower={lo} upper={hi}")
+                if j.type == "prismatic":
+                    _check_lengths([lo, hi], f"{where}: limits")
                 limits[j.name] = (lo, hi)
 
-    # mimic targets: must exist, be movable, and chains must end at an actuated joint
+    # mimic targets: must exist, be movable, and chains must end at an actuated joint.  Each
+    # chain is resolved once (linear time) to q = multiplier·q_actuated + offset, so the
+    # forward kinematics follows one link per mimic joint.
+    resolved: dict[str, tuple[str, float, float]] = {}
     for jt in joints.values():
-        seen = [jt.name]
+        if jt.mimic is None or jt.name in resolved:
+            continue
+        path: list[_Joint] = []
+        on_path: dict[str, int] = {}
         cur = jt
-        while cur.mimic is not None:
+        while cur.mimic is not None and cur.name not in resolved:
+            on_path[cur.name] = len(path)
+            path.append(cur)
             target = cur.mimic[0]
             if target not in joints:
-                raise HandError(f"{label}: joint {jt.name!r} mimics unknown joint {target!r}")
+                raise HandError(f"{label}: joint {_show(cur.name)} mimics unknown joint {_show(target)}")
             if joints[target].type == "fixed":
-                raise HandError(f"{label}: joint {jt.name!r} mimics fixed joint {target!r}")
-            if target in seen:
-                raise HandError(f"{label}: mimic cycle {' -> '.join(seen + [target])}")
-            seen.append(target)
+                raise HandError(f"{label}: joint {_show(cur.name)} mimics fixed joint {_show(target)}")
+            if target in on_path:
+                cycle = [x.name for x in path[on_path[target]:]] + [target]
+                raise HandError(f"{label}: mimic cycle {_show(' -> '.join(cycle), 300)}")
             cur = joints[target]
+        base = (cur.name, 1.0, 0.0) if cur.mimic is None else resolved[cur.name]
+        for x in reversed(path):
+            _, m, o = x.mimic
+            root, mult, off = base
+            base = (root, m * mult, m * off + o)
+            if not (abs(base[1]) <= MAX_MIMIC_MULTIPLIER and abs(base[2]) <= MAX_URDF_LENGTH):
+                raise HandError(f"{label}: joint {_show(x.name)}: its mimic chain gives multiplier "
+                                f"{base[1]:g} and offset {base[2]:g}; at most {MAX_MIMIC_MULTIPLIER:g} and "
+                                f"{MAX_URDF_LENGTH:g} are supported")
+            resolved[x.name] = base
+    for name, mimic in resolved.items():
+        j = joints[name]
+        joints[name] = _Joint(j.name, j.type, j.parent, j.child, j.origin, j.axis, mimic)
 
     # --- tree: one root, every link reachable
     roots_ = [n for n in link_names if n not in parent_of]
@@ -714,23 +875,23 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
         if not roots_:
             raise HandError(f"{label}: the links form a cycle (no root link)")
         raise HandError(f"{label}: the URDF must be one tree, found several root links: "
-                        f"{', '.join(map(repr, roots_))}")
+                        f"{_names(roots_)}")
     base = roots_[0]
     children: dict[str, list[_Joint]] = {n: [] for n in link_names}
     for j in robot.joints:  # URDF order
         children[j.parent].append(joints[j.name])
     order: list[_Joint] = []
-    queue = [base]  # breadth-first: a joint comes after the joint of its parent link
+    queue = deque([base])  # breadth-first: a joint comes after the joint of its parent link
     reached = {base}
     while queue:
-        link = queue.pop(0)
+        link = queue.popleft()
         for jt in children[link]:
             order.append(jt)
             reached.add(jt.child)
             queue.append(jt.child)
     if len(reached) != len(link_names):
         missing = [n for n in link_names if n not in reached]
-        raise HandError(f"{label}: link(s) {', '.join(map(repr, missing))} are in a cycle")
+        raise HandError(f"{label}: link(s) {_names(missing)} are in a cycle")
 
     actuated = [j.name for j in robot.joints if j.name in limits]
 
@@ -738,18 +899,19 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
     initial = _joint_defaults_from_ros2_control(root_el, label)
     unknown = [n for n in initial if n not in joints]
     if unknown:
-        raise HandError(f"{label}: <ros2_control> names unknown joint(s) {', '.join(map(repr, unknown))}")
+        raise HandError(f"{label}: <ros2_control> names unknown joint(s) {_names(unknown)}")
     defaults = {}
     for n in actuated:
         lo, hi = limits[n]
-        defaults[n] = initial[n] if n in initial else min(max(0.0, lo), hi)
+        defaults[n] = min(max(initial.get(n, 0.0), lo), hi)  # clamped into the limits
 
     # --- collision geometry, once, in link frames
     shapes: dict[str, _LinkShapes] = {}
     worst = 0.0
     mesh_cache: dict = {}
+    budget = [MAX_HAND_TRIANGLES]
     for link in links:
-        s, w = _collision_shapes(link, label, roots, solid_convex, mesh_cache)
+        s, w = _collision_shapes(link, label, roots, solid_convex, mesh_cache, budget)
         worst = max(worst, w)
         if s.pieces or s.spheres:
             shapes[link.name] = s

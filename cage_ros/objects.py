@@ -19,6 +19,7 @@ Curved solids (cylinder, cone) are represented for rasterisation by a polytope t
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,14 +31,27 @@ from .geometry import ConvexPiece
 BOX, SPHERE, CYLINDER, CONE, PRISM = 1, 2, 3, 4, 5
 PRIMITIVE_NAMES = {BOX: "box", SPHERE: "sphere", CYLINDER: "cylinder", CONE: "cone", PRISM: "prism"}
 
+#: the largest object (m): a dimension, or a mesh's extent along an axis
+MAX_DIMENSION = 10.0
 #: sides of the polygon that circumscribes a cylinder's or cone's circular section
 CURVED_SIDES = 24
 #: refuse meshes with more triangles than this (time and memory grow with it)
 MAX_MESH_TRIANGLES = 20_000
+#: refuse meshes with more vertices than this (a triangle mesh needs at most 3 per triangle)
+MAX_MESH_VERTICES = 3 * MAX_MESH_TRIANGLES
+#: refuse mesh files larger than this (bytes); 20 000 triangles of ASCII STL take about 5 MB
+MAX_MESH_BYTES = 16 * 1024 * 1024
+#: mesh file formats read (by file name extension); others are refused
+MESH_FORMATS = ("stl", "obj", "ply", "off", "dae")
 
 
 class ShapeError(ValueError):
-    """An object description that cannot be used (bad type, dimensions or file)."""
+    """An object description that cannot be used (bad type, dimensions or file); the message
+    is one line (line breaks of wrapped library messages are joined)."""
+
+    def __init__(self, message="", *args):
+        lines = [line.strip() for line in str(message).splitlines()]
+        super().__init__(" ".join(line for line in lines if line), *args)
 
 
 @dataclass(frozen=True)
@@ -83,18 +97,28 @@ class ObjectShape:
         return np.concatenate([p.vertices for p in self.parts], axis=0)
 
 
+def _show(value, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (error messages stay one short line)."""
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001 - a repr that fails must not hide the real error
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 def _positive_dims(kind: str, dims, count: int) -> tuple[float, ...]:
     try:
         values = tuple(float(d) for d in dims)
-    except (TypeError, ValueError):
-        raise ShapeError(f"{kind}: dimensions must be numbers, got {dims!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ShapeError(f"{kind}: dimensions must be finite numbers, got {_show(dims)}") from None
     if len(values) != count:
-        raise ShapeError(f"{kind}: expected {count} dimension(s), got {len(values)}: {list(values)}")
+        raise ShapeError(f"{kind}: expected {count} dimension(s), got {len(values)}: {_show(list(values))}")
     for v in values:
         if not math.isfinite(v) or v <= 0.0:
-            raise ShapeError(f"{kind}: dimensions must be finite and > 0 (metres), got {list(values)}")
-        if v > 10.0:
-            raise ShapeError(f"{kind}: dimension {v} m is larger than 10 m; dimensions are in metres")
+            raise ShapeError(f"{kind}: dimensions must be finite and > 0 (metres), got {_show(list(values))}")
+        if v > MAX_DIMENSION:
+            raise ShapeError(f"{kind}: dimension {v} m is larger than {MAX_DIMENSION:g} m; dimensions are "
+                             "in metres")
     return values
 
 
@@ -143,7 +167,7 @@ def cone(dims) -> ObjectShape:
 def from_primitive(type_id: int, dims) -> ObjectShape:
     """An object from a ``shape_msgs/SolidPrimitive`` type constant and its dimensions."""
     makers = {BOX: box, SPHERE: sphere, CYLINDER: cylinder, CONE: cone}
-    if type_id not in makers:
+    if isinstance(type_id, bool) or type_id not in makers:
         name = PRIMITIVE_NAMES.get(type_id, "unknown")
         raise ShapeError(f"unsupported SolidPrimitive type {type_id} ({name}); "
                          "supported: 1 box, 2 sphere, 3 cylinder, 4 cone")
@@ -154,39 +178,43 @@ def from_name(kind: str, dims) -> ObjectShape:
     """An object from a type name (``box|sphere|cylinder|cone``) and its dimensions."""
     by_name = {v: k for k, v in PRIMITIVE_NAMES.items()}
     if kind not in by_name or kind == "prism":
-        raise ShapeError(f"unknown object type {kind!r}; expected box, sphere, cylinder, cone or mesh")
+        raise ShapeError(f"unknown object type {_show(kind)}; expected box, sphere, cylinder, cone or mesh")
     return from_primitive(by_name[kind], dims)
 
 
 def mesh(path: str | Path, scale: float = 1.0) -> ObjectShape:
-    """A closed triangle mesh read from ``path`` (STL, OBJ, PLY …), in metres times ``scale``."""
-    import trimesh
+    """A closed triangle mesh read from ``path`` (see :func:`read_mesh`), in metres times ``scale``.
 
+    Raises
+    ------
+    ShapeError : see :func:`read_mesh`; also a scale that is not finite and > 0, non-finite
+        or flat geometry.
+    """
     path = Path(path)
-    if not path.is_file():
-        raise ShapeError(f"mesh file not found: {path}")
-    if path.stat().st_size == 0:
-        raise ShapeError(f"mesh file is empty: {path}")
+    try:
+        if isinstance(scale, (bool, str, bytes)):
+            raise TypeError
+        scale = float(scale)
+    except (TypeError, ValueError, OverflowError):
+        raise ShapeError(f"mesh scale must be a finite number > 0, got {_show(scale)}") from None
     if not (math.isfinite(scale) and scale > 0):
         raise ShapeError(f"mesh scale must be finite and > 0, got {scale}")
-    _check_stl_header(path)
-    try:
-        loaded = trimesh.load(str(path), force="mesh", process=True)
-    except Exception as exc:  # trimesh raises many types for bad files
-        raise ShapeError(f"cannot read mesh {path}: {exc}") from None
-    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))))
-    if len(faces) == 0:
-        raise ShapeError(f"mesh {path} has no triangles")
-    if len(faces) > MAX_MESH_TRIANGLES:
-        raise ShapeError(f"mesh {path} has {len(faces)} triangles; at most {MAX_MESH_TRIANGLES} "
-                         "are supported (simplify it first)")
-    tris = np.asarray(loaded.vertices, dtype=float)[faces] * scale
+    loaded = read_mesh(path)
+    faces = np.asarray(loaded.faces)
+    with np.errstate(over="ignore", invalid="ignore"):
+        tris = np.asarray(loaded.vertices, dtype=float)[faces] * scale
     if not np.all(np.isfinite(tris)):
-        raise ShapeError(f"mesh {path} has non-finite vertices")
+        raise ShapeError(f"mesh {path.name}: non-finite vertices (after scale {scale:g})")
     lo, hi = tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0)
-    if np.any(hi - lo <= 0):
-        raise ShapeError(f"mesh {path} is flat (zero extent along an axis)")
-    tris = tris - (lo + hi) / 2
+    with np.errstate(over="ignore", invalid="ignore"):
+        extent = hi - lo
+    if not np.all(extent <= MAX_DIMENSION):
+        raise ShapeError(f"mesh {path.name} is {float(np.max(extent)):g} m across (times scale {scale:g}); "
+                         f"objects larger than {MAX_DIMENSION:g} m are refused: mesh units are metres "
+                         "(a mesh in millimetres needs scale: 0.001)")
+    if np.any(extent <= 0):
+        raise ShapeError(f"mesh {path.name} is flat (zero extent along an axis)")
+    tris = tris - (lo + extent / 2)
     return from_triangles(tris, closed=bool(loaded.is_watertight), source=path.name)
 
 
@@ -195,7 +223,12 @@ def from_triangles(triangles: np.ndarray, closed: bool = True, source: str = "me
     tris = np.asarray(triangles, dtype=float).reshape(-1, 3, 3)
     parts = []
     for t in tris:
-        piece = ConvexPiece.from_points(t)
+        try:
+            piece = ConvexPiece.from_points(t)
+        except Exception:  # noqa: BLE001 - Qhull on a sliver: it is, within rounding, a segment
+            d = np.linalg.norm(t[:, None, :] - t[None, :, :], axis=2)
+            i, j = np.unravel_index(int(np.argmax(d)), d.shape)
+            piece = ConvexPiece.from_points(t[[i, j]])
         if len(piece.vertices) >= 2:
             parts.append(piece)
     pts = tris.reshape(-1, 3)
@@ -243,16 +276,208 @@ def point_in_mesh(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     return inside
 
 
-def _check_stl_header(path: Path) -> None:
-    """Refuse a binary STL whose header claims more triangles than the file can hold."""
-    with open(path, "rb") as fh:
-        head = fh.read(84)
-    if len(head) == 84 and not head[:5].lower().startswith(b"solid"):
-        count = int.from_bytes(head[80:84], "little")
-        size = path.stat().st_size
+# --------------------------------------------------------------------------- mesh files
+#
+# File safety: a mesh file is read whole (at most MAX_MESH_BYTES) by this module, checked
+# against the counts its header claims, and only then handed to trimesh as bytes, with no
+# resolver: no other file (an OBJ's .mtl, textures, a glTF's buffers) is ever opened.
+
+
+def _regular_file_size(path: Path, what: str = "mesh file") -> int:
+    """Size (bytes) of ``path`` if it is a regular file; ShapeError otherwise (no hang on a
+    FIFO or a device, no exception for an impossible name)."""
+    import stat
+
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise ShapeError(f"{what} not found: {path}") from None
+    except (OSError, ValueError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise ShapeError(f"cannot read {what} {_show(str(path))}: {why}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ShapeError(f"{what} {path} is a directory, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        raise ShapeError(f"{what} {path} is not a regular file")
+    return st.st_size
+
+
+def read_mesh_bytes(path: str | Path) -> tuple[bytes, str]:
+    """``(bytes, format)`` of a mesh file, refused before reading if it is not a regular file,
+    empty, larger than :data:`MAX_MESH_BYTES` or not of a format in :data:`MESH_FORMATS`."""
+    path = Path(path)
+    fmt = path.suffix.lower().lstrip(".")
+    if fmt not in MESH_FORMATS:
+        raise ShapeError(f"mesh {path.name}: format {path.suffix or '(no extension)'!r} is not "
+                         f"supported (supported: {', '.join('.' + f for f in MESH_FORMATS)})")
+    size = _regular_file_size(path)
+    if size == 0:
+        raise ShapeError(f"mesh file is empty: {path}")
+    if size > MAX_MESH_BYTES:
+        raise ShapeError(f"mesh {path.name} is {size} bytes; at most {MAX_MESH_BYTES} are "
+                         "supported (simplify it first)")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_MESH_BYTES + 1)
+    except OSError as exc:
+        raise ShapeError(f"cannot read mesh {path}: {exc.strerror or exc}") from None
+    if len(data) > MAX_MESH_BYTES:
+        raise ShapeError(f"mesh {path.name} is larger than {MAX_MESH_BYTES} bytes")
+    if not data:
+        raise ShapeError(f"mesh file is empty: {path}")
+    return data, fmt
+
+
+def _too_many(name: str, what: str, count: int, limit: int, claimed: bool = True) -> ShapeError:
+    verb = "claims" if claimed else "has"
+    return ShapeError(f"mesh {name} {verb} {count} {what}; at most {limit} are supported "
+                      "(simplify it first)")
+
+
+def _check_stl(data: bytes, name: str) -> None:
+    count = int.from_bytes(data[80:84], "little") if len(data) >= 84 else None
+    if count is not None and len(data) == 84 + 50 * count:  # binary: the size matches the header
         if count > MAX_MESH_TRIANGLES:
-            raise ShapeError(f"mesh {path.name}: header claims {count} triangles; at most "
-                             f"{MAX_MESH_TRIANGLES} are supported")
-        if path.suffix.lower() == ".stl" and 84 + 50 * count > size:
-            raise ShapeError(f"mesh {path.name}: header claims {count} triangles but the file "
-                             f"holds {(size - 84) // 50}")
+            raise _too_many(name, "triangles in its binary STL header", count, MAX_MESH_TRIANGLES)
+        return
+    if data[:1024].lstrip()[:5].lower() == b"solid" and b"\0" not in data[:1024]:
+        triangles = data.lower().count(b"vertex") // 3  # ASCII: three vertices per facet
+        if triangles > MAX_MESH_TRIANGLES:
+            raise _too_many(name, "triangles (ASCII STL)", triangles, MAX_MESH_TRIANGLES, claimed=False)
+        return
+    if count is None:
+        raise ShapeError(f"mesh {name}: not an STL file ({len(data)} bytes: shorter than a binary "
+                         "STL header and not ASCII STL)")
+    if count > MAX_MESH_TRIANGLES:
+        raise _too_many(name, "triangles in its binary STL header", count, MAX_MESH_TRIANGLES)
+    raise ShapeError(f"mesh {name}: binary STL header claims {count} triangles "
+                     f"({84 + 50 * count} bytes), but the file has {len(data)} bytes")
+
+
+def _check_obj(data: bytes, name: str) -> None:
+    import re
+
+    faces = len(re.findall(rb"(?m)^[ \t]*f[ \t]", data))
+    if faces > MAX_MESH_TRIANGLES:
+        raise _too_many(name, "faces (OBJ)", faces, MAX_MESH_TRIANGLES, claimed=False)
+    vertices = len(re.findall(rb"(?m)^[ \t]*v[ \t]", data))
+    if vertices > MAX_MESH_VERTICES:
+        raise _too_many(name, "vertices (OBJ)", vertices, MAX_MESH_VERTICES, claimed=False)
+
+
+def _header_int(token: bytes, name: str, what: str) -> int:
+    try:
+        value = int(token)
+    except ValueError:
+        raise ShapeError(f"mesh {name}: malformed {what}: {_show(token)}") from None
+    if value < 0:
+        raise ShapeError(f"mesh {name}: negative count in {what}: {value}")
+    return value
+
+
+def _check_ply(data: bytes, name: str) -> None:
+    end = data.find(b"end_header", 0, 65536)
+    if not data.startswith(b"ply") or end < 0:
+        raise ShapeError(f"mesh {name}: not a PLY file (it must start with 'ply' and have an "
+                         "'end_header' line within its first 64 KiB)")
+    for line in data[:end].splitlines():
+        words = line.split()
+        if len(words) >= 3 and words[0] == b"element":
+            count = _header_int(words[2], name, "PLY element count")
+            limit = MAX_MESH_TRIANGLES if words[1] == b"face" else MAX_MESH_VERTICES
+            if count > limit:
+                raise _too_many(name, f"{words[1].decode('ascii', 'replace')} elements in its "
+                                "PLY header", count, limit)
+
+
+def _check_off(data: bytes, name: str) -> None:
+    tokens: list[bytes] = []
+    for line in data[:65536].splitlines():
+        line = line.split(b"#", 1)[0]
+        tokens.extend(line.split())
+        if len(tokens) >= 4:
+            break
+    if not tokens or not tokens[0].endswith(b"OFF"):
+        raise ShapeError(f"mesh {name}: not an OFF file (it must start with 'OFF')")
+    counts = tokens[1:4]
+    if len(counts) < 2:
+        raise ShapeError(f"mesh {name}: OFF header has no vertex and face counts")
+    vertices = _header_int(counts[0], name, "OFF vertex count")
+    faces = _header_int(counts[1], name, "OFF face count")
+    if faces > MAX_MESH_TRIANGLES:
+        raise _too_many(name, "faces in its OFF header", faces, MAX_MESH_TRIANGLES)
+    if vertices > MAX_MESH_VERTICES:
+        raise _too_many(name, "vertices in its OFF header", vertices, MAX_MESH_VERTICES)
+
+
+def _check_dae(data: bytes, name: str) -> None:
+    """COLLADA is XML: parse it strictly first (no DTD or entities, no network), and add up
+    the triangle counts its primitives claim."""
+    import re
+
+    from lxml import etree
+
+    parser = etree.XMLParser(resolve_entities=False, no_network=True, load_dtd=False,
+                             huge_tree=False)
+    try:
+        root = etree.fromstring(data, parser=parser)
+    except (etree.XMLSyntaxError, ValueError) as exc:
+        raise ShapeError(f"mesh {name}: malformed COLLADA XML: {exc}") from None
+    if root is None:
+        raise ShapeError(f"mesh {name}: empty COLLADA document")
+    if root.getroottree().docinfo.internalDTD is not None or any(True for _ in root.iter(etree.Entity)):
+        raise ShapeError(f"mesh {name}: XML entity / DTD declarations are not allowed in a mesh")
+    claimed = 0
+    for el in root.iter():
+        tag = el.tag if isinstance(el.tag, str) else ""
+        if re.sub(r"^\{[^}]*\}", "", tag) in ("triangles", "polylist", "polygons", "tristrips",
+                                              "trifans"):
+            claimed += _header_int((el.get("count") or "0").encode(), name, "COLLADA count")
+    if claimed > MAX_MESH_TRIANGLES:
+        raise _too_many(name, "triangles in its COLLADA primitives", claimed, MAX_MESH_TRIANGLES)
+
+
+_HEADER_CHECKS = {"stl": _check_stl, "obj": _check_obj, "ply": _check_ply, "off": _check_off,
+                  "dae": _check_dae}
+
+
+def read_mesh(path: str | Path):
+    """A triangle mesh file as a ``trimesh.Trimesh``, read safely.
+
+    The file must be a regular file of a format in :data:`MESH_FORMATS` (by extension),
+    at most :data:`MAX_MESH_BYTES`; the counts its header claims (binary STL triangle count,
+    PLY/OFF element counts, COLLADA primitive counts; ASCII STL and OBJ are counted) are
+    checked against :data:`MAX_MESH_TRIANGLES` / :data:`MAX_MESH_VERTICES` before it is
+    parsed, and the parsed mesh again.  No other file is opened.
+
+    Raises
+    ------
+    ShapeError : saying which file and why.
+    """
+    import io
+
+    path = Path(path)
+    data, fmt = read_mesh_bytes(path)
+    _HEADER_CHECKS[fmt](data, path.name)
+    import trimesh
+
+    try:
+        with np.errstate(all="ignore"):  # overflowing coordinates: refused below, not warned about
+            loaded = trimesh.load_mesh(io.BytesIO(data), file_type=fmt, resolver=None, process=True)
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many types for bad files
+        raise ShapeError(f"cannot read mesh {path}: {type(exc).__name__}: {_show(str(exc), 200)}") from None
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))))
+    verts = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))))
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ShapeError(f"mesh {path} has no triangles")
+    if verts.ndim != 2 or verts.shape[1] != 3:
+        raise ShapeError(f"mesh {path}: its vertices are not 3-D points (shape {verts.shape})")
+    if len(faces) > MAX_MESH_TRIANGLES:
+        raise _too_many(path.name, "triangles", len(faces), MAX_MESH_TRIANGLES, claimed=False)
+    if len(verts) > MAX_MESH_VERTICES:
+        raise _too_many(path.name, "vertices", len(verts), MAX_MESH_VERTICES, claimed=False)
+    if faces.min() < 0 or faces.max() >= len(verts):
+        raise ShapeError(f"mesh {path}: a face refers to a vertex that does not exist")
+    if not np.all(np.isfinite(verts)):
+        raise ShapeError(f"mesh {path} has non-finite vertices")
+    return loaded

@@ -9,17 +9,28 @@ others are skipped.  Header stamps are published as recorded.
 
 A bag without a joint_states topic, a folder that is not a bag, or a damaged bag is a clear
 error (:class:`BagError`, exit status 2).
+
+Before the bag is handed to ``rosbags``: its ``metadata.yaml`` must be a regular file of at
+most :data:`MAX_METADATA_BYTES`, without YAML aliases, and every storage file it lists must
+be a regular file (a FIFO or a device would block the reader); MCAP chunks that would
+decompress to more than :data:`MAX_CHUNK_BYTES` are refused.  Error messages are one line.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import stat
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+#: the largest metadata.yaml read (bytes)
+MAX_METADATA_BYTES = 16 * 1024 * 1024
+#: the largest uncompressed MCAP chunk accepted (bytes); rosbag2 writes chunks of a few MB
+MAX_CHUNK_BYTES = 256 * 1024 * 1024
 
 #: message types played, by the last name of the topic
 PLAYABLE = {
@@ -29,7 +40,11 @@ PLAYABLE = {
 
 
 class BagError(Exception):
-    """A bag that cannot be played; the message says which and why."""
+    """A bag that cannot be played; the message says which and why, on one line."""
+
+    def __init__(self, message="", *args):
+        lines = [line.strip() for line in str(message).splitlines()]
+        super().__init__(" ".join(line for line in lines if line), *args)
 
 
 @dataclass(frozen=True)
@@ -54,25 +69,85 @@ class PlayStats:
         return sum(self.published.values())
 
 
+def _one_line(text) -> str:
+    """``text`` on one line (library messages often span several), at most 300 characters."""
+    line = " ".join(str(text).split())
+    return line if len(line) <= 300 else line[:297] + "..."
+
+
+def _stat(path: Path):
+    try:
+        return os.stat(path)
+    except (OSError, ValueError):  # missing, a name too long, a NUL byte
+        return None
+
+
 def _bag_dir(path) -> Path:
     p = Path(path)
-    if p.is_file() and p.suffix in (".db3", ".mcap", ".yaml"):
+    st = _stat(p)
+    if st is not None and stat.S_ISREG(st.st_mode) and p.suffix in (".db3", ".mcap", ".yaml"):
         p = p.parent  # a storage file or metadata.yaml inside the bag folder
-    if not p.exists():
-        raise BagError(f"bag not found: {path}")
-    if not p.is_dir() or not (p / "metadata.yaml").is_file():
+        st = _stat(p)
+    if st is None:
+        raise BagError(f"bag not found: {_one_line(path)}")
+    meta = _stat(p / "metadata.yaml")
+    if not stat.S_ISDIR(st.st_mode) or meta is None or not stat.S_ISREG(meta.st_mode):
         raise BagError(f"{path} is not a rosbag2 bag (a folder with metadata.yaml and .db3/.mcap files)")
+    if meta.st_size > MAX_METADATA_BYTES:
+        raise BagError(f"bag {p}: metadata.yaml is {meta.st_size} bytes; at most {MAX_METADATA_BYTES} "
+                       "are supported")
     return p
+
+
+def _check_metadata(bag: Path) -> None:
+    """Refuse what would make ``rosbags`` misbehave before it reads anything: an unparsable or
+    alias-laden metadata.yaml, and storage files that are missing or not regular files."""
+    from .scene import SceneError, load_yaml_text
+
+    try:
+        text = (bag / "metadata.yaml").read_bytes()[:MAX_METADATA_BYTES + 1].decode("utf-8")
+        data = load_yaml_text(text, "metadata.yaml", max_bytes=MAX_METADATA_BYTES)
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BagError(f"cannot read bag {bag}: metadata.yaml: {_one_line(exc)}") from None
+    except SceneError as exc:
+        raise BagError(f"cannot read bag {bag}: {_one_line(exc)}") from None
+    info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f"cannot read bag {bag}: metadata.yaml has no 'rosbag2_bagfile_information' "
+                       "mapping")
+    files = info.get("relative_file_paths", [])
+    if not isinstance(files, list) or not all(isinstance(f, str) and f for f in files):
+        raise BagError(f"cannot read bag {bag}: metadata.yaml: 'relative_file_paths' must be a list "
+                       "of file names")
+    for name in files:
+        st = _stat(bag / name)
+        if st is None:
+            raise BagError(f"cannot read bag {bag}: storage file {_one_line(name)!r} listed in "
+                           "metadata.yaml is missing")
+        if not stat.S_ISREG(st.st_mode):
+            raise BagError(f"cannot read bag {bag}: storage file {_one_line(name)!r} is not a regular file")
 
 
 def _open_reader(path: Path):
     from rosbags.rosbag2 import Reader
 
-    reader = Reader(path)
+    _check_metadata(path)
     try:
+        reader = Reader(path)
         reader.open()
     except Exception as exc:  # rosbags raises ReaderError, sqlite3 and YAML errors …
-        raise BagError(f"cannot read bag {path}: {exc}") from None
+        raise BagError(f"cannot read bag {path}: {_one_line(exc)}") from None
+    try:
+        inner = getattr(reader, "storage", reader)  # rosbags 0.11: Reader wraps a DirectoryReader
+        for storage in getattr(inner, "storages", None) or getattr(reader, "storages", None) or ():
+            for chunk in getattr(storage, "chunks", ()):
+                size = int(getattr(chunk, "uncompressed_size", 0))
+                if size > MAX_CHUNK_BYTES:
+                    raise BagError(f"cannot read bag {path}: an MCAP chunk would decompress to {size} "
+                                   f"bytes; at most {MAX_CHUNK_BYTES} are supported")
+    except BaseException:
+        reader.close()
+        raise
     return reader
 
 
@@ -194,7 +269,7 @@ def _play_once(bag: Path, pubs: dict, rate: float, stop: threading.Event, stats:
                     msg = deserialize_message(bytes(raw), cls)
                 except Exception as exc:
                     raise BagError(f"bag {bag}: a message on {conn.topic} at t={timestamp} ns "
-                                   f"cannot be decoded as {conn.msgtype}: {exc}") from None
+                                   f"cannot be decoded as {conn.msgtype}: {_one_line(exc)}") from None
                 pub.publish(msg)
                 stats.published[out_topic] += 1
                 stats.last_stamp_ns[out_topic] = _stamp_ns(msg)
@@ -203,7 +278,7 @@ def _play_once(bag: Path, pubs: dict, rate: float, stop: threading.Event, stats:
         except BagError:
             raise
         except Exception as exc:  # damaged storage discovered while reading
-            raise BagError(f"cannot read bag {bag}: {exc}") from None
+            raise BagError(f"cannot read bag {bag}: {_one_line(exc)}") from None
     finally:
         reader.close()
 

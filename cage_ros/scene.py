@@ -12,11 +12,17 @@ Schema (every key but ``object`` and ``pose`` optional; paths relative to the fi
     mode: nominal               # or certified
 
 Errors are :class:`SceneError` with a message that names the offending key.
+
+File safety: a scene file is read only if it is a regular file of at most
+:data:`MAX_SCENE_BYTES`; YAML anchors/aliases ("billion laughs"), tags that are not plain
+YAML data and nesting deeper than :data:`MAX_YAML_DEPTH` are refused before anything is
+built.  Every message is one line and quotes at most a short excerpt of the input.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,34 +33,125 @@ from . import objects
 from .checker import DEFAULT_MODE, MODES, GridSpec
 
 MAX_SCENE_BYTES = 1_000_000
+#: YAML documents nested deeper than this are refused (a scene needs 3 levels)
+MAX_YAML_DEPTH = 64
 TOP_KEYS = {"hand", "joints", "object", "pose", "grid", "mode"}
 
 
 class SceneError(ValueError):
-    """A scene file that cannot be used; the message names the key."""
+    """A scene file that cannot be used; the message names the key, on one line."""
+
+    def __init__(self, message="", *args):
+        lines = [line.strip() for line in str(message).splitlines()]
+        super().__init__(" ".join(line for line in lines if line), *args)
+
+
+def _show(value, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (error messages stay one short line)."""
+    try:
+        text = repr(value)
+    except Exception:  # noqa: BLE001 - e.g. a recursive structure's repr
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 class _NoAliasLoader(yaml.SafeLoader):
-    """SafeLoader that refuses anchors/aliases (no 'billion laughs')."""
+    """SafeLoader that refuses anchors/aliases (no 'billion laughs') and deep nesting
+    (the pure-Python composer is recursive)."""
 
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
-            raise SceneError(f"YAML aliases are not allowed (alias *{event.anchor} at line "
-                             f"{event.start_mark.line + 1})")
-        return super().compose_node(parent, index)
+            raise SceneError(f"YAML aliases are not allowed (alias *{_show(event.anchor, 40)[1:-1]} "
+                             f"at line {event.start_mark.line + 1})")
+        depth = getattr(self, "_cage_depth", 0)
+        if depth >= MAX_YAML_DEPTH:
+            mark = self.peek_event().start_mark
+            raise SceneError(f"YAML nested deeper than {MAX_YAML_DEPTH} levels (line {mark.line + 1})")
+        self._cage_depth = depth + 1
+        try:
+            return super().compose_node(parent, index)
+        finally:
+            self._cage_depth = depth
 
 
-def load_yaml_text(text: str, what: str = "scene"):
-    """Parse YAML safely (no aliases, no Python objects)."""
-    if len(text) > MAX_SCENE_BYTES:
-        raise SceneError(f"{what} is larger than {MAX_SCENE_BYTES} bytes")
+def _compose(text: str):
+    """The YAML node tree of ``text`` (one document, or None if empty).
+
+    With libyaml (PyYAML's C extension) the text is composed in C (several times faster;
+    libyaml refuses nesting beyond 1000 levels itself) and the tree is then checked here for
+    aliases (a node reached twice) and depth; without it, by :class:`_NoAliasLoader`.
+    """
+    if not getattr(yaml, "__with_libyaml__", False):
+        loader = _NoAliasLoader(text)
+        try:
+            return loader.get_single_node()
+        finally:
+            loader.dispose()
+    node = yaml.compose(text, Loader=yaml.CSafeLoader)
+    if node is None:
+        return None
+    seen: set[int] = set()
+    stack = [(node, 1)]
+    while stack:
+        n, depth = stack.pop()
+        if id(n) in seen:
+            raise SceneError(f"YAML aliases are not allowed (the node at line {n.start_mark.line + 1}, "
+                             f"column {n.start_mark.column + 1} is used again through an alias)")
+        seen.add(id(n))
+        if depth > MAX_YAML_DEPTH:
+            raise SceneError(f"YAML nested deeper than {MAX_YAML_DEPTH} levels "
+                             f"(line {n.start_mark.line + 1})")
+        if isinstance(n, yaml.SequenceNode):
+            stack.extend((child, depth + 1) for child in n.value)
+        elif isinstance(n, yaml.MappingNode):
+            for key, value in n.value:
+                stack.append((key, depth + 1))
+                stack.append((value, depth + 1))
+    return node
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """A PyYAML error as one line: where, what, and in which construct."""
+    if isinstance(exc, yaml.MarkedYAMLError):
+        parts = []
+        mark = exc.problem_mark or exc.context_mark
+        if mark is not None:
+            parts.append(f"line {mark.line + 1}, column {mark.column + 1}:")
+        parts.append(exc.problem or exc.context or "syntax error")
+        if exc.context and exc.problem:
+            where = ""
+            if exc.context_mark is not None and exc.context_mark is not mark:
+                where = f" (line {exc.context_mark.line + 1}, column {exc.context_mark.column + 1})"
+            parts.append(f"[{exc.context}{where}]")
+        text = " ".join(parts)
+    else:
+        text = str(exc)
+    return " ".join(text.split())
+
+
+def load_yaml_text(text: str, what: str = "scene", max_bytes: int = MAX_SCENE_BYTES):
+    """Parse YAML safely: no aliases, no Python objects, nesting at most MAX_YAML_DEPTH.
+
+    Raises
+    ------
+    SceneError : one line saying what is wrong and where.
+    """
+    if len(text) > max_bytes:
+        raise SceneError(f"{what} is larger than {max_bytes} bytes")
     try:
-        return yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+        node = _compose(text)
+        if node is None:
+            return None
+        return yaml.constructor.SafeConstructor().construct_document(node)
     except SceneError:
         raise
     except yaml.YAMLError as exc:
-        raise SceneError(f"{what} is not valid YAML: {exc}") from None
+        raise SceneError(f"{what} is not valid YAML: {_yaml_problem(exc)}") from None
+    except RecursionError:
+        raise SceneError(f"{what}: YAML nested too deeply") from None
+    except (ValueError, TypeError, OverflowError) as exc:  # e.g. a !!timestamp out of range
+        raise SceneError(f"{what} is not valid YAML: {type(exc).__name__}: {_show(str(exc), 120)}") from None
 
 
 @dataclass
@@ -75,48 +172,91 @@ class Scene:
         return self.hand.geometry(self.joints)
 
 
+def _is_file(path: Path) -> bool:
+    """``path.is_file()`` that says False, never raises, for impossible names (too long, NUL)."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
+
+
 def load_scene(path: str | Path) -> Scene:
+    """Read and check a scene file (see the module docstring); raises :class:`SceneError`."""
+    import stat
+
     path = Path(path)
-    if not path.is_file():
-        raise SceneError(f"scene file not found: {path}")
-    if path.stat().st_size > MAX_SCENE_BYTES:
+    try:
+        st = os.stat(path)
+    except (OSError, ValueError):
+        raise SceneError(f"scene file not found: {_show(str(path), 200)[1:-1]}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise SceneError(f"scene file {path} is not a regular file")
+    if st.st_size > MAX_SCENE_BYTES:
         raise SceneError(f"scene file {path} is larger than {MAX_SCENE_BYTES} bytes")
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SceneError(f"cannot read scene file {path}: {exc}") from None
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_SCENE_BYTES + 1)
+        text = data.decode("utf-8")
+    except OSError as exc:
+        raise SceneError(f"cannot read scene file {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"scene file {path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     return parse_scene(load_yaml_text(text, f"scene file {path.name}"), base_dir=path.parent, source=path)
+
+
+def _hint(value) -> str:
+    """' (write 1.0e-3: …)' when a string looks like a number YAML 1.1 does not read as one."""
+    if isinstance(value, str):
+        try:
+            float(value)
+        except ValueError:
+            return ""
+        return " (YAML reads it as text: write exponents with a dot, e.g. 1.0e-3)"
+    return ""
 
 
 def _numbers(value, count: int, key: str) -> np.ndarray:
     if not isinstance(value, (list, tuple)) or len(value) != count:
-        raise SceneError(f"'{key}' must be a list of {count} numbers, got {value!r}")
+        raise SceneError(f"'{key}' must be a list of {count} numbers, got {_show(value)}")
+    if any(isinstance(v, bool) for v in value):
+        raise SceneError(f"'{key}' must hold numbers, not booleans")
+    bad = next((v for v in value if not isinstance(v, (int, float))), None)
+    if bad is not None:
+        raise SceneError(f"'{key}' must be a list of {count} numbers, got {_show(value)}{_hint(bad)}")
     try:
         arr = np.array([float(v) for v in value])
-    except (TypeError, ValueError):
-        raise SceneError(f"'{key}' must be a list of {count} numbers, got {value!r}") from None
-    if isinstance(value, (list, tuple)) and any(isinstance(v, bool) for v in value):
-        raise SceneError(f"'{key}' must hold numbers, not booleans")
+    except OverflowError:
+        arr = np.array([math.inf])
     if not np.all(np.isfinite(arr)):
-        raise SceneError(f"'{key}' must be finite, got {value!r}")
+        raise SceneError(f"'{key}' must be finite, got {_show(value)}")
     return arr
 
 
 def _number(value, key: str, positive: bool = True) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SceneError(f"'{key}' must be a number, got {value!r}")
-    v = float(value)
+        raise SceneError(f"'{_cut(key)}' must be a number, got {_show(value)}{_hint(value)}")
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
     if not math.isfinite(v) or (positive and v <= 0):
-        raise SceneError(f"'{key}' must be a finite number{' > 0' if positive else ''}, got {value!r}")
+        raise SceneError(f"'{_cut(key)}' must be a finite number{' > 0' if positive else ''}, "
+                         f"got {_show(value)}")
     return v
+
+
+def _cut(text: str, limit: int = 60) -> str:
+    text = str(text)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _mapping(value, key: str, allowed: set[str]) -> dict:
     if not isinstance(value, dict):
         raise SceneError(f"'{key}' must be a mapping, got {type(value).__name__}")
-    unknown = sorted(str(k) for k in value if k not in allowed)
+    unknown = sorted(_cut(k) for k in value if not isinstance(k, str) or k not in allowed)
     if unknown:
-        raise SceneError(f"unknown key(s) in '{key}': {', '.join(unknown)} "
+        shown = ", ".join(unknown[:8]) + (f", … ({len(unknown)} in all)" if len(unknown) > 8 else "")
+        raise SceneError(f"unknown key(s) in '{key}': {shown} "
                          f"(allowed: {', '.join(sorted(allowed))})")
     return value
 
@@ -130,16 +270,20 @@ def parse_object(spec, base_dir: Path | None = None, key: str = "object") -> obj
         if kind == "mesh":
             if "file" not in spec:
                 raise SceneError(f"'{key}.file' is missing for a mesh object")
-            f = Path(str(spec["file"]))
+            if not isinstance(spec["file"], str) or not spec["file"]:
+                raise SceneError(f"'{key}.file' must be a file name, got {_show(spec['file'])}")
+            f = Path(spec["file"])
             if base_dir is not None and not f.is_absolute():
                 f = base_dir / f
             scale = _number(spec.get("scale", 1.0), f"{key}.scale")
             return objects.mesh(f, scale=scale)
+        if not isinstance(kind, str):
+            raise SceneError(f"'{key}.type' must be box, sphere, cylinder, cone or mesh, got {_show(kind)}")
         if "dimensions" not in spec:
             raise SceneError(f"'{key}.dimensions' is missing")
         dims = spec["dimensions"]
         if not isinstance(dims, (list, tuple)):
-            raise SceneError(f"'{key}.dimensions' must be a list of numbers (metres), got {dims!r}")
+            raise SceneError(f"'{key}.dimensions' must be a list of numbers (metres), got {_show(dims)}")
         return objects.from_name(str(kind), dims)
     except objects.ShapeError as exc:
         raise SceneError(f"'{key}': {exc}") from None
@@ -155,7 +299,7 @@ def parse_grid(spec) -> GridSpec:
     from .orientations import VALID_SIZES
 
     if isinstance(n, bool) or not isinstance(n, int) or n not in VALID_SIZES:
-        raise SceneError(f"'grid.orientations' must be one of {list(VALID_SIZES)}, got {n!r}")
+        raise SceneError(f"'grid.orientations' must be one of {list(VALID_SIZES)}, got {_show(n)}")
     center = spec.get("box_center")
     center = None if center is None else tuple(_numbers(center, 3, "grid.box_center"))
     if box is not None and box / voxel > 2000:
@@ -168,15 +312,16 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None) 
 
     if not isinstance(data, dict):
         raise SceneError("a scene must be a YAML mapping with at least 'object' and 'pose'")
-    unknown = sorted(str(k) for k in data if k not in TOP_KEYS)
+    unknown = sorted(_cut(k) for k in data if not isinstance(k, str) or k not in TOP_KEYS)
     if unknown:
-        raise SceneError(f"unknown key(s): {', '.join(unknown)} (allowed: {', '.join(sorted(TOP_KEYS))})")
+        shown = ", ".join(unknown[:8]) + (f", … ({len(unknown)} in all)" if len(unknown) > 8 else "")
+        raise SceneError(f"unknown key(s): {shown} (allowed: {', '.join(sorted(TOP_KEYS))})")
     for key in ("object", "pose"):
         if key not in data:
             raise SceneError(f"'{key}' is missing")
     hand_spec = data.get("hand", "paper")
     if not isinstance(hand_spec, str) or not hand_spec:
-        raise SceneError(f"'hand' must be 'paper' or a URDF file path, got {hand_spec!r}")
+        raise SceneError(f"'hand' must be 'paper' or a URDF file path, got {_show(hand_spec)}")
     try:
         if hand_spec == "paper":
             hand = Hand.paper()
@@ -184,20 +329,23 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None) 
             p = Path(hand_spec)
             if base_dir is not None and not p.is_absolute():
                 p = base_dir / p
-            if not p.is_file():
-                raise SceneError(f"'hand': URDF file not found: {p}")
+            if not _is_file(p):
+                raise SceneError(f"'hand': URDF file not found: {_show(str(p), 200)[1:-1]}")
             hand = Hand.from_urdf(p)
     except HandError as exc:
         raise SceneError(f"'hand': {exc}") from None
     joints_raw = data.get("joints") or {}
     if not isinstance(joints_raw, dict):
-        raise SceneError(f"'joints' must be a mapping of joint name to position, got {joints_raw!r}")
+        raise SceneError(f"'joints' must be a mapping of joint name to position, got {_show(joints_raw)}")
+    known = set(hand.joint_names)
+    unknown_joints = sorted(_cut(n) for n in joints_raw if not isinstance(n, str) or n not in known)
+    if unknown_joints:
+        shown = ", ".join(unknown_joints[:8]) + (f", … ({len(unknown_joints)} in all)"
+                                                 if len(unknown_joints) > 8 else "")
+        raise SceneError(f"'joints': unknown joint(s) for hand {_show(hand.name)}: {shown}")
     joints = {}
     for name, value in joints_raw.items():
-        joints[str(name)] = _number(value, f"joints.{name}", positive=False)
-    unknown_joints = sorted(set(joints) - set(hand.joint_names))
-    if unknown_joints:
-        raise SceneError(f"'joints': unknown joint(s) for hand {hand.name!r}: {', '.join(unknown_joints)}")
+        joints[name] = _number(value, f"joints.{name}", positive=False)
     obj = parse_object(data["object"], base_dir)
     pose = _mapping(data["pose"], "pose", {"position", "orientation"})
     if "position" not in pose:
@@ -209,7 +357,7 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None) 
         raise SceneError(f"'pose.orientation' must be a unit quaternion (x, y, z, w); norm is {norm:.6g}")
     grid = parse_grid(data.get("grid"))
     mode = data.get("mode", DEFAULT_MODE)
-    if mode not in MODES:
-        raise SceneError(f"'mode' must be one of {', '.join(MODES)}, got {mode!r}")
+    if not isinstance(mode, str) or mode not in MODES:
+        raise SceneError(f"'mode' must be one of {', '.join(MODES)}, got {_show(mode)}")
     return Scene(hand, joints, obj, position, orientation / norm, grid, mode, source, data)
 

@@ -4,10 +4,28 @@
 plain `pytest` (or `.venv/bin/python -m pytest`) just as safe: DDS discovery stays on this
 machine and the tests use a DDS domain of their own, so parallel runs do not hear each other.
 Child processes started by tests inherit the settings.
+
+Hypothesis profiles (property-based and fuzz tests): ``HYPOTHESIS_PROFILE`` selects one,
+``ci`` by default —
+
+* ``ci``: bounded and deterministic (``derandomize``), :data:`PROFILE_EXAMPLES` ``["ci"]``
+  examples per property;
+* ``long``: ten times as many examples, random (a new sample every run), failures kept in
+  ``.hypothesis/`` and printed with their reproduction blob.
+
+``CAGE_ROS_FUZZ_FACTOR`` (an integer >= 1, default 1) multiplies ``max_examples`` on top, in
+both profiles, for the tests that take their count from the profile or from
+:func:`fuzz_examples`.  ``make fuzz`` runs the fuzz tests (``test/test_*fuzz*.py``) with
+``HYPOTHESIS_PROFILE=long CAGE_ROS_FUZZ_FACTOR=20``.  Tests that pass ``max_examples``
+themselves (``@settings(max_examples=N)``) keep N unless they scale it with
+:func:`fuzz_examples` or :data:`FUZZ_FACTOR`.
 """
 
 import os
 import sys
+from datetime import timedelta
+
+import pytest
 
 if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "OFF":
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -26,3 +44,53 @@ def pytest_configure(config):
     # lark (used by the rosidl parsers behind the message packages) imports sre_parse.
     config.addinivalue_line("filterwarnings", "ignore:module 'sre_parse' is deprecated:DeprecationWarning")
     config.addinivalue_line("filterwarnings", "ignore:module 'sre_constants' is deprecated:DeprecationWarning")
+
+
+# ----------------------------------------------------------------------------- hypothesis
+
+
+def _fuzz_factor() -> int:
+    raw = os.environ.get("CAGE_ROS_FUZZ_FACTOR", "").strip() or "1"
+    try:
+        value = int(raw)
+    except ValueError:
+        raise pytest.UsageError(f"CAGE_ROS_FUZZ_FACTOR must be an integer >= 1, got {raw!r}") from None
+    if value < 1:
+        raise pytest.UsageError(f"CAGE_ROS_FUZZ_FACTOR must be an integer >= 1, got {raw!r}")
+    return value
+
+
+#: the multiplier of max_examples (env CAGE_ROS_FUZZ_FACTOR, default 1)
+FUZZ_FACTOR = _fuzz_factor()
+#: examples per property of each profile, before FUZZ_FACTOR
+PROFILE_EXAMPLES = {"ci": 100, "long": 1000}
+#: the profile in use (env HYPOTHESIS_PROFILE, default "ci")
+HYPOTHESIS_PROFILE = os.environ.get("HYPOTHESIS_PROFILE", "").strip() or "ci"
+#: a single example slower than this is a failure (a hang, or a blow-up), in every profile
+FUZZ_DEADLINE = timedelta(seconds=10)
+
+
+def fuzz_examples(ci_examples: int) -> int:
+    """``max_examples`` for a property that runs ``ci_examples`` examples in the ``ci`` profile:
+    scaled as the profile is (``long``: x10) and by :data:`FUZZ_FACTOR`."""
+    scale = PROFILE_EXAMPLES.get(HYPOTHESIS_PROFILE, PROFILE_EXAMPLES["ci"]) / PROFILE_EXAMPLES["ci"]
+    return max(1, int(ci_examples * scale) * FUZZ_FACTOR)
+
+
+def _register_profiles() -> None:
+    try:
+        from hypothesis import HealthCheck, settings
+    except ImportError:  # hypothesis is in requirements.lock; without it only its tests fail
+        return
+    common = dict(deadline=FUZZ_DEADLINE, suppress_health_check=[HealthCheck.too_slow])
+    settings.register_profile("ci", max_examples=PROFILE_EXAMPLES["ci"] * FUZZ_FACTOR, derandomize=True,
+                              database=None, print_blob=False, **common)
+    settings.register_profile("long", max_examples=PROFILE_EXAMPLES["long"] * FUZZ_FACTOR,
+                              derandomize=False, print_blob=True, **common)
+    if HYPOTHESIS_PROFILE not in PROFILE_EXAMPLES:
+        raise pytest.UsageError(f"HYPOTHESIS_PROFILE must be one of {', '.join(PROFILE_EXAMPLES)}, "
+                                f"got {HYPOTHESIS_PROFILE!r}")
+    settings.load_profile(HYPOTHESIS_PROFILE)
+
+
+_register_profiles()
