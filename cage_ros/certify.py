@@ -617,7 +617,7 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             break
         if remaining() <= 0:
             break
-        graph, slices = evaluate_all(hand, obj, vgrid, red, progress)  # the rest of the level
+        graph, slices = evaluate_all(hand, obj, vgrid, red, progress, store=store)  # the rest
         state["evaluated"] += red.n
         state["count"] = graph.component_count()
         nominal_cost = time.perf_counter() - level_start - plan_time

@@ -262,14 +262,17 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
 
 
 def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
-                 progress=None, grow: float = 0.0) -> tuple[ComponentGraph, list[OrientationSlice]]:
+                 progress=None, grow: float = 0.0,
+                 store: "SliceStore | None" = None) -> tuple[ComponentGraph, list[OrientationSlice]]:
     """Rasterise and label every representative orientation, then link neighbours.
 
     Free components that touch the boundary of ``vgrid`` count as unbounded, so ``vgrid``
-    may be a :func:`region_of_interest` of the user's box.
+    may be a :func:`region_of_interest` of the user's box.  ``store``: the lazy store of
+    these inputs a search has already used (its slices are kept; default: the cached one).
     """
     key = (_fingerprint(hand, obj), vgrid, id(reduced), float(grow))
-    store = slice_store(hand, obj, vgrid, reduced, grow)
+    if store is None:
+        store = slice_store(hand, obj, vgrid, reduced, grow)
     hit = _EVALUATIONS.get(key)
     if hit is not None and hit[1] is store and hit[2] is not None:
         if progress is not None:
@@ -383,7 +386,7 @@ class _EvaluationCache:
     A query that changes only the object's start pose (or mode) reuses them.
     """
 
-    def __init__(self, max_bytes: int = 512 * 1024**2):
+    def __init__(self, max_bytes: int = 256 * 1024**2):
         self.max_bytes = max_bytes
         self._items: dict = {}
         self._lock = threading.Lock()
