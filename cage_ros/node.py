@@ -17,21 +17,60 @@ Threads
   (running or waiting) — more are refused at once as busy.  The executor has enough
   threads for that many calls plus the intake.
 
-Failure policy (for issue 7): no input can crash the node or corrupt its state.  Every
-entry point validates and refuses with a reason (a throttled warning for topics,
+Failure policy
+--------------
+No input can crash the node or corrupt its state.  Every entry point validates and refuses
+with a reason (a throttled warning and a counter on ``/diagnostics`` for topics,
 ``success=false`` + ``message`` for the service, ``SetParametersResult.reason`` for
-parameters), keeping the previous good state.  A computation that raises publishes an
-``UNKNOWN`` verdict with the reason and is reported on ``/diagnostics``; the node keeps
-serving.
+parameters), keeping the previous good state.  Messages that quote the input are bounded
+(long lists shortened, long strings cut).
+
+* **joint_states** (:func:`cage_ros.ros_convert.joint_update`): refused as a whole —
+  mismatched ``name`` / ``position`` lengths, ``velocity`` or ``effort`` neither empty nor
+  one per name, no names, an empty or duplicate name, more than 10 000 names (checked
+  first: a huge message costs only its deserialisation), a NaN/inf position of one of the
+  hand's joints, an invalid stamp (``sec < 0`` or ``nanosec >= 10**9``).  Joints the hand
+  does not have are ignored.  A position outside the URDF limits is **clamped** (encoders
+  overshoot; counted and warned).
+* **Stamps** (``header.stamp``; zero means "now", the node's clock).  A stamp older than
+  the newest one already applied to the same joint, by at most 1 s, is a late
+  (out-of-order) message: refused, the newer state is kept.  A step back of more than
+  1 s is a clock reset — ``ros2 bag play --loop``, a simulation reset — accepted with a
+  warning, so the node never locks itself out.  Stamps are never compared with the node's
+  clock to refuse anything (bag replays and simulators stamp in their own time); one more
+  than 1 s ahead of the node's clock is accepted with a warning (clocks not synchronised,
+  or ``use_sim_time`` not set like the publisher's).  Order is tracked per joint, so
+  several publishers with slightly different clocks may each cover some joints.
+* **~/check_cage**: see :meth:`CageNode._prepare_query` and the README (every refusal says
+  what and why; a what-if posture outside the joint limits is *refused*, not clamped: it is
+  a deliberate request, not a noisy sensor).  ``voxel_size`` must be 0 or within the
+  parameter's range (1e-5 to 1 m); a grid over ``memory_budget`` is refused saying how much
+  it needs.
+* **Faults**: a computation that raises — a refusal of the engine (``QueryError`` …) or
+  any unexpected exception from a bug — publishes an ``UNKNOWN`` verdict with the reason
+  and is reported on ``/diagnostics`` (ERROR); the worker thread survives, forgets the
+  failed inputs and computes the next state (at most one retry per
+  :data:`ERROR_RETRY_S`), even if it is unchanged.  Every ROS callback catches what it
+  does not expect, so no exception reaches the executor.  A service client that goes away
+  before its answer costs nothing but the computation.
+* **Shutdown**: SIGINT/SIGTERM (or ``rclpy.shutdown``) end the process within a second,
+  even mid-computation (about 0.3-0.6 s here): computations run outside the executor's
+  threads, in daemon threads that are abandoned (they stop at their next progress step);
+  waiting service calls are answered "the node is shutting down"; :func:`main` gives the
+  engine's worker processes :data:`WORKER_GRACE_S` to finish their chunk, then terminates
+  them, and a last-resort watchdog ends the process if the interpreter's own exit hangs
+  (:func:`_exit_watchdog`).
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
 import sys
 import threading
 import time
+import traceback
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -57,9 +96,10 @@ from . import checker, objects, orientations, parallel
 from .checker import GridSpec, QueryError, check_cage
 from .hand import Hand, HandError
 from .objects import ShapeError
-from .ros_convert import (IntakeError, build_markers, joint_update, max_joint_change,
-                          ns_to_stamp, object_from_msg, pose_change, pose_to_arrays,
-                          stamp_to_ns, unknown_verdict, verdict_to_msg)
+from .ros_convert import (STAMP_FUTURE_WARN_NS, IntakeError, build_markers, check_joint_arrays,
+                          check_stamp, joint_update, max_joint_change, ns_to_stamp,
+                          object_from_msg, pose_change, pose_to_arrays, short_list, shown,
+                          stamp_order, unknown_verdict, verdict_to_msg)
 
 NODE_NAME = "cage_node"
 
@@ -82,6 +122,12 @@ OBJECT_TYPES = ("box", "sphere", "cylinder", "cone", "mesh")
 WARN_THROTTLE_S = 5.0
 #: most results kept for reuse (identical inputs are answered from here)
 RESULT_CACHE_SIZE = 16
+#: after an unexpected error in the monitor, wait at least this long (s) before computing again
+ERROR_RETRY_S = 0.5
+#: destroy_node() waits at most this long (s) for the monitor worker (a daemon) to stop
+STOP_JOIN_S = 2.0
+#: longest exception text quoted in a verdict or refusal (characters)
+MAX_ERROR_CHARS = 300
 
 
 # =============================================================================== parameters
@@ -246,8 +292,9 @@ def build_config(values: dict, previous: NodeConfig | None = None) -> NodeConfig
     if not hand.joint_names:
         raise ConfigError(f"hand: {hand.name!r} has no actuated joints to monitor")
     base_frame = str(v["base_frame"]).strip() or hand.base_frame
-    if any(c.isspace() for c in base_frame):
-        raise ConfigError(f"base_frame must not contain white space, got {base_frame!r}")
+    if any(c.isspace() or not c.isprintable() for c in base_frame):
+        raise ConfigError(f"base_frame must not contain white space or control characters, "
+                          f"got {shown(base_frame)}")
 
     kind = str(v["object_type"]).strip()
     if kind not in OBJECT_TYPES:
@@ -347,12 +394,19 @@ class _Snapshot:
 @dataclass
 class _Stats:
     joint_states_accepted: int = 0
-    joint_states_refused: int = 0
+    joint_states_refused: int = 0  # all refusals, the late ones included
+    joint_states_late: int = 0  # refused as out of order (stamp_order 'late')
+    joint_states_ignored: int = 0  # valid, but none of the hand's joints (another robot's)
     joint_states_clamped: int = 0
+    stamp_resets: int = 0  # accepted steps back in time (bag loop, simulation reset)
+    stamps_in_future: int = 0  # accepted stamps ahead of the node's clock
     object_poses_accepted: int = 0
     object_poses_refused: int = 0
+    last_refusal: str = ""  # why the last joint state or object pose was refused
     computations: int = 0
     computations_failed: int = 0
+    internal_errors: int = 0  # unexpected exceptions caught (monitor, callbacks, service)
+    markers_failed: int = 0
     cache_hits: int = 0
     queries_answered: int = 0
     queries_refused: int = 0
@@ -421,7 +475,9 @@ class CageNode(Node):
         self._stopping = threading.Event()
         self._dirty = False
         self._joints: dict[str, float] = {}
+        self._joint_stamps: dict[str, int] = {}  # newest stamp applied to each joint (ns)
         self._stamp_ns = 0
+        self._retry_at = 0.0  # monotonic time before which the monitor does not compute again
         self._received: float | None = None
         self._position = self._config.position.copy()
         self._orientation = self._config.orientation.copy()
@@ -477,15 +533,33 @@ class CageNode(Node):
         with self._cond:
             return self._stats.copy()
 
-    def destroy_node(self):
-        """Stop the monitor worker (abandoning a running computation), then destroy."""
+    def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """The monitored object's ``(position, orientation)`` in the base frame, copies."""
+        with self._cond:
+            return self._position.copy(), self._orientation.copy()
+
+    def latest_stamp_ns(self) -> int:
+        """Stamp (ns) of the newest joint state accepted (0 before any)."""
+        with self._cond:
+            return self._stamp_ns
+
+    def stop(self) -> None:
+        """Abandon running computations and stop the monitor worker (idempotent, any thread).
+
+        Waiting service calls are answered "the node is shutting down" at once; a running
+        computation ends at its next progress step (it runs in a daemon thread)."""
         stopping = getattr(self, "_stopping", None)
-        if stopping is not None:
+        if stopping is not None and not stopping.is_set():
             stopping.set()
             with self._cond:
                 self._cond.notify_all()
-            if self._worker.is_alive() and self._worker is not threading.current_thread():
-                self._worker.join(timeout=5.0)
+
+    def destroy_node(self, join_timeout: float = STOP_JOIN_S):
+        """:meth:`stop`, wait up to ``join_timeout`` s for the monitor worker, then destroy."""
+        self.stop()
+        worker = getattr(self, "_worker", None)
+        if worker is not None and worker.is_alive() and worker is not threading.current_thread():
+            worker.join(timeout=join_timeout)
         return super().destroy_node()
 
     # ------------------------------------------------------------------ parameters
@@ -514,6 +588,7 @@ class CageNode(Node):
             if hand_changed:
                 keep = set(cfg.hand.joint_names)
                 self._joints = {k: q for k, q in self._joints.items() if k in keep}
+                self._joint_stamps = {k: t for k, t in self._joint_stamps.items() if k in keep}
             if {"object_position", "object_orientation"} & changed.keys():
                 self._position = cfg.position.copy()
                 self._orientation = cfg.orientation.copy()
@@ -525,50 +600,126 @@ class CageNode(Node):
     # ------------------------------------------------------------------ intake
 
     def _on_joint_state(self, msg: JointState) -> None:
+        try:
+            self.take_joint_state(msg)
+        except Exception as exc:  # a bug must not reach the executor (it would end spin())
+            self._internal_error("joint_states callback", exc)
+
+    def take_joint_state(self, msg: JointState) -> tuple[str, str]:
+        """Apply one ``joint_states`` message (the intake; see the module docstring).
+
+        Returns ``(outcome, reason)``: outcome ``'accepted'``, ``'ignored'`` (none of the
+        hand's joints) or ``'refused'`` (the state is unchanged); reason says why ('' when
+        accepted without remark).  Warnings are throttled; every outcome is counted.
+        """
         cfg = self._config
         try:
-            update = joint_update(msg.name, msg.position, cfg.limits)
+            update = joint_update(msg.name, msg.position, cfg.limits, msg.velocity, msg.effort)
+            stamp_ns = check_stamp(msg.header.stamp)
         except IntakeError as exc:
-            with self._cond:
-                self._stats.joint_states_refused += 1
-            self.get_logger().warning(f"joint_states: {exc}", throttle_duration_sec=WARN_THROTTLE_S)
-            return
-        if update.clamped:
-            self.get_logger().warning(
-                f"joint_states: position(s) of {', '.join(update.clamped)} outside the URDF limits; "
-                "clamped into them", throttle_duration_sec=WARN_THROTTLE_S)
+            return self._refuse_joint_state(f"joint_states: {exc}")
         if not update.positions:
-            return  # none of the hand's joints: another robot's joint states
-        stamp_ns = stamp_to_ns(msg.header.stamp) or self.get_clock().now().nanoseconds
+            with self._cond:
+                self._stats.joint_states_ignored += 1
+                none_yet = not self._joints
+            if none_yet:  # a hint for mismatched names; silent once the hand's joints arrive
+                self.get_logger().warning(
+                    f"joint_states: a message naming {short_list(msg.name, 4)} has none of the hand's "
+                    f"joints ({short_list(cfg.hand.joint_names, 4)}); ignored",
+                    throttle_duration_sec=WARN_THROTTLE_S)
+            return "ignored", "none of the hand's joints"
+        now_ns = self.get_clock().now().nanoseconds
+        if stamp_ns == 0:
+            stamp_ns = now_ns
+        notes = []
+        if update.clamped:
+            notes.append(f"position(s) of {short_list(update.clamped)} outside the URDF limits; "
+                         "clamped into them")
+        ahead = False
         with self._cond:
-            self._joints.update(update.positions)
-            self._stamp_ns = stamp_ns
-            self._received = time.monotonic()
-            self._stats.joint_states_accepted += 1
-            self._stats.joint_states_clamped += bool(update.clamped)
-            self._dirty = True
-            self._cond.notify_all()
+            newest = max((self._joint_stamps[j] for j in update.positions if j in self._joint_stamps),
+                         default=None)
+            order = stamp_order(stamp_ns, newest)
+            if order == "late":
+                self._stats.joint_states_late += 1
+            else:
+                self._joints.update(update.positions)
+                for j in update.positions:
+                    self._joint_stamps[j] = stamp_ns
+                self._stamp_ns = stamp_ns
+                self._received = time.monotonic()
+                s = self._stats
+                s.joint_states_accepted += 1
+                s.joint_states_clamped += bool(update.clamped)
+                s.stamp_resets += order == "reset"
+                ahead = now_ns > 0 and stamp_ns - now_ns > STAMP_FUTURE_WARN_NS
+                s.stamps_in_future += ahead
+                self._dirty = True
+                self._cond.notify_all()
+        if order == "late":
+            return self._refuse_joint_state(
+                f"joint_states: stamp {stamp_ns * 1e-9:.9f} s is {(newest - stamp_ns) * 1e-9:.3f} s older "
+                "than the newest state already applied to these joints: a late (out-of-order) message; "
+                "dropped, the newer state is kept")
+        if order == "reset":
+            notes.append(f"stamp jumped back by {(newest - stamp_ns) * 1e-9:.3f} s: taken as a clock reset "
+                         "(a bag replayed in a loop, a simulation reset); accepted")
+        if ahead:
+            notes.append(f"stamp is {(stamp_ns - now_ns) * 1e-9:.3f} s ahead of the node's clock "
+                         "(clocks not synchronised, or use_sim_time differs from the publisher's); accepted")
+        for note in notes:
+            self.get_logger().warning(f"joint_states: {note}", throttle_duration_sec=WARN_THROTTLE_S)
+        return "accepted", "; ".join(notes)
+
+    def _refuse_joint_state(self, reason: str) -> tuple[str, str]:
+        with self._cond:
+            self._stats.joint_states_refused += 1
+            self._stats.last_refusal = reason
+        self.get_logger().warning(reason, throttle_duration_sec=WARN_THROTTLE_S)
+        return "refused", reason
 
     def _on_object_pose(self, msg: PoseStamped) -> None:
+        try:
+            self.take_object_pose(msg)
+        except Exception as exc:  # a bug must not reach the executor
+            self._internal_error("~/object_pose callback", exc)
+
+    def take_object_pose(self, msg: PoseStamped) -> tuple[str, str]:
+        """Apply one ``~/object_pose`` message; returns ``(outcome, reason)`` as
+        :meth:`take_joint_state` does (outcome ``'accepted'`` or ``'refused'``)."""
         cfg = self._config
         try:
             position, orientation = self._pose_in_base(msg, cfg, "~/object_pose")
         except _Refusal as exc:
             with self._cond:
                 self._stats.object_poses_refused += 1
+                self._stats.last_refusal = str(exc)
             self.get_logger().warning(str(exc), throttle_duration_sec=WARN_THROTTLE_S)
-            return
+            return "refused", str(exc)
         with self._cond:
             self._position, self._orientation = position, orientation
             self._stats.object_poses_accepted += 1
             self._dirty = True
             self._cond.notify_all()
+        return "accepted", ""
+
+    def _internal_error(self, where: str, exc: BaseException) -> str:
+        """Count and log an unexpected exception (with its traceback); returns its text."""
+        text = _exc_text(exc)
+        with self._cond:
+            self._stats.internal_errors += 1
+            self._stats.last_error = f"{where}: internal error: {text}"
+            self._stats.last_error_time = time.monotonic()
+        if not self._stopping.is_set():
+            self.get_logger().error(f"{where}: internal error: {text}\n{traceback.format_exc(limit=8)}",
+                                    throttle_duration_sec=WARN_THROTTLE_S)
+        return text
 
     @staticmethod
     def _pose_in_base(msg: PoseStamped, cfg: NodeConfig, what: str) -> tuple[np.ndarray, np.ndarray]:
         frame = msg.header.frame_id
         if frame not in ("", cfg.base_frame):
-            raise _Refusal(f"{what}: header.frame_id is {frame!r}, but poses must be in the hand's "
+            raise _Refusal(f"{what}: header.frame_id is {shown(frame)}, but poses must be in the hand's "
                            f"base frame {cfg.base_frame!r} (or empty); transform the pose first")
         position, orientation = pose_to_arrays(msg.pose)
         if not np.all(np.isfinite(position)):
@@ -582,21 +733,44 @@ class CageNode(Node):
     # ------------------------------------------------------------------ the monitor worker
 
     def _worker_loop(self) -> None:
+        """The monitor worker: compute the newest state whenever there is one; never dies."""
         while not self._stopping.is_set():
-            with self._cond:
-                self._cond.wait_for(lambda: self._dirty or self._stopping.is_set())
+            try:
+                snap = self._next_snapshot()
+                if snap is None:
+                    return
+                try:
+                    self._monitor_step(snap)
+                except _Cancelled:
+                    continue
+                except BaseException as exc:  # a bug (any exception, SystemExit too): report, keep serving
+                    if self._stopping.is_set():
+                        return
+                    text = self._internal_error("monitor", exc)
+                    self._last_inputs = None  # the next state is computed, even if unchanged
+                    with self._cond:
+                        self._retry_at = time.monotonic() + ERROR_RETRY_S
+                    self._record_failure(f"internal error in the monitor: {text}", snap)
+            except Exception:  # the reporting itself failed: the thread must still not die
                 if self._stopping.is_set():
                     return
-                self._dirty = False
-                snap = _Snapshot(self._config, dict(self._joints), self._stamp_ns, self._received,
-                                 self._position.copy(), self._orientation.copy())
-            try:
-                self._monitor_step(snap)
-            except _Cancelled:
-                continue
-            except Exception as exc:  # never let the worker die
-                self._record_failure(f"internal error in the monitor: {exc!r}", snap)
-                self.get_logger().error(f"monitor: {exc!r}")
+                with self._cond:
+                    self._cond.wait(ERROR_RETRY_S)
+
+    def _next_snapshot(self) -> _Snapshot | None:
+        """Wait for a new state (and the end of an error back-off); ``None`` when stopping."""
+        with self._cond:
+            while True:
+                self._cond.wait_for(lambda: self._dirty or self._stopping.is_set())
+                if self._stopping.is_set():
+                    return None
+                pause = self._retry_at - time.monotonic()
+                if pause <= 0:
+                    break
+                self._cond.wait(pause)  # stop() wakes this
+            self._dirty = False
+            return _Snapshot(self._config, dict(self._joints), self._stamp_ns, self._received,
+                             self._position.copy(), self._orientation.copy())
 
     def _monitor_step(self, snap: _Snapshot) -> None:
         cfg = snap.config
@@ -635,9 +809,8 @@ class CageNode(Node):
             self._record_failure(str(exc), snap)
             return
         msg = verdict_to_msg(result, cfg.base_frame, stamp)
-        self._publish_verdict(msg)
         latency = time.monotonic() - snap.received if snap.received is not None else math.nan
-        with self._cond:
+        with self._cond:  # the figures first: whoever sees the verdict sees them too
             s = self._stats
             changed = result.verdict.name != s.last_verdict
             s.verdict_changes += int(changed)
@@ -647,19 +820,26 @@ class CageNode(Node):
             s.last_verdict = result.verdict.name
             s.last_detail = result.detail
             s.last_failed = False
+        self._publish_verdict(msg)
         if changed:  # one line per verdict change, not one per message
             self.get_logger().info(
                 f"verdict {result.verdict.name}{' (certified)' if result.certified else ''}: "
                 f"{result.free_components} free components, {result.compute_time:.2f} s — {result.detail}")
         if cfg.publish_markers:
-            self._publish(self._markers_pub, build_markers(
-                geometry, cfg.obj, snap.position, snap.orientation, result, cfg.base_frame, stamp,
-                max_voxels=int(cfg.max_marker_voxels)))
+            try:  # markers are a picture of the verdict: a failure here must not replace it
+                markers = build_markers(geometry, cfg.obj, snap.position, snap.orientation, result,
+                                        cfg.base_frame, stamp, max_voxels=int(cfg.max_marker_voxels))
+            except Exception as exc:
+                with self._cond:
+                    self._stats.markers_failed += 1
+                self._internal_error("markers", exc)
+                return
+            self._publish(self._markers_pub, markers)
 
     def _record_failure(self, reason: str, snap: _Snapshot) -> None:
+        if self._stopping.is_set():
+            return
         cfg = snap.config
-        self._publish_verdict(unknown_verdict(f"cannot compute: {reason}", cfg.base_frame,
-                                              ns_to_stamp(snap.stamp_ns)))
         with self._cond:
             s = self._stats
             s.computations_failed += 1
@@ -667,6 +847,8 @@ class CageNode(Node):
             s.last_error_time = time.monotonic()
             s.last_failed = True
             s.last_verdict = "UNKNOWN"
+        self._publish_verdict(unknown_verdict(f"cannot compute: {reason}", cfg.base_frame,
+                                              ns_to_stamp(snap.stamp_ns)))
         self.get_logger().warning(f"monitor: {reason}", throttle_duration_sec=WARN_THROTTLE_S)
 
     @staticmethod
@@ -708,6 +890,13 @@ class CageNode(Node):
         self._publish(self._components_pub, UInt32(data=int(msg.free_components)))
 
     def _publish_diagnostics(self) -> None:
+        try:
+            self._publish(self._diag_pub, self.diagnostics())
+        except Exception as exc:  # a bug must not reach the executor
+            self._internal_error("diagnostics", exc)
+
+    def diagnostics(self) -> DiagnosticArray:
+        """The ``/diagnostics`` message of this moment (see the README)."""
         cfg = self._config
         with self._cond:
             s = self._stats.copy()
@@ -734,11 +923,17 @@ class CageNode(Node):
             "joints_missing": str(n_missing),
             "joint_states_accepted": str(s.joint_states_accepted),
             "joint_states_refused": str(s.joint_states_refused),
+            "joint_states_late": str(s.joint_states_late),
+            "joint_states_ignored": str(s.joint_states_ignored),
             "joint_states_clamped": str(s.joint_states_clamped),
+            "stamp_resets": str(s.stamp_resets),
+            "stamps_in_future": str(s.stamps_in_future),
             "object_poses_accepted": str(s.object_poses_accepted),
             "object_poses_refused": str(s.object_poses_refused),
+            "last_refusal": s.last_refusal,
             "computations": str(s.computations),
             "computations_failed": str(s.computations_failed),
+            "internal_errors": str(s.internal_errors),
             "cache_hits": str(s.cache_hits),
             "queries_answered": str(s.queries_answered),
             "queries_refused": str(s.queries_refused),
@@ -748,9 +943,13 @@ class CageNode(Node):
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()
-        self._publish(self._diag_pub, msg)
+        return msg
 
     # ------------------------------------------------------------------ the service
+
+    def answer(self, request: CheckCage.Request) -> CheckCage.Response:
+        """Answer one ``~/check_cage`` request in this thread (what the service does)."""
+        return self._on_check_cage(request, CheckCage.Response())
 
     def _on_check_cage(self, request: CheckCage.Request, response: CheckCage.Response):
         cfg = self._config
@@ -768,12 +967,16 @@ class CageNode(Node):
                 if self._stopping.is_set():
                     raise _Cancelled()
 
-            with self._query_slots:
-                if self._stopping.is_set():
-                    raise _Cancelled()
-                result, _ = self._evaluate(cfg, query["joints"], query["obj"], query["obj_key"],
-                                           query["position"], query["orientation"], query["grid"],
-                                           query["mode"], cancel)
+            def compute():
+                return self._evaluate(cfg, query["joints"], query["obj"], query["obj_key"],
+                                      query["position"], query["orientation"], query["grid"],
+                                      query["mode"], cancel)
+
+            self._acquire_query_slot()
+            try:
+                result, _ = self._outside_executor(compute)
+            finally:
+                self._query_slots.release()
             response.success = True
             response.message = ""
             response.verdict = verdict_to_msg(result, cfg.base_frame, query["stamp"])
@@ -788,12 +991,49 @@ class CageNode(Node):
             return self._refuse(response, cfg, "the node is shutting down")
         except MemoryError:
             return self._refuse(response, cfg, "out of memory while answering; use a coarser grid")
-        except Exception as exc:  # a bug must not take the service down
-            self.get_logger().error(f"check_cage: internal error: {exc!r}")
-            return self._refuse(response, cfg, f"internal error: {exc!r}")
+        except ValueError as exc:  # the engine refusing a grid (e.g. fewer than 3 voxels in the box)
+            return self._refuse(response, cfg, _exc_text(exc, with_type=False))
+        except BaseException as exc:  # a bug (SystemExit too) must not reach the executor
+            text = self._internal_error("check_cage", exc)
+            return self._refuse(response, cfg, f"internal error: {text}")
         finally:
             with self._cond:
                 self._stats.queries_in_flight -= 1
+
+    def _acquire_query_slot(self) -> None:
+        """Wait for one of the ``max_concurrent_queries`` slots; :class:`_Cancelled` on stop."""
+        while not self._query_slots.acquire(timeout=0.1):
+            if self._stopping.is_set():
+                raise _Cancelled()
+        if self._stopping.is_set():
+            self._query_slots.release()
+            raise _Cancelled()
+
+    def _outside_executor(self, fn):
+        """``fn()`` computed in a daemon thread; this (executor) thread waits for it, but gives
+        up with :class:`_Cancelled` as soon as the node stops, so that neither the executor
+        nor the interpreter's exit waits for a computation (``fn`` stops at its next progress
+        step)."""
+        box: dict = {}
+
+        def run():
+            try:
+                box["value"] = fn()
+            except BaseException as exc:  # handed to the waiting thread
+                box["error"] = exc
+            finally:
+                with self._cond:
+                    box["done"] = True
+                    self._cond.notify_all()
+
+        threading.Thread(target=run, name="cage_query", daemon=True).start()
+        with self._cond:
+            self._cond.wait_for(lambda: "done" in box or self._stopping.is_set())
+        if "done" not in box:
+            raise _Cancelled()
+        if "error" in box:
+            raise box["error"]
+        return box["value"]
 
     def _refuse(self, response, cfg: NodeConfig, message: str):
         response.success = False
@@ -847,9 +1087,10 @@ class CageNode(Node):
             raise _Refusal(f"orientation_samples must be 0 (the node's default, {cfg.grid.orientations}) "
                            f"or one of {', '.join(map(str, orientations.VALID_SIZES))}; got {n}")
         voxel = float(req.voxel_size)
-        if not math.isfinite(voxel) or voxel < 0:
+        lo, hi = _VOXEL_RANGE
+        if not (voxel == 0 or lo <= voxel <= hi):
             raise _Refusal(f"voxel_size must be 0 (the node's default, {cfg.grid.voxel_size:g} m) or a "
-                           f"finite size > 0 in metres; got {voxel}")
+                           f"finite size from {lo:g} to {hi:g} in metres; got {voxel}")
         grid = GridSpec(voxel_size=voxel or cfg.grid.voxel_size, box_size=cfg.grid.box_size,
                         orientations=n)
         mode = "nominal" if req.nominal else "certified"
@@ -859,32 +1100,38 @@ class CageNode(Node):
     @staticmethod
     def _what_if_joints(js: JointState, cfg: NodeConfig) -> dict:
         hand = cfg.hand
-        names, values = list(js.name), list(js.position)
-        if len(names) != len(values):
-            raise _Refusal(f"joint_state has {len(names)} names but {len(values)} positions")
-        if len(set(names)) != len(names):
-            dups = sorted({n for n in names if names.count(n) > 1})
-            raise _Refusal(f"joint_state: duplicate joint name(s) {', '.join(map(repr, dups))}")
+        if len(js.name) != len(js.position):
+            raise _Refusal(f"joint_state has {len(js.name)} names but {len(js.position)} positions")
+        try:
+            check_joint_arrays(js.name, js.position, js.velocity, js.effort, what="joint_state")
+        except IntakeError as exc:
+            raise _Refusal(str(exc)) from None
+        names, values = list(js.name), [float(v) for v in js.position]
         known = set(hand.joint_names)
         unknown = [n for n in names if n not in known]
         if unknown:
-            raise _Refusal(f"joint_state: unknown joint name(s) {', '.join(map(repr, unknown))}; hand "
+            raise _Refusal(f"joint_state: unknown joint name(s) {short_list(map(repr, unknown))}; hand "
                            f"{hand.name!r} has {len(known)} joints: {_short_list(hand.joint_names)}")
         bad = [f"{n}={v}" for n, v in zip(names, values) if not math.isfinite(v)]
         if bad:
-            raise _Refusal(f"joint_state: positions must be finite numbers: {', '.join(bad)}")
-        limits = hand.limits()
+            raise _Refusal(f"joint_state: positions must be finite numbers: {short_list(bad)}")
+        limits = cfg.limits
         out = [f"{n}={v:g} not in [{limits[n][0]:g}, {limits[n][1]:g}]"
                for n, v in zip(names, values) if not limits[n][0] <= v <= limits[n][1]]
         if out:
-            raise _Refusal(f"joint_state: outside the joint limits (rad or m): {', '.join(out)}")
-        return {n: float(v) for n, v in zip(names, values)}
+            raise _Refusal(f"joint_state: outside the joint limits (rad or m): {short_list(out)}")
+        return dict(zip(names, values))
 
 
-def _short_list(names, limit: int = 6) -> str:
-    names = list(names)
-    shown = ", ".join(names[:limit])
-    return shown + (f", … ({len(names)} in all)" if len(names) > limit else "")
+_short_list = short_list
+#: the voxel_size parameter's range, which a request's voxel_size must also respect
+_VOXEL_RANGE = next(p.float_range for p in PARAMETERS if p.name == "voxel_size")
+
+
+def _exc_text(exc: BaseException, with_type: bool = True) -> str:
+    """``Type: message`` of an exception, cut to :data:`MAX_ERROR_CHARS`."""
+    text = f"{type(exc).__name__}: {exc}" if with_type else str(exc)
+    return text if len(text) <= MAX_ERROR_CHARS else text[:MAX_ERROR_CHARS] + "…"
 
 
 def _fmt(x: float) -> str:
@@ -901,32 +1148,105 @@ def make_executor(node: CageNode) -> MultiThreadedExecutor:
     return executor
 
 
+#: at the end of the process: how long the engine's workers may take to finish their chunk (s)
+WORKER_GRACE_S = 0.25
+#: at the end of the process: the interpreter's own exit may take this long (s) before
+#: os._exit ends it (see :func:`_exit_watchdog`)
+EXIT_WATCHDOG_S = 0.5
+
+
+def stop_engine_workers(grace: float = WORKER_GRACE_S) -> int:
+    """End the engine's worker processes: each may finish its running chunk within ``grace``
+    seconds, then it is terminated.  Returns how many had to be terminated.
+
+    (``parallel.shutdown`` alone cancels the queued chunks but the interpreter's exit waits
+    for the running ones — seconds on a fine grid.)  Only for the end of the process:
+    computations still using the pool fail or fall back to this process."""
+    from multiprocessing.connection import wait
+
+    # Abandoned computations that lose their pool finish in this process; this keeps them
+    # (and anything else) from starting a new pool while the interpreter exits
+    # (CAGE_ROS_WORKERS=1 disables the pool, see cage_ros.parallel).
+    os.environ["CAGE_ROS_WORKERS"] = "1"
+    parallel.shutdown(wait=False)
+    children = multiprocessing.active_children()  # the pool's workers: the node starts no others
+    deadline = time.monotonic() + grace
+    pending = {p.sentinel: p for p in children}
+    while pending and time.monotonic() < deadline:  # a worker's sentinel is ready once it ended
+        for ready in wait(list(pending), timeout=max(0.0, deadline - time.monotonic())):
+            pending.pop(ready, None)
+    for proc in pending.values():
+        proc.terminate()
+    return len(pending)
+
+
+def _exit_watchdog(status: int, delay: float = EXIT_WATCHDOG_S) -> None:
+    """End the process with ``status`` if the interpreter's exit still runs ``delay`` s from now.
+
+    The exit joins the worker pool's manager thread, which can block for good when a worker
+    was terminated while it was sending a result (a partial message in the pipe); everything
+    that matters (ROS, the workers) has been shut down by then.  A daemon thread: when the
+    exit goes well, it simply ends with the process."""
+    def run():
+        time.sleep(delay)
+        try:
+            sys.stderr.write(f"cage_node: the interpreter's exit did not finish within {delay:g} s "
+                             "(an engine worker ended mid-message?); ending the process now\n")
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(status)
+
+    threading.Thread(target=run, name="cage_exit_watchdog", daemon=True).start()
+
+
+def _warm_up() -> None:
+    try:
+        parallel.warm_up()
+    except Exception:  # noqa: BLE001 - stopped while starting (a signal right after start-up)
+        pass  # the pool starts again on first use, or the process is ending anyway
+
+
 def main(args=None) -> int:
     """``cage_node``: spin until SIGINT/SIGTERM or shutdown; exit 2 for bad parameters."""
-    import sys
-
     rclpy.init(args=sys.argv if args is None else args)
     node = None
+    executor = None
+    warm = None
     status = 0
     try:
         node = CageNode()
         # start the engine's worker processes now, not on the first query
-        threading.Thread(target=parallel.warm_up, name="cage_warm_up", daemon=True).start()
+        warm = threading.Thread(target=_warm_up, name="cage_warm_up", daemon=True)
+        warm.start()
         executor = make_executor(node)
-        try:
-            executor.spin()
-        finally:
-            executor.shutdown(timeout_sec=1.0)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
         print(f"cage_node: {exc}", file=sys.stderr)
         status = 2
+    except Exception:
+        # A signal shuts the context down while the executor builds its wait set: rclpy then
+        # raises RCLError ("the given context is not valid") instead of returning.  That is
+        # the requested shutdown, not a failure.
+        if rclpy.ok():
+            status = 1
+            raise
     finally:
         if node is not None:
-            node.destroy_node()
+            node.stop()  # waiting service calls return at once, computations are abandoned
+        if executor is not None:
+            executor.shutdown(timeout_sec=0.5)
+        if node is not None:
+            node.destroy_node(join_timeout=0.2)
         rclpy.try_shutdown()
-        parallel.shutdown()
+        if warm is not None:  # a signal right after start-up: let the pool finish starting
+            warm.join(timeout=2 * WORKER_GRACE_S)
+        terminated = stop_engine_workers()
+        # a clean exit needs no watchdog when no worker was killed mid-chunk, but costs
+        # nothing: the thread ends with the process
+        _exit_watchdog(status, EXIT_WATCHDOG_S if terminated else 2 * EXIT_WATCHDOG_S)
     return status
 
 

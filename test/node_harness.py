@@ -9,6 +9,7 @@ keeps DDS on localhost and in a private domain.
 from __future__ import annotations
 
 import faulthandler
+import os
 import sys
 import threading
 import time
@@ -35,6 +36,24 @@ HALF = {j: 0.5 * q for j, q in CLOSED.items()}
 
 #: a ROS test that runs longer than this is stuck: dump every thread's stack and end the run
 WATCHDOG_S = 240.0
+#: the fuzz tests try this many times their usual number of inputs (CAGE_ROS_FUZZ_FACTOR=20:
+#: the long run)
+FUZZ_FACTOR = max(1, int(os.environ.get("CAGE_ROS_FUZZ_FACTOR", "1")))
+
+
+def fuzz_settings(examples: int):
+    """hypothesis ``settings`` for a fuzz test of ``examples`` inputs (times :data:`FUZZ_FACTOR`);
+    other settings come from the loaded profile."""
+    from hypothesis import HealthCheck, settings
+
+    return settings(max_examples=examples * FUZZ_FACTOR, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+
+
+def diagnostics_values(node) -> dict[str, str]:
+    """The key/values of ``node``'s /diagnostics status, as it would publish it now."""
+    (status,) = node.diagnostics().status
+    return {kv.key: kv.value for kv in status.values}
 
 
 @pytest.fixture(autouse=True)
@@ -42,13 +61,23 @@ def watchdog():
     """Turn a hang into a stack dump and an exit instead of a CI job that never ends.
 
     (Every wait in these tests is bounded; this guards against a deadlock in the layers
-    below.)  Test modules use it with ``from node_harness import watchdog``.
+    below.)  Test modules use it with ``from node_harness import watchdog``.  Under pytest's
+    output capture the dump is lost with the process; ``CAGE_ROS_WATCHDOG_FILE=path`` appends
+    it to that file instead.
     """
-    faulthandler.dump_traceback_later(WATCHDOG_S, exit=True, file=sys.stderr)
+    path = os.environ.get("CAGE_ROS_WATCHDOG_FILE")
+    out = open(path, "a") if path else sys.stderr
+    if path:
+        out.write(f"\n== watchdog armed for {os.environ.get('PYTEST_CURRENT_TEST', '?')} "
+                  f"(pid {os.getpid()}, {time.strftime('%H:%M:%S')})\n")
+        out.flush()
+    faulthandler.dump_traceback_later(WATCHDOG_S, exit=True, file=out)
     try:
         yield
     finally:
         faulthandler.cancel_dump_traceback_later()
+        if path:
+            out.close()
 
 
 def wait_until(predicate, timeout: float, what: str, poll: float = 0.01):
@@ -168,6 +197,48 @@ def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):
     if stamp_ns:
         msg.header.stamp = ns_to_stamp(stamp_ns)
     return msg
+
+
+def node_command(*params: str) -> list[str]:
+    """The command line of ``cage_node`` (the console script, as ``ros2 run`` starts it) with
+    ``-p`` parameters."""
+    import shutil
+    from pathlib import Path
+
+    exe = Path(sys.executable).with_name("cage_node")
+    cmd = [str(exe)] if exe.exists() else ([shutil.which("cage_node")] if shutil.which("cage_node")
+                                            else [sys.executable, "-m", "cage_ros.node"])
+    cmd.append("--ros-args")
+    for p in params:
+        cmd += ["-p", p]
+    return cmd
+
+
+def start_process(cmd: list[str]):
+    """A child process with this process's environment, DDS on localhost; stdout and stderr
+    together as text.  It leads a process group of its own, so :func:`kill_process_group`
+    also ends what it started (the engine's worker processes hold its stdout open)."""
+    import subprocess
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                            start_new_session=True)
+
+
+def kill_process_group(proc) -> str:
+    """SIGKILL the process group that ``proc`` (from :func:`start_process`) leads; its output."""
+    import signal
+    import subprocess
+
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    try:
+        out, _ = proc.communicate(timeout=10)
+    except subprocess.TimeoutExpired:
+        out = "(no output: the pipe stayed open)"
+    return out or ""
 
 
 def reliable(depth: int = 10) -> QoSProfile:
