@@ -138,6 +138,9 @@ GIL_SWITCH_INTERVAL = 0.0005
 #: default time budget of one certified answer in the node (s); `cage-ros check` uses
 #: checker.DEFAULT_TIME_BUDGET, the node must keep up with a moving hand
 MONITOR_TIME_BUDGET = 2.0
+#: default time budget of the monitor's first answer for a new state (s): a hand that moves
+#: needs a quick answer more than a late proof (an UNCERTAIN one is refined if the state holds)
+MONITOR_QUICK_BUDGET = 0.15
 
 
 @dataclass(frozen=True)
@@ -219,9 +222,14 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "Most memory one computation may need; larger grids are refused, saying how much "
               "they need.", unit="bytes", int_range=(1 << 20, 1 << 40)),
     ParamSpec("time_budget", MONITOR_TIME_BUDGET, _D,
-              "Certified mode: the most time one answer may take; refinement stops there and the "
-              "answer is UNCERTAIN if nothing was proved (short, so the monitor keeps up with the hand).",
-              unit="s", float_range=(0.1, 3600.0)),
+              "Certified mode: the most time one answer may take (service calls, and the monitor's "
+              "refinement of an UNCERTAIN quick answer); refinement stops there and the answer is "
+              "UNCERTAIN if nothing was proved.", unit="s", float_range=(0.1, 3600.0)),
+    ParamSpec("quick_time_budget", MONITOR_QUICK_BUDGET, _D,
+              "Certified mode: time budget of the monitor's first answer for a new state; when that "
+              "answer is UNCERTAIN and no newer state has arrived, the monitor computes again with "
+              "time_budget and publishes the refined verdict (same stamp). 0 (or >= time_budget): "
+              "one answer per state, with time_budget.", unit="s", float_range=(0.0, 3600.0)),
     ParamSpec("publish_markers", True, _B, "Publish ~/markers (visualization_msgs/MarkerArray) for RViz."),
     ParamSpec("max_marker_voxels", 20000, _I,
               "Most voxels of the caged region drawn in ~/markers (evenly subsampled beyond).",
@@ -404,6 +412,7 @@ class _Stats:
     object_poses_refused: int = 0
     last_refusal: str = ""  # why the last joint state or object pose was refused
     computations: int = 0
+    refinements: int = 0  # UNCERTAIN quick answers computed again with the full time budget
     computations_failed: int = 0
     internal_errors: int = 0  # unexpected exceptions caught (monitor, callbacks, service)
     markers_failed: int = 0
@@ -799,15 +808,49 @@ class CageNode(Node):
             if self._stopping.is_set() or self._config.version != cfg.version:
                 raise _Cancelled()
 
+        quick = cfg.mode == "certified" and 0 < float(cfg.quick_time_budget) < float(cfg.time_budget)
+        result = self._answer(snap, joints, cancel, cfg.quick_time_budget if quick else None)
+        if not quick or result is None or result.verdict.name != "UNCERTAIN":
+            return
+        if self._moved_since(cfg, joints, snap):
+            return  # the hand moved on: its newest state comes first
+
+        def cancel_refinement(_done, _total):
+            cancel(_done, _total)
+            if self._moved_since(cfg, joints, snap):  # a newer state matters more
+                raise _Cancelled()
+
+        with self._cond:
+            self._stats.refinements += 1
+        self._answer(snap, joints, cancel_refinement, None)
+
+    def _moved_since(self, cfg: NodeConfig, joints: dict, snap: _Snapshot) -> bool:
+        """Has a state arrived since ``snap`` that differs from it by more than the
+        tolerances (a hand holding still keeps publishing the same joint states)?"""
+        with self._cond:
+            if not self._dirty:
+                return False
+            current = self._full_posture(cfg, self._joints)
+            position, orientation = self._position.copy(), self._orientation.copy()
+        return (max_joint_change(current, joints) > cfg.joint_tolerance
+                or pose_change(cfg.obj, snap.position, snap.orientation, position, orientation)
+                > cfg.pose_tolerance)
+
+    def _answer(self, snap: _Snapshot, joints: dict, cancel, time_budget):
+        """Compute and publish the verdict of ``snap`` (and its markers): the result, or
+        ``None`` when the computation failed (an UNKNOWN verdict is published then)."""
+        cfg = snap.config
+        stamp = ns_to_stamp(snap.stamp_ns)
         try:
             result, geometry = self._evaluate(cfg, joints, cfg.obj, cfg.obj_key, snap.position,
-                                              snap.orientation, cfg.grid, cfg.mode, cancel)
+                                              snap.orientation, cfg.grid, cfg.mode, cancel,
+                                              time_budget=time_budget)
         except _Cancelled:
             self._last_inputs = None
             raise
         except (QueryError, HandError, ShapeError, ValueError, MemoryError) as exc:
             self._record_failure(str(exc), snap)
-            return
+            return None
         msg = verdict_to_msg(result, cfg.base_frame, stamp)
         latency = time.monotonic() - snap.received if snap.received is not None else math.nan
         with self._cond:  # the figures first: whoever sees the verdict sees them too
@@ -833,8 +876,9 @@ class CageNode(Node):
                 with self._cond:
                     self._stats.markers_failed += 1
                 self._internal_error("markers", exc)
-                return
+                return result
             self._publish(self._markers_pub, markers)
+        return result
 
     def _record_failure(self, reason: str, snap: _Snapshot) -> None:
         if self._stopping.is_set():
@@ -857,11 +901,14 @@ class CageNode(Node):
         return {j: float(given.get(j, defaults[j])) for j in cfg.hand.joint_names}
 
     def _evaluate(self, cfg: NodeConfig, joints: dict, obj, obj_key, position, orientation,
-                  grid: GridSpec, mode: str, progress):
-        """``(CageResult, HandGeometry)`` of one query; identical inputs come from the cache."""
+                  grid: GridSpec, mode: str, progress, time_budget: float | None = None):
+        """``(CageResult, HandGeometry)`` of one query; identical inputs come from the cache.
+
+        ``time_budget``: certified mode's budget (default the ``time_budget`` parameter)."""
+        budget = float(cfg.time_budget if time_budget is None else time_budget)
         key = (cfg.hand, obj_key, tuple(joints[j] for j in cfg.hand.joint_names),
                tuple(np.round(position, 12)), tuple(np.round(orientation, 12)), grid, mode,
-               int(cfg.memory_budget), float(cfg.time_budget))
+               int(cfg.memory_budget), budget)
         hit = self._cache.get(key)
         if hit is not None:
             with self._cond:
@@ -870,7 +917,7 @@ class CageNode(Node):
         geometry = cfg.hand.geometry(joints)
         result = check_cage(geometry, obj, position, orientation, grid=grid, mode=mode,
                             progress=progress, memory_budget=int(cfg.memory_budget),
-                            time_budget=float(cfg.time_budget))
+                            time_budget=budget)
         self._cache.put(key, (result, geometry))
         return result, geometry
 
@@ -932,6 +979,7 @@ class CageNode(Node):
             "object_poses_refused": str(s.object_poses_refused),
             "last_refusal": s.last_refusal,
             "computations": str(s.computations),
+            "refinements": str(s.refinements),
             "computations_failed": str(s.computations_failed),
             "internal_errors": str(s.internal_errors),
             "cache_hits": str(s.cache_hits),

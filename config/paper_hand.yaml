@@ -23,6 +23,7 @@ cage_node:
     require_all_joints: true
     memory_budget: 4294967296
     time_budget: 2.0
+    quick_time_budget: 0.15
     publish_markers: true
     max_marker_voxels: 20000
     diagnostics_period: 1.0

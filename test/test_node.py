@@ -226,6 +226,31 @@ def test_monitor_in_certified_mode_publishes_proofs(make_cage):
     assert (first.x, first.y, first.z) == pytest.approx((0.0, 0.0, 0.015)), "the path starts at the object"
 
 
+def test_quick_uncertain_answer_is_refined_when_the_state_holds(make_cage):
+    """A quick first answer (here a budget too short to prove anything) that is UNCERTAIN is
+    computed again with time_budget while the state holds, and the proof published with the
+    same stamp; a hand that keeps publishing the same posture does not prevent that."""
+    c = make_cage(mode="certified", object_dimensions=[0.015] * 3, quick_time_budget=0.001,
+                  time_budget=30.0)
+    stamp = c.publish(CLOSED)
+    c.publish(CLOSED)  # a hand holding still keeps publishing: not a newer state
+    found = c.verdicts.wait_for(
+        lambda ms: [m for m in ms if stamp_to_ns(m.header.stamp) == stamp and m.certified],
+        60, "the refined verdict")
+    answers = [m for m in c.verdicts.snapshot() if stamp_to_ns(m.header.stamp) == stamp]
+    assert answers[0].verdict == CageVerdict.UNCERTAIN and not answers[0].certified, answers[0].detail
+    assert found[-1].verdict == ESCAPES and len(found[-1].escape_path.poses) >= 2, found[-1].detail
+    assert c.node.stats().refinements == 1
+
+
+def test_quick_answer_that_proves_something_is_not_refined(make_cage):
+    c = make_cage(mode="certified", quick_time_budget=0.5, time_budget=30.0)
+    v = c.verdict_for(c.publish(CLOSED), timeout=60)
+    assert v.verdict == CAGED and v.certified, v.detail
+    c.wait_stats(lambda s: s.computations == 1, 5, "one computation")
+    assert c.node.stats().refinements == 0
+
+
 # ---------------------------------------------------------------------------- outputs
 
 
