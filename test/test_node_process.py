@@ -9,17 +9,15 @@ parameter through the node's parameter service, and stops the node with SIGINT.
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import pytest
 
 from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
-    CLOSED, OPEN, Recorder, graph, joint_state, reliable, wait_until, watchdog)
+    CLOSED, OPEN, Recorder, graph, joint_state, kill_process_group, node_command, reliable,
+    start_process, wait_until, watchdog)
 
 pytest.importorskip("rclpy")
 from rclpy.parameter import Parameter  # noqa: E402
@@ -31,20 +29,10 @@ from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
 from cage_ros_interfaces.srv import CheckCage  # noqa: E402
 
 
-def node_executable() -> list[str]:
-    exe = Path(sys.executable).with_name("cage_node")
-    if exe.exists():
-        return [str(exe)]
-    found = shutil.which("cage_node")
-    return [found] if found else [sys.executable, "-m", "cage_ros.node"]
-
-
 def start_node(*params: str) -> subprocess.Popen:
-    cmd = node_executable() + ["--ros-args"]
-    for p in params:
-        cmd += ["-p", p]
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    """``cage_node`` in a process group of its own (so that a failed test can end it and the
+    engine's worker processes together)."""
+    return start_process(node_command(*params))
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 10.0) -> tuple[int, str, float]:
@@ -53,8 +41,7 @@ def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 10.0) -> tu
     try:
         out, _ = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
-        proc.kill()
-        out, _ = proc.communicate()
+        out = kill_process_group(proc)
         raise AssertionError(f"cage_node did not exit within {timeout} s of {sig!r}:\n{out}")
     return proc.returncode, out, time.monotonic() - t0
 
@@ -116,17 +103,15 @@ def test_node_process_over_dds():
         assert "Traceback" not in out, out
     finally:
         if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+            kill_process_group(proc)
 
 
 def test_node_process_refuses_bad_startup_parameters():
     proc = start_node("orientation_samples:=100")
     try:
         out, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    except subprocess.TimeoutExpired:
+        out = kill_process_group(proc)
     assert proc.returncode == 2, out
     assert "orientation_samples must be one of 72, 576, 4608, 36864, got 100" in out
     assert "Traceback" not in out, out
