@@ -8,7 +8,6 @@ parameter through the node's parameter service, and stops the node with SIGINT.
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import time
