@@ -47,7 +47,7 @@ from .cobstacle import VoxelGrid, rasterize
 from .connectivity import summarize
 from .escape import verify_path
 from .geometry import ConvexPiece, HandGeometry, quat_to_matrix
-from .parallel import worker_count
+from .parallel import MIN_PARALLEL, worker_count
 from .objects import ObjectShape
 
 #: directions on the ring that covers each face's cap of normals
@@ -570,14 +570,16 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             if time.perf_counter() > until:
                 raise PlanTimeout()
 
-        def batch_size():  # what fits before `until`, at least one round of the workers
+        def batch_size():  # what fits before `until`, at least one parallel batch
             rate = max(per_orientation, store.seconds_per_orientation or 0.0, 1e-4)
-            return min(store.BATCH, max(worker_count(), int((until - time.perf_counter()) / rate)))
+            smallest = MIN_PARALLEL if worker_count() > 1 else 1
+            return min(store.BATCH, max(smallest, int((until - time.perf_counter()) / rate)))
 
         def ensure(idx):
             store.ensure(idx, progress, check=past_until, batch_size=batch_size)
 
         plan_time = 0.0
+        eval_start = store.eval_seconds
         store.ensure([oi], progress)
         label = _start_label(store, vgrid, oi, start_voxel := vgrid.index_of(x0))
         if label is None:
@@ -586,13 +588,19 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
         else:
             t_plan = time.perf_counter()
             path, note = try_plan("escape", chain_planner(red, oi, store, label, ensure, until))
-            plan_time = time.perf_counter() - t_plan
+            # planning time without the orientations the search evaluated on the way
+            plan_time = time.perf_counter() - t_plan - (store.eval_seconds - eval_start)
             attempts.append(Attempt("escape path", red.samples_represented, h,
                                     f"{note} ({store.evaluated} of {red.n} orientations evaluated)"))
             if path is not None:
                 state["evaluated"] += store.evaluated
                 state["count"] = store.partial_graph().component_count()
                 return result(Verdict.ESCAPES, True, path=path, extra=note)
+        # the rest of the level must still fit (the chain search may have used the time)
+        missing = len(store) - store.evaluated
+        rest = missing * max(per_orientation, store.seconds_per_orientation or 0.0)
+        if fits and rest > remaining():
+            fits, predicted = False, rest
         if not fits or remaining() <= 0:
             state["evaluated"] += store.evaluated
             state["count"] = max(state["count"], store.partial_graph().component_count())
@@ -620,6 +628,7 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
         graph, slices = evaluate_all(hand, obj, vgrid, red, progress, store=store)  # the rest
         state["evaluated"] += red.n
         state["count"] = graph.component_count()
+        # the level's evaluation and linking (lazy or not), without the chain planning
         nominal_cost = time.perf_counter() - level_start - plan_time
         if remaining() <= 0:
             break

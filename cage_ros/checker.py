@@ -298,6 +298,7 @@ class SliceStore:
         self.slices: list[OrientationSlice | None] = [None] * reduced.n
         self.cache_key = None  # set by slice_store: the evaluation cache's key
         self.seconds_per_orientation: float | None = None  # wall time of the last batch, per orientation
+        self.eval_seconds = 0.0  # wall time spent evaluating, in all
         self._lock = threading.Lock()
 
     def __len__(self) -> int:
@@ -327,30 +328,43 @@ class SliceStore:
 
         ``progress(done, total)`` counts evaluated orientations of the whole grid;
         ``check()`` runs before each batch and may raise to stop (a deadline);
-        ``batch_size()`` (default :attr:`BATCH`) is asked before each batch.
+        ``batch_size()`` (default :attr:`BATCH`) is asked before each batch.  The lock is
+        held only to pick a batch and to store its slices: two threads on one store never
+        wait for each other's evaluation (at worst both compute an orientation once).
         """
-        with self._lock:
-            todo = sorted({int(i) for i in indices if self.slices[int(i)] is None})
-            try:
-                k = 0
-                while k < len(todo):
+        todo = sorted({int(i) for i in indices})
+        grew = False
+        try:
+            k = 0
+            while k < len(todo):
+                with self._lock:
+                    while k < len(todo) and self.slices[todo[k]] is not None:
+                        k += 1
+                    if k >= len(todo):
+                        break
                     if check is not None:
                         check()
                     size = self.BATCH if batch_size is None else max(1, int(batch_size()))
-                    batch = todo[k:k + size]
-                    k += len(batch)
+                    batch = [i for i in todo[k:k + size] if self.slices[i] is None]
+                    k += size
                     done0 = self.evaluated
-                    total = len(self.slices)
-                    step = None if progress is None else (lambda d, _n: progress(done0 + d, total))
-                    rotations = quat_to_matrix(self.reduced.quaternions[batch])
-                    t = time.perf_counter()
-                    for i, s in zip(batch, evaluate_slices(self.hand, self.obj, self.vgrid, rotations,
-                                                           grow=self.grow, progress=step)):
-                        self.slices[i] = s
-                    self.seconds_per_orientation = (time.perf_counter() - t) / len(batch)
-            finally:
-                if todo and self.cache_key is not None:
-                    _EVALUATIONS.resize(self.cache_key, self.nbytes)
+                total = len(self.slices)
+                step = None if progress is None else (lambda d, _n: progress(done0 + d, total))
+                rotations = quat_to_matrix(self.reduced.quaternions[batch])
+                t = time.perf_counter()
+                out = evaluate_slices(self.hand, self.obj, self.vgrid, rotations, grow=self.grow,
+                                      progress=step)
+                seconds = time.perf_counter() - t
+                with self._lock:
+                    for i, s in zip(batch, out):
+                        if self.slices[i] is None:
+                            self.slices[i] = s
+                    self.seconds_per_orientation = seconds / len(batch)
+                    self.eval_seconds += seconds
+                grew = True
+        finally:
+            if grew and self.cache_key is not None:
+                _EVALUATIONS.resize(self.cache_key, self.nbytes)
 
     def complete(self, progress=None) -> list[OrientationSlice]:
         """Every slice (evaluating the missing ones)."""

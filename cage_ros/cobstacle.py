@@ -105,6 +105,11 @@ class VoxelGrid:
         return bool(np.all(np.asarray(lo) >= o) and np.all(np.asarray(hi) <= self.upper))
 
 
+#: objects with more parts than this (meshes) are rasterised pair by pair, not from one
+#: stacked half-space table (whose size grows with pieces x parts)
+PAIR_TABLE_MAX_PARTS = 4
+
+
 def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: VoxelGrid,
               grow: float = 0.0) -> np.ndarray:
     """The C-obstacle of ``obj`` at orientation ``rotation`` as a boolean grid (True = blocked).
@@ -121,7 +126,11 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
         for sphere in hand.spheres:
             _ball(blocked, sphere[:3], sphere[3] + obj.radius + grow, grid)
         return blocked
-    if hand.pieces:
+    if hand.pieces and len(obj.parts) > PAIR_TABLE_MAX_PARTS:  # a mesh: pair by pair, small memory
+        for piece in hand.pieces:
+            for part in obj.parts:
+                _add_polytope_intervals(counts, piece, part, rotation, grid, grow)
+    elif hand.pieces:
         table = pair_halfspace_table(hand.pieces, obj.parts, rotation)
         k = 0
         for piece in hand.pieces:

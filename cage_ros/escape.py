@@ -103,6 +103,8 @@ def pair_halfspaces(piece, part, rotation):
 
 #: most cached pair tables (one per rotation; a leg, a shortcut and a check share theirs)
 _PAIR_TABLE_CACHE_SIZE = 256
+#: most bytes the cached pair tables may hold together
+_PAIR_TABLE_CACHE_BYTES = 32 * 1024**2
 _PAIR_TABLES: "OrderedDict[tuple, tuple]" = OrderedDict()
 _PAIR_TABLES_LOCK = threading.Lock()
 
@@ -118,10 +120,14 @@ def pair_table(hand: HandGeometry, obj: ObjectShape, rotation) -> PairTable:
             _PAIR_TABLES.move_to_end(key)
             return hit[2]
     table = pair_halfspace_table(hand.pieces, obj.parts, r)
+    nbytes = table.normals.nbytes + table.offsets.nbytes
+    if nbytes > _PAIR_TABLE_CACHE_BYTES // 8:
+        return table  # a huge hand (mesh triangles): not worth keeping
     with _PAIR_TABLES_LOCK:
-        _PAIR_TABLES[key] = (hand, obj, table)
-        while len(_PAIR_TABLES) > _PAIR_TABLE_CACHE_SIZE:
-            _PAIR_TABLES.popitem(last=False)
+        _PAIR_TABLES[key] = (hand, obj, table, nbytes)
+        total = sum(item[3] for item in _PAIR_TABLES.values())
+        while len(_PAIR_TABLES) > _PAIR_TABLE_CACHE_SIZE or total > _PAIR_TABLE_CACHE_BYTES:
+            total -= _PAIR_TABLES.popitem(last=False)[1][3]
     return table
 
 

@@ -809,11 +809,18 @@ class CageNode(Node):
                 raise _Cancelled()
 
         quick = cfg.mode == "certified" and 0 < float(cfg.quick_time_budget) < float(cfg.time_budget)
+        if quick and self._cache.get(self._cache_key(cfg, joints, cfg.obj_key, snap.position,
+                                                     snap.orientation, cfg.grid, cfg.mode,
+                                                     float(cfg.time_budget))) is not None:
+            quick = False  # the full answer is known: publish it alone
         result = self._answer(snap, joints, cancel, cfg.quick_time_budget if quick else None)
         if not quick or result is None or result.verdict.name != "UNCERTAIN":
             return
         if self._moved_since(cfg, joints, snap):
-            return  # the hand moved on: its newest state comes first
+            # the hand moved on: its newest state comes first; should it come back to this
+            # state, the refinement is still owed, so the state is not marked as done
+            self._last_inputs = None
+            return
 
         def cancel_refinement(_done, _total):
             cancel(_done, _total)
@@ -900,15 +907,20 @@ class CageNode(Node):
         defaults = cfg.hand.default_positions()
         return {j: float(given.get(j, defaults[j])) for j in cfg.hand.joint_names}
 
+    @staticmethod
+    def _cache_key(cfg: NodeConfig, joints: dict, obj_key, position, orientation, grid: GridSpec,
+                   mode: str, budget: float) -> tuple:
+        return (cfg.hand, obj_key, tuple(joints[j] for j in cfg.hand.joint_names),
+                tuple(np.round(position, 12)), tuple(np.round(orientation, 12)), grid, mode,
+                int(cfg.memory_budget), float(budget))
+
     def _evaluate(self, cfg: NodeConfig, joints: dict, obj, obj_key, position, orientation,
                   grid: GridSpec, mode: str, progress, time_budget: float | None = None):
         """``(CageResult, HandGeometry)`` of one query; identical inputs come from the cache.
 
         ``time_budget``: certified mode's budget (default the ``time_budget`` parameter)."""
         budget = float(cfg.time_budget if time_budget is None else time_budget)
-        key = (cfg.hand, obj_key, tuple(joints[j] for j in cfg.hand.joint_names),
-               tuple(np.round(position, 12)), tuple(np.round(orientation, 12)), grid, mode,
-               int(cfg.memory_budget), budget)
+        key = self._cache_key(cfg, joints, obj_key, position, orientation, grid, mode, budget)
         hit = self._cache.get(key)
         if hit is not None:
             with self._cond:

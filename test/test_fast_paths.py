@@ -212,3 +212,26 @@ def test_certified_escape_of_the_15mm_cube_evaluates_part_of_the_grid(paper, n):
     assert f"of {red.n} orientations evaluated" in r.detail
     assert r.free_components >= 1
     assert verify_path(paper, cube, r.escape_path, start=(START, ID))[0]
+
+
+def test_two_threads_on_one_store_do_not_wait_for_each_other(paper):
+    """A query that needs one orientation is not held up while another thread completes
+    the same store (the monitor and a service call share stores)."""
+    import threading
+
+    cube = objects.box([0.02] * 3)
+    plan = plan_query(paper, cube, START, GridSpec(voxel_size=0.001, orientations=4608))
+    clear_cache()
+    store = slice_store(paper, cube, plan.region, plan.reduced)
+    started = threading.Event()
+    full = threading.Thread(target=store.complete, kwargs={"progress": lambda d, n: started.set()})
+    full.start()
+    try:
+        assert started.wait(30), "the full evaluation did not start"
+        last = plan.reduced.n - 1
+        store.ensure([last])
+        assert store.slices[last] is not None
+        assert full.is_alive(), "the single orientation waited for the whole evaluation"
+    finally:
+        full.join(120)
+    assert store.evaluated == plan.reduced.n
