@@ -413,7 +413,7 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
     deadline = t0 + time_budget
     attempts: list[Attempt] = []
     h = vgrid.voxel_size
-    state = {"evaluated": 0, "count": 0}
+    state = {"evaluated": 0, "count": 0, "direct_tried": False}
 
     def result(verdict, certified, volume=0.0, path=(), extra=""):
         tried = "; ".join(str(a) for a in attempts)
@@ -532,7 +532,13 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             return path, note, pl.stats.summary() if pl.stats.legs else ""
         return run
 
-    direct_tried = False
+    def direct_once(red):
+        """The direct escape search, the first time it is asked for while time is left."""
+        if state["direct_tried"] or remaining() <= 0:
+            return None
+        state["direct_tried"] = True
+        return try_direct(red.covering_radius, red.samples_represented)
+
     ball_level = 1
     for n in [s for s in orientations.VALID_SIZES if s >= n_orientations]:
         if remaining() <= 0:
@@ -610,11 +616,9 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             attempts.append(Attempt(label_level, red.samples_represented, h,
                                     f"skipped: predicted {predicted:.0f} s exceeds the "
                                     f"{max(remaining(), 0):.0f} s left of the budget"))
-            if not direct_tried and remaining() > 0:
-                direct_tried = True
-                res = try_direct(red.covering_radius, red.samples_represented)
-                if res is not None:
-                    return res
+            res = direct_once(red)
+            if res is not None:
+                return res
             while remaining() > 0:
                 res, ran = try_ball(ball_level)
                 if res is not None:
@@ -663,11 +667,9 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
                     return result(Verdict.ESCAPES, True, path=path, extra=gnote)
         # cost of evaluating one orientation (both passes), for predicting the next level
         per_orientation = (nominal_cost + poly_cost) / (red.n * (1 + int(poly_ran)))
-        if not direct_tried and remaining() > 0:
-            direct_tried = True
-            res = try_direct(red.covering_radius, red.samples_represented)
-            if res is not None:
-                return res
+        res = direct_once(red)
+        if res is not None:
+            return res
         if remaining() > 0:
             res, ran = try_ball(ball_level)
             if res is not None:

@@ -593,6 +593,18 @@ def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = T
     return tau, path
 
 
+def _free_neighbours(nodes: np.ndarray, shape, flat_free: np.ndarray):
+    """The free 26-neighbours ``nbf`` of flat voxel indices ``nodes`` in a grid of ``shape``,
+    with the node ``src`` each one was reached from (both flat, one entry per pair)."""
+    coords = np.stack(np.unravel_index(nodes, shape), axis=1)
+    nb = coords[:, None, :] + _OFFSETS26[None]
+    ok = np.all((nb >= 0) & (nb < np.asarray(shape)), axis=2)
+    src = np.repeat(nodes, 26).reshape(-1, 26)[ok]
+    nbf = np.ravel_multi_index(nb[ok].T, shape)
+    keep = flat_free[nbf]
+    return nbf[keep], src[keep]
+
+
 def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray, check=None):
     """Cheapest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel,
     entering voxel ``v`` costing ``cost[v]`` (small positive integers; Dial's buckets)."""
@@ -606,7 +618,6 @@ def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray, ch
     parent = np.full(free.size, -1, dtype=np.int64)
     dist[s], parent[s] = 0, s
     buckets: dict[int, list[np.ndarray]] = {0: [np.array([s], dtype=np.int64)]}
-    dims = np.asarray(shape)
     while buckets:
         if check is not None:
             check()
@@ -618,13 +629,7 @@ def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray, ch
         hit = nodes[flat_goal[nodes]]
         if len(hit):
             return _trace_back(parent, int(hit[0]), shape)
-        coords = np.stack(np.unravel_index(nodes, shape), axis=1)
-        nb = coords[:, None, :] + _OFFSETS26[None]
-        ok = np.all((nb >= 0) & (nb < dims), axis=2)
-        src = np.repeat(nodes, 26).reshape(-1, 26)[ok]
-        nbf = np.ravel_multi_index(nb[ok].T, shape)
-        keep = flat_free[nbf]
-        nbf, src = nbf[keep], src[keep]
+        nbf, src = _free_neighbours(nodes, shape, flat_free)
         nd = d + flat_cost[nbf]
         better = nd < dist[nbf]
         nbf, src, nd = nbf[better], src[better], nd[better]
@@ -665,19 +670,14 @@ def bfs_voxels(free: np.ndarray, start: tuple[int, int, int], goal: np.ndarray |
     parent = np.full(free.size, -1, dtype=np.int64)
     parent[s] = s
     frontier = np.array([s], dtype=np.int64)
-    dims = np.asarray(shape)
     while len(frontier):
         if check is not None:
             check()
         hit = frontier[flat_goal[frontier]]
         if len(hit):
             return _trace_back(parent, int(hit[0]), shape)
-        coords = np.stack(np.unravel_index(frontier, shape), axis=1)
-        nb = coords[:, None, :] + _OFFSETS26[None]
-        ok = np.all((nb >= 0) & (nb < dims), axis=2)
-        src = np.repeat(frontier, 26).reshape(-1, 26)[ok]
-        nbf = np.ravel_multi_index(nb[ok].T, shape)
-        new = flat_free[nbf] & (parent[nbf] < 0)
+        nbf, src = _free_neighbours(frontier, shape, flat_free)
+        new = parent[nbf] < 0
         nbf, src = nbf[new], src[new]
         nbf, first = np.unique(nbf, return_index=True)
         parent[nbf] = src[first]

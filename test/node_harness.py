@@ -9,6 +9,7 @@ keeps DDS on localhost and in a private domain.
 from __future__ import annotations
 
 import faulthandler
+import itertools
 import os
 import sys
 import threading
@@ -182,6 +183,38 @@ def graph(threads: int = 16):
         yield g
     finally:
         g.close()
+
+
+_cage_ids = itertools.count()
+
+
+@pytest.fixture(scope="module")
+def g():
+    """One rclpy context and executor per test module (import this fixture to use it)."""
+    with graph() as gr:
+        yield gr
+
+
+@pytest.fixture(scope="module")
+def helper(g, request):
+    """The test module's own node, for publishers, subscribers and clients."""
+    return g.helper(f"{request.module.__name__}_helper")
+
+
+@pytest.fixture
+def make_cage(g, helper):
+    """``make_cage(**params)``: a fresh :class:`Cage` (a node name of its own), closed after
+    the test."""
+    made = []
+
+    def make(**params) -> "Cage":
+        cage = Cage(g, helper, f"cage_{next(_cage_ids)}", **params)
+        made.append(cage)
+        return cage
+
+    yield make
+    for cage in made:
+        cage.close()
 
 
 def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):

@@ -7,7 +7,6 @@ The grid is 2 mm x 576 orientations (about 0.2 s a query).
 
 from __future__ import annotations
 
-import itertools
 import math
 import re
 from pathlib import Path
@@ -15,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
-    CLOSED, HALF, OPEN, PAPER_JOINTS, Cage, graph, joint_state, wait_until, watchdog)
+    CLOSED, HALF, OPEN, PAPER_JOINTS, Cage, g, helper, joint_state, make_cage, wait_until, watchdog)
 
 from cage_ros.ros_convert import IntakeError, joint_update, stamp_to_ns
 
@@ -26,32 +25,6 @@ from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CAGED, ESCAPES, UNKNOWN = CageVerdict.CAGED, CageVerdict.ESCAPES, CageVerdict.UNKNOWN
-_ids = itertools.count()
-
-
-@pytest.fixture(scope="module")
-def g():
-    with graph() as gr:
-        yield gr
-
-
-@pytest.fixture(scope="module")
-def helper(g):
-    return g.helper("test_node_helper")
-
-
-@pytest.fixture
-def make_cage(g, helper):
-    made = []
-
-    def make(**params) -> Cage:
-        cage = Cage(g, helper, f"cage_t{next(_ids)}", **params)
-        made.append(cage)
-        return cage
-
-    yield make
-    for cage in made:
-        cage.close()
 
 
 @pytest.fixture

@@ -24,7 +24,7 @@ from hypothesis import given, note  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from node_harness import (  # noqa: E402, F401 (watchdog: an autouse fixture)
-    CLOSED, PAPER, PAPER_JOINTS, Cage, fuzz_settings, graph, joint_state, watchdog)
+    CLOSED, PAPER, PAPER_JOINTS, Cage, fuzz_settings, g, joint_state, watchdog)
 
 pytest.importorskip("rclpy")
 from builtin_interfaces.msg import Time  # noqa: E402
@@ -54,12 +54,6 @@ COUNTS: dict[str, int] = {}
 
 def _count(what: str) -> None:
     COUNTS[what] = COUNTS.get(what, 0) + 1
-
-
-@pytest.fixture(scope="module")
-def g():
-    with graph() as gr:
-        yield gr
 
 
 @pytest.fixture(scope="module", autouse=True)

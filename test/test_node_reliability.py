@@ -21,8 +21,8 @@ import time
 import pytest
 
 from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
-    CLOSED, OPEN, PAPER_JOINTS, Cage, Recorder, diagnostics_values, graph, joint_state,
-    kill_process_group, node_command, reliable, start_process, wait_until, watchdog)
+    CLOSED, OPEN, PAPER_JOINTS, Cage, Recorder, diagnostics_values, g, graph, helper, joint_state,
+    kill_process_group, make_cage, node_command, reliable, start_process, wait_until, watchdog)
 
 pytest.importorskip("rclpy")
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
@@ -43,31 +43,6 @@ pytestmark = [pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWar
 CAGED, ESCAPES, UNKNOWN = CageVerdict.CAGED, CageVerdict.ESCAPES, CageVerdict.UNKNOWN
 S = 1_000_000_000  # ns
 _ids = itertools.count()
-
-
-@pytest.fixture(scope="module")
-def g():
-    with graph() as gr:
-        yield gr
-
-
-@pytest.fixture(scope="module")
-def helper(g):
-    return g.helper("reliability_helper")
-
-
-@pytest.fixture
-def make_cage(g, helper):
-    made = []
-
-    def make(**params) -> Cage:
-        cage = Cage(g, helper, f"cage_r{next(_ids)}", **params)
-        made.append(cage)
-        return cage
-
-    yield make
-    for cage in made:
-        cage.close()
 
 
 @pytest.fixture
