@@ -206,12 +206,14 @@ def test_quick_uncertain_answer_is_refined_when_the_state_holds(make_cage):
     c = make_cage(mode="certified", object_dimensions=[0.015] * 3, quick_time_budget=0.001,
                   time_budget=30.0)
     stamp = c.publish(CLOSED)
+    quick = c.verdict_for(stamp, timeout=60)
     c.publish(CLOSED)  # a hand holding still keeps publishing: not a newer state
     found = c.verdicts.wait_for(
         lambda ms: [m for m in ms if stamp_to_ns(m.header.stamp) == stamp and m.certified],
         60, "the refined verdict")
     answers = [m for m in c.verdicts.snapshot() if stamp_to_ns(m.header.stamp) == stamp]
-    assert answers[0].verdict == CageVerdict.UNCERTAIN and not answers[0].certified, answers[0].detail
+    assert answers[0] is quick or answers[0] == quick
+    assert quick.verdict == CageVerdict.UNCERTAIN and not quick.certified, quick.detail
     assert found[-1].verdict == ESCAPES and len(found[-1].escape_path.poses) >= 2, found[-1].detail
     assert c.node.stats().refinements == 1
 
