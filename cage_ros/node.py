@@ -92,11 +92,11 @@ from visualization_msgs.msg import MarkerArray
 from cage_ros_interfaces.msg import CageVerdict
 from cage_ros_interfaces.srv import CheckCage
 
-from . import checker, objects, orientations, parallel
+from . import checker, joint_names, objects, orientations, parallel
 from .checker import GridSpec, QueryError, check_cage
 from .hand import Hand, HandError
 from .objects import ShapeError
-from .ros_convert import (STAMP_FUTURE_WARN_NS, IntakeError, build_markers, check_joint_arrays,
+from .ros_convert import (MAX_JOINT_NAMES, STAMP_FUTURE_WARN_NS, IntakeError, build_markers, check_joint_arrays,
                           check_stamp, joint_update, max_joint_change, ns_to_stamp,
                           object_from_msg, pose_change, pose_to_arrays, short_list, shown,
                           stamp_order, unknown_verdict, verdict_to_msg)
@@ -215,6 +215,20 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("pose_tolerance", 0.0001, _D,
               "Recompute only when some point of the object moved more than this since the last "
               "computation.", unit="m", float_range=(0.0, 10.0)),
+    ParamSpec("joint_renames", "", _S,
+              "Rename table for the names on joint_states, applied before the state reaches the "
+              "monitor: FROM:=TO items separated by spaces or commas (q0:=finger0_joint1 "
+              "q1:=finger0_joint2); they override joint_renames_file's entries.",
+              constraints="FROM:=TO items; two names may not rename to the same joint"),
+    ParamSpec("joint_renames_file", "", _S,
+              "YAML file of renames for the names on joint_states, one 'recorded_name: "
+              "hand_joint_name' per line; empty: none."),
+    ParamSpec("joint_strip_prefix", "", _S,
+              "Names on joint_states that start with this prefix lose it (then get "
+              "joint_add_prefix); names in the rename table are left alone."),
+    ParamSpec("joint_add_prefix", "", _S,
+              "Prefix put before the names on joint_states (those that had joint_strip_prefix, "
+              "or all of them when it is empty); names in the rename table are left alone."),
     ParamSpec("require_all_joints", True, _B,
               "Compute only once every joint of the hand has been received on joint_states; "
               "false: joints not received yet take their URDF defaults."),
@@ -264,6 +278,7 @@ class NodeConfig:
     mode: str
     limits: dict  # the hand's joint limits, (lower, upper) by joint name
     version: int = 0
+    names: joint_names.JointNameMap = joint_names.IDENTITY  # joint_states names -> the hand's
 
     def __getattr__(self, name):  # parameter values by name: cfg.joint_tolerance …
         values = object.__getattribute__(self, "values")
@@ -348,6 +363,13 @@ def build_config(values: dict, previous: NodeConfig | None = None) -> NodeConfig
     mode = str(v["mode"]).strip()
     if mode not in checker.MODES:
         raise ConfigError(f"mode must be one of {', '.join(checker.MODES)}, got {mode!r}")
+    try:
+        names = joint_names.build_map(joint_names.split_items(v["joint_renames"]),
+                                      v["joint_renames_file"] or None, v["joint_strip_prefix"],
+                                      v["joint_add_prefix"])
+    except joint_names.JointNameError as exc:
+        raise ConfigError(f"joint_renames/joint_renames_file/joint_strip_prefix/joint_add_prefix: "
+                          f"{exc}") from None
 
     # The grid must fit the memory budget, estimated as the engine does for a query at the
     # URDF's default posture (the position box cropped to where the hand can matter, the
@@ -365,7 +387,8 @@ def build_config(values: dict, previous: NodeConfig | None = None) -> NodeConfig
             f"orientations), more than memory_budget {checker.format_bytes(budget)}")
     return NodeConfig(values=v, hand=hand, base_frame=base_frame, obj=obj, obj_key=key,
                       position=position, orientation=orientation, grid=grid, mode=mode,
-                      limits=hand.limits(), version=0 if previous is None else previous.version + 1)
+                      limits=hand.limits(), version=0 if previous is None else previous.version + 1,
+                      names=names)
 
 
 def _mtime(path: str) -> float:
@@ -494,6 +517,7 @@ class CageNode(Node):
         self._cache = _ResultCache()
         self._last_inputs: tuple | None = None  # (version, joints, position, orientation)
         self._last_unknown_detail: str | None = None
+        self._unknown_names = joint_names.UnknownNames()  # names not of the hand, reported once
         self._query_slots = threading.BoundedSemaphore(int(self._config.max_concurrent_queries))
 
         self._intake_group = MutuallyExclusiveCallbackGroup()
@@ -593,6 +617,8 @@ class CageNode(Node):
             return SetParametersResult(successful=False, reason=f"internal error: {exc!r}")
         with self._cond:
             hand_changed = cfg.hand is not self._config.hand
+            if hand_changed or cfg.names != self._config.names:
+                self._unknown_names.clear()
             self._config = cfg
             if hand_changed:
                 keep = set(cfg.hand.joint_names)
@@ -623,10 +649,15 @@ class CageNode(Node):
         """
         cfg = self._config
         try:
-            update = joint_update(msg.name, msg.position, cfg.limits, msg.velocity, msg.effort)
+            names = cfg.names.apply(msg.name) if len(msg.name) <= MAX_JOINT_NAMES else msg.name
+            update = joint_update(names, msg.position, cfg.limits, msg.velocity, msg.effort)
             stamp_ns = check_stamp(msg.header.stamp)
-        except IntakeError as exc:
+        except (IntakeError, joint_names.JointNameError) as exc:
             return self._refuse_joint_state(f"joint_states: {exc}")
+        unknown = update.ignored and self._unknown_names.report(update.ignored, cfg.hand.joint_names)
+        if unknown:
+            self.get_logger().warning(f"joint_states: {unknown}; map names with the joint_renames, "
+                                      "joint_renames_file, joint_strip_prefix, joint_add_prefix parameters")
         if not update.positions:
             with self._cond:
                 self._stats.joint_states_ignored += 1

@@ -4,6 +4,10 @@ Schema (every key but ``object`` and ``pose`` optional; paths relative to the fi
 
     hand: paper                 # or a URDF file
     joints: {finger0_joint1: 0.8727}   # rad (m for prismatic); others keep the defaults
+    joint_names: {renames: {q0: finger0_joint1}, renames_file: names.yaml,
+                  strip_prefix: right_hand_, add_prefix: ''}   # the joints' names -> the hand's
+                                # (cage_ros.joint_names: a name in renames becomes its target,
+                                # the others go through the prefix rule)
     object: {type: box, dimensions: [0.02, 0.02, 0.02]}
             # box|sphere|cylinder|cone (SolidPrimitive dimensions, metres),
             # or {type: mesh, file: part.stl, scale: 1.0}
@@ -35,7 +39,7 @@ from .checker import DEFAULT_MODE, MODES, GridSpec
 MAX_SCENE_BYTES = 1_000_000
 #: YAML documents nested deeper than this are refused (a scene needs 3 levels)
 MAX_YAML_DEPTH = 64
-TOP_KEYS = {"hand", "joints", "object", "pose", "grid", "mode"}
+TOP_KEYS = {"hand", "joints", "joint_names", "object", "pose", "grid", "mode"}
 
 
 class SceneError(ValueError):
@@ -307,6 +311,30 @@ def parse_grid(spec) -> GridSpec:
     return GridSpec(voxel_size=voxel, box_size=box, orientations=n, box_center=center)
 
 
+def _mapped_joints(joints_raw: dict, spec, base_dir: Path | None) -> dict:
+    """``joints`` with its names through the scene's ``joint_names`` mapping (none: as is)."""
+    from .joint_names import JointNameError, build_map
+
+    if spec is None:
+        return joints_raw
+    spec = _mapping(spec, "joint_names", {"renames", "renames_file", "strip_prefix", "add_prefix"})
+    file = spec.get("renames_file")
+    if file is not None:
+        if not isinstance(file, str) or not file:
+            raise SceneError(f"'joint_names.renames_file' must be a file name, got {_show(file)}")
+        file = Path(file)
+        if base_dir is not None and not file.is_absolute():
+            file = base_dir / file
+    try:
+        names = build_map(rename_file=file, table=spec.get("renames") or {},
+                          strip_prefix=spec.get("strip_prefix", ""), add_prefix=spec.get("add_prefix", ""))
+        keys = [k for k in joints_raw if isinstance(k, str)]
+        mapped = dict(zip(keys, names.apply(keys)))
+    except JointNameError as exc:
+        raise SceneError(f"'joint_names': {exc}") from None
+    return {mapped.get(k, k) if isinstance(k, str) else k: v for k, v in joints_raw.items()}
+
+
 def parse_scene(data, base_dir: Path | None = None, source: Path | None = None) -> Scene:
     from .hand import Hand, HandError
 
@@ -337,12 +365,14 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None) 
     joints_raw = data.get("joints") or {}
     if not isinstance(joints_raw, dict):
         raise SceneError(f"'joints' must be a mapping of joint name to position, got {_show(joints_raw)}")
+    joints_raw = _mapped_joints(joints_raw, data.get("joint_names"), base_dir)
     known = set(hand.joint_names)
     unknown_joints = sorted(_cut(n) for n in joints_raw if not isinstance(n, str) or n not in known)
     if unknown_joints:
-        shown = ", ".join(unknown_joints[:8]) + (f", … ({len(unknown_joints)} in all)"
-                                                 if len(unknown_joints) > 8 else "")
-        raise SceneError(f"'joints': unknown joint(s) for hand {_show(hand.name)}: {shown}")
+        from .joint_names import unknown_names_message
+
+        raise SceneError(f"'joints': unknown joint(s) for hand {_show(hand.name)}: "
+                         f"{unknown_names_message(unknown_joints, hand.joint_names, limit=8)}")
     joints = {}
     for name, value in joints_raw.items():
         joints[name] = _number(value, f"joints.{name}", positive=False)

@@ -20,6 +20,10 @@ cage_node:
     mode: certified
     joint_tolerance: 0.001
     pose_tolerance: 0.0001
+    joint_renames: ""                    # FROM:=TO items: q0:=finger0_joint1 q1:=finger0_joint2
+    joint_renames_file: ""               # YAML file of renames (recorded_name: hand_joint_name)
+    joint_strip_prefix: ""               # e.g. right_hand_ when joint_states names right_hand_finger0_joint1
+    joint_add_prefix: ""
     require_all_joints: true
     memory_budget: 4294967296
     time_budget: 2.0

@@ -19,6 +19,16 @@ Topics (10 Hz, header stamps = bag receive times, starting at ``BASE_TIME_NS``):
 The story (:data:`TIMELINE`; the replay test and ``make demo`` use it): the open hand
 (the cube escapes), the fingers close (caged), the tracker reports the cube above the
 fingertips (it escapes from there), back inside (caged), the fingers open (escapes).
+
+**A recording as real ones look** (:func:`write_recording`, ``--recording``): the same story,
+but the joint states are on a namespaced topic (``/servo/out/state``) under the driver's
+names ``q0`` … ``q31`` (``q{4f+j-1}`` is ``finger{f}_joint{j}``;
+:data:`RECORDING_RENAMES`, written as ``servo_q_names.yaml``), with two topics a replay here
+cannot or need not play (``/fmu/out/vehicle_odometry`` of type
+``px4_msgs/msg/VehicleOdometry``, whose Python package is not installed, and ``/chatter``),
+and one late joint state at the end (stamped 0.5 s before the one played before it: the
+node refuses it as out of order).  Any storage, metadata version 5 (what ROS 2 Humble
+writes), 8 or 9.  ``test/data/bags/`` holds one: :data:`RECORDING_NAME`, sqlite3, version 5.
 """
 
 from __future__ import annotations
@@ -105,13 +115,16 @@ def hand_scale(t: float) -> float:
     return a + (b - a) * (t - p.start) / (p.end - p.start)
 
 
-def messages(typestore):
-    """``(timestamp_ns, topic, msgtype, message)`` in time order (rosbags message objects)."""
+def messages(typestore, joint_topic: str = JOINT_STATES_TOPIC, joint_name=None):
+    """``(timestamp_ns, topic, msgtype, message)`` in time order (rosbags message objects).
+
+    ``joint_name``: the recorded name of each of the hand's joints (default: the URDF's)."""
     from cage_ros.hand import Hand
 
     hand = Hand.paper()
-    names = list(hand.joint_names)
-    paper = np.array([hand.default_positions()[j] for j in names])
+    joints = list(hand.joint_names)
+    paper = np.array([hand.default_positions()[j] for j in joints])
+    names = [joint_name(j) for j in joints] if joint_name is not None else joints
     T = typestore.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
     JointState = T["sensor_msgs/msg/JointState"]
@@ -127,7 +140,7 @@ def messages(typestore):
         js = JointState(header=header(ns), name=names,
                         position=(hand_scale(t) * paper).astype(np.float64),
                         velocity=empty, effort=empty)
-        yield ns, JOINT_STATES_TOPIC, "sensor_msgs/msg/JointState", js
+        yield ns, joint_topic, "sensor_msgs/msg/JointState", js
         pns = ns + POSE_OFFSET_NS
         pose = PoseStamped(header=header(pns, FRAME), pose=Pose(
             position=Point(x=0.0, y=0.0, z=phase_at(t).object_z),
@@ -147,20 +160,27 @@ def _qos(depth: int = 10):
                avoid_ros_namespace_conventions=False)
 
 
-def write_bag(path: Path, storage: str) -> int:
-    """Write the bag to the new directory ``path``; returns the number of messages."""
+def write_bag(path: Path, storage: str, version: int = 9, stream=None) -> int:
+    """Write the bag to the new directory ``path``; returns the number of messages.
+
+    ``stream``: ``(timestamp_ns, topic, msgtype, message)`` to write (default
+    :func:`messages`), given a typestore; ``version`` 5 is written as 8 and then rewritten
+    (:func:`downgrade_to_v5`; rosbags writes versions 8 and 9)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
     plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
-    writer = Writer(path, version=9, storage_plugin=plugin)
+    if version not in (5, 8, 9):
+        raise ValueError(f"metadata version must be 5, 8 or 9, got {version}")
+    writer = Writer(path, version=8 if version == 5 else version, storage_plugin=plugin)
     count = 0
-    writer.set_custom_data("generator", "cage_ros scripts/make_bags.py")
+    if version != 5:  # custom_data arrived with version 6
+        writer.set_custom_data("generator", "cage_ros scripts/make_bags.py")
     writer.open()
     try:
         connections = {}
-        for ns, topic, msgtype, msg in messages(typestore):
+        for ns, topic, msgtype, msg in (stream or messages)(typestore):
             if topic not in connections:
                 connections[topic] = writer.add_connection(
                     topic, msgtype, typestore=typestore, offered_qos_profiles=[_qos()])
@@ -168,7 +188,105 @@ def write_bag(path: Path, storage: str) -> int:
             count += 1
     finally:
         writer.close()
+    if version == 5:
+        downgrade_to_v5(path, storage)
     return count
+
+
+def downgrade_to_v5(path: Path, storage: str) -> None:
+    """Rewrite a version-8 bag as ROS 2 Humble writes version 5: ``metadata.yaml`` without
+    ``custom_data``, ``ros_distro`` and the topics' ``type_description_hash``; for sqlite3 also
+    the database as Humble's plugin makes it (schema 3: no ``message_definitions`` table, no
+    ``type_description_hash`` column, the metadata row at version 5)."""
+    import sqlite3
+
+    import yaml
+
+    meta_path = Path(path) / "metadata.yaml"
+    meta = yaml.safe_load(meta_path.read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["version"] = 5
+    info.pop("custom_data", None)
+    info.pop("ros_distro", None)
+    for topic in info["topics_with_message_count"]:
+        topic["topic_metadata"].pop("type_description_hash", None)
+    text = yaml.safe_dump(meta, sort_keys=False)
+    meta_path.write_text(text)
+    if storage == "sqlite3":
+        db = Path(path) / info["relative_file_paths"][0]
+        conn = sqlite3.connect(db)
+        try:
+            conn.executescript(
+                "DROP TABLE message_definitions;"
+                "ALTER TABLE topics DROP COLUMN type_description_hash;"
+                "UPDATE schema SET schema_version = 3, ros_distro = 'humble';")
+            conn.execute("UPDATE metadata SET metadata_version = 5, metadata = ?", (text,))
+            conn.commit()
+            conn.execute("VACUUM")
+        finally:
+            conn.close()
+
+
+# ----------------------------------------------------------------------------- a recording as real ones look
+
+RECORDING_NAME = "servo_q_names_sqlite3_v5"
+RECORDING_JOINT_TOPIC = "/servo/out/state"
+RECORDING_RENAMES_FILE = "servo_q_names.yaml"
+ODOMETRY_TOPIC, ODOMETRY_TYPE = "/fmu/out/vehicle_odometry", "px4_msgs/msg/VehicleOdometry"
+CHATTER_TOPIC = "/chatter"
+#: a cut-down px4_msgs/msg/VehicleOdometry (its package is not installed: not decodable here)
+ODOMETRY_MSG = "uint64 timestamp\nfloat32[3] position\nfloat32[4] q\n"
+#: seconds from the start: a joint state stamped 0.5 s before the previous one (refused as late)
+LATE_AT, LATE_STAMP = 10.45, 9.9
+
+
+def recording_name(joint: str) -> str:
+    """The driver's name of a paper-hand joint: ``finger{f}_joint{j}`` → ``q{4f+j-1}``."""
+    f, j = joint.removeprefix("finger").split("_joint")
+    return f"q{4 * int(f) + int(j) - 1}"
+
+
+def recording_renames() -> dict[str, str]:
+    """``q0: finger0_joint1`` … for the 32 joints (what ``servo_q_names.yaml`` holds)."""
+    from cage_ros.hand import Hand
+
+    return {recording_name(j): j for j in Hand.paper().joint_names}
+
+
+def recording_messages(typestore):
+    """The story as a driver would record it (see the module docstring), in time order."""
+    from rosbags.typesys import get_types_from_msg
+
+    typestore.register(get_types_from_msg(ODOMETRY_MSG, ODOMETRY_TYPE))
+    T = typestore.types
+    Odometry, String = T[ODOMETRY_TYPE], T["std_msgs/msg/String"]
+    out = list(messages(typestore, RECORDING_JOINT_TOPIC, recording_name))
+    joint_msgs = [m for m in out if m[1] == RECORDING_JOINT_TOPIC]
+    by_stamp = {ns: msg for ns, topic, _, msg in joint_msgs}
+    late = by_stamp[BASE_TIME_NS + int(round(LATE_STAMP * 1e9))]
+    out.append((BASE_TIME_NS + int(round(LATE_AT * 1e9)), RECORDING_JOINT_TOPIC,
+                "sensor_msgs/msg/JointState", late))
+    for k, t in enumerate(tick_times()[::5]):
+        ns = BASE_TIME_NS + int(round(t * 1e9)) + 20_000_000
+        out.append((ns, ODOMETRY_TOPIC, ODOMETRY_TYPE, Odometry(
+            timestamp=np.uint64(ns // 1000), position=np.zeros(3, dtype=np.float32),
+            q=np.array([0, 0, 0, 1], dtype=np.float32))))
+        if k % 4 == 0:
+            out.append((ns + 1_000_000, CHATTER_TOPIC, "std_msgs/msg/String", String(data=f"tick {k}")))
+    out.sort(key=lambda m: m[0])
+    return out
+
+
+def write_recording(path: Path, storage: str = "sqlite3", version: int = 5) -> int:
+    """Write :func:`recording_messages` to the new directory ``path``; the number of messages."""
+    return write_bag(path, storage, version, stream=recording_messages)
+
+
+def write_renames(path: Path) -> None:
+    """Write the rename table of the recording (``q0: finger0_joint1`` per line)."""
+    lines = ["# q names of the servo driver -> the paper hand's URDF joints (cage-ros replay --rename-file)"]
+    lines += [f"{a}: {b}" for a, b in recording_renames().items()]
+    Path(path).write_text("\n".join(lines) + "\n")
 
 
 def bag_path(storage: str, out_dir: Path = OUT_DIR) -> Path:
@@ -178,7 +296,17 @@ def bag_path(storage: str, out_dir: Path = OUT_DIR) -> Path:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=OUT_DIR, help=f"output folder (default {OUT_DIR})")
+    parser.add_argument("--recording", type=Path, metavar="DIR",
+                        help="write only a recording as real ones look, to the new folder DIR")
+    parser.add_argument("--storage", choices=STORAGES, default="sqlite3", help="with --recording")
+    parser.add_argument("--version", type=int, choices=(5, 8, 9), default=5, help="with --recording")
     args = parser.parse_args(argv)
+    if args.recording is not None:
+        if args.recording.exists():
+            parser.error(f"{args.recording} exists")
+        n = write_recording(args.recording, args.storage, args.version)
+        print(f"wrote {args.recording} ({args.storage}, metadata version {args.version}, {n} messages)")
+        return 0
     args.out.mkdir(parents=True, exist_ok=True)
     for storage in STORAGES:
         path = bag_path(storage, args.out)
@@ -187,6 +315,12 @@ def main(argv=None) -> int:
         n = write_bag(path, storage)
         size = sum(f.stat().st_size for f in path.iterdir())
         print(f"wrote {path} ({storage}, {n} messages, {DURATION:g} s, {size / 1024:.0f} KiB)")
+    path = Path(args.out) / RECORDING_NAME
+    if path.exists():
+        shutil.rmtree(path)
+    n = write_recording(path, "sqlite3", 5)
+    write_renames(Path(args.out) / RECORDING_RENAMES_FILE)
+    print(f"wrote {path} (sqlite3, metadata version 5, {n} messages) and {RECORDING_RENAMES_FILE}")
     return 0
 
 
