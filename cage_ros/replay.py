@@ -527,6 +527,25 @@ class NodeIntake:
     baseline: bool = False  # a reading from before the replay was there (else: counts since start)
     last_refusal: str = ""
     warnings: list = field(default_factory=list)  # distinct WARN/ERROR log lines of the node
+    verdicts: list = field(default_factory=list)  # VerdictChange on its ~/verdict during the replay
+
+
+@dataclass(frozen=True)
+class VerdictChange:
+    """A verdict of a node that differs from its previous one."""
+
+    node: NodeId
+    stamp_ns: int  # the joint state's stamp it answers
+    verdict: str  # CAGED, ESCAPES …
+    certified: bool
+    free_components: int
+    received: float  # time.monotonic()
+
+    def line(self, first_stamp_ns: int | None = None) -> str:
+        when = (f"t={(self.stamp_ns - first_stamp_ns) / 1e9:6.2f} s" if first_stamp_ns is not None
+                and self.stamp_ns >= first_stamp_ns else "t=   -    ")
+        cert = " (certified)" if self.certified else ""
+        return f"{self.node.fqn}: {when}  {self.verdict}{cert}, {self.free_components} free components"
 
 
 class NodeWatch:
@@ -548,6 +567,43 @@ class NodeWatch:
                               durability=DurabilityPolicy.VOLATILE)
         self._subs = [node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, volatile),
                       node.create_subscription(Log, "/rosout", self._on_log, volatile)]
+        self._verdicts: dict[NodeId, list] = {}
+
+    def watch_verdicts(self, target: NodeId, on_change=None) -> bool:
+        """Follow ``target``'s ``~/verdict`` (cage_ros_interfaces/msg/CageVerdict), keeping each
+        change; ``on_change(VerdictChange)`` is called for each (in the executor's thread).
+        False when the interface package is not there or the node is already followed."""
+        try:
+            from cage_ros_interfaces.msg import CageVerdict
+            from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+            from .ros_convert import stamp_to_ns, verdict_name
+        except ImportError:
+            return False
+        if target in self._verdicts:
+            return False
+        changes = self._verdicts[target] = []
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+        def on_verdict(msg) -> None:
+            change = VerdictChange(target, stamp_to_ns(msg.header.stamp), verdict_name(msg.verdict),
+                                   bool(msg.certified), int(msg.free_components), time.monotonic())
+            with self._lock:
+                last = changes[-1] if changes else None
+                if last is not None and (last.verdict, last.certified) == (change.verdict, change.certified):
+                    return
+                if len(changes) < 10_000:
+                    changes.append(change)
+            if on_change is not None:
+                on_change(change)
+
+        self._subs.append(self._node.create_subscription(CageVerdict, f"{target.fqn}/verdict", on_verdict, latched))
+        return True
+
+    def verdict_changes(self, target: NodeId, after: float = -math.inf) -> list:
+        with self._lock:
+            return [c for c in self._verdicts.get(target, ()) if c.received > after]
 
     def close(self) -> None:
         for sub in self._subs:
@@ -728,13 +784,15 @@ class ReplayReport:
     intake: list = field(default_factory=list)  # NodeIntake, one per node the joint states reached
     restored: list = field(default_factory=list)  # PoseRestore
     error: str = ""  # a BagError met while playing
+    first_stamp_ns: int | None = None  # header stamp of the first joint state played
+    started: float = math.inf  # time.monotonic() when the playback began
 
 
 def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[str, str] | None = None,
            joint_states_topic: str | None = None, names: JointNameMap | None = None,
            wait_for_subscribers: float = 5.0, stop: threading.Event | None = None,
            hurry: threading.Event | None = None, report_wait: float = 3.0, restore_pose: bool = True,
-           on_publish=None, plan: BagPlan | None = None) -> ReplayReport:
+           on_publish=None, plan: BagPlan | None = None, on_verdict=None) -> ReplayReport:
     """:func:`play` the bag, then report what the receiving nodes did with it and put their
     object pose back (what ``cage-ros replay`` runs; ``node`` must be spun by an executor).
 
@@ -743,7 +801,9 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
     another, up to ``report_wait`` s, until the node has dealt with every joint state played.
     Then, when an object pose was played and ``restore_pose``, each node subscribed to it that
     has ``object_position``/``object_orientation`` parameters gets its object put back there
-    (:func:`restore_object_pose`).  ``hurry`` (a second Ctrl-C) skips the waits.
+    (:func:`restore_object_pose`).  ``hurry`` (a second Ctrl-C) skips the waits.  The verdicts
+    of those nodes (their ``~/verdict``) are followed throughout: ``on_verdict(change,
+    first_stamp_ns)`` is called for each change, and the report lists them.
 
     Raises
     ------
@@ -768,14 +828,31 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
         targets = []
         for t in joint_outs:
             targets += [n for n in subscribers(node, t) if n not in targets]
+        first_stamp: list[int] = []
+        joint_out_names = set(joint_outs)
+
+        def published(topic, msg):
+            if not first_stamp and topic in joint_out_names:
+                stamp = _stamp_ns(msg)
+                if stamp:
+                    first_stamp.append(stamp)
+            if on_publish is not None:
+                on_publish(topic, msg)
+
+        def follow(target):
+            watch.watch_verdicts(target, None if on_verdict is None else
+                                 lambda change: on_verdict(change, first_stamp[0] if first_stamp else None))
+
+        for target in targets:
+            follow(target)
         before = {}
         for target in targets:
             got = watch.wait_reading(target.name, -math.inf, min(report_wait, 1.5), stop=hurry)
             before[target] = got
-        t_play = time.monotonic()
+        t_play = report.started = time.monotonic()
         try:
             play(node, plan.bag, rate=rate, loop=loop, wait_for_subscribers=max(0.0, deadline - t_play),
-                 stop=stop, on_publish=on_publish, names=names, stats=stats, plan=plan)
+                 stop=stop, on_publish=published, names=names, stats=stats, plan=plan)
         except BagError as exc:
             report.error = str(exc)
         t_end = time.monotonic()
@@ -784,6 +861,8 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
         for t in joint_outs:  # nodes whose names became known during the replay, if any
             targets += [n for n in subscribers(node, t) if n not in targets]
         for target in targets:
+            follow(target)
+        for target in targets:
             base = before.get(target)
             base_values = base[1] if base is not None else None
             got = watch.wait_reading(
@@ -791,11 +870,14 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
                 stop=hurry, until=lambda v, b=base_values: _taken(v, b) >= played)
             if got is None:
                 got = watch.reading(target.name)
-            intake = NodeIntake(target, baseline=base is not None, warnings=watch.warnings(target))
+            intake = NodeIntake(target, baseline=base is not None, warnings=watch.warnings(target),
+                                verdicts=watch.verdict_changes(target))
             if got is not None:
                 intake.counts = intake_delta(base_values, got[1])
-                if got[1].get("last_refusal") and got[1].get("last_refusal") != (base_values or {}).get("last_refusal"):
-                    intake.last_refusal = got[1]["last_refusal"]
+                refusal = got[1].get("last_refusal", "")
+                refused = any(v > 0 for k, v in intake.counts.items() if k.endswith("_refused"))
+                if refusal and (refused or refusal != (base_values or {}).get("last_refusal")):
+                    intake.last_refusal = refusal
             report.intake.append(intake)
         if restore_pose and not hurry.is_set():
             pose_outs = sorted({t.out_topic for t in plan.tracks
@@ -809,6 +891,7 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
                     outcome = restore_object_pose(node, target)
                     if outcome is not None:
                         report.restored.append(outcome)
+        report.first_stamp_ns = first_stamp[0] if first_stamp else None
     finally:
         watch.close()
     return report
@@ -847,10 +930,16 @@ def format_report(report: ReplayReport) -> list[str]:
             if intake.baseline and taken < played:
                 lines.append(f"    {played - taken} of the {played} joint states played were not counted by the "
                              "node (dropped by its best-effort queue, or not delivered)")
+        if intake.verdicts:
+            shown = " -> ".join(c.verdict + (" (before the replay)" if c.received <= report.started else "")
+                                for c in intake.verdicts[-20:])
+            more = f"… ({len(intake.verdicts)} in all) " if len(intake.verdicts) > 20 else ""
+            lines.append(f"    its verdicts: {more}{shown}")
         if intake.last_refusal:
             lines.append(f"    last refusal: {intake.last_refusal}")
         for text in intake.warnings:
-            lines.append(f"    the node warned: {text}")
+            if text != intake.last_refusal:
+                lines.append(f"    the node warned: {text}")
     for r in report.restored:
         if r.ok:
             lines.append(f"  object pose of {r.node.fqn} put back to its parameters: {r.detail}")
@@ -895,7 +984,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--keep-object-pose", action="store_true",
                    help="leave the receiving node's object where the bag's last object_pose put it "
                         "(default: put it back to its object_position/object_orientation parameters)")
-    p.add_argument("--quiet", action="store_true", help="no report")
+    p.add_argument("--quiet", action="store_true", help="no report, no verdict lines")
     p.set_defaults(func=cmd_replay)
 
 
@@ -957,11 +1046,15 @@ def cmd_replay(args) -> int:
             outcome["report"] = replay(node, plan.bag, rate=args.rate, loop=args.loop, names=names,
                                        wait_for_subscribers=args.wait_for_subscriber, stop=stop,
                                        hurry=hurry, report_wait=args.report_wait,
-                                       restore_pose=not args.keep_object_pose, plan=plan)
+                                       restore_pose=not args.keep_object_pose, plan=plan,
+                                       on_verdict=None if args.quiet else say_verdict)
         except BaseException as exc:  # noqa: BLE001 - handed to the main thread
             outcome["error"] = exc
         finally:
             finished.set()
+
+    def say_verdict(change: VerdictChange, first_stamp_ns) -> None:
+        print(f"  verdict {change.line(first_stamp_ns)}", file=sys.stderr, flush=True)
 
     def on_term(_signum, _frame):
         (hurry if stop.is_set() else stop).set()

@@ -390,6 +390,9 @@ def test_replay_command_line_with_a_recording():
             _check_intake({"joint_states_accepted": accepted, "joint_states_refused": 1,
                            "joint_states_late": 1, "joint_states_ignored": 0}, lines)
             assert _report_line(lines, "last refusal: joint_states: stamp")
+            seen = _report_line(lines, "its verdicts: ")  # the node's verdicts, as they arrived
+            assert "CAGED" in seen and "ESCAPES" in seen, seen
+            assert _report_line(lines, "verdict /cage_node: t=")
             assert _report_line(lines, "object pose of /cage_node put back to its parameters: "
                                        "object_position [0, 0, 0.015] m")
             final_start = make_bags.BASE_TIME_NS + int(make_bags.TIMELINE[-1].start * 1e9)
