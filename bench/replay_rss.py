@@ -111,7 +111,7 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
     """
     _safe_dds_env()
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
@@ -133,17 +133,8 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
         executor = MultiThreadedExecutor(num_threads=node.executor_threads(), context=context)
         executor.add_node(node)
 
-        def spin():
-            while context.ok():
-                try:
-                    executor.spin_once(timeout_sec=0.1)
-                except ExternalShutdownException:
-                    return
-                except Exception:  # noqa: BLE001 - a transient race at shutdown
-                    if not context.ok():
-                        return
-
-        thread = threading.Thread(target=spin, name="replay_rss_executor", daemon=True)
+        thread = threading.Thread(target=replay.spin_executor, args=(executor, context),
+                                  name="replay_rss_executor", daemon=True)
         thread.start()
         parallel.warm_up()
         for k in range(1, loops + 1):

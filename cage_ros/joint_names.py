@@ -29,8 +29,6 @@ message.
 from __future__ import annotations
 
 import difflib
-import os
-import stat
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,13 +70,13 @@ def check_name(name, what: str, allow_empty: bool = False) -> str:
     return name
 
 
-def parse_item(item: str, what: str = "rename") -> tuple[str, str]:
+def parse_item(item: str, what: str = "rename", form: str = "FROM:=TO") -> tuple[str, str]:
     """``'FROM:=TO'`` → ``('FROM', 'TO')`` (either side may be empty; the caller checks)."""
     if not isinstance(item, str):
-        raise JointNameError(f"{what} must be a string FROM:=TO, got {type(item).__name__}")
+        raise JointNameError(f"{what} must be a string {form}, got {type(item).__name__}")
     src, sep, dst = item.partition(":=")
     if not sep:
-        raise JointNameError(f"{what} must be FROM:=TO, got {_shown(item)}")
+        raise JointNameError(f"{what} must be {form}, got {_shown(item)}")
     return src.strip(), dst.strip()
 
 
@@ -100,7 +98,7 @@ def parse_rename(item: str) -> tuple[str, str]:
 
 def parse_prefix(item: str) -> tuple[str, str]:
     """``'STRIP:=ADD'`` → ``(strip, add)``: ``'right_hand_:='`` strips, ``':=left_'`` adds."""
-    strip, add = parse_item(item, "joint prefix")
+    strip, add = parse_item(item, "joint prefix", "STRIP:=ADD (right_hand_:= strips, :=left_ adds)")
     check_name(strip, "joint prefix to strip (before :=)", allow_empty=True)
     check_name(add, "joint prefix to add (after :=)", allow_empty=True)
     return strip, add
@@ -127,30 +125,15 @@ def rename_table(data, what: str = "rename table") -> dict[str, str]:
 def load_rename_file(path) -> dict[str, str]:
     """Read a YAML rename file (``q0: finger0_joint1`` per line); :class:`JointNameError` if
     it is missing, not a regular file, larger than :data:`MAX_RENAME_FILE_BYTES` or not such a
-    mapping.  YAML is parsed safely (no aliases, no tags; :func:`cage_ros.scene.load_yaml_text`).
-    """
-    from .scene import SceneError, load_yaml_text
+    mapping.  Read as scene files are (:func:`cage_ros.scene.read_yaml_file`: no aliases, no
+    tags)."""
+    from .scene import SceneError, read_yaml_file
 
-    p = Path(path)
     try:
-        st = os.stat(p)
-    except (OSError, ValueError):
-        raise JointNameError(f"rename file not found: {_shown(path, 200)}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise JointNameError(f"rename file {p} is not a regular file")
-    if st.st_size > MAX_RENAME_FILE_BYTES:
-        raise JointNameError(f"rename file {p} is larger than {MAX_RENAME_FILE_BYTES} bytes")
-    try:
-        with open(p, "rb") as fh:
-            text = fh.read(MAX_RENAME_FILE_BYTES + 1).decode("utf-8")
-        data = load_yaml_text(text, f"rename file {p.name}", max_bytes=MAX_RENAME_FILE_BYTES)
-    except OSError as exc:
-        raise JointNameError(f"cannot read rename file {p}: {exc.strerror or exc}") from None
-    except UnicodeDecodeError as exc:
-        raise JointNameError(f"rename file {p} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+        data = read_yaml_file(path, "rename file", MAX_RENAME_FILE_BYTES)
     except SceneError as exc:
         raise JointNameError(str(exc)) from None
-    return rename_table(data, f"rename file {p.name}")
+    return rename_table(data, f"rename file {Path(path).name}")
 
 
 @dataclass(frozen=True)

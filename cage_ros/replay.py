@@ -1029,7 +1029,7 @@ def cmd_replay(args) -> int:
     node = rclpy.create_node("cage_replay", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=_spin, args=(executor, context), name="cage_replay_executor",
+    spinner = threading.Thread(target=spin_executor, args=(executor, context), name="cage_replay_executor",
                                daemon=True)
     spinner.start()
     if not args.quiet:
@@ -1100,7 +1100,9 @@ def cmd_replay(args) -> int:
     return 130 if report.stats.interrupted else 0
 
 
-def _spin(executor, context) -> None:
+def spin_executor(executor, context) -> None:
+    """Spin ``executor`` until ``context`` shuts down (a thread's target): spin_once in a
+    loop, so that a transient error at shutdown does not end it early."""
     from rclpy.executors import ExternalShutdownException
 
     while context.ok():

@@ -184,28 +184,35 @@ def _is_file(path: Path) -> bool:
         return False
 
 
-def load_scene(path: str | Path) -> Scene:
-    """Read and check a scene file (see the module docstring); raises :class:`SceneError`."""
+def read_yaml_file(path: str | Path, what: str = "scene file", max_bytes: int = MAX_SCENE_BYTES):
+    """Read a small YAML file safely (see the module docstring: a regular file of at most
+    ``max_bytes``, UTF-8, parsed by :func:`load_yaml_text`); :class:`SceneError` saying what."""
     import stat
 
     path = Path(path)
     try:
         st = os.stat(path)
     except (OSError, ValueError):
-        raise SceneError(f"scene file not found: {_show(str(path), 200)[1:-1]}") from None
+        raise SceneError(f"{what} not found: {_show(str(path), 200)[1:-1]}") from None
     if not stat.S_ISREG(st.st_mode):
-        raise SceneError(f"scene file {path} is not a regular file")
-    if st.st_size > MAX_SCENE_BYTES:
-        raise SceneError(f"scene file {path} is larger than {MAX_SCENE_BYTES} bytes")
+        raise SceneError(f"{what} {path} is not a regular file")
+    if st.st_size > max_bytes:
+        raise SceneError(f"{what} {path} is larger than {max_bytes} bytes")
     try:
         with open(path, "rb") as fh:
-            data = fh.read(MAX_SCENE_BYTES + 1)
+            data = fh.read(max_bytes + 1)
         text = data.decode("utf-8")
     except OSError as exc:
-        raise SceneError(f"cannot read scene file {path}: {exc.strerror or exc}") from None
+        raise SceneError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
     except UnicodeDecodeError as exc:
-        raise SceneError(f"scene file {path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
-    return parse_scene(load_yaml_text(text, f"scene file {path.name}"), base_dir=path.parent, source=path)
+        raise SceneError(f"{what} {path} is not UTF-8 text (byte {exc.start}: {exc.reason})") from None
+    return load_yaml_text(text, f"{what} {path.name}", max_bytes=max_bytes)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and check a scene file (see the module docstring); raises :class:`SceneError`."""
+    path = Path(path)
+    return parse_scene(read_yaml_file(path), base_dir=path.parent, source=path)
 
 
 def _hint(value) -> str:

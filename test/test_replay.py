@@ -209,6 +209,19 @@ def test_replay_errors_are_clear(tmp_path, capsys):
     assert "no joint_states topic" in capsys.readouterr().err
 
 
+def test_replay_joint_name_options(capsys):
+    from cage_ros.cli import build_parser
+
+    args = build_parser().parse_args(["replay", "x", "--rename", "q0:=a", "--joint-prefix", "right_:=left_"])
+    assert replay.names_from_args(args).apply(["q0", "right_j", "k"]) == ["a", "left_j", "k"]
+    for option, words in ((["--rename", "q0"], "rename must be FROM:=TO, got 'q0'"),
+                          (["--joint-prefix", "right_"], "joint prefix must be STRIP:=ADD"),
+                          (["--rename-file", "/nonexistent/names.yaml"], "rename file not found")):
+        assert cli_main(["replay", str(bag("mcap")), *option]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("cage-ros replay: error: ") and words in err and err.count("\n") == 1, err
+
+
 def test_replay_refuses_undecodable_messages(tmp_path):
     bad = tmp_path / "garbage"
     _write_bag(bad, "/joint_states", "sensor_msgs/msg/JointState", [b"\x00\x01\x00\x00" + b"\xff" * 40])
