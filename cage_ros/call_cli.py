@@ -4,7 +4,8 @@ The request is written as ``ros2 service call`` takes it: YAML (flow syntax on o
 block syntax), field names of the request, nested messages as nested mappings, arrays as
 lists; fields not given keep their defaults.  An unknown field is an error that names it
 (with its path, e.g. ``object_pose.pose.positon``).  The response is printed as YAML on
-standard output.
+standard output.  One key is the CLI's own: ``object_mesh_file: part.stl`` (with an optional
+``object_mesh_scale``) reads a mesh file safely and sends it as the request's ``object_mesh``.
 
     cage-ros call /cage_node/check_cage "{object_pose: {pose: {position: {z: 0.015}}}, nominal: true}"
 
@@ -46,6 +47,51 @@ _BOUNDED_STRING = re.compile(r"^w?string<(?P<n>\d+)>$")
 
 class RequestError(ValueError):
     """A YAML request that does not fit the message; the message names the field."""
+
+
+#: request keys that the CLI reads itself: a mesh file (STL, OBJ, PLY, OFF, DAE, read with
+#: the safe mesh reader) sent as the request's ``object_mesh``, and its units' scale to metres
+MESH_FILE_KEY = "object_mesh_file"
+MESH_SCALE_KEY = "object_mesh_scale"
+
+
+def take_mesh_file(values: dict) -> tuple[dict, object | None]:
+    """``values`` without the keys :data:`MESH_FILE_KEY` / :data:`MESH_SCALE_KEY`, and the
+    ``shape_msgs/Mesh`` of the file they name (``None`` without one).
+
+    The file is read as the node reads its ``object_mesh`` parameter
+    (:func:`cage_ros.objects.read_mesh_arrays`: scaled to metres, re-centred on its bounding
+    box), so the message's origin is that centre.  Raises :class:`RequestError`.
+    """
+    if MESH_FILE_KEY not in values:
+        if MESH_SCALE_KEY in values:
+            raise RequestError(f"{MESH_SCALE_KEY} is given without {MESH_FILE_KEY}")
+        return values, None
+    values = dict(values)
+    path = values.pop(MESH_FILE_KEY)
+    scale = values.pop(MESH_SCALE_KEY, 1.0)
+    if "object_mesh" in values:
+        raise RequestError(f"give object_mesh or {MESH_FILE_KEY}, not both")
+    if not isinstance(path, str) or not path:
+        raise RequestError(f"{MESH_FILE_KEY}: expected a file name, got {path!r}")
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (0 < scale < float("inf")):
+        raise RequestError(f"{MESH_SCALE_KEY}: expected a finite number > 0, got {scale!r}")
+    from .objects import ShapeError, read_mesh_arrays
+    from .ros_convert import mesh_to_msg
+
+    try:
+        vertices, faces, _closed = read_mesh_arrays(path, float(scale))
+    except ShapeError as exc:
+        raise RequestError(f"{MESH_FILE_KEY}: {exc}") from None
+    return values, mesh_to_msg(vertices, faces)
+
+
+def _set_mesh(request, mesh) -> None:
+    if mesh is None:
+        return
+    if "object_mesh" not in request.get_fields_and_field_types():
+        raise RequestError(f"{MESH_FILE_KEY}: the request ({_type_name(request)}) has no object_mesh field")
+    request.object_mesh = mesh
 
 
 # ----------------------------------------------------------------------------- types
@@ -226,9 +272,9 @@ def call_service(service: str, request_text: str | None, srv_type: str | None = 
     import rclpy
 
     log = log or (lambda text: None)
-    values = parse_yaml(request_text)
+    values, mesh = take_mesh_file(parse_yaml(request_text))
     if srv_type is not None:  # check the request before touching the graph
-        fill_message(import_type(srv_type).Request(), values)
+        _set_mesh(fill_message(import_type(srv_type).Request(), values), mesh)
     own = context is None
     if own:
         context = rclpy.Context()
@@ -241,6 +287,7 @@ def call_service(service: str, request_text: str | None, srv_type: str | None = 
         found = discover_service_type(node, service, timeout) if srv_type is None else srv_type
         cls = import_type(found)
         request = fill_message(cls.Request(), values)
+        _set_mesh(request, mesh)
         client = node.create_client(cls, service)
         left = max(0.0, deadline - time.monotonic())
         if not client.wait_for_service(timeout_sec=left):

@@ -81,11 +81,14 @@ from geometry_msgs.msg import PoseStamped
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 ParameterType, SetParametersResult)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
+from rclpy.time import Time as RosTime
 from sensor_msgs.msg import JointState
+from shape_msgs.msg import Mesh, SolidPrimitive
 from std_msgs.msg import UInt32
 from visualization_msgs.msg import MarkerArray
 
@@ -96,10 +99,16 @@ from . import checker, objects, orientations, parallel
 from .checker import GridSpec, QueryError, check_cage
 from .hand import Hand, HandError
 from .objects import ShapeError
-from .ros_convert import (STAMP_FUTURE_WARN_NS, IntakeError, build_markers, check_joint_arrays,
-                          check_stamp, joint_update, max_joint_change, ns_to_stamp,
-                          object_from_msg, pose_change, pose_to_arrays, short_list, shown,
-                          stamp_order, unknown_verdict, verdict_to_msg)
+from .ros_convert import (STAMP_FUTURE_WARN_NS, IntakeError, apply_transform, build_markers,
+                          check_joint_arrays, check_stamp, joint_update, max_joint_change,
+                          mesh_from_msg, mesh_notes, ns_to_stamp, object_from_msg, pose_change,
+                          pose_to_arrays, short_list, shown, stamp_order, transform_to_arrays,
+                          unknown_verdict, verdict_to_msg)
+
+try:  # a full ROS install has tf2_ros; the PyPI wheels do not (poses must then be in the base frame)
+    import tf2_ros
+except ImportError:
+    tf2_ros = None
 
 NODE_NAME = "cage_node"
 
@@ -108,6 +117,14 @@ NODE_NAME = "cage_node"
 JOINT_STATES_QOS = qos_profile_sensor_data
 #: ~/object_pose: a stream of poses (a tracker); best effort accepts both kinds of publisher.
 OBJECT_POSE_QOS = qos_profile_sensor_data
+#: ~/object, ~/object_mesh: the object is a state, not a stream (like robot_description):
+#: reliable (a mesh is one large message, none may be lost) and transient local, so that the
+#: node gets the object a perception node published before the node started or restarted.
+#: Publishers must offer reliable + transient local: a volatile publisher is incompatible
+#: (rclpy warns "offering incompatible QoS" and no message arrives).
+OBJECT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: ~/verdict, ~/free_components, ~/markers: latest state — a late subscriber gets it at once.
 LATEST_STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                               reliability=ReliabilityPolicy.RELIABLE,
@@ -197,6 +214,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "~/object_pose moves it.", unit="m"),
     ParamSpec("object_orientation", [0.0, 0.0, 0.0, 1.0], _DA,
               "Initial orientation of the monitored object: a unit quaternion (x, y, z, w)."),
+    ParamSpec("transform_timeout", 0.1, _D,
+              "How long to wait for the tf2 transform of a pose given in another frame than "
+              "base_frame (only with tf2_ros; without it such poses are refused).", unit="s",
+              float_range=(0.0, 10.0)),
     ParamSpec("voxel_size", 0.001, _D, "Edge of the position voxels.", unit="m",
               float_range=(1e-5, 1.0)),
     ParamSpec("box_size", 0.1, _D,
@@ -243,6 +264,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True, int_range=(1, 64)),
 )
 PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
+#: the parameters that define the monitored object (an object taken from ~/object or
+#: ~/object_mesh stays until one of them changes)
+OBJECT_PARAMETERS = ("object_type", "object_dimensions", "object_mesh", "object_mesh_scale")
 
 
 class ConfigError(ValueError):
@@ -279,8 +303,13 @@ def _finite_list(values, count: int, name: str, unit: str) -> np.ndarray:
     return arr
 
 
-def build_config(values: dict, previous: NodeConfig | None = None) -> NodeConfig:
+def build_config(values: dict, previous: NodeConfig | None = None,
+                 object_override: tuple | None = None) -> NodeConfig:
     """A :class:`NodeConfig` from parameter values; reuses the hand and object of ``previous``.
+
+    ``object_override``: ``(ObjectShape, key)`` of an object from a topic, used instead of the
+    object parameters (the grid must still fit the memory budget with it).  An object from a
+    topic in ``previous`` is kept while the object parameters are unchanged.
 
     Raises
     ------
@@ -307,7 +336,12 @@ def build_config(values: dict, previous: NodeConfig | None = None) -> NodeConfig
     kind = str(v["object_type"]).strip()
     if kind not in OBJECT_TYPES:
         raise ConfigError(f"object_type must be one of {', '.join(OBJECT_TYPES)}, got {kind!r}")
-    if kind == "mesh":
+    if (object_override is None and previous is not None and previous.obj_key[0] == "topic"
+            and all(previous.values[k] == v[k] for k in OBJECT_PARAMETERS)):
+        object_override = (previous.obj, previous.obj_key)
+    if object_override is not None:
+        obj, key = object_override
+    elif kind == "mesh":
         path = str(v["object_mesh"])
         if not path:
             raise ConfigError("object_type is mesh but object_mesh (the file) is empty")
@@ -410,6 +444,8 @@ class _Stats:
     stamps_in_future: int = 0  # accepted stamps ahead of the node's clock
     object_poses_accepted: int = 0
     object_poses_refused: int = 0
+    objects_accepted: int = 0  # objects taken from ~/object and ~/object_mesh
+    objects_refused: int = 0
     last_refusal: str = ""  # why the last joint state or object pose was refused
     computations: int = 0
     refinements: int = 0  # UNCERTAIN quick answers computed again with the full time budget
@@ -466,7 +502,11 @@ class _ResultCache:
 class CageNode(Node):
     """The live caging monitor (see the module docstring)."""
 
-    def __init__(self, node_name: str = NODE_NAME, **kwargs):
+    def __init__(self, node_name: str = NODE_NAME, tf_buffer=None, **kwargs):
+        """``tf_buffer``: what transforms poses in other frames — anything with tf2_ros
+        ``Buffer.lookup_transform(target_frame, source_frame, time, timeout)``; default: a
+        ``tf2_ros.Buffer`` filled by a ``TransformListener`` when tf2_ros is installed, else
+        none (poses in other frames are refused)."""
         super().__init__(node_name, **kwargs)
         # The computation runs in a thread of this process; a short GIL switch interval lets
         # the executor's threads take joint states in between its Python steps.
@@ -495,6 +535,11 @@ class CageNode(Node):
         self._last_inputs: tuple | None = None  # (version, joints, position, orientation)
         self._last_unknown_detail: str | None = None
         self._query_slots = threading.BoundedSemaphore(int(self._config.max_concurrent_queries))
+        self._tf_buffer = tf_buffer
+        self._tf_listener = None
+        if tf_buffer is None and tf2_ros is not None:
+            self._tf_buffer = tf2_ros.Buffer()
+            self._tf_listener = tf2_ros.TransformListener(self._tf_buffer, self)
 
         self._intake_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
@@ -504,8 +549,13 @@ class CageNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
         self.create_subscription(JointState, "joint_states", self._on_joint_state,
                                  JOINT_STATES_QOS, callback_group=self._intake_group)
+        # a pose in another frame may wait up to transform_timeout for tf2: not in the intake
         self.create_subscription(PoseStamped, "~/object_pose", self._on_object_pose,
-                                 OBJECT_POSE_QOS, callback_group=self._intake_group)
+                                 OBJECT_POSE_QOS, callback_group=MutuallyExclusiveCallbackGroup())
+        # the node's default group, which also serves the parameter services: an object from a
+        # topic and a parameter change never build a configuration at the same time
+        self.create_subscription(SolidPrimitive, "~/object", self._on_object, OBJECT_QOS)
+        self.create_subscription(Mesh, "~/object_mesh", self._on_object_mesh, OBJECT_QOS)
         self.create_service(CheckCage, "~/check_cage", self._on_check_cage,
                             callback_group=self._service_group)
         self.create_timer(float(self._config.diagnostics_period), self._publish_diagnostics,
@@ -712,6 +762,51 @@ class CageNode(Node):
             self._cond.notify_all()
         return "accepted", ""
 
+    def _on_object(self, msg: SolidPrimitive) -> None:
+        try:
+            self.take_object(msg)
+        except Exception as exc:  # a bug must not reach the executor
+            self._internal_error("~/object callback", exc)
+
+    def _on_object_mesh(self, msg: Mesh) -> None:
+        try:
+            self.take_object(msg)
+        except Exception as exc:  # a bug must not reach the executor
+            self._internal_error("~/object_mesh callback", exc)
+
+    def take_object(self, msg) -> tuple[str, str]:
+        """Make ``msg`` (``shape_msgs/SolidPrimitive`` from ``~/object`` or ``shape_msgs/Mesh``
+        from ``~/object_mesh``) the monitored object; returns ``(outcome, reason)`` as
+        :meth:`take_joint_state` does.  A refused object changes nothing (the old one stays);
+        the reason goes to the log and to ``last_refusal`` on /diagnostics."""
+        topic = "~/object_mesh" if isinstance(msg, Mesh) else "~/object"
+        cfg = self._config
+        note = ""
+        try:
+            if topic == "~/object_mesh":
+                obj, report, key = mesh_from_msg(msg, topic)
+                note = mesh_notes(report, topic)
+            else:
+                obj = object_from_msg(msg)
+                key = ("primitive", obj.kind, tuple(obj.dimensions))
+            new = build_config(cfg.values, previous=cfg, object_override=(obj, ("topic",) + key))
+        except (ShapeError, ConfigError) as exc:
+            text = str(exc) if str(exc).startswith(topic) else f"{topic}: {exc}"
+            reason = f"{text}; the monitored object ({cfg.obj.source}) is kept"
+            with self._cond:
+                self._stats.objects_refused += 1
+                self._stats.last_refusal = reason
+            self.get_logger().warning(reason, throttle_duration_sec=WARN_THROTTLE_S)
+            return "refused", reason
+        with self._cond:
+            self._config = new
+            self._stats.objects_accepted += 1
+            self._dirty = True
+            self._cond.notify_all()
+        self.get_logger().info(f"monitored object replaced from {topic}: {obj.source}"
+                               + (f" ({note})" if note else ""))
+        return "accepted", note
+
     def _internal_error(self, where: str, exc: BaseException) -> str:
         """Count and log an unexpected exception (with its traceback); returns its text."""
         text = _exc_text(exc)
@@ -724,12 +819,14 @@ class CageNode(Node):
                                     throttle_duration_sec=WARN_THROTTLE_S)
         return text
 
-    @staticmethod
-    def _pose_in_base(msg: PoseStamped, cfg: NodeConfig, what: str) -> tuple[np.ndarray, np.ndarray]:
+    def _pose_in_base(self, msg: PoseStamped, cfg: NodeConfig, what: str) -> tuple[np.ndarray, np.ndarray]:
+        """The pose of ``msg`` in the base frame (transformed with tf2 from another frame);
+        raises :class:`_Refusal`."""
         frame = msg.header.frame_id
-        if frame not in ("", cfg.base_frame):
+        if frame not in ("", cfg.base_frame) and self._tf_buffer is None:
             raise _Refusal(f"{what}: header.frame_id is {shown(frame)}, but poses must be in the hand's "
-                           f"base frame {cfg.base_frame!r} (or empty); transform the pose first")
+                           f"base frame {cfg.base_frame!r} (or empty): tf2_ros is not installed, so the "
+                           "node cannot transform them; transform the pose first")
         position, orientation = pose_to_arrays(msg.pose)
         if not np.all(np.isfinite(position)):
             raise _Refusal(f"{what}: position must be 3 finite numbers (m), got {position.tolist()}")
@@ -737,7 +834,29 @@ class CageNode(Node):
             orientation = checker.normalize_quaternion(orientation, f"{what}: orientation")
         except QueryError as exc:
             raise _Refusal(str(exc)) from None
+        if frame not in ("", cfg.base_frame):
+            position, orientation = self._transform_to_base(msg, position, orientation, cfg, what)
         return position, orientation
+
+    def _transform_to_base(self, msg: PoseStamped, position, orientation, cfg: NodeConfig,
+                           what: str) -> tuple[np.ndarray, np.ndarray]:
+        """``(position, orientation)`` given in ``msg.header.frame_id``, in the base frame: the
+        tf2 transform at ``header.stamp`` (0: the latest), waited for up to
+        ``transform_timeout``."""
+        frame = msg.header.frame_id
+        try:
+            stamp_ns = check_stamp(msg.header.stamp, f"{what}: header.stamp")
+        except IntakeError as exc:
+            raise _Refusal(str(exc)) from None
+        timeout = float(cfg.transform_timeout)
+        try:
+            tf = self._tf_buffer.lookup_transform(
+                cfg.base_frame, frame, RosTime(nanoseconds=stamp_ns, clock_type=self.get_clock().clock_type),
+                Duration(seconds=timeout))
+            return apply_transform(*transform_to_arrays(tf.transform), position, orientation)
+        except Exception as exc:  # noqa: BLE001 - tf2's TransformException and kin, a bad transform
+            raise _Refusal(f"{what}: cannot transform the pose from {shown(frame)} into the base frame "
+                           f"{cfg.base_frame!r} (waited up to {timeout:g} s): {_exc_text(exc)}") from None
 
     # ------------------------------------------------------------------ the monitor worker
 
@@ -989,6 +1108,9 @@ class CageNode(Node):
             "stamps_in_future": str(s.stamps_in_future),
             "object_poses_accepted": str(s.object_poses_accepted),
             "object_poses_refused": str(s.object_poses_refused),
+            "object": cfg.obj.source,
+            "objects_accepted": str(s.objects_accepted),
+            "objects_refused": str(s.objects_refused),
             "last_refusal": s.last_refusal,
             "computations": str(s.computations),
             "refinements": str(s.refinements),
@@ -1038,7 +1160,7 @@ class CageNode(Node):
             finally:
                 self._query_slots.release()
             response.success = True
-            response.message = ""
+            response.message = query["notes"]
             response.verdict = verdict_to_msg(result, cfg.base_frame, query["stamp"])
             with self._cond:
                 self._stats.queries_answered += 1
@@ -1133,7 +1255,14 @@ class CageNode(Node):
                            "require_all_joints to false to use their URDF defaults)")
         joints = self._full_posture(cfg, merged)
 
-        if req.object.type == 0:
+        notes = ""
+        if len(req.object_mesh.triangles):
+            try:
+                obj, report, obj_key = mesh_from_msg(req.object_mesh, "object_mesh")
+            except ShapeError as exc:
+                raise _Refusal(str(exc)) from None
+            notes = mesh_notes(report, "object_mesh")
+        elif req.object.type == 0:
             obj, obj_key = cfg.obj, cfg.obj_key
         else:
             try:
@@ -1154,8 +1283,11 @@ class CageNode(Node):
         grid = GridSpec(voxel_size=voxel or cfg.grid.voxel_size, box_size=cfg.grid.box_size,
                         orientations=n)
         mode = "nominal" if req.nominal else "certified"
+        if len(req.object_mesh.vertices) and not len(req.object_mesh.triangles):
+            notes = (f"object_mesh has {len(req.object_mesh.vertices)} vertices but no triangles: "
+                     "ignored, object used")
         return dict(joints=joints, obj=obj, obj_key=obj_key, position=position,
-                    orientation=orientation, grid=grid, mode=mode, stamp=stamp)
+                    orientation=orientation, grid=grid, mode=mode, stamp=stamp, notes=notes)
 
     @staticmethod
     def _what_if_joints(js: JointState, cfg: NodeConfig) -> dict:

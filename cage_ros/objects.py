@@ -183,7 +183,8 @@ def from_name(kind: str, dims) -> ObjectShape:
 
 
 def mesh(path: str | Path, scale: float = 1.0) -> ObjectShape:
-    """A closed triangle mesh read from ``path`` (see :func:`read_mesh`), in metres times ``scale``.
+    """A closed triangle mesh read from ``path`` (see :func:`read_mesh`), in metres times ``scale``,
+    its reference point at the centre of its bounding box.
 
     Raises
     ------
@@ -199,23 +200,144 @@ def mesh(path: str | Path, scale: float = 1.0) -> ObjectShape:
         raise ShapeError(f"mesh scale must be a finite number > 0, got {_show(scale)}") from None
     if not (math.isfinite(scale) and scale > 0):
         raise ShapeError(f"mesh scale must be finite and > 0, got {scale}")
+    vertices, faces, closed = read_mesh_arrays(path, scale)
+    return from_triangles(vertices[faces], closed=closed, source=path.name)
+
+
+def read_mesh_arrays(path: str | Path, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(vertices (V, 3) m, triangles (T, 3) int, closed)`` of a mesh file (:func:`read_mesh`),
+    times ``scale`` and re-centred on the centre of its bounding box — the object :func:`mesh`
+    makes, as arrays (``cage-ros call`` sends them as a ``shape_msgs/Mesh``).
+
+    Raises
+    ------
+    ShapeError : see :func:`read_mesh`; non-finite (after scaling), oversized or flat geometry.
+    """
+    path = Path(path)
     loaded = read_mesh(path)
-    faces = np.asarray(loaded.faces)
+    faces = np.asarray(loaded.faces).astype(np.int64)
+    tris = _checked_triangles(loaded.vertices, faces, f"mesh {path.name}", scale)
+    lo, hi = tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0)
+    vertices = np.asarray(loaded.vertices, dtype=float) * scale - (lo + (hi - lo) / 2)
+    return vertices, faces, bool(loaded.is_watertight)
+
+
+@dataclass(frozen=True)
+class MeshReport:
+    """What :func:`from_indexed_mesh` found in a mesh it accepted (for the caller's reply).
+
+    triangles : triangles in the mesh.
+    degenerate : triangles of zero area (a repeated vertex, or three collinear vertices);
+        the engine keeps such a triangle as the segment it is (its longest edge), or
+        ignores it when it is a single point.
+    open_edges : edges that belong to one triangle only, or to more than two (after
+        merging vertices at the same place); 0 for a closed (watertight) mesh.
+    """
+
+    triangles: int
+    degenerate: int
+    open_edges: int
+
+    @property
+    def closed(self) -> bool:
+        return self.open_edges == 0
+
+    def notes(self) -> tuple[str, ...]:
+        """One-line remarks for a reply: what the engine does with an open mesh, with
+        degenerate triangles (empty for a clean closed mesh)."""
+        out = []
+        if not self.closed:
+            out.append(f"the mesh is open ({self.open_edges} edges do not join exactly two triangles): "
+                       "it is taken as a surface without interior (the hand may pass into it where it "
+                       "is open; no inscribed ball is used)")
+        if self.degenerate:
+            out.append(f"{self.degenerate} of its {self.triangles} triangles have zero area: each is "
+                       "kept as the segment it is (a point is ignored)")
+        return tuple(out)
+
+
+def from_indexed_mesh(vertices, faces, source: str = "mesh") -> tuple[ObjectShape, MeshReport]:
+    """A mesh object from vertices (V, 3) in metres and triangles (T, 3) of vertex indices,
+    in the object's own frame: the origin is the reference point (no re-centring).
+
+    The checks of a mesh file (:func:`read_mesh`, :func:`mesh`): 1 to
+    :data:`MAX_MESH_TRIANGLES` triangles, at most :data:`MAX_MESH_VERTICES` vertices, indices
+    of existing vertices, finite vertices, at most :data:`MAX_DIMENSION` across and not flat.
+    Closedness is decided as for files (trimesh's ``is_watertight`` after merging vertices
+    at the same place).
+
+    Raises
+    ------
+    ShapeError : naming ``source`` and saying why.
+    """
+    import trimesh
+
+    tris = _checked_triangles(vertices, faces, source, 1.0)
+    verts = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    idx = np.asarray(faces).reshape(-1, 3).astype(np.int64)
+    area2 = np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1)
+    extent = float(np.max(np.ptp(tris.reshape(-1, 3), axis=0)))
+    degenerate = int(np.sum(area2 <= 1e-12 * extent * extent))
+    merged = trimesh.Trimesh(vertices=verts, faces=idx, process=True)
+    edges = np.sort(np.asarray(merged.edges), axis=1)
+    if len(edges):
+        _, counts = np.unique(edges, axis=0, return_counts=True)
+        open_edges = int(np.sum(counts != 2))
+    else:
+        open_edges = 0
+    if not merged.is_watertight and open_edges == 0:
+        open_edges = 1  # trimesh's test also needs consistent winding; count it as open
+    report = MeshReport(len(tris), degenerate, open_edges)
+    closed = bool(merged.is_watertight)
+    return from_triangles(tris, closed=closed, source=source), report
+
+
+def check_mesh_arrays(verts: np.ndarray, faces: np.ndarray, name: str) -> None:
+    """The structure of an indexed triangle mesh: raises :class:`ShapeError` (naming ``name``)
+    unless ``faces`` is (T, 3) integers with 1 <= T <= :data:`MAX_MESH_TRIANGLES`, ``verts``
+    (V, 3) with V <= :data:`MAX_MESH_VERTICES`, every index names a vertex and every vertex is
+    finite."""
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ShapeError(f"{name} has no triangles")
+    if verts.ndim != 2 or verts.shape[1] != 3:
+        raise ShapeError(f"{name}: its vertices are not 3-D points (shape {verts.shape})")
+    if len(faces) > MAX_MESH_TRIANGLES:
+        raise ShapeError(f"{name} has {len(faces)} triangles; at most {MAX_MESH_TRIANGLES} are "
+                         "supported (simplify it first)")
+    if len(verts) > MAX_MESH_VERTICES:
+        raise ShapeError(f"{name} has {len(verts)} vertices; at most {MAX_MESH_VERTICES} are "
+                         "supported (simplify it first)")
+    if faces.dtype.kind not in "iu":
+        raise ShapeError(f"{name}: vertex indices must be integers")
+    if faces.min() < 0 or faces.max() >= len(verts):
+        bad = int(faces.max()) if faces.max() >= len(verts) else int(faces.min())
+        raise ShapeError(f"{name}: a triangle refers to vertex {bad}, which does not exist "
+                         f"({len(verts)} vertices)")
+    if not np.all(np.isfinite(verts)):
+        raise ShapeError(f"{name} has non-finite vertices")
+
+
+def _checked_triangles(vertices, faces, name: str, scale: float) -> np.ndarray:
+    """(T, 3, 3) triangles in metres (times ``scale``) of a checked indexed mesh
+    (:func:`check_mesh_arrays`), refused when non-finite after scaling, more than
+    :data:`MAX_DIMENSION` across or flat."""
+    verts = np.asarray(vertices, dtype=float)
+    idx = np.asarray(faces)
+    check_mesh_arrays(verts, idx, name)
     with np.errstate(over="ignore", invalid="ignore"):
-        tris = np.asarray(loaded.vertices, dtype=float)[faces] * scale
+        tris = verts[idx] * scale
     if not np.all(np.isfinite(tris)):
-        raise ShapeError(f"mesh {path.name}: non-finite vertices (after scale {scale:g})")
+        raise ShapeError(f"{name}: non-finite vertices (after scale {scale:g})")
     lo, hi = tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0)
     with np.errstate(over="ignore", invalid="ignore"):
         extent = hi - lo
     if not np.all(extent <= MAX_DIMENSION):
-        raise ShapeError(f"mesh {path.name} is {float(np.max(extent)):g} m across (times scale {scale:g}); "
+        raise ShapeError(f"{name} is {float(np.max(extent)):g} m across (times scale {scale:g}); "
                          f"objects larger than {MAX_DIMENSION:g} m are refused: mesh units are metres "
                          "(a mesh in millimetres needs scale: 0.001)")
     if np.any(extent <= 0):
-        raise ShapeError(f"mesh {path.name} is flat (zero extent along an axis)")
-    tris = tris - (lo + extent / 2)
-    return from_triangles(tris, closed=bool(loaded.is_watertight), source=path.name)
+        raise ShapeError(f"{name} is flat (zero extent along an axis)")
+    return tris
 
 
 def from_triangles(triangles: np.ndarray, closed: bool = True, source: str = "mesh") -> ObjectShape:
@@ -468,16 +590,5 @@ def read_mesh(path: str | Path):
         raise ShapeError(f"cannot read mesh {path}: {type(exc).__name__}: {_show(str(exc), 200)}") from None
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))))
     verts = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))))
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise ShapeError(f"mesh {path} has no triangles")
-    if verts.ndim != 2 or verts.shape[1] != 3:
-        raise ShapeError(f"mesh {path}: its vertices are not 3-D points (shape {verts.shape})")
-    if len(faces) > MAX_MESH_TRIANGLES:
-        raise _too_many(path.name, "triangles", len(faces), MAX_MESH_TRIANGLES, claimed=False)
-    if len(verts) > MAX_MESH_VERTICES:
-        raise _too_many(path.name, "vertices", len(verts), MAX_MESH_VERTICES, claimed=False)
-    if faces.min() < 0 or faces.max() >= len(verts):
-        raise ShapeError(f"mesh {path}: a face refers to a vertex that does not exist")
-    if not np.all(np.isfinite(verts)):
-        raise ShapeError(f"mesh {path} has non-finite vertices")
+    check_mesh_arrays(verts, faces, f"mesh {path}")
     return loaded

@@ -30,6 +30,7 @@ produce a megabyte of log.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -44,7 +45,9 @@ from cage_ros_interfaces.msg import CageVerdict
 
 from .checker import CageResult, Verdict
 from .geometry import HandGeometry, quat_to_matrix
-from .objects import ObjectShape, from_primitive
+from .objects import (MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, MeshReport, ObjectShape, ShapeError,
+                      from_indexed_mesh, from_primitive)
+from .orientations import quat_multiply
 
 #: refuse joint_states messages with more names than this (a malformed or hostile message)
 MAX_JOINT_NAMES = 10_000
@@ -253,6 +256,83 @@ def pose_change(obj: ObjectShape, p0, q0, p1, q1) -> float:
 def object_from_msg(primitive) -> ObjectShape:
     """``shape_msgs/SolidPrimitive`` → :class:`ObjectShape` (raises ``ShapeError``)."""
     return from_primitive(int(primitive.type), [float(d) for d in primitive.dimensions])
+
+
+def mesh_from_msg(mesh, what: str = "object_mesh") -> tuple[ObjectShape, MeshReport, tuple]:
+    """``shape_msgs/Mesh`` → ``(ObjectShape, MeshReport, key)``, with the checks of a mesh file.
+
+    The vertices (m) are in the object's own frame: its origin is the reference point that
+    an object pose places (as a ``moveit_msgs/CollisionObject`` mesh is placed by its pose;
+    a mesh *file* is re-centred on its bounding box instead).  The counts are checked before
+    anything is converted, so a huge message costs only its deserialisation.  ``key``
+    identifies the geometry (for caches).  Raises ``ShapeError`` naming ``what``.
+    """
+    n_tri, n_vert = len(mesh.triangles), len(mesh.vertices)
+    if n_tri == 0:
+        raise ShapeError(f"{what} has no triangles")
+    if n_tri > MAX_MESH_TRIANGLES:
+        raise ShapeError(f"{what} has {n_tri} triangles; at most {MAX_MESH_TRIANGLES} are supported "
+                         "(simplify it first)")
+    if n_vert > MAX_MESH_VERTICES:
+        raise ShapeError(f"{what} has {n_vert} vertices; at most {MAX_MESH_VERTICES} are supported "
+                         "(simplify it first)")
+    vertices, faces = mesh_to_arrays(mesh)
+    obj, report = from_indexed_mesh(vertices, faces, source=what)
+    shape = "closed" if report.closed else "open"
+    obj = dataclasses.replace(obj, source=f"mesh from {what} ({n_tri} triangles, {shape})")
+    key = ("mesh_msg", vertices.tobytes(), faces.tobytes())
+    return obj, report, key
+
+
+def mesh_to_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """``shape_msgs/Mesh`` → ``(vertices (V, 3) float, triangles (T, 3) int64)``, unchecked."""
+    vertices = np.array([(p.x, p.y, p.z) for p in mesh.vertices], dtype=float).reshape(-1, 3)
+    faces = np.array([tuple(t.vertex_indices) for t in mesh.triangles], dtype=np.int64).reshape(-1, 3)
+    return vertices, faces
+
+
+def mesh_to_msg(vertices, faces):
+    """Vertices (V, 3) in metres and triangles (T, 3) of vertex indices → ``shape_msgs/Mesh``."""
+    from shape_msgs.msg import Mesh, MeshTriangle
+
+    msg = Mesh()
+    msg.vertices = [Point(x=float(x), y=float(y), z=float(z))
+                    for x, y, z in np.asarray(vertices, float).reshape(-1, 3)]
+    msg.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)])
+                     for a, b, c in np.asarray(faces).reshape(-1, 3)]
+    return msg
+
+
+def mesh_notes(report: MeshReport, what: str = "object_mesh") -> str:
+    """The reply's remark on an accepted mesh: what the engine does with an open mesh and
+    with degenerate triangles; '' for a clean closed mesh."""
+    return "; ".join(f"{what}: {note}" for note in report.notes())
+
+
+# ----------------------------------------------------------------------------- frames
+
+
+def transform_to_arrays(transform) -> tuple[np.ndarray, np.ndarray]:
+    """``geometry_msgs/Transform`` → ``(translation (3,) m, rotation (4,) x y z w)``, unchecked."""
+    t, r = transform.translation, transform.rotation
+    return (np.array([t.x, t.y, t.z], dtype=float), np.array([r.x, r.y, r.z, r.w], dtype=float))
+
+
+def apply_transform(translation, rotation, position, orientation) -> tuple[np.ndarray, np.ndarray]:
+    """A pose in frame S expressed in frame T, given the transform T←S (tf2's
+    ``lookup_transform(T, S, …)``: ``translation`` (3,) m and unit ``rotation`` (x, y, z, w)):
+    ``p_T = R·p_S + t``, ``q_T = r·q_S`` (renormalised)."""
+    r = np.asarray(rotation, float)
+    norm = float(np.linalg.norm(r))
+    if not (np.all(np.isfinite(r)) and abs(norm - 1.0) <= 1e-3):
+        raise ValueError(f"the transform's rotation is not a unit quaternion: {r.tolist()}")
+    r = r / norm
+    t = np.asarray(translation, float)
+    if not np.all(np.isfinite(t)):
+        raise ValueError(f"the transform's translation is not finite: {t.tolist()}")
+    p = quat_to_matrix(r) @ np.asarray(position, float) + t
+    q = quat_multiply(r, np.asarray(orientation, float))
+    return p, q / np.linalg.norm(q)
 
 
 # ----------------------------------------------------------------------------- verdicts

@@ -14,6 +14,7 @@ cage_node:
     object_mesh_scale: 1.0
     object_position: [0.0, 0.0, 0.015]
     object_orientation: [0.0, 0.0, 0.0, 1.0]
+    transform_timeout: 0.1                # s, tf2 wait for poses in other frames (only with tf2_ros)
     voxel_size: 0.001
     box_size: 0.1
     orientation_samples: 576

@@ -137,6 +137,31 @@ def test_call_command_against_a_node():
             c.close()
 
 
+def test_call_sends_a_mesh_file(tmp_path):
+    """`object_mesh_file: cube.stl` (in millimetres, with object_mesh_scale) is read by the CLI
+    and sent as the request's object_mesh: the closed hand cages it, certified."""
+    import trimesh
+
+    path = tmp_path / "cube_mm.stl"
+    trimesh.creation.box(extents=(20.0, 20.0, 20.0)).export(path)
+    with graph() as g:
+        helper = g.helper("call_mesh_test")
+        c = Cage(g, helper, "cage_call_mesh", mode="certified", time_budget=30.0)
+        try:
+            done = run_call("/cage_call_mesh/check_cage",
+                            f"{{object_mesh_file: {path}, object_mesh_scale: 0.001, "
+                            f"object_pose: {{pose: {{position: {{z: 0.015}}}}}}, joint_state: {_flow(CLOSED)}}}")
+            assert done.returncode == 0, done.stderr
+            out = yaml.safe_load(done.stdout)
+            assert out["success"] is True and out["message"] == ""
+            assert out["verdict"]["verdict"] == 1 and out["verdict"]["certified"] is True
+            # a file that cannot be read is a bad request (exit 2), before touching the graph
+            done = run_call("/cage_call_mesh/check_cage", f"{{object_mesh_file: {tmp_path / 'no.stl'}}}")
+            assert done.returncode == 2 and "object_mesh_file: mesh file not found" in done.stderr
+        finally:
+            c.close()
+
+
 def test_call_errors():
     # a bad request is refused before touching the graph
     done = run_call("/nowhere/check_cage", "{nominl: true}", "--type", "cage_ros_interfaces/srv/CheckCage")

@@ -39,6 +39,7 @@ REQUEST_FIELDS = {
     "object_pose": "geometry_msgs/PoseStamped",
     "joint_state": "sensor_msgs/JointState",
     "object": "shape_msgs/SolidPrimitive",
+    "object_mesh": "shape_msgs/Mesh",
     "orientation_samples": "uint32",
     "voxel_size": "double",
     "nominal": "boolean",
@@ -88,6 +89,7 @@ def test_defaults_mean_use_the_node_defaults():
     req = CheckCage.Request()
     assert req.object.type == 0 and req.orientation_samples == 0 and req.voxel_size == 0.0
     assert list(req.joint_state.name) == [] and req.nominal is False
+    assert list(req.object_mesh.triangles) == [] and list(req.object_mesh.vertices) == []
     assert CageVerdict().verdict == CageVerdict.UNKNOWN
     assert list(CageVerdict().escape_path.poses) == []
 
