@@ -35,6 +35,9 @@
   <!-- launch/cage.launch.py (issue 8); rviz2 is only needed for its rviz:=true option -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <!-- poses in other frames than the hand's base frame (issue 18); optional at run time:
+       without it such poses are refused -->
+  <exec_depend>tf2_ros</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-catkin-pkg</test_depend>

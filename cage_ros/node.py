@@ -5,9 +5,12 @@ edges (:mod:`cage_ros.ros_convert`), the computation runs outside the executor.
 
 Threads
 -------
-* The executor (a ``MultiThreadedExecutor``) runs the intake (``joint_states``,
-  ``~/object_pose``, the diagnostics timer) in one mutually exclusive callback group and
-  the service in a reentrant group, so a long query never delays the intake.
+* The executor (a ``MultiThreadedExecutor``) runs the intake (``joint_states``, the
+  diagnostics timer) in one mutually exclusive callback group and the service in a
+  reentrant group, so a long query never delays the intake.  ``~/object_pose`` has a group
+  of its own (a pose in another frame may wait for tf2); ``~/object`` and ``~/object_mesh``
+  run in the node's default group with the parameter services, so an object from a topic
+  and a parameter change never build a configuration at the same time.
 * One **monitor worker** thread keeps the verdict current.  The intake only merges the
   newest joint positions into the state and wakes the worker; the worker takes a snapshot
   of the *newest* state whenever it is free, so there is never a queue of stale work.
@@ -446,7 +449,7 @@ class _Stats:
     object_poses_refused: int = 0
     objects_accepted: int = 0  # objects taken from ~/object and ~/object_mesh
     objects_refused: int = 0
-    last_refusal: str = ""  # why the last joint state or object pose was refused
+    last_refusal: str = ""  # why the last joint state, object pose or object was refused
     computations: int = 0
     refinements: int = 0  # UNCERTAIN quick answers computed again with the full time budget
     computations_failed: int = 0
