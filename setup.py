@@ -8,7 +8,7 @@ package.xml (rosdep) and pinned in requirements.lock (pip); they are not repeate
 
 import os
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 PACKAGE = "cage_ros"
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -56,6 +56,9 @@ setup(
         *share_tree("config"),
         *share_tree("rviz"),  # issue 8: rviz/cage.rviz
     ],
+    # the compiled pose and translation tests (cage_ros/clearance.py has the same in numpy)
+    ext_modules=[Extension("cage_ros._kernels", ["cage_ros/_kernels.c"],
+                           extra_compile_args=["-O3", "-std=c99"])],
     install_requires=["setuptools"],
     zip_safe=False,
     entry_points={

@@ -49,9 +49,15 @@ from .escape import verify_path
 from .geometry import ConvexPiece, HandGeometry, quat_to_matrix
 from .parallel import MIN_PARALLEL, worker_count
 from .objects import ObjectShape
+from .sampling import EscapeSearch
 
 #: directions on the ring that covers each face's cap of normals
 RING_SIDES = 8
+#: share of the time budget left that the sampling-based escape search gets first (after
+#: the straight exit and the inscribed-ball test), and again before each finer orientation
+#: level; it also gets whatever is left before UNCERTAIN is answered
+SAMPLING_FIRST_SHARE = 0.15
+SAMPLING_LEVEL_SHARE = 0.25
 #: extra shrinking (m) of the shrunken polytope that absorbs rounding (of its constraint
 #: rows and of the vertices qhull computes)
 _SHRINK_ROUNDING = 1e-9
@@ -501,6 +507,25 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
     if res is not None:
         return res
 
+    search = None if obj.is_sphere else EscapeSearch(hand, obj, x0, q0, deadline)
+
+    def try_sampling(share: float):
+        """Grow the sampling-based search (one tree for the whole query) for ``share`` of
+        the time left; a CageResult when it found a path that the final check proves."""
+        if search is None or remaining() <= 0:
+            return None
+        until = time.perf_counter() + share * remaining()
+        path, note = try_plan("sampling", lambda: (search.run(until), "no path found yet", ""))
+        note = f"{note} ({search.stats.summary()})"
+        attempts.append(Attempt("sampling-based escape search", 1, h, note))
+        if path is not None:
+            return result(Verdict.ESCAPES, True, path=path, extra=note)
+        return None
+
+    res = try_sampling(SAMPLING_FIRST_SHARE)
+    if res is not None:
+        return res
+
     if obj.is_sphere or (isinstance(obj.symmetry, str) and obj.symmetry == "full"):
         for k in range(1, 5):
             if remaining() <= 0:
@@ -540,9 +565,13 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
         return try_direct(red.covering_radius, red.samples_represented)
 
     ball_level = 1
-    for n in [s for s in orientations.VALID_SIZES if s >= n_orientations]:
+    for level, n in enumerate([s for s in orientations.VALID_SIZES if s >= n_orientations]):
         if remaining() <= 0:
             break
+        if level:  # between orientation levels, the search gets its share again
+            res = try_sampling(SAMPLING_LEVEL_SHARE)
+            if res is not None:
+                return res
         t_reduce = time.perf_counter()
         red = orientations.reduce(orientations.grid(n), obj.symmetry)
         passes = 2 if obj.kind == "box" else 1
@@ -675,6 +704,9 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             if res is not None:
                 return res
             ball_level += int(ran)
+    res = try_sampling(1.0)  # whatever time is left
+    if res is not None:
+        return res
     return result(Verdict.UNCERTAIN, False)
 
 

@@ -64,6 +64,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .clearance import kernel, motion_is_free, slerp_many
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
 from .geometry import (HandGeometry, PairTable, minkowski_halfspaces, pair_halfspace_table,
                        point_piece_distance, quat_to_matrix)
@@ -78,6 +79,9 @@ MAX_DEPTH = 40
 MAX_STEP_EVALS = 4000
 #: relative safety factor on the reach of a motion (covers rounding in angles)
 _REACH_SAFETY = 1.0 + 1e-9
+
+#: objects with more convex parts than this (meshes) take the bounding-sphere path
+_FEW_PARTS = 4
 
 _OFFSETS26 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
                        if (a, b, c) != (0, 0, 0)], dtype=np.int64)
@@ -154,10 +158,23 @@ def clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float
     Zero or negative means the two may touch or overlap.  The hand's
     ``under_approximation`` (true geometry beyond its pieces) is subtracted.
     """
+    if _kernel_bound(obj):
+        x = np.asarray(position, dtype=float)
+        r = np.asarray(rotation, dtype=float)
+        return float(kernel(hand, obj).clearances(x[None], r[None])[0])
     return _clearance(hand, obj, position, rotation) - hand.under_approximation
 
 
+def _kernel_bound(obj: ObjectShape) -> bool:
+    """Is :func:`clearance` computed by the batched kernel (the same bound)?  For objects of
+    a few convex parts; a mesh's bound also uses its parts' bounding spheres (tighter), so
+    meshes keep the one-pose code."""
+    return not obj.is_sphere and len(obj.parts) <= _FEW_PARTS
+
+
 def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float:
+    """The one-pose reference of :func:`clearance` (before ``under_approximation``); for
+    polytope objects :class:`cage_ros.clearance.PairKernel` computes the same bound."""
     x = np.asarray(position, dtype=float)
     r = np.asarray(rotation, dtype=float)
     best = math.inf
@@ -169,7 +186,7 @@ def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> floa
             best = min(best, float(d.min()))
         return best
     parts = obj.parts
-    if len(parts) > 4:
+    if len(parts) > _FEW_PARTS:
         # many parts (a mesh): visit (piece, part) pairs in the order of a cheap lower
         # bound (distance from the part's bounding sphere to the piece) and stop when the
         # bound reaches the best exact value found; the rest cannot lower the minimum.
@@ -242,22 +259,8 @@ def translation_is_free(hand: HandGeometry, obj: ObjectShape, xa, xb, rotation,
         if not _bisect(lambda t: _sphere_clearance(hand, obj, xa + t * (xb - xa), r) - margin,
                        length, max_evals):
             return False
-    parts = obj.parts
     u = hand.under_approximation + margin
-    if len(parts) > 4:
-        centres, radii = _part_spheres(obj)
-        mid = (xa + xb) / 2
-        world = centres @ r.T + mid
-        for piece in hand.pieces:
-            lb = point_piece_distance(world, piece) - radii - length / 2
-            for k in np.flatnonzero(lb <= u + CONTACT_TOL):
-                n, h = pair_halfspaces(piece, parts[k], r)
-                if _segment_hits_polytope(xa, xb, n, h, u):
-                    return False
-        return True
-    if not hand.pieces:
-        return True
-    return not pair_table(hand, obj, r).segment_hits(xa, xb, u + CONTACT_TOL)
+    return not kernel(hand, obj).segment_hits(xa, xb, r, u + CONTACT_TOL)
 
 
 def normalize(q) -> np.ndarray:
@@ -313,8 +316,16 @@ def rotation_is_free(hand: HandGeometry, obj: ObjectShape, x, qa, qb,
     if obj.is_sphere:  # a rotation of a sphere about its centre moves nothing
         return clearance(hand, obj, x, np.eye(3)) > CONTACT_TOL
     reach = reach_radius(obj) * rotation_angle(qa, qb) * _REACH_SAFETY + 1e-15
-    return _bisect(lambda t: clearance(hand, obj, x, quat_to_matrix(slerp(qa, qb, t))), reach,
-                   max_evals)
+    if not _kernel_bound(obj):
+        return _bisect(lambda t: clearance(hand, obj, x, quat_to_matrix(slerp(qa, qb, t))), reach,
+                       max_evals)
+    k = kernel(hand, obj)
+    xs = np.asarray(x, dtype=float)[None]
+
+    def clear_at(ts):  # a batch of parameters at once (the same bound as `clearance`)
+        return k.clearances(np.repeat(xs, len(ts), axis=0), slerp_many(qa, qb, ts))
+
+    return motion_is_free(clear_at, reach, max_evals)
 
 
 def _bisect(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS) -> bool:

@@ -1,0 +1,275 @@
+"""A sampling-based escape search in the object's 6-D configuration space (no ROS here).
+
+:class:`EscapeSearch` grows a rapidly-exploring random tree (RRT, LaValle 1998) of object
+poses from the start pose.  Its edges are exactly the motions that
+:func:`cage_ros.escape.verify_path` proves: a rotation in place (slerp about the reference
+point) and a straight translation, in either order (rotation first is tried first).  Each
+edge is proved free while the tree grows — the rotation by the clearance-bisection proof
+(:func:`cage_ros.clearance.motion_is_free`), the translation by the exact Cyrus–Beck clip
+against the C-obstacle half-spaces — with the compiled kernels of :mod:`cage_ros.clearance`,
+so a branch of the tree *is* a checked motion.  From every new pose a few straight
+translations out of the hand are tried (the direction away from the hand's centre and
+random ones in that half-space); the first one that is free ends the search.
+
+The search is a heuristic: it can only find escapes, never prove a cage, and the caller
+still re-checks the path it returns with :func:`~cage_ros.escape.verify_path` (the
+certificate rests on that check alone).  It is seeded, so a query is reproducible.
+
+Steering: the metric between poses is ``|Δx| + ρ·φ`` (metres), ``ρ`` the object's reach
+radius and ``φ`` the rotation angle, i.e. a bound on how far any point of the object moves.
+Each extension moves at most :attr:`EscapeSearch.step` along it and repeats toward the same
+sample while the edges stay free (the greedy "connect" of RRT-Connect, Kuffner & LaValle
+2000).  Samples: uniform positions in the hand's bounding box grown by the object's
+circumradius, uniform orientations; 30 % are drawn near a random node of the tree (within a
+few steps), which finds narrow passages that uniform samples miss.  (Measured on 36 plate,
+rod and brick scenes in perturbed paper hands: a step of 0.15 ρ with 4 exits per pose found
+all 36, median 0.04 s; a bidirectional variant with a goal forest outside the hand, step
+halving, 0.08 ρ / 0.22 ρ steps and 2 or 8 exits per pose were each slower or found fewer.)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .clearance import CONTACT_TOL, kernel, motion_is_free, quat_mul, slerp_many
+from .cobstacle import point_in_collision
+from .escape import final_pose_is_clear, normalize, reach_radius
+from .geometry import HandGeometry, quat_to_matrix
+from .objects import ObjectShape
+from .orientations import random_quaternions
+
+#: most evaluations spent proving one rotation edge (an edge that needs more is dropped)
+_EDGE_EVALS = 400
+#: straight exits tried from each new pose
+_EXITS_PER_NODE = 4
+
+
+@dataclass
+class SearchStats:
+    """What one search did, for the result's ``detail``."""
+
+    nodes: int = 0
+    samples: int = 0
+    edges_rejected: int = 0
+    exits_tried: int = 0
+    seconds: float = 0.0
+
+    def summary(self) -> str:
+        return (f"sampling-based search: {self.nodes} poses in the tree, {self.samples} samples, "
+                f"{self.exits_tried} straight exits tried, {self.seconds:.3f} s")
+
+
+#: edge kinds: how the motion from a node's parent to the node goes
+ROTATE_FIRST, TRANSLATE_FIRST = 0, 1
+
+
+class _Tree:
+    """Poses with parent links; ``kind[i]`` says how the edge parent → i moves."""
+
+    def __init__(self, capacity: int):
+        self.xs = np.empty((capacity, 3))
+        self.qs = np.empty((capacity, 4))
+        self.parent = np.empty(capacity, dtype=np.int64)
+        self.kind = np.empty(capacity, dtype=np.int8)
+        self.n = 0
+
+    def add(self, x, q, parent: int, kind: int = ROTATE_FIRST) -> int:
+        i = self.n
+        self.xs[i], self.qs[i], self.parent[i], self.kind[i] = x, q, parent, kind
+        self.n += 1
+        return i
+
+    def nearest(self, x, q, rho: float) -> int:
+        dot = np.abs(self.qs[:self.n] @ q)
+        d = np.linalg.norm(self.xs[:self.n] - x, axis=1) + rho * 2.0 * np.arccos(np.minimum(dot, 1.0))
+        return int(np.argmin(d))
+
+    def branch(self, i: int) -> list[int]:
+        """Node indices from the root to ``i``."""
+        out = []
+        while i >= 0:
+            out.append(i)
+            i = int(self.parent[i])
+        return out[::-1]
+
+
+def _angle(qa, qb) -> float:
+    """Rotation angle (rad) between unit quaternions, robust near zero (as escape's)."""
+    w = abs(float(qa @ qb))
+    s = float(np.linalg.norm(qa[3] * qb[:3] - qb[3] * qa[:3] - np.cross(qa[:3], qb[:3])))
+    return 2.0 * math.atan2(s, w)
+
+
+class EscapeSearch:
+    """RRT-Connect of checked motions from ``(x0, q0)`` to outside the hand (see the module
+    docstring).  ``deadline`` is a ``time.perf_counter()`` value; ``seed`` fixes the
+    samples.  Polytope objects only (a sphere's escape needs no rotation)."""
+
+    def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, deadline: float,
+                 seed: int = 0, max_nodes: int = 20_000):
+        if obj.is_sphere:
+            raise ValueError("the sampling-based search is for objects that turn, not spheres")
+        self.hand, self.obj = hand, obj
+        self.kernel = kernel(hand, obj)
+        self.x0 = np.asarray(x0, dtype=float).copy()
+        self.q0 = normalize(q0)
+        self.deadline = deadline
+        self.rng = np.random.default_rng(seed)
+        self.max_nodes = max_nodes
+        self.rho = reach_radius(obj)
+        lo, hi = hand.bounds()
+        self.hand_lo, self.hand_hi = lo, hi
+        self.centre = (lo + hi) / 2
+        self.sample_lo = lo - obj.circumradius
+        self.sample_hi = hi + obj.circumradius
+        # one extension moves no object point farther than this (metres)
+        self.step = max(0.15 * self.rho, 1e-4)
+        # a straight exit ends on the sphere around the hand's box that clears it
+        self.exit_radius = (float(np.linalg.norm(hi - lo)) / 2 + self.rho
+                            + hand.under_approximation + 1e-4)
+        self.stats = SearchStats()
+        self.tree = _Tree(max_nodes + 1)
+        self._found = None
+
+    # ------------------------------------------------------------------ motions
+
+    def _rotation_free(self, x, qa, qb) -> bool:
+        angle = _angle(qa, qb)
+        if angle <= 0.0:
+            return True
+        reach = self.rho * angle * (1.0 + 1e-9) + 1e-15
+        xs = x[None]
+
+        def clear_at(ts):
+            return self.kernel.clearances(np.repeat(xs, len(ts), axis=0), slerp_many(qa, qb, ts))
+
+        return motion_is_free(clear_at, reach, _EDGE_EVALS, first=3)
+
+    def _translation_free(self, xa, xb, q) -> bool:
+        if np.array_equal(xa, xb):
+            return True
+        return not self.kernel.segment_hits(xa, xb, q, self.hand.under_approximation + CONTACT_TOL)
+
+    def _edge(self, xa, qa, xb, qb) -> int | None:
+        """The kind of a free motion ``(xa, qa) → (xb, qb)`` (rotation in place at ``xa``
+        then translation, or translation then rotation at ``xb``), or ``None``."""
+        if self._rotation_free(xa, qa, qb) and self._translation_free(xa, xb, qb):
+            return ROTATE_FIRST
+        if self._translation_free(xa, xb, qa) and self._rotation_free(xb, qa, qb):
+            return TRANSLATE_FIRST
+        self.stats.edges_rejected += 1
+        return None
+
+    # ------------------------------------------------------------------ growing
+
+    def _extend(self, i: int, x, q) -> None:
+        """Steps from node ``i`` toward ``(x, q)`` while they are free, trying an exit from
+        each new pose; sets ``self._found`` when one is free."""
+        t = self.tree
+        while t.n < self.max_nodes and time.perf_counter() < self.deadline:
+            xa, qa = t.xs[i], t.qs[i]
+            qt = q if float(qa @ q) >= 0 else -q
+            d = float(np.linalg.norm(x - xa)) + self.rho * _angle(qa, qt)
+            if d <= 1e-12:
+                return
+            alpha = min(1.0, self.step / d)
+            xb = xa + alpha * (x - xa)
+            qb = qt if alpha >= 1.0 else slerp_many(qa, qt, np.array([alpha]))[0]
+            kind = self._edge(xa, qa, xb, qb)
+            if kind is None:
+                return
+            i = t.add(xb, qb, i, kind)
+            self.stats.nodes = t.n
+            end = self._exit(xb, qb)
+            if end is not None:
+                self._found = (i, end)
+                return
+            if alpha >= 1.0:
+                return
+
+    # ------------------------------------------------------------------ exits
+
+    def _exit(self, x, q):
+        """A free straight translation from ``x`` (orientation ``q``) to a pose clear of the
+        hand, or ``None``; the directions away from the hand's centre are tried."""
+        away = x - self.centre
+        norm = float(np.linalg.norm(away))
+        dirs = [away / norm] if norm > 1e-12 else []
+        # and a few random directions in the half-space away from the centre
+        extra = self.rng.normal(size=(_EXITS_PER_NODE - len(dirs), 3))
+        extra /= np.linalg.norm(extra, axis=1, keepdims=True)
+        if dirs:
+            extra *= np.sign(extra @ dirs[0] + 1e-12)[:, None]
+        dirs.extend(extra)
+        for d in dirs:
+            self.stats.exits_tried += 1
+            # far enough along d to leave the sphere that holds the hand's box and the object
+            t = float(-(away @ d) + math.sqrt(max((away @ d) ** 2 - away @ away + self.exit_radius ** 2, 0.0)))
+            end = x + t * d
+            if final_pose_is_clear(self.hand, self.obj, end) and self._translation_free(x, end, q):
+                return end
+        return None
+
+    # ------------------------------------------------------------------ the search
+
+    def _sample(self):
+        self.stats.samples += 1
+        t = self.tree
+        if t.n > 1 and self.rng.random() < 0.3:  # near the tree: narrow passages
+            i = int(self.rng.integers(t.n))
+            x = t.xs[i] + self.rng.normal(scale=2 * self.step, size=3)
+            v = self.rng.normal(scale=2 * self.step / max(self.rho, 1e-9), size=3)
+            a = float(np.linalg.norm(v))
+            dq = np.array([0.0, 0.0, 0.0, 1.0]) if a < 1e-12 else \
+                np.concatenate([v / a * math.sin(a / 2), [math.cos(a / 2)]])
+            return x, normalize(quat_mul(dq, t.qs[i]))
+        x = self.rng.uniform(self.sample_lo, self.sample_hi)
+        return x, random_quaternions(1, self.rng)[0]
+
+    def _path(self, i: int, exit_point) -> list[tuple[np.ndarray, np.ndarray]]:
+        t = self.tree
+        chain = t.branch(i)
+        poses = [(t.xs[chain[0]].copy(), t.qs[chain[0]].copy())]
+        for a, b in zip(chain, chain[1:]):
+            xa, qa, xb, qb = t.xs[a], t.qs[a], t.xs[b], t.qs[b]
+            mid = (xa, qb) if t.kind[b] == ROTATE_FIRST else (xb, qa)
+            for x, q in (mid, (xb, qb)):
+                if not (np.array_equal(x, poses[-1][0]) and np.array_equal(q, poses[-1][1])):
+                    poses.append((np.array(x, float), np.array(q, float)))
+        poses.append((np.asarray(exit_point, float), poses[-1][1].copy()))
+        return poses
+
+    def run(self, deadline: float | None = None):
+        """A path (list of ``(position, quaternion)``) out of the hand, or ``None`` when the
+        deadline (default: the one given at construction) or the node limit comes first.
+
+        A search may be run again with a later deadline: it goes on growing the same tree.
+        """
+        t0 = time.perf_counter()
+        if deadline is not None:
+            self.deadline = deadline
+        t = self.tree
+        try:
+            if t.n == 0:
+                # the start must be free by the exact test (a mesh's interior included): from
+                # there on, checked motions keep the surfaces apart, so they stay free
+                if point_in_collision(self.hand, self.obj, self.x0, quat_to_matrix(self.q0)) or \
+                        float(self.kernel.clearances(self.x0[None], self.q0[None])[0]) <= CONTACT_TOL:
+                    return None
+                root = t.add(self.x0, self.q0, -1)
+                self.stats.nodes = t.n
+                end = self._exit(self.x0, self.q0)
+                if end is not None:
+                    return self._path(root, end)
+            while t.n < self.max_nodes and time.perf_counter() < self.deadline:
+                x, q = self._sample()
+                self._extend(t.nearest(x, q, self.rho), x, q)
+                if self._found is not None:
+                    return self._path(*self._found)
+            return None
+        finally:
+            self.stats.seconds += time.perf_counter() - t0
