@@ -37,7 +37,7 @@ import numpy as np
 
 from .clearance import CONTACT_TOL, kernel, motion_is_free, quat_mul, slerp_many
 from .cobstacle import point_in_collision
-from .escape import final_pose_is_clear, normalize, reach_radius
+from .escape import normalize, reach_radius
 from .geometry import HandGeometry, quat_to_matrix
 from .objects import ObjectShape
 from .orientations import random_quaternions
@@ -98,10 +98,16 @@ class _Tree:
 
 
 def _angle(qa, qb) -> float:
-    """Rotation angle (rad) between unit quaternions, robust near zero (as escape's)."""
-    w = abs(float(qa @ qb))
-    s = float(np.linalg.norm(qa[3] * qb[:3] - qb[3] * qa[:3] - np.cross(qa[:3], qb[:3])))
-    return 2.0 * math.atan2(s, w)
+    """Rotation angle (rad) between unit quaternions (x, y, z, w), robust near zero, as
+    :func:`cage_ros.escape.rotation_angle` (scalar arithmetic: this is on the hot path)."""
+    ax, ay, az, aw = (float(v) for v in qa)
+    bx, by, bz, bw = (float(v) for v in qb)
+    # the vector part of conj(a)·b
+    vx = aw * bx - bw * ax - (ay * bz - az * by)
+    vy = aw * by - bw * ay - (az * bx - ax * bz)
+    vz = aw * bz - bw * az - (ax * by - ay * bx)
+    w = abs(ax * bx + ay * by + az * bz + aw * bw)
+    return 2.0 * math.atan2(math.sqrt(vx * vx + vy * vy + vz * vz), w)
 
 
 class EscapeSearch:
@@ -193,6 +199,11 @@ class EscapeSearch:
 
     # ------------------------------------------------------------------ exits
 
+    def _clear_of_box(self, x) -> bool:
+        """:func:`cage_ros.escape.final_pose_is_clear` with the hand's box kept."""
+        gap = np.maximum(np.maximum(self.hand_lo - x, x - self.hand_hi), 0.0)
+        return math.sqrt(float(gap @ gap)) > self.rho + self.hand.under_approximation + CONTACT_TOL
+
     def _exit(self, x, q):
         """A free straight translation from ``x`` (orientation ``q``) to a pose clear of the
         hand, or ``None``; the directions away from the hand's centre are tried."""
@@ -210,7 +221,7 @@ class EscapeSearch:
             # far enough along d to leave the sphere that holds the hand's box and the object
             t = float(-(away @ d) + math.sqrt(max((away @ d) ** 2 - away @ away + self.exit_radius ** 2, 0.0)))
             end = x + t * d
-            if final_pose_is_clear(self.hand, self.obj, end) and self._translation_free(x, end, q):
+            if self._clear_of_box(end) and self._translation_free(x, end, q):
                 return end
         return None
 
