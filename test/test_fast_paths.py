@@ -202,7 +202,13 @@ def test_straight_exits_pass_the_independent_oracle(angles):
 
 
 @pytest.mark.parametrize("n", [576, 4608])
-def test_certified_escape_of_the_15mm_cube_evaluates_part_of_the_grid(paper, n):
+def test_certified_escape_of_the_15mm_cube_evaluates_part_of_the_grid(paper, n, monkeypatch):
+    """The lazy chain search (the sampling-based search, which usually finds this escape
+    first, is given no time here)."""
+    from cage_ros import certify
+
+    monkeypatch.setattr(certify, "SAMPLING_FIRST_SHARE", 0.0)
+    monkeypatch.setattr(certify, "SAMPLING_LEVEL_SHARE", 0.0)
     clear_cache()
     cube = objects.box([0.015] * 3)
     r = check_cage(paper, cube, START, ID, grid=GridSpec(voxel_size=0.001, orientations=n))
