@@ -298,7 +298,7 @@ def ball_grid(hand: HandGeometry, x0, h: float) -> VoxelGrid:
 
 
 def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_voxel,
-               want_voxels: bool = False):
+               want_voxels: bool = False, blocked: np.ndarray | None = None):
     """Orientation-free CAGED proof by the inscribed ball.
 
     A voxel is blocked when every position in it puts a hand point within the object's
@@ -306,10 +306,12 @@ def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_vox
     orientation.  Returns ``(proved, volume, free_components, note)``; the components are
     those of the over-approximated free space of the reference point.  With
     ``want_voxels`` a proof also returns the centres (K, 3) of the confining component.
+    ``blocked``: :func:`ball_blocked` of this grid when already computed.
     """
     if obj.inradius <= 0:
         return False, 0.0, 0, "the object has no inscribed ball about its reference point"
-    blocked = ball_blocked(hand, obj.inradius, vgrid)
+    if blocked is None:
+        blocked = ball_blocked(hand, obj.inradius, vgrid)
     s = summarize(blocked)
     flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
     if not s.is_free(flat)[0]:
@@ -446,7 +448,10 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
                 return None, False
         t_ball = time.perf_counter()
         grid = ball_grid(hand, x0, fine)
-        out = ball_proof(hand, obj, grid, grid.index_of(x0), want_voxels=True)
+        blocked = ball_blocked(hand, obj.inradius, grid) if obj.inradius > 0 else None
+        if level == 0:
+            ball_state["grid"], ball_state["blocked"] = grid, blocked
+        out = ball_proof(hand, obj, grid, grid.index_of(x0), want_voxels=True, blocked=blocked)
         proved, volume, count, note = out[:4]
         ball_state["cost"], ball_state["level"] = time.perf_counter() - t_ball, level
         if obj.is_sphere and count:
@@ -459,6 +464,34 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             res.caged_voxels = _on_lattice(out[4], vgrid)
             return res, True
         return None, True
+
+    def try_refined_ball():
+        """The ball test with the voxels near the passages sub-divided (``refine``); a
+        CageResult when proved, else None."""
+        from .refine import REFINE_FACTORS, refined_ball_proof
+
+        grid, blocked = ball_state.get("grid"), ball_state.get("blocked")
+        if blocked is None or ball_state["cost"] is None:
+            return None
+        for factor in REFINE_FACTORS:
+            predicted = ball_state["cost"] * factor ** 2
+            if predicted > remaining():
+                attempts.append(Attempt("refined inscribed ball", 1, h / factor,
+                                        f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                return None
+            out = refined_ball_proof(hand, obj.inradius, grid, blocked, x0, factor,
+                                     deadline=deadline)
+            attempts.append(Attempt("refined inscribed ball", 1, h / factor, out.note))
+            if out.proved:
+                state["count"] = out.components
+                res = result(Verdict.CAGED, True, out.volume,
+                             extra=f"inscribed-ball test, voxels near the passages refined to "
+                                   f"{h / factor:g} m: {out.note}")
+                res.caged_voxels = _on_lattice(out.caged_centres, vgrid)
+                return res
+            if out.patch_voxels == 0:
+                return None  # nothing to refine (or refinement cannot close the passage)
+        return None
 
     def try_plan(label, run):
         try:
@@ -498,6 +531,9 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
     attempts.append(Attempt("straight escape (26 directions)", 1, h, note))
 
     res, _ = try_ball(0)
+    if res is not None:
+        return res
+    res = try_refined_ball()
     if res is not None:
         return res
 
