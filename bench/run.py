@@ -103,6 +103,12 @@ def main(argv=None) -> int:
     table("Scaling with orientations (0.015 m cube, 0.001 m, nominal)",
           ["orientations", "evaluated", "verdict", "warm s", "RSS MiB"], rows)
 
+    # near-threshold cubes (bench/proofs.py), in its own process
+    proc = subprocess.run([PY, str(HERE / "proofs.py")], capture_output=True, text=True, timeout=3600)
+    print("\n" + (proc.stdout.strip() if proc.returncode == 0 else
+                  "proofs.py failed: " + (proc.stderr.strip().splitlines() or ["?"])[-1]))
+    sys.stdout.flush()
+
     if not args.no_node:
         try:
             from node_latency import measure

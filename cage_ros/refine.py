@@ -1,7 +1,7 @@
 """Local refinement for certified CAGED proofs (see ``docs/method.md``, section 6).
 
-Two refinements, each an *over-approximation of free space* (a cell is marked blocked only
-when every configuration in it overlaps the hand), so a bounded component is a proof.
+An *over-approximation of free space* (a cell is marked blocked only when every
+configuration in it overlaps the hand), so a bounded component is a proof.
 
 **Refined inscribed ball (voxels, orientation-free).**  The coarse ball test
 (:func:`cage_ros.certify.ball_blocked`) blocks a voxel of edge ``h`` when its eight corners
@@ -26,24 +26,18 @@ sub-voxel.  The cells are then a tiling of the box by closed cubes: coarse cells
 A continuous motion of the reference point inside free space passes through a chain of
 free cells, consecutive ones touching; if the start cell's linked component holds no
 boundary cell, no motion leaves the hand.  The patch is chosen by a heuristic (it only
-decides whether the proof succeeds, never its soundness): the coarse free voxels within a
-few voxels of the start's *bottleneck component* (the start's component of the free
-voxels farther from the blocked ones than the widest path to the boundary allows — it is
-bounded by construction, and the passages the coarse test lets through are at its rim)
-whose centre is within ``r + h·√3/2`` of a hand piece (farther voxels hold no point
+decides whether the proof succeeds, never its soundness): the free *crease* voxels — all
+eight corners within ``r`` of some piece, but not all of the same piece, so the union of
+the pieces' balls covers the corners although no single ball does (where a passage
+narrower than ``2r`` is left open by the coarse test) — grown by one voxel among the free
+voxels whose centre is within ``r + h·√3/2`` of the hand (farther voxels hold no point
 within ``r`` of the hand, so sub-dividing them blocks nothing).
 
-**Lazy shrunken polytope (orientations).**  :func:`lazy_polytope_proof` runs the shrunken
-polytope test of :func:`cage_ros.certify.shrunken_polytope` — the object replaced by a
-convex polytope ``K`` whose every point stays inside the object for every configuration of
-the cell, covering radius ``θ`` and voxel error ``h·√3/2`` counted — but evaluates an
-orientation's slice only when a breadth-first search over (orientation, component) nodes
-from the start reaches one of its neighbours.  A bounded answer is a proof when the search
-has looked at *every* neighbour orientation of every node it reached (checked before
-answering): the reached nodes are then closed under the linking of the full graph, so
-the start's component of the full over-approximated graph is exactly the reached set.
-The box may be smaller than the query's region (any box is sound for CAGED): a component
-touching its boundary counts as unbounded.
+The test runs at the query's voxel size on the ball test's box, after the coarse ball
+test and before any orientation is evaluated; a cheap gate skips it when even the limit of
+the refinement (every voxel whose *centre* is within ``r`` of the hand marked blocked) leaves
+the start's component open, and it is skipped when its predicted cost (the coarse test's
+time × ``m²``) does not fit the budget left.
 """
 
 from __future__ import annotations
@@ -64,10 +58,6 @@ REFINE_FACTORS = (4,)
 #: radius reduction (m) absorbing rounding in the corner-distance comparisons
 _ROUNDING = 1e-9
 
-_OFFSETS26 = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
-                       if (a, b, c) != (0, 0, 0)], dtype=np.int64)
-
-
 @dataclass
 class RefinedBall:
     """Outcome of one refined inscribed-ball attempt."""
@@ -81,25 +71,6 @@ class RefinedBall:
     caged_centres: np.ndarray | None = None  # on a proof: the confining cells' centres
 
 
-def _piece_sets(hand: HandGeometry):
-    """The hand's convex pieces and spheres, each as a callable ``within(xs, ys, zs, radius)``
-    (exact up to rounding on a lattice; see :func:`cage_ros.certify.within_distance`) and
-    its bounding box."""
-    from .certify import within_distance
-
-    out = []
-    for piece in hand.pieces:
-        out.append((lambda xs, ys, zs, r, piece=piece: within_distance(xs, ys, zs, piece, r),
-                    piece.vertices.min(axis=0), piece.vertices.max(axis=0)))
-    for s in hand.spheres:
-        def ball(xs, ys, zs, r, s=s):
-            d2 = ((xs - s[0]) ** 2)[:, None, None] + ((ys - s[1]) ** 2)[None, :, None] \
-                + ((zs - s[2]) ** 2)[None, None, :]
-            return d2 <= (s[3] + r) ** 2
-        out.append((ball, s[:3] - s[3], s[:3] + s[3]))
-    return out
-
-
 def _lattice_box(origin, step, shape, lo, hi, cell_offset=0.5):
     """Index range ``[a, b)`` of lattice points ``origin + (i + cell_offset)·step`` (i <
     shape) that may lie in ``[lo, hi]`` (one point of slack each side)."""
@@ -108,51 +79,6 @@ def _lattice_box(origin, step, shape, lo, hi, cell_offset=0.5):
     a = np.clip(np.floor((lo - o) / step - cell_offset).astype(int) - 1, 0, shape)
     b = np.clip(np.ceil((hi - o) / step - cell_offset).astype(int) + 2, 0, shape)
     return a, b
-
-
-def near_pieces(hand: HandGeometry, grid: VoxelGrid, radius: float) -> list[tuple]:
-    """For each hand piece / sphere: ``(a, b, mask)`` with ``mask`` the voxels of
-    ``grid[a:b]`` whose centre lies within ``radius`` of it (exact up to rounding)."""
-    h = grid.voxel_size
-    out = []
-    for within, lo, hi in _piece_sets(hand):
-        a, b = _lattice_box(grid.origin, h, grid.shape, lo - radius, hi + radius)
-        if np.any(b <= a):
-            out.append((a, b, None))
-            continue
-        axes = [grid.origin[k] + (np.arange(a[k], b[k]) + 0.5) * h for k in range(3)]
-        out.append((a, b, within(*axes, radius)))
-    return out
-
-
-def _dense(entries, shape) -> np.ndarray:
-    """``(P, *shape)`` bool from :func:`near_pieces` entries."""
-    out = np.zeros((len(entries),) + tuple(shape), dtype=bool)
-    for i, (a, b, mask) in enumerate(entries):
-        if mask is not None:
-            out[i, a[0]:b[0], a[1]:b[1], a[2]:b[2]] = mask
-    return out
-
-
-def _touching(hand: HandGeometry, tol: float) -> np.ndarray:
-    """``(P, P)``: pieces (and spheres) within about ``tol`` of each other, estimated from
-    vertex distances (a heuristic for "the same wall")."""
-    probes = [p.vertices for p in hand.pieces] + [s[None, :3] for s in hand.spheres]
-    radii = [0.0] * len(hand.pieces) + [float(s[3]) for s in hand.spheres]
-    pieces = list(hand.pieces)
-    n = len(probes)
-    t = np.eye(n, dtype=bool)
-    for i in range(n):
-        for j in range(n):
-            if i == j or t[i, j]:
-                continue
-            if j < len(pieces):
-                d = float(point_piece_distance(probes[i], pieces[j]).min()) - radii[i]
-            else:
-                d = float(np.linalg.norm(probes[i] - probes[j], axis=1).min()) - radii[i] - radii[j]
-            if d <= tol:
-                t[i, j] = t[j, i] = True
-    return t
 
 
 def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: float) -> np.ndarray:
@@ -427,3 +353,4 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     return RefinedBall(True, f"reference point confined to {n_fine} cells of {hf:g} m and "
                        f"{len(cvox)} of {h:g} m ({count} voxels near passages refined)",
                        m, count, volume, components, centres)
+
