@@ -15,7 +15,12 @@
      ``K = ∩_faces ∩_{n' within θ of n_k} {n'·a <= d_k − h·√3/2}`` stays inside the object
      for every configuration of the cell.  ``K`` is convex; it is replaced by a smaller
      polytope (the cap of directions is covered by a prism of directions), made invariant
-     under the object's symmetry group.
+     under the object's symmetry group;
+  3. *refined inscribed ball* (:mod:`cage_ros.refine`): where the coarse ball test's wall
+     across a passage has holes, the voxels there are sub-divided (``m³`` cells of edge
+     ``h/m``) and tested the same way; coarse and fine cells are linked exactly when the
+     closed cells touch, so the refined patch's free border cells connect to the coarse
+     free cells around it.
 
   Free cells are linked by 26-connectivity in position and Delaunay adjacency in
   orientation; if the start cell's component never reaches the box boundary the object
