@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,14 +63,15 @@ __all__ = [
     "quat_multiply", "quat_conjugate", "quat_to_matrix", "matrix_to_quat", "canonical_sign",
     "rotate_z_axis", "axis_angle_quat", "random_quaternions", "rotation_angle",
     "canonicalise", "sphere_hull_graph", "SphereHull", "shortest_arc_quat",
-    "finite_class_members", "reduced_cache_name", "save_hull_entry",
+    "finite_class_members", "reduced_cache_name", "save_hull_entry", "hull_cache_digest",
 ]
 
 #: The sizes :func:`hopf_grid` accepts: 72·8^k for resolution levels k = 0..3.
 VALID_SIZES = (72, 576, 4608, 36864)
 
-#: Convex hulls of more points than this are cached on disk (smaller ones take < 1 s).
-DISK_CACHE_MIN_POINTS = 20000
+#: Convex hulls of at least this many points are cached on disk: all of them, since even a
+#: small one costs the import of scipy.spatial (0.3-1 s) in a fresh process.
+DISK_CACHE_MIN_POINTS = 0
 
 #: Tolerance used when ranking candidates (ties within it are broken by the next key).
 TIE_TOL = 1e-9
@@ -386,48 +388,86 @@ def _cache_dir() -> Path:
     return base / "cage_ros"
 
 
-def _load_entry(path: Path, points: np.ndarray) -> SphereHull | None:
+def _load_entry(path: Path, points: np.ndarray, labels: np.ndarray) -> SphereHull | None:
+    """The hull stored in ``path`` if it was computed for exactly these points and labels
+    (points within 1e-12, labels equal) and is well formed; else None (never an error)."""
     try:
-        with np.load(path) as f:
+        with np.load(path, allow_pickle=False) as f:
             stored = f["points"]
             if stored.shape != points.shape or not np.allclose(stored, points, rtol=0, atol=1e-12):
                 return None
-            return SphereHull(f["edges"].astype(np.int64), float(f["covering_angle"]))
-    except (OSError, KeyError, ValueError):
+            stored_labels = f["labels"]
+            if stored_labels.shape != labels.shape or not np.array_equal(stored_labels, labels):
+                return None
+            edges = f["edges"].astype(np.int64)
+            covering = float(f["covering_angle"])
+    except Exception:  # noqa: BLE001 - missing, truncated, corrupt (CRC), foreign: recompute
         return None
+    n_labels = int(labels.max()) + 1 if len(labels) else 0
+    if (edges.ndim != 2 or edges.shape[1] != 2 or np.any(edges < 0) or np.any(edges >= n_labels)
+            or np.any(edges[:, 0] >= edges[:, 1]) or not (math.isfinite(covering) and covering >= 0)):
+        return None
+    return SphereHull(edges, covering)
 
 
-def save_hull_entry(path: Path, points: np.ndarray, hull: SphereHull) -> None:
-    """Write a hull cache entry (the points it belongs to, edges, covering angle)."""
+def save_hull_entry(path: Path, points: np.ndarray, hull: SphereHull, labels: np.ndarray) -> None:
+    """Write a hull cache entry atomically: the points and labels it belongs to, its edges
+    and covering angle (a reader sees the old file, the new one or none, never a part)."""
+    import tempfile
+
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, points=points, edges=hull.edges.astype(np.int32),
-                        covering_angle=np.float64(hull.covering_angle))
-    os.replace(tmp, path)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, points=points, labels=np.asarray(labels, dtype=np.int64),
+                                edges=hull.edges.astype(np.int32),
+                                covering_angle=np.float64(hull.covering_angle))
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def hull_cache_digest(points: np.ndarray, labels: np.ndarray) -> str:
+    """The hash that names the user-cache entry of a hull of ``points`` with ``labels``."""
+    h = hashlib.sha1(np.ascontiguousarray(points, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(labels, dtype=np.int64).tobytes())
+    return h.hexdigest()[:16]
 
 
 def _cached_sphere_hull(name: str, points: np.ndarray, labels: np.ndarray) -> SphereHull:
-    """:func:`sphere_hull_graph` of ``points`` (the N sample quaternions; the hull is built on
-    ``±points`` when ``labels`` has length 2N), cached on disk for large inputs.
+    """:func:`sphere_hull_graph` of ``points`` (the N sample quaternions or directions; the
+    hull is built on ``±points`` when ``labels`` has length 2N), cached on disk.
 
-    ``name`` names the shipped file ``data/grids/<name>.npz``; the user cache entry is named
-    by a hash of the points.
+    Looked up first in the shipped ``data/grids/<name>.npz``, then in the user cache entry
+    ``<cache dir>/<name>-<hash of points and labels>.npz``; an entry is used only if it holds
+    the same points and labels (see :func:`_load_entry`).  A computed hull is written to the
+    user cache (failing to write is not an error).  Loading a cached hull needs no scipy.
     """
+    points = np.asarray(points, dtype=float)
+    labels = np.asarray(labels, dtype=np.int64)
     full = np.concatenate([points, -points]) if len(labels) == 2 * len(points) else points
-    if len(full) <= DISK_CACHE_MIN_POINTS:
+    if len(full) < DISK_CACHE_MIN_POINTS:
         return sphere_hull_graph(full, labels)
-    digest = hashlib.sha1(np.ascontiguousarray(points).tobytes()).hexdigest()[:16]
-    user_path = _cache_dir() / f"{name}-{digest}.npz"
+    try:
+        user_path = _cache_dir() / f"{name}-{hull_cache_digest(points, labels)}.npz"
+    except (OSError, RuntimeError):  # no home directory
+        user_path = None
     for path in (_DATA_DIR / f"{name}.npz", user_path):
-        if path.exists():
-            entry = _load_entry(path, points)
+        if path is not None and path.is_file():
+            entry = _load_entry(path, points, labels)
             if entry is not None:
                 return entry
     result = sphere_hull_graph(full, labels)
-    try:
-        save_hull_entry(user_path, points, result)
-    except OSError:
-        pass
+    if user_path is not None:
+        try:
+            save_hull_entry(user_path, points, result, labels)
+        except OSError:
+            pass
     return result
 
 
@@ -834,7 +874,7 @@ def _reduce_axial(source: OrientationGrid, symmetry: str) -> ReducedGrid:
         rep_of_dir[~keep] = rep_of_dir[partner]
         if np.any(rep_of_dir < 0):
             raise ValueError("antipodal pairing failed")
-    hull = sphere_hull_graph(dirs, rep_of_dir)
+    hull = _cached_sphere_hull(f"hopf_{source.n}_{symmetry}", dirs, rep_of_dir)
     reps = shortest_arc_quat(dirs[keep])
     return ReducedGrid(reps, hull.edges, hull.covering_angle, source.n, symmetry,
                        identity_group(), source.quaternions, rep_of_dir[source.base_index],

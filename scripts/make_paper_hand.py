@@ -3,7 +3,8 @@
 
 Run from anywhere::
 
-    python scripts/make_paper_hand.py            # writes into cage_ros/data/hands/
+    python scripts/make_paper_hand.py            # writes into cage_ros/data/hands/, with the
+                                                 # prebuilt paper_hand.npz (fast loading)
     python scripts/make_paper_hand.py --out DIR  # writes elsewhere
 
 Geometry (docs/MISSION.md; metres, radians)
@@ -51,6 +52,7 @@ EFFORT, VELOCITY = 1.0, 2.0  # nominal; the URDF spec requires them, the paper g
 
 PALM_MESH = "paper_palm.stl"
 URDF_NAME = "paper_hand.urdf"
+PREBUILT_NAME = "paper_hand.npz"
 PACKAGE_URL = "package://cage_ros/data/hands/"
 
 
@@ -198,7 +200,27 @@ def main(argv=None) -> int:
     (args.out / URDF_NAME).write_text(paper_hand_urdf())
     (args.out / PALM_MESH).write_text(palm_stl())
     print(f"wrote {args.out / URDF_NAME} and {args.out / PALM_MESH}")
+    if args.out.resolve() == default_out.resolve():
+        write_prebuilt(args.out)
+    else:
+        print(f"(the prebuilt {PREBUILT_NAME} is written only into {default_out})")
     return 0
+
+
+def write_prebuilt(folder: Path) -> Path:
+    """Build the hand from the URDF in ``folder`` and store it as ``paper_hand.npz`` there:
+    ``Hand.paper()`` then loads it without parsing the URDF (no yourdfpy / trimesh import),
+    as long as the URDF and the palm mesh are unchanged."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from cage_ros.hand import Hand, save_prebuilt
+
+    urdf = folder / URDF_NAME
+    out = folder / PREBUILT_NAME
+    save_prebuilt(Hand.from_urdf(urdf), out, [urdf, folder / PALM_MESH])
+    print(f"wrote {out} ({out.stat().st_size} bytes)")
+    return out
 
 
 if __name__ == "__main__":

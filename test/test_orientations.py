@@ -284,9 +284,13 @@ def test_disk_cache_roundtrip_and_stale_entry(tmp_path, monkeypatch):
     assert first.covering_angle == second.covering_angle
     # a stale file (other points under the same name) is ignored, never trusted
     bogus = o.SphereHull(np.zeros((1, 2), dtype=np.int64), 0.0)
-    o.save_hull_entry(files[0], q[::-1].copy(), bogus)
+    o.save_hull_entry(files[0], q[::-1].copy(), bogus, labels)
     third = o._cached_sphere_hull("test_grid", q, labels)
     assert np.array_equal(third.edges, first.edges)
+    # so is an entry for the same points with other labels
+    o.save_hull_entry(files[0], q, bogus, labels[::-1].copy())
+    fourth = o._cached_sphere_hull("test_grid", q, labels)
+    assert np.array_equal(fourth.edges, first.edges)
 
 
 @slow
