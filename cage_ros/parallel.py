@@ -2,9 +2,17 @@
 
 Each orientation's C-obstacle is rasterised and labelled independently, so the work
 splits into chunks of orientations handed to worker processes.  The pool is started with
-the ``forkserver`` method (safe in a multi-threaded process such as the ROS node) on first
-use and kept for later queries.  ``CAGE_ROS_WORKERS`` sets the number of workers
-(default: the number of CPUs, at most 4; 1 disables the pool).
+the ``forkserver`` method (safe in a multi-threaded process such as the ROS node) and kept
+for later queries.  ``CAGE_ROS_WORKERS`` sets the number of workers (default: the number of
+CPUs, at most 4; 1 disables the pool).
+
+Starting the pool costs a fresh process more than a small evaluation does (each worker
+imports numpy and the engine: 0.3-1 s, against ≈ 0.02-0.05 s per orientation at 1 mm
+voxels), so it is started only by :func:`warm_up` (the node does so at start-up) or by an
+evaluation of at least :data:`COLD_POOL_MIN` orientations.  Until then, smaller
+evaluations run in the calling process: a one-shot ``cage-ros check`` of a small query
+never waits for workers.  Results are the same either way (each orientation is evaluated
+by the same function).
 """
 
 from __future__ import annotations
@@ -23,6 +31,9 @@ from .connectivity import OrientationSlice, summarize
 
 #: below this many orientations the pool's overhead is not worth it
 MIN_PARALLEL = 12
+#: an evaluation of fewer orientations than this runs in the calling process unless the pool
+#: is already started (its start-up would cost more than the evaluation)
+COLD_POOL_MIN = 64
 
 _pool: ProcessPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -46,6 +57,12 @@ def _get_pool(workers: int) -> ProcessPoolExecutor:
             _pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
             atexit.register(shutdown)
         return _pool
+
+
+def pool_started() -> bool:
+    """Whether the worker pool is running (or starting)."""
+    with _pool_lock:
+        return _pool is not None
 
 
 def worker_peak_rss() -> int:
@@ -80,12 +97,18 @@ def _chunk(args) -> list[OrientationSlice]:
 
 def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: float = 0.0,
                     progress=None, workers: int | None = None) -> list[OrientationSlice]:
-    """:func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order."""
+    """:func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order.
+
+    On the worker pool when there are at least :data:`MIN_PARALLEL` rotations and the pool
+    is started, or can pay for its start (:data:`COLD_POOL_MIN` rotations, or ``workers``
+    given explicitly); otherwise in this process.
+    """
     rotations = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
     total = len(rotations)
+    explicit = workers is not None
     workers = worker_count() if workers is None else workers
     out: list[OrientationSlice] = []
-    if workers <= 1 or total < MIN_PARALLEL:
+    if workers <= 1 or total < MIN_PARALLEL or not (explicit or total >= COLD_POOL_MIN or pool_started()):
         for i, r in enumerate(rotations):
             out.append(summarize(rasterize(hand, obj, r, grid, grow=grow)))
             if progress is not None:
