@@ -1,4 +1,4 @@
-"""cage_ros benchmark: prints the figures of issue 6 as tables.
+"""cage_ros benchmark: prints the figures of issue 6 (and issue 12's cold start) as tables.
 
     make bench                     # everything (the baseline takes several minutes)
     .venv/bin/python bench/run.py --quick      # skip the baseline and 36864
@@ -55,6 +55,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="skip the baseline and the 36864 grid")
     ap.add_argument("--no-node", action="store_true", help="skip the node latency measurement")
+    ap.add_argument("--no-cold", action="store_true", help="skip the fresh-process (cold start) timing")
     args = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
@@ -108,6 +109,11 @@ def main(argv=None) -> int:
     print("\n" + (proc.stdout.strip() if proc.returncode == 0 else
                   "proofs.py failed: " + (proc.stderr.strip().splitlines() or ["?"])[-1]))
     sys.stdout.flush()
+
+    if not args.no_cold:
+        from cold_start import measure as measure_cold_start
+
+        measure_cold_start(repeats=5)
 
     if not args.no_node:
         try:

@@ -32,6 +32,12 @@ if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "OFF":
 # 1..100: Linux keeps domain ids above ~101 clear of the ephemeral port range.
 os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+# the orientation-hull cache of the tests (cage_ros.orientations) goes to a folder of this
+# run, not the user's ~/.cache/cage_ros
+if "CAGE_ROS_CACHE_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["CAGE_ROS_CACHE_DIR"] = tempfile.mkdtemp(prefix="cage_ros_test_cache_")
 
 # ament_index lookups (package share directories) need the venv prefix, where `make setup`
 # installs cage_ros_interfaces and registers cage_ros.
