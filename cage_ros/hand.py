@@ -4,7 +4,9 @@ A :class:`Hand` is loaded once from a URDF (a file, or the XML text itself as pu
 on ``robot_description``); :meth:`Hand.geometry` then turns a joint configuration into
 a :class:`~cage_ros.geometry.HandGeometry` in the hand's base frame (the URDF's root
 link).  ``yourdfpy`` parses the URDF; the forward kinematics is computed here from the
-parsed joint tree, which is much faster than yourdfpy's scene graph.
+parsed joint tree, which is much faster than yourdfpy's scene graph.  The built-in paper
+hand is also shipped prebuilt (:func:`load_prebuilt`), so ``Hand.paper()`` imports neither
+yourdfpy nor trimesh unless its URDF or palm mesh changed.
 
 Units: metres and radians (prismatic joints: metres).
 

@@ -32,15 +32,17 @@ Caching
 -------
 :func:`grid` and :func:`reduce` are cached in-process.  The convex hulls behind the
 neighbour graph and the covering radius take ≈ 0.1 s (576), ≈ 1 s (4608) and ≈ 7.5 s
-(36864; its cube reduction ≈ 8-10 s) on one core, so large ones are also cached on disk:
-first in the precomputed files shipped in ``cage_ros/data/grids/`` (``hopf_36864.npz``
-and its cube reduction, < 1 MB each, written by ``scripts/make_grids.py``; the package
-build must install them as package data), then in the user cache
-directory ``$CAGE_ROS_CACHE_DIR``, else ``$XDG_CACHE_HOME/cage_ros``, else
-``~/.cache/cage_ros``.  Only hulls of more than :data:`DISK_CACHE_MIN_POINTS` points
-go to disk.  A cached entry is used only if the point set it was computed for matches the
-current one (the points are stored with the entry and compared), so a stale or foreign file
-can cost time but never give a wrong answer.  Failing to write the cache is not an error.
+(36864; its cube reduction ≈ 8-10 s) on one core, and any of them costs a fresh process the
+import of scipy.spatial, so every hull is also cached on disk (:func:`_cached_sphere_hull`):
+first in the precomputed files shipped in ``cage_ros/data/grids/`` (written by
+``scripts/make_grids.py``: the 72, 576 and 4608 grids with their box-group reductions,
+≈ 380 kB, and the 36864 grid with its cube reduction, < 1 MB each; the package build
+installs them as package data), then in the user cache directory ``$CAGE_ROS_CACHE_DIR``,
+else ``$XDG_CACHE_HOME/cage_ros``, else ``~/.cache/cage_ros`` (atomic writes).  A cached
+entry is used only if the point set and labels it was computed for match the current ones
+(both are stored with the entry and compared) and its edges are well formed, so a stale,
+foreign or damaged file can cost time but never give a wrong answer.  Failing to write the
+cache is not an error.
 """
 
 from __future__ import annotations
