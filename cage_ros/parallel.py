@@ -8,10 +8,11 @@ CPUs, at most 4; 1 disables the pool).
 
 Starting the pool costs a fresh process more than a small evaluation does (each worker
 imports numpy and the engine: 0.3-1 s, against ≈ 0.02-0.05 s per orientation at 1 mm
-voxels), so it is started only by :func:`warm_up` (the node does so at start-up) or by an
-evaluation of at least :data:`COLD_POOL_MIN` orientations.  Until then, smaller
-evaluations run in the calling process: a one-shot ``cage-ros check`` of a small query
-never waits for workers.  Results are the same either way (each orientation is evaluated
+voxels), so it is started only by :func:`warm_up` (the node does so at start-up), by an
+evaluation of at least :data:`COLD_POOL_MIN` orientations, or once this process has
+evaluated that many orientations itself (a long query made of small batches).  Until then,
+evaluations run in the calling process: a one-shot ``cage-ros check`` of a small query never
+waits for workers.  Results are the same either way (each orientation is evaluated
 by the same function).
 """
 
@@ -37,6 +38,8 @@ COLD_POOL_MIN = 64
 
 _pool: ProcessPoolExecutor | None = None
 _pool_lock = threading.Lock()
+#: orientations evaluated in this process because the pool was not started
+_inline_evaluated = 0
 
 
 def worker_count() -> int:
@@ -100,15 +103,20 @@ def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: flo
     """:func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order.
 
     On the worker pool when there are at least :data:`MIN_PARALLEL` rotations and the pool
-    is started, or can pay for its start (:data:`COLD_POOL_MIN` rotations, or ``workers``
-    given explicitly); otherwise in this process.
+    is started, or its start pays (:data:`COLD_POOL_MIN` rotations now or evaluated in this
+    process so far, or ``workers`` given explicitly); otherwise in this process.
     """
+    global _inline_evaluated
     rotations = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
     total = len(rotations)
     explicit = workers is not None
     workers = worker_count() if workers is None else workers
     out: list[OrientationSlice] = []
-    if workers <= 1 or total < MIN_PARALLEL or not (explicit or total >= COLD_POOL_MIN or pool_started()):
+    start_pays = explicit or total >= COLD_POOL_MIN or _inline_evaluated >= COLD_POOL_MIN
+    if workers <= 1 or total < MIN_PARALLEL or not (start_pays or pool_started()):
+        if workers > 1:
+            with _pool_lock:
+                _inline_evaluated += total
         for i, r in enumerate(rotations):
             out.append(summarize(rasterize(hand, obj, r, grid, grow=grow)))
             if progress is not None:

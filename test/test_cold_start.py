@@ -253,18 +253,33 @@ def test_unwritable_cache_is_not_an_error(tmp_path, monkeypatch):
 
 # ----------------------------------------------------------------------------- worker pool
 
-def test_a_small_evaluation_does_not_start_the_pool(monkeypatch):
+def _small_evaluation(monkeypatch, inline_so_far: int):
     from cage_ros import objects
     from cage_ros.checker import GridSpec, make_voxel_grid
     from cage_ros.geometry import quat_to_matrix
 
     parallel.shutdown(wait=True)
     monkeypatch.setenv("CAGE_ROS_WORKERS", "2")
+    monkeypatch.setattr(parallel, "_inline_evaluated", inline_so_far)
     hand = Hand.paper().geometry()
     cube = objects.box([0.015] * 3)
     box = make_voxel_grid(hand, cube, GridSpec(voxel_size=0.004))
     rots = quat_to_matrix(o.grid(72).quaternions[:parallel.MIN_PARALLEL + 4])
     assert len(rots) < parallel.COLD_POOL_MIN
+    serial = parallel.evaluate_slices(hand, cube, box, rots, workers=1)
     out = parallel.evaluate_slices(hand, cube, box, rots)
-    assert len(out) == len(rots)
+    assert [s.n_bounded for s in out] == [s.n_bounded for s in serial]
+    assert all(np.array_equal(a.free_bits, b.free_bits) for a, b in zip(out, serial))
+
+
+def test_a_small_evaluation_does_not_start_the_pool(monkeypatch):
+    _small_evaluation(monkeypatch, inline_so_far=0)
     assert not parallel.pool_started()
+
+
+def test_the_pool_starts_once_the_process_has_done_enough_work_itself(monkeypatch):
+    try:
+        _small_evaluation(monkeypatch, inline_so_far=parallel.COLD_POOL_MIN)
+        assert parallel.pool_started()
+    finally:
+        parallel.shutdown(wait=True)
