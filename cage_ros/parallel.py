@@ -19,11 +19,9 @@ by the same function).
 from __future__ import annotations
 
 import atexit
-import multiprocessing
 import os
 import threading
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -35,6 +33,9 @@ MIN_PARALLEL = 12
 #: an evaluation of fewer orientations than this runs in the calling process unless the pool
 #: is already started (its start-up would cost more than the evaluation)
 COLD_POOL_MIN = 64
+
+if TYPE_CHECKING:  # imported when a pool starts: a process that never needs one skips it
+    from concurrent.futures import ProcessPoolExecutor
 
 _pool: ProcessPoolExecutor | None = None
 _pool_lock = threading.Lock()
@@ -56,6 +57,9 @@ def _get_pool(workers: int) -> ProcessPoolExecutor:
     global _pool
     with _pool_lock:
         if _pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
             ctx = multiprocessing.get_context("forkserver")
             _pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
             atexit.register(shutdown)
@@ -122,6 +126,8 @@ def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: flo
             if progress is not None:
                 progress(i + 1, total)
         return out
+    from concurrent.futures.process import BrokenProcessPool
+
     pool = _get_pool(workers)
     size = max(1, min(16, total // (4 * workers)))
     chunks = [rotations[k:k + size] for k in range(0, total, size)]
