@@ -32,8 +32,10 @@ parameters), keeping the previous good state.  Messages that quote the input are
   mismatched ``name`` / ``position`` lengths, ``velocity`` or ``effort`` neither empty nor
   one per name, no names, an empty or duplicate name, more than 10 000 names (checked
   first: a huge message costs only its deserialisation), a NaN/inf position of one of the
-  hand's joints, an invalid stamp (``sec < 0`` or ``nanosec >= 10**9``).  Joints the hand
-  does not have are ignored.  A position outside the URDF limits is **clamped** (encoders
+  hand's joints, an invalid stamp (``sec < 0`` or ``nanosec >= 10**9``), a position further
+  outside the URDF limits than ``joint_limit_tolerance`` (rad) / ``prismatic_limit_tolerance``
+  (m) — garbage such as 1e300 is not a posture.  Joints the hand does not have are ignored.
+  A position outside the limits by at most the tolerance is **clamped** (encoders
   overshoot; counted and warned).
 * **Stamps** (``header.stamp``; zero means "now", the node's clock).  A stamp older than
   the newest one already applied to the same joint, by at most 1 s, is a late
@@ -57,16 +59,19 @@ parameters), keeping the previous good state.  Messages that quote the input are
   does not expect, so no exception reaches the executor.  A service client that goes away
   before its answer costs nothing but the computation.
 * **Shutdown**: SIGINT/SIGTERM (or ``rclpy.shutdown``) end the process within a second,
-  even mid-computation (about 0.3-0.6 s here): computations run outside the executor's
-  threads, in daemon threads that are abandoned (they stop at their next progress step);
-  waiting service calls are answered "the node is shutting down"; :func:`main` gives the
-  engine's worker processes :data:`WORKER_GRACE_S` to finish their chunk, then terminates
-  them, and a last-resort watchdog ends the process if the interpreter's own exit hangs
-  (:func:`_exit_watchdog`).
+  even mid-computation: computations run outside the executor's threads, in daemon threads
+  that are abandoned (they stop at their next progress step); waiting service calls are
+  answered "the node is shutting down"; :func:`main` destroys the ROS context (the DDS
+  participant leaves the graph), gives the engine's worker processes
+  :data:`WORKER_GRACE_S` to finish their chunk, then terminates them, freezes the garbage
+  collector (the interpreter's exit would otherwise spend most of a second collecting the
+  engine's caches), and a last-resort watchdog ends the process if the interpreter's own
+  exit hangs (:func:`_exit_watchdog`).
 """
 
 from __future__ import annotations
 
+import gc
 import math
 import multiprocessing
 import os
@@ -102,11 +107,12 @@ from . import checker, joint_names, objects, orientations, parallel
 from .checker import GridSpec, QueryError, check_cage
 from .hand import Hand, HandError
 from .objects import ShapeError
-from .ros_convert import (MAX_JOINT_NAMES, STAMP_FUTURE_WARN_NS, IntakeError, apply_transform,
-                          build_markers, check_joint_arrays, check_stamp, joint_update,
-                          max_joint_change, mesh_from_msg, mesh_notes, ns_to_stamp,
-                          object_from_msg, pose_change, pose_to_arrays, short_list, shown,
-                          stamp_order, transform_to_arrays, unknown_verdict, verdict_to_msg)
+from .ros_convert import (MAX_JOINT_NAMES, STAMP_FUTURE_WARN_NS, IntakeError, OutOfLimitsError,
+                          apply_transform, build_markers, check_joint_arrays, check_stamp,
+                          joint_update, max_joint_change, mesh_from_msg, mesh_notes, ns_to_stamp,
+                          object_from_msg, pose_change, pose_to_arrays, prismatic_joints,
+                          short_list, shown, stamp_order, transform_to_arrays, unknown_verdict,
+                          verdict_to_msg)
 
 try:  # a full ROS install has tf2_ros; the PyPI wheels do not (poses must then be in the base frame)
     import tf2_ros
@@ -256,6 +262,13 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("require_all_joints", True, _B,
               "Compute only once every joint of the hand has been received on joint_states; "
               "false: joints not received yet take their URDF defaults."),
+    ParamSpec("joint_limit_tolerance", 0.05, _D,
+              "joint_states: a revolute joint's position at most this far outside its URDF limits "
+              "is clamped into them (encoder noise); further out, the whole message is refused.",
+              unit="rad", float_range=(0.0, 100.0)),
+    ParamSpec("prismatic_limit_tolerance", 0.005, _D,
+              "joint_states: as joint_limit_tolerance, for prismatic joints.", unit="m",
+              float_range=(0.0, 10.0)),
     ParamSpec("memory_budget", checker.DEFAULT_MEMORY_BUDGET, _I,
               "Most memory one computation may need; larger grids are refused, saying how much "
               "they need.", unit="bytes", int_range=(1 << 20, 1 << 40)),
@@ -304,6 +317,8 @@ class NodeConfig:
     grid: GridSpec
     mode: str
     limits: dict  # the hand's joint limits, (lower, upper) by joint name
+    #: joint_states: how far (rad or m) outside its limits each joint is still clamped
+    limit_tolerance: dict | None = None
     version: int = 0
     names: joint_names.JointNameMap = joint_names.IDENTITY  # joint_states names -> the hand's
 
@@ -424,8 +439,16 @@ def build_config(values: dict, previous: NodeConfig | None = None,
             f"orientations), more than memory_budget {checker.format_bytes(budget)}")
     return NodeConfig(values=v, hand=hand, base_frame=base_frame, obj=obj, obj_key=key,
                       position=position, orientation=orientation, grid=grid, mode=mode,
-                      limits=hand.limits(), version=0 if previous is None else previous.version + 1,
-                      names=names)
+                      limits=hand.limits(), limit_tolerance=_limit_tolerance(hand, v),
+                      version=0 if previous is None else previous.version + 1, names=names)
+
+
+def _limit_tolerance(hand: Hand, values: dict) -> dict:
+    """Joint → how far (rad, or m for prismatic joints) outside its limits a joint_states
+    position is still clamped (the two tolerance parameters)."""
+    prismatic = prismatic_joints(hand.urdf_xml, hand.joint_names)
+    rad, metres = float(values["joint_limit_tolerance"]), float(values["prismatic_limit_tolerance"])
+    return {j: metres if j in prismatic else rad for j in hand.joint_names}
 
 
 def _mtime(path: str) -> float:
@@ -457,6 +480,9 @@ class _Snapshot:
     received: float  # time.monotonic() when the newest joint state was accepted
     position: np.ndarray
     orientation: np.ndarray
+    #: time.monotonic() of the newest input in this snapshot (a joint state, an object pose,
+    #: a parameter change): what its verdict's latency is measured from
+    changed: float = math.nan
 
 
 @dataclass
@@ -466,6 +492,7 @@ class _Stats:
     joint_states_late: int = 0  # refused as out of order (stamp_order 'late')
     joint_states_ignored: int = 0  # valid, but none of the hand's joints (another robot's)
     joint_states_clamped: int = 0
+    joint_states_out_of_limits: int = 0  # refused: a position beyond its limits + tolerance
     stamp_resets: int = 0  # accepted steps back in time (bag loop, simulation reset)
     stamps_in_future: int = 0  # accepted stamps ahead of the node's clock
     object_poses_accepted: int = 0
@@ -548,6 +575,7 @@ class CageNode(Node):
 
         self._cond = threading.Condition()
         self._stopping = threading.Event()
+        self._changed_at = math.nan
         self._dirty = False
         self._joints: dict[str, float] = {}
         self._joint_stamps: dict[str, int] = {}  # newest stamp applied to each joint (ns)
@@ -648,6 +676,21 @@ class CageNode(Node):
             worker.join(timeout=join_timeout)
         return super().destroy_node()
 
+    @property
+    def _dirty(self) -> bool:
+        """Has an input changed since the monitor's last snapshot?  (Set under ``_cond``.)
+
+        Setting it true also records when (``_changed_at``): every input — a joint state, an
+        object pose, a parameter change — marks the state dirty, so the verdict's latency is
+        measured from the newest input it answers, not from the last joint state."""
+        return self._dirty_flag
+
+    @_dirty.setter
+    def _dirty(self, value: bool) -> None:
+        self._dirty_flag = bool(value)
+        if value:
+            self._changed_at = time.monotonic()
+
     # ------------------------------------------------------------------ parameters
 
     def _current_values(self) -> dict:
@@ -703,9 +746,13 @@ class CageNode(Node):
         cfg = self._config
         try:
             names = cfg.names.apply(msg.name) if len(msg.name) <= MAX_JOINT_NAMES else msg.name
-            update = joint_update(names, msg.position, cfg.limits, msg.velocity, msg.effort)
+            update = joint_update(names, msg.position, cfg.limits, msg.velocity, msg.effort,
+                                  tolerance=cfg.limit_tolerance)
             stamp_ns = check_stamp(msg.header.stamp)
         except (IntakeError, joint_names.JointNameError) as exc:
+            if isinstance(exc, OutOfLimitsError):
+                with self._cond:
+                    self._stats.joint_states_out_of_limits += 1
             return self._refuse_joint_state(f"joint_states: {exc}")
         unknown = update.ignored and self._unknown_names.report(update.ignored, cfg.hand.joint_names)
         if unknown:
@@ -932,7 +979,8 @@ class CageNode(Node):
                 self._cond.wait(pause)  # stop() wakes this
             self._dirty = False
             return _Snapshot(self._config, dict(self._joints), self._stamp_ns, self._received,
-                             self._position.copy(), self._orientation.copy())
+                             self._position.copy(), self._orientation.copy(),
+                             changed=self._changed_at)
 
     def _monitor_step(self, snap: _Snapshot) -> None:
         cfg = snap.config
@@ -1012,7 +1060,7 @@ class CageNode(Node):
             self._record_failure(str(exc), snap)
             return None
         msg = verdict_to_msg(result, cfg.base_frame, stamp)
-        latency = time.monotonic() - snap.received if snap.received is not None else math.nan
+        latency = time.monotonic() - snap.changed
         with self._cond:  # the figures first: whoever sees the verdict sees them too
             s = self._stats
             changed = result.verdict.name != s.last_verdict
@@ -1138,6 +1186,7 @@ class CageNode(Node):
             "joint_states_late": str(s.joint_states_late),
             "joint_states_ignored": str(s.joint_states_ignored),
             "joint_states_clamped": str(s.joint_states_clamped),
+            "joint_states_out_of_limits": str(s.joint_states_out_of_limits),
             "stamp_resets": str(s.stamp_resets),
             "stamps_in_future": str(s.stamps_in_future),
             "object_poses_accepted": str(s.object_poses_accepted),
@@ -1376,6 +1425,9 @@ def make_executor(node: CageNode) -> MultiThreadedExecutor:
 
 #: at the end of the process: how long the engine's workers may take to finish their chunk (s)
 WORKER_GRACE_S = 0.25
+#: at the end of the process: how long main() waits for the monitor worker (s); a running
+#: computation stops only at its next progress step, and it runs in a daemon thread
+STOP_JOIN_AT_EXIT_S = 0.05
 #: at the end of the process: the interpreter's own exit may take this long (s) before
 #: os._exit ends it (see :func:`_exit_watchdog`)
 EXIT_WATCHDOG_S = 0.5
@@ -1426,6 +1478,36 @@ def _exit_watchdog(status: int, delay: float = EXIT_WATCHDOG_S) -> None:
     threading.Thread(target=run, name="cage_exit_watchdog", daemon=True).start()
 
 
+def _exit_now(status: int) -> None:
+    """Run the ``atexit`` handlers, flush, and end the process with ``status`` at once.
+
+    For the end of :func:`main` after an engine worker was terminated mid-chunk: the
+    interpreter's own exit would then wait for the worker pool's manager thread, which can
+    block for good (a partial message in the pipe), until :func:`_exit_watchdog` ends it
+    half a second later.  ROS and the workers are shut down by then; nothing else waits."""
+    import atexit
+
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except Exception:  # noqa: BLE001 - a closed pipe: nothing left to say
+                pass
+        os._exit(status)
+
+
+def _leave_graph() -> None:
+    """Destroy the default context now (after ``rclpy.try_shutdown``): its DDS participant
+    leaves the graph at once, so that peers drop the node without waiting for it to time out,
+    and nothing of ROS is left for the interpreter's exit (see :func:`main`)."""
+    try:
+        rclpy.get_default_context().destroy()
+    except Exception:  # noqa: BLE001 - never initialised, or already gone: nothing to leave
+        pass
+
+
 def _warm_up() -> None:
     try:
         parallel.warm_up()
@@ -1464,15 +1546,22 @@ def main(args=None) -> int:
             node.stop()  # waiting service calls return at once, computations are abandoned
         if executor is not None:
             executor.shutdown(timeout_sec=0.5)
-        if node is not None:
-            node.destroy_node(join_timeout=0.2)
+        if node is not None:  # the monitor, if computing, is abandoned (a daemon thread)
+            node.destroy_node(join_timeout=STOP_JOIN_AT_EXIT_S)
         rclpy.try_shutdown()
+        _leave_graph()
         if warm is not None:  # a signal right after start-up: let the pool finish starting
             warm.join(timeout=2 * WORKER_GRACE_S)
         terminated = stop_engine_workers()
+        # The interpreter's exit runs several full garbage collections over every object
+        # left (the hand, grids and caches: 0.4-1.6 s of an idle node's 0.5-1.7 s exit here);
+        # nothing is left to clean up that needs them, so they are skipped.
+        gc.freeze()
         # a clean exit needs no watchdog when no worker was killed mid-chunk, but costs
         # nothing: the thread ends with the process
         _exit_watchdog(status, EXIT_WATCHDOG_S if terminated else 2 * EXIT_WATCHDOG_S)
+        if terminated:
+            _exit_now(status)
     return status
 
 

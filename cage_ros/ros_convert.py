@@ -16,9 +16,12 @@ Joint-state intake rules (:func:`joint_update`)
 * Names the hand does not have are ignored (joint_states usually carry an arm's joints too).
 * A non-finite (NaN/inf) position of one of the hand's joints refuses the whole message:
   applying only part of it could produce a posture that never existed.
-* A position outside the joint's URDF limits is clamped into them and reported
-  (``JointUpdate.clamped``): encoders overshoot limits by noise; the geometry is
-  computed at the nearest posture the URDF allows.
+* A position outside the joint's URDF limits by at most its tolerance (the node's
+  ``joint_limit_tolerance`` / ``prismatic_limit_tolerance``) is clamped into them and
+  reported (``JointUpdate.clamped``): encoders overshoot limits by noise; the geometry is
+  computed at the nearest posture the URDF allows.  A position further out (``1e300``, a
+  unit mistake, a broken driver) is not a posture of this hand: the whole message is
+  refused (:class:`OutOfLimitsError`), as for a non-finite one.
 * ``header.stamp`` must be a valid time (``sec >= 0``, ``nanosec < 10**9``,
   :func:`check_stamp`); its order against earlier messages is the node's business
   (:func:`stamp_order`).
@@ -65,6 +68,10 @@ DEFAULT_MAX_MARKER_VOXELS = 20_000
 
 class IntakeError(ValueError):
     """A joint_states message that is refused as a whole; the message says why."""
+
+
+class OutOfLimitsError(IntakeError):
+    """A joint_states position further outside its joint's limits than the tolerance."""
 
 
 # ----------------------------------------------------------------------------- time
@@ -131,7 +138,8 @@ class JointUpdate:
 
     positions : the hand's joints named in the message → position (rad or m), clamped.
     ignored : names in the message that the hand does not have.
-    clamped : hand joints whose position was outside the URDF limits (and was clamped).
+    clamped : hand joints whose position was outside the URDF limits by at most the
+        tolerance (and was clamped).
     """
 
     positions: dict[str, float]
@@ -172,7 +180,8 @@ def check_joint_arrays(names: Sequence[str], positions: Sequence[float],
 
 def joint_update(names: Sequence[str], positions: Sequence[float],
                  limits: Mapping[str, tuple[float, float]],
-                 velocity: Sequence[float] = (), effort: Sequence[float] = ()) -> JointUpdate:
+                 velocity: Sequence[float] = (), effort: Sequence[float] = (),
+                 tolerance: Mapping[str, float] | None = None) -> JointUpdate:
     """The hand's part of a ``sensor_msgs/JointState`` (see the module docstring for the rules).
 
     Parameters
@@ -181,11 +190,15 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
     limits : the hand's actuated joints → ``(lower, upper)`` (``Hand.limits()``).
     velocity, effort : the message's ``velocity`` and ``effort`` arrays (only their lengths
         are checked; their values are not used).
+    tolerance : joint → how far (rad or m, >= 0) outside its limits a position is still
+        clamped; further out refuses the message.  ``None`` (or a joint not in it):
+        every finite position is clamped.
 
     Raises
     ------
     IntakeError : see :func:`check_joint_arrays`; a non-finite position of one of the hand's
-        joints.  The message ends with "message dropped".
+        joints; :class:`OutOfLimitsError` for a position beyond its limits by more than its
+        tolerance.  The message ends with "message dropped".
     """
     try:
         check_joint_arrays(names, positions, velocity, effort)
@@ -195,6 +208,8 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
     ignored: list[str] = []
     clamped: list[str] = []
     bad: list[str] = []
+    far: list[str] = []
+    tolerance = tolerance or {}
     for name, value in zip(names, positions):
         bounds = limits.get(name)
         if bounds is None:
@@ -206,12 +221,36 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
             continue
         lo, hi = bounds
         if x < lo or x > hi:
+            tol = tolerance.get(name, math.inf)
+            if x < lo - tol or x > hi + tol:
+                far.append(f"{name}={x:g} not in [{lo:g}, {hi:g}] ± {tol:g}")
+                continue
             clamped.append(name)
             x = min(max(x, lo), hi)
         accepted[name] = x
     if bad:
         raise IntakeError(f"non-finite position(s) {short_list(bad)}; message dropped")
+    if far:
+        raise OutOfLimitsError(f"position(s) far outside the URDF limits (more than the tolerance, "
+                               f"rad or m): {short_list(far)}; not a posture of this hand, message "
+                               "dropped")
     return JointUpdate(accepted, tuple(ignored), tuple(clamped))
+
+
+def prismatic_joints(urdf_xml: str, joint_names: Sequence[str]) -> frozenset[str]:
+    """The names among ``joint_names`` of the URDF's prismatic joints (their positions are
+    metres, the others' radians), from the URDF text a :class:`cage_ros.hand.Hand` was
+    loaded from (``Hand.urdf_xml``: already checked, no DTD or entities).  Empty when the
+    text cannot be read."""
+    import xml.etree.ElementTree as ET
+
+    wanted = set(joint_names)
+    try:
+        root = ET.fromstring(urdf_xml)
+    except (ET.ParseError, TypeError, ValueError):
+        return frozenset()
+    return frozenset(j.get("name") for j in root.iter("joint")
+                     if j.get("type") == "prismatic" and j.get("name") in wanted)
 
 
 def max_joint_change(a: Mapping[str, float], b: Mapping[str, float]) -> float:

@@ -26,6 +26,8 @@ cage_node:
     joint_strip_prefix: ""               # e.g. right_hand_ when joint_states names right_hand_finger0_joint1
     joint_add_prefix: ""
     require_all_joints: true
+    joint_limit_tolerance: 0.05           # rad: joint_states further outside the limits are refused
+    prismatic_limit_tolerance: 0.005      # m, the same for prismatic joints
     memory_budget: 4294967296
     time_budget: 2.0
     quick_time_budget: 0.15

@@ -44,6 +44,8 @@ pytestmark = [pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWar
               pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")]
 
 LIMITS = PAPER.limits()
+#: the joint_limit_tolerance default (rad; the paper hand's joints are all revolute)
+LIMIT_TOLERANCE = 0.05
 BASE = "hand_base"
 #: a coarse grid so that the requests that are answered take a few tens of milliseconds
 FUZZ_PARAMS = {"voxel_size": 0.004, "orientation_samples": 72, "mode": "nominal",
@@ -171,6 +173,9 @@ class IntakeModel:
         hand = {k: float(v) for k, v in zip(names, pos) if k in LIMITS}
         if any(not math.isfinite(v) for v in hand.values()):
             reasons.append(r"non-finite position")
+        if any(math.isfinite(v) and not LIMITS[k][0] - LIMIT_TOLERANCE <= v <= LIMITS[k][1] + LIMIT_TOLERANCE
+               for k, v in hand.items()):
+            reasons.append(r"far outside the URDF limits")
         sec, nsec = msg.header.stamp.sec, msg.header.stamp.nanosec
         if sec < 0 or nsec >= 1_000_000_000:
             reasons.append(r"not a valid time")

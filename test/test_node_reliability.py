@@ -121,14 +121,46 @@ def test_other_robots_joints_are_ignored_and_limits_clamped(make_cage):
     c.publish({}, extra={"arm_shoulder": 0.3, "arm_elbow": math.nan})
     c.wait_stats(lambda s: s.joint_states_ignored == 1, 10, "the arm's message to be ignored")
     assert c.node.joint_positions() == {} and c.node.stats().joint_states_refused == 0
-    # out of the URDF limits (+-pi/2): clamped, counted, and the verdict is computed
-    over = {**CLOSED, J0: 3.0, PAPER_JOINTS[1]: -1e9}
+    # just out of the URDF limits (+-pi/2), within joint_limit_tolerance (0.05 rad): encoder
+    # noise, clamped, counted, and the verdict is computed
+    over = {**CLOSED, J0: math.pi / 2 + 0.03, PAPER_JOINTS[1]: -math.pi / 2 - 0.049}
     v = c.verdict_for(c.publish(over))
     assert v.verdict in (CAGED, ESCAPES, CageVerdict.UNCERTAIN), v.detail
     got = c.node.joint_positions()
     assert got[J0] == pytest.approx(math.pi / 2) and got[PAPER_JOINTS[1]] == pytest.approx(-math.pi / 2)
     assert c.node.stats().joint_states_clamped == 1
     assert diagnostics_values(c.node)["joint_states_clamped"] == "1"
+
+
+def test_readings_far_outside_the_limits_are_refused_not_clamped(closed_cage):
+    """Issue 15: 1e300 (or 0.06 rad past a limit, beyond joint_limit_tolerance) is not a
+    posture: clamping it would close the hand and change the verdict.  The message is refused
+    as a whole, counted on /diagnostics, the state and the verdict kept; a larger tolerance
+    set at run time clamps the 0.06 rad reading again."""
+    c = closed_cage
+    before = c.node.joint_positions()
+    n_verdicts = len(c.verdicts.snapshot())
+    for k, bad in enumerate(({**OPEN, J0: 1e300}, {**OPEN, PAPER_JOINTS[5]: -math.pi / 2 - 0.06})):
+        c.publish(bad)
+        c.wait_stats(lambda s, k=k: s.joint_states_out_of_limits == k + 1, 10, f"bad reading {k} refused")
+        d = diagnostics_values(c.node)
+        assert d["joint_states_out_of_limits"] == str(k + 1)
+        assert d["joint_states_refused"] == str(k + 1)
+        assert re.search(r"far outside the URDF limits .*(finger0_joint1=1e\+300|finger1_joint2=-1.6308)", d["last_refusal"]), \
+            d["last_refusal"]
+    assert c.node.joint_positions() == before, "a refused message changed the state"
+    time.sleep(0.3)
+    assert len(c.verdicts.snapshot()) == n_verdicts, "a refused message produced a verdict"
+    assert c.verdicts.snapshot()[-1].verdict == CAGED
+    assert c.node.stats().joint_states_clamped == 0
+
+    res = c.node.set_parameters([Parameter("joint_limit_tolerance", value=0.1)])[0]
+    assert res.successful, res.reason
+    v = c.verdict_for(c.publish({**OPEN, PAPER_JOINTS[5]: -math.pi / 2 - 0.06}))
+    assert v.verdict == ESCAPES, v.detail
+    assert c.node.joint_positions()[PAPER_JOINTS[5]] == pytest.approx(-math.pi / 2)
+    assert c.node.stats().joint_states_clamped == 1
+    assert c.node.stats().joint_states_out_of_limits == 2
 
 
 def test_stamp_policy(make_cage):
