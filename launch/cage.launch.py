@@ -25,7 +25,6 @@ from cage_ros.launch_support import (RVIZ_EXECUTABLE, RVIZ_PACKAGE, find_node_ex
                                      rviz_missing_message)
 
 PACKAGE = "cage_ros"
-EXECUTABLE = "cage_node"
 PARAMS_FILE = ("config", "paper_hand.yaml")
 RVIZ_FILE = ("rviz", "cage.rviz")
 
@@ -61,7 +60,7 @@ def generate_launch_description():
         OpaqueFunction(function=_rviz, args=[share]),
         Node(
             package=PACKAGE,
-            executable=EXECUTABLE,
+            executable="cage_node",
             name="cage_node",
             output="screen",
             emulate_tty=True,

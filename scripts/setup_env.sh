@@ -2,7 +2,8 @@
 # Set up everything cage_ros needs, idempotently; `make setup` (and so `make test`,
 # `make demo`) runs this. On a fresh machine it creates .venv/ with Python 3.11, installs
 # requirements.lock, builds and installs msg_defs (cage_ros_interfaces) into the venv,
-# installs cage_ros editable and registers it in the venv's ament index. Each expensive
+# installs cage_ros editable and registers it in the venv's ament index (copies of package.xml,
+# launch/, config/, rviz/ in .venv/share/cage_ros). Each expensive
 # step keeps a stamp (a hash of its inputs) in .venv/.cage/stamps/ and is skipped while its
 # inputs and outputs are unchanged, so a re-run takes about a second.
 #
@@ -133,21 +134,33 @@ fi
 
 # ---- 5. the ament index (cheap, always) -----------------------------------------------------
 step=5; name="ament index"
-# What colcon/setup.py would install as data_files, linked to the sources (like
-# --symlink-install) so that edits to package.xml, launch/ and config/ show at once.
+# What colcon/setup.py installs as data_files (package.xml, launch/, config/, rviz/), as
+# copies: ros2launch finds `ros2 launch cage_ros cage.launch.py` by walking the share folder
+# with os.walk, which does not enter linked folders.  The copies are refreshed by every
+# `make setup` (and so `make test`, `make demo`): after editing launch/, config/ or rviz/,
+# run it again.  A new folder is filled first and then swapped in, so an older layout (linked
+# folders) is replaced, never written through.
 {
   share="$venv/share"
-  mkdir -p "$share/ament_index/resource_index/packages" "$share/cage_ros" "$venv/lib/cage_ros"
+  dest="$share/cage_ros"
+  mkdir -p "$share/ament_index/resource_index/packages"
   cp "$root/resource/cage_ros" "$share/ament_index/resource_index/packages/cage_ros"
-  ln -sfn "$root/package.xml" "$share/cage_ros/package.xml"
-  for d in launch config; do
-    if [ -d "$root/$d" ]; then ln -sfn "$root/$d" "$share/cage_ros/$d"
-    elif [ -L "$share/cage_ros/$d" ]; then rm -f "$share/cage_ros/$d"; fi
+  rm -rf "$dest.new"
+  mkdir -p "$dest.new"
+  cp "$root/package.xml" "$dest.new/package.xml"
+  for d in launch config rviz; do
+    if [ -d "$root/$d" ]; then cp -RL "$root/$d" "$dest.new/$d"; fi
   done
-  # ROS layout of executables (<prefix>/lib/<package>/<exe>), as launch files expect.
-  for exe in cage-ros cage_node; do ln -sfn "$venv/bin/$exe" "$venv/lib/cage_ros/$exe"; done
+  find "$dest.new" -name __pycache__ -type d -prune -exec rm -rf {} +
+  rm -rf "$dest"
+  mv "$dest.new" "$dest"
+  # ROS layout of executables (<prefix>/lib/<package>/<exe>), as `ros2 run` and launch_ros
+  # expect: copies of the console scripts (they name the venv's interpreter).
+  rm -rf "$venv/lib/cage_ros"
+  mkdir -p "$venv/lib/cage_ros"
+  for exe in cage-ros cage_node; do cp -L "$venv/bin/$exe" "$venv/lib/cage_ros/$exe"; done
 } || fail $step "$name" "could not write into $venv/share"
-say "step $step/$steps: ament index: cage_ros registered in $venv/share"
+say "step $step/$steps: ament index: cage_ros registered in $venv/share (files copied)"
 
 # ---- 6. check -------------------------------------------------------------------------------
 step=6; name="check"
