@@ -7,6 +7,9 @@ has exited.  Prints one line per run and the median per signal.  Run it with the
 environment (``source scripts/env.sh``) and a private ``ROS_DOMAIN_ID``:
 
     ROS_DOMAIN_ID=11 .venv/bin/python bench/shutdown.py --runs 5
+    # against another version, alternating runs (compare the ratio, the load changes):
+    mkdir -p /tmp/old && git archive main cage_ros | tar -x -C /tmp/old
+    ROS_DOMAIN_ID=11 .venv/bin/python bench/shutdown.py --runs 5 --compare /tmp/old
 """
 
 from __future__ import annotations
@@ -22,9 +25,19 @@ import time
 from pathlib import Path
 
 
-def one_run(sig: int, idle: float, timeout: float = 30.0) -> tuple[float, int, str]:
+def node_command(source: str | None = None) -> list[str]:
+    """The console script ``cage_node``, or the node of another source tree (``source``: a
+    folder holding a ``cage_ros`` package, e.g. an older version to compare with)."""
+    if source:
+        return [sys.executable, "-c", f"import sys; sys.path.insert(0, {source!r}); "
+                "import cage_ros.node as n; assert n.__file__.startswith(sys.path[0]), n.__file__; "
+                "sys.exit(n.main())"]
     exe = Path(sys.executable).with_name("cage_node")
-    cmd = [str(exe) if exe.exists() else "cage_node"]
+    return [str(exe) if exe.exists() else "cage_node"]
+
+
+def one_run(sig: int, idle: float, timeout: float = 30.0, source: str | None = None) -> tuple[float, int, str]:
+    cmd = node_command(source)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     lines: list[str] = []
@@ -58,18 +71,24 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5, help="runs per signal")
     parser.add_argument("--idle", type=float, default=3.0, help="seconds idle before the signal")
+    parser.add_argument("--compare", metavar="DIR",
+                        help="also run the node of the cage_ros package in DIR (e.g. `git archive main "
+                             "cage_ros | tar -x -C DIR`), alternating with this one")
     args = parser.parse_args()
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    sources = {"this": None, **({"compare": args.compare} if args.compare else {})}
     for sig in (signal.SIGINT, signal.SIGTERM):
-        times = []
+        times: dict[str, list[float]] = {k: [] for k in sources}
         for i in range(args.runs):
-            took, code, out = one_run(sig, args.idle)
-            times.append(took)
-            print(f"{sig.name} run {i + 1}: exited in {took:.3f} s, status {code}", flush=True)
-            if "Traceback" in out:
-                print(out)
-        print(f"{sig.name}: median {statistics.median(times):.3f} s, max {max(times):.3f} s "
-              f"over {len(times)} runs", flush=True)
+            for label, source in sources.items():  # alternating: both see the same load
+                took, code, out = one_run(sig, args.idle, source=source)
+                times[label].append(took)
+                print(f"{sig.name} run {i + 1} ({label}): exited in {took:.3f} s, status {code}", flush=True)
+                if "Traceback" in out:
+                    print(out)
+        for label, t in times.items():
+            print(f"{sig.name} ({label}): median {statistics.median(t):.3f} s, max {max(t):.3f} s "
+                  f"over {len(t)} runs", flush=True)
     return 0
 
 

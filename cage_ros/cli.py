@@ -4,7 +4,9 @@ Subcommands:
 
 * ``cage-ros check SCENE.yaml [--json] [--mode M] [--orientations N]`` — answer one query;
 * ``cage-ros render SCENE.yaml -o OUT.png [--slice z=Z]`` — a picture of the query;
-* ``cage-ros demo`` — the paper's two cubes, then (with ROS) the live node demo.
+* ``cage-ros demo`` — the paper's two cubes, then (with ROS) the live node demo;
+* ``cage-ros call``, ``replay``, ``pose``, ``verdict`` — ROS tools (a service call, a bag,
+  a posture on joint_states, the latest verdict).
 
 Exit status: 0 for any verdict, 2 for a bad scene or query (a one-line message says what and
 why), 1 for an internal error, 130 when interrupted; never a traceback.
@@ -133,6 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
     call_cli.add_parser(sub)
     replay.add_parser(sub)
     # --- end ROS subcommands ---
+    # --- first steps with the node (issue 15): `pose`, `verdict` (cage_ros/topic_cli.py) ---
+    from . import topic_cli
+
+    topic_cli.add_parsers(sub)
+    # --- end first steps ---
     # --- pictures (issue 8): `render` (cage_ros/render.py) ---
     from . import render
 

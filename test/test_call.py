@@ -97,9 +97,9 @@ def test_import_type():
 
 
 def _flow(positions: dict) -> str:
-    names = ", ".join(positions)
-    values = ", ".join(repr(float(v)) for v in positions.values())
-    return f"{{name: [{names}], position: [{values}]}}"
+    from cage_ros.topic_cli import joint_state_yaml
+
+    return joint_state_yaml(positions)
 
 
 def run_call(*args, timeout=60):
