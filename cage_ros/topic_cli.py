@@ -16,6 +16,7 @@ Exit status: 0 done, 2 bad arguments, 4 no subscriber / no verdict within ``--ti
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 
@@ -64,7 +65,7 @@ def publish_posture(positions: dict[str, float], topic: str = DEFAULT_JOINT_STAT
     log = log or (lambda text: None)
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"cage_ros_pose_{_pid()}", context=context)
+    node = rclpy.create_node(f"cage_ros_pose_{os.getpid()}", context=context)
     try:
         pub = node.create_publisher(JointState, topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         deadline = time.monotonic() + wait
@@ -106,7 +107,7 @@ def wait_verdicts(topic: str = DEFAULT_VERDICT, count: int = 1, timeout: float =
 
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"cage_ros_verdict_{_pid()}", context=context)
+    node = rclpy.create_node(f"cage_ros_verdict_{os.getpid()}", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     got = []
@@ -138,12 +139,6 @@ def verdict_yaml(msg) -> str:
 
     text = message_to_yaml(msg)
     return text.replace(f"\nverdict: {msg.verdict}\n", f"\nverdict: {msg.verdict}  # {verdict_name(msg.verdict)}\n", 1)
-
-
-def _pid() -> int:
-    import os
-
-    return os.getpid()
 
 
 # ----------------------------------------------------------------------------- the commands
