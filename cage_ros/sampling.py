@@ -9,7 +9,9 @@ edge is proved free while the tree grows — the rotation by the clearance-bisec
 against the C-obstacle half-spaces — with the compiled kernels of :mod:`cage_ros.clearance`,
 so a branch of the tree *is* a checked motion.  From every new pose a few straight
 translations out of the hand are tried (the direction away from the hand's centre and
-random ones in that half-space); the first one that is free ends the search.
+random ones in that half-space); the first one that is free ends the search.  The branch
+found is then shortened greedily (direct motions between farther nodes, each checked the
+same way), within the time the search took.
 
 The search is a heuristic: it can only find escapes, never prove a cage, and the caller
 still re-checks the path it returns with :func:`~cage_ros.escape.verify_path` (the
@@ -241,13 +243,36 @@ class EscapeSearch:
         x = self.rng.uniform(self.sample_lo, self.sample_hi)
         return x, random_quaternions(1, self.rng)[0]
 
+    def _shortcut(self, chain: list[int]) -> list[tuple[int, int]]:
+        """``(node, kind of the motion from the previous one)`` along ``chain``, with greedy
+        shortcuts: from each node the farthest later node (of a few tried, halving the
+        distance) that a free direct motion reaches.  Spends at most the search's own time
+        so far, and never passes the deadline."""
+        t = self.tree
+        stop = min(self.deadline, time.perf_counter() + max(self.stats.seconds, 0.005))
+        out = [(chain[0], ROTATE_FIRST)]
+        i = 0
+        while i < len(chain) - 1:
+            nxt, kind = i + 1, int(t.kind[chain[i + 1]])
+            span = len(chain) - 1 - i
+            while span >= 2 and time.perf_counter() < stop:
+                a, b = chain[i], chain[i + span]
+                k = self._edge(t.xs[a], t.qs[a], t.xs[b], t.qs[b])
+                if k is not None:
+                    nxt, kind = i + span, k
+                    break
+                span //= 2
+            out.append((chain[nxt], kind))
+            i = nxt
+        return out
+
     def _path(self, i: int, exit_point) -> list[tuple[np.ndarray, np.ndarray]]:
         t = self.tree
-        chain = t.branch(i)
-        poses = [(t.xs[chain[0]].copy(), t.qs[chain[0]].copy())]
-        for a, b in zip(chain, chain[1:]):
+        steps = self._shortcut(t.branch(i))
+        poses = [(t.xs[steps[0][0]].copy(), t.qs[steps[0][0]].copy())]
+        for (a, _), (b, kind) in zip(steps, steps[1:]):
             xa, qa, xb, qb = t.xs[a], t.qs[a], t.xs[b], t.qs[b]
-            mid = (xa, qb) if t.kind[b] == ROTATE_FIRST else (xb, qa)
+            mid = (xa, qb) if kind == ROTATE_FIRST else (xb, qa)
             for x, q in (mid, (xb, qb)):
                 if not (np.array_equal(x, poses[-1][0]) and np.array_equal(q, poses[-1][1])):
                     poses.append((np.array(x, float), np.array(q, float)))
