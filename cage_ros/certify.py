@@ -15,7 +15,12 @@
      ``K = ∩_faces ∩_{n' within θ of n_k} {n'·a <= d_k − h·√3/2}`` stays inside the object
      for every configuration of the cell.  ``K`` is convex; it is replaced by a smaller
      polytope (the cap of directions is covered by a prism of directions), made invariant
-     under the object's symmetry group.
+     under the object's symmetry group;
+  3. *refined inscribed ball* (:mod:`cage_ros.refine`): where the coarse ball test's wall
+     across a passage has holes, the voxels there are sub-divided (``m³`` cells of edge
+     ``h/m``) and tested the same way; coarse and fine cells are linked exactly when the
+     closed cells touch, so the refined patch's free border cells connect to the coarse
+     free cells around it.
 
   Free cells are linked by 26-connectivity in position and Delaunay adjacency in
   orientation; if the start cell's component never reaches the box boundary the object
@@ -58,6 +63,9 @@ RING_SIDES = 8
 #: level; it also gets whatever is left before UNCERTAIN is answered
 SAMPLING_FIRST_SHARE = 0.15
 SAMPLING_LEVEL_SHARE = 0.25
+#: at most this long (seconds) the first time, so that the CAGED proofs that follow (the
+#: refined ball, the cell graph) are not held up on a caged object
+SAMPLING_FIRST_CAP = 0.5
 #: extra shrinking (m) of the shrunken polytope that absorbs rounding (of its constraint
 #: rows and of the vertices qhull computes)
 _SHRINK_ROUNDING = 1e-9
@@ -304,7 +312,7 @@ def ball_grid(hand: HandGeometry, x0, h: float) -> VoxelGrid:
 
 
 def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_voxel,
-               want_voxels: bool = False):
+               want_voxels: bool = False, blocked: np.ndarray | None = None):
     """Orientation-free CAGED proof by the inscribed ball.
 
     A voxel is blocked when every position in it puts a hand point within the object's
@@ -312,10 +320,12 @@ def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_vox
     orientation.  Returns ``(proved, volume, free_components, note)``; the components are
     those of the over-approximated free space of the reference point.  With
     ``want_voxels`` a proof also returns the centres (K, 3) of the confining component.
+    ``blocked``: :func:`ball_blocked` of this grid when already computed.
     """
     if obj.inradius <= 0:
         return False, 0.0, 0, "the object has no inscribed ball about its reference point"
-    blocked = ball_blocked(hand, obj.inradius, vgrid)
+    if blocked is None:
+        blocked = ball_blocked(hand, obj.inradius, vgrid)
     s = summarize(blocked)
     flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
     if not s.is_free(flat)[0]:
@@ -452,7 +462,10 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
                 return None, False
         t_ball = time.perf_counter()
         grid = ball_grid(hand, x0, fine)
-        out = ball_proof(hand, obj, grid, grid.index_of(x0), want_voxels=True)
+        blocked = ball_blocked(hand, obj.inradius, grid) if obj.inradius > 0 else None
+        if level == 0:
+            ball_state["grid"], ball_state["blocked"] = grid, blocked
+        out = ball_proof(hand, obj, grid, grid.index_of(x0), want_voxels=True, blocked=blocked)
         proved, volume, count, note = out[:4]
         ball_state["cost"], ball_state["level"] = time.perf_counter() - t_ball, level
         if obj.is_sphere and count:
@@ -465,6 +478,34 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             res.caged_voxels = _on_lattice(out[4], vgrid)
             return res, True
         return None, True
+
+    def try_refined_ball():
+        """The ball test with the voxels near the passages sub-divided (``refine``); a
+        CageResult when proved, else None."""
+        from .refine import REFINE_FACTORS, refined_ball_proof
+
+        grid, blocked = ball_state.get("grid"), ball_state.get("blocked")
+        if blocked is None or ball_state["cost"] is None:
+            return None
+        for factor in REFINE_FACTORS:
+            predicted = ball_state["cost"] * factor ** 2
+            if predicted > remaining():
+                attempts.append(Attempt("refined inscribed ball", 1, h / factor,
+                                        f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                return None
+            out = refined_ball_proof(hand, obj.inradius, grid, blocked, x0, factor,
+                                     deadline=deadline)
+            attempts.append(Attempt("refined inscribed ball", 1, h / factor, out.note))
+            if out.proved:
+                state["count"] = out.components
+                res = result(Verdict.CAGED, True, out.volume,
+                             extra=f"inscribed-ball test, voxels near the passages refined to "
+                                   f"{h / factor:g} m: {out.note}")
+                res.caged_voxels = _on_lattice(out.caged_centres, vgrid)
+                return res
+            if out.patch_voxels == 0:
+                return None  # nothing to refine (or refinement cannot close the passage)
+        return None
 
     def try_plan(label, run):
         try:
@@ -509,12 +550,13 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
 
     search = None if obj.is_sphere else EscapeSearch(hand, obj, x0, q0, deadline)
 
-    def try_sampling(share: float):
+    def try_sampling(share: float, cap: float = math.inf):
         """Grow the sampling-based search (one tree for the whole query) for ``share`` of
-        the time left; a CageResult when it found a path that the final check proves."""
+        the time left (at most ``cap`` seconds); a CageResult when it found a path that the
+        final check proves."""
         if search is None or remaining() <= 0:
             return None
-        until = time.perf_counter() + share * remaining()
+        until = time.perf_counter() + min(share * remaining(), cap)
         path, note = try_plan("sampling", lambda: (search.run(until), "no path found yet", ""))
         note = f"{note} ({search.stats.summary()})"
         attempts.append(Attempt("sampling-based escape search", 1, h, note))
@@ -522,7 +564,10 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
             return result(Verdict.ESCAPES, True, path=path, extra=note)
         return None
 
-    res = try_sampling(SAMPLING_FIRST_SHARE)
+    res = try_sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP)
+    if res is not None:
+        return res
+    res = try_refined_ball()
     if res is not None:
         return res
 

@@ -2,19 +2,26 @@
 
 Each orientation's C-obstacle is rasterised and labelled independently, so the work
 splits into chunks of orientations handed to worker processes.  The pool is started with
-the ``forkserver`` method (safe in a multi-threaded process such as the ROS node) on first
-use and kept for later queries.  ``CAGE_ROS_WORKERS`` sets the number of workers
-(default: the number of CPUs, at most 4; 1 disables the pool).
+the ``forkserver`` method (safe in a multi-threaded process such as the ROS node) and kept
+for later queries.  ``CAGE_ROS_WORKERS`` sets the number of workers (default: the number of
+CPUs, at most 4; 1 disables the pool).
+
+Starting the pool costs a fresh process more than a small evaluation does (each worker
+imports numpy and the engine: 0.3-1 s, against ≈ 0.02-0.05 s per orientation at 1 mm
+voxels), so it is started only by :func:`warm_up` (the node does so at start-up), by an
+evaluation of at least :data:`COLD_POOL_MIN` orientations, or once this process has
+evaluated that many orientations itself (a long query made of small batches).  Until then,
+evaluations run in the calling process: a one-shot ``cage-ros check`` of a small query never
+waits for workers.  Results are the same either way (each orientation is evaluated
+by the same function).
 """
 
 from __future__ import annotations
 
 import atexit
-import multiprocessing
 import os
 import threading
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,9 +30,17 @@ from .connectivity import OrientationSlice, summarize
 
 #: below this many orientations the pool's overhead is not worth it
 MIN_PARALLEL = 12
+#: an evaluation of fewer orientations than this runs in the calling process unless the pool
+#: is already started (its start-up would cost more than the evaluation)
+COLD_POOL_MIN = 64
+
+if TYPE_CHECKING:  # imported when a pool starts: a process that never needs one skips it
+    from concurrent.futures import ProcessPoolExecutor
 
 _pool: ProcessPoolExecutor | None = None
 _pool_lock = threading.Lock()
+#: orientations evaluated in this process because the pool was not started
+_inline_evaluated = 0
 
 
 def worker_count() -> int:
@@ -42,10 +57,19 @@ def _get_pool(workers: int) -> ProcessPoolExecutor:
     global _pool
     with _pool_lock:
         if _pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
             ctx = multiprocessing.get_context("forkserver")
             _pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
             atexit.register(shutdown)
         return _pool
+
+
+def pool_started() -> bool:
+    """Whether the worker pool is running (or starting)."""
+    with _pool_lock:
+        return _pool is not None
 
 
 def worker_peak_rss() -> int:
@@ -80,17 +104,30 @@ def _chunk(args) -> list[OrientationSlice]:
 
 def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: float = 0.0,
                     progress=None, workers: int | None = None) -> list[OrientationSlice]:
-    """:func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order."""
+    """:func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order.
+
+    On the worker pool when there are at least :data:`MIN_PARALLEL` rotations and the pool
+    is started, or its start pays (:data:`COLD_POOL_MIN` rotations now or evaluated in this
+    process so far, or ``workers`` given explicitly); otherwise in this process.
+    """
+    global _inline_evaluated
     rotations = np.asarray(rotations, dtype=float).reshape(-1, 3, 3)
     total = len(rotations)
+    explicit = workers is not None
     workers = worker_count() if workers is None else workers
     out: list[OrientationSlice] = []
-    if workers <= 1 or total < MIN_PARALLEL:
+    start_pays = explicit or total >= COLD_POOL_MIN or _inline_evaluated >= COLD_POOL_MIN
+    if workers <= 1 or total < MIN_PARALLEL or not (start_pays or pool_started()):
+        if workers > 1:
+            with _pool_lock:
+                _inline_evaluated += total
         for i, r in enumerate(rotations):
             out.append(summarize(rasterize(hand, obj, r, grid, grow=grow)))
             if progress is not None:
                 progress(i + 1, total)
         return out
+    from concurrent.futures.process import BrokenProcessPool
+
     pool = _get_pool(workers)
     size = max(1, min(16, total // (4 * workers)))
     chunks = [rotations[k:k + size] for k in range(0, total, size)]
