@@ -66,6 +66,10 @@ SAMPLING_LEVEL_SHARE = 0.25
 #: at most this long (seconds) the first time, so that the CAGED proofs that follow (the
 #: refined ball, the cell graph) are not held up on a caged object
 SAMPLING_FIRST_CAP = 0.5
+#: before the inscribed-ball test, a short probe: this share of the time left, at most the
+#: cap (seconds)
+SAMPLING_PROBE_SHARE = 0.1
+SAMPLING_PROBE_CAP = 0.03
 #: extra shrinking (m) of the shrunken polytope that absorbs rounding (of its constraint
 #: rows and of the vertices qhull computes)
 _SHRINK_ROUNDING = 1e-9
@@ -544,10 +548,6 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
                       extra=f"a straight translation out of the hand: {note}")
     attempts.append(Attempt("straight escape (26 directions)", 1, h, note))
 
-    res, _ = try_ball(0)
-    if res is not None:
-        return res
-
     search = None if obj.is_sphere else EscapeSearch(hand, obj, x0, q0, deadline)
 
     def try_sampling(share: float, cap: float = math.inf):
@@ -563,6 +563,16 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
         if path is not None:
             return result(Verdict.ESCAPES, True, path=path, extra=note)
         return None
+
+    # a short probe of the search first: most turning escapes take it a few tens of ms,
+    # less than the ball test; the tree is kept and grown again below
+    res = try_sampling(SAMPLING_PROBE_SHARE, SAMPLING_PROBE_CAP)
+    if res is not None:
+        return res
+
+    res, _ = try_ball(0)
+    if res is not None:
+        return res
 
     res = try_sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP)
     if res is not None:

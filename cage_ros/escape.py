@@ -166,10 +166,13 @@ def clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float
 
 
 def _kernel_bound(obj: ObjectShape) -> bool:
-    """Is :func:`clearance` computed by the batched kernel (the same bound)?  For objects of
-    a few convex parts; a mesh's bound also uses its parts' bounding spheres (tighter), so
-    meshes keep the one-pose code."""
-    return not obj.is_sphere and len(obj.parts) <= _FEW_PARTS
+    """Is :func:`clearance` computed by the compiled kernel?  For every polytope object.  For
+    objects of a few convex parts it is the same bound as :func:`_clearance`; for a mesh the
+    one-pose code also takes each part's bounding sphere (a second lower bound, tighter far
+    from the hand), which the kernel leaves out: its bound is never higher, so a motion it
+    proves is proved by the one-pose bound too (it may need more, much cheaper, bisection
+    steps)."""
+    return not obj.is_sphere
 
 
 def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float:
