@@ -6,7 +6,9 @@ Subcommands:
 * ``cage-ros render SCENE.yaml -o OUT.png [--slice z=Z]`` — a picture of the query;
 * ``cage-ros demo`` — the paper's two cubes, then (with ROS) the live node demo;
 * ``cage-ros call``, ``replay``, ``pose``, ``verdict`` — ROS tools (a service call, a bag,
-  a posture on joint_states, the latest verdict).
+  a posture on joint_states, the latest verdict);
+* ``cage-ros batch QUERIES --scene SCENE.yaml [-o OUT] [--cluster ADDRESS]`` — a table of
+  queries (see :mod:`cage_ros.batch`).
 
 Exit status: 0 for any verdict, 2 for a bad scene or query (a one-line message says what and
 why), 1 for an internal error, 130 when interrupted; never a traceback.
@@ -145,6 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     render.add_parser(sub)
     # --- end pictures ---
+    # --- batch screening (issue 13): `batch` (cage_ros/batch.py) ---
+    from . import batch
+
+    batch.add_parser(sub)
+    # --- end batch screening ---
     return parser
 
 
@@ -164,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     """
     import os
 
+    from .batch import BatchError
     from .checker import QueryError
     from .hand import HandError
     from .objects import ShapeError
@@ -173,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SceneError, QueryError, HandError, ShapeError, BagError) as exc:
+    except (SceneError, QueryError, HandError, ShapeError, BagError, BatchError) as exc:
         print(f"cage-ros {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -72,6 +72,12 @@ def pool_started() -> bool:
         return _pool is not None
 
 
+def get_pool(workers: int | None = None) -> ProcessPoolExecutor:
+    """The engine's worker pool (started on first use with ``workers`` processes, default
+    :func:`worker_count`, and kept); :mod:`cage_ros.api` sends whole queries to it."""
+    return _get_pool(worker_count() if workers is None else workers)
+
+
 def worker_peak_rss() -> int:
     """Largest peak resident memory (bytes) among the live worker processes (Linux), else 0."""
     with _pool_lock:

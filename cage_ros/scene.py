@@ -342,8 +342,33 @@ def _mapped_joints(joints_raw: dict, spec, base_dir: Path | None) -> dict:
     return {mapped.get(k, k) if isinstance(k, str) else k: v for k, v in joints_raw.items()}
 
 
-def parse_scene(data, base_dir: Path | None = None, source: Path | None = None) -> Scene:
+def load_hand_spec(hand_spec, base_dir: Path | None = None):
+    """The :class:`cage_ros.hand.Hand` a scene's ``hand`` value names: ``paper`` or a URDF
+    file (relative to ``base_dir``); raises :class:`SceneError`."""
     from .hand import Hand, HandError
+
+    if not isinstance(hand_spec, str) or not hand_spec:
+        raise SceneError(f"'hand' must be 'paper' or a URDF file path, got {_show(hand_spec)}")
+    try:
+        if hand_spec == "paper":
+            return Hand.paper()
+        p = Path(hand_spec)
+        if base_dir is not None and not p.is_absolute():
+            p = base_dir / p
+        if not _is_file(p):
+            raise SceneError(f"'hand': URDF file not found: {_show(str(p), 200)[1:-1]}")
+        return Hand.from_urdf(p)
+    except HandError as exc:
+        raise SceneError(f"'hand': {exc}") from None
+
+
+def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
+                load_hand=load_hand_spec) -> Scene:
+    """Check a scene mapping (see the module docstring) and build it; raises :class:`SceneError`.
+
+    ``load_hand(hand_value, base_dir)`` builds the hand (default :func:`load_hand_spec`; a
+    batch passes a cached one, so that many scenes share one hand).
+    """
 
     if not isinstance(data, dict):
         raise SceneError("a scene must be a YAML mapping with at least 'object' and 'pose'")
@@ -354,21 +379,7 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None) 
     for key in ("object", "pose"):
         if key not in data:
             raise SceneError(f"'{key}' is missing")
-    hand_spec = data.get("hand", "paper")
-    if not isinstance(hand_spec, str) or not hand_spec:
-        raise SceneError(f"'hand' must be 'paper' or a URDF file path, got {_show(hand_spec)}")
-    try:
-        if hand_spec == "paper":
-            hand = Hand.paper()
-        else:
-            p = Path(hand_spec)
-            if base_dir is not None and not p.is_absolute():
-                p = base_dir / p
-            if not _is_file(p):
-                raise SceneError(f"'hand': URDF file not found: {_show(str(p), 200)[1:-1]}")
-            hand = Hand.from_urdf(p)
-    except HandError as exc:
-        raise SceneError(f"'hand': {exc}") from None
+    hand = load_hand(data.get("hand", "paper"), base_dir)
     joints_raw = data.get("joints") or {}
     if not isinstance(joints_raw, dict):
         raise SceneError(f"'joints' must be a mapping of joint name to position, got {_show(joints_raw)}")
