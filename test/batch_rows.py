@@ -19,10 +19,9 @@ GRID = {"voxel_size": 0.002, "box_size": 0.1, "orientations": 576}
 #: object -> the posture scales (of the paper's posture) screened for it
 OBJECTS = {
     "box20": ({"type": "box", "dimensions": [0.02, 0.02, 0.02]},
-              list(np.linspace(0.0, 0.7, 25)) + list(np.linspace(0.95, 1.15, 25))),
+              list(np.linspace(0.0, 0.7, 20)) + list(np.linspace(0.95, 1.15, 30))),
     "box15": ({"type": "box", "dimensions": [0.015, 0.015, 0.015]}, list(np.linspace(0.0, 0.85, 50))),
-    "sphere": ({"type": "sphere", "dimensions": [0.009]},
-               list(np.linspace(0.0, 0.3, 25)) + list(np.linspace(1.0, 1.2, 25))),
+    "sphere": ({"type": "sphere", "dimensions": [0.009]}, list(np.linspace(0.0, 0.3, 50))),
     "cylinder": ({"type": "cylinder", "dimensions": [0.02, 0.008]}, list(np.linspace(0.0, 0.9, 50))),
 }
 
