@@ -81,6 +81,27 @@ def paper_rows(n: int, voxel: float = 0.002, orientations: int = 576, seed: int 
     return job, list(rows)
 
 
+def _cpu_seconds(pids) -> float:
+    """User + system CPU seconds of processes (Linux /proc)."""
+    total = 0.0
+    tick = os.sysconf("SC_CLK_TCK")
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / tick
+        except (OSError, IndexError, ValueError):
+            continue
+    return total
+
+
+def _pool_pids() -> list[int]:
+    from cage_ros import parallel
+
+    pool = parallel._pool
+    return [p.pid for p in getattr(pool, "_processes", {}).values()] if pool is not None else []
+
+
 def _rss_self() -> int:
     import resource
 
@@ -100,8 +121,11 @@ def part_local(rows: int, workers: int) -> dict:
     t = time.perf_counter()
     run_batch(warm, folder / "warm.out.parquet", scene=scene, workers=workers, progress=False)
     cold_s = time.perf_counter() - t
+    cpu0 = _cpu_seconds(_pool_pids())
     s = run_batch(main, folder / "main.out.parquet", scene=scene, workers=workers, progress=False)
-    return dict(rows=s.checked, seconds=s.seconds, rows_per_s=s.rate, counts=s.counts,
+    cpu = _cpu_seconds(_pool_pids()) - cpu0
+    return dict(rows=s.checked, seconds=s.seconds, rows_per_s=s.rate, counts=s.counts, cpu_s=cpu,
+                load=os.getloadavg()[0],
                 warmup_s=cold_s, cold_rows_per_s=(s.checked + 4 * workers) / (cold_s + s.seconds),
                 worker_rss=parallel.worker_peak_rss(), driver_rss=_rss_self())
 
@@ -122,8 +146,10 @@ def part_cluster(rows: int, workers: int) -> dict:
         startup = time.perf_counter() - t
         run_batch(warm, folder / "warm.out.parquet", scene=scene, cluster=cluster.scheduler_address,
                   progress=False)
+        cpu0 = sum(client.run(time.process_time).values())
         s = run_batch(main, folder / "main.out.parquet", scene=scene, cluster=cluster.scheduler_address,
                       progress=False)
+        cpu = sum(client.run(time.process_time).values()) - cpu0
 
         def hwm():
             with open("/proc/self/status") as fh:
@@ -131,7 +157,7 @@ def part_cluster(rows: int, workers: int) -> dict:
 
         rss = max(client.run(hwm).values())
     return dict(rows=s.checked, seconds=s.seconds, rows_per_s=s.rate, counts=s.counts, workers=workers,
-                startup_s=startup, worker_rss=rss)
+                startup_s=startup, worker_rss=rss, cpu_s=cpu, load=os.getloadavg()[0])
 
 
 def part_driver_rss(rows: int) -> dict:
@@ -187,6 +213,9 @@ def main(argv=None) -> int:
               f"{loc['cold_rows_per_s']:.1f} rows/s including start-up ({loc['warmup_s']:.1f} s warm-up); "
               f"{loc['counts']}; worker peak RSS {mib(loc['worker_rss'])} MiB (target <= 400), "
               f"driver {mib(loc['driver_rss'])} MiB")
+        print(f"    the workers used {loc['cpu_s']:.1f} CPU s for {loc['rows']} rows: "
+              f"{loc['rows'] / max(loc['cpu_s'], 1e-9) * 2:.1f} rows/s on 2 otherwise idle cores "
+              f"(load average {loc['load']:.1f} during this run)")
     c1 = _run_part("cluster", rows=a.rows, workers=1)
     c2 = _run_part("cluster", rows=a.rows, workers=2)
     for c in (c1, c2):
@@ -194,7 +223,8 @@ def main(argv=None) -> int:
             print(f"  Dask local cluster: error: {c['error']}")
         else:
             print(f"  Dask local cluster, {c['workers']} worker(s): {c['rows_per_s']:.1f} rows/s warm, "
-                  f"start-up {c['startup_s']:.1f} s, worker peak RSS {mib(c['worker_rss'])} MiB; {c['counts']}")
+                  f"start-up {c['startup_s']:.1f} s, worker peak RSS {mib(c['worker_rss'])} MiB; {c['counts']}; "
+                  f"{c['cpu_s']:.1f} worker CPU s (load average {c['load']:.1f})")
     if "error" not in c1 and "error" not in c2:
         print(f"  Dask 2 workers / 1 worker: {c2['rows_per_s'] / c1['rows_per_s']:.2f}x (target >= 1.7x)")
     d = _run_part("driver", big_rows=a.big_rows)

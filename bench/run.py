@@ -56,6 +56,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="skip the baseline and the 36864 grid")
     ap.add_argument("--no-node", action="store_true", help="skip the node latency measurement")
     ap.add_argument("--no-cold", action="store_true", help="skip the fresh-process (cold start) timing")
+    ap.add_argument("--no-batch", action="store_true", help="skip the batch screening figures (bench/batch.py)")
     args = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
@@ -114,6 +115,12 @@ def main(argv=None) -> int:
         from cold_start import measure as measure_cold_start
 
         measure_cold_start(repeats=5)
+
+    if not args.no_batch:
+        # bench/batch.py (issue 13): rows/s local and on a Dask cluster, worker and driver memory
+        extra = ["--rows", "100", "--big-rows", "20000"] if args.quick else []
+        sys.stdout.flush()
+        subprocess.run([PY, str(HERE / "batch.py"), *extra], timeout=7200)
 
     if not args.no_node:
         try:

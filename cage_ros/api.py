@@ -183,10 +183,28 @@ def answer(hand, joints: Mapping[str, float] | None, obj, position, orientation,
            mode: str, time_budget: float, memory_budget: int) -> CheckResult:
     """One query through the engine: the hand's geometry at ``joints``, then
     :func:`cage_ros.checker.check_cage` (``hand`` a :class:`cage_ros.hand.Hand`).  The one
-    place where the API, ``cage-ros batch`` and the cluster workers call the engine."""
+    place where the API, ``cage-ros batch`` and the cluster workers call the engine.
+
+    The grid's orientation classes are loaded first (once per process; several seconds for
+    4608 orientations on a loaded machine), outside the query's time: otherwise the first
+    query of each worker process would spend its time budget loading them and could end
+    UNCERTAIN where every later one is proved.
+    """
+    prepare_grid(grid, obj)
     result = check_cage(hand.geometry(dict(joints or {})), obj, position, orientation, grid=grid,
                         mode=mode, memory_budget=memory_budget, time_budget=time_budget)
     return CheckResult.from_cage_result(result)
+
+
+def prepare_grid(grid: GridSpec, obj) -> None:
+    """Load (and cache in this process) the orientation grid of ``grid`` reduced by the
+    object's symmetry; a grid the engine would refuse is left to it to refuse."""
+    from . import orientations
+
+    try:
+        orientations.reduce(orientations.grid(grid.orientations), obj.symmetry)
+    except (ValueError, KeyError):
+        pass
 
 
 class CageChecker:
