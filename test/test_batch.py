@@ -213,3 +213,28 @@ def test_cli_sigint_leaves_readable_output(tmp_path):
     assert "rows/s" in stderr and "Traceback" not in stderr
     if proc.returncode == 130:
         assert "--resume" in stderr
+
+
+def test_local_pool_survives_a_killed_worker(tmp_path):
+    """A worker process of the local pool killed mid-run: the pool restarts, the chunks not
+    yet answered are sent again, and every row is in the table exactly once."""
+    from cage_ros import parallel
+
+    objects = {k: (obj, scales[::4]) for k, (obj, scales) in OBJECTS.items() if k in ("box20", "cylinder")}
+    n = write_jsonl(tmp_path / "q.jsonl", objects)
+    serial = run_batch(tmp_path / "q.jsonl", tmp_path / "serial.parquet", workers=1, time_budget=20.0,
+                       progress=False)
+    killed = []
+
+    def kill_one(done):
+        if not killed and done >= 6:
+            pids = [p.pid for p in parallel._pool._processes.values()]
+            os.kill(pids[0], signal.SIGKILL)
+            killed.append(pids[0])
+
+    s = run_batch(tmp_path / "q.jsonl", tmp_path / "pool.parquet", workers=2, chunk_size=2, time_budget=20.0,
+                  progress=False, on_chunk=kill_one)
+    assert killed and s.checked == serial.checked == n and not s.interrupted
+    table = read_table(tmp_path / "pool.parquet")
+    assert len(set(table.column("id").to_pylist())) == table.num_rows == n
+    assert table_rows(table) == table_rows(read_table(tmp_path / "serial.parquet"))
