@@ -110,14 +110,18 @@ def _rss_self() -> int:
 
 # ----------------------------------------------------------------- the parts (own processes)
 
+def _tables(rows: int, workers: int) -> tuple[Path, Path, Path, Path]:
+    """A folder, the 1 mm / 4608 scene, a warm-up table (4 rows a worker) and the main table."""
+    folder = Path(tempfile.mkdtemp(prefix="cage_batch_"))
+    return (folder, write_scene(folder), write_queries(folder / "warm.parquet", 4 * workers, seed=1),
+            write_queries(folder / "main.parquet", rows, seed=2))
+
+
 def part_local(rows: int, workers: int) -> dict:
     from cage_ros import parallel
     from cage_ros.batch import run_batch
 
-    folder = Path(tempfile.mkdtemp(prefix="cage_batch_"))
-    scene = write_scene(folder)
-    warm = write_queries(folder / "warm.parquet", 4 * workers, seed=1)
-    main = write_queries(folder / "main.parquet", rows, seed=2)
+    folder, scene, warm, main = _tables(rows, workers)
     t = time.perf_counter()
     run_batch(warm, folder / "warm.out.parquet", scene=scene, workers=workers, progress=False)
     cold_s = time.perf_counter() - t
@@ -135,10 +139,7 @@ def part_cluster(rows: int, workers: int) -> dict:
 
     from cage_ros.batch import run_batch
 
-    folder = Path(tempfile.mkdtemp(prefix="cage_batch_"))
-    scene = write_scene(folder)
-    warm = write_queries(folder / "warm.parquet", 4 * workers, seed=1)
-    main = write_queries(folder / "main.parquet", rows, seed=2)
+    folder, scene, warm, main = _tables(rows, workers)
     t = time.perf_counter()
     with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                       dashboard_address=None, worker_dashboard_address=None) as cluster, \
@@ -175,7 +176,7 @@ def part_driver_rss(rows: int) -> dict:
 
 
 def _run_part(name: str, **kwargs) -> dict:
-    args = [PY, str(Path(__file__).resolve()), "--part", name] + [f"--{k}={v}" for k, v in kwargs.items()]
+    args = [PY, str(Path(__file__).resolve()), "--part", name] + [f"--{k.replace('_', '-')}={v}" for k, v in kwargs.items()]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=7200)
     if proc.returncode != 0:
         return {"error": (proc.stderr.strip().splitlines() or ["failed"])[-1]}

@@ -32,6 +32,7 @@ import math
 import os
 import uuid
 from collections import deque
+from itertools import islice
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence, Union
@@ -295,7 +296,7 @@ class CageChecker:
             for q in queries:
                 yield self._checked(q, errors)
             return
-        chunks = _chunked(queries, max(1, int(chunk_size)))
+        chunks = chunked(queries, max(1, int(chunk_size)))
         for results in map_in_pool(_check_chunk, self._spec(), chunks, workers):
             for r in results:
                 if errors == "raise" and r.error:
@@ -315,7 +316,8 @@ class CageChecker:
                 self.memory_budget)
 
 
-def _chunked(items: Iterable, size: int) -> Iterator[list]:
+def chunked(items: Iterable, size: int) -> Iterator[list]:
+    """Lists of ``size`` consecutive items (the last may be shorter), read lazily."""
     chunk: list = []
     for item in items:
         chunk.append(item)
@@ -374,15 +376,9 @@ def map_in_pool(fn, spec, chunks: Iterable[list], workers: int, window: int | No
     window = 4 * workers if window is None else max(1, window)
     pending: deque = deque()  # [chunk, future, attempts]
     it = iter(chunks)
-    exhausted = False
     try:
         while True:
-            while not exhausted and len(pending) < window:
-                try:
-                    chunk = next(it)
-                except StopIteration:
-                    exhausted = True
-                    break
+            for chunk in islice(it, max(0, window - len(pending))):
                 pending.append([chunk, parallel.get_pool(workers).submit(fn, spec, chunk), 1])
             if not pending:
                 return

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
-from .api import CheckResult, answer, map_in_pool, worker_setup
+from .api import CheckResult, answer, chunked, map_in_pool, worker_setup
 from .checker import DEFAULT_MEMORY_BUDGET, QueryError
 
 #: rows of input read at once (one Arrow record batch)
@@ -600,21 +600,16 @@ class DaskRunner:
 
     def map(self, job: BatchJob, chunks: Iterable[list[BatchRow]]) -> Iterator[list[BatchRecord]]:
         from collections import deque
+        from itertools import islice
 
         from distributed.scheduler import KilledWorker
 
         pending: deque = deque()
         it = iter(chunks)
-        exhausted = False
         try:
             while True:
-                window = max(4, 3 * sum(self.client.nthreads().values()))
-                while not exhausted and len(pending) < window:
-                    try:
-                        chunk = next(it)
-                    except StopIteration:
-                        exhausted = True
-                        break
+                window = max(4, 3 * sum(self.client.nthreads().values()))  # workers may come and go
+                for chunk in islice(it, max(0, window - len(pending))):
                     pending.append((chunk, self.client.submit(check_rows, job, chunk, pure=False)))
                 if not pending:
                     return
@@ -657,19 +652,6 @@ class BatchSummary:
         kept = f" ({self.kept} kept from the earlier run)" if self.kept else ""
         return (f"{self.checked} rows checked in {self.seconds:.1f} s ({self.rate:.1f} rows/s){kept}: "
                 f"{counts or 'nothing to do'} -> {self.output}")
-
-
-def _chunks(rows: Iterable[BatchRow], size: int, skip: set[str]) -> Iterator[list[BatchRow]]:
-    chunk: list[BatchRow] = []
-    for row in rows:
-        if row.id in skip:
-            continue
-        chunk.append(row)
-        if len(chunk) >= size:
-            yield chunk
-            chunk = []
-    if chunk:
-        yield chunk
 
 
 def load_job(queries: Path, scene: Path | None, time_budget: float, mode: str | None,
@@ -740,7 +722,7 @@ def run_batch(queries: str | Path, output: str | Path, *, scene: str | Path | No
         old_term = signal.signal(signal.SIGTERM, _term)
     try:
         runner = DaskRunner(cluster) if cluster else LocalRunner(workers)
-        for records in runner.map(job, _chunks(rows, max(1, int(chunk_size)), writer.done)):
+        for records in runner.map(job, chunked((r for r in rows if r.id not in writer.done), max(1, int(chunk_size)))):
             writer.write(records)
             for r in records:
                 counts[r.verdict] = counts.get(r.verdict, 0) + 1
