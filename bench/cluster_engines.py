@@ -56,7 +56,7 @@ def _rows(n: int = 48):
 def measure_dask() -> dict:
     from distributed import Client, LocalCluster
 
-    from cage_ros.batch import check_rows
+    from cage_ros.batch import check_rows_in_worker as check_rows
 
     t = time.perf_counter()
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -88,7 +88,7 @@ def measure_dask() -> dict:
 def measure_ray() -> dict:
     import ray
 
-    from cage_ros.batch import check_rows
+    from cage_ros.batch import check_rows_in_worker as check_rows
 
     t = time.perf_counter()
     ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",

@@ -178,7 +178,6 @@ def check_rows(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
     from .objects import ShapeError
     from .scene import SceneError, parse_scene
 
-    worker_setup()
     base_dir = None if job.base_dir is None else Path(job.base_dir)
     out = []
     for row in rows:
@@ -199,6 +198,13 @@ def check_rows(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
             out.append(BatchRecord.failed(row, f"internal error: {type(exc).__name__}: {exc}",
                                           time.perf_counter() - t0))
     return out
+
+
+def check_rows_in_worker(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
+    """:func:`check_rows` in a worker process of the pool or of a cluster: the engine runs
+    in that one process (:func:`cage_ros.api.worker_setup`)."""
+    worker_setup()
+    return check_rows(job, rows)
 
 
 # ----------------------------------------------------------------- reading the queries
@@ -568,7 +574,7 @@ class LocalRunner:
                 yield check_rows(job, chunk)
             return
         lost = lambda chunk, why: [BatchRecord.failed(r, why) for r in chunk]  # noqa: E731
-        yield from map_in_pool(check_rows, job, chunks, self.workers, on_lost=lost)
+        yield from map_in_pool(check_rows_in_worker, job, chunks, self.workers, on_lost=lost)
 
     def close(self, interrupted: bool = False) -> None:
         if interrupted:
@@ -610,7 +616,7 @@ class DaskRunner:
             while True:
                 window = max(4, 3 * sum(self.client.nthreads().values()))  # workers may come and go
                 for chunk in islice(it, max(0, window - len(pending))):
-                    pending.append((chunk, self.client.submit(check_rows, job, chunk, pure=False)))
+                    pending.append((chunk, self.client.submit(check_rows_in_worker, job, chunk, pure=False)))
                 if not pending:
                     return
                 chunk, future = pending.popleft()

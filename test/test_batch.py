@@ -238,3 +238,13 @@ def test_local_pool_survives_a_killed_worker(tmp_path):
     table = read_table(tmp_path / "pool.parquet")
     assert len(set(table.column("id").to_pylist())) == table.num_rows == n
     assert table_rows(table) == table_rows(read_table(tmp_path / "serial.parquet"))
+
+
+def test_serial_batch_leaves_the_callers_process_alone(tmp_path):
+    """`--workers 1` checks in the calling process: Ctrl-C must still work there, and the
+    engine keeps its worker setting."""
+    before = (signal.getsignal(signal.SIGINT), os.environ.get("CAGE_ROS_WORKERS"))
+    write_jsonl(tmp_path / "q.jsonl", {"box20": (CUBE, [0.3])})
+    s = run_batch(tmp_path / "q.jsonl", tmp_path / "o.parquet", workers=1, progress=False)
+    assert s.checked == 1
+    assert (signal.getsignal(signal.SIGINT), os.environ.get("CAGE_ROS_WORKERS")) == before
