@@ -380,7 +380,8 @@ def _jsonl_rows(path: Path) -> Iterator[BatchRow]:
 
 
 def _absolute_paths(data: dict, base_dir: Path) -> dict:
-    """The scene mapping with its ``hand`` URDF and mesh ``file`` made absolute."""
+    """The scene mapping with its ``hand`` URDF, mesh ``file`` and ``joint_names.renames_file``
+    made absolute (the rows' relative paths are relative to another folder)."""
     data = dict(data)
     hand = data.get("hand")
     if isinstance(hand, str) and hand != "paper" and not Path(hand).is_absolute():
@@ -388,6 +389,10 @@ def _absolute_paths(data: dict, base_dir: Path) -> dict:
     obj = data.get("object")
     if isinstance(obj, dict) and isinstance(obj.get("file"), str) and not Path(obj["file"]).is_absolute():
         data["object"] = {**obj, "file": str(base_dir / obj["file"])}
+    names = data.get("joint_names")
+    if (isinstance(names, dict) and isinstance(names.get("renames_file"), str)
+            and not Path(names["renames_file"]).is_absolute()):
+        data["joint_names"] = {**names, "renames_file": str(base_dir / names["renames_file"])}
     return data
 
 
