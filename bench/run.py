@@ -2,6 +2,8 @@
 
     make bench                     # everything (the baseline takes several minutes)
     .venv/bin/python bench/run.py --quick      # skip the baseline and 36864
+    .venv/bin/python bench/run.py --no-general # skip the general-shape family vs OMPL (long)
+    make bench BENCH_ARGS=--general-quick      # that family on a quick subset only
 
 Each case runs in a fresh worker process (``bench/case.py``) so that its peak resident
 memory is its own.  "cold" is the first query of that process (it loads the orientation
@@ -57,6 +59,11 @@ def main(argv=None) -> int:
     ap.add_argument("--no-node", action="store_true", help="skip the node latency measurement")
     ap.add_argument("--no-cold", action="store_true", help="skip the fresh-process (cold start) timing")
     ap.add_argument("--no-batch", action="store_true", help="skip the batch screening figures (bench/batch.py)")
+    ap.add_argument("--no-general", action="store_true",
+                    help="skip the general-shape family against the OMPL peer (bench/ompl_peer.py; "
+                         "the whole family takes 20-40 min)")
+    ap.add_argument("--general-quick", action="store_true",
+                    help="the general-shape family on its quick subset (bench/ompl_peer.py --quick)")
     args = ap.parse_args(argv)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 
@@ -121,6 +128,13 @@ def main(argv=None) -> int:
         extra = ["--rows", "100", "--big-rows", "20000"] if args.quick else []
         sys.stdout.flush()
         subprocess.run([PY, str(HERE / "batch.py"), *extra], timeout=7200)
+
+    if not args.no_general:
+        cmd = [PY, str(HERE / "ompl_peer.py")] + (["--quick"] if args.general_quick or args.quick else [])
+        print(f"\n$ {' '.join(cmd[1:])}", flush=True)
+        rc = subprocess.run(cmd).returncode
+        if rc != 0:
+            print(f"general family: bench/ompl_peer.py failed (exit status {rc})")
 
     if not args.no_node:
         try:
