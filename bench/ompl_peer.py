@@ -154,6 +154,46 @@ def _njit(f):
 
 
 @_njit
+def _moved(pts, start, count, r, x):
+    """``r·p + x`` for rows ``start:start+count`` of ``pts``."""
+    out = np.empty((count, 3))
+    for i in range(count):
+        for c in range(3):
+            out[i, c] = x[c] + r[c, 0] * pts[start + i, 0] + r[c, 1] * pts[start + i, 1] + r[c, 2] * pts[start + i, 2]
+    return out
+
+
+@_njit
+def _span(pts, k0, k1, ax):
+    """``(min, max)`` of ``pts[k]·ax`` over rows ``k0:k1``."""
+    lo, hi = np.inf, -np.inf
+    for k in range(k0, k1):
+        p = pts[k, 0] * ax[0] + pts[k, 1] * ax[1] + pts[k, 2] * ax[2]
+        lo = min(lo, p)
+        hi = max(hi, p)
+    return lo, hi
+
+
+@_njit
+def _unit_cross(u, w):
+    """``(u × w / |u × w|, ok)``; ``ok`` False when u and w are parallel."""
+    ax = np.array([u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]])
+    nrm = np.sqrt(ax[0] ** 2 + ax[1] ** 2 + ax[2] ** 2)
+    if nrm <= 1e-9:
+        return ax, False
+    return ax / nrm, True
+
+
+@_njit
+def _segment_gap(a, b, v, ax):
+    """Gap along unit ``ax`` between segment [a, b] and the points ``v``."""
+    pa = a[0] * ax[0] + a[1] * ax[1] + a[2] * ax[2]
+    pb = b[0] * ax[0] + b[1] * ax[1] + b[2] * ax[2]
+    lo, hi = _span(v, 0, len(v), ax)
+    return max(min(pa, pb) - hi, lo - max(pa, pb))
+
+
+@_njit
 def _sat_clearance(x, r, seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo, pv, pvo, pn, pno, pe, peo, stop):
     """max-over-axes separation, minimised over (hand piece, object piece) pairs; returns
     early once it is <= ``stop``.  Object piece vertices/normals/edges are in the object
@@ -161,86 +201,33 @@ def _sat_clearance(x, r, seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo, pv, pvo
     normals and crosses of its edges with the segment; polytope × piece: both face normals
     and all edge crosses (unit axes: each gap is a distance lower bound)."""
     best = np.inf
-    n_parts = len(pvo) - 1
-    for j in range(n_parts):
-        nv = pvo[j + 1] - pvo[j]
-        nf = pno[j + 1] - pno[j]
-        ne = peo[j + 1] - peo[j]
-        v = np.empty((nv, 3))
-        for i in range(nv):
-            for c in range(3):
-                v[i, c] = x[c] + r[c, 0] * pv[pvo[j] + i, 0] + r[c, 1] * pv[pvo[j] + i, 1] + r[c, 2] * pv[pvo[j] + i, 2]
-        fn = np.empty((nf, 3))
-        for i in range(nf):
-            for c in range(3):
-                fn[i, c] = r[c, 0] * pn[pno[j] + i, 0] + r[c, 1] * pn[pno[j] + i, 1] + r[c, 2] * pn[pno[j] + i, 2]
-        ed = np.empty((ne, 3))
-        for i in range(ne):
-            for c in range(3):
-                ed[i, c] = r[c, 0] * pe[peo[j] + i, 0] + r[c, 1] * pe[peo[j] + i, 1] + r[c, 2] * pe[peo[j] + i, 2]
-        # segments
-        for s in range(len(seg_a)):
+    zero = np.zeros(3)
+    for j in range(len(pvo) - 1):
+        v = _moved(pv, pvo[j], pvo[j + 1] - pvo[j], r, x)
+        fn = _moved(pn, pno[j], pno[j + 1] - pno[j], r, zero)
+        ed = _moved(pe, peo[j], peo[j + 1] - peo[j], r, zero)
+        for s in range(len(seg_a)):  # segments
             sep = -np.inf
-            for i in range(nf):
-                ax0, ax1, ax2 = fn[i, 0], fn[i, 1], fn[i, 2]
-                pa = seg_a[s, 0] * ax0 + seg_a[s, 1] * ax1 + seg_a[s, 2] * ax2
-                pb = seg_b[s, 0] * ax0 + seg_b[s, 1] * ax1 + seg_b[s, 2] * ax2
-                lo, hi = np.inf, -np.inf
-                for k in range(nv):
-                    p = v[k, 0] * ax0 + v[k, 1] * ax1 + v[k, 2] * ax2
-                    lo = min(lo, p)
-                    hi = max(hi, p)
-                sep = max(sep, max(min(pa, pb) - hi, lo - max(pa, pb)))
-            for i in range(ne):
-                ax0 = ed[i, 1] * seg_d[s, 2] - ed[i, 2] * seg_d[s, 1]
-                ax1 = ed[i, 2] * seg_d[s, 0] - ed[i, 0] * seg_d[s, 2]
-                ax2 = ed[i, 0] * seg_d[s, 1] - ed[i, 1] * seg_d[s, 0]
-                nrm = np.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
-                if nrm <= 1e-9:
-                    continue
-                ax0, ax1, ax2 = ax0 / nrm, ax1 / nrm, ax2 / nrm
-                pa = seg_a[s, 0] * ax0 + seg_a[s, 1] * ax1 + seg_a[s, 2] * ax2
-                pb = seg_b[s, 0] * ax0 + seg_b[s, 1] * ax1 + seg_b[s, 2] * ax2
-                lo, hi = np.inf, -np.inf
-                for k in range(nv):
-                    p = v[k, 0] * ax0 + v[k, 1] * ax1 + v[k, 2] * ax2
-                    lo = min(lo, p)
-                    hi = max(hi, p)
-                sep = max(sep, max(min(pa, pb) - hi, lo - max(pa, pb)))
+            for i in range(len(fn)):
+                sep = max(sep, _segment_gap(seg_a[s], seg_b[s], v, fn[i]))
+            for i in range(len(ed)):
+                ax, ok = _unit_cross(ed[i], seg_d[s])
+                if ok:
+                    sep = max(sep, _segment_gap(seg_a[s], seg_b[s], v, ax))
             best = min(best, sep)
             if best <= stop:
                 return best
-        # hand polytopes
-        for h in range(len(hvo) - 1):
+        for h in range(len(hvo) - 1):  # hand polytopes
             sep = -np.inf
-            n_axes = (hno[h + 1] - hno[h]) + nf + (heo[h + 1] - heo[h]) * ne
-            for a in range(n_axes):
-                if a < hno[h + 1] - hno[h]:
-                    ax0, ax1, ax2 = hn[hno[h] + a, 0], hn[hno[h] + a, 1], hn[hno[h] + a, 2]
-                elif a < hno[h + 1] - hno[h] + nf:
-                    i = a - (hno[h + 1] - hno[h])
-                    ax0, ax1, ax2 = fn[i, 0], fn[i, 1], fn[i, 2]
-                else:
-                    b = a - (hno[h + 1] - hno[h]) - nf
-                    e1 = heo[h] + b // ne
-                    e2 = b % ne
-                    ax0 = he[e1, 1] * ed[e2, 2] - he[e1, 2] * ed[e2, 1]
-                    ax1 = he[e1, 2] * ed[e2, 0] - he[e1, 0] * ed[e2, 2]
-                    ax2 = he[e1, 0] * ed[e2, 1] - he[e1, 1] * ed[e2, 0]
-                    nrm = np.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
-                    if nrm <= 1e-9:
-                        continue
-                    ax0, ax1, ax2 = ax0 / nrm, ax1 / nrm, ax2 / nrm
-                lo1, hi1 = np.inf, -np.inf
-                for k in range(hvo[h], hvo[h + 1]):
-                    p = hv[k, 0] * ax0 + hv[k, 1] * ax1 + hv[k, 2] * ax2
-                    lo1 = min(lo1, p)
-                    hi1 = max(hi1, p)
-                lo2, hi2 = np.inf, -np.inf
-                for k in range(nv):
-                    p = v[k, 0] * ax0 + v[k, 1] * ax1 + v[k, 2] * ax2
-                    lo2 = min(lo2, p)
-                    hi2 = max(hi2, p)
+            axes = [hn[k] for k in range(hno[h], hno[h + 1])] + [fn[i] for i in range(len(fn))]
+            for k in range(heo[h], heo[h + 1]):
+                for i in range(len(ed)):
+                    ax, ok = _unit_cross(he[k], ed[i])
+                    if ok:
+                        axes.append(ax)
+            for ax in axes:
+                lo1, hi1 = _span(hv, hvo[h], hvo[h + 1], ax)
+                lo2, hi2 = _span(v, 0, len(v), ax)
                 sep = max(sep, max(lo1 - hi2, lo2 - hi1))
             best = min(best, sep)
             if best <= stop:
@@ -334,35 +321,33 @@ def _slerp_setup(qa, qb):
 
 
 @_njit
+def _pose_at(x1, q1, axis, half, x2, rot, t):
+    """The motion's pose at ``t``: rotation (x1 fixed, q1 turned about ``axis`` by
+    ``2·half·t``) or translation (q1 fixed, x1 → x2); ``(position, matrix)``."""
+    if rot:
+        step = np.array([axis[0] * np.sin(t * half), axis[1] * np.sin(t * half),
+                         axis[2] * np.sin(t * half), np.cos(t * half)])
+        return x1, _quat_matrix(_qmul(q1, step))
+    return x1 + t * (x2 - x1), _quat_matrix(q1)
+
+
+@_njit
 def _advance(x1, q1, axis, half, x2, rot, reach, under, geo, tol):
-    """Conservative advancement along a rotation (``rot`` True: x1 fixed, q from q1 about
-    ``axis`` by ``2·half·t``) or a translation (q1 fixed, x from x1 to x2); see
-    :meth:`_Motion.edge_free`.  ``reach``: the largest displacement of an object point
-    over the whole motion."""
+    """Is the motion (see :func:`_pose_at`) free?  ``reach``: the largest displacement of
+    an object point over it.  First a quick refusal (the end, then samples every
+    :data:`PRECHECK_STEP` of displacement), then the proof by conservative advancement:
+    from t with clearance c, every pose before ``t + c/reach`` is free."""
     seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo, pv, pvo, pn, pno, pe, peo = geo
     n_pre = max(1, int(np.ceil(reach / PRECHECK_STEP)))
-    for k in range(n_pre + 1):
-        t = 1.0 if k == 0 else (k / n_pre)
-        if k == n_pre:
-            break
-        if rot:
-            step = np.array([axis[0] * np.sin(t * half), axis[1] * np.sin(t * half),
-                             axis[2] * np.sin(t * half), np.cos(t * half)])
-            xx, rr = x1, _quat_matrix(_qmul(q1, step))
-        else:
-            xx, rr = x1 + t * (x2 - x1), _quat_matrix(q1)
+    for k in range(n_pre):
+        xx, rr = _pose_at(x1, q1, axis, half, x2, rot, 1.0 if k == 0 else k / n_pre)
         c = _sat_clearance(xx, rr, seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo,
                            pv, pvo, pn, pno, pe, peo, tol) - under
         if not c > tol:
             return False
     t, n = 0.0, 0
     while True:
-        if rot:
-            step = np.array([axis[0] * np.sin(t * half), axis[1] * np.sin(t * half),
-                             axis[2] * np.sin(t * half), np.cos(t * half)])
-            xx, rr = x1, _quat_matrix(_qmul(q1, step))
-        else:
-            xx, rr = x1 + t * (x2 - x1), _quat_matrix(q1)
+        xx, rr = _pose_at(x1, q1, axis, half, x2, rot, t)
         c = _sat_clearance(xx, rr, seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo,
                            pv, pvo, pn, pno, pe, peo, MIN_PROOF_CLEARANCE) - under
         n += 1
@@ -647,7 +632,8 @@ def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, 
             if s.orientation_caged:
                 oc.append((sid, o.verdict, o.compute_time, balls.get(sid, "-")))
         rows.append([sid, s.describe_object(), s.hand_note[:34], known_now,
-                     (o.verdict + ("" if o.certified else " (nominal)")) if o else "-",
+                     (o.verdict + ("" if o.certified or o.verdict == "UNCERTAIN" else " (not certified)"))
+                     if o else "-",
                      f"{o.compute_time:.2f}" if o else "-",
                      *[f"{med[p]:.2f} ({solved[p]}/{len(per[p])})" for p in planners],
                      f"{ratio:.2f}" if ratio == ratio else "-",
@@ -723,6 +709,7 @@ def main(argv=None) -> int:
     ap.add_argument("--planners", default=",".join(PLANNERS))
     ap.add_argument("--no-ours", action="store_true", help="only the peer")
     ap.add_argument("--json", default="", help="also write the per-run results to this file")
+    ap.add_argument("--from-json", default="", help="print the tables again from a --json file of an earlier run")
     ap.add_argument("--measure", action="store_true", help="only time the peer's pose check against the engine's")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--planner", default="RRT", help=argparse.SUPPRESS)
@@ -731,6 +718,13 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.measure:
         measure()
+        return 0
+    if a.from_json:
+        d = json.loads(Path(a.from_json).read_text())
+        ours = [OurRun(**o) for o in d["ours"]]
+        runs = [PeerRun(**r) for r in d["peer"]]
+        m = d["meta"]
+        report(m["scenes"], ours, runs, m["planners"], m["seeds"], m["peer_budget"], m["budget"], m["balls"])
         return 0
     ids = [s for s in a.scenes.split(",") if s] or (list(QUICK_SCENES) if a.quick
                                                    else [s.id for s in general_family.family()])
@@ -757,7 +751,9 @@ def main(argv=None) -> int:
                      budget if budget is not None else DEFAULT_TIME_BUDGET, balls)
     print(f"(bench wall time {time.perf_counter() - t0:.0f} s)")
     if a.json:
-        Path(a.json).write_text(json.dumps({"ours": [asdict(o) for o in ours],
+        meta = dict(scenes=ids, planners=planners, seeds=seeds, peer_budget=peer_budget,
+                    budget=budget if budget is not None else DEFAULT_TIME_BUDGET, balls=balls)
+        Path(a.json).write_text(json.dumps({"meta": meta, "ours": [asdict(o) for o in ours],
                                             "peer": [asdict(r) for r in runs],
                                             "summary": summary}, indent=1, default=str))
     return 0
