@@ -65,7 +65,7 @@ SAMPLING_FIRST_SHARE = 0.15
 SAMPLING_LEVEL_SHARE = 0.25
 #: at most this long (seconds) the first time, so that the CAGED proofs that follow (the
 #: refined ball, the cell graph) are not held up on a caged object
-SAMPLING_FIRST_CAP = 0.5
+SAMPLING_FIRST_CAP = 0.15
 #: before the inscribed-ball test, a short probe: this share of the time left, at most the
 #: cap (seconds)
 SAMPLING_PROBE_SHARE = 0.1
