@@ -51,6 +51,17 @@ static inline double dot3(const double *a, const double *b) {
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
 }
 
+/* n = a x b normalised; 0 (n unusable) when |a x b| <= CROSS_EPS, as minkowski_halfspaces */
+static inline int unit_cross(const double *a, const double *b, double *n) {
+    n[0] = a[1] * b[2] - a[2] * b[1];
+    n[1] = a[2] * b[0] - a[0] * b[2];
+    n[2] = a[0] * b[1] - a[1] * b[0];
+    double len = sqrt(dot3(n, n));
+    if (!(len > CROSS_EPS)) return 0;
+    n[0] /= len; n[1] /= len; n[2] /= len;
+    return 1;
+}
+
 static inline void range_along(const double *pts, long long a, long long b, const double *n,
                                double *lo, double *hi) {
     double mn = INFINITY, mx = -INFINITY;
@@ -148,13 +159,7 @@ static double pose_clearance(const Polys *P, const Polys *W, const double *wv, c
             for (long long a = P->es[i]; a < P->es[i + 1] && best < cur; a++) {
                 const double *ea = P->e + 3 * a;
                 for (long long b = W->es[j]; b < W->es[j + 1] && best < cur; b++) {
-                    const double *eb = we + 3 * b;
-                    n[0] = ea[1] * eb[2] - ea[2] * eb[1];
-                    n[1] = ea[2] * eb[0] - ea[0] * eb[2];
-                    n[2] = ea[0] * eb[1] - ea[1] * eb[0];
-                    double len = sqrt(dot3(n, n));
-                    if (!(len > CROSS_EPS)) continue;
-                    n[0] /= len; n[1] /= len; n[2] /= len;
+                    if (!unit_cross(ea, we + 3 * b, n)) continue;
                     double g = gap_along(P->v, pa0, pa1, wv, wa0, wa1, n);
                     if (g > best) best = g;
                 }
@@ -345,13 +350,7 @@ static PyObject *py_segment_hits(PyObject *self, PyObject *const *args, Py_ssize
             for (long long a = P.es[i]; a < P.es[i + 1] && in; a++) {
                 const double *ea = P.e + 3 * a;
                 for (long long b = W.es[j]; b < W.es[j + 1] && in; b++) {
-                    const double *eb = we + 3 * b;
-                    n[0] = ea[1] * eb[2] - ea[2] * eb[1];
-                    n[1] = ea[2] * eb[0] - ea[0] * eb[2];
-                    n[2] = ea[0] * eb[1] - ea[1] * eb[0];
-                    double len = sqrt(dot3(n, n));
-                    if (!(len > CROSS_EPS)) continue;
-                    n[0] /= len; n[1] /= len; n[2] /= len;
+                    if (!unit_cross(ea, we + 3 * b, n)) continue;
                     in = clip_axis(P.v, pa0, pa1, wv, wa0, wa1, n, grow, xa, d, &t0, &t1)
                          && t0 <= t1 + 1e-12;
                 }
