@@ -63,13 +63,16 @@ RING_SIDES = 8
 #: level; it also gets whatever is left before UNCERTAIN is answered
 SAMPLING_FIRST_SHARE = 0.15
 SAMPLING_LEVEL_SHARE = 0.25
-#: at most this long (seconds) the first time, so that the CAGED proofs that follow (the
-#: refined ball, the cell graph) are not held up on a caged object
-SAMPLING_FIRST_CAP = 0.15
+#: at most this long (seconds) and this many poses the first time, so that the CAGED
+#: proofs that follow (the refined ball, the cell graph) are not held up on a caged object
+SAMPLING_FIRST_CAP = 0.2
+SAMPLING_FIRST_NODES = 400
 #: before the inscribed-ball test, a short probe: this share of the time left, at most the
-#: cap (seconds)
+#: cap (seconds) and the number of poses (most turning escapes need fewer; a slice that
+#: ends on its pose count does the same work on a loaded machine)
 SAMPLING_PROBE_SHARE = 0.1
-SAMPLING_PROBE_CAP = 0.03
+SAMPLING_PROBE_CAP = 0.1
+SAMPLING_PROBE_NODES = 150
 #: extra shrinking (m) of the shrunken polytope that absorbs rounding (of its constraint
 #: rows and of the vertices qhull computes)
 _SHRINK_ROUNDING = 1e-9
@@ -550,14 +553,15 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
 
     search = None if obj.is_sphere else EscapeSearch(hand, obj, x0, q0, deadline)
 
-    def try_sampling(share: float, cap: float = math.inf):
+    def try_sampling(share: float, cap: float = math.inf, more_nodes: int | None = None):
         """Grow the sampling-based search (one tree for the whole query) for ``share`` of
-        the time left (at most ``cap`` seconds); a CageResult when it found a path that the
-        final check proves."""
+        the time left (at most ``cap`` seconds) or by ``more_nodes`` poses, whichever comes
+        first; a CageResult when it found a path that the final check proves."""
         if search is None or remaining() <= 0:
             return None
         until = time.perf_counter() + min(share * remaining(), cap)
-        path, note = try_plan("sampling", lambda: (search.run(until), "no path found yet", ""))
+        nodes = None if more_nodes is None else search.tree.n + more_nodes
+        path, note = try_plan("sampling", lambda: (search.run(until, nodes), "no path found yet", ""))
         note = f"{note} ({search.stats.summary()})"
         attempts.append(Attempt("sampling-based escape search", 1, h, note))
         if path is not None:
@@ -566,7 +570,7 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
 
     # a short probe of the search first: most turning escapes take it a few tens of ms,
     # less than the ball test; the tree is kept and grown again below
-    res = try_sampling(SAMPLING_PROBE_SHARE, SAMPLING_PROBE_CAP)
+    res = try_sampling(SAMPLING_PROBE_SHARE, SAMPLING_PROBE_CAP, SAMPLING_PROBE_NODES)
     if res is not None:
         return res
 
@@ -574,7 +578,7 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
     if res is not None:
         return res
 
-    res = try_sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP)
+    res = try_sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
     if res is not None:
         return res
     res = try_refined_ball()

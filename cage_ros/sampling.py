@@ -149,6 +149,7 @@ class EscapeSearch:
         self.stats = SearchStats()
         self.tree = _Tree(max_nodes + 1)
         self._found = None
+        self._limit = max_nodes
 
     # ------------------------------------------------------------------ motions
 
@@ -185,7 +186,7 @@ class EscapeSearch:
         """Steps from node ``i`` toward ``(x, q)`` while they are free, trying an exit from
         each new pose; sets ``self._found`` when one is free."""
         t = self.tree
-        while t.n < self.max_nodes and time.perf_counter() < self.deadline:
+        while t.n < self._limit and time.perf_counter() < self.deadline:
             xa, qa = t.xs[i], t.qs[i]
             qt = q if float(qa @ q) >= 0 else -q
             d = float(np.linalg.norm(x - xa)) + self.rho * _angle(qa, qt)
@@ -289,16 +290,20 @@ class EscapeSearch:
         poses.append((np.asarray(exit_point, float), poses[-1][1].copy()))
         return poses
 
-    def run(self, deadline: float | None = None):
+    def run(self, deadline: float | None = None, nodes: int | None = None):
         """A path (list of ``(position, quaternion)``) out of the hand, or ``None`` when the
-        deadline (default: the one given at construction) or the node limit comes first.
+        deadline (default: the one given at construction), the tree's size ``nodes`` or
+        the node limit comes first.
 
-        A search may be run again with a later deadline: it goes on growing the same tree.
+        A search may be run again with a later deadline or more nodes: it goes on growing
+        the same tree.  Stopped by ``nodes`` (not by the deadline), a search does the same
+        work on any machine, so its answer is reproducible.
         """
         t0 = time.perf_counter()
         if deadline is not None:
             self.deadline = deadline
         t = self.tree
+        limit = self.max_nodes if nodes is None else min(self.max_nodes, int(nodes))
         try:
             if t.n == 0:
                 # the start must be free by the exact test (a mesh's interior included): from
@@ -311,7 +316,8 @@ class EscapeSearch:
                 end = self._exit(self.x0, self.q0)
                 if end is not None:
                     return self._path(root, end)
-            while t.n < self.max_nodes and time.perf_counter() < self.deadline:
+            self._limit = limit
+            while t.n < limit and time.perf_counter() < self.deadline:
                 x, q = self._sample()
                 self._extend(t.nearest(x, q, self.rho), x, q)
                 if self._found is not None:
