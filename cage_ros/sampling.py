@@ -120,8 +120,8 @@ def _angle(qa, qb) -> float:
 
 
 class EscapeSearch:
-    """RRT-Connect of checked motions from ``(x0, q0)`` to outside the hand (see the module
-    docstring).  ``deadline`` is a ``time.perf_counter()`` value; ``seed`` fixes the
+    """A random tree of checked motions from ``(x0, q0)`` to outside the hand, grown with
+    RRT-Connect's greedy extension (see the module docstring).  ``deadline`` is a ``time.perf_counter()`` value; ``seed`` fixes the
     samples.  Polytope objects only (a sphere's escape needs no rotation)."""
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, deadline: float,
