@@ -138,16 +138,16 @@ _HANDS: OrderedDict = OrderedDict()
 _HANDS_LOCK = threading.Lock()
 
 
-def _cached_hand(spec, base_dir: Path | None):
+def _cached_hand(spec, base_dir: Path | None, **options):
     from .scene import load_hand_spec
 
-    key = (spec, None if base_dir is None else str(base_dir))
+    key = (spec, None if base_dir is None else str(base_dir), repr(sorted(options.items())))
     with _HANDS_LOCK:
         hand = _HANDS.get(key)
         if hand is not None:
             _HANDS.move_to_end(key)
             return hand
-    hand = load_hand_spec(spec, base_dir)
+    hand = load_hand_spec(spec, base_dir, **options)
     with _HANDS_LOCK:
         _HANDS[key] = hand
         while len(_HANDS) > 4:

@@ -68,14 +68,15 @@ def format_result(result, scene=None) -> str:
 
 
 def run_scene(path: str | Path, mode: str | None = None, orientations: int | None = None,
-              progress=None):
-    """Load a scene file and answer it; returns ``(scene, result)``."""
+              progress=None, description=None):
+    """Load a scene file and answer it; returns ``(scene, result)``.  ``description``: the
+    ``--package`` / ``--xacro-arg`` options (:class:`cage_ros.description.DescriptionOptions`)."""
     from dataclasses import replace
 
     from .checker import check_cage
     from .scene import load_scene
 
-    scene = load_scene(path)
+    scene = load_scene(path, description)
     grid = scene.grid if orientations is None else replace(scene.grid, orientations=orientations)
     result = check_cage(scene.geometry(), scene.obj, scene.position, scene.orientation, grid=grid,
                         mode=mode or scene.mode, progress=progress)
@@ -83,9 +84,11 @@ def run_scene(path: str | Path, mode: str | None = None, orientations: int | Non
 
 
 def cmd_check(args) -> int:
+    from .description import options_from_args
+
     progress = _Progress(f"checking {Path(args.scene).name}", enabled=None if not args.quiet else False)
     try:
-        scene, result = run_scene(args.scene, args.mode, args.orientations, progress)
+        scene, result = run_scene(args.scene, args.mode, args.orientations, progress, options_from_args(args))
     finally:
         progress.close()
     if args.json:
@@ -128,6 +131,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode", choices=("nominal", "certified"), help="override the scene's mode")
     p.add_argument("--orientations", type=int, help="override grid.orientations (72, 576, 4608, 36864)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from .description import add_arguments
+
+    add_arguments(p)  # --package NAME=DIR, --xacro-arg NAME:=VALUE
     p.set_defaults(func=cmd_check)
     p = sub.add_parser("demo", help="run the paper's two cubes (and the live node demo when ROS is present)")
     p.set_defaults(func=cmd_demo)
@@ -173,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from .batch import BatchError
     from .checker import QueryError
+    from .description import DescriptionError
     from .hand import HandError
     from .objects import ShapeError
     from .replay import BagError
@@ -181,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SceneError, QueryError, HandError, ShapeError, BagError, BatchError) as exc:
+    except (SceneError, QueryError, HandError, ShapeError, BagError, BatchError, DescriptionError) as exc:
         print(f"cage-ros {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

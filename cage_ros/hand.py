@@ -47,10 +47,13 @@ URDF conventions used
 File safety
 -----------
 A URDF must not make us read arbitrary files.  Collision meshes are read only from
-the URDF file's folder (and below), this package's folder (``package://cage_ros/...``)
-and folders the caller names explicitly (``base_dir``, ``package_dirs``).  Anything
-else — another ``package://``, ``http://``, a path escaping those folders, also through
-a symbolic link — raises :class:`HandError` naming the file.  Visual meshes are never
+the URDF file's folder (and below; and the ROS package that holds it, the nearest folder
+above with a ``package.xml``), the folder the caller names (``base_dir``) and the folders
+of the packages the URDF names as ``package://NAME/``, found as ROS finds them
+(:mod:`cage_ros.packages`: ``package_dirs``, ``cage_ros`` = this package's folder, the
+ament index, ``ROS_PACKAGE_PATH``).  Anything else — an unknown package, ``http://``, a
+path escaping those folders, also through a symbolic link — raises :class:`HandError`
+naming the file (and, for a package, the places searched).  Visual meshes are never
 read.  XML entity declarations are refused.  Meshes are read as
 :func:`cage_ros.objects.read_mesh` reads them (STL, OBJ, PLY, OFF, COLLADA; at most
 ``MAX_MESH_TRIANGLES`` each, the header's claims checked before parsing, no other file
@@ -202,8 +205,10 @@ class Hand:
         base_dir : folder that relative mesh filenames are resolved against, and from
             which meshes may be read.  Defaults to the URDF file's folder; XML text has
             none, so relative mesh names in it are refused unless this is given.
-        package_dirs : extra ``package://NAME/`` roots the caller allows, ``{NAME: folder}``.
-            ``cage_ros`` always maps to :data:`PACKAGE_DIR`.
+        package_dirs : where ``package://NAME/`` points: ``{NAME: folder}`` (these win), or a
+            :class:`cage_ros.packages.PackageResolver`; other packages are found through
+            ``AMENT_PREFIX_PATH`` and ``ROS_PACKAGE_PATH`` (``cage_ros`` is
+            :data:`PACKAGE_DIR`).
         convex_mesh_as_solid : a closed (watertight) convex collision mesh becomes one
             solid convex piece instead of one piece per triangle.
 
@@ -216,7 +221,7 @@ class Hand:
         label = str(urdf_path) if urdf_path is not None else "<URDF text>"
         if base_dir is None and urdf_path is not None:
             base_dir = urdf_path.parent
-        roots = _MeshRoots(label, base_dir, package_dirs)
+        roots = _MeshRoots(label, base_dir, package_dirs, urdf_path)
         root_el = _parse_xml(xml_bytes, label)
         robot = _parse_with_yourdfpy(root_el, label)
         return _build_hand(robot, root_el, label, roots, xml_bytes, convex_mesh_as_solid)
@@ -643,17 +648,29 @@ def _parse_with_yourdfpy(root_el, label: str):
 
 
 class _MeshRoots:
-    """Resolves collision mesh filenames, allowing only trusted folders."""
+    """Resolves collision mesh filenames, allowing only trusted folders: the URDF's folder
+    (and the package that holds it), and the folders of the packages it names, found by a
+    :class:`cage_ros.packages.PackageResolver`."""
 
-    def __init__(self, label: str, base_dir, package_dirs):
+    def __init__(self, label: str, base_dir, package_dirs, urdf_path: Path | None = None):
+        from .packages import PackageError, PackageResolver, enclosing_package
+
         self.label = label
         self.base_dir = Path(base_dir).resolve() if base_dir is not None else None
-        self.packages = {"cage_ros": PACKAGE_DIR}
-        for name, folder in (package_dirs or {}).items():
-            self.packages[str(name)] = Path(folder).resolve()
+        try:
+            self.resolver = (package_dirs if isinstance(package_dirs, PackageResolver)
+                             else PackageResolver(package_dirs or {}))
+        except PackageError as e:
+            raise HandError(f"{label}: {e}") from None
+        self.packages: dict[str, Path] = {}  # the packages found so far
+        self.extra: list[Path] = []
+        if urdf_path is not None:  # a URDF inside a package may use ../meshes/...
+            pkg = enclosing_package(urdf_path)
+            if pkg is not None:
+                self.extra.append(pkg)
 
     def allowed_roots(self) -> list[Path]:
-        roots = list(self.packages.values())
+        roots = list(self.packages.values()) + self.extra
         if self.base_dir is not None:
             roots.append(self.base_dir)
         return roots
@@ -674,11 +691,13 @@ class _MeshRoots:
         parsed = urlparse(filename)
         scheme = parsed.scheme.lower()
         if scheme == "package":
+            from .packages import PackageError
+
             pkg = parsed.netloc
-            if pkg not in self.packages:
-                raise HandError(f"{self.label}: mesh {filename!r}: package {pkg!r} is not allowed "
-                                f"(allowed: {', '.join(sorted(self.packages))}; pass package_dirs "
-                                "to allow more)")
+            try:
+                self.packages[pkg] = self.resolver.find(pkg)
+            except PackageError as e:
+                raise HandError(f"{self.label}: mesh {filename!r}: {e}") from None
             candidate = self.packages[pkg] / unquote(parsed.path).lstrip("/")
         elif scheme == "file":
             candidate = Path(unquote(parsed.path))

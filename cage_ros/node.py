@@ -92,18 +92,19 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 from rclpy.time import Time as RosTime
 from sensor_msgs.msg import JointState
 from shape_msgs.msg import Mesh, SolidPrimitive
-from std_msgs.msg import UInt32
+from std_msgs.msg import String, UInt32
 from visualization_msgs.msg import MarkerArray
 
 from cage_ros_interfaces.msg import CageVerdict
 from cage_ros_interfaces.srv import CheckCage
 
-from . import checker, joint_names, objects, orientations, parallel
+from . import checker, description, joint_names, objects, orientations, parallel
 from .checker import GridSpec, QueryError, check_cage
 from .hand import Hand, HandError
 from .objects import ShapeError
@@ -204,6 +205,21 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("hand", "paper", _S,
               "The hand: 'paper' (the built-in eight-finger hand), a URDF file path, or the URDF "
               "XML text itself (as published on robot_description)."),
+    ParamSpec("robot_description", "", _S,
+              "The hand as URDF XML text (what robot_state_publisher publishes); when not empty it is "
+              "used instead of hand. With subscribe_robot_description, each description received on "
+              "the robot_description topic is set here (a bad one is refused, the old hand kept)."),
+    ParamSpec("subscribe_robot_description", False, _B,
+              "Take the hand from the robot_description topic (std_msgs/String, reliable, transient "
+              "local, as robot_state_publisher publishes it); until one arrives, robot_description or "
+              "hand is used.", read_only=True),
+    ParamSpec("packages", "", _S,
+              "Folders of ROS packages for package://NAME/ meshes and $(find NAME): NAME=DIR items "
+              "separated by spaces or commas; they come before the ament index (AMENT_PREFIX_PATH) and "
+              "ROS_PACKAGE_PATH.", constraints="NAME=DIR items"),
+    ParamSpec("xacro_args", "", _S,
+              "Arguments of a xacro hand file (.xacro, .urdf.xacro): name:=value items separated by "
+              "spaces.", constraints="name:=value items"),
     ParamSpec("base_frame", "", _S,
               "Frame of the hand's geometry, verdicts and markers, and the only frame accepted for "
               "object poses; empty: the URDF's root link."),
@@ -297,6 +313,12 @@ PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
 #: the parameters that define the monitored object (an object taken from ~/object or
 #: ~/object_mesh stays until one of them changes)
 OBJECT_PARAMETERS = ("object_type", "object_dimensions", "object_mesh", "object_mesh_scale")
+#: the parameters that define the hand (cage_ros.description.hand_from_parameters, in order)
+HAND_PARAMETERS = ("hand", "robot_description", "packages", "xacro_args")
+#: robot_description: as robot_state_publisher publishes it (reliable, transient local, depth 1)
+ROBOT_DESCRIPTION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                                   reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class ConfigError(ValueError):
@@ -349,16 +371,13 @@ def build_config(values: dict, previous: NodeConfig | None = None,
     ConfigError : naming the parameter and saying why (nothing is changed).
     """
     v = dict(values)
-    spec = str(v["hand"])
-    if previous is not None and previous.values["hand"] == spec:
+    if previous is not None and all(previous.values[k] == v[k] for k in HAND_PARAMETERS):
         hand = previous.hand
     else:
-        if not spec.strip():
-            raise ConfigError("hand must be 'paper', a URDF file path or URDF XML text, got ''")
         try:
-            hand = Hand.load(spec)
-        except (HandError, OSError, ValueError) as exc:
-            raise ConfigError(f"hand: {exc}") from None
+            hand = description.hand_from_parameters(*(str(v[k]) for k in HAND_PARAMETERS))
+        except (HandError, OSError, ValueError) as exc:  # the message names the parameter
+            raise ConfigError(str(exc)) from None
     if not hand.joint_names:
         raise ConfigError(f"hand: {hand.name!r} has no actuated joints to monitor")
     base_frame = str(v["base_frame"]).strip() or hand.base_frame
@@ -611,6 +630,10 @@ class CageNode(Node):
         # topic and a parameter change never build a configuration at the same time
         self.create_subscription(SolidPrimitive, "~/object", self._on_object, OBJECT_QOS)
         self.create_subscription(Mesh, "~/object_mesh", self._on_object_mesh, OBJECT_QOS)
+        self._description_status = ""  # '' or why the last robot_description message was refused
+        if self._config.subscribe_robot_description:  # default group: serialised with parameters
+            self.create_subscription(String, "robot_description", self._on_robot_description,
+                                     ROBOT_DESCRIPTION_QOS)
         self.create_service(CheckCage, "~/check_cage", self._on_check_cage,
                             callback_group=self._service_group)
         self.create_timer(float(self._config.diagnostics_period), self._publish_diagnostics,
@@ -727,6 +750,20 @@ class CageNode(Node):
             self._cond.notify_all()
         self.get_logger().info(f"parameters changed: {', '.join(sorted(changed))}")
         return SetParametersResult(successful=True)
+
+    def _on_robot_description(self, msg: String) -> None:
+        """A new description on the robot_description topic becomes the robot_description
+        parameter (validated like any change: a bad one is refused and the old hand kept)."""
+        try:
+            if msg.data == self._config.values["robot_description"]:
+                return
+            result = self.set_parameters([Parameter("robot_description", Parameter.Type.STRING,
+                                                    msg.data)])[0]
+            self._description_status = "" if result.successful else f"refused: {result.reason}"
+            if result.successful:
+                self.get_logger().info(f"robot_description: now monitoring hand {self._config.hand.name!r}")
+        except Exception as exc:  # a bug must not reach the executor
+            self._internal_error("robot_description callback", exc)
 
     # ------------------------------------------------------------------ intake
 
@@ -1204,7 +1241,12 @@ class CageNode(Node):
             "queries_refused": str(s.queries_refused),
             "queries_in_flight": str(s.queries_in_flight),
             "grid": f"{cfg.grid.voxel_size:g} m x {cfg.grid.orientations} orientations, {cfg.mode}",
+            "hand": cfg.hand.name,
+            "robot_description": self._description_status,
         }
+        if self._description_status and status.level == DiagnosticStatus.OK:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"robot_description {self._description_status}"[:MAX_ERROR_CHARS]
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self.get_clock().now().to_msg()

@@ -373,6 +373,7 @@ def cmd_render(args) -> int:
     import sys
 
     from .cli import _Progress, run_scene
+    from .description import options_from_args
     from .scene import SceneError
 
     z = None
@@ -386,7 +387,8 @@ def cmd_render(args) -> int:
         raise SceneError(f"output directory does not exist: {out.parent}")
     progress = _Progress(f"checking {Path(args.scene).name}", enabled=None if not args.quiet else False)
     try:
-        scene, result = run_scene(args.scene, args.mode, args.orientations, progress)
+        scene, result = run_scene(args.scene, args.mode, args.orientations, progress,
+                                  options_from_args(args))
     finally:
         progress.close()
     try:
@@ -411,5 +413,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--slice", metavar="z=Z", help="instead: a 2-D cut at height Z (metres) through the start "
                    "orientation's C-space slice, free components coloured by component")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    from .description import add_arguments
+
+    add_arguments(p)  # --package NAME=DIR, --xacro-arg NAME:=VALUE
     p.set_defaults(func=cmd_render)
     return p

@@ -2,7 +2,10 @@
 
 Schema (every key but ``object`` and ``pose`` optional; paths relative to the file)::
 
-    hand: paper                 # or a URDF file
+    hand: paper                 # or a URDF file, or a xacro file (.xacro, .urdf.xacro)
+    xacro_args: {hand_type: right}   # arguments of a xacro hand (name: value)
+    packages: {my_hand_description: ../my_hand_description}   # where package://NAME/ and
+                                # $(find NAME) point (before the ament index, ROS_PACKAGE_PATH)
     joints: {finger0_joint1: 0.8727}   # rad (m for prismatic); others keep the defaults
     joint_names: {renames: {q0: finger0_joint1}, renames_file: names.yaml,
                   strip_prefix: right_hand_, add_prefix: ''}   # the joints' names -> the hand's
@@ -39,7 +42,7 @@ from .checker import DEFAULT_MODE, MODES, GridSpec
 MAX_SCENE_BYTES = 1_000_000
 #: YAML documents nested deeper than this are refused (a scene needs 3 levels)
 MAX_YAML_DEPTH = 64
-TOP_KEYS = {"hand", "joints", "joint_names", "object", "pose", "grid", "mode"}
+TOP_KEYS = {"hand", "joints", "joint_names", "object", "pose", "grid", "mode", "packages", "xacro_args"}
 
 
 class SceneError(ValueError):
@@ -209,10 +212,13 @@ def read_yaml_file(path: str | Path, what: str = "scene file", max_bytes: int = 
     return load_yaml_text(text, f"{what} {path.name}", max_bytes=max_bytes)
 
 
-def load_scene(path: str | Path) -> Scene:
-    """Read and check a scene file (see the module docstring); raises :class:`SceneError`."""
+def load_scene(path: str | Path, description=None) -> Scene:
+    """Read and check a scene file (see the module docstring); raises :class:`SceneError`.
+
+    ``description``: a :class:`cage_ros.description.DescriptionOptions` from the command line
+    (``--package``, ``--xacro-arg``), which win over the file's ``packages`` / ``xacro_args``."""
     path = Path(path)
-    return parse_scene(read_yaml_file(path), base_dir=path.parent, source=path)
+    return parse_scene(read_yaml_file(path), base_dir=path.parent, source=path, description=description)
 
 
 def _hint(value) -> str:
@@ -342,32 +348,39 @@ def _mapped_joints(joints_raw: dict, spec, base_dir: Path | None) -> dict:
     return {mapped.get(k, k) if isinstance(k, str) else k: v for k, v in joints_raw.items()}
 
 
-def load_hand_spec(hand_spec, base_dir: Path | None = None):
-    """The :class:`cage_ros.hand.Hand` a scene's ``hand`` value names: ``paper`` or a URDF
-    file (relative to ``base_dir``); raises :class:`SceneError`."""
-    from .hand import Hand, HandError
+def load_hand_spec(hand_spec, base_dir: Path | None = None, packages=None, xacro_args=None,
+                   description=None):
+    """The :class:`cage_ros.hand.Hand` a scene's ``hand`` value names: ``paper``, a URDF or a
+    xacro file (relative to ``base_dir``), with the scene's ``packages`` and ``xacro_args`` and
+    the command line's ``description`` options (:func:`cage_ros.description.scene_hand`);
+    raises :class:`SceneError`."""
+    from .description import DescriptionError, scene_hand
+    from .hand import HandError
 
     if not isinstance(hand_spec, str) or not hand_spec:
         raise SceneError(f"'hand' must be 'paper' or a URDF file path, got {_show(hand_spec)}")
-    try:
-        if hand_spec == "paper":
-            return Hand.paper()
+    if hand_spec != "paper":
         p = Path(hand_spec)
         if base_dir is not None and not p.is_absolute():
             p = base_dir / p
         if not _is_file(p):
             raise SceneError(f"'hand': URDF file not found: {_show(str(p), 200)[1:-1]}")
-        return Hand.from_urdf(p)
+    try:
+        return scene_hand(hand_spec, packages, xacro_args, base_dir, description)
     except HandError as exc:
         raise SceneError(f"'hand': {exc}") from None
+    except DescriptionError as exc:  # its message names the key
+        raise SceneError(str(exc)) from None
 
 
 def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
-                load_hand=load_hand_spec) -> Scene:
+                load_hand=load_hand_spec, description=None) -> Scene:
     """Check a scene mapping (see the module docstring) and build it; raises :class:`SceneError`.
 
-    ``load_hand(hand_value, base_dir)`` builds the hand (default :func:`load_hand_spec`; a
-    batch passes a cached one, so that many scenes share one hand).
+    ``load_hand(hand_value, base_dir, **options)`` builds the hand (default
+    :func:`load_hand_spec`; a batch passes a cached one, so that many scenes share one hand);
+    ``options`` are the scene's ``packages`` / ``xacro_args`` and ``description`` (the
+    command line's ``--package`` / ``--xacro-arg``), when given.
     """
 
     if not isinstance(data, dict):
@@ -379,7 +392,10 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
     for key in ("object", "pose"):
         if key not in data:
             raise SceneError(f"'{key}' is missing")
-    hand = load_hand(data.get("hand", "paper"), base_dir)
+    hand_options = {k: data[k] for k in ("packages", "xacro_args") if data.get(k) is not None}
+    if description is not None:
+        hand_options["description"] = description
+    hand = load_hand(data.get("hand", "paper"), base_dir, **hand_options)
     joints_raw = data.get("joints") or {}
     if not isinstance(joints_raw, dict):
         raise SceneError(f"'joints' must be a mapping of joint name to position, got {_show(joints_raw)}")
