@@ -103,8 +103,9 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
             raise DescriptionError(f"xacro file not found: {str(path)[:200]!r}")
         if path.stat().st_size > MAX_URDF_BYTES:
             raise DescriptionError(f"xacro file {str(path)[:200]!r} is larger than {MAX_URDF_BYTES} bytes")
-    except OSError as e:
-        raise DescriptionError(f"cannot read xacro file {str(path)[:200]!r}: {e.strerror or e}") from None
+    except (OSError, ValueError) as e:  # ValueError: a NUL byte in the name
+        why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+        raise DescriptionError(f"cannot read xacro file {str(path)[:200]!r}: {why}") from None
     try:
         import xacro
         from xacro import substitution_args
@@ -113,10 +114,13 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
                                "(pip install xacro)") from None
     resolver = packages if packages is not None else PackageResolver()
 
+    missing: list[str] = []  # why $(find) failed (xacro's own message repeats it, with class names)
+
     def find(name: str) -> str:
         try:
             return str(resolver.find(str(name)))
-        except PackageError as e:  # xacro reports it with its location
+        except PackageError as e:
+            missing.append(str(e))
             raise substitution_args.SubstitutionException(str(e)) from None
 
     mappings = {str(k): str(v) for k, v in (args or {}).items()}
@@ -130,6 +134,8 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
         except RecursionError:
             raise DescriptionError(f"{path.name}: xacro: macros nested too deeply") from None
         except Exception as e:  # noqa: BLE001 - xacro raises XacroException, ExpatError, NameError …
+            if missing:
+                raise DescriptionError(f"{path.name}: xacro $(find): {missing[0]}") from None
             msg = str(e) or type(e).__name__
             raise DescriptionError(f"{path.name}: xacro: {msg[:400]}") from None
         finally:
@@ -170,7 +176,7 @@ def load_hand(spec: str | os.PathLike, *, base_dir: str | os.PathLike | None = N
         hand = Hand.from_urdf(text, base_dir=base_dir, package_dirs=resolver)
         label = "the URDF text"
     else:
-        path = Path(text).expanduser()
+        path = Path(text)
         if base_dir is not None and not path.is_absolute():
             path = Path(base_dir) / path
         if is_xacro(path):

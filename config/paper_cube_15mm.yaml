@@ -8,7 +8,11 @@
 # Units: metres, radians, seconds, bytes.  The table in README.md ("Parameters") explains each.
 cage_node:
   ros__parameters:
-    hand: paper
+    hand: paper                          # or a URDF / xacro file, or URDF text
+    robot_description: ""                # URDF text; not empty: used instead of hand
+    subscribe_robot_description: false   # true: the hand comes from the robot_description topic
+    packages: ""                         # NAME=DIR items for package://NAME/ and $(find NAME)
+    xacro_args: ""                       # name:=value items of a xacro hand
     base_frame: ""                       # empty: the URDF's root link (hand_base)
     object_type: box
     object_dimensions: [0.015, 0.015, 0.015]
