@@ -44,9 +44,11 @@ def test_robot_description_topic(g, helper):
                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                                 durability=DurabilityPolicy.VOLATILE))
     try:
-        wait_until(lambda: node.config.hand.name == "xacro_test_hand", 30, "the latched description")
+        # (rclpy stores the parameter right after the node's validation built the configuration)
+        wait_until(lambda: node.config.hand.name == "xacro_test_hand"
+                   and node.get_parameter("robot_description").value.startswith("<?xml"), 30,
+                   "the latched description")
         assert node.config.hand.joint_names == tuple(f"r_finger{i}_joint1" for i in range(4))
-        assert node.get_parameter("robot_description").value.startswith("<?xml")
         # joint_states must carry the description's names: the paper's are ignored, r_* accepted
         wait_until(lambda: js_pub.get_subscription_count() >= 1, 10, "the node to subscribe to joint_states")
         js_pub.publish(joint_state({f"finger{i}_joint1": 0.0 for i in range(4)}, 2_000_000_000))
@@ -74,8 +76,8 @@ def test_robot_description_topic(g, helper):
 
         # a new good description re-builds the hand; joints of the old one are dropped
         pub.publish(String(data=description("l_")))
-        wait_until(lambda: node.config.hand.joint_names[0] == "l_finger0_joint1", 30, "the l_ hand")
-        assert diagnostics_values(node)["robot_description"] == ""
+        wait_until(lambda: node.config.hand.joint_names[0] == "l_finger0_joint1"
+                   and diagnostics_values(node)["robot_description"] == "", 30, "the l_ hand, the refusal cleared")
         assert node.joint_positions() == {}
         assert node.stats().internal_errors == 0
     finally:
