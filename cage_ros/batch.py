@@ -380,8 +380,9 @@ def _jsonl_rows(path: Path) -> Iterator[BatchRow]:
 
 
 def _absolute_paths(data: dict, base_dir: Path) -> dict:
-    """The scene mapping with its ``hand`` URDF, mesh ``file`` and ``joint_names.renames_file``
-    made absolute (the rows' relative paths are relative to another folder)."""
+    """The scene mapping with its ``hand`` URDF, mesh ``file``, ``joint_names.renames_file``
+    and ``packages`` folders made absolute (the rows' relative paths are relative to another
+    folder)."""
     data = dict(data)
     hand = data.get("hand")
     if isinstance(hand, str) and hand != "paper" and not Path(hand).is_absolute():
@@ -393,6 +394,10 @@ def _absolute_paths(data: dict, base_dir: Path) -> dict:
     if (isinstance(names, dict) and isinstance(names.get("renames_file"), str)
             and not Path(names["renames_file"]).is_absolute()):
         data["joint_names"] = {**names, "renames_file": str(base_dir / names["renames_file"])}
+    packages = data.get("packages")
+    if isinstance(packages, dict):
+        data["packages"] = {k: str(base_dir / v) if isinstance(v, str) and not Path(v).is_absolute() else v
+                            for k, v in packages.items()}
     return data
 
 

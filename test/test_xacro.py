@@ -123,3 +123,23 @@ def test_cli_refusals_exit_2_with_one_line(tmp_path, extra, args, message):
 def test_cli_bad_option_is_a_usage_error(tmp_path):
     proc = run_cli("check", write_scene(tmp_path), "--package", "no_equals_sign")
     assert proc.returncode == 2 and "must be NAME=DIR" in proc.stderr
+
+
+def test_batch_base_scene_with_packages(tmp_path):
+    """`cage-ros batch`: the base scene's packages (relative to the scene) and xacro_args hold for
+    every row, also when the rows' paths are relative to another folder (JSON Lines)."""
+    scene_dir, rows_dir = tmp_path / "scenes", tmp_path / "rows"
+    scene_dir.mkdir()
+    rows_dir.mkdir()
+    (scene_dir / "pkgs").mkdir()
+    (scene_dir / "pkgs" / "xacro_test_hand").symlink_to(PKG, target_is_directory=True)
+    scene = write_scene(scene_dir, "packages: {xacro_test_hand: pkgs/xacro_test_hand}\nxacro_args: {prefix: r_}\n")
+    scene.write_text(scene.read_text().replace("finger", "r_finger"))
+    rows = rows_dir / "q.jsonl"
+    rows.write_text('{"id": "a", "pose": {"position": [0.0, 0.0, 0.01]}}\n'
+                    '{"id": "b", "pose": {"position": [0.0, 0.0, 0.0]}}\n')
+    out = tmp_path / "out.csv"
+    proc = run_cli("batch", rows, "--scene", scene, "-o", out, "--workers", "1", "--mode", "certified")
+    assert proc.returncode == 0, proc.stderr
+    text = out.read_text()
+    assert "ESCAPES" in text and "IN_COLLISION" in text, text  # b: the sphere's centre in the palm
