@@ -314,3 +314,44 @@ def hand_from_parameters(hand: str, robot_description: str = "", packages: str =
         return load_hand(spec, packages=resolver, xacro_args=args or None)
     except (HandError, DescriptionError) as e:
         raise DescriptionError(f"{which}: {e}") from None
+
+
+# --------------------------------------------------------------------------- a hand of a whole robot
+
+
+def subtree(urdf_text: str, root_link: str, name: str | None = None) -> str:
+    """The URDF text of the links at and below ``root_link`` and the joints between them (the
+    hand of a whole robot's description, e.g. a humanoid's wrist link).  The XML is parsed as
+    safely as :mod:`cage_ros.hand` parses a URDF.
+
+    Raises DescriptionError when ``root_link`` is not a link of the description."""
+    from lxml import etree
+
+    from .hand import HandError, _parse_xml
+
+    try:
+        root = _parse_xml(urdf_text.encode("utf-8"), "the URDF text")
+    except HandError as e:
+        raise DescriptionError(str(e)) from None
+    links = {el.get("name"): el for el in root.findall("link")}
+    if root_link not in links:
+        raise DescriptionError(f"link {root_link[:80]!r} is not in the description "
+                               f"({len(links)} links)")
+    joints = root.findall("joint")
+
+    def ends(j):
+        p, c = j.find("parent"), j.find("child")
+        return (None if p is None else p.get("link")), (None if c is None else c.get("link"))
+
+    keep, grew = {root_link}, True
+    while grew:
+        grew = False
+        for j in joints:
+            parent, child = ends(j)
+            if parent in keep and child not in keep and child in links:
+                keep.add(child)
+                grew = True
+    out = etree.Element("robot", name=name or root.get("name", "robot"))
+    out.extend(links[n] for n in links if n in keep)
+    out.extend(j for j in joints if ends(j)[0] in keep)
+    return etree.tostring(out).decode("utf-8")

@@ -9,11 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lxml import etree
 
 from cage_ros import objects
 from cage_ros.checker import GridSpec, Verdict, check_cage
-from cage_ros.description import load_hand
+from cage_ros.description import DescriptionError, load_hand, subtree
 from cage_ros.hand import Hand, HandError
 from cage_ros.packages import PackageResolver
 
@@ -81,27 +80,13 @@ def test_allegro_colliding_pose(allegro):
 # ----------------------------------------------------------------------------- Psyonic
 
 
-def subtree(urdf_path: Path, base: str) -> str:
-    """The URDF text of the links below ``base`` (the hand of a whole robot) and their joints."""
-    root = etree.parse(str(urdf_path)).getroot()
-    joints = root.findall("joint")
-    keep, grew = {base}, True
-    while grew:
-        grew = False
-        for j in joints:
-            parent, child = j.find("parent").get("link"), j.find("child").get("link")
-            if parent in keep and child not in keep:
-                keep.add(child)
-                grew = True
-    out = etree.Element("robot", name="psyonic_right")
-    out.extend(el for el in root.findall("link") if el.get("name") in keep)
-    out.extend(j for j in joints if j.find("parent").get("link") in keep)
-    return etree.tostring(out).decode()
-
-
 @pytest.fixture(scope="module")
 def psyonic_text(robots):
-    return subtree(robots / "alex_description" / "urdf" / "alex_psyonic_hands.urdf", "RightPsyonicAbilityBaseLink")
+    whole = (robots / "alex_description" / "urdf" / "alex_psyonic_hands.urdf").read_text()
+    text = subtree(whole, "RightPsyonicAbilityBaseLink", name="psyonic_right")
+    with pytest.raises(DescriptionError, match="'NoSuchLink' is not in the description"):
+        subtree(whole, "NoSuchLink")
+    return text
 
 
 def test_psyonic_vendor_mimic_names_are_refused_clearly(psyonic_text, resolver):
