@@ -426,6 +426,10 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
        whose over-approximated chain also guides an escape search; a direct escape search
        from the start.
 
+    The start pose must already be proved collision-free by the exact test
+    (:func:`cage_ros.cobstacle.point_in_collision`; :func:`cage_ros.checker.check_cage`
+    answers IN_COLLISION before calling this).
+
     ``time_budget`` (seconds, counted from ``t0``) bounds the whole query: refinement stops
     when the next step is predicted not to fit, and planning gives up at the deadline.
     """
@@ -551,7 +555,8 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
                       extra=f"a straight translation out of the hand: {note}")
     attempts.append(Attempt("straight escape (26 directions)", 1, h, note))
 
-    search = None if obj.is_sphere else EscapeSearch(hand, obj, x0, q0, deadline)
+    # check_cage proved the start collision-free by the exact test before calling this
+    search = None if obj.is_sphere else EscapeSearch(hand, obj, x0, q0, deadline, start_free=True)
 
     def try_sampling(share: float, cap: float = math.inf, more_nodes: int | None = None):
         """Grow the sampling-based search (one tree for the whole query) for ``share`` of

@@ -125,7 +125,7 @@ class EscapeSearch:
     samples.  Polytope objects only (a sphere's escape needs no rotation)."""
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, deadline: float,
-                 seed: int = 0, max_nodes: int = 20_000):
+                 seed: int = 0, max_nodes: int = 20_000, start_free: bool = False):
         if obj.is_sphere:
             raise ValueError("the sampling-based search is for objects that turn, not spheres")
         self.hand, self.obj = hand, obj
@@ -147,6 +147,9 @@ class EscapeSearch:
         self.exit_radius = (float(np.linalg.norm(hi - lo)) / 2 + self.rho
                             + hand.under_approximation + 1e-4)
         self.stats = SearchStats()
+        # True when the caller has already proved the start collision-free by the exact
+        # test (cobstacle.point_in_collision), as check_cage does: it is not repeated
+        self.start_free = start_free
         self.tree = _Tree(max_nodes + 1)
         self._found = None
         self._limit = max_nodes
@@ -308,7 +311,9 @@ class EscapeSearch:
             if t.n == 0:
                 # the start must be free by the exact test (a mesh's interior included): from
                 # there on, checked motions keep the surfaces apart, so they stay free
-                if point_in_collision(self.hand, self.obj, self.x0, quat_to_matrix(self.q0)) or \
+                exact = self.start_free or not point_in_collision(self.hand, self.obj, self.x0,
+                                                                   quat_to_matrix(self.q0))
+                if not exact or \
                         float(self.kernel.clearances(self.x0[None], self.q0[None])[0]) <= CONTACT_TOL:
                     return None
                 root = t.add(self.x0, self.q0, -1)
