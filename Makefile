@@ -24,7 +24,7 @@ TEST_DOMAIN := $${CAGE_TEST_DOMAIN_ID:-$$(( $$$$ % 100 + 1 ))}
 help:
 	@echo "make demo       set up (if needed) and run the demo:   .venv/bin/cage-ros demo"
 	@echo "make test       set up (if needed) and run the tests:  pytest test/"
-	@echo "make fuzz       the long fuzz run: test/test_*fuzz*.py, HYPOTHESIS_PROFILE=long CAGE_ROS_FUZZ_FACTOR=20"
+	@echo "make fuzz       the long fuzz run: test/*/test_*fuzz*.py, HYPOTHESIS_PROFILE=long CAGE_ROS_FUZZ_FACTOR=20"
 	@echo "make bench      set up (if needed) and print the benchmark tables (bench/run.py)"
 	@echo "make setup      only the set-up (.venv/, requirements.lock, msg_defs, cage_ros)"
 	@echo "make clean      remove build products, caches and set-up stamps (keeps .venv/)"
@@ -40,14 +40,14 @@ test: setup
 	  && echo "[test] ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE" \
 	  && $(VENV)/bin/python -m pytest test/ $(PYTEST_ARGS)
 
-# The fuzz tests (test/test_*fuzz*.py) with many more examples than `make test` runs: the
+# The fuzz tests (test/*/test_*fuzz*.py) with many more examples than `make test` runs: the
 # hypothesis profile "long" (random, failures kept in .hypothesis/) times CAGE_ROS_FUZZ_FACTOR
 # (default here 20); both can be overridden from the environment.
 fuzz: setup
 	@$(ENV) && export ROS_DOMAIN_ID="$(TEST_DOMAIN)" && cd $(ROOT) \
 	  && export HYPOTHESIS_PROFILE="$${HYPOTHESIS_PROFILE:-long}" CAGE_ROS_FUZZ_FACTOR="$${CAGE_ROS_FUZZ_FACTOR:-20}" \
 	  && echo "[fuzz] HYPOTHESIS_PROFILE=$$HYPOTHESIS_PROFILE CAGE_ROS_FUZZ_FACTOR=$$CAGE_ROS_FUZZ_FACTOR ROS_DOMAIN_ID=$$ROS_DOMAIN_ID ROS_AUTOMATIC_DISCOVERY_RANGE=$$ROS_AUTOMATIC_DISCOVERY_RANGE" \
-	  && $(VENV)/bin/python -m pytest test/test_*fuzz*.py $(FUZZ_ARGS)
+	  && $(VENV)/bin/python -m pytest test/*/test_*fuzz*.py $(FUZZ_ARGS)
 
 demo: setup
 	@$(ENV) && cd $(ROOT) && $(VENV)/bin/cage-ros demo $(DEMO_ARGS)

@@ -56,15 +56,15 @@ setup(
         *share_tree("config"),
         *share_tree("rviz"),  # issue 8: rviz/cage.rviz
     ],
-    # the compiled pose and translation tests (cage_ros/clearance.py has the same in numpy)
-    ext_modules=[Extension("cage_ros._kernels", ["cage_ros/_kernels.c"],
+    # the compiled pose and translation tests (cage_ros/engine/clearance.py has the same in numpy)
+    ext_modules=[Extension("cage_ros.engine._kernels", ["cage_ros/engine/_kernels.c"],
                            extra_compile_args=["-O3", "-std=c99"])],
     install_requires=["setuptools"],
     zip_safe=False,
     entry_points={
         "console_scripts": [
-            "cage-ros = cage_ros.cli:main",
-            "cage_node = cage_ros.node:main",
+            "cage-ros = cage_ros.tools.cli:main",
+            "cage_node = cage_ros.ros.node:main",
         ],
     },
 )

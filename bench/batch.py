@@ -73,7 +73,7 @@ def write_queries(path: Path, n: int, seed: int = 0, z: float = 0.015) -> Path:
 
 def paper_rows(n: int, voxel: float = 0.002, orientations: int = 576, seed: int = 0):
     """``(BatchJob, [BatchRow])`` of ``n`` paper-cube postures (for bench/cluster_engines.py)."""
-    from cage_ros.batch import load_job
+    from cage_ros.tools.batch import load_job
 
     folder = Path(tempfile.mkdtemp(prefix="cage_batch_"))
     job, rows = load_job(write_queries(folder / "q.parquet", n, seed), write_scene(folder, voxel, orientations),
@@ -96,7 +96,7 @@ def _cpu_seconds(pids) -> float:
 
 
 def _pool_pids() -> list[int]:
-    from cage_ros import parallel
+    from cage_ros.engine import parallel
 
     pool = parallel._pool
     return [p.pid for p in getattr(pool, "_processes", {}).values()] if pool is not None else []
@@ -118,8 +118,8 @@ def _tables(rows: int, workers: int) -> tuple[Path, Path, Path, Path]:
 
 
 def part_local(rows: int, workers: int) -> dict:
-    from cage_ros import parallel
-    from cage_ros.batch import run_batch
+    from cage_ros.engine import parallel
+    from cage_ros.tools.batch import run_batch
 
     folder, scene, warm, main = _tables(rows, workers)
     t = time.perf_counter()
@@ -137,7 +137,7 @@ def part_local(rows: int, workers: int) -> dict:
 def part_cluster(rows: int, workers: int) -> dict:
     from distributed import Client, LocalCluster
 
-    from cage_ros.batch import run_batch
+    from cage_ros.tools.batch import run_batch
 
     folder, scene, warm, main = _tables(rows, workers)
     t = time.perf_counter()
@@ -162,7 +162,7 @@ def part_cluster(rows: int, workers: int) -> dict:
 
 
 def part_driver_rss(rows: int) -> dict:
-    from cage_ros.batch import read_table, run_batch
+    from cage_ros.tools.batch import read_table, run_batch
 
     folder = Path(tempfile.mkdtemp(prefix="cage_batch_"))
     scene = write_scene(folder)

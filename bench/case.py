@@ -18,9 +18,11 @@ def main() -> None:
     ap.add_argument("--voxel", type=float, default=0.001)
     a = ap.parse_args()
 
-    from cage_ros import objects, orientations, parallel
-    from cage_ros.checker import GridSpec, check_cage, clear_cache, make_voxel_grid, region_of_interest
-    from cage_ros.hand import Hand
+    from cage_ros.engine import objects, orientations, parallel
+    from cage_ros.engine.nominal import clear_cache
+    from cage_ros.engine.query import check_cage, make_voxel_grid, region_of_interest
+    from cage_ros.engine.result import GridSpec
+    from cage_ros.model.hand import Hand
 
     hand = Hand.paper().geometry()
     obj = objects.box([a.cube] * 3)

@@ -11,7 +11,7 @@ For each engine that imports: a local cluster of 2 worker processes (1 thread ea
   raylet, nannies, workers …), idle and after the rows below, and per worker;
 * overhead: round trips of 200 empty tasks (tasks/s);
 * throughput: the same 48 rows of the paper hand (0.020 m cube, 2 mm voxels, 576
-  orientations, certified) through :func:`cage_ros.batch.check_rows` in chunks of 4, rows/s
+  orientations, certified) through :func:`cage_ros.tools.batch.check_rows` in chunks of 4, rows/s
   (the first chunk on each worker pays for building the hand and the grids).
 
 Ray is not a dependency of cage_ros: install it in a separate folder to measure it
@@ -56,7 +56,7 @@ def _rows(n: int = 48):
 def measure_dask() -> dict:
     from distributed import Client, LocalCluster
 
-    from cage_ros.batch import check_rows_in_worker as check_rows
+    from cage_ros.tools.batch import check_rows_in_worker as check_rows
 
     t = time.perf_counter()
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -88,7 +88,7 @@ def measure_dask() -> dict:
 def measure_ray() -> dict:
     import ray
 
-    from cage_ros.batch import check_rows_in_worker as check_rows
+    from cage_ros.tools.batch import check_rows_in_worker as check_rows
 
     t = time.perf_counter()
     ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",

@@ -8,7 +8,7 @@ repeats, which are interleaved so that a change in the machine's load hits every
 alike).  Rows:
 
 * ``python -c pass`` — the interpreter alone (with the venv's start-up hooks): the floor;
-* ``import cage_ros.checker`` — the engine's imports;
+* ``import cage_ros.engine.query`` — the engine's imports;
 * ``cage-ros check <scene>`` for the paper's 20 mm (CAGED) and 15 mm (ESCAPES) cubes;
 
 then one fresh process per scene that reports where its time went (imports, loading the
@@ -41,12 +41,12 @@ TARGET_S = 0.5
 
 def _cli() -> list[str]:
     script = Path(PY).parent / "cage-ros"
-    return [str(script)] if script.exists() else [PY, "-m", "cage_ros.cli"]
+    return [str(script)] if script.exists() else [PY, "-m", "cage_ros.tools.cli"]
 
 
 def commands() -> dict[str, list[str]]:
     out = {"python -c pass": [PY, "-c", "pass"],
-           "import cage_ros.checker": [PY, "-c", "import cage_ros.checker"]}
+           "import cage_ros.engine.query": [PY, "-c", "import cage_ros.engine.query"]}
     for name, path in SCENES.items():
         out[f"cage-ros check {name}"] = _cli() + ["check", str(path), "--quiet"]
     return out
@@ -78,8 +78,8 @@ def phases(scene: str) -> dict:
     import numpy  # noqa: F401
 
     t_numpy = time.perf_counter()
-    from cage_ros.checker import check_cage
-    from cage_ros.scene import load_scene
+    from cage_ros.engine.query import check_cage
+    from cage_ros.model.scene import load_scene
 
     t_imports = time.perf_counter()
     import scipy.spatial  # noqa: F401  (the certified ball proof needs it: timed on its own)
@@ -95,8 +95,8 @@ def phases(scene: str) -> dict:
            "scene_and_hand_s": t_scene - t_scipy, "check_s": t_check - t_scene,
            "compute_time_s": r.compute_time, "verdict": r.verdict.name, "loaded": loaded}
     # what the caches avoid, measured after the fact in this same process
-    from cage_ros import orientations as o
-    from cage_ros.hand import PAPER_HAND_URDF, Hand
+    from cage_ros.engine import orientations as o
+    from cage_ros.model.hand import PAPER_HAND_URDF, Hand
 
     t = time.perf_counter()
     import yourdfpy  # noqa: F401  (imports trimesh)
@@ -116,7 +116,7 @@ def phases(scene: str) -> dict:
 def baseline_commands(rev: str, folder: Path) -> dict[str, list[str]]:
     """The two checks as the code of git revision ``rev`` runs them (extracted into
     ``folder``, run from there with this venv), and as this tree runs them, both through
-    ``python -m cage_ros.cli`` so that the two differ only in the code."""
+    ``python -m cage_ros.tools.cli`` so that the two differ only in the code."""
     import tarfile
     import io
 
@@ -126,7 +126,8 @@ def baseline_commands(rev: str, folder: Path) -> dict[str, list[str]]:
         tar.extractall(folder, filter="data")
     out = {}
     for name, path in SCENES.items():
-        args = ["-c", "import sys; from cage_ros.cli import main; sys.exit(main())", "check", str(path), "--quiet"]
+        args = ["-c", "import sys; from cage_ros.tools.cli import main; sys.exit(main())", "check", str(path),
+                "--quiet"]
         out[f"{name} at {rev}"] = ["env", f"PYTHONPATH={folder}", PY] + args
         out[f"{name} this tree"] = [PY] + args
     return out
@@ -169,7 +170,7 @@ def measure(repeats: int = 7, baseline: str | None = None) -> dict:
         breakdown[name] = json.loads(proc.stdout.strip().splitlines()[-1])
     if breakdown:
         print("\nWhere a fresh check's time goes (one process per scene, s)")
-        keys = [("numpy_s", "import numpy"), ("engine_imports_s", "import cage_ros.checker, scene"),
+        keys = [("numpy_s", "import numpy"), ("engine_imports_s", "import cage_ros.engine.query, scene"),
                 ("scipy_spatial_s", "import scipy.spatial (certify's ball proof)"),
                 ("scene_and_hand_s", "load scene + paper hand (prebuilt)"),
                 ("check_s", "check_cage (compute_time)"),

@@ -5,7 +5,7 @@ and near-critical cubes in the paper hand with perturbed joints.
 
 :func:`family` returns the scenes, always the same ones (a fixed seed, :data:`SEED`).
 Every scene is collision-free at its start by the exact test
-(:func:`cage_ros.cobstacle.point_in_collision`); a colliding draw is rejected and drawn
+(:func:`cage_ros.engine.cobstacle.point_in_collision`); a colliding draw is rejected and drawn
 again.  Hands: the paper hand (``Hand.paper()``, joints 50/40/40/40°) with either all
 joints scaled by one factor in 0.7–1.15 or one to three fingers each changed joint by joint
 by up to ±15°.  Objects start near the cage centre (within a few mm of (0, 0, 16–18 mm))
@@ -37,7 +37,7 @@ Expected labels and how they are known (``Scene.expected`` / ``Scene.basis``)
   certified CAGED scene), and the inscribed ball of the same brick is shown to escape
   (bench/ompl_peer.py prints the ball's certified verdict).
 * everything else: ``unknown`` a priori.  The bench upgrades a scene to "escapes
-  (verified)" when a path for it passed ``cage_ros.escape.verify_path`` (ours or the
+  (verified)" when a path for it passed ``cage_ros.engine.escape.verify_path`` (ours or the
   peer's).
 
 The scene ids are stable: ``<kind>-<n>``.
@@ -122,14 +122,14 @@ def finger_angles(joints) -> np.ndarray:
 
 @lru_cache(maxsize=256)
 def _hand_geometry(joints):
-    from cage_ros.hand import Hand
+    from cage_ros.model.hand import Hand
 
     return Hand.paper().geometry(dict(joints))
 
 
 @lru_cache(maxsize=64)
 def _object(shape):
-    from cage_ros import objects
+    from cage_ros.engine import objects
 
     if shape[0] == "box":
         return objects.box(list(shape[1]))
@@ -315,8 +315,8 @@ def _joints_fingers(rng) -> tuple[tuple[tuple[str, float], ...], str]:
 def _place(rng, joints, shape, centre_z: float, spread: float, random_orientation=True,
            tries: int = 400):
     """A collision-free start near ``(0, 0, centre_z)`` (exact test), or None."""
-    from cage_ros.cobstacle import point_in_collision
-    from cage_ros.geometry import quat_to_matrix
+    from cage_ros.engine.cobstacle import point_in_collision
+    from cage_ros.engine.geometry import quat_to_matrix
 
     hand, obj = _hand_geometry(joints), _object(shape)
     for _ in range(tries):
@@ -379,8 +379,8 @@ def family(seed: int = SEED) -> list[Scene]:
             made += 1
 
     paper = _joints_scaled(1.0)
-    from cage_ros import objects
-    from cage_ros.cobstacle import point_in_collision
+    from cage_ros.engine import objects
+    from cage_ros.engine.cobstacle import point_in_collision
 
     for a in CUBES:
         shape = ("box", (a, a, a))

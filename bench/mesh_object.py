@@ -20,9 +20,10 @@ import numpy as np
 def main(argv=None) -> int:
     import trimesh
 
-    from cage_ros import objects
-    from cage_ros.checker import GridSpec, check_cage
-    from cage_ros.hand import Hand
+    from cage_ros.engine import objects
+    from cage_ros.engine.query import check_cage
+    from cage_ros.engine.result import GridSpec
+    from cage_ros.model.hand import Hand
 
     argv = sys.argv[1:] if argv is None else argv
     cube = trimesh.creation.box(extents=(0.02, 0.02, 0.02))

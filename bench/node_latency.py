@@ -30,7 +30,7 @@ def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = "certifi
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from cage_ros.hand import Hand
+    from cage_ros.model.hand import Hand
     from cage_ros_interfaces.msg import CageVerdict
 
     exe = Path(sys.executable).with_name("cage_node")

@@ -11,7 +11,7 @@ OMPL 2.0.1 (the ``ompl`` wheel, nanobind bindings): RRT and KPIECE1 in SE(3) (th
 subspace weighted by the object's circumradius, so distances are metres of displacement),
 position bounds = the hand's bounding box grown by the object's circumradius + 5 mm, the
 goal region = the poses where the object's bounding sphere is clear of the hand's bounding
-box (``cage_ros.escape.final_pose_is_clear``, the same end condition as ``verify_path``),
+box (``cage_ros.engine.escape.final_pose_is_clear``, the same end condition as ``verify_path``),
 sampled with a goal bias.  Each seeded run is its own process (OMPL's seed takes effect
 only before its first RNG exists); one process runs every scene of the run in turn.
 
@@ -23,7 +23,7 @@ only before its first RNG exists); one process runs every scene of the run in tu
   Meshes are checked through an exact convex decomposition of their solid
   (``general_family.solid_pieces``).  Compiled with numba (a benchmark-only dependency);
   ``--measure`` prints its cost per pose next to the engine's ``clearance``.
-* **Motion** (the project's path form, cage_ros/escape.py): an OMPL edge ``s1 → s2`` is
+* **Motion** (the project's path form, cage_ros/engine/escape.py): an OMPL edge ``s1 → s2`` is
   the rotation at ``s1``'s position from ``q1`` to ``q2`` (shortest slerp), then the
   translation at ``q2`` to ``s2``'s position.  The motion validator proves each of the two
   by conservative advancement on the clearance bound (from ``t`` with clearance ``c``,
@@ -31,14 +31,14 @@ only before its first RNG exists); one process runs every scene of the run in tu
   (samples every 1 mm of displacement); an edge that comes within 2 µm or needs more
   than 400 evaluations is refused.  So every edge OMPL keeps is collision-free as a
   continuous motion — and still every found path is converted to the project's poses and
-  re-checked with ``cage_ros.escape.verify_path``; a path that fails it counts as no escape
+  re-checked with ``cage_ros.engine.escape.verify_path``; a path that fails it counts as no escape
   (and is reported).
 * **Time** is OMPL's planning time up to the first exact solution plus the conversion;
   a failure counts as the budget.
 
 Our side
 --------
-``cage_ros.checker.check_cage`` in certified mode, 1 mm voxels, 4608 orientations, the
+``cage_ros.engine.query.check_cage`` in certified mode, 1 mm voxels, 4608 orientations, the
 given ``--budget`` (default: the engine's default, 20 s), in one process after a warm-up
 query, with the evaluation cache cleared before each scene (a new posture for a running
 node): ``compute_time`` is "warm".
@@ -270,7 +270,7 @@ class _Motion:
     :func:`_edge_free`."""
 
     def __init__(self, sat: SolidSAT):
-        from cage_ros.geometry import quat_to_matrix
+        from cage_ros.engine.geometry import quat_to_matrix
 
         self.sat, self.mat = sat, quat_to_matrix
         self.args = (sat.seg_a, sat.seg_b, sat.seg_d, *sat.hand_polys, *sat.parts)
@@ -377,7 +377,7 @@ def _edge_free(x1, q1, x2, q2, radius, under, seg_a, seg_b, seg_d, hv, hvo, hn, 
 def to_project_path(states: list[tuple[np.ndarray, np.ndarray]], start) -> list:
     """OMPL states → the project's poses: per edge a rotation (at the edge's first position)
     then a translation (at the edge's second orientation); the first pose is ``start``."""
-    from cage_ros.escape import rotation_angle
+    from cage_ros.engine.escape import rotation_angle
 
     x0, q0 = np.array(start[0], float), np.array(start[1], float)
     poses = [(x0, q0)]
@@ -397,7 +397,7 @@ def plan_run(scene, planner: str, seed: int, budget: float, sat: SolidSAT | None
     import ompl.base as ob
     import ompl.geometric as og
 
-    from cage_ros.escape import final_pose_is_clear, verify_path
+    from cage_ros.engine.escape import final_pose_is_clear, verify_path
 
     hand, obj = scene.hand_geometry(), scene.object()
     sat = sat or SolidSAT(hand, general_family.solid_pieces(scene.shape))
@@ -549,10 +549,12 @@ class OurRun:
 
 
 def our_runs(scene_ids, budget: float | None, orientations: int = 4608, voxel: float = 0.001):
-    from cage_ros import objects
-    from cage_ros.checker import DEFAULT_TIME_BUDGET, GridSpec, check_cage, clear_cache
-    from cage_ros.escape import verify_path
-    from cage_ros.hand import Hand
+    from cage_ros.engine import objects
+    from cage_ros.engine.escape import verify_path
+    from cage_ros.engine.nominal import clear_cache
+    from cage_ros.engine.query import check_cage
+    from cage_ros.engine.result import DEFAULT_TIME_BUDGET, GridSpec
+    from cage_ros.model.hand import Hand
 
     budget = DEFAULT_TIME_BUDGET if budget is None else budget
     spec = GridSpec(voxel_size=voxel, orientations=orientations)
@@ -579,8 +581,9 @@ def our_runs(scene_ids, budget: float | None, orientations: int = 4608, voxel: f
 def ball_escapes(scene, budget: float = 5.0) -> str:
     """Certified verdict for the object's inscribed ball (radius = smallest half-edge) at the
     start: the evidence that the ball alone would not be caged."""
-    from cage_ros import objects
-    from cage_ros.checker import GridSpec, check_cage
+    from cage_ros.engine import objects
+    from cage_ros.engine.query import check_cage
+    from cage_ros.engine.result import GridSpec
 
     r = min(scene.shape[1]) / 2
     res = check_cage(scene.hand_geometry(), objects.sphere([r]), scene.position, [0, 0, 0, 1],
@@ -676,8 +679,8 @@ def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, 
 
 def measure() -> None:
     """Cost of one pose check: the peer's SolidSAT against the engine's clearance."""
-    from cage_ros.escape import clearance
-    from cage_ros.geometry import quat_to_matrix
+    from cage_ros.engine.escape import clearance
+    from cage_ros.engine.geometry import quat_to_matrix
 
     rng = np.random.default_rng(1)
     scenes = general_family.by_id()
@@ -745,7 +748,7 @@ def main(argv=None) -> int:
     ours = [] if a.no_ours else our_runs(ids, budget)
     balls = {sid: ball_escapes(known[sid]) for sid in ids if known[sid].orientation_caged}
     runs = peer_runs(ids, planners, seeds, peer_budget)
-    from cage_ros.checker import DEFAULT_TIME_BUDGET
+    from cage_ros.engine.result import DEFAULT_TIME_BUDGET
 
     summary = report(ids, ours, runs, planners, seeds, peer_budget,
                      budget if budget is not None else DEFAULT_TIME_BUDGET, balls)

@@ -40,9 +40,11 @@ def main(argv=None) -> int:
     ap.add_argument("--voxel", type=float, default=0.001)
     a = ap.parse_args(argv)
 
-    from cage_ros import objects, parallel
-    from cage_ros.checker import GridSpec, check_cage, clear_cache
-    from cage_ros.hand import Hand
+    from cage_ros.engine import objects, parallel
+    from cage_ros.engine.nominal import clear_cache
+    from cage_ros.engine.query import check_cage
+    from cage_ros.engine.result import GridSpec
+    from cage_ros.model.hand import Hand
 
     hand = Hand.paper().geometry()
     spec = GridSpec(voxel_size=a.voxel, orientations=a.orientations)

@@ -19,10 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cage_ros import objects
-from cage_ros.checker import GridSpec, check_cage, clear_cache
-from cage_ros.description import load_hand, subtree
-from cage_ros.packages import PackageResolver
+from cage_ros.engine import objects
+from cage_ros.engine.nominal import clear_cache
+from cage_ros.engine.query import check_cage
+from cage_ros.engine.result import GridSpec
+from cage_ros.model.description import load_hand, subtree
+from cage_ros.model.packages import PackageResolver
 
 
 def main() -> None:

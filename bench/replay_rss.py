@@ -4,7 +4,7 @@
 
 Plays ``test/data/bags/paper_close_open_sqlite3`` (105 joint states and 105 object poses, the hand
 closing and opening around the 0.020 m cube) ``--loops`` times through
-:func:`cage_ros.replay.play` — as ``cage-ros replay`` does — into a ``CageNode`` in this process
+:func:`cage_ros.ros.replay.play` — as ``cage-ros replay`` does — into a ``CageNode`` in this process
 (the paper hand, 2 mm voxels, 576 orientations, nominal mode: the tests' fast grid), waits after
 each loop until the node has answered the last state, and prints one line per loop: this
 process's resident memory (``VmRSS`` of /proc/self/status), the engine's worker processes'
@@ -14,7 +14,7 @@ allocator's arenas) to the last loop.  A leak of per-message or per-computation 
 steady growth; a bounded process levels off.
 
 Topics are private to the run (``/replay_rss_<pid>/…``), DDS stays on this machine, and
-``ROS_DOMAIN_ID`` defaults to one of its own (1–100, from the PID).  test/test_replay_memory.py
+``ROS_DOMAIN_ID`` defaults to one of its own (1–100, from the PID).  test/ros/test_replay_memory.py
 runs :func:`measure` for a few loops and bounds the growth.
 """
 
@@ -56,8 +56,8 @@ def rss_bytes(pid: int | str = "self") -> int:
 
 
 def worker_pids() -> list[int]:
-    """PIDs of the engine's worker processes (cage_ros.parallel's pool), if it is running."""
-    from cage_ros import parallel
+    """PIDs of the engine's worker processes (cage_ros.engine.parallel's pool), if it is running."""
+    from cage_ros.engine import parallel
 
     with parallel._pool_lock:  # noqa: SLF001 - read-only look at the pool's processes
         pool = parallel._pool  # noqa: SLF001
@@ -107,7 +107,7 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
     """Replay ``bag`` ``loops`` times into an in-process CageNode; one sample after each loop.
 
     ``on_loop(sample)`` is called after each loop (e.g. to print it); ``on_publish`` is passed
-    to :func:`cage_ros.replay.play` (the test injects a leak through it, to check the check).
+    to :func:`cage_ros.ros.replay.play` (the test injects a leak through it, to check the check).
     """
     _safe_dds_env()
     import rclpy
@@ -115,8 +115,9 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from cage_ros import parallel, replay
-    from cage_ros.node import CageNode
+    from cage_ros.engine import parallel
+    from cage_ros.ros import replay
+    from cage_ros.ros.node import CageNode
 
     name = f"replay_rss_{os.getpid()}"
     joint_topic = f"/{name}/joint_states_in"

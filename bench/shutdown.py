@@ -30,7 +30,7 @@ def node_command(source: str | None = None) -> list[str]:
     folder holding a ``cage_ros`` package, e.g. an older version to compare with)."""
     if source:
         return [sys.executable, "-c", f"import sys; sys.path.insert(0, {source!r}); "
-                "import cage_ros.node as n; assert n.__file__.startswith(sys.path[0]), n.__file__; "
+                "import cage_ros.ros.node as n; assert n.__file__.startswith(sys.path[0]), n.__file__; "
                 "sys.exit(n.main())"]
     exe = Path(sys.executable).with_name("cage_node")
     return [str(exe) if exe.exists() else "cage_node"]

@@ -1,6 +1,13 @@
 """cage_ros: decide whether a robot hand cages an object (6-D C-space discretisation).
 
-The engine (everything but :mod:`cage_ros.node`) is plain numpy/scipy and never imports rclpy.
+Layers, each importing only the ones above it in this list (test/test_layering.py checks it):
+
+* :mod:`cage_ros.engine` — the caging engine (numpy/scipy, the C kernel); never imports rclpy;
+* :mod:`cage_ros.model` — hands, ROS packages, robot descriptions and scene files, ROS-free;
+* :mod:`cage_ros.api` — the public Python API (:class:`CageChecker`, :class:`CheckResult`,
+  :class:`Query`, importable from ``cage_ros``);
+* :mod:`cage_ros.ros` — the ROS 2 shell (the node, conversions, replay, ROS commands);
+* :mod:`cage_ros.tools` — the ``cage-ros`` command line, render and batch.
 """
 
 __version__ = "0.1.0"

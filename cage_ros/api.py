@@ -12,15 +12,15 @@
         ...
 
 A :class:`CageChecker` holds the hand (``"paper"``, a URDF path, or a
-:class:`cage_ros.hand.Hand`), the object, the grid and the mode.  Every answer comes from
-:func:`cage_ros.checker.check_cage`, the engine behind ``cage-ros check`` and the node; a
+:class:`cage_ros.model.hand.Hand`), the object, the grid and the mode.  Every answer comes from
+:func:`cage_ros.engine.query.check_cage`, the engine behind ``cage-ros check`` and the node; a
 :class:`CheckResult` has the fields of ``cage_ros_interfaces/msg/CageVerdict`` (without the
 header) plus ``orientations_evaluated`` and ``mode``.
 
 What is reused between queries: the hand (its URDF is read once), the orientation grids and
 their hulls (cached per process), the engine's evaluation cache (a query that moves only
 the object reuses its C-obstacle), and the worker processes: :meth:`CageChecker.check_many`
-sends chunks of queries to the engine's worker pool (:mod:`cage_ros.parallel`), where each
+sends chunks of queries to the engine's worker pool (:mod:`cage_ros.engine.parallel`), where each
 worker builds the checker once and keeps it, so the machine's cores check different
 queries at once.  Units: metres, radians (metres for prismatic joints), m³, seconds;
 quaternions are (x, y, z, w) in the hand's base frame.
@@ -39,10 +39,11 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence, Union
 
 import numpy as np
 
-from .checker import (DEFAULT_MEMORY_BUDGET, DEFAULT_MODE, DEFAULT_TIME_BUDGET, MODES, CageResult,
-                      GridSpec, QueryError, Verdict, check_cage, normalize_quaternion)
+from .engine.query import check_cage, normalize_quaternion
+from .engine.result import (DEFAULT_MEMORY_BUDGET, DEFAULT_MODE, DEFAULT_TIME_BUDGET, MODES, CageResult,
+                            GridSpec, QueryError, Verdict)
 
-#: a hand: ``"paper"``, a URDF file path, or a loaded :class:`cage_ros.hand.Hand`
+#: a hand: ``"paper"``, a URDF file path, or a loaded :class:`cage_ros.model.hand.Hand`
 HandLike = Union[str, os.PathLike, "Hand"]  # noqa: F821 - Hand is imported lazily
 #: a pose: ``(position, orientation)``, 7 numbers ``x y z qx qy qz qw``, 3 numbers (identity
 #: orientation), or a mapping ``{"position": [...], "orientation": [...]}``
@@ -66,7 +67,7 @@ class Query:
 class CheckResult:
     """The answer to one query: the fields of ``CageVerdict`` (units m, m³, s).
 
-    ``verdict`` is a :class:`cage_ros.checker.Verdict`; ``escape_path`` a tuple of
+    ``verdict`` is a :class:`cage_ros.engine.result.Verdict`; ``escape_path`` a tuple of
     ``(position (3,), orientation (4,) x y z w)`` poses, empty unless the verdict is a
     checked ESCAPES.  ``error`` is true for a query that could not be answered (verdict
     ``UNKNOWN``, the reason in ``detail``).
@@ -137,7 +138,7 @@ def as_pose(pose: PoseLike) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _load_hand(hand: HandLike):
-    from .hand import Hand, HandError
+    from .model.hand import Hand, HandError
 
     if isinstance(hand, Hand):
         return hand
@@ -146,12 +147,12 @@ def _load_hand(hand: HandLike):
             return Hand.load(os.fspath(hand))
         except HandError as exc:
             raise QueryError(f"hand: {exc}") from None
-    raise TypeError(f"hand must be 'paper', a URDF path or a cage_ros.hand.Hand, got {type(hand).__name__}")
+    raise TypeError(f"hand must be 'paper', a URDF path or a cage_ros.model.hand.Hand, got {type(hand).__name__}")
 
 
 def _load_object(obj, base_dir: Path | None = None):
-    from .objects import ObjectShape
-    from .scene import SceneError, parse_object
+    from .engine.objects import ObjectShape
+    from .model.scene import SceneError, parse_object
 
     if isinstance(obj, ObjectShape):
         return obj
@@ -160,12 +161,12 @@ def _load_object(obj, base_dir: Path | None = None):
             return parse_object(dict(obj), base_dir)
         except SceneError as exc:
             raise QueryError(str(exc)) from None
-    raise TypeError("object must be a cage_ros.objects.ObjectShape or a scene-file mapping "
+    raise TypeError("object must be a cage_ros.engine.objects.ObjectShape or a scene-file mapping "
                     f"such as {{'type': 'box', 'dimensions': [0.02, 0.02, 0.02]}}, got {type(obj).__name__}")
 
 
 def _grid_spec(grid) -> GridSpec:
-    from .scene import SceneError, parse_grid
+    from .model.scene import SceneError, parse_grid
 
     if grid is None:
         return GridSpec()
@@ -183,7 +184,7 @@ def _grid_spec(grid) -> GridSpec:
 def answer(hand, joints: Mapping[str, float] | None, obj, position, orientation, grid: GridSpec,
            mode: str, time_budget: float, memory_budget: int) -> CheckResult:
     """One query through the engine: the hand's geometry at ``joints``, then
-    :func:`cage_ros.checker.check_cage` (``hand`` a :class:`cage_ros.hand.Hand`).  The one
+    :func:`cage_ros.engine.query.check_cage` (``hand`` a :class:`cage_ros.model.hand.Hand`).  The one
     place where the API, ``cage-ros batch`` and the cluster workers call the engine.
 
     The grid's orientation classes are loaded first (once per process; several seconds for
@@ -200,7 +201,7 @@ def answer(hand, joints: Mapping[str, float] | None, obj, position, orientation,
 def prepare_grid(grid: GridSpec, obj) -> None:
     """Load (and cache in this process) the orientation grid of ``grid`` reduced by the
     object's symmetry; a grid the engine would refuse is left to it to refuse."""
-    from . import orientations
+    from .engine import orientations
 
     try:
         orientations.reduce(orientations.grid(grid.orientations), obj.symmetry)
@@ -213,10 +214,10 @@ class CageChecker:
 
     Parameters
     ----------
-    hand : ``"paper"``, a URDF file path, or a :class:`cage_ros.hand.Hand`.
-    object : a :class:`cage_ros.objects.ObjectShape`, or the scene file's ``object`` mapping
+    hand : ``"paper"``, a URDF file path, or a :class:`cage_ros.model.hand.Hand`.
+    object : a :class:`cage_ros.engine.objects.ObjectShape`, or the scene file's ``object`` mapping
         (``{"type": "box", "dimensions": [0.02, 0.02, 0.02]}``, ``{"type": "mesh", "file": …}``).
-    grid : a :class:`cage_ros.checker.GridSpec`, or the scene file's ``grid`` mapping
+    grid : a :class:`cage_ros.engine.result.GridSpec`, or the scene file's ``grid`` mapping
         (``{"voxel_size": 0.001, "orientations": 4608}``); default ``GridSpec()``.
     mode : ``"certified"`` (default) or ``"nominal"``.
     time_budget : seconds one certified answer may take (refinement stops there).
@@ -224,7 +225,7 @@ class CageChecker:
     workers : processes :meth:`check_many` uses (default: the engine's worker pool size,
         ``CAGE_ROS_WORKERS``); 1 checks in this process.
 
-    Raises :class:`cage_ros.checker.QueryError` (a ``ValueError``) for a bad hand, object,
+    Raises :class:`cage_ros.engine.result.QueryError` (a ``ValueError``) for a bad hand, object,
     grid or mode.
     """
 
@@ -262,7 +263,7 @@ class CageChecker:
         Raises :class:`QueryError` / ``ValueError`` for a query that cannot be answered
         (unknown joint, non-unit quaternion, a position outside the box, …).
         """
-        from .hand import HandError
+        from .model.hand import HandError
 
         position, orientation = as_pose(pose)
         try:
@@ -289,7 +290,7 @@ class CageChecker:
         """
         if errors not in ("report", "raise"):
             raise ValueError(f"errors must be 'report' or 'raise', got {errors!r}")
-        from . import parallel
+        from .engine import parallel
 
         workers = parallel.worker_count() if self.workers is None else max(1, int(self.workers))
         if workers <= 1:
@@ -371,7 +372,7 @@ def map_in_pool(fn, spec, chunks: Iterable[list], workers: int, window: int | No
     """
     from concurrent.futures.process import BrokenProcessPool
 
-    from . import parallel
+    from .engine import parallel
 
     window = 4 * workers if window is None else max(1, window)
     pending: deque = deque()  # [chunk, future, attempts]

@@ -9,7 +9,7 @@ The node listens on ``joint_states`` (remapped by the ``joint_states`` argument)
 ``/cage_node/verdict``, ``/cage_node/free_components`` and ``/cage_node/markers`` in the hand's
 base frame (``hand_base`` for the paper hand); ``/cage_node/check_cage`` answers queries.
 
-RViz is started only when ``rviz2`` can be found (``cage_ros.launch_support``); otherwise
+RViz is started only when ``rviz2`` can be found (``cage_ros.ros.launch_support``); otherwise
 the launch says so in one line and runs ``cage_node`` alone.  When either process exits, the
 launch shuts down (and so stops the other): nothing is left running on its own.
 """
@@ -21,8 +21,8 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from cage_ros.launch_support import (RVIZ_EXECUTABLE, RVIZ_PACKAGE, find_node_executable,
-                                     rviz_missing_message)
+from cage_ros.ros.launch_support import (RVIZ_EXECUTABLE, RVIZ_PACKAGE, find_node_executable,
+                                         rviz_missing_message)
 
 PACKAGE = "cage_ros"
 PARAMS_FILE = ("config", "paper_hand.yaml")

@@ -119,7 +119,7 @@ def messages(typestore, joint_topic: str = JOINT_STATES_TOPIC, joint_name=None):
     """``(timestamp_ns, topic, msgtype, message)`` in time order (rosbags message objects).
 
     ``joint_name``: the recorded name of each of the hand's joints (default: the URDF's)."""
-    from cage_ros.hand import Hand
+    from cage_ros.model.hand import Hand
 
     hand = Hand.paper()
     joints = list(hand.joint_names)
@@ -248,7 +248,7 @@ def recording_name(joint: str) -> str:
 
 def recording_renames() -> dict[str, str]:
     """``q0: finger0_joint1`` … for the 32 joints (what ``servo_q_names.yaml`` holds)."""
-    from cage_ros.hand import Hand
+    from cage_ros.model.hand import Hand
 
     return {recording_name(j): j for j in Hand.paper().joint_names}
 

@@ -2,7 +2,7 @@
 """Precompute the convex-hull data (neighbour graph, covering radius) of the Hopf
 orientation grids and of their symmetry reductions, and write it to ``cage_ros/data/grids/``.
 
-``cage_ros.orientations`` looks for ``<name>.npz`` there before computing a hull (or
+``cage_ros.engine.orientations`` looks for ``<name>.npz`` there before computing a hull (or
 using the user cache).  Each file stores the point set and labels it was computed for, so
 a file that does not match the current grid is ignored (never trusted).  Loading a shipped
 hull needs no scipy, which is most of what a fresh ``cage-ros check`` would otherwise spend
@@ -30,7 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cage_ros import orientations as o  # noqa: E402
+from cage_ros.engine import orientations as o  # noqa: E402
 
 OUT = ROOT / "cage_ros" / "data" / "grids"
 #: the finite groups of the built-in box objects

@@ -214,7 +214,7 @@ def write_prebuilt(folder: Path) -> Path:
     import sys
 
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-    from cage_ros.hand import Hand, save_prebuilt
+    from cage_ros.model.hand import Hand, save_prebuilt
 
     urdf = folder / URDF_NAME
     out = folder / PREBUILT_NAME

@@ -116,7 +116,7 @@ fi
 
 # ---- 4. cage_ros, editable ----------------------------------------------------------------
 step=4; name="installing cage_ros"
-key="$(hash_files requirements.lock setup.py setup.cfg package.xml cage_ros/_kernels.c)"
+key="$(hash_files requirements.lock setup.py setup.cfg package.xml cage_ros/engine/_kernels.c)"
 if stamp_ok cage_ros "$key" && [ -x "$venv/bin/cage-ros" ] && [ -x "$venv/bin/cage_node" ]; then
   say "step $step/$steps: cage_ros (editable): up to date"
 else

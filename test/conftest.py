@@ -15,7 +15,7 @@ Hypothesis profiles (property-based and fuzz tests): ``HYPOTHESIS_PROFILE`` sele
 
 ``CAGE_ROS_FUZZ_FACTOR`` (an integer >= 1, default 1) multiplies ``max_examples`` on top, in
 both profiles, for the tests that take their count from the profile or from
-:func:`fuzz_examples`.  ``make fuzz`` runs the fuzz tests (``test/test_*fuzz*.py``) with
+:func:`fuzz_examples`.  ``make fuzz`` runs the fuzz tests (``test/*/test_*fuzz*.py``) with
 ``HYPOTHESIS_PROFILE=long CAGE_ROS_FUZZ_FACTOR=20``.  Tests that pass ``max_examples``
 themselves (``@settings(max_examples=N)``) keep N unless they scale it with
 :func:`fuzz_examples` or :data:`FUZZ_FACTOR`.
@@ -32,7 +32,7 @@ if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "OFF":
 # 1..100: Linux keeps domain ids above ~101 clear of the ephemeral port range.
 os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
-# the orientation-hull cache of the tests (cage_ros.orientations) goes to a folder of this
+# the orientation-hull cache of the tests (cage_ros.engine.orientations) goes to a folder of this
 # run, not the user's ~/.cache/cage_ros
 if "CAGE_ROS_CACHE_DIR" not in os.environ:
     import tempfile

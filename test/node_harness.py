@@ -22,7 +22,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from cage_ros.hand import Hand
+from cage_ros.model.hand import Hand
 
 #: fast grid for tests: 2 mm voxels, 576 orientations (about 0.2 s per query here)
 # The node's mechanics (intake, worker, outputs, service) are tested with the paper's
@@ -158,7 +158,7 @@ class Graph:
         return node
 
     def cage_node(self, name: str = "cage_node", **params):
-        from cage_ros.node import CageNode
+        from cage_ros.ros.node import CageNode
 
         values = {**FAST_PARAMS, **params}
         overrides = [Parameter(k, value=v) for k, v in values.items()]
@@ -221,7 +221,7 @@ def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):
     """A sensor_msgs/JointState with ``positions`` (and ``extra`` joints of another robot)."""
     from sensor_msgs.msg import JointState
 
-    from cage_ros.ros_convert import ns_to_stamp
+    from cage_ros.ros.ros_convert import ns_to_stamp
 
     msg = JointState()
     items = list(positions.items()) + list((extra or {}).items())
@@ -240,7 +240,7 @@ def node_command(*params: str) -> list[str]:
 
     exe = Path(sys.executable).with_name("cage_node")
     cmd = [str(exe)] if exe.exists() else ([shutil.which("cage_node")] if shutil.which("cage_node")
-                                            else [sys.executable, "-m", "cage_ros.node"])
+                                            else [sys.executable, "-m", "cage_ros.ros.node"])
     cmd.append("--ros-args")
     for p in params:
         cmd += ["-p", p]
@@ -288,7 +288,7 @@ class Cage:
         from std_msgs.msg import UInt32
         from visualization_msgs.msg import MarkerArray
 
-        from cage_ros.node import LATEST_STATE_QOS, CageNode
+        from cage_ros.ros.node import LATEST_STATE_QOS, CageNode
         from cage_ros_interfaces.msg import CageVerdict
         from cage_ros_interfaces.srv import CheckCage
 
@@ -326,7 +326,7 @@ class Cage:
 
     def verdict_for(self, stamp_ns: int, timeout: float = 30.0):
         """Wait for the verdict computed for the joint state stamped ``stamp_ns``."""
-        from cage_ros.ros_convert import stamp_to_ns
+        from cage_ros.ros.ros_convert import stamp_to_ns
 
         found = self.verdicts.wait_for(
             lambda ms: [m for m in ms if stamp_to_ns(m.header.stamp) == stamp_ns],

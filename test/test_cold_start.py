@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cage_ros import orientations as o
-from cage_ros import parallel
-from cage_ros.hand import PAPER_HAND_PREBUILT, PAPER_HAND_URDF, Hand, load_prebuilt, save_prebuilt
+from cage_ros.engine import orientations as o
+from cage_ros.engine import parallel
+from cage_ros.model.hand import PAPER_HAND_PREBUILT, PAPER_HAND_URDF, Hand, load_prebuilt, save_prebuilt
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE_20 = ROOT / "cage_ros" / "data" / "examples" / "paper_cube_20mm.yaml"
@@ -39,7 +39,8 @@ def _fresh_python(code: str, tmp_path: Path, **env) -> dict:
 
 def test_importing_the_engine_and_cli_loads_no_heavy_module(tmp_path):
     out = _fresh_python(
-        "import json, sys; import cage_ros.checker, cage_ros.cli, cage_ros.scene, cage_ros.hand\n"
+        "import json, sys\n"
+        "import cage_ros.engine.query, cage_ros.tools.cli, cage_ros.model.scene, cage_ros.model.hand\n"
         f"print(json.dumps([m for m in {HEAVY + ('scipy',)!r} if m in sys.modules]))", tmp_path)
     assert out == []
 
@@ -47,7 +48,7 @@ def test_importing_the_engine_and_cli_loads_no_heavy_module(tmp_path):
 def test_box_scene_with_the_paper_hand_imports_no_mesh_or_urdf_library(tmp_path):
     out = _fresh_python(
         "import json, sys\n"
-        "from cage_ros.cli import run_scene\n"
+        "from cage_ros.tools.common import run_scene\n"
         f"scene, r = run_scene({str(EXAMPLE_20)!r})\n"
         f"print(json.dumps({{'verdict': r.verdict.name, 'loaded': [m for m in {HEAVY!r} if m in sys.modules]}}))",
         tmp_path)
@@ -58,7 +59,7 @@ def test_a_urdf_hand_still_goes_through_the_urdf_parser(tmp_path):
     """The control: the same hand given as a URDF file (not the built-in name) is parsed."""
     out = _fresh_python(
         "import json, sys\n"
-        "from cage_ros.hand import Hand, PAPER_HAND_URDF\n"
+        "from cage_ros.model.hand import Hand, PAPER_HAND_URDF\n"
         "h = Hand.load(str(PAPER_HAND_URDF))\n"
         "print(json.dumps(['yourdfpy' in sys.modules, len(h.joint_names)]))", tmp_path)
     assert out == [True, 32]
@@ -254,9 +255,10 @@ def test_unwritable_cache_is_not_an_error(tmp_path, monkeypatch):
 # ----------------------------------------------------------------------------- worker pool
 
 def _small_evaluation(monkeypatch, inline_so_far: int):
-    from cage_ros import objects
-    from cage_ros.checker import GridSpec, make_voxel_grid
-    from cage_ros.geometry import quat_to_matrix
+    from cage_ros.engine import objects
+    from cage_ros.engine.geometry import quat_to_matrix
+    from cage_ros.engine.query import make_voxel_grid
+    from cage_ros.engine.result import GridSpec
 
     parallel.shutdown(wait=True)
     monkeypatch.setenv("CAGE_ROS_WORKERS", "2")

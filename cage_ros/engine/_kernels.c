@@ -1,0 +1,418 @@
+/*
+ * cage_ros.engine._kernels: the exact pose and translation tests of cage_ros.engine.clearance, compiled.
+ *
+ * The same mathematics as the numpy code in cage_ros/engine/clearance.py (which is the reference
+ * and the fallback): for convex hand pieces P and convex object parts W at pose (x, R),
+ *
+ *   clearance(x, R) = min_{pairs} max_{axes n} max( min_w n.(Rw + x) - max_v n.v ,
+ *                                                   min_v n.v - max_w n.(Rw + x) )
+ *
+ * over the candidate axes of each pair: the six coordinate directions, the piece's facet
+ * normals, the rotated part's facet normals and the normalised cross products of their
+ * edge directions (dropped when shorter than 1e-9).  Pairs are skipped, and a pair's axes
+ * stop being visited, once the pair cannot lower the minimum found so far: that changes the
+ * order of work, never the value.
+ *
+ * segment_hits is the Cyrus-Beck clip of PairTable.segment_hits: does the segment of
+ * reference points [xa, xb] meet some pair's C-obstacle polytope {x : n.x <= h_n + grow}?
+ *
+ * Arrays are passed through the buffer protocol (C-contiguous float64 / int64); no numpy
+ * headers are needed.  The GIL is released while computing.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define CROSS_EPS 1e-9
+#define PAR_EPS 1e-18
+
+typedef struct {
+    const double *v, *f, *e;      /* vertices, facet normals, edge directions (rows of 3) */
+    const long long *vs, *fs, *es; /* starts of each polytope's rows (n + 1 entries) */
+    Py_ssize_t n;                 /* number of polytopes */
+} Polys;
+
+static int get_buf(PyObject *obj, Py_buffer *view, const char *fmt, int writable) {
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0) return -1;
+    if (strcmp(view->format, fmt) != 0 && !(fmt[0] == 'q' && strcmp(view->format, "l") == 0
+                                           && view->itemsize == 8)) {
+        PyErr_Format(PyExc_TypeError, "expected a contiguous array of format '%s', got '%s'",
+                     fmt, view->format);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+static inline double dot3(const double *a, const double *b) {
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+/* n = a x b normalised; 0 (n unusable) when |a x b| <= CROSS_EPS, as minkowski_halfspaces */
+static inline int unit_cross(const double *a, const double *b, double *n) {
+    n[0] = a[1] * b[2] - a[2] * b[1];
+    n[1] = a[2] * b[0] - a[0] * b[2];
+    n[2] = a[0] * b[1] - a[1] * b[0];
+    double len = sqrt(dot3(n, n));
+    if (!(len > CROSS_EPS)) return 0;
+    n[0] /= len; n[1] /= len; n[2] /= len;
+    return 1;
+}
+
+static inline void range_along(const double *pts, long long a, long long b, const double *n,
+                               double *lo, double *hi) {
+    double mn = INFINITY, mx = -INFINITY;
+    for (long long i = a; i < b; i++) {
+        double d = dot3(pts + 3 * i, n);
+        if (d < mn) mn = d;
+        if (d > mx) mx = d;
+    }
+    *lo = mn;
+    *hi = mx;
+}
+
+/* gap between piece rows [pa, pb) of pv and part rows [wa, wb) of wv along n */
+static inline double gap_along(const double *pv, long long pa, long long pb, const double *wv,
+                               long long wa, long long wb, const double *n) {
+    double plo, phi, wlo, whi;
+    range_along(pv, pa, pb, n, &plo, &phi);
+    range_along(wv, wa, wb, n, &wlo, &whi);
+    double g1 = wlo - phi, g2 = plo - whi;
+    return g1 > g2 ? g1 : g2;
+}
+
+/* R (row-major) of the unit quaternion q = (x, y, z, w) (normalised first) */
+static void quat_matrix(const double *q, double *r) {
+    double n = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    double x = q[0] / n, y = q[1] / n, z = q[2] / n, w = q[3] / n;
+    r[0] = 1 - 2 * (y * y + z * z); r[1] = 2 * (x * y - z * w); r[2] = 2 * (x * z + y * w);
+    r[3] = 2 * (x * y + z * w); r[4] = 1 - 2 * (x * x + z * z); r[5] = 2 * (y * z - x * w);
+    r[6] = 2 * (x * z - y * w); r[7] = 2 * (y * z + x * w); r[8] = 1 - 2 * (x * x + y * y);
+}
+
+static void quat_mul(const double *a, const double *b, double *o) {
+    o[0] = a[3] * b[0] + a[0] * b[3] + a[1] * b[2] - a[2] * b[1];
+    o[1] = a[3] * b[1] - a[0] * b[2] + a[1] * b[3] + a[2] * b[0];
+    o[2] = a[3] * b[2] + a[0] * b[1] - a[1] * b[0] + a[2] * b[3];
+    o[3] = a[3] * b[3] - a[0] * b[0] - a[1] * b[1] - a[2] * b[2];
+}
+
+/* slerp(qa, qb, t) on the shortest arc, as cage_ros.engine.escape.slerp */
+static void slerp(const double *qa, const double *qb_in, double t, double *out) {
+    double qb[4] = {qb_in[0], qb_in[1], qb_in[2], qb_in[3]};
+    if (qa[0] * qb[0] + qa[1] * qb[1] + qa[2] * qb[2] + qa[3] * qb[3] < 0)
+        for (int i = 0; i < 4; i++) qb[i] = -qb[i];
+    double conj[4] = {-qa[0], -qa[1], -qa[2], qa[3]}, rel[4];
+    quat_mul(conj, qb, rel);
+    double s = sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]);
+    if (s < 1e-300) {
+        for (int i = 0; i < 4; i++) out[i] = qa[i];
+        return;
+    }
+    double half = atan2(s, rel[3]);
+    double st = sin(t * half) / s;
+    double step[4] = {rel[0] * st, rel[1] * st, rel[2] * st, cos(t * half)};
+    quat_mul(qa, step, out);
+    double n = sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2] + out[3] * out[3]);
+    for (int i = 0; i < 4; i++) out[i] /= n;
+}
+
+static void rotate_rows(const double *src, Py_ssize_t rows, const double *r, const double *x,
+                        double *dst) {
+    for (Py_ssize_t i = 0; i < rows; i++) {
+        const double *s = src + 3 * i;
+        double *d = dst + 3 * i;
+        for (int a = 0; a < 3; a++)
+            d[a] = r[3 * a] * s[0] + r[3 * a + 1] * s[1] + r[3 * a + 2] * s[2] + (x ? x[a] : 0.0);
+    }
+}
+
+/* the clearance bound of one pose; wv/wf/we: the parts' rows already posed (world) */
+static double pose_clearance(const Polys *P, const Polys *W, const double *wv, const double *wf,
+                             const double *we, const double *pbox, const double *wbox) {
+    double cur = INFINITY;
+    double n[3];
+    for (Py_ssize_t i = 0; i < P->n; i++) {
+        const double *pb = pbox + 6 * i;
+        long long pa0 = P->vs[i], pa1 = P->vs[i + 1];
+        for (Py_ssize_t j = 0; j < W->n; j++) {
+            const double *wb = wbox + 6 * j;
+            long long wa0 = W->vs[j], wa1 = W->vs[j + 1];
+            double best = -INFINITY;
+            for (int a = 0; a < 3; a++) {  /* the coordinate directions */
+                double g1 = wb[a] - pb[3 + a], g2 = pb[a] - wb[3 + a];
+                double g = g1 > g2 ? g1 : g2;
+                if (g > best) best = g;
+            }
+            if (best >= cur) continue;
+            for (long long k = P->fs[i]; k < P->fs[i + 1] && best < cur; k++) {
+                double g = gap_along(P->v, pa0, pa1, wv, wa0, wa1, P->f + 3 * k);
+                if (g > best) best = g;
+            }
+            for (long long k = W->fs[j]; k < W->fs[j + 1] && best < cur; k++) {
+                double g = gap_along(P->v, pa0, pa1, wv, wa0, wa1, wf + 3 * k);
+                if (g > best) best = g;
+            }
+            for (long long a = P->es[i]; a < P->es[i + 1] && best < cur; a++) {
+                const double *ea = P->e + 3 * a;
+                for (long long b = W->es[j]; b < W->es[j + 1] && best < cur; b++) {
+                    if (!unit_cross(ea, we + 3 * b, n)) continue;
+                    double g = gap_along(P->v, pa0, pa1, wv, wa0, wa1, n);
+                    if (g > best) best = g;
+                }
+            }
+            if (best < cur) cur = best;
+        }
+    }
+    return cur;
+}
+
+static void boxes(const double *v, const long long *vs, Py_ssize_t n, double *out) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double *b = out + 6 * i;
+        for (int a = 0; a < 3; a++) { b[a] = INFINITY; b[3 + a] = -INFINITY; }
+        for (long long k = vs[i]; k < vs[i + 1]; k++)
+            for (int a = 0; a < 3; a++) {
+                double c = v[3 * k + a];
+                if (c < b[a]) b[a] = c;
+                if (c > b[3 + a]) b[3 + a] = c;
+            }
+    }
+}
+
+/* Parse the 12 polytope buffers; views[] receives them for release. */
+static int parse_polys(PyObject *const *objs, Py_buffer *views, Polys *P, Polys *W) {
+    const char *fmts[12] = {"d", "q", "d", "q", "d", "q", "d", "q", "d", "q", "d", "q"};
+    for (int i = 0; i < 12; i++) {
+        if (get_buf(objs[i], &views[i], fmts[i], 0) < 0) {
+            for (int k = 0; k < i; k++) PyBuffer_Release(&views[k]);
+            return -1;
+        }
+    }
+    Polys *sets[2] = {P, W};
+    for (int s = 0; s < 2; s++) {
+        Py_buffer *b = views + 6 * s;
+        sets[s]->v = (const double *)b[0].buf;
+        sets[s]->vs = (const long long *)b[1].buf;
+        sets[s]->f = (const double *)b[2].buf;
+        sets[s]->fs = (const long long *)b[3].buf;
+        sets[s]->e = (const double *)b[4].buf;
+        sets[s]->es = (const long long *)b[5].buf;
+        sets[s]->n = b[1].len / 8 - 1;
+        if (sets[s]->n < 0 || b[3].len != b[1].len || b[5].len != b[1].len) {
+            PyErr_SetString(PyExc_ValueError, "inconsistent polytope start arrays");
+            for (int k = 0; k < 12; k++) PyBuffer_Release(&views[k]);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+/* clearances(12 polytope arrays, xs (K,3), rs (K,9), out (K,)) */
+static PyObject *py_clearances(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 15) {
+        PyErr_SetString(PyExc_TypeError, "clearances takes 15 arguments");
+        return NULL;
+    }
+    Py_buffer views[12], xb, rb, ob;
+    Polys P, W;
+    if (parse_polys(args, views, &P, &W) < 0) return NULL;
+    if (get_buf(args[12], &xb, "d", 0) < 0) goto fail0;
+    if (get_buf(args[13], &rb, "d", 0) < 0) goto fail1;
+    if (get_buf(args[14], &ob, "d", 1) < 0) goto fail2;
+    Py_ssize_t K = ob.len / 8;
+    int quats = rb.len == 32 * K && K > 0;
+    if (xb.len != 24 * K || (rb.len != 72 * K && !quats)) {
+        PyErr_SetString(PyExc_ValueError, "positions, rotations and out disagree in length");
+        goto fail3;
+    }
+    Py_ssize_t nwv = views[6].len / 24, nwf = views[8].len / 24, nwe = views[10].len / 24;
+    double *tmp = malloc(sizeof(double) * (3 * (nwv + nwf + nwe) + 6 * (P.n + W.n) + 1));
+    if (!tmp) { PyErr_NoMemory(); goto fail3; }
+    double *wv = tmp, *wf = wv + 3 * nwv, *we = wf + 3 * nwf, *pbox = we + 3 * nwe,
+           *wbox = pbox + 6 * P.n;
+    const double *xs = xb.buf, *rs = rb.buf;
+    double *out = ob.buf;
+    Py_BEGIN_ALLOW_THREADS
+    boxes(P.v, P.vs, P.n, pbox);
+    double rq[9];
+    for (Py_ssize_t k = 0; k < K; k++) {
+        const double *r = rs + 9 * k, *x = xs + 3 * k;
+        if (quats) {
+            quat_matrix(rs + 4 * k, rq);
+            r = rq;
+        }
+        rotate_rows(W.v, nwv, r, x, wv);
+        rotate_rows(W.f, nwf, r, NULL, wf);
+        rotate_rows(W.e, nwe, r, NULL, we);
+        boxes(wv, W.vs, W.n, wbox);
+        out[k] = pose_clearance(&P, &W, wv, wf, we, pbox, wbox);
+    }
+    Py_END_ALLOW_THREADS
+    free(tmp);
+    PyBuffer_Release(&ob); PyBuffer_Release(&rb); PyBuffer_Release(&xb);
+    for (int k = 0; k < 12; k++) PyBuffer_Release(&views[k]);
+    Py_RETURN_NONE;
+fail3:
+    PyBuffer_Release(&ob);
+fail2:
+    PyBuffer_Release(&rb);
+fail1:
+    PyBuffer_Release(&xb);
+fail0:
+    for (int k = 0; k < 12; k++) PyBuffer_Release(&views[k]);
+    return NULL;
+}
+
+/* Cyrus-Beck of [xa, xb] against one row n.x <= h (+grow); returns 0 when the segment
+ * lies outside the row, else narrows [t0, t1]. */
+static inline int clip_row(const double *n, double h, const double *xa, const double *d,
+                           double *t0, double *t1) {
+    double num = h - dot3(n, xa), den = dot3(n, d);
+    if (den > PAR_EPS) {
+        double t = num / den;
+        if (t < *t1) *t1 = t;
+    } else if (den < -PAR_EPS) {
+        double t = num / den;
+        if (t > *t0) *t0 = t;
+    } else if (num < 0) {
+        return 0;
+    }
+    return 1;
+}
+
+/* both rows of axis n: n.x <= phi - wlo + grow and -n.x <= whi - plo + grow (wv unposed) */
+static inline int clip_axis(const double *pv, long long pa, long long pb, const double *wv,
+                            long long wa, long long wb, const double *n, double grow,
+                            const double *xa, const double *d, double *t0, double *t1) {
+    double plo, phi, wlo, whi, m[3] = {-n[0], -n[1], -n[2]};
+    range_along(pv, pa, pb, n, &plo, &phi);
+    range_along(wv, wa, wb, n, &wlo, &whi);
+    if (!clip_row(n, phi - wlo + grow, xa, d, t0, t1)) return 0;
+    if (!clip_row(m, whi - plo + grow, xa, d, t0, t1)) return 0;
+    return 1;
+}
+
+/* segment_hits(12 polytope arrays, xa (3,), xb (3,), r (9,), grow) -> bool */
+static PyObject *py_segment_hits(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 16) {
+        PyErr_SetString(PyExc_TypeError, "segment_hits takes 16 arguments");
+        return NULL;
+    }
+    double grow = PyFloat_AsDouble(args[15]);
+    if (grow == -1.0 && PyErr_Occurred()) return NULL;
+    Py_buffer views[12], ab, bb, rb;
+    Polys P, W;
+    if (parse_polys(args, views, &P, &W) < 0) return NULL;
+    int hit = 0, ok = 0;
+    if (get_buf(args[12], &ab, "d", 0) < 0) goto fail0;
+    if (get_buf(args[13], &bb, "d", 0) < 0) goto fail1;
+    if (get_buf(args[14], &rb, "d", 0) < 0) goto fail2;
+    if (ab.len != 24 || bb.len != 24 || (rb.len != 72 && rb.len != 32)) {
+        PyErr_SetString(PyExc_ValueError, "xa, xb must be 3 numbers and r 9 (or a quaternion)");
+        goto fail3;
+    }
+    Py_ssize_t nwv = views[6].len / 24, nwf = views[8].len / 24, nwe = views[10].len / 24;
+    double *tmp = malloc(sizeof(double) * (3 * (nwv + nwf + nwe) + 1));
+    if (!tmp) { PyErr_NoMemory(); goto fail3; }
+    double *wv = tmp, *wf = wv + 3 * nwv, *we = wf + 3 * nwf;
+    const double *xa = ab.buf, *xbp = bb.buf, *r = rb.buf;
+    double rq[9];
+    if (rb.len == 32) {
+        quat_matrix(r, rq);
+        r = rq;
+    }
+    double d[3] = {xbp[0] - xa[0], xbp[1] - xa[1], xbp[2] - xa[2]};
+    Py_BEGIN_ALLOW_THREADS
+    rotate_rows(W.v, nwv, r, NULL, wv);
+    rotate_rows(W.f, nwf, r, NULL, wf);
+    rotate_rows(W.e, nwe, r, NULL, we);
+    double n[3];
+    static const double ax[3][3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+    for (Py_ssize_t i = 0; i < P.n && !hit; i++) {
+        long long pa0 = P.vs[i], pa1 = P.vs[i + 1];
+        for (Py_ssize_t j = 0; j < W.n && !hit; j++) {
+            long long wa0 = W.vs[j], wa1 = W.vs[j + 1];
+            double t0 = 0.0, t1 = 1.0;
+            int in = 1;
+            for (int a = 0; a < 3 && in; a++)
+                in = clip_axis(P.v, pa0, pa1, wv, wa0, wa1, ax[a], grow, xa, d, &t0, &t1)
+                     && t0 <= t1 + 1e-12;
+            for (long long k = P.fs[i]; k < P.fs[i + 1] && in; k++)
+                in = clip_axis(P.v, pa0, pa1, wv, wa0, wa1, P.f + 3 * k, grow, xa, d, &t0, &t1)
+                     && t0 <= t1 + 1e-12;
+            for (long long k = W.fs[j]; k < W.fs[j + 1] && in; k++)
+                in = clip_axis(P.v, pa0, pa1, wv, wa0, wa1, wf + 3 * k, grow, xa, d, &t0, &t1)
+                     && t0 <= t1 + 1e-12;
+            for (long long a = P.es[i]; a < P.es[i + 1] && in; a++) {
+                const double *ea = P.e + 3 * a;
+                for (long long b = W.es[j]; b < W.es[j + 1] && in; b++) {
+                    if (!unit_cross(ea, we + 3 * b, n)) continue;
+                    in = clip_axis(P.v, pa0, pa1, wv, wa0, wa1, n, grow, xa, d, &t0, &t1)
+                         && t0 <= t1 + 1e-12;
+                }
+            }
+            if (in) hit = 1;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    free(tmp);
+    ok = 1;
+fail3:
+    PyBuffer_Release(&rb);
+fail2:
+    PyBuffer_Release(&bb);
+fail1:
+    PyBuffer_Release(&ab);
+fail0:
+    for (int k = 0; k < 12; k++) PyBuffer_Release(&views[k]);
+    if (!ok) return NULL;
+    return PyBool_FromLong(hit);
+}
+
+/* slerps(qa (4,), qb (4,), ts (K,), out (K, 4)) */
+static PyObject *py_slerps(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "slerps takes 4 arguments");
+        return NULL;
+    }
+    Py_buffer a, b, t, o;
+    if (get_buf(args[0], &a, "d", 0) < 0) return NULL;
+    if (get_buf(args[1], &b, "d", 0) < 0) { PyBuffer_Release(&a); return NULL; }
+    if (get_buf(args[2], &t, "d", 0) < 0) { PyBuffer_Release(&a); PyBuffer_Release(&b); return NULL; }
+    if (get_buf(args[3], &o, "d", 1) < 0) {
+        PyBuffer_Release(&a); PyBuffer_Release(&b); PyBuffer_Release(&t);
+        return NULL;
+    }
+    PyObject *ret = Py_None;
+    if (a.len != 32 || b.len != 32 || o.len != 4 * t.len) {
+        PyErr_SetString(PyExc_ValueError, "slerps: qa, qb are 4 numbers, out is (len(ts), 4)");
+        ret = NULL;
+    } else {
+        const double *ts = t.buf;
+        double *out = o.buf;
+        for (Py_ssize_t k = 0; k < t.len / 8; k++) slerp(a.buf, b.buf, ts[k], out + 4 * k);
+    }
+    PyBuffer_Release(&a); PyBuffer_Release(&b); PyBuffer_Release(&t); PyBuffer_Release(&o);
+    if (ret) Py_INCREF(ret);
+    return ret;
+}
+
+static PyMethodDef methods[] = {
+    {"slerps", (PyCFunction)(void (*)(void))py_slerps, METH_FASTCALL,
+     "slerps(qa, qb, ts, out): out[k] = slerp(qa, qb, ts[k])"},
+    {"clearances", (PyCFunction)(void (*)(void))py_clearances, METH_FASTCALL,
+     "clearances(pv, pvs, pf, pfs, pe, pes, wv, wvs, wf, wfs, we, wes, xs, rs, out)"},
+    {"segment_hits", (PyCFunction)(void (*)(void))py_segment_hits, METH_FASTCALL,
+     "segment_hits(pv, pvs, pf, pfs, pe, pes, wv, wvs, wf, wfs, we, wes, xa, xb, r, grow)"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels",
+                                    "Compiled pose and translation tests (see cage_ros.engine.clearance).",
+                                    -1, methods};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

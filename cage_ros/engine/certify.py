@@ -1,0 +1,799 @@
+"""Certified verdicts (see ``docs/method.md`` and the README's "Certified verdicts").
+
+* **CAGED is proved** with an over-approximation of free space: a cell (voxel of edge
+  ``h``, orientation cell of covering radius ``θ``) is marked blocked only when *every*
+  configuration in it overlaps the hand.  Two such tests are used:
+
+  1. *inscribed ball* (orientation-free): a voxel is blocked when all its eight corners
+     lie within the object's inscribed radius ``r_in`` of one convex hand piece — the set
+     of such points is convex, so then every position in the voxel puts a point of that
+     piece inside the inscribed ball, whatever the orientation (:func:`ball_blocked`).
+     This is tighter than testing the centre against ``r_in − h·√3/2``, and is run at
+     finer voxels (on a box just around the hand) when it fails;
+  2. *shrunken polytope* (per orientation, convex polytopes): a hand point ``p`` whose
+     object-frame position ``a0 = R_iᵀ(p − x_c)`` lies in
+     ``K = ∩_faces ∩_{n' within θ of n_k} {n'·a <= d_k − h·√3/2}`` stays inside the object
+     for every configuration of the cell.  ``K`` is convex; it is replaced by a smaller
+     polytope (the cap of directions is covered by a prism of directions), made invariant
+     under the object's symmetry group;
+  3. *refined inscribed ball* (:mod:`cage_ros.engine.refine`): where the coarse ball test's wall
+     across a passage has holes, the voxels there are sub-divided (``m³`` cells of edge
+     ``h/m``) and tested the same way; coarse and fine cells are linked exactly when the
+     closed cells touch, so the refined patch's free border cells connect to the coarse
+     free cells around it.
+
+  Free cells are linked by 26-connectivity in position and Delaunay adjacency in
+  orientation; if the start cell's component never reaches the box boundary the object
+  cannot escape.
+  Any box is sound for this: a component that does not touch the box's boundary is
+  enclosed by blocked cells.
+* **ESCAPES is proved** by a path from the start pose to a pose clear of the hand,
+  checked as a continuous motion against the exact geometry
+  (:func:`cage_ros.engine.escape.verify_path`).  The path is planned along a chain of cells of
+  the nominal graph (or of the over-approximated one), with local refinement where it
+  matters: legs re-planned on finer local voxels, orientations searched locally where a
+  passage is narrow (:class:`cage_ros.engine.escape.EscapePlanner`).  The planner is a
+  heuristic; the check is what the certificate rests on.
+* Otherwise **UNCERTAIN**, after refining (finer voxels for the ball test, finer
+  orientation grids) until a proof is found or the time budget is spent.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import orientations
+from .cobstacle import VoxelGrid, rasterize
+from .connectivity import summarize
+from .escape import verify_path
+from .geometry import ConvexPiece, HandGeometry, quat_to_matrix
+from .nominal import evaluate_all, slice_store
+from .objects import ObjectShape
+from .parallel import MIN_PARALLEL, worker_count
+from .result import DEFAULT_TIME_BUDGET, CageResult, Verdict
+from .sampling import EscapeSearch
+
+#: directions on the ring that covers each face's cap of normals
+RING_SIDES = 8
+#: share of the time budget left that the sampling-based escape search gets first (after
+#: the straight exit and the inscribed-ball test), and again before each finer orientation
+#: level; it also gets whatever is left before UNCERTAIN is answered
+SAMPLING_FIRST_SHARE = 0.15
+SAMPLING_LEVEL_SHARE = 0.25
+#: at most this long (seconds) and this many poses the first time, so that the CAGED
+#: proofs that follow (the refined ball, the cell graph) are not held up on a caged object
+SAMPLING_FIRST_CAP = 0.2
+SAMPLING_FIRST_NODES = 400
+#: before the inscribed-ball test, a short probe: this share of the time left, at most the
+#: cap (seconds) and the number of poses (most turning escapes need fewer; a slice that
+#: ends on its pose count does the same work on a loaded machine)
+SAMPLING_PROBE_SHARE = 0.1
+SAMPLING_PROBE_CAP = 0.1
+SAMPLING_PROBE_NODES = 150
+#: extra shrinking (m) of the shrunken polytope that absorbs rounding (of its constraint
+#: rows and of the vertices qhull computes)
+_SHRINK_ROUNDING = 1e-9
+
+
+@dataclass
+class Attempt:
+    """One proof attempt, for the result's ``detail``."""
+
+    test: str
+    orientations: int
+    voxel_size: float
+    outcome: str
+
+    def __str__(self) -> str:
+        return f"{self.test} @ {self.orientations} orientations, {self.voxel_size:g} m: {self.outcome}"
+
+
+def voxel_error(voxel_size: float) -> float:
+    """Largest distance from a voxel's centre to a point of the voxel (metres)."""
+    return voxel_size * math.sqrt(3.0) / 2.0
+
+
+def shrunken_polytope(part: ConvexPiece, theta: float, eps: float, group) -> ConvexPiece | None:
+    """A convex polytope inside ``K(θ, ε)`` for the convex part (see module docstring).
+
+    Every point ``a`` of the result satisfies ``S·a + e ∈ part`` for every rotation ``S`` by
+    at most ``theta`` (rad) and every ``|e| <= eps`` (metres).  ``None`` when nothing is left.
+    """
+    from scipy.spatial import HalfspaceIntersection
+
+    if not theta < math.pi / 2:
+        return None  # the prism cover of a cap of directions needs θ < 90°
+    normals = part.face_normals
+    offsets = part.support(normals) - eps - _SHRINK_ROUNDING
+    if np.any(offsets <= 0):
+        return None
+    rows = []
+    for n, d in zip(normals, offsets):
+        for q in _cap_cover(n, theta):
+            rows.append(np.append(q, -d))
+    rows = np.array(rows)
+    g = np.asarray(group, dtype=float).reshape(-1, 4)
+    if len(g) > 1:  # make K invariant under the symmetry group: intersect its images
+        mats = orientations.quat_to_matrix(g)
+        rows = np.concatenate([np.concatenate([rows[:, :3] @ m.T, rows[:, 3:]], axis=1) for m in mats])
+        rows = np.unique(np.round(rows, 12), axis=0)
+    if np.any(rows[:, 3] >= 0):
+        return None
+    try:
+        hs = HalfspaceIntersection(rows, np.zeros(3))
+    except Exception:  # qhull: empty or degenerate
+        return None
+    pts = hs.intersections
+    if len(pts) < 4 or not np.all(np.isfinite(pts)):
+        return None
+    return ConvexPiece.from_points(pts)
+
+
+def _cap_cover(n: np.ndarray, theta: float, sides: int = RING_SIDES) -> np.ndarray:
+    """Vectors whose convex hull contains every unit vector within ``theta`` of ``n``.
+
+    The cap lies in the prism (regular polygon circumscribing the circle of radius
+    ``sin θ``) × (heights ``cos θ`` … 1) along ``n``; its 2·sides corners are returned.
+    """
+    if theta <= 0:
+        return n[None].copy()
+    if not theta < math.pi / 2:
+        raise ValueError("the cap cover needs theta < 90°")
+    u = np.cross(n, [1.0, 0.0, 0.0])
+    if np.linalg.norm(u) < 0.5:
+        u = np.cross(n, [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    rho = math.sin(theta) / math.cos(math.pi / sides)
+    a = np.arange(sides) * (2 * math.pi / sides)
+    ring = rho * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
+    return np.concatenate([ring + n, ring + math.cos(theta) * n])
+
+
+def _piece_description(piece: ConvexPiece):
+    """``(normals, offsets, facet normals, edges)`` of a convex piece with three or more
+    vertices: half-spaces whose intersection is exactly the piece, the normals of its facets
+    (a flat polygon: its two sides) and its edges as vertex pairs (E, 2, 3).
+
+    Computed from the vertices alone (convex hulls), not from the piece's stored normals,
+    so that the exactness the ball test relies on does not depend on how the piece was
+    built.
+    """
+    from scipy.spatial import ConvexHull
+
+    v = np.asarray(piece.vertices, float)
+    centred = v - v.mean(axis=0)
+    scale = max(float(np.abs(centred).max()), 1e-12)
+    _, sv, vt = np.linalg.svd(centred / scale)
+    if len(sv) < 3 or sv[2] <= 1e-9 * sv[0]:
+        # flat: the polygon's ring from a 2-D hull, in-plane edge normals, both sides
+        n = vt[2]
+        uv = centred @ vt[:2].T
+        ring_idx = ConvexHull(uv).vertices if len(v) > 3 else np.arange(len(v))
+        poly = v[ring_idx]
+        ring = np.stack([poly, np.roll(poly, -1, axis=0)], axis=1)
+        inplane = np.cross(ring[:, 1] - ring[:, 0], n)
+        inplane /= np.linalg.norm(inplane, axis=1, keepdims=True)
+        sides = np.array([n, -n])
+        normals = np.concatenate([sides, inplane, -inplane])
+        offsets = np.max(normals @ v.T, axis=1)
+        desc = (normals, offsets, sides, ring)
+    else:
+        hull = ConvexHull(v)
+        normals = []
+        for eq in hull.equations[:, :3]:
+            eq = eq / np.linalg.norm(eq)
+            if not any(float(eq @ m) > 1 - 1e-9 for m in normals):
+                normals.append(eq)
+        normals = np.array(normals)
+        offsets = np.max(normals @ v.T, axis=1)
+        on = (v @ normals.T) >= offsets[None, :] - 1e-9 * (scale + float(np.abs(v).max()))
+        edges = []
+        for i in range(len(v)):
+            for j in range(i + 1, len(v)):
+                if np.count_nonzero(on[i] & on[j]) >= 2:
+                    edges.append((v[i], v[j]))
+        desc = (normals, offsets, normals, np.array(edges).reshape(-1, 2, 3))
+    return desc
+
+
+def within_distance(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, piece: ConvexPiece,
+                    radius: float) -> np.ndarray:
+    """``d(p, piece) <= radius`` for each point ``p`` of the lattice ``xs × ys × zs``
+    (a bool array of shape (len(xs), len(ys), len(zs))), exactly up to rounding.
+
+    ``piece ⊕ ball`` is the union of the piece, the facet slabs (points whose projection on
+    a facet's plane lies in the piece, at most ``radius`` from that plane) and the edge
+    capsules; each is tested directly.
+    """
+    v = piece.vertices
+    if len(v) == 1:
+        return _capsule(xs, ys, zs, v[0], v[0], radius)
+    if len(v) == 2:
+        return _capsule(xs, ys, zs, v[0], v[1], radius)
+    normals, offsets, facets, edges = _piece_description(piece)
+    out = np.ones((len(xs), len(ys), len(zs)), dtype=bool)
+    for n, hn in zip(normals, offsets):
+        out &= _linear(xs, ys, zs, n, hn) <= 0.0
+    for n, hn in zip(facets, np.max(facets @ v.T, axis=1)):
+        s = _linear(xs, ys, zs, n, hn)
+        cand = np.argwhere((np.abs(s) <= radius) & ~out)
+        if len(cand) == 0:
+            continue
+        y = np.stack([xs[cand[:, 0]], ys[cand[:, 1]], zs[cand[:, 2]]], axis=1)
+        y -= s[cand[:, 0], cand[:, 1], cand[:, 2], None] * n
+        tol = 1e-12 * max(1.0, float(np.abs(offsets).max()))
+        inside = np.all(y @ normals.T <= offsets + tol, axis=1)
+        c = cand[inside]
+        out[c[:, 0], c[:, 1], c[:, 2]] = True
+    for a, b in edges:
+        out |= _capsule(xs, ys, zs, a, b, radius)
+    return out
+
+
+def _linear(xs, ys, zs, n, h):
+    """``n·p − h`` on the lattice (separable)."""
+    return ((n[0] * xs - h)[:, None, None] + (n[1] * ys)[None, :, None]) + (n[2] * zs)[None, None, :]
+
+
+def _capsule(xs, ys, zs, a, b, radius):
+    """``d(p, [a, b]) <= radius`` on the lattice ``xs × ys × zs``."""
+    ab = np.asarray(b, float) - np.asarray(a, float)
+    dx, dy, dz = xs - a[0], ys - a[1], zs - a[2]
+    sq = (dx ** 2)[:, None, None] + (dy ** 2)[None, :, None] + (dz ** 2)[None, None, :]
+    denom = float(ab @ ab)
+    if denom <= 0:
+        return sq <= radius * radius
+    dot = ((ab[0] * dx)[:, None, None] + (ab[1] * dy)[None, :, None]) + (ab[2] * dz)[None, None, :]
+    t = np.clip(dot / denom, 0.0, 1.0)
+    # |p − a − t·ab|² = |p − a|² − 2t (p − a)·ab + t² |ab|²
+    d2 = sq - t * (2.0 * dot - t * denom)
+    return d2 <= radius * radius
+
+
+#: radius reduction (m) that absorbs rounding in the ball test's distance comparisons
+_BALL_ROUNDING = 1e-9
+
+
+def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarray:
+    """Voxels every point of which lies within ``radius`` of one hand piece or sphere.
+
+    A voxel (a closed cube) lies in the convex set ``{x : d(x, P) <= radius}`` of a convex
+    piece ``P`` iff its eight corners do, so the corners are tested.  Pieces
+    under-approximate the hand, which only leaves more voxels free.
+    """
+    r = radius - _BALL_ROUNDING
+    blocked = np.zeros(grid.shape, dtype=bool)
+    if r <= 0:
+        return blocked
+    o, h = np.asarray(grid.origin), grid.voxel_size
+    shape = np.asarray(grid.shape)
+
+    def region(lo, hi):
+        a = np.clip(np.floor((lo - o) / h).astype(int) - 1, 0, shape)
+        b = np.clip(np.ceil((hi - o) / h).astype(int) + 1, 0, shape)
+        if np.any(b <= a):
+            return None
+        return a, b
+
+    def corners(a, b):
+        axes = [o[k] + np.arange(a[k], b[k] + 1) * h for k in range(3)]
+        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        return pts, tuple(int(b[k] - a[k] + 1) for k in range(3))
+
+    def fill(a, b, inside):
+        c = inside
+        full = (c[:-1, :-1, :-1] & c[1:, :-1, :-1] & c[:-1, 1:, :-1] & c[:-1, :-1, 1:]
+                & c[1:, 1:, :-1] & c[1:, :-1, 1:] & c[:-1, 1:, 1:] & c[1:, 1:, 1:])
+        blocked[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= full
+
+    for piece in hand.pieces:
+        reg = region(piece.vertices.min(axis=0) - r, piece.vertices.max(axis=0) + r)
+        if reg is None:
+            continue
+        a, b = reg
+        xs, ys, zs = (o[k] + np.arange(a[k], b[k] + 1) * h for k in range(3))
+        fill(a, b, within_distance(xs, ys, zs, piece, r))
+    for s in hand.spheres:
+        reg = region(s[:3] - s[3] - r, s[:3] + s[3] + r)
+        if reg is None:
+            continue
+        pts, cshape = corners(*reg)
+        fill(*reg, (np.linalg.norm(pts - s[:3], axis=1) <= s[3] + r).reshape(cshape))
+    return blocked
+
+
+def ball_grid(hand: HandGeometry, x0, h: float) -> VoxelGrid:
+    """A box for the inscribed-ball test: the hand's bounding box (and the start) plus two
+    voxels.  Any box is sound for CAGED (a component that does not touch its boundary is
+    enclosed); this one holds every pocket inside the hand."""
+    lo, hi = hand.bounds()
+    x0 = np.asarray(x0, float)
+    lo = np.minimum(lo, x0) - 2 * h
+    hi = np.maximum(hi, x0) + 2 * h
+    n = tuple(int(v) for v in np.ceil((hi - lo) / h - 1e-9).astype(int))
+    return VoxelGrid(tuple(float(v) for v in lo), float(h), n)
+
+
+def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_voxel,
+               want_voxels: bool = False, blocked: np.ndarray | None = None):
+    """Orientation-free CAGED proof by the inscribed ball.
+
+    A voxel is blocked when every position in it puts a hand point within the object's
+    inscribed radius of the reference point (:func:`ball_blocked`), whatever the
+    orientation.  Returns ``(proved, volume, free_components, note)``; the components are
+    those of the over-approximated free space of the reference point.  With
+    ``want_voxels`` a proof also returns the centres (K, 3) of the confining component.
+    ``blocked``: :func:`ball_blocked` of this grid when already computed.
+    """
+    if obj.inradius <= 0:
+        return False, 0.0, 0, "the object has no inscribed ball about its reference point"
+    if blocked is None:
+        blocked = ball_blocked(hand, obj.inradius, vgrid)
+    s = summarize(blocked)
+    flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
+    if not s.is_free(flat)[0]:
+        return False, 0.0, 0, "start cell blocked (inconsistent: the start pose is free)"
+    label = int(s.label_at(flat)[0])
+    components = s.n_bounded + int(s.has_unbounded)
+    if label < 0:
+        return False, 0.0, components, "the reference point can reach the boundary"
+    voxels = s.bounded_index[s.bounded_label == label]
+    count = len(voxels)
+    if want_voxels:
+        centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
+        return (True, count * vgrid.voxel_size ** 3, components,
+                f"reference point confined to {count} voxels", centres)
+    return True, count * vgrid.voxel_size ** 3, components, f"reference point confined to {count} voxels"
+
+
+def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced, start_voxel, q0,
+                   progress=None):
+    """Per-orientation CAGED proof with the shrunken polytope.
+
+    Returns ``(proved, volume, free_components, note, extra)`` (components of the linked
+    over-approximated free space).  ``extra``: on a proof the centres (K, 3) of the
+    confining voxels; when the over-approximated free space reaches the boundary,
+    ``(slices, start label)`` to guide an escape search; otherwise ``None``.
+    """
+    if obj.kind != "box":
+        return False, 0.0, 0, "only for convex polytopes (boxes)", None
+    k = shrunken_polytope(obj.parts[0], reduced.covering_radius, voxel_error(vgrid.voxel_size),
+                          obj.symmetry)
+    if k is None:
+        return False, 0.0, 0, "the shrunken polytope is empty", None
+    shrunk = ObjectShape("shrunken", obj.dimensions, (k,), obj.circumradius, 0.0, obj.symmetry,
+                         f"shrunken {obj.source}")
+    graph, slices = evaluate_all(hand, shrunk, vgrid, reduced, progress)
+    oi = int(reduced.nearest(q0[None])[0])
+    s = slices[oi]
+    flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
+    if not s.is_free(flat)[0]:
+        return False, 0.0, 0, "start cell blocked (inconsistent: the start pose is free)", None
+    label = int(s.label_at(flat)[0])
+    node = graph.node(oi, label)
+    count = graph.component_count()
+    if graph.same(node, graph.infinity):
+        return (False, 0.0, count, "the over-approximated free space reaches the boundary",
+                (slices, label))
+    members = graph.members(node)
+    voxels = np.unique(np.concatenate([slices[i].bounded_index[slices[i].bounded_label == lab]
+                                       for i, lab in members]))
+    centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
+    return True, len(voxels) * vgrid.voxel_size ** 3, count, (
+        f"bounded over {len({i for i, _ in members})} orientations, {len(voxels)} voxels"), centres
+
+
+def _start_label(slices, vgrid: VoxelGrid, oi: int, start_voxel):
+    """Label of the start cell in slice ``oi`` (a free neighbour's when its centre is blocked);
+    ``None`` when it cannot be placed.  -1 means the unbounded free space."""
+    s = slices[oi]
+    for v in [tuple(start_voxel)] + _neighbours(vgrid, start_voxel):
+        flat = np.array([np.ravel_multi_index(v, vgrid.shape)])
+        if s.is_free(flat)[0]:
+            return int(s.label_at(flat)[0])
+    return None
+
+
+def _neighbours(vgrid: VoxelGrid, voxel):
+    out = []
+    for a in (-1, 0, 1):
+        for b in (-1, 0, 1):
+            for c in (-1, 0, 1):
+                v = (voxel[0] + a, voxel[1] + b, voxel[2] + c)
+                if v != tuple(voxel) and all(0 <= v[k] < vgrid.shape[k] for k in range(3)):
+                    out.append(v)
+    return out
+
+
+def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGrid,
+                    n_orientations: int, base: dict, t0: float, progress=None,
+                    time_budget: float = DEFAULT_TIME_BUDGET) -> CageResult:
+    """Prove CAGED or ESCAPES, refining until one proof holds or the budget is spent.
+
+    Attempts, in order (each one is recorded in the result's ``detail``):
+
+    1. the inscribed-ball CAGED test at the query's voxel size (orientation-free, cheap);
+    2. spheres (orientation-free): an escape path planned directly, re-planned on finer
+       local voxels where it fails, alternating with the ball test at finer voxels;
+    3. other objects, per orientation grid (the requested one, then ×8 while the predicted
+       cost fits the budget): the nominal cell graph and an escape path along its chain
+       (legs re-planned on finer local voxels, orientations searched locally around narrow
+       passages); the ball test at finer voxels; the shrunken-polytope CAGED test (boxes),
+       whose over-approximated chain also guides an escape search; a direct escape search
+       from the start.
+
+    The start pose must already be proved collision-free by the exact test
+    (:func:`cage_ros.engine.cobstacle.point_in_collision`; :func:`cage_ros.engine.query.check_cage`
+    answers IN_COLLISION before calling this).
+
+    ``time_budget`` (seconds, counted from ``t0``) bounds the whole query: refinement stops
+    when the next step is predicted not to fit, and planning gives up at the deadline.
+    """
+    from .escape import EscapePlanner, PlanTimeout
+
+    x0 = np.asarray(x0, float)
+    q0 = np.asarray(q0, float)
+    deadline = t0 + time_budget
+    attempts: list[Attempt] = []
+    h = vgrid.voxel_size
+    state = {"evaluated": 0, "count": 0, "direct_tried": False}
+
+    def result(verdict, certified, volume=0.0, path=(), extra=""):
+        tried = "; ".join(str(a) for a in attempts)
+        detail = f"certified: {extra}" if certified else f"not proved: {tried}"
+        if certified and len(attempts) > 1:
+            detail += f" (tried: {tried})"
+        return CageResult(verdict, certified, state["count"], volume,
+                          orientations_evaluated=state["evaluated"],
+                          compute_time=time.perf_counter() - t0, detail=detail,
+                          escape_path=[(np.asarray(p, float), np.asarray(q, float)) for p, q in path],
+                          **base)
+
+    def remaining():
+        return deadline - time.perf_counter()
+
+    def planner(theta, max_refine=3, until=None):
+        return EscapePlanner(hand, obj, x0, q0, h, theta, deadline if until is None else until,
+                             max_refine=max_refine)
+
+    ball_state = {"cost": None, "level": 0}
+
+    def try_ball(level):
+        """The ball test at voxel h/2^level; a CageResult when proved, else None."""
+        fine = h / 2 ** level
+        if ball_state["cost"] is not None:
+            predicted = ball_state["cost"] * 8 ** (level - ball_state["level"])
+            if predicted > remaining():
+                attempts.append(Attempt("inscribed ball", 1, fine,
+                                        f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                return None, False
+        t_ball = time.perf_counter()
+        grid = ball_grid(hand, x0, fine)
+        blocked = ball_blocked(hand, obj.inradius, grid) if obj.inradius > 0 else None
+        if level == 0:
+            ball_state["grid"], ball_state["blocked"] = grid, blocked
+        out = ball_proof(hand, obj, grid, grid.index_of(x0), want_voxels=True, blocked=blocked)
+        proved, volume, count, note = out[:4]
+        ball_state["cost"], ball_state["level"] = time.perf_counter() - t_ball, level
+        if obj.is_sphere and count:
+            state["count"] = count  # for a sphere this is its (over-approximated) free space
+        attempts.append(Attempt("inscribed ball", 1, fine, note))
+        if proved:
+            state["count"] = count
+            res = result(Verdict.CAGED, True, volume,
+                         extra=f"inscribed-ball test at {fine:g} m voxels: {note}")
+            res.caged_voxels = _on_lattice(out[4], vgrid)
+            return res, True
+        return None, True
+
+    def try_refined_ball():
+        """The ball test with the voxels near the passages sub-divided (``refine``); a
+        CageResult when proved, else None."""
+        from .refine import REFINE_FACTORS, refined_ball_proof
+
+        grid, blocked = ball_state.get("grid"), ball_state.get("blocked")
+        if blocked is None or ball_state["cost"] is None:
+            return None
+        for factor in REFINE_FACTORS:
+            predicted = ball_state["cost"] * factor ** 2
+            if predicted > remaining():
+                attempts.append(Attempt("refined inscribed ball", 1, h / factor,
+                                        f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                return None
+            out = refined_ball_proof(hand, obj.inradius, grid, blocked, x0, factor,
+                                     deadline=deadline)
+            attempts.append(Attempt("refined inscribed ball", 1, h / factor, out.note))
+            if out.proved:
+                state["count"] = out.components
+                res = result(Verdict.CAGED, True, out.volume,
+                             extra=f"inscribed-ball test, voxels near the passages refined to "
+                                   f"{h / factor:g} m: {out.note}")
+                res.caged_voxels = _on_lattice(out.caged_centres, vgrid)
+                return res
+            if out.patch_voxels == 0:
+                return None  # nothing to refine (or refinement cannot close the passage)
+        return None
+
+    def try_plan(label, run):
+        try:
+            path, note, stats = run()
+        except PlanTimeout:
+            return None, "time budget spent while planning"
+        if path is not None:
+            ok, why = verify_path(hand, obj, path, start=(x0, q0))
+            if not ok:  # the planner checks as it goes; this is the final, independent pass
+                return None, f"planned path rejected by the final check: {why}"
+            return path, (f"path of {len(path)} poses checked as a continuous motion"
+                          + (f" ({stats})" if stats else ""))
+        return None, note + (f" ({stats})" if stats else "")
+
+    def try_direct(theta, samples):
+        """One leg from the start to the outside, orientation searched near the start's."""
+        def run():
+            pl = planner(theta)
+            path, note = _direct_escape(pl, vgrid)
+            return path, note, pl.stats.summary() if pl.stats.legs else ""
+
+        path, dnote = try_plan("direct", run)
+        attempts.append(Attempt("direct escape (orientation search from the start)", samples, h,
+                                dnote))
+        if path is not None:
+            return result(Verdict.ESCAPES, True, path=path, extra=dnote)
+        return None
+
+    # the cheapest escape: one straight translation out of the hand at the start orientation
+    def run_straight():
+        return planner(0.0).straight_exit(), "no straight translation out is free", ""
+
+    path, note = try_plan("straight", run_straight)
+    if path is not None:
+        return result(Verdict.ESCAPES, True, path=path,
+                      extra=f"a straight translation out of the hand: {note}")
+    attempts.append(Attempt("straight escape (26 directions)", 1, h, note))
+
+    # check_cage proved the start collision-free by the exact test before calling this
+    search = None if obj.is_sphere else EscapeSearch(hand, obj, x0, q0, deadline, start_free=True)
+
+    def try_sampling(share: float, cap: float = math.inf, more_nodes: int | None = None):
+        """Grow the sampling-based search (one tree for the whole query) for ``share`` of
+        the time left (at most ``cap`` seconds) or by ``more_nodes`` poses, whichever comes
+        first; a CageResult when it found a path that the final check proves."""
+        if search is None or remaining() <= 0:
+            return None
+        until = time.perf_counter() + min(share * remaining(), cap)
+        nodes = None if more_nodes is None else search.tree.n + more_nodes
+        path, note = try_plan("sampling", lambda: (search.run(until, nodes), "no path found yet", ""))
+        note = f"{note} ({search.stats.summary()})"
+        attempts.append(Attempt("sampling-based escape search", 1, h, note))
+        if path is not None:
+            return result(Verdict.ESCAPES, True, path=path, extra=note)
+        return None
+
+    # a short probe of the search first: most turning escapes take it a few tens of ms,
+    # less than the ball test; the tree is kept and grown again below
+    res = try_sampling(SAMPLING_PROBE_SHARE, SAMPLING_PROBE_CAP, SAMPLING_PROBE_NODES)
+    if res is not None:
+        return res
+
+    res, _ = try_ball(0)
+    if res is not None:
+        return res
+
+    res = try_sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
+    if res is not None:
+        return res
+    res = try_refined_ball()
+    if res is not None:
+        return res
+
+    if obj.is_sphere or (isinstance(obj.symmetry, str) and obj.symmetry == "full"):
+        for k in range(1, 5):
+            if remaining() <= 0:
+                break
+
+            def run(k=k):
+                pl = planner(0.0, max_refine=k)
+                path, note = _direct_escape(pl, vgrid)
+                return path, note, pl.stats.summary()
+
+            path, note = try_plan("escape", run)
+            attempts.append(Attempt("escape path", 1, h / 2 ** k, note))
+            if path is not None:
+                return result(Verdict.ESCAPES, True, path=path, extra=note)
+            res, ran = try_ball(k)
+            if res is not None:
+                return res
+            if not ran:
+                break
+        return result(Verdict.UNCERTAIN, False)
+
+    per_orientation = None
+    def chain_planner(red, oi, slices, label, ensure=None, until=None):
+        """A ``try_plan`` job: an escape path along a chain of free cells of ``slices``
+        (planning stops at ``until``, default the query's deadline)."""
+        def run():
+            pl = planner(red.covering_radius, until=until)
+            path, note = pl.plan_chain(slices, red, vgrid, oi, label, ensure=ensure)
+            return path, note, pl.stats.summary() if pl.stats.legs else ""
+        return run
+
+    def direct_once(red):
+        """The direct escape search, the first time it is asked for while time is left."""
+        if state["direct_tried"] or remaining() <= 0:
+            return None
+        state["direct_tried"] = True
+        return try_direct(red.covering_radius, red.samples_represented)
+
+    ball_level = 1
+    for level, n in enumerate([s for s in orientations.VALID_SIZES if s >= n_orientations]):
+        if remaining() <= 0:
+            break
+        if level:  # between orientation levels, the search gets its share again
+            res = try_sampling(SAMPLING_LEVEL_SHARE)
+            if res is not None:
+                return res
+        t_reduce = time.perf_counter()
+        red = orientations.reduce(orientations.grid(n), obj.symmetry)
+        passes = 2 if obj.kind == "box" else 1
+        level_start = time.perf_counter()
+        store = slice_store(hand, obj, vgrid, red)
+        oi = int(red.nearest(q0[None])[0])
+        if per_orientation is None:
+            # the first level: time one orientation to predict the nominal evaluation
+            t_one = time.perf_counter()
+            if store.slices[oi] is None:
+                store.ensure([oi], progress)
+            else:
+                summarize(rasterize(hand, obj, quat_to_matrix(q0), vgrid))
+            per_orientation = (time.perf_counter() - t_one) / max(1, min(worker_count(), 4))
+            predicted = per_orientation * red.n
+            label_level = "nominal graph"
+        else:
+            predicted = per_orientation * red.n * passes + (time.perf_counter() - t_reduce)
+            label_level = "refinement"
+        fits = predicted <= remaining()
+        saved_base = dict(base)
+        base["orientation_samples"] = int(red.samples_represented)
+        base["covering_radius"] = float(red.covering_radius)
+        # The chain search evaluates orientations lazily: only those its breadth-first
+        # search reaches (all of them only when the start's component is bounded).  When
+        # the whole level is predicted not to fit, it gets a third of the time left (the
+        # rest is for the finer ball tests, which may prove CAGED instead).
+        until = deadline if fits else time.perf_counter() + remaining() / 3
+
+        def past_until():
+            if time.perf_counter() > until:
+                raise PlanTimeout()
+
+        def batch_size():  # what fits before `until`, at least one parallel batch
+            rate = max(per_orientation, store.seconds_per_orientation or 0.0, 1e-4)
+            smallest = MIN_PARALLEL if worker_count() > 1 else 1
+            return min(store.BATCH, max(smallest, int((until - time.perf_counter()) / rate)))
+
+        def ensure(idx):
+            store.ensure(idx, progress, check=past_until, batch_size=batch_size)
+
+        plan_time = 0.0
+        eval_start = store.eval_seconds
+        store.ensure([oi], progress)
+        label = _start_label(store, vgrid, oi, start_voxel := vgrid.index_of(x0))
+        if label is None:
+            attempts.append(Attempt("escape path", red.samples_represented, h,
+                                    "the start cell cannot be placed at this resolution"))
+        else:
+            t_plan = time.perf_counter()
+            path, note = try_plan("escape", chain_planner(red, oi, store, label, ensure, until))
+            # planning time without the orientations the search evaluated on the way
+            plan_time = time.perf_counter() - t_plan - (store.eval_seconds - eval_start)
+            attempts.append(Attempt("escape path", red.samples_represented, h,
+                                    f"{note} ({store.evaluated} of {red.n} orientations evaluated)"))
+            if path is not None:
+                state["evaluated"] += store.evaluated
+                state["count"] = store.partial_graph().component_count()
+                return result(Verdict.ESCAPES, True, path=path, extra=note)
+        # the rest of the level must still fit (the chain search may have used the time)
+        missing = len(store) - store.evaluated
+        rest = missing * max(per_orientation, store.seconds_per_orientation or 0.0)
+        if fits and rest > remaining():
+            fits, predicted = False, rest
+        if not fits or remaining() <= 0:
+            state["evaluated"] += store.evaluated
+            state["count"] = max(state["count"], store.partial_graph().component_count())
+            base.clear()
+            base.update(saved_base)
+        if not fits:
+            attempts.append(Attempt(label_level, red.samples_represented, h,
+                                    f"skipped: predicted {predicted:.0f} s exceeds the "
+                                    f"{max(remaining(), 0):.0f} s left of the budget"))
+            res = direct_once(red)
+            if res is not None:
+                return res
+            while remaining() > 0:
+                res, ran = try_ball(ball_level)
+                if res is not None:
+                    return res
+                if not ran:
+                    break
+                ball_level += 1
+            break
+        if remaining() <= 0:
+            break
+        graph, slices = evaluate_all(hand, obj, vgrid, red, progress, store=store)  # the rest
+        state["evaluated"] += red.n
+        state["count"] = graph.component_count()
+        # the level's evaluation and linking (lazy or not), without the chain planning
+        nominal_cost = time.perf_counter() - level_start - plan_time
+        if remaining() <= 0:
+            break
+        res, ran = try_ball(ball_level)
+        if res is not None:
+            return res
+        ball_level += int(ran)
+        if remaining() <= 0:
+            break
+        poly_cost, poly_ran = 0.0, False
+        if obj.kind == "box" and nominal_cost > remaining():
+            attempts.append(Attempt("shrunken polytope", red.samples_represented, h,
+                                    f"skipped: predicted {nominal_cost:.0f} s exceeds the budget left"))
+        elif obj.kind == "box":
+            t_poly = time.perf_counter()
+            ok, volume, pcount, pnote, guide = polytope_proof(hand, obj, vgrid, red, start_voxel,
+                                                              q0, progress)
+            poly_cost, poly_ran = time.perf_counter() - t_poly, True
+            state["evaluated"] += red.n
+            attempts.append(Attempt("shrunken polytope", red.samples_represented, h, pnote))
+            if ok:
+                state["count"] = pcount
+                res = result(Verdict.CAGED, True, volume, extra=f"shrunken-polytope test: {pnote}")
+                res.caged_voxels = guide  # on a proof, the last item holds the region's voxels
+                return res
+            if not ok and guide is not None and remaining() > 0:
+                gslices, glabel = guide
+                path, gnote = try_plan("guide", chain_planner(red, oi, gslices, glabel))
+                attempts.append(Attempt("escape path along the over-approximated chain",
+                                        red.samples_represented, h, gnote))
+                if path is not None:
+                    return result(Verdict.ESCAPES, True, path=path, extra=gnote)
+        # cost of evaluating one orientation (both passes), for predicting the next level
+        per_orientation = (nominal_cost + poly_cost) / (red.n * (1 + int(poly_ran)))
+        res = direct_once(red)
+        if res is not None:
+            return res
+        if remaining() > 0:
+            res, ran = try_ball(ball_level)
+            if res is not None:
+                return res
+            ball_level += int(ran)
+    res = try_sampling(1.0)  # whatever time is left
+    if res is not None:
+        return res
+    return result(Verdict.UNCERTAIN, False)
+
+
+def _on_lattice(centres: np.ndarray, vgrid: VoxelGrid) -> np.ndarray:
+    """Centres of the voxels of ``vgrid``'s lattice that hold any of ``centres`` (for drawing
+    a region found on a finer grid with the query's voxel size)."""
+    o, h = np.asarray(vgrid.origin), vgrid.voxel_size
+    idx = np.unique(np.floor((np.asarray(centres) - o) / h).astype(np.int64), axis=0)
+    return o + (idx + 0.5) * h
+
+
+def _direct_escape(pl, vgrid: VoxelGrid):
+    """One leg from the start to the outside at an orientation searched near the start's."""
+    from .escape import Leg
+
+    trivial = pl.trivial_exit()
+    if trivial is not None:
+        return trivial, ""
+    lo = np.asarray(vgrid.origin)
+    hi = lo + np.asarray(vgrid.shape) * vgrid.voxel_size
+    leg = Leg(pl.x0.copy(), None, lo, hi)
+    res = pl.run_leg(pl.q0, pl.q0, leg, optimise=True)
+    if res is None:
+        return None, "no checked path"
+    return [(pl.x0.copy(), pl.q0.copy())] + res[1], ""

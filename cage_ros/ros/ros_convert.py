@@ -1,0 +1,623 @@
+"""Messages ↔ engine types: the edge between ROS and the (ROS-free) caging engine.
+
+Everything here is a plain function over message objects and numpy arrays; nothing
+imports rclpy, so it is tested without a ROS graph.  The node (:mod:`cage_ros.ros.node`)
+calls these at its edges.
+
+Units: metres, radians (metres for prismatic joints), seconds; quaternions (x, y, z, w).
+
+Joint-state intake rules (:func:`joint_update`)
+-----------------------------------------------
+* The message must name at least one joint and at most :data:`MAX_JOINT_NAMES`; the names
+  must be non-empty and distinct; ``position`` must be as long as ``name``, and
+  ``velocity`` / ``effort`` empty or as long as ``name`` (as ``sensor_msgs/JointState``
+  defines them) — otherwise the whole message is refused (:class:`IntakeError`).  The size
+  limit is checked first, so a huge message costs no more than its deserialisation.
+* Names the hand does not have are ignored (joint_states usually carry an arm's joints too).
+* A non-finite (NaN/inf) position of one of the hand's joints refuses the whole message:
+  applying only part of it could produce a posture that never existed.
+* A position outside the joint's URDF limits by at most its tolerance (the node's
+  ``joint_limit_tolerance`` / ``prismatic_limit_tolerance``) is clamped into them and
+  reported (``JointUpdate.clamped``): encoders overshoot limits by noise; the geometry is
+  computed at the nearest posture the URDF allows.  A position further out (``1e300``, a
+  unit mistake, a broken driver) is not a posture of this hand: the whole message is
+  refused (:class:`OutOfLimitsError`), as for a non-finite one.
+* ``header.stamp`` must be a valid time (``sec >= 0``, ``nanosec < 10**9``,
+  :func:`check_stamp`); its order against earlier messages is the node's business
+  (:func:`stamp_order`).
+
+Messages that quote the input (names, frames) are bounded: long lists are shortened
+(:func:`short_list`) and long strings cut (:func:`shown`), so a hostile message cannot
+produce a megabyte of log.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseArray
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from cage_ros_interfaces.msg import CageVerdict
+
+from ..engine.geometry import HandGeometry, quat_to_matrix
+from ..engine.objects import (MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, MeshReport, ObjectShape, ShapeError,
+                              from_indexed_mesh, from_primitive)
+from ..engine.orientations import quat_multiply
+from ..engine.result import CageResult, Verdict
+
+#: refuse joint_states messages with more names than this (a malformed or hostile message)
+MAX_JOINT_NAMES = 10_000
+#: a stamp older than the newest one already applied to the same joint by at most this much
+#: (ns) is a late, out-of-order message and is refused; a larger step back is a clock reset
+#: (a bag replayed in a loop, a simulation reset) and is accepted
+STAMP_REORDER_WINDOW_NS = 1_000_000_000
+#: a stamp further ahead of the node's clock than this (ns) is accepted with a warning
+STAMP_FUTURE_WARN_NS = 1_000_000_000
+#: longest string quoted in a refusal message (characters)
+MAX_SHOWN_CHARS = 80
+#: most voxels drawn in the caged-region CUBE_LIST (a subsample beyond this)
+DEFAULT_MAX_MARKER_VOXELS = 20_000
+
+
+class IntakeError(ValueError):
+    """A joint_states message that is refused as a whole; the message says why."""
+
+
+class OutOfLimitsError(IntakeError):
+    """A joint_states position further outside its joint's limits than the tolerance."""
+
+
+# ----------------------------------------------------------------------------- time
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """``builtin_interfaces/Time`` → integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    """Integer nanoseconds (≥ 0) → ``builtin_interfaces/Time``."""
+    ns = max(int(ns), 0)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def check_stamp(stamp: Time, what: str = "header.stamp") -> int:
+    """A message stamp as integer nanoseconds; raises :class:`IntakeError` for an invalid time.
+
+    ``builtin_interfaces/Time`` allows a negative ``sec`` and a ``nanosec`` of 10**9 or more;
+    neither is a time ROS can represent (``rclpy.time.Time`` refuses both).
+    """
+    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
+    if sec < 0 or nanosec >= 1_000_000_000:
+        raise IntakeError(f"{what} (sec={sec}, nanosec={nanosec}) is not a valid time "
+                          "(sec must be >= 0 and nanosec < 1000000000)")
+    return sec * 1_000_000_000 + nanosec
+
+
+def stamp_order(stamp_ns: int, newest_ns: int | None,
+                window_ns: int = STAMP_REORDER_WINDOW_NS) -> str:
+    """How a stamp relates to the newest stamp already applied to the same joints.
+
+    ``'new'``: not older (equal stamps count as new: some publishers never update them);
+    ``'late'``: older by at most ``window_ns`` — an out-of-order message, to be refused;
+    ``'reset'``: older by more — a clock reset (bag loop, simulation reset), to be accepted.
+    """
+    if newest_ns is None or stamp_ns >= newest_ns:
+        return "new"
+    return "late" if newest_ns - stamp_ns <= window_ns else "reset"
+
+
+def shown(text, limit: int = MAX_SHOWN_CHARS) -> str:
+    """``repr(text)``, cut to about ``limit`` characters (for messages that quote input)."""
+    r = repr(text)
+    return r if len(r) <= limit else r[:limit] + f"…' ({len(str(text))} characters)"
+
+
+def short_list(items, limit: int = 6) -> str:
+    """``'a, b, c, … (40 in all)'``: at most ``limit`` items of ``items`` (strings as they are,
+    each cut to :data:`MAX_SHOWN_CHARS`)."""
+    items = list(items)
+    cut = [s if len(s) <= MAX_SHOWN_CHARS else s[:MAX_SHOWN_CHARS] + "…"
+           for s in (str(i) for i in items[:limit])]
+    return ", ".join(cut) + (f", … ({len(items)} in all)" if len(items) > limit else "")
+
+
+# ----------------------------------------------------------------------------- joints
+
+
+@dataclass(frozen=True)
+class JointUpdate:
+    """What one joint_states message says about the hand.
+
+    positions : the hand's joints named in the message → position (rad or m), clamped.
+    ignored : names in the message that the hand does not have.
+    clamped : hand joints whose position was outside the URDF limits by at most the
+        tolerance (and was clamped).
+    """
+
+    positions: dict[str, float]
+    ignored: tuple[str, ...] = ()
+    clamped: tuple[str, ...] = ()
+
+
+def check_joint_arrays(names: Sequence[str], positions: Sequence[float],
+                       velocity: Sequence[float] = (), effort: Sequence[float] = (),
+                       what: str = "") -> None:
+    """The structure of a ``sensor_msgs/JointState``: raises :class:`IntakeError` unless there
+    are 1 to :data:`MAX_JOINT_NAMES` distinct, non-empty names, as many positions, and
+    ``velocity`` / ``effort`` are empty or as long as ``name``.  Costs O(len(names)).
+    """
+    pre = f"{what}: " if what else ""
+    n_names, n_pos = len(names), len(positions)
+    if n_names > MAX_JOINT_NAMES:
+        raise IntakeError(f"{pre}{n_names} joint names (more than {MAX_JOINT_NAMES})")
+    if n_names == 0:
+        raise IntakeError(f"{pre}no joint names ({n_pos} positions); nothing to apply")
+    if n_names != n_pos:
+        raise IntakeError(f"{pre}{n_names} joint names but {n_pos} positions")
+    for field_name, arr in (("velocity", velocity), ("effort", effort)):
+        if len(arr) not in (0, n_names):
+            raise IntakeError(f"{pre}{n_names} joint names but {len(arr)} {field_name} values "
+                              f"({field_name} must be empty or one per name)")
+    seen: set[str] = set()
+    dups: set[str] = set()
+    for n in names:
+        if n in seen:
+            dups.add(n)
+        seen.add(n)
+    if dups:
+        raise IntakeError(f"{pre}duplicate joint name(s) {short_list(sorted(map(repr, dups)))}")
+    if "" in seen:
+        raise IntakeError(f"{pre}joint name #{list(names).index('')} is empty")
+
+
+def joint_update(names: Sequence[str], positions: Sequence[float],
+                 limits: Mapping[str, tuple[float, float]],
+                 velocity: Sequence[float] = (), effort: Sequence[float] = (),
+                 tolerance: Mapping[str, float] | None = None) -> JointUpdate:
+    """The hand's part of a ``sensor_msgs/JointState`` (see the module docstring for the rules).
+
+    Parameters
+    ----------
+    names, positions : the message's ``name`` and ``position`` arrays.
+    limits : the hand's actuated joints → ``(lower, upper)`` (``Hand.limits()``).
+    velocity, effort : the message's ``velocity`` and ``effort`` arrays (only their lengths
+        are checked; their values are not used).
+    tolerance : joint → how far (rad or m, >= 0) outside its limits a position is still
+        clamped; further out refuses the message.  ``None`` (or a joint not in it):
+        every finite position is clamped.
+
+    Raises
+    ------
+    IntakeError : see :func:`check_joint_arrays`; a non-finite position of one of the hand's
+        joints; :class:`OutOfLimitsError` for a position beyond its limits by more than its
+        tolerance.  The message ends with "message dropped".
+    """
+    try:
+        check_joint_arrays(names, positions, velocity, effort)
+    except IntakeError as exc:
+        raise IntakeError(f"{exc}; message dropped") from None
+    accepted: dict[str, float] = {}
+    ignored: list[str] = []
+    clamped: list[str] = []
+    bad: list[str] = []
+    far: list[str] = []
+    tolerance = tolerance or {}
+    for name, value in zip(names, positions):
+        bounds = limits.get(name)
+        if bounds is None:
+            ignored.append(name)
+            continue
+        x = float(value)
+        if not math.isfinite(x):
+            bad.append(f"{name}={x}")
+            continue
+        lo, hi = bounds
+        if x < lo or x > hi:
+            tol = tolerance.get(name, math.inf)
+            if x < lo - tol or x > hi + tol:
+                far.append(f"{name}={x:g} not in [{lo:g}, {hi:g}] ± {tol:g}")
+                continue
+            clamped.append(name)
+            x = min(max(x, lo), hi)
+        accepted[name] = x
+    if bad:
+        raise IntakeError(f"non-finite position(s) {short_list(bad)}; message dropped")
+    if far:
+        raise OutOfLimitsError(f"position(s) far outside the URDF limits (more than the tolerance, "
+                               f"rad or m): {short_list(far)}; not a posture of this hand, message "
+                               "dropped")
+    return JointUpdate(accepted, tuple(ignored), tuple(clamped))
+
+
+def prismatic_joints(urdf_xml: str, joint_names: Sequence[str]) -> frozenset[str]:
+    """The names among ``joint_names`` of the URDF's prismatic joints (their positions are
+    metres, the others' radians), from the URDF text a :class:`cage_ros.model.hand.Hand` was
+    loaded from (``Hand.urdf_xml``: already checked, no DTD or entities).  Empty when the
+    text cannot be read."""
+    import xml.etree.ElementTree as ET
+
+    wanted = set(joint_names)
+    try:
+        root = ET.fromstring(urdf_xml)
+    except (ET.ParseError, TypeError, ValueError):
+        return frozenset()
+    return frozenset(j.get("name") for j in root.iter("joint")
+                     if j.get("type") == "prismatic" and j.get("name") in wanted)
+
+
+def max_joint_change(a: Mapping[str, float], b: Mapping[str, float]) -> float:
+    """Largest ``|a[j] - b[j]|`` over the joints of either mapping (``inf`` if one lacks a joint)."""
+    if a.keys() != b.keys():
+        return math.inf
+    return max((abs(a[k] - b[k]) for k in a), default=0.0)
+
+
+# ----------------------------------------------------------------------------- poses
+
+
+def pose_to_arrays(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """``geometry_msgs/Pose`` → ``(position (3,), quaternion (4,) x y z w)``, unchecked."""
+    p, q = pose.position, pose.orientation
+    return (np.array([p.x, p.y, p.z], dtype=float),
+            np.array([q.x, q.y, q.z, q.w], dtype=float))
+
+
+def arrays_to_pose(position, quaternion) -> Pose:
+    """``position (3,)`` (m) and ``quaternion (4,)`` (x, y, z, w) → ``geometry_msgs/Pose``."""
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in position)
+    (pose.orientation.x, pose.orientation.y, pose.orientation.z,
+     pose.orientation.w) = (float(v) for v in quaternion)
+    return pose
+
+
+def pose_change(obj: ObjectShape, p0, q0, p1, q1) -> float:
+    """Bound (m) on how far any point of ``obj`` moves between two poses.
+
+    ``|Δposition| + circumradius · Δangle`` (the rotation angle between the quaternions).
+    """
+    dp = float(np.linalg.norm(np.asarray(p1, float) - np.asarray(p0, float)))
+    dot = min(abs(float(np.dot(q0, q1))), 1.0)
+    return dp + obj.circumradius * 2.0 * math.acos(dot)
+
+
+# ----------------------------------------------------------------------------- objects
+
+
+def object_from_msg(primitive) -> ObjectShape:
+    """``shape_msgs/SolidPrimitive`` → :class:`ObjectShape` (raises ``ShapeError``)."""
+    return from_primitive(int(primitive.type), [float(d) for d in primitive.dimensions])
+
+
+def mesh_from_msg(mesh, what: str = "object_mesh") -> tuple[ObjectShape, MeshReport, tuple]:
+    """``shape_msgs/Mesh`` → ``(ObjectShape, MeshReport, key)``, with the checks of a mesh file.
+
+    The vertices (m) are in the object's own frame: its origin is the reference point that
+    an object pose places (as a ``moveit_msgs/CollisionObject`` mesh is placed by its pose;
+    a mesh *file* is re-centred on its bounding box instead).  The counts are checked before
+    anything is converted, so a huge message costs only its deserialisation.  ``key``
+    identifies the geometry (for caches).  Raises ``ShapeError`` naming ``what``.
+    """
+    n_tri, n_vert = len(mesh.triangles), len(mesh.vertices)
+    if n_tri == 0:
+        raise ShapeError(f"{what} has no triangles")
+    if n_tri > MAX_MESH_TRIANGLES:
+        raise ShapeError(f"{what} has {n_tri} triangles; at most {MAX_MESH_TRIANGLES} are supported "
+                         "(simplify it first)")
+    if n_vert > MAX_MESH_VERTICES:
+        raise ShapeError(f"{what} has {n_vert} vertices; at most {MAX_MESH_VERTICES} are supported "
+                         "(simplify it first)")
+    vertices, faces = mesh_to_arrays(mesh)
+    obj, report = from_indexed_mesh(vertices, faces, source=what)
+    shape = "closed" if report.closed else "open"
+    obj = dataclasses.replace(obj, source=f"mesh from {what} ({n_tri} triangles, {shape})")
+    key = ("mesh_msg", vertices.tobytes(), faces.tobytes())
+    return obj, report, key
+
+
+def mesh_to_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """``shape_msgs/Mesh`` → ``(vertices (V, 3) float, triangles (T, 3) int64)``, unchecked."""
+    vertices = np.array([(p.x, p.y, p.z) for p in mesh.vertices], dtype=float).reshape(-1, 3)
+    faces = np.array([tuple(t.vertex_indices) for t in mesh.triangles], dtype=np.int64).reshape(-1, 3)
+    return vertices, faces
+
+
+def mesh_to_msg(vertices, faces):
+    """Vertices (V, 3) in metres and triangles (T, 3) of vertex indices → ``shape_msgs/Mesh``."""
+    from shape_msgs.msg import Mesh, MeshTriangle
+
+    msg = Mesh()
+    msg.vertices = [Point(x=float(x), y=float(y), z=float(z))
+                    for x, y, z in np.asarray(vertices, float).reshape(-1, 3)]
+    msg.triangles = [MeshTriangle(vertex_indices=[int(a), int(b), int(c)])
+                     for a, b, c in np.asarray(faces).reshape(-1, 3)]
+    return msg
+
+
+def mesh_notes(report: MeshReport, what: str = "object_mesh") -> str:
+    """The reply's remark on an accepted mesh: what the engine does with an open mesh and
+    with degenerate triangles; '' for a clean closed mesh."""
+    return "; ".join(f"{what}: {note}" for note in report.notes())
+
+
+# ----------------------------------------------------------------------------- frames
+
+
+def transform_to_arrays(transform) -> tuple[np.ndarray, np.ndarray]:
+    """``geometry_msgs/Transform`` → ``(translation (3,) m, rotation (4,) x y z w)``, unchecked."""
+    t, r = transform.translation, transform.rotation
+    return (np.array([t.x, t.y, t.z], dtype=float), np.array([r.x, r.y, r.z, r.w], dtype=float))
+
+
+def apply_transform(translation, rotation, position, orientation) -> tuple[np.ndarray, np.ndarray]:
+    """A pose in frame S expressed in frame T, given the transform T←S (tf2's
+    ``lookup_transform(T, S, …)``: ``translation`` (3,) m and unit ``rotation`` (x, y, z, w)):
+    ``p_T = R·p_S + t``, ``q_T = r·q_S`` (renormalised)."""
+    r = np.asarray(rotation, float)
+    norm = float(np.linalg.norm(r))
+    if not (np.all(np.isfinite(r)) and abs(norm - 1.0) <= 1e-3):
+        raise ValueError(f"the transform's rotation is not a unit quaternion: {r.tolist()}")
+    r = r / norm
+    t = np.asarray(translation, float)
+    if not np.all(np.isfinite(t)):
+        raise ValueError(f"the transform's translation is not finite: {t.tolist()}")
+    p = quat_to_matrix(r) @ np.asarray(position, float) + t
+    q = quat_multiply(r, np.asarray(orientation, float))
+    return p, q / np.linalg.norm(q)
+
+
+# ----------------------------------------------------------------------------- verdicts
+
+
+def verdict_to_msg(result: CageResult, frame_id: str, stamp: Time) -> CageVerdict:
+    """A :class:`CageResult` as ``cage_ros_interfaces/CageVerdict``."""
+    msg = CageVerdict()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = stamp
+    msg.verdict = int(result.verdict)
+    msg.certified = bool(result.certified)
+    msg.free_components = int(result.free_components)
+    msg.caged_volume = float(result.caged_volume)
+    msg.orientation_samples = int(result.orientation_samples)
+    msg.voxel_size = float(result.voxel_size)
+    msg.escape_path = escape_path_msg(result.escape_path, frame_id, stamp)
+    msg.compute_time = float(result.compute_time)
+    msg.detail = result.detail
+    return msg
+
+
+def unknown_verdict(detail: str, frame_id: str, stamp: Time | None = None) -> CageVerdict:
+    """An ``UNKNOWN`` verdict that says why there is no answer."""
+    msg = CageVerdict()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.verdict = CageVerdict.UNKNOWN
+    msg.detail = detail
+    return msg
+
+
+def escape_path_msg(path, frame_id: str, stamp: Time) -> PoseArray:
+    """A list of ``(position (3,), quaternion (4,))`` as ``geometry_msgs/PoseArray``."""
+    out = PoseArray()
+    out.header.frame_id = frame_id
+    out.header.stamp = stamp
+    out.poses = [arrays_to_pose(p, q) for p, q in path]
+    return out
+
+
+VERDICT_NAMES = {int(v): v.name for v in Verdict}
+
+
+def verdict_name(value: int) -> str:
+    """``2`` → ``'ESCAPES'`` (the name of a CageVerdict constant)."""
+    return VERDICT_NAMES.get(int(value), f"<{int(value)}>")
+
+
+# ----------------------------------------------------------------------------- markers
+
+_GREY = (0.65, 0.65, 0.7, 1.0)
+_VERDICT_COLOURS = {
+    Verdict.CAGED: (0.1, 0.75, 0.2, 0.85),
+    Verdict.ESCAPES: (0.9, 0.2, 0.15, 0.85),
+    Verdict.IN_COLLISION: (0.6, 0.1, 0.6, 0.85),
+}
+_UNDECIDED = (0.95, 0.8, 0.1, 0.85)
+_CAGED_REGION = (0.2, 0.45, 1.0, 0.25)
+_ESCAPE_PATH = (1.0, 0.35, 0.0, 1.0)
+#: line width (m) of hand segments and the escape path in RViz
+LINE_WIDTH = 0.0008
+
+
+def _colour(rgba) -> ColorRGBA:
+    r, g, b, a = rgba
+    return ColorRGBA(r=float(r), g=float(g), b=float(b), a=float(a))
+
+
+def _points(xyz: np.ndarray) -> list[Point]:
+    return [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in np.asarray(xyz, float).reshape(-1, 3)]
+
+
+def convex_triangles(vertices: np.ndarray) -> np.ndarray:
+    """Triangles (T, 3, 3) of the convex hull of ``vertices`` (V, 3); flat hulls are fanned.
+
+    Points and segments give no triangles.
+    """
+    from scipy.spatial import ConvexHull
+
+    pts = np.asarray(vertices, dtype=float).reshape(-1, 3)
+    if len(pts) < 3:
+        return np.zeros((0, 3, 3))
+    centred = pts - pts.mean(axis=0)
+    scale = max(float(np.abs(centred).max()), 1e-12)
+    _, s, vt = np.linalg.svd(centred / scale, full_matrices=False)
+    rank = int(np.sum(s > 1e-9))
+    if rank < 2:
+        return np.zeros((0, 3, 3))
+    if rank == 2:
+        ring = pts[ConvexHull(centred @ vt[:2].T).vertices]
+        return np.stack([np.repeat(ring[:1], len(ring) - 2, axis=0), ring[1:-1], ring[2:]], axis=1)
+    return pts[ConvexHull(pts).simplices]
+
+
+def _marker(ns: str, mid: int, mtype: int, frame_id: str, stamp: Time, rgba) -> Marker:
+    m = Marker()
+    m.header.frame_id = frame_id
+    m.header.stamp = stamp
+    m.ns = ns
+    m.id = mid
+    m.type = mtype
+    m.action = Marker.ADD
+    m.pose.orientation.w = 1.0
+    m.color = _colour(rgba)
+    m.frame_locked = False
+    return m
+
+
+def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
+                  result: CageResult | None, frame_id: str, stamp: Time,
+                  max_voxels: int = DEFAULT_MAX_MARKER_VOXELS) -> MarkerArray:
+    """RViz markers of one answer, all in ``frame_id`` (the hand's base frame).
+
+    The array starts with a ``DELETEALL`` so that markers of an earlier answer (an escape
+    path, a caged region) disappear.  Namespaces: ``hand`` (segments as a LINE_LIST,
+    solid pieces as a TRIANGLE_LIST, spheres), ``object`` (coloured by verdict),
+    ``caged_region`` (a translucent CUBE_LIST of voxel centres, at most ``max_voxels`` of
+    them), ``escape_path`` (a LINE_STRIP of the object's reference point, and a LINE_LIST of
+    the object's outline at a few poses along it).
+    """
+    out = MarkerArray()
+    clear = Marker()
+    clear.header.frame_id = frame_id
+    clear.header.stamp = stamp
+    clear.action = Marker.DELETEALL
+    out.markers.append(clear)
+
+    segments = [p.vertices for p in hand.pieces if p.is_segment]
+    if segments:
+        m = _marker("hand", 0, Marker.LINE_LIST, frame_id, stamp, _GREY)
+        m.scale.x = LINE_WIDTH
+        m.points = _points(np.concatenate(segments, axis=0))
+        out.markers.append(m)
+    solids = [convex_triangles(p.vertices) for p in hand.pieces if not p.is_segment]
+    solids = [t for t in solids if len(t)]
+    if solids:
+        m = _marker("hand", 1, Marker.TRIANGLE_LIST, frame_id, stamp, _GREY)
+        m.scale.x = m.scale.y = m.scale.z = 1.0
+        m.points = _points(np.concatenate(solids, axis=0))
+        out.markers.append(m)
+    for k, (cx, cy, cz, r) in enumerate(np.asarray(hand.spheres, float).reshape(-1, 4)):
+        m = _marker("hand", 2 + k, Marker.SPHERE, frame_id, stamp, _GREY)
+        m.pose.position = Point(x=float(cx), y=float(cy), z=float(cz))
+        m.scale.x = m.scale.y = m.scale.z = 2.0 * float(r)
+        out.markers.append(m)
+
+    out.markers.append(object_marker(obj, position, quaternion, result, frame_id, stamp))
+
+    if result is not None and result.caged_voxels is not None and len(result.caged_voxels):
+        centres = np.asarray(result.caged_voxels, float).reshape(-1, 3)
+        if len(centres) > max_voxels > 0:
+            centres = centres[np.linspace(0, len(centres) - 1, max_voxels).astype(int)]
+        m = _marker("caged_region", 0, Marker.CUBE_LIST, frame_id, stamp, _CAGED_REGION)
+        m.scale.x = m.scale.y = m.scale.z = float(result.voxel_size)
+        m.points = _points(centres)
+        out.markers.append(m)
+    if result is not None and len(result.escape_path) >= 2:
+        m = _marker("escape_path", 0, Marker.LINE_STRIP, frame_id, stamp, _ESCAPE_PATH)
+        m.scale.x = 2 * LINE_WIDTH
+        m.points = _points(np.array([p for p, _ in result.escape_path], dtype=float))
+        out.markers.append(m)
+        outlines = escape_path_outlines(obj, result.escape_path)
+        if len(outlines):
+            m = _marker("escape_path", 1, Marker.LINE_LIST, frame_id, stamp, _ESCAPE_PATH)
+            m.scale.x = LINE_WIDTH
+            m.points = _points(outlines)
+            out.markers.append(m)
+    return out
+
+
+#: poses along an escape path at which the object's outline is drawn
+PATH_OUTLINES = 5
+
+
+def object_edges(obj: ObjectShape) -> np.ndarray:
+    """Line-segment end points (2K, 3) of the object's outline in its own frame: the edges of
+    its polytope parts (three great circles for a sphere)."""
+    from scipy.spatial import ConvexHull
+
+    if obj.is_sphere:
+        a = np.linspace(0.0, 2 * np.pi, 25)
+        c, s_ = np.cos(a) * obj.radius, np.sin(a) * obj.radius
+        z = np.zeros_like(a)
+        rings = [np.stack(v, axis=1) for v in ((c, s_, z), (c, z, s_), (z, c, s_))]
+        return np.concatenate([np.stack([r[:-1], r[1:]], axis=1).reshape(-1, 3) for r in rings])
+    pairs = []
+    for part in obj.parts:
+        v = part.vertices
+        if len(v) < 4 or len(part.face_normals) <= 2:  # a point, segment or flat polygon
+            ring = np.roll(v, -1, axis=0)
+            pairs.append(np.stack([v, ring], axis=1).reshape(-1, 3))
+            continue
+        hull = ConvexHull(v)
+        edges = set()
+        for tri in hull.simplices:
+            for i in range(3):
+                a, b = int(tri[i]), int(tri[(i + 1) % 3])
+                edges.add((min(a, b), max(a, b)))
+        idx = np.array(sorted(edges))
+        pairs.append(v[idx].reshape(-1, 3))
+    return np.concatenate(pairs) if pairs else np.zeros((0, 3))
+
+
+def escape_path_outlines(obj: ObjectShape, path, count: int = PATH_OUTLINES) -> np.ndarray:
+    """The object's outline (LINE_LIST points) at ``count`` poses spread along ``path``."""
+    edges = object_edges(obj)
+    if not len(edges) or len(path) < 2:
+        return np.zeros((0, 3))
+    picks = np.unique(np.linspace(0, len(path) - 1, min(count, len(path))).round().astype(int))
+    out = []
+    for k in picks:
+        position, quaternion = path[k]
+        out.append(edges @ quat_to_matrix(np.asarray(quaternion, float)).T + np.asarray(position, float))
+    return np.concatenate(out)
+
+
+def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | None,
+                  frame_id: str, stamp: Time) -> Marker:
+    """The object at its pose, coloured by the verdict (green caged, red escapes, yellow otherwise)."""
+    rgba = _UNDECIDED if result is None else _VERDICT_COLOURS.get(result.verdict, _UNDECIDED)
+    pose = arrays_to_pose(position, quaternion)
+    primitive = {"box": Marker.CUBE, "sphere": Marker.SPHERE, "cylinder": Marker.CYLINDER}
+    if obj.kind in primitive:
+        m = _marker("object", 0, primitive[obj.kind], frame_id, stamp, rgba)
+        m.pose = pose
+        if obj.kind == "box":
+            m.scale.x, m.scale.y, m.scale.z = (float(d) for d in obj.dimensions)
+        elif obj.kind == "sphere":
+            m.scale.x = m.scale.y = m.scale.z = 2.0 * float(obj.radius)
+        else:  # cylinder: dimensions (height, radius), axis z
+            h, r = obj.dimensions
+            m.scale.x = m.scale.y = 2.0 * float(r)
+            m.scale.z = float(h)
+        return m
+    # cone, mesh: triangles in the object frame, placed by the marker pose
+    if len(obj.solid_triangles):
+        tris = np.asarray(obj.solid_triangles, float)
+    else:
+        parts = [convex_triangles(p.vertices) for p in obj.parts]
+        parts = [t for t in parts if len(t)]
+        tris = np.concatenate(parts, axis=0) if parts else np.zeros((0, 3, 3))
+    m = _marker("object", 0, Marker.TRIANGLE_LIST, frame_id, stamp, rgba)
+    m.pose = pose
+    m.scale.x = m.scale.y = m.scale.z = 1.0
+    m.points = _points(tris)
+    return m
+

@@ -1,0 +1,133 @@
+"""Real hand descriptions from the example-robot-data wheel (a test dependency in
+requirements.in): Allegro (URDF, primitives) and the Psyonic Ability hand of alex_description
+(OBJ collision meshes through package://example-robot-data/..., <mimic> joints), found through
+the ament index of the wheel's prefix, as ROS would find them."""
+
+import importlib.metadata
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cage_ros.engine import objects
+from cage_ros.engine.query import check_cage
+from cage_ros.engine.result import GridSpec, Verdict
+from cage_ros.model.description import DescriptionError, load_hand, subtree
+from cage_ros.model.hand import Hand, HandError
+from cage_ros.model.packages import PackageResolver
+
+#: coarse grid: the tests stay cheap
+GRID = GridSpec(voxel_size=0.002, orientations=576, box_size=None)
+IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def resolver():
+    """The wheel's cmeel.prefix as the only ament prefix (it has an ament index)."""
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        pytest.fail("example-robot-data is not installed: it is a test dependency (requirements.in); "
+                    "run `make setup`")
+    prefix = Path(dist.locate_file("cmeel.prefix"))
+    return PackageResolver(ament_prefix_path=str(prefix), ros_package_path="")
+
+
+@pytest.fixture(scope="module")
+def robots(resolver):
+    return resolver.find("example-robot-data") / "robots"
+
+
+def test_the_wheel_is_an_ament_prefix(resolver, robots):
+    assert (robots / "allegro_hand_description" / "urdf" / "allegro_right_hand.urdf").is_file()
+    # the visual meshes' package:// URIs point at real files through the same lookup
+    text = (robots / "allegro_hand_description" / "urdf" / "allegro_right_hand.urdf").read_text()
+    uris = set(re.findall(r'package://example-robot-data/([^"]+)', text))
+    assert len(uris) >= 10
+    assert all((resolver.find("example-robot-data") / u).is_file() for u in uris)
+
+
+# ----------------------------------------------------------------------------- Allegro
+
+
+@pytest.fixture(scope="module")
+def allegro(resolver, robots):
+    return load_hand(robots / "allegro_hand_description" / "urdf" / "allegro_right_hand.urdf", packages=resolver)
+
+
+def test_allegro_loads(allegro):
+    assert allegro.name == "allegro_hand_right" and allegro.base_frame == "palm_link"
+    assert len(allegro.joint_names) == 16
+    g = allegro.geometry()
+    assert len(g.pieces) == 17 and len(g.spheres) == 4  # boxes and the fingertip spheres
+
+
+def test_allegro_open_hand_escapes_certified(allegro):
+    g = allegro.geometry(allegro.default_positions())  # flat hand (joint_12.0 at its lower limit)
+    res = check_cage(g, objects.from_name("sphere", [0.01]), np.array([0.04, 0.0, 0.05]), IDENTITY,
+                     grid=GRID, mode="certified")
+    assert res.verdict == Verdict.ESCAPES and res.certified, res.detail
+
+
+def test_allegro_colliding_pose(allegro):
+    g = allegro.geometry(allegro.default_positions())
+    palm_centre = g.pieces[0].vertices.mean(axis=0)
+    assert g.piece_links[0] == "palm_link"
+    res = check_cage(g, objects.from_name("sphere", [0.01]), palm_centre, IDENTITY, grid=GRID, mode="certified")
+    assert res.verdict == Verdict.IN_COLLISION
+
+
+# ----------------------------------------------------------------------------- Psyonic
+
+
+@pytest.fixture(scope="module")
+def psyonic_text(robots):
+    whole = (robots / "alex_description" / "urdf" / "alex_psyonic_hands.urdf").read_text()
+    text = subtree(whole, "RightPsyonicAbilityBaseLink", name="psyonic_right")
+    with pytest.raises(DescriptionError, match="'NoSuchLink' is not in the description"):
+        subtree(whole, "NoSuchLink")
+    return text
+
+
+def test_psyonic_vendor_mimic_names_are_refused_clearly(psyonic_text, resolver):
+    """alex_psyonic_hands.urdf's <mimic joint="index_q1"> names a joint that does not exist
+    (the joint is Right_index_q1): refused, naming both."""
+    with pytest.raises(HandError, match=r"joint 'Right_index_q2' mimics unknown joint 'index_q1'"):
+        Hand.from_urdf(psyonic_text, package_dirs=resolver)
+
+
+@pytest.fixture(scope="module")
+def psyonic(psyonic_text, resolver):
+    fixed = re.sub(r'<mimic joint\s*=\s*"(\w+)_q1"', r'<mimic joint="Right_\1_q1"', psyonic_text)
+    return load_hand(fixed, packages=resolver)  # URDF text, as on robot_description
+
+
+def test_psyonic_loads_meshes_and_mimic(psyonic):
+    assert psyonic.joint_names == ("Right_index_q1", "Right_middle_q1", "Right_ring_q1", "Right_pinky_q1",
+                                   "Right_thumb_q1", "Right_thumb_q2")  # the q2 finger joints are mimic
+    g = psyonic.geometry()
+    assert len(g.pieces) > 10_000  # OBJ meshes, one piece per triangle
+    assert {"RightPsyonicAbilityBaseLink", "Right_index_L2", "Right_thumb_L2"} <= set(g.piece_links)
+    # Right_index_q2 = 1.05851325 * Right_index_q1 + 0.72349796 (about z)
+    for q1 in (0.0, 0.8):
+        poses = psyonic.link_poses({"Right_index_q1": q1})
+        rel = np.linalg.inv(poses["Right_index_L1"]) @ poses["Right_index_L2"]
+        rz = np.arctan2(rel[1, 0], rel[0, 0])
+        assert rz == pytest.approx(1.05851325 * q1 + 0.72349796 + 0.084474, abs=1e-9)  # + origin yaw
+    with pytest.raises(HandError, match="mimic joint"):
+        psyonic.geometry({"Right_index_q2": 0.1})
+
+
+def test_psyonic_open_hand_escapes_certified(psyonic):
+    g = psyonic.geometry()  # defaults: fingers straight
+    res = check_cage(g, objects.from_name("sphere", [0.005]), np.array([-0.1, 0.0, 0.17]), IDENTITY,
+                     grid=GRID, mode="certified")
+    assert res.verdict == Verdict.ESCAPES and res.certified, res.detail
+
+
+def test_psyonic_colliding_pose(psyonic):
+    g = psyonic.geometry()
+    on_palm = g.pieces[0].vertices.mean(axis=0)  # the centroid of a palm mesh triangle
+    res = check_cage(g, objects.from_name("sphere", [0.005]), on_palm, IDENTITY, grid=GRID, mode="certified")
+    assert res.verdict == Verdict.IN_COLLISION
