@@ -401,6 +401,294 @@ static PyObject *py_slerps(PyObject *self, PyObject *const *args, Py_ssize_t nar
     return ret;
 }
 
+/* ------------------------------------------------------------------------------------
+ * Point-to-hand distances (sphere objects; cage_ros.clearance.PieceSet is the layout and
+ * the numpy reference is geometry.point_piece_distance).  A piece is a point (kind 0), a
+ * segment (1), a flat polygon (2: its triangles) or a solid (3: its boundary triangles and
+ * its facet half-spaces n.x <= h, inside which the distance is 0).
+ * ------------------------------------------------------------------------------------ */
+
+typedef struct {
+    const long long *kind, *vs, *ts, *hs;
+    const double *v, *t, *hn, *hh, *box; /* box: (n, 6) lo, hi */
+    Py_ssize_t n;
+} Pieces;
+
+static inline double seg_dist(const double *p, const double *a, const double *b) {
+    double ab[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]};
+    double ap[3] = {p[0] - a[0], p[1] - a[1], p[2] - a[2]};
+    double den = dot3(ab, ab), t = 0.0;
+    if (den > 0) {
+        t = dot3(ap, ab) / den;
+        t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+    }
+    double d[3] = {ap[0] - t * ab[0], ap[1] - t * ab[1], ap[2] - t * ab[2]};
+    return sqrt(dot3(d, d));
+}
+
+static inline double tparam(double dn, double dd) {
+    double t = fabs(dd) > 1e-300 ? dn / dd : 0.0;
+    return t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+}
+
+/* Ericson, Real-Time Collision Detection 5.1.5, as geometry.point_triangle_distance */
+static double tri_dist(const double *p, const double *t) {
+    const double *a = t, *b = t + 3, *c = t + 6;
+    double ab[3], ac[3], ap[3], bp[3], cp[3], q[3];
+    for (int i = 0; i < 3; i++) {
+        ab[i] = b[i] - a[i]; ac[i] = c[i] - a[i];
+        ap[i] = p[i] - a[i]; bp[i] = p[i] - b[i]; cp[i] = p[i] - c[i];
+    }
+    double d1 = dot3(ab, ap), d2 = dot3(ac, ap), d3 = dot3(ab, bp), d4 = dot3(ac, bp);
+    double d5 = dot3(ab, cp), d6 = dot3(ac, cp);
+    double va = d3 * d6 - d5 * d4, vb = d5 * d2 - d1 * d6, vc = d1 * d4 - d3 * d2;
+    double den = va + vb + vc;
+    if (!(fabs(den) > 1e-300)) { /* zero area: its three edges */
+        double e0 = seg_dist(p, a, b), e1 = seg_dist(p, b, c), e2 = seg_dist(p, c, a);
+        return fmin(fmin(e0, e1), e2);
+    }
+    if (d1 <= 0 && d2 <= 0) {
+        for (int i = 0; i < 3; i++) q[i] = a[i];
+    } else if (d3 >= 0 && d4 <= d3) {
+        for (int i = 0; i < 3; i++) q[i] = b[i];
+    } else if (vc <= 0 && d1 >= 0 && d3 <= 0) {
+        double s = tparam(d1, d1 - d3);
+        for (int i = 0; i < 3; i++) q[i] = a[i] + ab[i] * s;
+    } else if (d6 >= 0 && d5 <= d6) {
+        for (int i = 0; i < 3; i++) q[i] = c[i];
+    } else if (vb <= 0 && d2 >= 0 && d6 <= 0) {
+        double s = tparam(d2, d2 - d6);
+        for (int i = 0; i < 3; i++) q[i] = a[i] + ac[i] * s;
+    } else if (va <= 0 && (d4 - d3) >= 0 && (d5 - d6) >= 0) {
+        double s = tparam(d4 - d3, (d4 - d3) + (d5 - d6));
+        for (int i = 0; i < 3; i++) q[i] = b[i] + (c[i] - b[i]) * s;
+    } else {
+        double v = vb / den, w = vc / den;
+        for (int i = 0; i < 3; i++) q[i] = a[i] + ab[i] * v + ac[i] * w;
+    }
+    double d[3] = {p[0] - q[0], p[1] - q[1], p[2] - q[2]};
+    return sqrt(dot3(d, d));
+}
+
+/* distance from p to piece k; stops early (returning a value <= stop) once below stop */
+static double piece_dist(const Pieces *S, Py_ssize_t k, const double *p, double stop) {
+    const double *v = S->v + 3 * S->vs[k];
+    switch (S->kind[k]) {
+    case 0: {
+        double d[3] = {p[0] - v[0], p[1] - v[1], p[2] - v[2]};
+        return sqrt(dot3(d, d));
+    }
+    case 1:
+        return seg_dist(p, v, v + 3);
+    default:
+        break;
+    }
+    if (S->kind[k] == 3) {
+        int inside = 1;
+        for (long long j = S->hs[k]; j < S->hs[k + 1] && inside; j++)
+            inside = dot3(p, S->hn + 3 * j) <= S->hh[j] + 1e-15;
+        if (inside) return 0.0;
+    }
+    double best = INFINITY;
+    for (long long j = S->ts[k]; j < S->ts[k + 1]; j++) {
+        double d = tri_dist(p, S->t + 9 * j);
+        if (d < best) {
+            best = d;
+            if (best <= stop) break;
+        }
+    }
+    return best;
+}
+
+static inline double box_dist(const double *box, const double *p) {
+    double s = 0.0;
+    for (int i = 0; i < 3; i++) {
+        double g = fmax(fmax(box[i] - p[i], p[i] - box[3 + i]), 0.0);
+        s += g * g;
+    }
+    return sqrt(s);
+}
+
+static int parse_pieces(PyObject *const *objs, Py_buffer *views, Pieces *S) {
+    const char *fmts[9] = {"q", "d", "q", "d", "q", "d", "d", "q", "d"};
+    for (int i = 0; i < 9; i++) {
+        if (get_buf(objs[i], &views[i], fmts[i], 0) < 0) {
+            for (int k = 0; k < i; k++) PyBuffer_Release(&views[k]);
+            return -1;
+        }
+    }
+    S->kind = views[0].buf; S->v = views[1].buf; S->vs = views[2].buf; S->t = views[3].buf;
+    S->ts = views[4].buf; S->hn = views[5].buf; S->hh = views[6].buf; S->hs = views[7].buf;
+    S->box = views[8].buf;
+    S->n = views[0].len / 8;
+    if (views[2].len != 8 * (S->n + 1) || views[4].len != 8 * (S->n + 1)
+        || views[7].len != 8 * (S->n + 1) || views[8].len != 48 * S->n) {
+        PyErr_SetString(PyExc_ValueError, "inconsistent piece arrays");
+        for (int k = 0; k < 9; k++) PyBuffer_Release(&views[k]);
+        return -1;
+    }
+    return 0;
+}
+
+/* point_distances(9 piece arrays, points (N,3), out (N,)): min over pieces, exact */
+static PyObject *py_point_distances(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 11) {
+        PyErr_SetString(PyExc_TypeError, "point_distances takes 11 arguments");
+        return NULL;
+    }
+    Py_buffer views[9], pb, ob;
+    Pieces S;
+    if (parse_pieces(args, views, &S) < 0) return NULL;
+    if (get_buf(args[9], &pb, "d", 0) < 0) goto fail0;
+    if (get_buf(args[10], &ob, "d", 1) < 0) goto fail1;
+    Py_ssize_t N = ob.len / 8;
+    if (pb.len != 24 * N) {
+        PyErr_SetString(PyExc_ValueError, "points and out disagree in length");
+        goto fail2;
+    }
+    const double *pts = pb.buf;
+    double *out = ob.buf;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < N; i++) {
+        const double *p = pts + 3 * i;
+        double best = INFINITY;
+        for (Py_ssize_t k = 0; k < S.n; k++) {
+            if (box_dist(S.box + 6 * k, p) > best) continue; /* cannot lower the minimum */
+            double d = piece_dist(&S, k, p, -INFINITY);
+            if (d < best) best = d;
+        }
+        out[i] = best;
+    }
+    Py_END_ALLOW_THREADS
+    PyBuffer_Release(&ob); PyBuffer_Release(&pb);
+    for (int k = 0; k < 9; k++) PyBuffer_Release(&views[k]);
+    Py_RETURN_NONE;
+fail2:
+    PyBuffer_Release(&ob);
+fail1:
+    PyBuffer_Release(&pb);
+fail0:
+    for (int k = 0; k < 9; k++) PyBuffer_Release(&views[k]);
+    return NULL;
+}
+
+static inline Py_ssize_t clamp_index(double v, Py_ssize_t n) {
+    if (!(v > 0)) return 0; /* also NaN */
+    if (v > (double)n) return n;
+    return (Py_ssize_t)v;
+}
+
+/* raster(9 piece arrays, origin (3,), h, shape (3,) int64, reach, thr, mode, out):
+ * mode 0: out (double) = min(out, d) at voxel centres within each piece's box +- reach;
+ * mode 1: out (uint8) |= d <= thr at those centres (cobstacle.rasterize of a sphere);
+ * mode 2: out (uint8) |= all eight corners of the voxel within thr of one piece
+ *         (certify.ball_blocked; the region of each piece as there). */
+static PyObject *py_raster(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 16) {
+        PyErr_SetString(PyExc_TypeError, "raster takes 16 arguments");
+        return NULL;
+    }
+    Py_buffer views[9], gb, sb, ob;
+    Pieces S;
+    if (parse_pieces(args, views, &S) < 0) return NULL;
+    double h = PyFloat_AsDouble(args[10]), reach = PyFloat_AsDouble(args[12]),
+           thr = PyFloat_AsDouble(args[13]);
+    long mode = PyLong_AsLong(args[14]);
+    if (PyErr_Occurred()) goto fail0;
+    if (get_buf(args[9], &gb, "d", 0) < 0) goto fail0;
+    if (get_buf(args[11], &sb, "q", 0) < 0) goto fail1;
+    if (get_buf(args[15], &ob, mode == 0 ? "d" : "B", 1) < 0) goto fail2;
+    const double *o = gb.buf;
+    const long long *shp = sb.buf;
+    Py_ssize_t nx = shp[0], ny = shp[1], nz = shp[2];
+    if (gb.len != 24 || sb.len != 24 || mode < 0 || mode > 2
+        || ob.len != (Py_ssize_t)(mode == 0 ? 8 : 1) * nx * ny * nz) {
+        PyErr_SetString(PyExc_ValueError, "raster: bad grid, mode or output size");
+        goto fail3;
+    }
+    int failed = 0;
+    Py_BEGIN_ALLOW_THREADS
+    double *field = mode == 0 ? (double *)ob.buf : NULL;
+    unsigned char *blk = mode == 0 ? NULL : (unsigned char *)ob.buf;
+    Py_ssize_t n[3] = {nx, ny, nz};
+    for (Py_ssize_t k = 0; k < S.n && !failed; k++) {
+        const double *box = S.box + 6 * k;
+        Py_ssize_t a[3], b[3];
+        int empty = 0;
+        for (int i = 0; i < 3; i++) {
+            if (mode == 2) { /* as certify.ball_blocked's region() */
+                a[i] = clamp_index(floor((box[i] - thr - o[i]) / h) - 1, n[i]);
+                b[i] = clamp_index(ceil((box[3 + i] + thr - o[i]) / h) + 1, n[i]);
+            } else { /* as VoxelGrid.index_range */
+                a[i] = clamp_index(ceil((box[i] - reach - o[i]) / h - 0.5), n[i]);
+                b[i] = clamp_index(floor((box[3 + i] + reach - o[i]) / h - 0.5) + 1, n[i]);
+            }
+            if (b[i] <= a[i]) empty = 1;
+        }
+        if (empty) continue;
+        if (mode < 2) {
+            double p[3];
+            for (Py_ssize_t i = a[0]; i < b[0]; i++) {
+                p[0] = o[0] + (i + 0.5) * h;
+                for (Py_ssize_t j = a[1]; j < b[1]; j++) {
+                    p[1] = o[1] + (j + 0.5) * h;
+                    Py_ssize_t row = (i * ny + j) * nz;
+                    for (Py_ssize_t l = a[2]; l < b[2]; l++) {
+                        p[2] = o[2] + (l + 0.5) * h;
+                        if (mode == 1) {
+                            if (blk[row + l]) continue;
+                            if (piece_dist(&S, k, p, thr) <= thr) blk[row + l] = 1;
+                        } else {
+                            double d = piece_dist(&S, k, p, -INFINITY);
+                            if (d < field[row + l]) field[row + l] = d;
+                        }
+                    }
+                }
+            }
+            continue;
+        }
+        /* mode 2: corner lattice a..b (inclusive) of this piece, then the voxels */
+        Py_ssize_t cx = b[0] - a[0] + 1, cy = b[1] - a[1] + 1, cz = b[2] - a[2] + 1;
+        unsigned char *in = malloc((size_t)(cx * cy * cz));
+        if (!in) { failed = 1; break; }
+        double p[3];
+        for (Py_ssize_t i = 0; i < cx; i++) {
+            p[0] = o[0] + (double)(a[0] + i) * h;
+            for (Py_ssize_t j = 0; j < cy; j++) {
+                p[1] = o[1] + (double)(a[1] + j) * h;
+                for (Py_ssize_t l = 0; l < cz; l++) {
+                    p[2] = o[2] + (double)(a[2] + l) * h;
+                    in[(i * cy + j) * cz + l] = piece_dist(&S, k, p, thr) <= thr;
+                }
+            }
+        }
+#define IN(i, j, l) in[((i) * cy + (j)) * cz + (l)]
+        for (Py_ssize_t i = 0; i < cx - 1; i++)
+            for (Py_ssize_t j = 0; j < cy - 1; j++)
+                for (Py_ssize_t l = 0; l < cz - 1; l++)
+                    if (IN(i, j, l) && IN(i + 1, j, l) && IN(i, j + 1, l) && IN(i, j, l + 1)
+                        && IN(i + 1, j + 1, l) && IN(i + 1, j, l + 1) && IN(i, j + 1, l + 1)
+                        && IN(i + 1, j + 1, l + 1))
+                        blk[((a[0] + i) * ny + a[1] + j) * nz + a[2] + l] = 1;
+#undef IN
+        free(in);
+    }
+    Py_END_ALLOW_THREADS
+    if (failed) { PyErr_NoMemory(); goto fail3; }
+    PyBuffer_Release(&ob); PyBuffer_Release(&sb); PyBuffer_Release(&gb);
+    for (int k = 0; k < 9; k++) PyBuffer_Release(&views[k]);
+    Py_RETURN_NONE;
+fail3:
+    PyBuffer_Release(&ob);
+fail2:
+    PyBuffer_Release(&sb);
+fail1:
+    PyBuffer_Release(&gb);
+fail0:
+    for (int k = 0; k < 9; k++) PyBuffer_Release(&views[k]);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"slerps", (PyCFunction)(void (*)(void))py_slerps, METH_FASTCALL,
      "slerps(qa, qb, ts, out): out[k] = slerp(qa, qb, ts[k])"},
@@ -408,6 +696,10 @@ static PyMethodDef methods[] = {
      "clearances(pv, pvs, pf, pfs, pe, pes, wv, wvs, wf, wfs, we, wes, xs, rs, out)"},
     {"segment_hits", (PyCFunction)(void (*)(void))py_segment_hits, METH_FASTCALL,
      "segment_hits(pv, pvs, pf, pfs, pe, pes, wv, wvs, wf, wfs, we, wes, xa, xb, r, grow)"},
+    {"point_distances", (PyCFunction)(void (*)(void))py_point_distances, METH_FASTCALL,
+     "point_distances(kind, v, vs, t, ts, hn, hh, hs, box, points, out)"},
+    {"raster", (PyCFunction)(void (*)(void))py_raster, METH_FASTCALL,
+     "raster(kind, v, vs, t, ts, hn, hh, hs, box, origin, h, shape, reach, thr, mode, out)"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -121,8 +121,10 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
     counts = np.zeros((grid.shape[0], grid.shape[1], grid.shape[2] + 1), dtype=np.int32)
     if obj.is_sphere:
         blocked = np.zeros(grid.shape, dtype=bool)
-        for piece in hand.pieces:
-            _sphere_object_piece(blocked, piece, obj.radius + grow, grid)
+        if hand.pieces:  # compiled, or chunked numpy: memory bounded by the grid itself
+            from .clearance import piece_set
+
+            piece_set(hand).raster(grid, obj.radius + grow, obj.radius + grow, 1, blocked)
         for sphere in hand.spheres:
             _ball(blocked, sphere[:3], sphere[3] + obj.radius + grow, grid)
         return blocked
@@ -204,14 +206,6 @@ def box_slices(grid: VoxelGrid, lo, hi):
     return sl, pts
 
 
-def _sphere_object_piece(blocked: np.ndarray, piece: ConvexPiece, radius: float, grid: VoxelGrid) -> None:
-    sl, pts = box_slices(grid, piece.vertices.min(axis=0) - radius, piece.vertices.max(axis=0) + radius)
-    if sl is None:
-        return
-    d = point_piece_distance(pts, piece)
-    blocked[sl] |= (d <= radius).reshape(blocked[sl].shape)
-
-
 def _ball(blocked: np.ndarray, centre, radius: float, grid: VoxelGrid) -> None:
     c = np.asarray(centre, dtype=float)
     sl, pts = box_slices(grid, c - radius, c + radius)
@@ -284,8 +278,10 @@ def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation)
     x = np.asarray(position, dtype=float)
     r = np.asarray(rotation, dtype=float)
     if obj.is_sphere:
-        for piece in hand.pieces:
-            if point_piece_distance(x[None], piece)[0] <= obj.radius:
+        if hand.pieces:
+            from .clearance import piece_set
+
+            if piece_set(hand).distances(x[None])[0] <= obj.radius:
                 return True
         return bool(len(hand.spheres) and np.any(
             np.linalg.norm(hand.spheres[:, :3] - x, axis=1) <= hand.spheres[:, 3] + obj.radius))

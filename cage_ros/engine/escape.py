@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .clearance import kernel, motion_is_free, slerp_many
+from .clearance import kernel, motion_is_free, piece_set, slerp_many
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
 from .geometry import (HandGeometry, PairTable, minkowski_halfspaces, pair_halfspace_table,
                        point_piece_distance, quat_to_matrix)
@@ -182,8 +182,8 @@ def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> floa
     r = np.asarray(rotation, dtype=float)
     best = math.inf
     if obj.is_sphere:
-        for piece in hand.pieces:
-            best = min(best, float(point_piece_distance(x[None], piece)[0]) - obj.radius)
+        if hand.pieces:  # min over pieces of point_piece_distance, compiled (PieceSet)
+            best = float(piece_set(hand).distances(x[None])[0]) - obj.radius
         if len(hand.spheres):
             d = np.linalg.norm(hand.spheres[:, :3] - x, axis=1) - hand.spheres[:, 3] - obj.radius
             best = min(best, float(d.min()))
@@ -492,29 +492,10 @@ def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelG
     f = np.full(grid.shape, cap, dtype=float)
     centres = [grid.axis_centres(a) for a in range(3)]
     if obj.is_sphere:
-        for piece in hand.pieces:
-            lo = piece.vertices.min(axis=0) - obj.radius - cap
-            hi = piece.vertices.max(axis=0) + obj.radius + cap
-            ranges = [grid.index_range(lo[a], hi[a], a) for a in range(3)]
-            if any(a >= b for a, b in ranges):
-                continue
-            xs, ys, zs = (centres[a][ranges[a][0]:ranges[a][1]] for a in range(3))
-            sl = tuple(slice(a, b) for a, b in ranges)
-            v = piece.vertices
-            if len(v) <= 2:
-                d = _lattice_segment_distance(xs, ys, zs, v[0], v[-1])
-            else:  # a lower bound from supporting half-spaces (planning only)
-                n = np.concatenate([piece.face_normals, _AXES])
-                if len(piece.edge_dirs) and len(piece.face_normals) == 2:
-                    extra = np.cross(piece.edge_dirs, piece.face_normals[0])
-                    n = np.concatenate([n, extra / np.linalg.norm(extra, axis=1, keepdims=True)])
-                    n = np.concatenate([n, -n[-len(extra):]])
-                hn = piece.support(n)
-                d = np.full((len(xs), len(ys), len(zs)), -np.inf)
-                for m in range(len(n)):
-                    xy = (n[m, 0] * xs - hn[m])[:, None] + (n[m, 1] * ys)[None, :]
-                    np.maximum(d, xy[:, :, None] + (n[m, 2] * zs)[None, None, :], out=d)
-            np.minimum(f[sl], d - obj.radius, out=f[sl])
+        if hand.pieces:  # exact distances (a lower bound is all planning needs)
+            dist = np.full(grid.shape, np.inf)
+            piece_set(hand).raster(grid, obj.radius + cap, obj.radius + cap, 0, dist)
+            np.minimum(f, dist - obj.radius, out=f)
         for s in hand.spheres:
             sl, pts = box_slices(grid, s[:3] - s[3] - obj.radius - cap, s[:3] + s[3] + obj.radius + cap)
             if sl is None:
@@ -549,19 +530,6 @@ def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelG
             d = point_piece_distance((s[:3] - pts) @ r, part) - s[3]
             f[sl] = np.minimum(f[sl], d.reshape(f[sl].shape))
     return f
-
-
-def _lattice_segment_distance(xs, ys, zs, a, b):
-    """Distance from each point of the lattice ``xs × ys × zs`` to the segment [a, b]."""
-    ab = np.asarray(b, float) - np.asarray(a, float)
-    dx, dy, dz = xs - a[0], ys - a[1], zs - a[2]
-    sq = (dx ** 2)[:, None, None] + (dy ** 2)[None, :, None] + (dz ** 2)[None, None, :]
-    denom = float(ab @ ab)
-    if denom <= 0:
-        return np.sqrt(sq)
-    dot = ((ab[0] * dx)[:, None, None] + (ab[1] * dy)[None, :, None]) + (ab[2] * dz)[None, None, :]
-    t = np.clip(dot / denom, 0.0, 1.0)
-    return np.sqrt(np.maximum(sq - t * (2.0 * dot - t * denom), 0.0))
 
 
 def _connected(mask: np.ndarray, start: int, goal: np.ndarray) -> bool:
