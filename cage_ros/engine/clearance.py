@@ -58,8 +58,11 @@ _AXES = np.concatenate([np.eye(3), -np.eye(3)])
 
 def _sign_unique(dirs: np.ndarray, tol: float = 1e-12) -> np.ndarray:
     """Rows of ``dirs`` with ``-d`` duplicates dropped (gaps are taken along both signs)."""
+    dirs = np.asarray(dirs, dtype=float).reshape(-1, 3)
+    if len(dirs) == 2 and abs(abs(float(dirs[0] @ dirs[1])) - 1.0) <= tol:
+        return dirs[:1]  # a flat piece's ±n (mesh triangles): the common case, quickly
     out: list[np.ndarray] = []
-    for d in np.asarray(dirs, dtype=float).reshape(-1, 3):
+    for d in dirs:
         if not any(abs(abs(float(d @ m)) - 1.0) <= tol for m in out):
             out.append(d)
     return np.array(out).reshape(-1, 3)

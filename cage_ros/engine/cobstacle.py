@@ -270,6 +270,11 @@ def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid)
     blocked[ia:ib, ja:jb, :] |= inside
 
 
+#: a compiled clearance bound above this (metres) proves that no (piece, part) pair overlaps
+#: (it is a lower bound on the distance up to rounding, far below this)
+_KERNEL_SURE = 1e-9
+
+
 def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation) -> bool:
     """Exact test: does the object at ``position`` / ``rotation`` overlap the hand?
 
@@ -285,11 +290,23 @@ def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation)
                 return True
         return bool(len(hand.spheres) and np.any(
             np.linalg.norm(hand.spheres[:, :3] - x, axis=1) <= hand.spheres[:, 3] + obj.radius))
-    for piece in hand.pieces:
-        for part in obj.parts:
-            n, h = minkowski_halfspaces(piece, part, r)
-            if np.all(n @ x <= h):
-                return True
+    if hand.pieces:
+        from .clearance import kernel, piece_set
+
+        # the compiled clearance bound is a lower bound on every pair's distance: well
+        # above zero, no pair overlaps; otherwise the exact test below decides, for the
+        # pieces whose C-obstacle's bounding box holds x (the others cannot overlap)
+        if float(kernel(hand, obj).clearances(x[None], r[None])[0]
+                 + hand.under_approximation) <= _KERNEL_SURE:
+            box = piece_set(hand).box
+            for j, part in enumerate(obj.parts):
+                pr = part.vertices @ r.T
+                near = np.all((box[:, :3] - pr.max(axis=0) <= x) & (x <= box[:, 3:] - pr.min(axis=0)),
+                              axis=1)
+                for i in np.flatnonzero(near):
+                    n, h = minkowski_halfspaces(hand.pieces[i], part, r)
+                    if np.all(n @ x <= h):
+                        return True
     for sphere in hand.spheres:
         local = (sphere[:3] - x) @ r
         for part in obj.parts:
