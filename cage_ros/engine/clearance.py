@@ -405,6 +405,14 @@ class PieceSet:
             return out
         from .geometry import point_piece_distance
 
+        if len(pts) > 16:  # many points: piece by piece, a bounded chunk of points at a time
+            out[:] = np.inf
+            for piece in self.pieces:
+                step = max(1, _POINT_PAIRS // max(1, 2 * len(piece.vertices)))
+                for s in range(0, len(pts), step):
+                    np.minimum(out[s:s + step], point_piece_distance(pts[s:s + step], piece),
+                               out=out[s:s + step])
+            return out
         for i, p in enumerate(pts):
             gap = np.maximum(np.maximum(self.box[:, :3] - p, p - self.box[:, 3:]), 0.0)
             lower = np.sqrt(np.einsum("ij,ij->i", gap, gap))

@@ -222,7 +222,10 @@ def _robot_sphere(blocked, centre, radius, part: ConvexPiece, rotation, grid) ->
     if sl is None:
         return
     local = (c - pts) @ rotation  # R^T (c - x), row-vector form
-    d = point_piece_distance(local, part)
+    from .clearance import PieceSet
+
+    d = PieceSet([part]).distances(local)  # compiled; point_piece_distance over all at once
+    # took gigabytes at 1 mm voxels (issue 14)
     blocked[sl] |= (d <= radius).reshape(blocked[sl].shape)
 
 
