@@ -616,13 +616,12 @@ static PyObject *py_raster(PyObject *self, PyObject *const *args, Py_ssize_t nar
         Py_ssize_t a[3], b[3];
         int empty = 0;
         for (int i = 0; i < 3; i++) {
-            if (mode == 2) { /* as certify.ball_blocked's region() */
-                a[i] = clamp_index(floor((box[i] - thr - o[i]) / h) - 1, n[i]);
-                b[i] = clamp_index(ceil((box[3 + i] + thr - o[i]) / h) + 1, n[i]);
-            } else { /* as VoxelGrid.index_range */
-                a[i] = clamp_index(ceil((box[i] - reach - o[i]) / h - 0.5), n[i]);
-                b[i] = clamp_index(floor((box[3 + i] + reach - o[i]) / h - 0.5) + 1, n[i]);
-            }
+            /* as VoxelGrid.index_range; mode 2: only voxels whose centre is within
+             * thr - h/2 of the box can lie in the piece dilated by thr (the ball of radius
+             * h/2 about the centre is inside the voxel, hence inside the convex dilation) */
+            double rr = mode == 2 ? thr - 0.5 * h + 1e-9 : reach;
+            a[i] = clamp_index(ceil((box[i] - rr - o[i]) / h - 0.5), n[i]);
+            b[i] = clamp_index(floor((box[3 + i] + rr - o[i]) / h - 0.5) + 1, n[i]);
             if (b[i] <= a[i]) empty = 1;
         }
         if (empty) continue;
@@ -647,30 +646,29 @@ static PyObject *py_raster(PyObject *self, PyObject *const *args, Py_ssize_t nar
             }
             continue;
         }
-        /* mode 2: corner lattice a..b (inclusive) of this piece, then the voxels */
+        /* mode 2: the corners (lattice a..b inclusive) of this piece, evaluated lazily
+         * (0 unknown, 1 within, 2 not): voxels already blocked are skipped */
         Py_ssize_t cx = b[0] - a[0] + 1, cy = b[1] - a[1] + 1, cz = b[2] - a[2] + 1;
-        unsigned char *in = malloc((size_t)(cx * cy * cz));
+        unsigned char *in = calloc((size_t)(cx * cy * cz), 1);
         if (!in) { failed = 1; break; }
-        double p[3];
-        for (Py_ssize_t i = 0; i < cx; i++) {
-            p[0] = o[0] + (double)(a[0] + i) * h;
-            for (Py_ssize_t j = 0; j < cy; j++) {
-                p[1] = o[1] + (double)(a[1] + j) * h;
-                for (Py_ssize_t l = 0; l < cz; l++) {
-                    p[2] = o[2] + (double)(a[2] + l) * h;
-                    in[(i * cy + j) * cz + l] = piece_dist(&S, k, p, thr) <= thr;
-                }
-            }
-        }
-#define IN(i, j, l) in[((i) * cy + (j)) * cz + (l)]
         for (Py_ssize_t i = 0; i < cx - 1; i++)
             for (Py_ssize_t j = 0; j < cy - 1; j++)
-                for (Py_ssize_t l = 0; l < cz - 1; l++)
-                    if (IN(i, j, l) && IN(i + 1, j, l) && IN(i, j + 1, l) && IN(i, j, l + 1)
-                        && IN(i + 1, j + 1, l) && IN(i + 1, j, l + 1) && IN(i, j + 1, l + 1)
-                        && IN(i + 1, j + 1, l + 1))
-                        blk[((a[0] + i) * ny + a[1] + j) * nz + a[2] + l] = 1;
-#undef IN
+                for (Py_ssize_t l = 0; l < cz - 1; l++) {
+                    unsigned char *cell = blk + ((a[0] + i) * ny + a[1] + j) * nz + a[2] + l;
+                    if (*cell) continue;
+                    int full = 1;
+                    for (int c = 0; c < 8 && full; c++) {
+                        Py_ssize_t ci = i + (c & 1), cj = j + ((c >> 1) & 1), cl = l + ((c >> 2) & 1);
+                        unsigned char *st = in + (ci * cy + cj) * cz + cl;
+                        if (!*st) {
+                            double p[3] = {o[0] + (double)(a[0] + ci) * h, o[1] + (double)(a[1] + cj) * h,
+                                           o[2] + (double)(a[2] + cl) * h};
+                            *st = piece_dist(&S, k, p, thr) <= thr ? 1 : 2;
+                        }
+                        full = *st == 1;
+                    }
+                    if (full) *cell = 1;
+                }
         free(in);
     }
     Py_END_ALLOW_THREADS

@@ -291,13 +291,10 @@ def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarr
                 & c[1:, 1:, :-1] & c[1:, :-1, 1:] & c[:-1, 1:, 1:] & c[1:, 1:, 1:])
         blocked[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= full
 
-    for piece in hand.pieces:
-        reg = region(piece.vertices.min(axis=0) - r, piece.vertices.max(axis=0) + r)
-        if reg is None:
-            continue
-        a, b = reg
-        xs, ys, zs = (o[k] + np.arange(a[k], b[k] + 1) * h for k in range(3))
-        fill(a, b, within_distance(xs, ys, zs, piece, r))
+    if hand.pieces:  # the same corner test on exact distances, compiled (issue 14)
+        from .clearance import piece_set
+
+        piece_set(hand).raster(grid, r, r, 2, blocked)
     for s in hand.spheres:
         reg = region(s[:3] - s[3] - r, s[:3] + s[3] + r)
         if reg is None:
