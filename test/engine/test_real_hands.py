@@ -131,3 +131,61 @@ def test_psyonic_colliding_pose(psyonic):
     on_palm = g.pieces[0].vertices.mean(axis=0)  # the centroid of a palm mesh triangle
     res = check_cage(g, objects.from_name("sphere", [0.005]), on_palm, IDENTITY, grid=GRID, mode="certified")
     assert res.verdict == Verdict.IN_COLLISION
+
+
+# ----------------------------------------------------------------------------- memory
+
+_MEMORY_CHILD = r"""
+import json, resource, sys
+import numpy as np
+from cage_ros import objects
+from cage_ros.checker import GridSpec, check_cage, plan_query
+from cage_ros.description import load_hand
+from cage_ros.packages import PackageResolver
+
+def rss():
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmRSS"))
+
+if __name__ == "__main__":
+    prefix, urdf, name, voxel, mode, n_orientations = sys.argv[1:7]
+    hand = load_hand(urdf, packages=PackageResolver(ament_prefix_path=prefix, ros_package_path=""))
+    g = hand.geometry(hand.default_positions())
+    obj = objects.from_name(name, [0.01] if name == "sphere" else [0.02, 0.02, 0.02])
+    x, grid = np.array([0.04, 0.0, 0.05]), GridSpec(voxel_size=float(voxel), orientations=int(n_orientations),
+                                                  box_size=None)
+    budget = plan_query(g, obj, x, grid).memory  # the tightest budget the query is admitted with
+    before = rss()
+    res = check_cage(g, obj, x, np.array([0, 0, 0, 1.0]), grid=grid, mode=mode, memory_budget=budget)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    print(json.dumps({"budget": budget, "before": before, "peak": peak, "verdict": res.verdict.name}))
+"""
+
+
+@pytest.mark.parametrize("name, voxel, mode, n_orientations", [
+    ("sphere", 0.001, "nominal", 576), ("sphere", 0.001, "certified", 576),
+    ("box", 0.001, "nominal", 72),  # the fingertip spheres against a box: 0.8 GiB before
+])
+def test_allegro_queries_stay_within_the_memory_budget(resolver, robots, tmp_path, name, voxel, mode,
+                                                       n_orientations):
+    """Issue 14: a sphere in nominal mode at 1 mm used 9.2 GiB against an estimate of
+    179.5 MiB (a distance over every voxel of a piece's box at once).  Each query runs in a
+    child process (one worker: the evaluation runs in it) with ``memory_budget`` set to the
+    query's own estimate; what the query adds to the resident memory stays within 20 % of
+    it.  bench/real_hands.py prints the figures of every mode."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "child.py"
+    script.write_text(_MEMORY_CHILD)
+    urdf = robots / "allegro_hand_description" / "urdf" / "allegro_right_hand.urdf"
+    prefix = str(resolver.find("example-robot-data").parent.parent)
+    env = dict(os.environ, CAGE_ROS_WORKERS="1")
+    out = subprocess.run([sys.executable, str(script), prefix, str(urdf), name, str(voxel), mode,
+                          str(n_orientations)],
+                         capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    m = json.loads(out.stdout.strip().splitlines()[-1])
+    assert m["peak"] - m["before"] <= 1.2 * m["budget"], m
