@@ -292,20 +292,24 @@ def from_indexed_mesh(vertices, faces, source: str = "mesh") -> tuple[ObjectShap
     return from_triangles(tris, closed=closed, source=source), report
 
 
-def check_mesh_arrays(verts: np.ndarray, faces: np.ndarray, name: str) -> None:
+def check_mesh_arrays(verts: np.ndarray, faces: np.ndarray, name: str,
+                      max_triangles: int | None = None, max_vertices: int | None = None) -> None:
     """The structure of an indexed triangle mesh: raises :class:`ShapeError` (naming ``name``)
     unless ``faces`` is (T, 3) integers with 1 <= T <= :data:`MAX_MESH_TRIANGLES`, ``verts``
     (V, 3) with V <= :data:`MAX_MESH_VERTICES`, every index names a vertex and every vertex is
-    finite."""
+    finite.  ``max_triangles`` / ``max_vertices``: other limits (a hand's collision meshes
+    have a memory-based one, :data:`cage_ros.hand.MAX_HAND_TRIANGLES`)."""
+    tmax = MAX_MESH_TRIANGLES if max_triangles is None else int(max_triangles)
+    vmax = MAX_MESH_VERTICES if max_vertices is None else int(max_vertices)
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
         raise ShapeError(f"{name} has no triangles")
     if verts.ndim != 2 or verts.shape[1] != 3:
         raise ShapeError(f"{name}: its vertices are not 3-D points (shape {verts.shape})")
-    if len(faces) > MAX_MESH_TRIANGLES:
-        raise ShapeError(f"{name} has {len(faces)} triangles; at most {MAX_MESH_TRIANGLES} are "
+    if len(faces) > tmax:
+        raise ShapeError(f"{name} has {len(faces)} triangles; at most {tmax} are "
                          "supported (simplify it first)")
-    if len(verts) > MAX_MESH_VERTICES:
-        raise ShapeError(f"{name} has {len(verts)} vertices; at most {MAX_MESH_VERTICES} are "
+    if len(verts) > vmax:
+        raise ShapeError(f"{name} has {len(verts)} vertices; at most {vmax} are "
                          "supported (simplify it first)")
     if faces.dtype.kind not in "iu":
         raise ShapeError(f"{name}: vertex indices must be integers")
@@ -456,35 +460,37 @@ def _too_many(name: str, what: str, count: int, limit: int, claimed: bool = True
                       "(simplify it first)")
 
 
-def _check_stl(data: bytes, name: str) -> None:
+def _check_stl(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
+               vmax: int = MAX_MESH_VERTICES) -> None:
     count = int.from_bytes(data[80:84], "little") if len(data) >= 84 else None
     if count is not None and len(data) == 84 + 50 * count:  # binary: the size matches the header
-        if count > MAX_MESH_TRIANGLES:
-            raise _too_many(name, "triangles in its binary STL header", count, MAX_MESH_TRIANGLES)
+        if count > tmax:
+            raise _too_many(name, "triangles in its binary STL header", count, tmax)
         return
     if data[:1024].lstrip()[:5].lower() == b"solid" and b"\0" not in data[:1024]:
         triangles = data.lower().count(b"vertex") // 3  # ASCII: three vertices per facet
-        if triangles > MAX_MESH_TRIANGLES:
-            raise _too_many(name, "triangles (ASCII STL)", triangles, MAX_MESH_TRIANGLES, claimed=False)
+        if triangles > tmax:
+            raise _too_many(name, "triangles (ASCII STL)", triangles, tmax, claimed=False)
         return
     if count is None:
         raise ShapeError(f"mesh {name}: not an STL file ({len(data)} bytes: shorter than a binary "
                          "STL header and not ASCII STL)")
-    if count > MAX_MESH_TRIANGLES:
-        raise _too_many(name, "triangles in its binary STL header", count, MAX_MESH_TRIANGLES)
+    if count > tmax:
+        raise _too_many(name, "triangles in its binary STL header", count, tmax)
     raise ShapeError(f"mesh {name}: binary STL header claims {count} triangles "
                      f"({84 + 50 * count} bytes), but the file has {len(data)} bytes")
 
 
-def _check_obj(data: bytes, name: str) -> None:
+def _check_obj(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
+               vmax: int = MAX_MESH_VERTICES) -> None:
     import re
 
     faces = len(re.findall(rb"(?m)^[ \t]*f[ \t]", data))
-    if faces > MAX_MESH_TRIANGLES:
-        raise _too_many(name, "faces (OBJ)", faces, MAX_MESH_TRIANGLES, claimed=False)
+    if faces > tmax:
+        raise _too_many(name, "faces (OBJ)", faces, tmax, claimed=False)
     vertices = len(re.findall(rb"(?m)^[ \t]*v[ \t]", data))
-    if vertices > MAX_MESH_VERTICES:
-        raise _too_many(name, "vertices (OBJ)", vertices, MAX_MESH_VERTICES, claimed=False)
+    if vertices > vmax:
+        raise _too_many(name, "vertices (OBJ)", vertices, vmax, claimed=False)
 
 
 def _header_int(token: bytes, name: str, what: str) -> int:
@@ -497,7 +503,8 @@ def _header_int(token: bytes, name: str, what: str) -> int:
     return value
 
 
-def _check_ply(data: bytes, name: str) -> None:
+def _check_ply(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
+               vmax: int = MAX_MESH_VERTICES) -> None:
     end = data.find(b"end_header", 0, 65536)
     if not data.startswith(b"ply") or end < 0:
         raise ShapeError(f"mesh {name}: not a PLY file (it must start with 'ply' and have an "
@@ -506,13 +513,14 @@ def _check_ply(data: bytes, name: str) -> None:
         words = line.split()
         if len(words) >= 3 and words[0] == b"element":
             count = _header_int(words[2], name, "PLY element count")
-            limit = MAX_MESH_TRIANGLES if words[1] == b"face" else MAX_MESH_VERTICES
+            limit = tmax if words[1] == b"face" else vmax
             if count > limit:
                 raise _too_many(name, f"{words[1].decode('ascii', 'replace')} elements in its "
                                 "PLY header", count, limit)
 
 
-def _check_off(data: bytes, name: str) -> None:
+def _check_off(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
+               vmax: int = MAX_MESH_VERTICES) -> None:
     tokens: list[bytes] = []
     for line in data[:65536].splitlines():
         line = line.split(b"#", 1)[0]
@@ -526,13 +534,14 @@ def _check_off(data: bytes, name: str) -> None:
         raise ShapeError(f"mesh {name}: OFF header has no vertex and face counts")
     vertices = _header_int(counts[0], name, "OFF vertex count")
     faces = _header_int(counts[1], name, "OFF face count")
-    if faces > MAX_MESH_TRIANGLES:
-        raise _too_many(name, "faces in its OFF header", faces, MAX_MESH_TRIANGLES)
-    if vertices > MAX_MESH_VERTICES:
-        raise _too_many(name, "vertices in its OFF header", vertices, MAX_MESH_VERTICES)
+    if faces > tmax:
+        raise _too_many(name, "faces in its OFF header", faces, tmax)
+    if vertices > vmax:
+        raise _too_many(name, "vertices in its OFF header", vertices, vmax)
 
 
-def _check_dae(data: bytes, name: str) -> None:
+def _check_dae(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
+               vmax: int = MAX_MESH_VERTICES) -> None:
     """COLLADA is XML: parse it strictly first (no DTD or entities, no network), and add up
     the triangle counts its primitives claim."""
     import re
@@ -555,22 +564,23 @@ def _check_dae(data: bytes, name: str) -> None:
         if re.sub(r"^\{[^}]*\}", "", tag) in ("triangles", "polylist", "polygons", "tristrips",
                                               "trifans"):
             claimed += _header_int((el.get("count") or "0").encode(), name, "COLLADA count")
-    if claimed > MAX_MESH_TRIANGLES:
-        raise _too_many(name, "triangles in its COLLADA primitives", claimed, MAX_MESH_TRIANGLES)
+    if claimed > tmax:
+        raise _too_many(name, "triangles in its COLLADA primitives", claimed, tmax)
 
 
 _HEADER_CHECKS = {"stl": _check_stl, "obj": _check_obj, "ply": _check_ply, "off": _check_off,
                   "dae": _check_dae}
 
 
-def read_mesh(path: str | Path):
+def read_mesh(path: str | Path, max_triangles: int | None = None, max_vertices: int | None = None):
     """A triangle mesh file as a ``trimesh.Trimesh``, read safely.
 
     The file must be a regular file of a format in :data:`MESH_FORMATS` (by extension),
     at most :data:`MAX_MESH_BYTES`; the counts its header claims (binary STL triangle count,
     PLY/OFF element counts, COLLADA primitive counts; ASCII STL and OBJ are counted) are
-    checked against :data:`MAX_MESH_TRIANGLES` / :data:`MAX_MESH_VERTICES` before it is
-    parsed, and the parsed mesh again.  No other file is opened.
+    checked against :data:`MAX_MESH_TRIANGLES` / :data:`MAX_MESH_VERTICES` (or
+    ``max_triangles`` / ``max_vertices``) before it is parsed, and the parsed mesh again.
+    No other file is opened.
 
     Raises
     ------
@@ -580,7 +590,9 @@ def read_mesh(path: str | Path):
 
     path = Path(path)
     data, fmt = read_mesh_bytes(path)
-    _HEADER_CHECKS[fmt](data, path.name)
+    tmax = MAX_MESH_TRIANGLES if max_triangles is None else int(max_triangles)
+    vmax = MAX_MESH_VERTICES if max_vertices is None else int(max_vertices)
+    _HEADER_CHECKS[fmt](data, path.name, tmax, vmax)
     import trimesh
 
     try:
@@ -590,5 +602,5 @@ def read_mesh(path: str | Path):
         raise ShapeError(f"cannot read mesh {path}: {type(exc).__name__}: {_show(str(exc), 200)}") from None
     faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))))
     verts = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))))
-    check_mesh_arrays(verts, faces, f"mesh {path}")
+    check_mesh_arrays(verts, faces, f"mesh {path}", tmax, vmax)
     return loaded

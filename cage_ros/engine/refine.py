@@ -89,8 +89,6 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: 
     voxels around them whose centre is within ``radius + h·√3/2`` of the hand."""
     from scipy.ndimage import binary_dilation
 
-    from .certify import within_distance
-
     h = grid.voxel_size
     eps = h * math.sqrt(3.0) / 2.0
     o = np.asarray(grid.origin)
@@ -98,26 +96,25 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: 
     in_union = np.zeros(tuple(shape + 1), dtype=bool)  # corner lattice
     near = np.zeros(grid.shape, dtype=bool)
     r = radius - _ROUNDING
-    for piece_or_sphere in list(hand.pieces) + list(hand.spheres):
-        if isinstance(piece_or_sphere, np.ndarray):
-            lo, hi = piece_or_sphere[:3] - piece_or_sphere[3], piece_or_sphere[:3] + piece_or_sphere[3]
-        else:
-            lo, hi = piece_or_sphere.vertices.min(axis=0), piece_or_sphere.vertices.max(axis=0)
+    if hand.pieces:  # the pieces: compiled distances (clearance.PieceSet), all at once
+        from .clearance import piece_set
+
+        ps = piece_set(hand)
+        corner_grid = VoxelGrid(tuple(float(v) for v in o - h / 2), h, tuple(int(v) for v in shape + 1))
+        ps.raster(corner_grid, r, r, 1, in_union)  # its voxel centres are grid's corners
+        ps.raster(grid, r + eps, r + eps, 1, near)
+    for sph in hand.spheres:
+        lo, hi = sph[:3] - sph[3], sph[:3] + sph[3]
         a, b = _lattice_box(o, h, shape + 1, lo - r - eps, hi + r + eps, cell_offset=0.0)
         if np.any(b <= a):
             continue
         corners = [o[k] + np.arange(a[k], b[k]) * h for k in range(3)]
         centres = [o[k] + (np.arange(a[k], b[k]) + 0.5) * h for k in range(3)]
-        if isinstance(piece_or_sphere, np.ndarray):
-            c, rad = piece_or_sphere[:3], piece_or_sphere[3]
 
-            def test(xs, ys, zs, rr, c=c, rad=rad):
-                d2 = ((xs - c[0]) ** 2)[:, None, None] + ((ys - c[1]) ** 2)[None, :, None] \
-                    + ((zs - c[2]) ** 2)[None, None, :]
-                return d2 <= (rad + rr) ** 2
-        else:
-            def test(xs, ys, zs, rr, piece=piece_or_sphere):
-                return within_distance(xs, ys, zs, piece, rr)
+        def test(xs, ys, zs, rr, c=sph[:3], rad=sph[3]):
+            d2 = ((xs - c[0]) ** 2)[:, None, None] + ((ys - c[1]) ** 2)[None, :, None] \
+                + ((zs - c[2]) ** 2)[None, None, :]
+            return d2 <= (rad + rr) ** 2
         in_union[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= test(*corners, r)
         bb = np.minimum(b, shape)
         near[a[0]:bb[0], a[1]:bb[1], a[2]:bb[2]] |= test(*[c_[:bb[k] - a[k]] for k, c_ in
@@ -267,19 +264,14 @@ def may_close(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.nd
     """Whether refinement can plausibly close the leak (a heuristic gate, never a proof):
     also marking every voxel whose *centre* is within ``radius`` of the hand (what the ball
     test tends to as the voxels shrink) must enclose the start."""
-    from .certify import within_distance
-
     h = grid.voxel_size
     o = np.asarray(grid.origin)
     shape = np.asarray(grid.shape)
     mask = blocked.copy()
-    for piece in hand.pieces:
-        lo, hi = piece.vertices.min(axis=0), piece.vertices.max(axis=0)
-        a, b = _lattice_box(o, h, shape, lo - radius, hi + radius)
-        if np.any(b <= a):
-            continue
-        axes = [o[k] + (np.arange(a[k], b[k]) + 0.5) * h for k in range(3)]
-        mask[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= within_distance(*axes, piece, radius)
+    if hand.pieces:  # voxel centres within radius of a piece (compiled distances)
+        from .clearance import piece_set
+
+        piece_set(hand).raster(grid, radius, radius, 1, mask)
     for sph in hand.spheres:
         a, b = _lattice_box(o, h, shape, sph[:3] - sph[3] - radius, sph[:3] + sph[3] + radius)
         if np.any(b <= a):

@@ -56,10 +56,10 @@ path escaping those folders, also through a symbolic link — raises :class:`Han
 naming the file (and, for a package, the places searched).  Visual meshes are never
 read.  XML entity declarations are refused.  Meshes are read as
 :func:`cage_ros.engine.objects.read_mesh` reads them (STL, OBJ, PLY, OFF, COLLADA; at most
-``MAX_MESH_TRIANGLES`` each, the header's claims checked before parsing, no other file
-opened).  A URDF is read only from a regular file (never a FIFO or a device) of at most
-:data:`MAX_URDF_BYTES`; it may have at most :data:`MAX_URDF_ELEMENTS` links, joints and
-collision elements each, and its meshes at most :data:`MAX_HAND_TRIANGLES` triangles in all.
+:data:`MAX_HAND_TRIANGLES` in all, a limit on memory; the header's claims checked before
+parsing, no other file opened).  A URDF is read only from a regular file (never a FIFO or
+a device) of at most :data:`MAX_URDF_BYTES`; it may have at most :data:`MAX_URDF_ELEMENTS`
+links, joints and collision elements each.
 """
 
 from __future__ import annotations
@@ -99,8 +99,18 @@ CYLINDER_SIDES = 16
 MAX_URDF_BYTES = 8 * 1024 * 1024
 #: at most this many <link>, <joint> and <collision> elements (each)
 MAX_URDF_ELEMENTS = 10_000
-#: at most this many mesh triangles in all (each becomes an obstacle piece)
-MAX_HAND_TRIANGLES = 100_000
+#: memory (bytes) one collision-mesh triangle costs: its piece in the link frame and in a
+#: posed geometry, its rows in the point-distance tables (clearance.PieceSet) and in the
+#: compiled pair kernel — measured at about 1.3–1.7 KiB on a 27 258-triangle hand
+#: (bench/real_hands.py), rounded up
+TRIANGLE_BYTES = 2048
+#: the share of the default query memory budget (checker.DEFAULT_MEMORY_BUDGET, 4 GiB) a
+#: hand's collision meshes may take
+HAND_MESH_MEMORY = 4 * 1024**3 // 8
+#: at most this many mesh triangles in all (each becomes an obstacle piece): a limit on
+#: memory, HAND_MESH_MEMORY / TRIANGLE_BYTES = 262 144 (512 MiB); there is no per-file limit
+#: below it
+MAX_HAND_TRIANGLES = HAND_MESH_MEMORY // TRIANGLE_BYTES
 #: the largest length (m) a URDF may give: origins, sizes, mesh coordinates, prismatic limits
 #: (a hand larger than a kilometre is a unit error; it also keeps the kinematics finite)
 MAX_URDF_LENGTH = 1000.0
@@ -747,15 +757,28 @@ def _mesh_scale(scale, label: str, filename: str) -> np.ndarray | None:
     return s
 
 
-def _load_mesh_triangles(path: Path, scale, label: str, filename: str) -> np.ndarray:
-    """(T, 3, 3) triangle vertices of a mesh file in its own frame, scaled (metres)."""
+def _triangle_limit_note() -> str:
+    return (f"a hand's collision meshes may have {MAX_HAND_TRIANGLES} triangles in all "
+            f"(about {TRIANGLE_BYTES} bytes each: {HAND_MESH_MEMORY // 1024**2} MiB); simplify it")
+
+
+def _load_mesh_triangles(path: Path, scale, label: str, filename: str,
+                         max_triangles: int | None = None) -> np.ndarray:
+    """(T, 3, 3) triangle vertices of a mesh file in its own frame, scaled (metres).
+
+    ``max_triangles``: the hand's triangles left (default :data:`MAX_HAND_TRIANGLES`); a file
+    claiming more is refused before it is parsed."""
     from ..engine.objects import ShapeError, read_mesh
 
     s = _mesh_scale(scale, label, filename)
+    limit = MAX_HAND_TRIANGLES if max_triangles is None else max(0, int(max_triangles))
     try:
-        mesh = read_mesh(path)
+        mesh = read_mesh(path, max_triangles=limit, max_vertices=3 * limit)
     except ShapeError as e:
-        raise HandError(f"{label}: {e}" if path.name in filename else f"{label}: {_show(filename)}: {e}") from None
+        msg = str(e)
+        if f"at most {limit} are supported" in msg or f"at most {3 * limit} are supported" in msg:
+            msg = msg.replace(" (simplify it first)", "") + f" ({_triangle_limit_note()})"
+        raise HandError(f"{label}: {msg}" if path.name in filename else f"{label}: {_show(filename)}: {msg}") from None
     faces = np.asarray(mesh.faces, dtype=int)
     verts = np.asarray(mesh.vertices, dtype=float)
     if s is not None:
@@ -850,15 +873,17 @@ def _collision_shapes(link, label: str, roots: _MeshRoots, solid_convex: bool,
             scale = _mesh_scale(g.mesh.scale, where, g.mesh.filename)
             key = (str(path), None if scale is None else tuple(scale.tolist()))
             if key not in mesh_cache:
-                mesh_cache[key] = _load_mesh_triangles(path, scale, where, g.mesh.filename)
+                mesh_cache[key] = _load_mesh_triangles(path, scale, where, g.mesh.filename,
+                                                       max(budget[0], 0))
             tris = mesh_cache[key] @ r.T + p
             if solid_convex and _is_closed_convex(tris):
                 shapes.pieces.append(_hull(tris.reshape(-1, 3), where, "convex mesh"))
             else:
                 budget[0] -= len(tris)
                 if budget[0] < 0:
-                    raise HandError(f"{where}: the hand's collision meshes have more than "
-                                    f"{MAX_HAND_TRIANGLES} triangles in all; simplify them")
+                    raise HandError(f"{where}: mesh {_show(g.mesh.filename)} ({len(tris)} triangles): the "
+                                    f"hand's collision meshes have more than {MAX_HAND_TRIANGLES} "
+                                    f"triangles in all; {_triangle_limit_note()}")
                 shapes.pieces.extend(_triangle_pieces(tris))
         else:
             raise HandError(f"{where}: a <collision> has no supported geometry")

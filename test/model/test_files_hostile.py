@@ -157,9 +157,24 @@ HOSTILE_MESHES = {
 }
 
 
+#: a hand's collision meshes have no per-file limit of MAX_MESH_TRIANGLES, only the hand's
+#: memory-based MAX_HAND_TRIANGLES in all (issue 14): the files over the object limit are
+#: replaced by files over the hand's
+HOSTILE_HAND_MESHES = {k: v for k, v in HOSTILE_MESHES.items() if k not in ("ascii_many.stl", "many_faces.obj")}
+HOSTILE_HAND_MESHES.update({
+    "hand_many_faces.obj": ("v 0 0 0\nv 1 0 0\nv 0 1 0\n" + "f 1 2 3\n" * (hand_module.MAX_HAND_TRIANGLES + 1),
+                            (f"{hand_module.MAX_HAND_TRIANGLES + 1} faces", "collision meshes may have",
+                             "bytes each")),
+    # a well-formed binary STL (its size matches its header) with one triangle too many
+    "hand_many.stl": (binary_stl(np.zeros((hand_module.MAX_HAND_TRIANGLES + 1, 3, 3))),
+                      (f"claims {hand_module.MAX_HAND_TRIANGLES + 1} triangles",
+                       f"{hand_module.MAX_HAND_TRIANGLES} triangles in all")),
+})
+
+
 @pytest.fixture()
 def mesh_dir(tmp_path) -> Path:
-    for name, (content, _) in HOSTILE_MESHES.items():
+    for name, (content, _) in {**HOSTILE_MESHES, **HOSTILE_HAND_MESHES}.items():
         path = tmp_path / name
         path.write_bytes(content.encode() if isinstance(content, str) else content)
     return tmp_path
@@ -174,11 +189,11 @@ def test_hostile_mesh_object_is_refused(mesh_dir, name):
     refused(ShapeError, objects.mesh, mesh_dir / name, match=words)
 
 
-@pytest.mark.parametrize("name", sorted(HOSTILE_MESHES))
+@pytest.mark.parametrize("name", sorted(HOSTILE_HAND_MESHES))
 def test_hostile_mesh_in_a_urdf_is_refused(mesh_dir, name):
     path = urdf_with_mesh(mesh_dir, name)
-    words = HOSTILE_MESHES[name][1]
-    refused(HandError, Hand.from_urdf, path, match=(str(path), "link 'a'", words))
+    words = HOSTILE_HAND_MESHES[name][1]
+    refused(HandError, Hand.from_urdf, path, match=(str(path), "link 'a'", *((words,) if isinstance(words, str) else words)))
 
 
 def test_mesh_files_that_are_not_regular_files(tmp_path):
