@@ -160,3 +160,22 @@ def test_piece_set_is_cached_by_hand():
     hand = _hand(0)
     assert piece_set(hand) is piece_set(hand)
     assert piece_set(HandGeometry(hand.pieces)) is not piece_set(hand)
+
+
+@pytest.mark.parametrize("kind, dims", [("box", [0.02, 0.01, 0.015]), ("cylinder", [0.01, 0.02])])
+def test_polytope_raster_compiled_matches_the_numpy_one(kind, dims, monkeypatch):
+    """cobstacle.rasterize of a polytope object: the compiled column intervals
+    (_kernels.polytope_intervals) and the numpy code per pair give the same voxels."""
+    rng = np.random.default_rng(7)
+    hand = HandGeometry(tuple(random_pieces(rng, 8)), np.array([[0, 0, 0.05, 0.01]]))
+    grid = VoxelGrid.cube([0, 0, 0], 0.15, 0.003)
+    obj = objects.from_name(kind, dims)
+    for _ in range(3):
+        rot = quat_to_matrix(_unit(rng))
+        for grow in (0.0, 0.002):
+            compiled = rasterize(hand, obj, rot, grid, grow)
+            with monkeypatch.context() as m:
+                m.setattr(clearance, "_compiled", None)
+                reference = rasterize(hand, obj, rot, grid, grow)
+            assert reference.sum() > 1000
+            assert np.array_equal(compiled, reference)

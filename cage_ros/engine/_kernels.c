@@ -687,6 +687,92 @@ fail0:
     return NULL;
 }
 
+/* polytope_intervals(normals (N,3), offsets (N,), rs (K,), re (K,), box (K,4), origin (3,),
+ *                    h, shape (3,) int64, grow, counts int32 (nx, ny, nz + 1)):
+ * cobstacle._add_polytope_intervals for K (piece, part) pairs at once: pair k's C-obstacle
+ * {x : n.x <= h + grow, rows rs[k]..re[k]} meets the column of voxel centres (x_i, y_j) in
+ * a z-interval, added to the difference array counts (+1 at its first voxel, -1 after its
+ * last).  box[k] = (xlo, xhi, ylo, yhi): the columns visited (as VoxelGrid.index_range). */
+static PyObject *py_polytope_intervals(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 10) {
+        PyErr_SetString(PyExc_TypeError, "polytope_intervals takes 10 arguments");
+        return NULL;
+    }
+    Py_buffer b[10];
+    const char *fmts[10] = {"d", "d", "q", "q", "d", "d", NULL, "q", NULL, "i"};
+    int got = 0;
+    for (int i = 0; i < 10; i++) {
+        if (!fmts[i]) continue;
+        if (get_buf(args[i], &b[i], fmts[i], i == 9) < 0) goto fail;
+        got |= 1 << i;
+    }
+    double h = PyFloat_AsDouble(args[6]), grow = PyFloat_AsDouble(args[8]);
+    if (PyErr_Occurred()) goto fail;
+    const double *nrm = b[0].buf, *off = b[1].buf, *box = b[4].buf, *o = b[5].buf;
+    const long long *rs = b[2].buf, *re = b[3].buf, *shp = b[7].buf;
+    int *counts = b[9].buf;
+    Py_ssize_t N = b[1].len / 8, K = b[2].len / 8;
+    if (b[0].len != 24 * N || b[3].len != 8 * K || b[4].len != 32 * K || b[5].len != 24
+        || b[7].len != 24 || b[9].len != 4 * shp[0] * shp[1] * (shp[2] + 1)) {
+        PyErr_SetString(PyExc_ValueError, "polytope_intervals: inconsistent arrays");
+        goto fail;
+    }
+    for (Py_ssize_t k = 0; k < K; k++)
+        if (rs[k] < 0 || re[k] < rs[k] || re[k] > N) {
+            PyErr_SetString(PyExc_ValueError, "polytope_intervals: bad row range");
+            goto fail;
+        }
+    Py_BEGIN_ALLOW_THREADS
+    Py_ssize_t nx = shp[0], ny = shp[1], nz = shp[2];
+    for (Py_ssize_t k = 0; k < K; k++) {
+        const double *bx = box + 4 * k;
+        Py_ssize_t ia = clamp_index(ceil((bx[0] - o[0]) / h - 0.5), nx);
+        Py_ssize_t ib = clamp_index(floor((bx[1] - o[0]) / h - 0.5) + 1, nx);
+        Py_ssize_t ja = clamp_index(ceil((bx[2] - o[1]) / h - 0.5), ny);
+        Py_ssize_t jb = clamp_index(floor((bx[3] - o[1]) / h - 0.5) + 1, ny);
+        for (Py_ssize_t i = ia; i < ib; i++) {
+            double x = o[0] + (i + 0.5) * h;
+            for (Py_ssize_t j = ja; j < jb; j++) {
+                double y = o[1] + (j + 0.5) * h;
+                double zlo = -INFINITY, zhi = INFINITY;
+                int feasible = 1, nan = 0;
+                for (long long m = rs[k]; m < re[k]; m++) {
+                    const double *n = nrm + 3 * m;
+                    double rhs = ((off[m] + grow) - x * n[0]) - y * n[1];
+                    if (n[2] > 1e-12) {
+                        double z = rhs / n[2];
+                        if (isnan(z)) nan = 1; else if (z < zhi) zhi = z;
+                    } else if (n[2] < -1e-12) {
+                        double z = rhs / n[2];
+                        if (isnan(z)) nan = 1; else if (z > zlo) zlo = z;
+                    } else if (!(rhs >= 0)) {
+                        feasible = 0;
+                        break;
+                    }
+                }
+                if (!feasible || nan) continue;
+                /* as numpy: ceil / floor, nan_to_num (inf -> ends), clip */
+                double a = ceil((zlo - o[2]) / h - 0.5), c = floor((zhi - o[2]) / h - 0.5);
+                long long klo, khi;
+                if (isnan(a)) klo = nz; else if (a <= 0) klo = 0; else if (a >= (double)nz) klo = nz;
+                else klo = (long long)a;
+                if (isnan(c)) khi = -1; else if (c <= -1) khi = -1; else if (c >= (double)(nz - 1)) khi = nz - 1;
+                else khi = (long long)c;
+                if (klo > khi) continue;
+                int *col = counts + (i * ny + j) * (nz + 1);
+                col[klo] += 1;
+                col[khi + 1] -= 1;
+            }
+        }
+    }
+    Py_END_ALLOW_THREADS
+    for (int i = 0; i < 10; i++) if (got & (1 << i)) PyBuffer_Release(&b[i]);
+    Py_RETURN_NONE;
+fail:
+    for (int i = 0; i < 10; i++) if (got & (1 << i)) PyBuffer_Release(&b[i]);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"slerps", (PyCFunction)(void (*)(void))py_slerps, METH_FASTCALL,
      "slerps(qa, qb, ts, out): out[k] = slerp(qa, qb, ts[k])"},
@@ -698,6 +784,8 @@ static PyMethodDef methods[] = {
      "point_distances(kind, v, vs, t, ts, hn, hh, hs, box, points, out)"},
     {"raster", (PyCFunction)(void (*)(void))py_raster, METH_FASTCALL,
      "raster(kind, v, vs, t, ts, hn, hh, hs, box, origin, h, shape, reach, thr, mode, out)"},
+    {"polytope_intervals", (PyCFunction)(void (*)(void))py_polytope_intervals, METH_FASTCALL,
+     "polytope_intervals(normals, offsets, rs, re, box, origin, h, shape, grow, counts)"},
     {NULL, NULL, 0, NULL},
 };
 

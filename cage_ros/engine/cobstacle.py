@@ -132,6 +132,8 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
         for piece in hand.pieces:
             for part in obj.parts:
                 _add_polytope_intervals(counts, piece, part, rotation, grid, grow)
+    elif hand.pieces and _compiled_intervals() is not None:
+        _all_polytope_intervals(counts, hand, obj, rotation, grid, grow)
     elif hand.pieces:
         table = pair_halfspace_table(hand.pieces, obj.parts, rotation)
         k = 0
@@ -152,6 +154,38 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
         for sphere in hand.spheres:
             _solid_interior(blocked, sphere[:3], obj.solid_triangles, rotation, grid)
     return blocked
+
+
+def _compiled_intervals():
+    from .clearance import _compiled
+
+    return None if _compiled is None else getattr(_compiled, "polytope_intervals", None)
+
+
+def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectShape,
+                            rotation: np.ndarray, grid: VoxelGrid, grow: float) -> None:
+    """:func:`_add_polytope_intervals` for every (piece, part) pair of the stacked half-space
+    table at once, compiled (``_kernels.polytope_intervals``: the same arithmetic, column by
+    column; the Python cost was per pair — 27 000 mesh triangles took seconds per
+    orientation)."""
+    from .clearance import piece_set
+
+    table = pair_halfspace_table(hand.pieces, obj.parts, rotation)
+    pbox = piece_set(hand).box
+    n_parts = len(obj.parts)
+    prot = [part.vertices @ rotation.T for part in obj.parts]
+    pmin = np.array([p.min(axis=0) for p in prot])
+    pmax = np.array([p.max(axis=0) for p in prot])
+    lo = (pbox[:, None, :3] - pmax[None]) - grow          # (pieces, parts, 3), pair-major
+    hi = (pbox[:, None, 3:] - pmin[None]) + grow
+    box = np.ascontiguousarray(np.stack([lo[..., 0], hi[..., 0], lo[..., 1], hi[..., 1]],
+                                        axis=-1).reshape(-1, 4))
+    ends = np.asarray(table.ends, dtype=np.int64) - 6  # the last six rows: the bounding box
+    assert len(box) == len(ends) == len(hand.pieces) * n_parts
+    _compiled_intervals()(np.ascontiguousarray(table.normals), np.ascontiguousarray(table.offsets),
+                          np.asarray(table.starts, dtype=np.int64), np.ascontiguousarray(ends), box,
+                          np.asarray(grid.origin, dtype=float), float(grid.voxel_size),
+                          np.asarray(grid.shape, dtype=np.int64), float(grow), counts)
 
 
 def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: ConvexPiece,
