@@ -189,3 +189,47 @@ def test_allegro_queries_stay_within_the_memory_budget(resolver, robots, tmp_pat
     assert out.returncode == 0, out.stderr[-2000:]
     m = json.loads(out.stdout.strip().splitlines()[-1])
     assert m["peak"] - m["before"] <= 1.2 * m["budget"], m
+
+
+# ----------------------------------------------------------------------------- large meshes
+
+
+@pytest.fixture(scope="module")
+def ring_hand(tmp_path_factory):
+    """A hand whose one link is a closed, non-convex mesh of 24 000 triangles (a torus: major
+    radius 40 mm, tube radius 12 mm), more than the 20 000 a mesh file could have before."""
+    import trimesh
+
+    d = tmp_path_factory.mktemp("ring")
+    ring = trimesh.creation.torus(major_radius=0.04, minor_radius=0.012, major_sections=200,
+                                  minor_sections=60)
+    assert len(ring.faces) == 24_000 and ring.is_watertight and not ring.is_convex
+    ring.export(d / "ring.stl")
+    (d / "ring.urdf").write_text('<robot name="ring"><link name="base"><collision><geometry>'
+                                 '<mesh filename="ring.stl"/></geometry></collision></link></robot>')
+    return Hand.from_urdf(d / "ring.urdf")
+
+
+def test_a_24000_triangle_mesh_loads_exactly(ring_hand):
+    g = ring_hand.geometry()
+    assert len(g.pieces) == 24_000  # its triangles, not a convex hull
+    assert all(len(p.vertices) == 3 for p in g.pieces)
+
+
+def test_a_24000_triangle_hand_gives_certified_answers(ring_hand):
+    g = ring_hand.geometry()
+    # through the hole along the axis: out
+    res = check_cage(g, objects.from_name("sphere", [0.005]), np.zeros(3), IDENTITY, grid=GRID, mode="certified")
+    assert res.verdict == Verdict.ESCAPES and res.certified, res.detail
+    # inside the tube (the triangles are the tube's wall): enclosed
+    res = check_cage(g, objects.from_name("sphere", [0.004]), np.array([0.04, 0.0, 0.0]), IDENTITY, grid=GRID,
+                     mode="certified")
+    assert res.verdict == Verdict.CAGED and res.certified, res.detail
+    # an independent look at the certificate: the tube's wall is the torus surface, so every
+    # point at distance >= 4 mm from it on the tube's side is at most 12 - 4 = 8 mm from the
+    # tube's centre circle; the confined voxels must all be such points
+    centres = np.asarray(res.caged_voxels)
+    assert len(centres) > 100
+    rho = np.hypot(centres[:, 0], centres[:, 1])
+    tube = np.hypot(rho - 0.04, centres[:, 2])
+    assert np.all(tube <= 0.012 + GRID.voxel_size * np.sqrt(3))
