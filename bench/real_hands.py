@@ -81,7 +81,7 @@ def closed_allegro(hand):
 
 
 _CHILD = r"""
-import json, resource, sys
+import json, sys
 import numpy as np
 sys.path.insert(0, sys.argv[1])
 import real_hands as rh
@@ -89,9 +89,9 @@ from cage_ros.engine import objects
 from cage_ros.engine.query import check_cage, plan_query
 from cage_ros.engine.result import GridSpec
 
-def rss():
+def status(key):  # VmRSS now, VmHWM its peak (ru_maxrss would carry the parent's over exec)
     with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmRSS"))
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith(key))
 
 if __name__ == "__main__":
     name, voxel, mode, n = sys.argv[2], float(sys.argv[3]), sys.argv[4], int(sys.argv[5])
@@ -100,9 +100,9 @@ if __name__ == "__main__":
     obj = objects.from_name(name, [0.01] if name == "sphere" else [0.02, 0.02, 0.02])
     x, grid = np.array([0.04, 0.0, 0.05]), GridSpec(voxel_size=voxel, orientations=n, box_size=None)
     budget = plan_query(g, obj, x, grid).memory
-    before = rss()
+    before = status("VmRSS")
     res = check_cage(g, obj, x, np.array([0, 0, 0, 1.0]), grid=grid, mode=mode, memory_budget=budget)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = status("VmHWM")
     print(json.dumps({"budget": budget, "before": before, "peak": peak, "verdict": res.verdict.name}))
 """
 

@@ -136,16 +136,16 @@ def test_psyonic_colliding_pose(psyonic):
 # ----------------------------------------------------------------------------- memory
 
 _MEMORY_CHILD = r"""
-import json, resource, sys
+import json, sys
 import numpy as np
 from cage_ros import objects
 from cage_ros.checker import GridSpec, check_cage, plan_query
 from cage_ros.description import load_hand
 from cage_ros.packages import PackageResolver
 
-def rss():
+def status(key):  # VmRSS now, VmHWM its peak (ru_maxrss would carry the parent's over exec)
     with open("/proc/self/status") as f:
-        return next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmRSS"))
+        return next(int(line.split()[1]) * 1024 for line in f if line.startswith(key))
 
 if __name__ == "__main__":
     prefix, urdf, name, voxel, mode, n_orientations = sys.argv[1:7]
@@ -155,9 +155,9 @@ if __name__ == "__main__":
     x, grid = np.array([0.04, 0.0, 0.05]), GridSpec(voxel_size=float(voxel), orientations=int(n_orientations),
                                                   box_size=None)
     budget = plan_query(g, obj, x, grid).memory  # the tightest budget the query is admitted with
-    before = rss()
+    before = status("VmRSS")
     res = check_cage(g, obj, x, np.array([0, 0, 0, 1.0]), grid=grid, mode=mode, memory_budget=budget)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = status("VmHWM")
     print(json.dumps({"budget": budget, "before": before, "peak": peak, "verdict": res.verdict.name}))
 """
 
