@@ -46,7 +46,7 @@ from cage_ros.engine.nominal import clear_cache
 from cage_ros.engine.query import check_cage
 from cage_ros.engine.result import GridSpec
 from cage_ros.model.description import load_hand, subtree
-from cage_ros.model.hand import Hand
+from cage_ros.model.hand import Hand, HandError
 from cage_ros.model.packages import PackageResolver
 
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
@@ -158,11 +158,14 @@ def main() -> None:
     t_meshes = time.perf_counter() - t
     tmp = tempfile.TemporaryDirectory()
     t = time.perf_counter()
-    ring = Hand.from_urdf(ring_urdf(Path(tmp.name)))
-    t_ring = time.perf_counter() - t
+    try:
+        ring = Hand.from_urdf(ring_urdf(Path(tmp.name)))
+        ring_note = f"ring {time.perf_counter() - t:.2f} s ({len(ring.geometry().pieces)} pieces)"
+    except HandError as e:  # an engine with a per-file triangle limit
+        ring, ring_note = None, f"ring refused: {e}"
     print(f"load: allegro {t_allegro:.2f} s, psyonic {t_psyonic:.2f} s "
           f"({len(psyonic.geometry().pieces)} pieces), allegro meshes {t_meshes:.2f} s "
-          f"({len(meshes.geometry().pieces)} pieces), ring {t_ring:.2f} s ({len(ring.geometry().pieces)} pieces)")
+          f"({len(meshes.geometry().pieces)} pieces), {ring_note}")
     sphere = lambda r: objects.from_name("sphere", [r])  # noqa: E731
     cube = lambda a: objects.from_name("box", [a, a, a])  # noqa: E731
     cases = [
@@ -178,7 +181,7 @@ def main() -> None:
     ]
     print(f"{'case (certified, 2 mm, 576 orientations)':42s} {'verdict':20s} {'cold s':>8s} {'warm s':>8s}")
     for label, hand, q, obj, pos in cases:
-        if not wanted(label):
+        if not wanted(label) or hand is None:
             continue
         g = hand.geometry(q)
         times = []
