@@ -333,9 +333,9 @@ def motion_is_free(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS,
 class PieceSet:
     """The hand's convex pieces laid out for point-to-hand distances (sphere objects).
 
-    :meth:`distances` is ``min over pieces of`` :func:`cage_ros.geometry.point_piece_distance`
+    :meth:`distances` is ``min over pieces of`` :func:`cage_ros.engine.geometry.point_piece_distance`
     for many points: the same closest-point formulas on the same triangles (the pieces'
-    :func:`~cage_ros.geometry.piece_triangles`; solids are 0 inside their facet
+    :func:`~cage_ros.engine.geometry.piece_triangles`; solids are 0 inside their facet
     half-spaces), so only rounding differs.  A piece is skipped when the distance to its
     bounding box (a lower bound on the distance to it) exceeds the minimum found: that
     changes the work, never the value.  :meth:`raster` fills voxel grids from the same
@@ -425,13 +425,13 @@ class PieceSet:
         return out
 
     def raster(self, grid, reach: float, thr: float, mode: int, out: np.ndarray) -> None:
-        """Fill ``out`` over ``grid`` (a :class:`cage_ros.cobstacle.VoxelGrid`):
+        """Fill ``out`` over ``grid`` (a :class:`cage_ros.engine.cobstacle.VoxelGrid`):
 
         * mode 0: ``out`` (float64) ``= min(out, d)`` at the voxel centres within ``reach``
           of each piece's bounding box;
         * mode 1: ``out`` (bool) ``|= d <= thr`` at those centres (``reach >= thr``);
         * mode 2: ``out`` (bool) ``|=`` all eight corners of the voxel within ``thr`` of one
-          piece (the inscribed-ball test, :func:`cage_ros.certify.ball_blocked`).
+          piece (the inscribed-ball test, :func:`cage_ros.engine.certify.ball_blocked`).
         """
         h = float(grid.voxel_size)
         if _compiled is not None:

@@ -298,7 +298,7 @@ def check_mesh_arrays(verts: np.ndarray, faces: np.ndarray, name: str,
     unless ``faces`` is (T, 3) integers with 1 <= T <= :data:`MAX_MESH_TRIANGLES`, ``verts``
     (V, 3) with V <= :data:`MAX_MESH_VERTICES`, every index names a vertex and every vertex is
     finite.  ``max_triangles`` / ``max_vertices``: other limits (a hand's collision meshes
-    have a memory-based one, :data:`cage_ros.hand.MAX_HAND_TRIANGLES`)."""
+    have a memory-based one, :data:`cage_ros.model.hand.MAX_HAND_TRIANGLES`)."""
     tmax = MAX_MESH_TRIANGLES if max_triangles is None else int(max_triangles)
     vmax = MAX_MESH_VERTICES if max_vertices is None else int(max_vertices)
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:

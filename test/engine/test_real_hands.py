@@ -138,10 +138,11 @@ def test_psyonic_colliding_pose(psyonic):
 _MEMORY_CHILD = r"""
 import json, sys
 import numpy as np
-from cage_ros import objects
-from cage_ros.checker import GridSpec, check_cage, plan_query
-from cage_ros.description import load_hand
-from cage_ros.packages import PackageResolver
+from cage_ros.engine import objects
+from cage_ros.engine.query import check_cage, plan_query
+from cage_ros.engine.result import GridSpec
+from cage_ros.model.description import load_hand
+from cage_ros.model.packages import PackageResolver
 
 def status(key):  # VmRSS now, VmHWM its peak (ru_maxrss would carry the parent's over exec)
     with open("/proc/self/status") as f:

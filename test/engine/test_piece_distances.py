@@ -1,4 +1,4 @@
-"""Point-to-hand distances for sphere objects (cage_ros.clearance.PieceSet, issue 14): the
+"""Point-to-hand distances for sphere objects (cage_ros.engine.clearance.PieceSet, issue 14): the
 compiled kernel and its numpy fallback against the per-piece reference code they replace
 (geometry.point_piece_distance piece by piece), on random pieces of every kind and random
 points.  The clearance of a sphere, its collision test, its C-obstacle raster, the
@@ -8,12 +8,12 @@ reference loop they used to be."""
 import numpy as np
 import pytest
 
-from cage_ros import clearance, objects
-from cage_ros.certify import ball_blocked, within_distance
-from cage_ros.clearance import PieceSet, piece_set
-from cage_ros.cobstacle import VoxelGrid, box_slices, point_in_collision, rasterize
-from cage_ros.escape import _clearance, clearance_field
-from cage_ros.geometry import ConvexPiece, HandGeometry, minkowski_halfspaces, point_piece_distance, quat_to_matrix
+from cage_ros.engine import clearance, objects
+from cage_ros.engine.certify import ball_blocked, within_distance
+from cage_ros.engine.clearance import PieceSet, piece_set
+from cage_ros.engine.cobstacle import VoxelGrid, box_slices, point_in_collision, rasterize
+from cage_ros.engine.escape import _clearance, clearance_field
+from cage_ros.engine.geometry import ConvexPiece, HandGeometry, minkowski_halfspaces, point_piece_distance, quat_to_matrix
 
 
 def random_pieces(rng, n=6):
