@@ -402,7 +402,7 @@ static PyObject *py_slerps(PyObject *self, PyObject *const *args, Py_ssize_t nar
 }
 
 /* ------------------------------------------------------------------------------------
- * Point-to-hand distances (sphere objects; cage_ros.clearance.PieceSet is the layout and
+ * Point-to-hand distances (sphere objects; cage_ros.engine.geometry.PieceSet is the layout and
  * the numpy reference is geometry.point_piece_distance).  A piece is a point (kind 0), a
  * segment (1), a flat polygon (2: its triangles) or a solid (3: its boundary triangles and
  * its facet half-spaces n.x <= h, inside which the distance is 0).

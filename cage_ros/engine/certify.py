@@ -292,7 +292,7 @@ def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarr
         blocked[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= full
 
     if hand.pieces:  # the same corner test on exact distances, compiled (issue 14)
-        from .clearance import piece_set
+        from .geometry import piece_set
 
         piece_set(hand).raster(grid, r, r, 2, blocked)
     for s in hand.spheres:

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import (ConvexPiece, HandGeometry, minkowski_halfspaces, pair_halfspace_table,
-                       point_piece_distance)
+from .geometry import (ConvexPiece, HandGeometry, PieceSet, minkowski_halfspaces, pair_halfspace_table,
+                       piece_set, point_piece_distance)
 from .objects import ObjectShape
 
 _NZ_EPS = 1e-12
@@ -122,8 +122,6 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
     if obj.is_sphere:
         blocked = np.zeros(grid.shape, dtype=bool)
         if hand.pieces:  # compiled, or chunked numpy: memory bounded by the grid itself
-            from .clearance import piece_set
-
             piece_set(hand).raster(grid, obj.radius + grow, obj.radius + grow, 1, blocked)
         for sphere in hand.spheres:
             _ball(blocked, sphere[:3], sphere[3] + obj.radius + grow, grid)
@@ -157,9 +155,9 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
 
 
 def _compiled_intervals():
-    from .clearance import _compiled
+    from . import geometry
 
-    return None if _compiled is None else getattr(_compiled, "polytope_intervals", None)
+    return None if geometry._compiled is None else getattr(geometry._compiled, "polytope_intervals", None)
 
 
 def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectShape,
@@ -168,8 +166,6 @@ def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectS
     table at once, compiled (``_kernels.polytope_intervals``: the same arithmetic, column by
     column; the Python cost was per pair — 27 000 mesh triangles took seconds per
     orientation)."""
-    from .clearance import piece_set
-
     table = pair_halfspace_table(hand.pieces, obj.parts, rotation)
     pbox = piece_set(hand).box
     n_parts = len(obj.parts)
@@ -256,8 +252,6 @@ def _robot_sphere(blocked, centre, radius, part: ConvexPiece, rotation, grid) ->
     if sl is None:
         return
     local = (c - pts) @ rotation  # R^T (c - x), row-vector form
-    from .clearance import PieceSet
-
     d = PieceSet([part]).distances(local)  # compiled; point_piece_distance over all at once
     # took gigabytes at 1 mm voxels (issue 14)
     blocked[sl] |= (d <= radius).reshape(blocked[sl].shape)
@@ -307,11 +301,6 @@ def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid)
     blocked[ia:ib, ja:jb, :] |= inside
 
 
-#: a compiled clearance bound above this (metres) proves that no (piece, part) pair overlaps
-#: (it is a lower bound on the distance up to rounding, far below this)
-_KERNEL_SURE = 1e-9
-
-
 def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation) -> bool:
     """Exact test: does the object at ``position`` / ``rotation`` overlap the hand?
 
@@ -321,29 +310,21 @@ def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation)
     r = np.asarray(rotation, dtype=float)
     if obj.is_sphere:
         if hand.pieces:
-            from .clearance import piece_set
-
             if piece_set(hand).distances(x[None])[0] <= obj.radius:
                 return True
         return bool(len(hand.spheres) and np.any(
             np.linalg.norm(hand.spheres[:, :3] - x, axis=1) <= hand.spheres[:, 3] + obj.radius))
     if hand.pieces:
-        from .clearance import kernel, piece_set
-
-        # the compiled clearance bound is a lower bound on every pair's distance: well
-        # above zero, no pair overlaps; otherwise the exact test below decides, for the
-        # pieces whose C-obstacle's bounding box holds x (the others cannot overlap)
-        if float(kernel(hand, obj).clearances(x[None], r[None])[0]
-                 + hand.under_approximation) <= _KERNEL_SURE:
-            box = piece_set(hand).box
-            for j, part in enumerate(obj.parts):
-                pr = part.vertices @ r.T
-                near = np.all((box[:, :3] - pr.max(axis=0) <= x) & (x <= box[:, 3:] - pr.min(axis=0)),
-                              axis=1)
-                for i in np.flatnonzero(near):
-                    n, h = minkowski_halfspaces(hand.pieces[i], part, r)
-                    if np.all(n @ x <= h):
-                        return True
+        # exact pair tests only for the pieces whose C-obstacle's bounding box (an exact
+        # superset of it: the last six rows of the pair's half-spaces) holds x
+        box = piece_set(hand).box
+        for part in obj.parts:
+            pr = part.vertices @ r.T
+            near = np.all((box[:, :3] - pr.max(axis=0) <= x) & (x <= box[:, 3:] - pr.min(axis=0)), axis=1)
+            for i in np.flatnonzero(near):
+                n, h = minkowski_halfspaces(hand.pieces[i], part, r)
+                if np.all(n @ x <= h):
+                    return True
     for sphere in hand.spheres:
         local = (sphere[:3] - x) @ r
         for part in obj.parts:

@@ -64,10 +64,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .clearance import kernel, motion_is_free, piece_set, slerp_many
+from .clearance import kernel, motion_is_free, slerp_many
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
 from .geometry import (HandGeometry, PairTable, minkowski_halfspaces, pair_halfspace_table,
-                       point_piece_distance, quat_to_matrix)
+                       piece_set, point_piece_distance, quat_to_matrix)
 from .objects import ObjectShape
 from .orientations import quat_conjugate, quat_multiply
 

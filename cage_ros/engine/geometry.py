@@ -16,9 +16,17 @@ Conventions
 
 from __future__ import annotations
 
+import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
+
+try:  # built by `pip install -e .` / colcon from _kernels.c; the numpy code is the fallback
+    from . import _kernels as _compiled
+except ImportError:  # pragma: no cover - a build without a C compiler
+    _compiled = None
 
 _EPS = 1e-12
 
@@ -426,3 +434,186 @@ def quat_to_matrix(q) -> np.ndarray:
         2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
     ], axis=-1)
     return m.reshape(q.shape[:-1] + (3, 3))
+
+
+# ---------------------------------------------------------------------- sphere objects
+
+class PieceSet:
+    """The hand's convex pieces laid out for point-to-hand distances (sphere objects).
+
+    :meth:`distances` is ``min over pieces of`` :func:`point_piece_distance`
+    for many points: the same closest-point formulas on the same triangles (the pieces'
+    :func:`piece_triangles`; solids are 0 inside their facet
+    half-spaces), so only rounding differs.  A piece is skipped when the distance to its
+    bounding box (a lower bound on the distance to it) exceeds the minimum found: that
+    changes the work, never the value.  :meth:`raster` fills voxel grids from the same
+    distances.  Compiled (``_kernels.point_distances`` / ``raster``) when available; the
+    numpy code below is the fallback, bounded in memory by :data:`_POINT_PAIRS`.  Hand
+    *spheres* are not included (callers add them).
+    """
+
+    def __init__(self, pieces):
+        self.pieces = tuple(pieces)
+        n = len(self.pieces)
+        kinds = np.zeros(n, dtype=np.int64)
+        tris: list[np.ndarray] = []
+        normals: list[np.ndarray] = []
+        offsets: list[np.ndarray] = []
+        ts, hs = [0], [0]
+        for k, p in enumerate(self.pieces):
+            v = p.vertices
+            if len(v) == 1:
+                kinds[k] = 0
+            elif p.is_segment:
+                kinds[k] = 1
+            else:
+                if len(v) == 3 and len(p.face_normals) == 2:  # a flat triangle: its own fan
+                    t = v[None]
+                else:
+                    t = piece_triangles(p)
+                tris.append(np.asarray(t, dtype=float).reshape(-1, 9))
+                if len(p.face_normals) > 2:
+                    kinds[k] = 3
+                    normals.append(np.asarray(p.face_normals, dtype=float))
+                    offsets.append(p.support(p.face_normals))
+                else:
+                    kinds[k] = 2
+            ts.append(ts[-1] + (len(tris[-1]) if kinds[k] >= 2 else 0))
+            hs.append(hs[-1] + (len(normals[-1]) if kinds[k] == 3 else 0))
+        self.kind = kinds
+        self.v = np.ascontiguousarray(np.concatenate([p.vertices for p in self.pieces])
+                                      if n else np.zeros((0, 3)), dtype=float)
+        self.vs = np.concatenate([[0], np.cumsum([len(p.vertices) for p in self.pieces])]).astype(np.int64)
+        self.t = np.ascontiguousarray(np.concatenate(tris) if tris else np.zeros((0, 9)))
+        self.ts = np.asarray(ts, dtype=np.int64)
+        self.hn = np.ascontiguousarray(np.concatenate(normals) if normals else np.zeros((0, 3)))
+        self.hh = np.ascontiguousarray(np.concatenate(offsets) if offsets else np.zeros(0))
+        self.hs = np.asarray(hs, dtype=np.int64)
+        if n:  # bounding boxes (lo, hi) of the pieces, from their vertex rows
+            lo = np.minimum.reduceat(self.v, self.vs[:-1], axis=0)
+            hi = np.maximum.reduceat(self.v, self.vs[:-1], axis=0)
+            self.box = np.ascontiguousarray(np.concatenate([lo, hi], axis=1))
+        else:
+            self.box = np.zeros((0, 6))
+        self._args = (self.kind, self.v, self.vs, self.t, self.ts, self.hn, self.hh, self.hs, self.box)
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in self._args))
+
+    def distances(self, points) -> np.ndarray:
+        """Distance (metres) from each of ``points`` (N, 3) to the nearest piece (``inf``
+        without pieces)."""
+        pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
+        out = np.empty(len(pts))
+        if _compiled is not None:
+            _compiled.point_distances(*self._args, pts, out)
+            return out
+        if len(pts) > 16:  # many points: piece by piece, a bounded chunk of points at a time
+            out[:] = np.inf
+            for piece in self.pieces:
+                step = max(1, _POINT_PAIRS // max(1, 2 * len(piece.vertices)))
+                for s in range(0, len(pts), step):
+                    np.minimum(out[s:s + step], point_piece_distance(pts[s:s + step], piece),
+                               out=out[s:s + step])
+            return out
+        for i, p in enumerate(pts):
+            gap = np.maximum(np.maximum(self.box[:, :3] - p, p - self.box[:, 3:]), 0.0)
+            lower = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+            best = math.inf
+            for k in np.argsort(lower):
+                if lower[k] > best:
+                    break
+                best = min(best, float(point_piece_distance(p[None], self.pieces[k])[0]))
+            out[i] = best
+        return out
+
+    def raster(self, grid, reach: float, thr: float, mode: int, out: np.ndarray) -> None:
+        """Fill ``out`` over ``grid`` (a :class:`cage_ros.engine.cobstacle.VoxelGrid`):
+
+        * mode 0: ``out`` (float64) ``= min(out, d)`` at the voxel centres within ``reach``
+          of each piece's bounding box;
+        * mode 1: ``out`` (bool) ``|= d <= thr`` at those centres (``reach >= thr``);
+        * mode 2: ``out`` (bool) ``|=`` all eight corners of the voxel within ``thr`` of one
+          piece (the inscribed-ball test, :func:`cage_ros.engine.certify.ball_blocked`).
+        """
+        h = float(grid.voxel_size)
+        if _compiled is not None:
+            buf = out if mode == 0 else out.view(np.uint8)
+            _compiled.raster(*self._args, np.asarray(grid.origin, dtype=float), h,
+                             np.asarray(grid.shape, dtype=np.int64), float(reach), float(thr),
+                             int(mode), buf)
+            return
+        self._raster_numpy(grid, reach, thr, mode, out)
+
+    def _raster_numpy(self, grid, reach, thr, mode, out) -> None:
+        o, h = np.asarray(grid.origin, dtype=float), float(grid.voxel_size)
+        shape = np.asarray(grid.shape)
+        for k, piece in enumerate(self.pieces):
+            lo, hi = self.box[k, :3], self.box[k, 3:]
+            if mode == 2:
+                a = np.clip(np.floor((lo - thr - o) / h).astype(int) - 1, 0, shape)
+                b = np.clip(np.ceil((hi + thr - o) / h).astype(int) + 1, 0, shape)
+                if np.any(b <= a):
+                    continue
+                axes = [o[i] + np.arange(a[i], b[i] + 1) * h for i in range(3)]
+                inside = _lattice_within(axes, piece, thr)
+                c = inside
+                full = (c[:-1, :-1, :-1] & c[1:, :-1, :-1] & c[:-1, 1:, :-1] & c[:-1, :-1, 1:]
+                        & c[1:, 1:, :-1] & c[1:, :-1, 1:] & c[:-1, 1:, 1:] & c[1:, 1:, 1:])
+                out[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= full
+                continue
+            ranges = [grid.index_range(lo[i] - reach, hi[i] + reach, i) for i in range(3)]
+            if any(p >= q for p, q in ranges):
+                continue
+            axes = [grid.axis_centres(i)[ranges[i][0]:ranges[i][1]] for i in range(3)]
+            sl = tuple(slice(p, q) for p, q in ranges)
+            if mode == 1:
+                out[sl] |= _lattice_within(axes, piece, thr)
+            else:
+                np.minimum(out[sl], _lattice_distance(axes, piece), out=out[sl])
+
+
+def _lattice_distance(axes, piece) -> np.ndarray:
+    """Distances from the lattice ``axes[0] × axes[1] × axes[2]`` to ``piece``, computed
+    :data:`_POINT_PAIRS` (point, triangle) pairs at a time: the closest-point temporaries
+    stay near 40 MiB whatever the lattice (issue 14: one call over a whole box at 1 mm
+    voxels took gigabytes)."""
+    xs, ys, zs = axes
+    shape = (len(xs), len(ys), len(zs))
+    total = shape[0] * shape[1] * shape[2]
+    step = max(1, _POINT_PAIRS // max(1, 2 * len(piece.vertices)))
+    out = np.empty(total)
+    for s in range(0, total, step):
+        i, j, k = np.unravel_index(np.arange(s, min(total, s + step)), shape)
+        pts = np.stack([xs[i], ys[j], zs[k]], axis=1)
+        out[s:s + step] = point_piece_distance(pts, piece)
+    return out.reshape(shape)
+
+
+#: (point, triangle) pairs per numpy call of the fallback raster (about 600 bytes each)
+_POINT_PAIRS = 1 << 16
+
+
+def _lattice_within(axes, piece, thr) -> np.ndarray:
+    return _lattice_distance(axes, piece) <= thr
+
+
+_PIECE_SETS: "OrderedDict[int, tuple]" = OrderedDict()
+_PIECE_SETS_LOCK = threading.Lock()
+
+
+def piece_set(hand: HandGeometry) -> PieceSet:
+    """The :class:`PieceSet` of ``hand``'s pieces (a few are kept, by identity)."""
+    key = id(hand)
+    with _PIECE_SETS_LOCK:
+        hit = _PIECE_SETS.get(key)
+        if hit is not None and hit[0] is hand:
+            _PIECE_SETS.move_to_end(key)
+            return hit[1]
+    s = PieceSet(hand.pieces)
+    with _PIECE_SETS_LOCK:
+        _PIECE_SETS[key] = (hand, s)
+        while len(_PIECE_SETS) > 16:
+            _PIECE_SETS.popitem(last=False)
+    return s

@@ -96,8 +96,8 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: 
     in_union = np.zeros(tuple(shape + 1), dtype=bool)  # corner lattice
     near = np.zeros(grid.shape, dtype=bool)
     r = radius - _ROUNDING
-    if hand.pieces:  # the pieces: compiled distances (clearance.PieceSet), all at once
-        from .clearance import piece_set
+    if hand.pieces:  # the pieces: compiled distances (geometry.PieceSet), all at once
+        from .geometry import piece_set
 
         ps = piece_set(hand)
         corner_grid = VoxelGrid(tuple(float(v) for v in o - h / 2), h, tuple(int(v) for v in shape + 1))
@@ -269,7 +269,7 @@ def may_close(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.nd
     shape = np.asarray(grid.shape)
     mask = blocked.copy()
     if hand.pieces:  # voxel centres within radius of a piece (compiled distances)
-        from .clearance import piece_set
+        from .geometry import piece_set
 
         piece_set(hand).raster(grid, radius, radius, 1, mask)
     for sph in hand.spheres:

@@ -100,7 +100,7 @@ MAX_URDF_BYTES = 8 * 1024 * 1024
 #: at most this many <link>, <joint> and <collision> elements (each)
 MAX_URDF_ELEMENTS = 10_000
 #: memory (bytes) one collision-mesh triangle costs: its piece in the link frame and in a
-#: posed geometry, its rows in the point-distance tables (clearance.PieceSet) and in the
+#: posed geometry, its rows in the point-distance tables (engine.geometry.PieceSet) and in the
 #: compiled pair kernel — measured at about 1.3–1.7 KiB on a 27 258-triangle hand
 #: (bench/real_hands.py), rounded up
 TRIANGLE_BYTES = 2048

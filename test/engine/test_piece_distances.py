@@ -1,4 +1,4 @@
-"""Point-to-hand distances for sphere objects (cage_ros.engine.clearance.PieceSet, issue 14): the
+"""Point-to-hand distances for sphere objects (cage_ros.engine.geometry.PieceSet, issue 14): the
 compiled kernel and its numpy fallback against the per-piece reference code they replace
 (geometry.point_piece_distance piece by piece), on random pieces of every kind and random
 points.  The clearance of a sphere, its collision test, its C-obstacle raster, the
@@ -8,12 +8,12 @@ reference loop they used to be."""
 import numpy as np
 import pytest
 
-from cage_ros.engine import clearance, objects
+from cage_ros.engine import clearance, geometry, objects
 from cage_ros.engine.certify import ball_blocked, within_distance
-from cage_ros.engine.clearance import PieceSet, piece_set
 from cage_ros.engine.cobstacle import VoxelGrid, box_slices, point_in_collision, rasterize
 from cage_ros.engine.escape import _clearance, clearance_field
-from cage_ros.engine.geometry import ConvexPiece, HandGeometry, minkowski_halfspaces, point_piece_distance, quat_to_matrix
+from cage_ros.engine.geometry import (ConvexPiece, HandGeometry, PieceSet, minkowski_halfspaces, piece_set,
+                                     point_piece_distance, quat_to_matrix)
 
 
 def random_pieces(rng, n=6):
@@ -40,9 +40,10 @@ def reference_distances(pieces, pts):
 @pytest.fixture(params=["compiled", "numpy"])
 def backend(request, monkeypatch):
     if request.param == "numpy":
+        monkeypatch.setattr(geometry, "_compiled", None)
         monkeypatch.setattr(clearance, "_compiled", None)
     else:
-        assert clearance._compiled is not None, "the C kernel is not built (make setup)"
+        assert geometry._compiled is not None, "the C kernel is not built (make setup)"
     return request.param
 
 
@@ -136,8 +137,8 @@ def test_ball_raster_matches_the_corner_test_it_replaced(backend):
 
 @pytest.mark.parametrize("seed", range(2))
 def test_polytope_collision_test_matches_the_pair_loop(seed):
-    """point_in_collision for polytope objects: the compiled bound first, then the exact pair
-    test near x; compared with the loop over every pair it replaced."""
+    """point_in_collision for polytope objects: the exact pair test only for the pieces whose
+    C-obstacle's bounding box holds x; compared with the loop over every pair it replaced."""
     rng = np.random.default_rng(seed)
     hand = HandGeometry(tuple(random_pieces(rng, 5)))
     box = objects.from_name("box", [0.02, 0.01, 0.015])
@@ -175,6 +176,7 @@ def test_polytope_raster_compiled_matches_the_numpy_one(kind, dims, monkeypatch)
         for grow in (0.0, 0.002):
             compiled = rasterize(hand, obj, rot, grid, grow)
             with monkeypatch.context() as m:
+                m.setattr(geometry, "_compiled", None)
                 m.setattr(clearance, "_compiled", None)
                 reference = rasterize(hand, obj, rot, grid, grow)
             assert reference.sum() > 1000
