@@ -234,3 +234,82 @@ def test_a_24000_triangle_hand_gives_certified_answers(ring_hand):
     rho = np.hypot(centres[:, 0], centres[:, 1])
     tube = np.hypot(rho - 0.04, centres[:, 2])
     assert np.all(tube <= 0.012 + GRID.voxel_size * np.sqrt(3))
+
+
+# ----------------------------------------------------------------------------- closed Allegro
+
+
+def _closed_allegro_joints():
+    """Fingers flexed 1.3 rad at each joint, the thumb opposed (as bench/real_hands.py)."""
+    flex, thumb = (0.0, 1.3, 1.3, 1.3), (1.396, 0.8, 0.6, 0.6)
+    q = {f"joint_{4 * f + j}.0": flex[j] for f in range(3) for j in range(4)}
+    q.update({f"joint_{12 + j}.0": thumb[j] for j in range(4)})
+    return q
+
+
+def _spheres_clear(g, obj, path, spacing):
+    """The hand's fingertip spheres along a path, sampled densely with the oracle's inflation
+    (escape_oracle ignores hand spheres): True when no sample comes within reach of one."""
+    from scipy.spatial.transform import Rotation
+
+    half = None if obj.is_sphere else np.asarray(obj.dimensions) / 2
+    reach_r = obj.radius if obj.is_sphere else float(np.linalg.norm(half))
+    for (xa, qa), (xb, qb) in zip(path[:-1], path[1:]):
+        ra, rb = Rotation.from_quat(qa), Rotation.from_quat(qb)
+        angle = (ra.inv() * rb).magnitude()
+        reach = float(np.linalg.norm(np.asarray(xb) - np.asarray(xa))) + reach_r * angle
+        n = max(1, int(np.ceil(reach / spacing)))
+        inflate = reach / (2 * n) + 1e-12
+        for t in np.linspace(0.0, 1.0, n + 1):
+            x = np.asarray(xa) + t * (np.asarray(xb) - np.asarray(xa))
+            rot = (ra * Rotation.from_rotvec(t * (ra.inv() * rb).as_rotvec())).as_matrix()
+            for c, rs in zip(g.spheres[:, :3], g.spheres[:, 3]):
+                if obj.is_sphere:
+                    d = float(np.linalg.norm(c - x)) - obj.radius
+                else:  # distance from the sphere's centre to the box, in the box's frame
+                    local = rot.T @ (c - x)
+                    d = float(np.linalg.norm(np.maximum(np.abs(local) - half, 0.0)))
+                if d <= rs + inflate:
+                    return False
+    return True
+
+
+@pytest.mark.parametrize("kind", ["sphere", "cube"])
+def test_closed_allegro_never_gives_a_false_certificate(allegro, kind):
+    """Issue 14, item 7: a closed Allegro posture around a sphere or a cube.  Whatever the
+    verdict, it is checked by code that shares nothing with the engine: an ESCAPES path by
+    the dense inflated oracle (test/escape_oracle.py, the hand's boxes as prisms) and a dense
+    test of the fingertip spheres; a CAGED verdict against straight escapes in 26 + 64
+    directions checked the same way (one passing would refute it)."""
+    from escape_oracle import Scene, check_path
+
+    g = allegro.geometry(_closed_allegro_joints())
+    x0 = np.array([0.034, -0.021, -0.039])  # in front of the palm, under the curled fingers
+    obj = objects.from_name("sphere", [0.012]) if kind == "sphere" else objects.from_name("box", [0.016] * 3)
+    res = check_cage(g, obj, x0, IDENTITY, grid=GRID, mode="certified")
+    assert res.verdict in (Verdict.CAGED, Verdict.ESCAPES, Verdict.UNCERTAIN), res.detail
+    palm = g.pieces[0].vertices.mean(axis=0)  # a point segment inside the palm box (the oracle needs one)
+    scene = Scene([(palm, palm + 1e-6)], [p.vertices for p in g.pieces],
+                  radius=obj.radius if obj.is_sphere else None,
+                  half=None if obj.is_sphere else np.asarray(obj.dimensions) / 2)
+    if res.verdict == Verdict.ESCAPES:
+        assert res.certified
+        path = [(np.asarray(p), np.asarray(q)) for p, q in res.escape_path]
+        ok, why = False, ""
+        for spacing in (1e-4, 2e-5):
+            ok, why = check_path(scene, path, start=(x0, IDENTITY), spacing=spacing)
+            if ok and _spheres_clear(g, obj, path, spacing):
+                break
+            ok = False
+        assert ok, f"the independent check rejects the certified path: {why}"
+    elif res.verdict == Verdict.CAGED:
+        assert res.certified
+        rng = np.random.default_rng(0)
+        dirs = [np.array(d, float) for d in np.ndindex(3, 3, 3) if d != (1, 1, 1)]
+        dirs = [d - 1 for d in dirs] + list(rng.normal(size=(64, 3)))
+        lo, hi = g.bounds()
+        for d in dirs:
+            d = d / np.linalg.norm(d)
+            path = [(x0, IDENTITY), (x0 + d * (np.linalg.norm(hi - lo) + 0.05), IDENTITY)]
+            ok, _ = check_path(scene, path, start=(x0, IDENTITY), spacing=1e-4)
+            assert not (ok and _spheres_clear(g, obj, path, 1e-4)), f"CAGED, but it leaves along {d}"
