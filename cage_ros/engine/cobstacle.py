@@ -6,10 +6,13 @@ the Minkowski sums ``P ⊕ (−R·O_k)``.  Each such sum of two convex polytopes
 polytope given exactly by half-spaces (:func:`cage_ros.engine.geometry.minkowski_halfspaces`), so
 its intersection with a column of voxel centres (fixed x, y) is a z-interval computed in
 closed form.  Intervals are accumulated in a difference array and summed along z: the
-cost is per column, not per voxel.
+cost is per column, not per voxel (the columns of all pairs are computed by the compiled
+``_kernels.polytope_intervals`` when it is built; :func:`_add_polytope_intervals` is the
+same arithmetic in numpy).
 
 Spheres (robot spheres, sphere objects) are tested voxel by voxel inside their bounding
-boxes with exact distances; mesh objects also fill their interior by ray parity.
+boxes with exact distances (:class:`cage_ros.engine.geometry.PieceSet`, compiled; no
+temporaries beyond the grid); mesh objects also fill their interior by ray parity.
 
 The nominal test classifies a voxel by its *centre* (the paper's method).  An optional
 ``grow`` margin (metres) enlarges every C-obstacle by that distance in the parts that use
