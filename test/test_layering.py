@@ -1,9 +1,10 @@
 """The package layout is layered and free of import cycles (read from the source with ast).
 
 Layers, lowest first: ``cage_ros.engine`` < ``cage_ros.model`` < ``cage_ros.api`` (and the
-package's ``__init__``) < ``cage_ros.ros`` < ``cage_ros.tools``.  A module may import its own
-layer and the layers below it, never one above; every import counts, also one inside a
-function.  The engine, the model and the API import no ROS module.  The imports that run when
+package's ``__init__``) < ``cage_ros.monitor`` < ``cage_ros.ros`` < ``cage_ros.tools``.  A
+module may import its own layer and the layers below it, never one above; every import
+counts, also one inside a function.  The engine, the model, the API and the monitor import no
+ROS module.  The imports that run when
 a module is imported (those outside function bodies) form no cycle, and neither do all the
 imports together, except the few function-level cycles inside one layer listed in
 :data:`KNOWN_LAZY_CYCLES` (to be removed; the list may only shrink).
@@ -18,7 +19,7 @@ import pytest
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / "cage_ros"
 
-LAYERS = {"engine": 0, "model": 1, "api": 2, "ros": 3, "tools": 4}
+LAYERS = {"engine": 0, "model": 1, "api": 2, "monitor": 3, "ros": 4, "tools": 5}
 #: the rank of the package's own ``cage_ros/__init__.py`` (it imports the API lazily)
 ROOT_RANK = LAYERS["api"]
 #: top-level packages a module below ``cage_ros.ros`` must not import

@@ -3,6 +3,6 @@
 :mod:`~cage_ros.ros.node` (``cage_node``), :mod:`~cage_ros.ros.ros_convert`,
 :mod:`~cage_ros.ros.replay`, :mod:`~cage_ros.ros.call_cli`, :mod:`~cage_ros.ros.topic_cli`,
 :mod:`~cage_ros.ros.live_demo`, :mod:`~cage_ros.ros.launch_support`.  The only part of
-cage_ros that imports rclpy; it imports :mod:`cage_ros.engine` and :mod:`cage_ros.model`,
-never :mod:`cage_ros.tools`.
+cage_ros that imports rclpy; it imports :mod:`cage_ros.engine`, :mod:`cage_ros.model` and
+:mod:`cage_ros.monitor`, never :mod:`cage_ros.tools`.
 """

@@ -6,37 +6,13 @@ calls these at its edges.
 
 Units: metres, radians (metres for prismatic joints), seconds; quaternions (x, y, z, w).
 
-Joint-state intake rules (:func:`joint_update`)
------------------------------------------------
-* The message must name at least one joint and at most :data:`MAX_JOINT_NAMES`; the names
-  must be non-empty and distinct; ``position`` must be as long as ``name``, and
-  ``velocity`` / ``effort`` empty or as long as ``name`` (as ``sensor_msgs/JointState``
-  defines them) — otherwise the whole message is refused (:class:`IntakeError`).  The size
-  limit is checked first, so a huge message costs no more than its deserialisation.
-* Names the hand does not have are ignored (joint_states usually carry an arm's joints too).
-* A non-finite (NaN/inf) position of one of the hand's joints refuses the whole message:
-  applying only part of it could produce a posture that never existed.
-* A position outside the joint's URDF limits by at most its tolerance (the node's
-  ``joint_limit_tolerance`` / ``prismatic_limit_tolerance``) is clamped into them and
-  reported (``JointUpdate.clamped``): encoders overshoot limits by noise; the geometry is
-  computed at the nearest posture the URDF allows.  A position further out (``1e300``, a
-  unit mistake, a broken driver) is not a posture of this hand: the whole message is
-  refused (:class:`OutOfLimitsError`), as for a non-finite one.
-* ``header.stamp`` must be a valid time (``sec >= 0``, ``nanosec < 10**9``,
-  :func:`check_stamp`); its order against earlier messages is the node's business
-  (:func:`stamp_order`).
-
-Messages that quote the input (names, frames) are bounded: long lists are shortened
-(:func:`short_list`) and long strings cut (:func:`shown`), so a hostile message cannot
-produce a megabyte of log.
+The rules of what is accepted (joint states, stamps, poses, service requests) are the
+monitor's, stated once in :mod:`cage_ros.monitor.intake`; this module only converts.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -52,26 +28,8 @@ from ..engine.objects import (MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, MeshReport,
 from ..engine.orientations import quat_multiply
 from ..engine.result import CageResult, Verdict
 
-#: refuse joint_states messages with more names than this (a malformed or hostile message)
-MAX_JOINT_NAMES = 10_000
-#: a stamp older than the newest one already applied to the same joint by at most this much
-#: (ns) is a late, out-of-order message and is refused; a larger step back is a clock reset
-#: (a bag replayed in a loop, a simulation reset) and is accepted
-STAMP_REORDER_WINDOW_NS = 1_000_000_000
-#: a stamp further ahead of the node's clock than this (ns) is accepted with a warning
-STAMP_FUTURE_WARN_NS = 1_000_000_000
-#: longest string quoted in a refusal message (characters)
-MAX_SHOWN_CHARS = 80
 #: most voxels drawn in the caged-region CUBE_LIST (a subsample beyond this)
 DEFAULT_MAX_MARKER_VOXELS = 20_000
-
-
-class IntakeError(ValueError):
-    """A joint_states message that is refused as a whole; the message says why."""
-
-
-class OutOfLimitsError(IntakeError):
-    """A joint_states position further outside its joint's limits than the tolerance."""
 
 
 # ----------------------------------------------------------------------------- time
@@ -88,176 +46,7 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def check_stamp(stamp: Time, what: str = "header.stamp") -> int:
-    """A message stamp as integer nanoseconds; raises :class:`IntakeError` for an invalid time.
-
-    ``builtin_interfaces/Time`` allows a negative ``sec`` and a ``nanosec`` of 10**9 or more;
-    neither is a time ROS can represent (``rclpy.time.Time`` refuses both).
-    """
-    sec, nanosec = int(stamp.sec), int(stamp.nanosec)
-    if sec < 0 or nanosec >= 1_000_000_000:
-        raise IntakeError(f"{what} (sec={sec}, nanosec={nanosec}) is not a valid time "
-                          "(sec must be >= 0 and nanosec < 1000000000)")
-    return sec * 1_000_000_000 + nanosec
-
-
-def stamp_order(stamp_ns: int, newest_ns: int | None,
-                window_ns: int = STAMP_REORDER_WINDOW_NS) -> str:
-    """How a stamp relates to the newest stamp already applied to the same joints.
-
-    ``'new'``: not older (equal stamps count as new: some publishers never update them);
-    ``'late'``: older by at most ``window_ns`` — an out-of-order message, to be refused;
-    ``'reset'``: older by more — a clock reset (bag loop, simulation reset), to be accepted.
-    """
-    if newest_ns is None or stamp_ns >= newest_ns:
-        return "new"
-    return "late" if newest_ns - stamp_ns <= window_ns else "reset"
-
-
-def shown(text, limit: int = MAX_SHOWN_CHARS) -> str:
-    """``repr(text)``, cut to about ``limit`` characters (for messages that quote input)."""
-    r = repr(text)
-    return r if len(r) <= limit else r[:limit] + f"…' ({len(str(text))} characters)"
-
-
-def short_list(items, limit: int = 6) -> str:
-    """``'a, b, c, … (40 in all)'``: at most ``limit`` items of ``items`` (strings as they are,
-    each cut to :data:`MAX_SHOWN_CHARS`)."""
-    items = list(items)
-    cut = [s if len(s) <= MAX_SHOWN_CHARS else s[:MAX_SHOWN_CHARS] + "…"
-           for s in (str(i) for i in items[:limit])]
-    return ", ".join(cut) + (f", … ({len(items)} in all)" if len(items) > limit else "")
-
-
 # ----------------------------------------------------------------------------- joints
-
-
-@dataclass(frozen=True)
-class JointUpdate:
-    """What one joint_states message says about the hand.
-
-    positions : the hand's joints named in the message → position (rad or m), clamped.
-    ignored : names in the message that the hand does not have.
-    clamped : hand joints whose position was outside the URDF limits by at most the
-        tolerance (and was clamped).
-    """
-
-    positions: dict[str, float]
-    ignored: tuple[str, ...] = ()
-    clamped: tuple[str, ...] = ()
-
-
-def check_joint_arrays(names: Sequence[str], positions: Sequence[float],
-                       velocity: Sequence[float] = (), effort: Sequence[float] = (),
-                       what: str = "") -> None:
-    """The structure of a ``sensor_msgs/JointState``: raises :class:`IntakeError` unless there
-    are 1 to :data:`MAX_JOINT_NAMES` distinct, non-empty names, as many positions, and
-    ``velocity`` / ``effort`` are empty or as long as ``name``.  Costs O(len(names)).
-    """
-    pre = f"{what}: " if what else ""
-    n_names, n_pos = len(names), len(positions)
-    if n_names > MAX_JOINT_NAMES:
-        raise IntakeError(f"{pre}{n_names} joint names (more than {MAX_JOINT_NAMES})")
-    if n_names == 0:
-        raise IntakeError(f"{pre}no joint names ({n_pos} positions); nothing to apply")
-    if n_names != n_pos:
-        raise IntakeError(f"{pre}{n_names} joint names but {n_pos} positions")
-    for field_name, arr in (("velocity", velocity), ("effort", effort)):
-        if len(arr) not in (0, n_names):
-            raise IntakeError(f"{pre}{n_names} joint names but {len(arr)} {field_name} values "
-                              f"({field_name} must be empty or one per name)")
-    seen: set[str] = set()
-    dups: set[str] = set()
-    for n in names:
-        if n in seen:
-            dups.add(n)
-        seen.add(n)
-    if dups:
-        raise IntakeError(f"{pre}duplicate joint name(s) {short_list(sorted(map(repr, dups)))}")
-    if "" in seen:
-        raise IntakeError(f"{pre}joint name #{list(names).index('')} is empty")
-
-
-def joint_update(names: Sequence[str], positions: Sequence[float],
-                 limits: Mapping[str, tuple[float, float]],
-                 velocity: Sequence[float] = (), effort: Sequence[float] = (),
-                 tolerance: Mapping[str, float] | None = None) -> JointUpdate:
-    """The hand's part of a ``sensor_msgs/JointState`` (see the module docstring for the rules).
-
-    Parameters
-    ----------
-    names, positions : the message's ``name`` and ``position`` arrays.
-    limits : the hand's actuated joints → ``(lower, upper)`` (``Hand.limits()``).
-    velocity, effort : the message's ``velocity`` and ``effort`` arrays (only their lengths
-        are checked; their values are not used).
-    tolerance : joint → how far (rad or m, >= 0) outside its limits a position is still
-        clamped; further out refuses the message.  ``None`` (or a joint not in it):
-        every finite position is clamped.
-
-    Raises
-    ------
-    IntakeError : see :func:`check_joint_arrays`; a non-finite position of one of the hand's
-        joints; :class:`OutOfLimitsError` for a position beyond its limits by more than its
-        tolerance.  The message ends with "message dropped".
-    """
-    try:
-        check_joint_arrays(names, positions, velocity, effort)
-    except IntakeError as exc:
-        raise IntakeError(f"{exc}; message dropped") from None
-    accepted: dict[str, float] = {}
-    ignored: list[str] = []
-    clamped: list[str] = []
-    bad: list[str] = []
-    far: list[str] = []
-    tolerance = tolerance or {}
-    for name, value in zip(names, positions):
-        bounds = limits.get(name)
-        if bounds is None:
-            ignored.append(name)
-            continue
-        x = float(value)
-        if not math.isfinite(x):
-            bad.append(f"{name}={x}")
-            continue
-        lo, hi = bounds
-        if x < lo or x > hi:
-            tol = tolerance.get(name, math.inf)
-            if x < lo - tol or x > hi + tol:
-                far.append(f"{name}={x:g} not in [{lo:g}, {hi:g}] ± {tol:g}")
-                continue
-            clamped.append(name)
-            x = min(max(x, lo), hi)
-        accepted[name] = x
-    if bad:
-        raise IntakeError(f"non-finite position(s) {short_list(bad)}; message dropped")
-    if far:
-        raise OutOfLimitsError(f"position(s) far outside the URDF limits (more than the tolerance, "
-                               f"rad or m): {short_list(far)}; not a posture of this hand, message "
-                               "dropped")
-    return JointUpdate(accepted, tuple(ignored), tuple(clamped))
-
-
-def prismatic_joints(urdf_xml: str, joint_names: Sequence[str]) -> frozenset[str]:
-    """The names among ``joint_names`` of the URDF's prismatic joints (their positions are
-    metres, the others' radians), from the URDF text a :class:`cage_ros.model.hand.Hand` was
-    loaded from (``Hand.urdf_xml``: already checked, no DTD or entities).  Empty when the
-    text cannot be read."""
-    import xml.etree.ElementTree as ET
-
-    wanted = set(joint_names)
-    try:
-        root = ET.fromstring(urdf_xml)
-    except (ET.ParseError, TypeError, ValueError):
-        return frozenset()
-    return frozenset(j.get("name") for j in root.iter("joint")
-                     if j.get("type") == "prismatic" and j.get("name") in wanted)
-
-
-def max_joint_change(a: Mapping[str, float], b: Mapping[str, float]) -> float:
-    """Largest ``|a[j] - b[j]|`` over the joints of either mapping (``inf`` if one lacks a joint)."""
-    if a.keys() != b.keys():
-        return math.inf
-    return max((abs(a[k] - b[k]) for k in a), default=0.0)
 
 
 # ----------------------------------------------------------------------------- poses
@@ -277,16 +66,6 @@ def arrays_to_pose(position, quaternion) -> Pose:
     (pose.orientation.x, pose.orientation.y, pose.orientation.z,
      pose.orientation.w) = (float(v) for v in quaternion)
     return pose
-
-
-def pose_change(obj: ObjectShape, p0, q0, p1, q1) -> float:
-    """Bound (m) on how far any point of ``obj`` moves between two poses.
-
-    ``|Δposition| + circumradius · Δangle`` (the rotation angle between the quaternions).
-    """
-    dp = float(np.linalg.norm(np.asarray(p1, float) - np.asarray(p0, float)))
-    dot = min(abs(float(np.dot(q0, q1))), 1.0)
-    return dp + obj.circumradius * 2.0 * math.acos(dot)
 
 
 # ----------------------------------------------------------------------------- objects

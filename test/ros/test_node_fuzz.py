@@ -29,12 +29,11 @@ from node_harness import (  # noqa: E402, F401 (watchdog: an autouse fixture)
 pytest.importorskip("rclpy")
 from builtin_interfaces.msg import Time  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
-from rcl_interfaces.msg import ParameterType  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from cage_ros.ros.node import PARAMETERS  # noqa: E402
-from cage_ros.ros.ros_convert import MAX_JOINT_NAMES  # noqa: E402
+from cage_ros.monitor.intake import MAX_JOINT_NAMES  # noqa: E402
 from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
 from cage_ros_interfaces.srv import CheckCage  # noqa: E402
 
@@ -206,9 +205,7 @@ def test_fuzz_joint_states(intake_node, msgs):
     merged state always equal to the model's, every refusal with its reason."""
     node = intake_node
     # each sequence starts from no state at all: a new model, the node's state cleared
-    with node._cond:
-        node._joints.clear()
-        node._joint_stamps.clear()
+    node.monitor.clear_joints()
     model = IntakeModel()
     errors0 = node.stats().internal_errors
     for msg in msgs:
@@ -561,9 +558,6 @@ TYPED = {
     "double_array": st.lists(st.one_of(st.floats(-0.05, 0.05), st.floats(0.001, 0.05), st.sampled_from(EDGE_FLOATS)),
                              min_size=1, max_size=5),
 }
-_KIND = {ParameterType.PARAMETER_DOUBLE: "double", ParameterType.PARAMETER_INTEGER: "integer",
-         ParameterType.PARAMETER_STRING: "string", ParameterType.PARAMETER_BOOL: "bool",
-         ParameterType.PARAMETER_DOUBLE_ARRAY: "double_array"}
 
 
 @st.composite
@@ -571,7 +565,7 @@ def parameter_changes(draw):
     """(name, value): mostly a value of the parameter's type (edge values included), sometimes
     one of any type."""
     name = draw(st.sampled_from(sorted(SPECS)))
-    typed = TYPED[_KIND[SPECS[name].type]]
+    typed = TYPED[SPECS[name].type]  # the table's types are these names
     return name, draw(st.one_of(typed, typed, typed, any_value))
 
 

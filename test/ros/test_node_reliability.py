@@ -31,7 +31,9 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 import cage_ros.ros.node as node_module  # noqa: E402
 from cage_ros.ros.node import LATEST_STATE_QOS  # noqa: E402
-from cage_ros.ros.ros_convert import MAX_JOINT_NAMES, stamp_to_ns  # noqa: E402
+import cage_ros.monitor.core as monitor_core  # noqa: E402
+from cage_ros.monitor.intake import MAX_JOINT_NAMES  # noqa: E402
+from cage_ros.ros.ros_convert import stamp_to_ns  # noqa: E402
 from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
 from cage_ros_interfaces.srv import CheckCage  # noqa: E402
 
@@ -409,8 +411,8 @@ class FaultyEngine:
 
 @pytest.fixture
 def faulty(monkeypatch):
-    engine = FaultyEngine(node_module.check_cage)
-    monkeypatch.setattr(node_module, "check_cage", engine)
+    engine = FaultyEngine(monitor_core.check_cage)
+    monkeypatch.setattr(monitor_core, "check_cage", engine)
     return engine
 
 
@@ -429,7 +431,7 @@ def test_monitor_survives_any_exception(make_cage, faulty, error):
     assert status.level == DiagnosticStatus.ERROR and type(error).__name__ in status.message
     values = diagnostics_values(c.node)
     assert values["internal_errors"] == "1" and values["computations_failed"] == "1"
-    assert c.node._worker.is_alive(), "the monitor worker died"
+    assert c.node.monitor.worker.is_alive(), "the monitor worker died"
     faulty.error = None
     v = c.verdict_for(c.publish(CLOSED))  # the very same posture: computed again
     assert v.verdict == CAGED, v.detail
@@ -475,7 +477,7 @@ def test_a_bug_in_a_callback_does_not_reach_the_executor(make_cage, monkeypatch)
     def broken(*_a, **_k):
         raise AttributeError("'NoneType' object has no attribute 'get'")
 
-    monkeypatch.setattr(node_module, "joint_update", broken)
+    monkeypatch.setattr(monitor_core, "joint_update", broken)
     c.publish(CLOSED)
     c.wait_stats(lambda s: s.internal_errors == 1, 10, "the callback's error to be counted")
     assert "joint_states callback: internal error: AttributeError" in c.node.stats().last_error
