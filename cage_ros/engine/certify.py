@@ -428,348 +428,426 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
     (:func:`cage_ros.engine.cobstacle.point_in_collision`; :func:`cage_ros.engine.query.check_cage`
     answers IN_COLLISION before calling this).
 
-    ``time_budget`` (seconds, counted from ``t0``) bounds the whole query: refinement stops
-    when the next step is predicted not to fit, and planning gives up at the deadline.
+    ``base``: the result's grid fields (``orientation_samples``, ``voxel_size``, ``mode``,
+    ``box_origin``, ``box_size``, ``covering_radius``; not changed).  ``time_budget``
+    (seconds, counted from ``t0``) bounds the whole query: refinement stops when the next
+    step is predicted not to fit, and planning gives up at the deadline.  The steps are the
+    methods of :class:`CertifiedCheck`.
     """
-    from .escape import EscapePlanner, PlanTimeout
+    return CertifiedCheck(hand, obj, x0, q0, vgrid, n_orientations, base, t0, progress,
+                          time_budget).run()
 
-    x0 = np.asarray(x0, float)
-    q0 = np.asarray(q0, float)
-    deadline = t0 + time_budget
-    attempts: list[Attempt] = []
-    h = vgrid.voxel_size
-    state = {"evaluated": 0, "count": 0, "direct_tried": False}
 
-    def result(verdict, certified, volume=0.0, path=(), extra=""):
-        tried = "; ".join(str(a) for a in attempts)
+class _Proved(Exception):
+    """Raised by a proof step with the certified (or final) result: ends the check."""
+
+    def __init__(self, result: CageResult):
+        super().__init__(result.detail)
+        self.result = result
+
+
+@dataclass
+class _Level:
+    """One orientation level of :meth:`CertifiedCheck.run`: its grid and what it predicts."""
+
+    red: object  # the reduced orientation grid
+    store: object  # its slice store (orientations evaluated lazily)
+    oi: int  # the orientation nearest the start's
+    predicted: float  # predicted seconds of the level's evaluation
+    label: str  # 'nominal graph' (the first level) or 'refinement'
+    fits: bool  # is the prediction within the time left
+    until: float  # when the chain search must stop (perf_counter)
+    start: float  # perf_counter when the level started
+    plan_time: float = 0.0  # chain planning, without the orientations it evaluated
+
+
+class CertifiedCheck:
+    """One certified query (:func:`certified_check`): the attempts made so far, the deadline,
+    the ball test's levels and cost, the counts for the result, and one method per proof
+    step.  :meth:`run` tries them in the documented order; a step that proves something
+    raises :class:`_Proved` with the result."""
+
+    def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGrid,
+                 n_orientations: int, base: dict, t0: float, progress=None,
+                 time_budget: float = DEFAULT_TIME_BUDGET):
+        self.hand, self.obj, self.vgrid, self.progress = hand, obj, vgrid, progress
+        self.x0 = np.asarray(x0, float)
+        self.q0 = np.asarray(q0, float)
+        self.n_orientations = n_orientations
+        self.t0 = t0
+        self.deadline = t0 + time_budget
+        self.h = vgrid.voxel_size
+        self.attempts: list[Attempt] = []
+        #: the result's grid fields; orientation_samples and covering_radius are those of the
+        #: orientation level the result speaks for (see :meth:`_level`)
+        self.fields = dict(base)
+        self.evaluated = 0  # orientations evaluated (the result's orientations_evaluated)
+        self.count = 0  # free components (the result's free_components)
+        self.direct_tried = False
+        # the ball test: cost (s) at the level it was last timed; its query-voxel grid
+        self.ball_cost: float | None = None
+        self.ball_timed_level = 0
+        self.ball_grid = None
+        self.ball_blocked = None
+        self.ball_level = 1  # the next finer ball test of the orientation levels
+        self.per_orientation: float | None = None  # seconds to evaluate one orientation
+        self.search: EscapeSearch | None = None  # the sampling-based search (after straight())
+
+    # ------------------------------------------------------------------ helpers
+
+    def remaining(self) -> float:
+        return self.deadline - time.perf_counter()
+
+    def result(self, verdict, certified, volume=0.0, path=(), extra="") -> CageResult:
+        tried = "; ".join(str(a) for a in self.attempts)
         detail = f"certified: {extra}" if certified else f"not proved: {tried}"
-        if certified and len(attempts) > 1:
+        if certified and len(self.attempts) > 1:
             detail += f" (tried: {tried})"
-        return CageResult(verdict, certified, state["count"], volume,
-                          orientations_evaluated=state["evaluated"],
-                          compute_time=time.perf_counter() - t0, detail=detail,
+        return CageResult(verdict, certified, self.count, volume,
+                          orientations_evaluated=self.evaluated,
+                          compute_time=time.perf_counter() - self.t0, detail=detail,
                           escape_path=[(np.asarray(p, float), np.asarray(q, float)) for p, q in path],
-                          **base)
+                          **self.fields)
 
-    def remaining():
-        return deadline - time.perf_counter()
+    def escaped(self, path, extra: str):
+        raise _Proved(self.result(Verdict.ESCAPES, True, path=path, extra=extra))
 
-    def planner(theta, max_refine=3, until=None):
-        return EscapePlanner(hand, obj, x0, q0, h, theta, deadline if until is None else until,
-                             max_refine=max_refine)
+    def planner(self, theta, max_refine=3, until=None):
+        from .escape import EscapePlanner
 
-    ball_state = {"cost": None, "level": 0}
+        return EscapePlanner(self.hand, self.obj, self.x0, self.q0, self.h, theta,
+                             self.deadline if until is None else until, max_refine=max_refine)
 
-    def try_ball(level):
-        """The ball test at voxel h/2^level; a CageResult when proved, else None."""
-        fine = h / 2 ** level
-        if ball_state["cost"] is not None:
-            predicted = ball_state["cost"] * 8 ** (level - ball_state["level"])
-            if predicted > remaining():
-                attempts.append(Attempt("inscribed ball", 1, fine,
-                                        f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
-                return None, False
-        t_ball = time.perf_counter()
-        grid = ball_grid(hand, x0, fine)
-        blocked = ball_blocked(hand, obj.inradius, grid) if obj.inradius > 0 else None
-        if level == 0:
-            ball_state["grid"], ball_state["blocked"] = grid, blocked
-        out = ball_proof(hand, obj, grid, grid.index_of(x0), want_voxels=True, blocked=blocked)
-        proved, volume, count, note = out[:4]
-        ball_state["cost"], ball_state["level"] = time.perf_counter() - t_ball, level
-        if obj.is_sphere and count:
-            state["count"] = count  # for a sphere this is its (over-approximated) free space
-        attempts.append(Attempt("inscribed ball", 1, fine, note))
-        if proved:
-            state["count"] = count
-            res = result(Verdict.CAGED, True, volume,
-                         extra=f"inscribed-ball test at {fine:g} m voxels: {note}")
-            res.caged_voxels = _on_lattice(out[4], vgrid)
-            return res, True
-        return None, True
+    def plan(self, run):
+        """``run()`` → ``(path, note, stats)``; the path only when the final check proves it."""
+        from .escape import PlanTimeout
 
-    def try_refined_ball():
-        """The ball test with the voxels near the passages sub-divided (``refine``); a
-        CageResult when proved, else None."""
-        from .refine import REFINE_FACTORS, refined_ball_proof
-
-        grid, blocked = ball_state.get("grid"), ball_state.get("blocked")
-        if blocked is None or ball_state["cost"] is None:
-            return None
-        for factor in REFINE_FACTORS:
-            predicted = ball_state["cost"] * factor ** 2
-            if predicted > remaining():
-                attempts.append(Attempt("refined inscribed ball", 1, h / factor,
-                                        f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
-                return None
-            out = refined_ball_proof(hand, obj.inradius, grid, blocked, x0, factor,
-                                     deadline=deadline)
-            attempts.append(Attempt("refined inscribed ball", 1, h / factor, out.note))
-            if out.proved:
-                state["count"] = out.components
-                res = result(Verdict.CAGED, True, out.volume,
-                             extra=f"inscribed-ball test, voxels near the passages refined to "
-                                   f"{h / factor:g} m: {out.note}")
-                res.caged_voxels = _on_lattice(out.caged_centres, vgrid)
-                return res
-            if out.patch_voxels == 0:
-                return None  # nothing to refine (or refinement cannot close the passage)
-        return None
-
-    def try_plan(label, run):
         try:
             path, note, stats = run()
         except PlanTimeout:
             return None, "time budget spent while planning"
         if path is not None:
-            ok, why = verify_path(hand, obj, path, start=(x0, q0))
+            ok, why = verify_path(self.hand, self.obj, path, start=(self.x0, self.q0))
             if not ok:  # the planner checks as it goes; this is the final, independent pass
                 return None, f"planned path rejected by the final check: {why}"
             return path, (f"path of {len(path)} poses checked as a continuous motion"
                           + (f" ({stats})" if stats else ""))
         return None, note + (f" ({stats})" if stats else "")
 
-    def try_direct(theta, samples):
-        """One leg from the start to the outside, orientation searched near the start's."""
-        def run():
-            pl = planner(theta)
-            path, note = _direct_escape(pl, vgrid)
-            return path, note, pl.stats.summary() if pl.stats.legs else ""
-
-        path, dnote = try_plan("direct", run)
-        attempts.append(Attempt("direct escape (orientation search from the start)", samples, h,
-                                dnote))
-        if path is not None:
-            return result(Verdict.ESCAPES, True, path=path, extra=dnote)
-        return None
-
-    # the cheapest escape: one straight translation out of the hand at the start orientation
-    def run_straight():
-        return planner(0.0).straight_exit(), "no straight translation out is free", ""
-
-    path, note = try_plan("straight", run_straight)
-    if path is not None:
-        return result(Verdict.ESCAPES, True, path=path,
-                      extra=f"a straight translation out of the hand: {note}")
-    attempts.append(Attempt("straight escape (26 directions)", 1, h, note))
-
-    # check_cage proved the start collision-free by the exact test before calling this
-    search = None if obj.is_sphere else EscapeSearch(hand, obj, x0, q0, deadline, start_free=True)
-
-    def try_sampling(share: float, cap: float = math.inf, more_nodes: int | None = None):
-        """Grow the sampling-based search (one tree for the whole query) for ``share`` of
-        the time left (at most ``cap`` seconds) or by ``more_nodes`` poses, whichever comes
-        first; a CageResult when it found a path that the final check proves."""
-        if search is None or remaining() <= 0:
-            return None
-        until = time.perf_counter() + min(share * remaining(), cap)
-        nodes = None if more_nodes is None else search.tree.n + more_nodes
-        path, note = try_plan("sampling", lambda: (search.run(until, nodes), "no path found yet", ""))
-        note = f"{note} ({search.stats.summary()})"
-        attempts.append(Attempt("sampling-based escape search", 1, h, note))
-        if path is not None:
-            return result(Verdict.ESCAPES, True, path=path, extra=note)
-        return None
-
-    # a short probe of the search first: most turning escapes take it a few tens of ms,
-    # less than the ball test; the tree is kept and grown again below
-    res = try_sampling(SAMPLING_PROBE_SHARE, SAMPLING_PROBE_CAP, SAMPLING_PROBE_NODES)
-    if res is not None:
-        return res
-
-    res, _ = try_ball(0)
-    if res is not None:
-        return res
-
-    res = try_sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
-    if res is not None:
-        return res
-    res = try_refined_ball()
-    if res is not None:
-        return res
-
-    if obj.is_sphere or (isinstance(obj.symmetry, str) and obj.symmetry == "full"):
-        for k in range(1, 5):
-            if remaining() <= 0:
-                break
-
-            def run(k=k):
-                pl = planner(0.0, max_refine=k)
-                path, note = _direct_escape(pl, vgrid)
-                return path, note, pl.stats.summary()
-
-            path, note = try_plan("escape", run)
-            attempts.append(Attempt("escape path", 1, h / 2 ** k, note))
-            if path is not None:
-                return result(Verdict.ESCAPES, True, path=path, extra=note)
-            res, ran = try_ball(k)
-            if res is not None:
-                return res
-            if not ran:
-                break
-        return result(Verdict.UNCERTAIN, False)
-
-    per_orientation = None
-    def chain_planner(red, oi, slices, label, ensure=None, until=None):
-        """A ``try_plan`` job: an escape path along a chain of free cells of ``slices``
+    def chain_planner(self, red, oi, slices, label, ensure=None, until=None):
+        """A :meth:`plan` job: an escape path along a chain of free cells of ``slices``
         (planning stops at ``until``, default the query's deadline)."""
         def run():
-            pl = planner(red.covering_radius, until=until)
-            path, note = pl.plan_chain(slices, red, vgrid, oi, label, ensure=ensure)
+            pl = self.planner(red.covering_radius, until=until)
+            path, note = pl.plan_chain(slices, red, self.vgrid, oi, label, ensure=ensure)
             return path, note, pl.stats.summary() if pl.stats.legs else ""
         return run
 
-    def direct_once(red):
-        """The direct escape search, the first time it is asked for while time is left."""
-        if state["direct_tried"] or remaining() <= 0:
-            return None
-        state["direct_tried"] = True
-        return try_direct(red.covering_radius, red.samples_represented)
+    # ------------------------------------------------------------------ proof steps
 
-    ball_level = 1
-    for level, n in enumerate([s for s in orientations.VALID_SIZES if s >= n_orientations]):
-        if remaining() <= 0:
-            break
-        if level:  # between orientation levels, the search gets its share again
-            res = try_sampling(SAMPLING_LEVEL_SHARE)
-            if res is not None:
-                return res
+    def straight(self) -> None:
+        """The cheapest escape: one straight translation out of the hand at the start
+        orientation."""
+        path, note = self.plan(lambda: (self.planner(0.0).straight_exit(),
+                                        "no straight translation out is free", ""))
+        if path is not None:
+            self.escaped(path, f"a straight translation out of the hand: {note}")
+        self.attempts.append(Attempt("straight escape (26 directions)", 1, self.h, note))
+
+    def sampling(self, share: float, cap: float = math.inf, more_nodes: int | None = None) -> None:
+        """Grow the sampling-based search (one tree for the whole query) for ``share`` of
+        the time left (at most ``cap`` seconds) or by ``more_nodes`` poses, whichever comes
+        first; proved when it found a path that the final check proves."""
+        search = self.search
+        if search is None or self.remaining() <= 0:
+            return
+        until = time.perf_counter() + min(share * self.remaining(), cap)
+        nodes = None if more_nodes is None else search.tree.n + more_nodes
+        path, note = self.plan(lambda: (search.run(until, nodes), "no path found yet", ""))
+        note = f"{note} ({search.stats.summary()})"
+        self.attempts.append(Attempt("sampling-based escape search", 1, self.h, note))
+        if path is not None:
+            self.escaped(path, note)
+
+    def ball(self, level: int) -> bool:
+        """The ball test at voxel h/2^level; False when skipped (predicted not to fit)."""
+        hand, obj, fine = self.hand, self.obj, self.h / 2 ** level
+        if self.ball_cost is not None:
+            predicted = self.ball_cost * 8 ** (level - self.ball_timed_level)
+            if predicted > self.remaining():
+                self.attempts.append(Attempt("inscribed ball", 1, fine,
+                                             f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                return False
+        t_ball = time.perf_counter()
+        grid = ball_grid(hand, self.x0, fine)
+        blocked = ball_blocked(hand, obj.inradius, grid) if obj.inradius > 0 else None
+        if level == 0:
+            self.ball_grid, self.ball_blocked = grid, blocked
+        out = ball_proof(hand, obj, grid, grid.index_of(self.x0), want_voxels=True, blocked=blocked)
+        proved, volume, count, note = out[:4]
+        self.ball_cost, self.ball_timed_level = time.perf_counter() - t_ball, level
+        if obj.is_sphere and count:
+            self.count = count  # for a sphere this is its (over-approximated) free space
+        self.attempts.append(Attempt("inscribed ball", 1, fine, note))
+        if proved:
+            self.count = count
+            res = self.result(Verdict.CAGED, True, volume,
+                              extra=f"inscribed-ball test at {fine:g} m voxels: {note}")
+            res.caged_voxels = _on_lattice(out[4], self.vgrid)
+            raise _Proved(res)
+        return True
+
+    def refined_ball(self) -> None:
+        """The ball test with the voxels near the passages sub-divided (``refine``)."""
+        from .refine import REFINE_FACTORS, refined_ball_proof
+
+        grid, blocked, h = self.ball_grid, self.ball_blocked, self.h
+        if blocked is None or self.ball_cost is None:
+            return
+        for factor in REFINE_FACTORS:
+            predicted = self.ball_cost * factor ** 2
+            if predicted > self.remaining():
+                self.attempts.append(Attempt("refined inscribed ball", 1, h / factor,
+                                             f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                return
+            out = refined_ball_proof(self.hand, self.obj.inradius, grid, blocked, self.x0, factor,
+                                     deadline=self.deadline)
+            self.attempts.append(Attempt("refined inscribed ball", 1, h / factor, out.note))
+            if out.proved:
+                self.count = out.components
+                res = self.result(Verdict.CAGED, True, out.volume,
+                                  extra=f"inscribed-ball test, voxels near the passages refined to "
+                                        f"{h / factor:g} m: {out.note}")
+                res.caged_voxels = _on_lattice(out.caged_centres, self.vgrid)
+                raise _Proved(res)
+            if out.patch_voxels == 0:
+                return  # nothing to refine (or refinement cannot close the passage)
+
+    def direct(self, theta, samples) -> None:
+        """One leg from the start to the outside, orientation searched near the start's."""
+        def run():
+            pl = self.planner(theta)
+            path, note = _direct_escape(pl, self.vgrid)
+            return path, note, pl.stats.summary() if pl.stats.legs else ""
+
+        path, dnote = self.plan(run)
+        self.attempts.append(Attempt("direct escape (orientation search from the start)", samples,
+                                     self.h, dnote))
+        if path is not None:
+            self.escaped(path, dnote)
+
+    def direct_once(self, red) -> None:
+        """The direct escape search, the first time it is asked for while time is left."""
+        if self.direct_tried or self.remaining() <= 0:
+            return
+        self.direct_tried = True
+        self.direct(red.covering_radius, red.samples_represented)
+
+    def orientation_free(self) -> CageResult:
+        """Spheres and fully symmetric objects: escape paths on finer local voxels,
+        alternating with the ball test at finer voxels."""
+        for k in range(1, 5):
+            if self.remaining() <= 0:
+                break
+
+            def run(k=k):
+                pl = self.planner(0.0, max_refine=k)
+                path, note = _direct_escape(pl, self.vgrid)
+                return path, note, pl.stats.summary()
+
+            path, note = self.plan(run)
+            self.attempts.append(Attempt("escape path", 1, self.h / 2 ** k, note))
+            if path is not None:
+                self.escaped(path, note)
+            if not self.ball(k):
+                break
+        return self.result(Verdict.UNCERTAIN, False)
+
+    # ------------------------------------------------------------------ orientation levels
+
+    def _level(self, n: int) -> _Level:
+        """Set up the orientation level of ``n`` samples: its grid, and whether its
+        evaluation is predicted to fit (timing one orientation on the first level)."""
+        obj, hand, vgrid = self.obj, self.hand, self.vgrid
         t_reduce = time.perf_counter()
         red = orientations.reduce(orientations.grid(n), obj.symmetry)
         passes = 2 if obj.kind == "box" else 1
         level_start = time.perf_counter()
         store = slice_store(hand, obj, vgrid, red)
-        oi = int(red.nearest(q0[None])[0])
-        if per_orientation is None:
+        oi = int(red.nearest(self.q0[None])[0])
+        if self.per_orientation is None:
             # the first level: time one orientation to predict the nominal evaluation
             t_one = time.perf_counter()
             if store.slices[oi] is None:
-                store.ensure([oi], progress)
+                store.ensure([oi], self.progress)
             else:
-                summarize(rasterize(hand, obj, quat_to_matrix(q0), vgrid))
-            per_orientation = (time.perf_counter() - t_one) / max(1, min(worker_count(), 4))
-            predicted = per_orientation * red.n
-            label_level = "nominal graph"
+                summarize(rasterize(hand, obj, quat_to_matrix(self.q0), vgrid))
+            self.per_orientation = (time.perf_counter() - t_one) / max(1, min(worker_count(), 4))
+            predicted = self.per_orientation * red.n
+            label = "nominal graph"
         else:
-            predicted = per_orientation * red.n * passes + (time.perf_counter() - t_reduce)
-            label_level = "refinement"
-        fits = predicted <= remaining()
-        saved_base = dict(base)
-        base["orientation_samples"] = int(red.samples_represented)
-        base["covering_radius"] = float(red.covering_radius)
+            predicted = self.per_orientation * red.n * passes + (time.perf_counter() - t_reduce)
+            label = "refinement"
+        fits = predicted <= self.remaining()
         # The chain search evaluates orientations lazily: only those its breadth-first
         # search reaches (all of them only when the start's component is bounded).  When
         # the whole level is predicted not to fit, it gets a third of the time left (the
         # rest is for the finer ball tests, which may prove CAGED instead).
-        until = deadline if fits else time.perf_counter() + remaining() / 3
+        until = self.deadline if fits else time.perf_counter() + self.remaining() / 3
+        return _Level(red, store, oi, predicted, label, fits, until, level_start)
+
+    def chain_escape(self, lv: _Level, start_voxel) -> None:
+        """An escape path along the chain of the level's cell graph, evaluating orientations
+        lazily until ``lv.until``."""
+        store, red, oi, until = lv.store, lv.red, lv.oi, lv.until
+        from .escape import PlanTimeout
 
         def past_until():
             if time.perf_counter() > until:
                 raise PlanTimeout()
 
         def batch_size():  # what fits before `until`, at least one parallel batch
-            rate = max(per_orientation, store.seconds_per_orientation or 0.0, 1e-4)
+            rate = max(self.per_orientation, store.seconds_per_orientation or 0.0, 1e-4)
             smallest = MIN_PARALLEL if worker_count() > 1 else 1
             return min(store.BATCH, max(smallest, int((until - time.perf_counter()) / rate)))
 
         def ensure(idx):
-            store.ensure(idx, progress, check=past_until, batch_size=batch_size)
+            store.ensure(idx, self.progress, check=past_until, batch_size=batch_size)
 
-        plan_time = 0.0
         eval_start = store.eval_seconds
-        store.ensure([oi], progress)
-        label = _start_label(store, vgrid, oi, start_voxel := vgrid.index_of(x0))
+        store.ensure([oi], self.progress)
+        label = _start_label(store, self.vgrid, oi, start_voxel)
         if label is None:
-            attempts.append(Attempt("escape path", red.samples_represented, h,
-                                    "the start cell cannot be placed at this resolution"))
-        else:
-            t_plan = time.perf_counter()
-            path, note = try_plan("escape", chain_planner(red, oi, store, label, ensure, until))
-            # planning time without the orientations the search evaluated on the way
-            plan_time = time.perf_counter() - t_plan - (store.eval_seconds - eval_start)
-            attempts.append(Attempt("escape path", red.samples_represented, h,
-                                    f"{note} ({store.evaluated} of {red.n} orientations evaluated)"))
+            self.attempts.append(Attempt("escape path", red.samples_represented, self.h,
+                                         "the start cell cannot be placed at this resolution"))
+            return
+        t_plan = time.perf_counter()
+        path, note = self.plan(self.chain_planner(red, oi, store, label, ensure, until))
+        # planning time without the orientations the search evaluated on the way
+        lv.plan_time = time.perf_counter() - t_plan - (store.eval_seconds - eval_start)
+        self.attempts.append(Attempt("escape path", red.samples_represented, self.h,
+                                     f"{note} ({store.evaluated} of {red.n} orientations evaluated)"))
+        if path is not None:
+            self.evaluated += store.evaluated
+            self.count = store.partial_graph().component_count()
+            self.escaped(path, note)
+
+    def finer_balls(self) -> None:
+        """Ball tests at ever finer voxels while they fit."""
+        while self.remaining() > 0:
+            if not self.ball(self.ball_level):
+                break
+            self.ball_level += 1
+
+    def polytope(self, lv: _Level, start_voxel, nominal_cost: float) -> tuple[float, bool]:
+        """The shrunken-polytope CAGED test (boxes), and an escape path along its
+        over-approximated chain; ``(cost, ran)``."""
+        red = lv.red
+        if nominal_cost > self.remaining():
+            self.attempts.append(Attempt("shrunken polytope", red.samples_represented, self.h,
+                                         f"skipped: predicted {nominal_cost:.0f} s exceeds the budget left"))
+            return 0.0, False
+        t_poly = time.perf_counter()
+        ok, volume, pcount, pnote, guide = polytope_proof(self.hand, self.obj, self.vgrid, red,
+                                                          start_voxel, self.q0, self.progress)
+        cost = time.perf_counter() - t_poly
+        self.evaluated += red.n
+        self.attempts.append(Attempt("shrunken polytope", red.samples_represented, self.h, pnote))
+        if ok:
+            self.count = pcount
+            res = self.result(Verdict.CAGED, True, volume, extra=f"shrunken-polytope test: {pnote}")
+            res.caged_voxels = guide  # on a proof, the last item holds the region's voxels
+            raise _Proved(res)
+        if guide is not None and self.remaining() > 0:
+            gslices, glabel = guide
+            path, gnote = self.plan(self.chain_planner(red, lv.oi, gslices, glabel))
+            self.attempts.append(Attempt("escape path along the over-approximated chain",
+                                         red.samples_represented, self.h, gnote))
             if path is not None:
-                state["evaluated"] += store.evaluated
-                state["count"] = store.partial_graph().component_count()
-                return result(Verdict.ESCAPES, True, path=path, extra=note)
+                self.escaped(path, gnote)
+        return cost, True
+
+    def level(self, n: int) -> bool:
+        """All proof steps of one orientation level; False when no finer level is to follow."""
+        lv = self._level(n)
+        red, store = lv.red, lv.store
+        previous = dict(self.fields)
+        self.fields.update(orientation_samples=int(red.samples_represented),
+                           covering_radius=float(red.covering_radius))
+        start_voxel = self.vgrid.index_of(self.x0)
+        self.chain_escape(lv, start_voxel)
         # the rest of the level must still fit (the chain search may have used the time)
         missing = len(store) - store.evaluated
-        rest = missing * max(per_orientation, store.seconds_per_orientation or 0.0)
-        if fits and rest > remaining():
+        rest = missing * max(self.per_orientation, store.seconds_per_orientation or 0.0)
+        fits, predicted = lv.fits, lv.predicted
+        if fits and rest > self.remaining():
             fits, predicted = False, rest
-        if not fits or remaining() <= 0:
-            state["evaluated"] += store.evaluated
-            state["count"] = max(state["count"], store.partial_graph().component_count())
-            base.clear()
-            base.update(saved_base)
+        if not fits or self.remaining() <= 0:
+            # the result speaks for the orientations evaluated so far
+            self.evaluated += store.evaluated
+            self.count = max(self.count, store.partial_graph().component_count())
+            self.fields = previous
         if not fits:
-            attempts.append(Attempt(label_level, red.samples_represented, h,
-                                    f"skipped: predicted {predicted:.0f} s exceeds the "
-                                    f"{max(remaining(), 0):.0f} s left of the budget"))
-            res = direct_once(red)
-            if res is not None:
-                return res
-            while remaining() > 0:
-                res, ran = try_ball(ball_level)
-                if res is not None:
-                    return res
-                if not ran:
-                    break
-                ball_level += 1
-            break
-        if remaining() <= 0:
-            break
-        graph, slices = evaluate_all(hand, obj, vgrid, red, progress, store=store)  # the rest
-        state["evaluated"] += red.n
-        state["count"] = graph.component_count()
+            self.attempts.append(Attempt(lv.label, red.samples_represented, self.h,
+                                         f"skipped: predicted {predicted:.0f} s exceeds the "
+                                         f"{max(self.remaining(), 0):.0f} s left of the budget"))
+            self.direct_once(red)
+            self.finer_balls()
+            return False
+        if self.remaining() <= 0:
+            return False
+        graph, _slices = evaluate_all(self.hand, self.obj, self.vgrid, red, self.progress,
+                                      store=store)  # the rest
+        self.evaluated += red.n
+        self.count = graph.component_count()
         # the level's evaluation and linking (lazy or not), without the chain planning
-        nominal_cost = time.perf_counter() - level_start - plan_time
-        if remaining() <= 0:
-            break
-        res, ran = try_ball(ball_level)
-        if res is not None:
-            return res
-        ball_level += int(ran)
-        if remaining() <= 0:
-            break
-        poly_cost, poly_ran = 0.0, False
-        if obj.kind == "box" and nominal_cost > remaining():
-            attempts.append(Attempt("shrunken polytope", red.samples_represented, h,
-                                    f"skipped: predicted {nominal_cost:.0f} s exceeds the budget left"))
-        elif obj.kind == "box":
-            t_poly = time.perf_counter()
-            ok, volume, pcount, pnote, guide = polytope_proof(hand, obj, vgrid, red, start_voxel,
-                                                              q0, progress)
-            poly_cost, poly_ran = time.perf_counter() - t_poly, True
-            state["evaluated"] += red.n
-            attempts.append(Attempt("shrunken polytope", red.samples_represented, h, pnote))
-            if ok:
-                state["count"] = pcount
-                res = result(Verdict.CAGED, True, volume, extra=f"shrunken-polytope test: {pnote}")
-                res.caged_voxels = guide  # on a proof, the last item holds the region's voxels
-                return res
-            if not ok and guide is not None and remaining() > 0:
-                gslices, glabel = guide
-                path, gnote = try_plan("guide", chain_planner(red, oi, gslices, glabel))
-                attempts.append(Attempt("escape path along the over-approximated chain",
-                                        red.samples_represented, h, gnote))
-                if path is not None:
-                    return result(Verdict.ESCAPES, True, path=path, extra=gnote)
+        nominal_cost = time.perf_counter() - lv.start - lv.plan_time
+        if self.remaining() <= 0:
+            return False
+        self.ball_level += int(self.ball(self.ball_level))
+        if self.remaining() <= 0:
+            return False
+        poly_cost, poly_ran = (self.polytope(lv, start_voxel, nominal_cost) if self.obj.kind == "box"
+                               else (0.0, False))
         # cost of evaluating one orientation (both passes), for predicting the next level
-        per_orientation = (nominal_cost + poly_cost) / (red.n * (1 + int(poly_ran)))
-        res = direct_once(red)
-        if res is not None:
-            return res
-        if remaining() > 0:
-            res, ran = try_ball(ball_level)
-            if res is not None:
-                return res
-            ball_level += int(ran)
-    res = try_sampling(1.0)  # whatever time is left
-    if res is not None:
-        return res
-    return result(Verdict.UNCERTAIN, False)
+        self.per_orientation = (nominal_cost + poly_cost) / (red.n * (1 + int(poly_ran)))
+        self.direct_once(red)
+        if self.remaining() > 0:
+            self.ball_level += int(self.ball(self.ball_level))
+        return True
+
+    # ------------------------------------------------------------------ the order
+
+    def run(self) -> CageResult:
+        """The proof steps in the documented order (:func:`certified_check`)."""
+        try:
+            return self._steps()
+        except _Proved as proved:
+            return proved.result
+
+    def _steps(self) -> CageResult:
+        self.straight()
+        # check_cage proved the start collision-free by the exact test before calling this
+        if not self.obj.is_sphere:
+            self.search = EscapeSearch(self.hand, self.obj, self.x0, self.q0, self.deadline,
+                                       start_free=True)
+        # a short probe of the search first: most turning escapes take it a few tens of ms,
+        # less than the ball test; the tree is kept and grown again below
+        self.sampling(SAMPLING_PROBE_SHARE, SAMPLING_PROBE_CAP, SAMPLING_PROBE_NODES)
+        self.ball(0)
+        self.sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
+        self.refined_ball()
+        if self.obj.is_sphere or (isinstance(self.obj.symmetry, str) and self.obj.symmetry == "full"):
+            return self.orientation_free()
+        for i, n in enumerate(s for s in orientations.VALID_SIZES if s >= self.n_orientations):
+            if self.remaining() <= 0:
+                break
+            if i:  # between orientation levels, the search gets its share again
+                self.sampling(SAMPLING_LEVEL_SHARE)
+            if not self.level(n):
+                break
+        self.sampling(1.0)  # whatever time is left
+        return self.result(Verdict.UNCERTAIN, False)
 
 
 def _on_lattice(centres: np.ndarray, vgrid: VoxelGrid) -> np.ndarray:
