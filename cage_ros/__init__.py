@@ -6,9 +6,14 @@ Layers, each importing only the ones above it in this list (test/test_layering.p
 * :mod:`cage_ros.model` — hands, ROS packages, robot descriptions and scene files, ROS-free;
 * :mod:`cage_ros.api` — the public Python API (:class:`CageChecker`, :class:`CheckResult`,
   :class:`Query`, importable from ``cage_ros``);
+* :mod:`cage_ros.monitor` — the live monitor's state, rules and scheduling, ROS-free;
 * :mod:`cage_ros.ros` — the ROS 2 shell (the node, conversions, replay, ROS commands);
 * :mod:`cage_ros.tools` — the ``cage-ros`` command line, render and batch.
+
+Every user-facing error is a :class:`CageError` (``from cage_ros import CageError``).
 """
+
+from .engine.errors import CageError
 
 __version__ = "0.1.0"
 
@@ -26,3 +31,6 @@ def __getattr__(name):
 
 def __dir__():
     return sorted([*globals(), *_API])
+
+
+__all__ = ["CageError", *_API]

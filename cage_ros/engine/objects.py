@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import CageError
 from .geometry import ConvexPiece
 
 #: SolidPrimitive type constants (shape_msgs/SolidPrimitive).
@@ -45,7 +46,7 @@ MAX_MESH_BYTES = 16 * 1024 * 1024
 MESH_FORMATS = ("stl", "obj", "ply", "off", "dae")
 
 
-class ShapeError(ValueError):
+class ShapeError(CageError, ValueError):
     """An object description that cannot be used (bad type, dimensions or file); the message
     is one line (line breaks of wrapped library messages are joined)."""
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .errors import CageError
 from . import orientations
 
 MODES = ("nominal", "certified")
@@ -38,7 +39,7 @@ class Verdict(enum.IntEnum):
     IN_COLLISION = 4
 
 
-class QueryError(ValueError):
+class QueryError(CageError, ValueError):
     """A query that cannot be answered (bad pose, grid, budget …); the message says why."""
 
 

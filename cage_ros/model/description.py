@@ -30,6 +30,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..engine.errors import CageError
 from .packages import PackageError, PackageResolver, parse_package_items
 
 __all__ = ["DescriptionError", "DescriptionOptions", "load_hand", "scene_hand", "expand_xacro",
@@ -40,7 +41,7 @@ _XACRO_LOCK = threading.Lock()
 _ARG_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
-class DescriptionError(ValueError):
+class DescriptionError(CageError, ValueError):
     """A robot description that cannot be used; the message says why, on one line."""
 
     def __init__(self, message="", *args):

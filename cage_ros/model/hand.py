@@ -77,6 +77,7 @@ from urllib.parse import unquote, urlparse
 
 import numpy as np
 
+from ..engine.errors import CageError
 from ..engine.geometry import ConvexPiece, HandGeometry
 
 __all__ = ["Hand", "HandError", "PACKAGE_DIR", "PAPER_HAND_URDF", "PAPER_HAND_PREBUILT",
@@ -121,7 +122,7 @@ _SUPPORTED_JOINTS = ("revolute", "continuous", "prismatic", "fixed")
 _BUILTIN = {"paper": PAPER_HAND_URDF}
 
 
-class HandError(ValueError):
+class HandError(CageError, ValueError):
     """A hand cannot be loaded, or a joint query is invalid.  The message says why, on one
     line (line breaks of wrapped library messages are joined)."""
 

@@ -33,6 +33,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..engine.errors import CageError
+
 #: the largest rename file read (bytes)
 MAX_RENAME_FILE_BYTES = 1_000_000
 #: most entries in a rename table
@@ -43,7 +45,7 @@ MAX_NAME_CHARS = 256
 MAX_REPORTED = 1000
 
 
-class JointNameError(ValueError):
+class JointNameError(CageError, ValueError):
     """A rename table, prefix or mapped message that cannot be used; one line."""
 
     def __init__(self, message="", *args):

@@ -31,6 +31,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..engine.errors import CageError
+
 __all__ = ["PackageError", "PackageNotFound", "PackageResolver", "parse_package_items",
            "enclosing_package", "MAX_CRAWL_DEPTH", "MAX_CRAWL_DIRS"]
 
@@ -45,7 +47,7 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
 _CAGE_ROS_DIR = Path(__file__).resolve().parents[1]
 
 
-class PackageError(ValueError):
+class PackageError(CageError, ValueError):
     """A package specification that cannot be used (one line)."""
 
 

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ..engine.errors import CageError
 from ..engine import objects
 from ..engine.result import DEFAULT_MODE, MODES, GridSpec
 
@@ -45,7 +46,7 @@ MAX_YAML_DEPTH = 64
 TOP_KEYS = {"hand", "joints", "joint_names", "object", "pose", "grid", "mode", "packages", "xacro_args"}
 
 
-class SceneError(ValueError):
+class SceneError(CageError, ValueError):
     """A scene file that cannot be used; the message names the key, on one line."""
 
     def __init__(self, message="", *args):

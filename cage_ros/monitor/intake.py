@@ -82,6 +82,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..engine.errors import CageError
 from ..engine import orientations
 from ..engine.objects import ObjectShape
 from ..engine.query import normalize_quaternion
@@ -99,7 +100,7 @@ STAMP_FUTURE_WARN_NS = 1_000_000_000
 MAX_SHOWN_CHARS = 80
 
 
-class IntakeError(ValueError):
+class IntakeError(CageError, ValueError):
     """A joint_states message that is refused as a whole; the message says why."""
 
 

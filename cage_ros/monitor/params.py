@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..engine.errors import CageError
 from ..engine import objects, orientations
 from ..engine.objects import ShapeError
 from ..engine.query import format_bytes, normalize_quaternion, plan_query
@@ -164,7 +165,7 @@ OBJECT_PARAMETERS = ("object_type", "object_dimensions", "object_mesh", "object_
 #: the parameters that define the hand (cage_ros.model.description.hand_from_parameters, in order)
 HAND_PARAMETERS = ("hand", "robot_description", "packages", "xacro_args")
 
-class ConfigError(ValueError):
+class ConfigError(CageError, ValueError):
     """A parameter set that cannot be used; the message names the parameter."""
 
 

@@ -29,6 +29,8 @@ import time
 
 import numpy as np
 
+from ..engine.errors import CageError
+
 DEFAULT_TYPE = "cage_ros_interfaces/srv/CheckCage"
 DEFAULT_TIMEOUT = 60.0
 
@@ -45,7 +47,7 @@ _SEQUENCE = re.compile(r"^sequence<(?P<elem>[^,<>]+)(?:,\s*(?P<n>\d+))?>$")  # s
 _BOUNDED_STRING = re.compile(r"^w?string<(?P<n>\d+)>$")
 
 
-class RequestError(ValueError):
+class RequestError(CageError, ValueError):
     """A YAML request that does not fit the message; the message names the field."""
 
 
@@ -245,7 +247,7 @@ def message_to_yaml(msg) -> str:
 # ----------------------------------------------------------------------------- calling
 
 
-class CallError(Exception):
+class CallError(CageError):
     """No service, or no answer in time."""
 
 

@@ -41,6 +41,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..engine.errors import CageError
 from ..model.joint_names import IDENTITY, JointNameError, JointNameMap, build_map, parse_prefix
 
 #: the largest metadata.yaml read (bytes)
@@ -59,7 +60,7 @@ PLAYABLE = {
 DEFAULT_JOINT_STATES_OUT = "joint_states"
 
 
-class BagError(Exception):
+class BagError(CageError):
     """A bag that cannot be played; the message says which and why, on one line."""
 
     def __init__(self, message="", *args):

@@ -20,6 +20,8 @@ import os
 import sys
 import time
 
+from ..engine.errors import CageError
+
 #: the named postures of the paper hand: joint → position (rad), from its URDF defaults
 #: (the paper's 50/40/40/40 degrees) scaled by this factor
 POSTURES = {"paper-closed": 1.0, "paper-half": 0.5, "paper-open": 0.0}
@@ -27,7 +29,7 @@ DEFAULT_JOINT_STATES = "/joint_states"
 DEFAULT_VERDICT = "/cage_node/verdict"
 
 
-class TopicError(Exception):
+class TopicError(CageError):
     """No subscriber or no message within the timeout."""
 
 

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
+from ..engine.errors import CageError
 from ..api import CheckResult, answer, chunked, map_in_pool, worker_setup
 from ..engine.result import DEFAULT_MEMORY_BUDGET, QueryError
 
@@ -52,7 +53,7 @@ ORIENTATION_COLUMNS = ("qx", "qy", "qz", "qw")
 DEFAULT_BATCH_TIME_BUDGET = 2.0
 
 
-class BatchError(ValueError):
+class BatchError(CageError, ValueError):
     """A batch that cannot start (bad table, columns, output); one line."""
 
 

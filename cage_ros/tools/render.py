@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..engine.errors import CageError
+
 MM = 1000.0  # axes are drawn in millimetres
 
 HAND_COLOUR = "#1f3b73"
@@ -31,7 +33,7 @@ PATH_COLOUR = "#ff7f0e"
 VIEWS = (("perspective", "3d", None), ("top view (x-y)", "2d", (0, 1)), ("side view (x-z)", "2d", (0, 2)))
 
 
-class RenderError(ValueError):
+class RenderError(CageError, ValueError):
     """A render request that cannot be honoured (bad slice spec, slice outside the box …)."""
 
 
