@@ -64,7 +64,7 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
                    voxel_size=0.001, box_size=0.1):
     """The paper's method done plainly.  Returns ``(verdict, seconds)`` ('CAGED' | 'ESCAPES' |
     'UNCERTAIN' when the start voxel is blocked)."""
-    from cage_ros.engine.geometry import quat_to_matrix
+    from cage_ros.engine.rotations import quat_to_matrix
 
     t0 = time.perf_counter()
     half = np.asarray(half_extents, dtype=float)

@@ -316,7 +316,7 @@ def _place(rng, joints, shape, centre_z: float, spread: float, random_orientatio
            tries: int = 400):
     """A collision-free start near ``(0, 0, centre_z)`` (exact test), or None."""
     from cage_ros.engine.cobstacle import point_in_collision
-    from cage_ros.engine.geometry import quat_to_matrix
+    from cage_ros.engine.rotations import quat_to_matrix
 
     hand, obj = _hand_geometry(joints), _object(shape)
     for _ in range(tries):

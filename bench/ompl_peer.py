@@ -270,7 +270,7 @@ class _Motion:
     :func:`_edge_free`."""
 
     def __init__(self, sat: SolidSAT):
-        from cage_ros.engine.geometry import quat_to_matrix
+        from cage_ros.engine.rotations import quat_to_matrix
 
         self.sat, self.mat = sat, quat_to_matrix
         self.args = (sat.seg_a, sat.seg_b, sat.seg_d, *sat.hand_polys, *sat.parts)
@@ -309,7 +309,7 @@ def _qmul(a, b):
 
 @_njit
 def _slerp_setup(qa, qb):
-    """(axis·1, half angle) of the shortest rotation from qa to qb (as escape.slerp)."""
+    """(axis·1, half angle) of the shortest rotation from qa to qb (as rotations.slerp)."""
     if qa[0] * qb[0] + qa[1] * qb[1] + qa[2] * qb[2] + qa[3] * qb[3] < 0:
         qb = -qb
     conj = np.array([-qa[0], -qa[1], -qa[2], qa[3]])
@@ -377,7 +377,7 @@ def _edge_free(x1, q1, x2, q2, radius, under, seg_a, seg_b, seg_d, hv, hvo, hn, 
 def to_project_path(states: list[tuple[np.ndarray, np.ndarray]], start) -> list:
     """OMPL states → the project's poses: per edge a rotation (at the edge's first position)
     then a translation (at the edge's second orientation); the first pose is ``start``."""
-    from cage_ros.engine.escape import rotation_angle
+    from cage_ros.engine.rotations import rotation_angle
 
     x0, q0 = np.array(start[0], float), np.array(start[1], float)
     poses = [(x0, q0)]
@@ -680,7 +680,7 @@ def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, 
 def measure() -> None:
     """Cost of one pose check: the peer's SolidSAT against the engine's clearance."""
     from cage_ros.engine.escape import clearance
-    from cage_ros.engine.geometry import quat_to_matrix
+    from cage_ros.engine.rotations import quat_to_matrix
 
     rng = np.random.default_rng(1)
     scenes = general_family.by_id()

@@ -256,7 +256,7 @@ def test_unwritable_cache_is_not_an_error(tmp_path, monkeypatch):
 
 def _small_evaluation(monkeypatch, inline_so_far: int):
     from cage_ros.engine import objects
-    from cage_ros.engine.geometry import quat_to_matrix
+    from cage_ros.engine.rotations import quat_to_matrix
     from cage_ros.engine.query import make_voxel_grid
     from cage_ros.engine.result import GridSpec
 

@@ -50,11 +50,12 @@ from . import orientations
 from .cobstacle import VoxelGrid, rasterize
 from .connectivity import summarize
 from .escape import verify_path
-from .geometry import ConvexPiece, HandGeometry, quat_to_matrix
+from .geometry import ConvexPiece, HandGeometry
 from .nominal import evaluate_all, slice_store
 from .objects import ObjectShape
 from .parallel import MIN_PARALLEL, worker_count
 from .result import DEFAULT_TIME_BUDGET, CageResult, Verdict
+from .rotations import quat_to_matrix
 from .sampling import EscapeSearch
 
 #: directions on the ring that covers each face's cap of normals

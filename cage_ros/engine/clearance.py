@@ -36,6 +36,7 @@ import numpy as np
 
 from .geometry import HandGeometry
 from .objects import ObjectShape
+from .rotations import quat_to_matrix
 
 try:  # built by `pip install -e .` / colcon from _kernels.c; the numpy code is the fallback
     from . import _kernels as _compiled
@@ -124,7 +125,7 @@ class PairKernel:
             best = np.empty(len(x))
             _compiled.clearances(*self._flat, x, r.reshape(len(x), 4 if quats else 9), best)
         else:
-            r = quats_to_matrices(r) if quats else r.reshape(-1, 3, 3)
+            r = quat_to_matrix(r) if quats else r.reshape(-1, 3, 3)
             best = self.clearances_numpy(x, r)
         if len(self.hand.spheres):
             from .escape import _sphere_clearance
@@ -158,7 +159,7 @@ class PairKernel:
         from .escape import pair_table
 
         if r.shape == (4,):
-            r = quats_to_matrices(r[None])[0]
+            r = quat_to_matrix(r)
         return pair_table(self.hand, self.obj, r).segment_hits(xa, xb, grow)
 
     def _block(self, pg, wg, x, r) -> np.ndarray:
@@ -241,51 +242,6 @@ def kernel(hand: HandGeometry, obj: ObjectShape) -> PairKernel:
         while len(_KERNELS) > 16:
             _KERNELS.popitem(last=False)
     return k
-
-
-# ---------------------------------------------------------------------- rotations
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products of (…, 4) quaternions (x, y, z, w), broadcasting."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
-
-
-def quats_to_matrices(q: np.ndarray) -> np.ndarray:
-    """(K, 4) unit quaternions (x, y, z, w) → (K, 3, 3) rotation matrices."""
-    q = np.asarray(q, dtype=float).reshape(-1, 4)
-    x, y, z, w = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=1)
-
-
-def slerp_many(qa: np.ndarray, qb: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """``slerp(qa, qb, t_i)`` for each ``t_i`` (the shortest arc), as in escape.slerp."""
-    qa, qb = np.ascontiguousarray(qa, float), np.ascontiguousarray(qb, float)
-    t = np.ascontiguousarray(t, dtype=float).reshape(-1)
-    if _compiled is not None:
-        out = np.empty((len(t), 4))
-        _compiled.slerps(qa, qb, t, out)
-        return out
-    if float(qa @ qb) < 0:
-        qb = -qb
-    conj = qa * np.array([-1.0, -1.0, -1.0, 1.0])
-    rel = quat_mul(conj, qb)
-    s = float(np.linalg.norm(rel[:3]))
-    t = np.asarray(t, dtype=float)
-    if s < 1e-300:
-        return np.broadcast_to(qa, (len(t), 4)).copy()
-    half = math.atan2(s, float(rel[3]))
-    steps = np.concatenate([np.outer(np.sin(t * half), rel[:3] / s), np.cos(t * half)[:, None]], axis=1)
-    out = quat_mul(qa[None], steps)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
 
 
 # ---------------------------------------------------------------------- motions

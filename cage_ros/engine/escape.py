@@ -64,12 +64,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .clearance import kernel, motion_is_free, slerp_many
+from .clearance import kernel, motion_is_free
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
 from .geometry import (HandGeometry, PairTable, minkowski_halfspaces, pair_halfspace_table,
-                       piece_set, point_piece_distance, quat_to_matrix)
+                       piece_set, point_piece_distance)
 from .objects import ObjectShape
-from .orientations import quat_conjugate, quat_multiply
+from .rotations import quat_conjugate, quat_multiply, quat_to_matrix, rotation_angle, slerp, slerp_many
 
 #: a pose whose clearance is below this (metres) counts as touching: not free
 CONTACT_TOL = 1e-8
@@ -269,28 +269,6 @@ def translation_is_free(hand: HandGeometry, obj: ObjectShape, xa, xb, rotation,
 def normalize(q) -> np.ndarray:
     q = np.asarray(q, dtype=float)
     return q / np.linalg.norm(q)
-
-
-def slerp(qa, qb, t: float) -> np.ndarray:
-    """Spherical interpolation between unit quaternions (shortest arc), ``t`` in [0, 1]."""
-    qa, qb = np.asarray(qa, float), np.asarray(qb, float)
-    if float(qa @ qb) < 0:
-        qb = -qb
-    rel = quat_multiply(quat_conjugate(qa), qb)
-    vec = rel[:3]
-    s = float(np.linalg.norm(vec))
-    if s < 1e-300:
-        return qa.copy()
-    half = math.atan2(s, float(rel[3]))
-    step = np.concatenate([vec / s * math.sin(t * half), [math.cos(t * half)]])
-    return normalize(quat_multiply(qa, step))
-
-
-def rotation_angle(qa, qb) -> float:
-    """Rotation angle (rad) between two unit quaternions (robust near zero)."""
-    qa, qb = normalize(qa), normalize(qb)
-    rel = quat_multiply(quat_conjugate(qa), qb)
-    return 2.0 * math.atan2(float(np.linalg.norm(rel[:3])), abs(float(rel[3])))
 
 
 def reach_radius(obj: ObjectShape) -> float:

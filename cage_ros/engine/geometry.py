@@ -424,18 +424,6 @@ def piece_triangles(piece: ConvexPiece) -> np.ndarray:
     return v[hull.simplices]
 
 
-def quat_to_matrix(q) -> np.ndarray:
-    """Rotation matrix (3, 3) — or (N, 3, 3) — of unit quaternion(s) in (x, y, z, w) order."""
-    q = np.asarray(q, dtype=float)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    m = np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    ], axis=-1)
-    return m.reshape(q.shape[:-1] + (3, 3))
-
-
 # ---------------------------------------------------------------------- sphere objects
 
 class PieceSet:

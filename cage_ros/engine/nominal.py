@@ -16,10 +16,11 @@ import numpy as np
 
 from .cobstacle import VoxelGrid
 from .connectivity import ComponentGraph, OrientationSlice
-from .geometry import HandGeometry, quat_to_matrix
+from .geometry import HandGeometry
 from .objects import ObjectShape
 from .parallel import evaluate_slices
 from .result import CageResult, Verdict
+from .rotations import quat_to_matrix
 
 
 def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,

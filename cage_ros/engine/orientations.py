@@ -53,17 +53,18 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple, Union
+from typing import NamedTuple
 
 import numpy as np
 
-from .geometry import quat_to_matrix  # noqa: F401 - part of this module's API
+# the quaternion helpers the grids are built with (defined in rotations; importable from here too)
+from .rotations import (TIE_TOL, axis_angle_quat, canonical_sign, matrix_to_quat,  # noqa: F401
+                        quat_conjugate, quat_multiply, quat_to_matrix, random_quaternions,
+                        rotate_z_axis, rotation_angle)
 
 __all__ = [
     "VALID_SIZES", "healpix_centres", "hopf_grid", "HopfGrid", "OrientationGrid", "grid",
     "ReducedGrid", "reduce", "cube_group", "box_group", "identity_group",
-    "quat_multiply", "quat_conjugate", "quat_to_matrix", "matrix_to_quat", "canonical_sign",
-    "rotate_z_axis", "axis_angle_quat", "random_quaternions", "rotation_angle",
     "canonicalise", "sphere_hull_graph", "SphereHull", "shortest_arc_quat",
     "finite_class_members", "reduced_cache_name", "save_hull_entry", "hull_cache_digest",
 ]
@@ -75,118 +76,12 @@ VALID_SIZES = (72, 576, 4608, 36864)
 #: small one costs the import of scipy.spatial (0.3-1 s) in a fresh process.
 DISK_CACHE_MIN_POINTS = 0
 
-#: Tolerance used when ranking candidates (ties within it are broken by the next key).
-TIE_TOL = 1e-9
-
 _DATA_DIR = Path(__file__).resolve().parents[1] / "data" / "grids"
 
 
 # ---------------------------------------------------------------------------------------
-# Quaternion helpers (x, y, z, w)
+# Quaternion helpers (x, y, z, w): cage_ros.engine.rotations
 # ---------------------------------------------------------------------------------------
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a·b`` of quaternions ``(..., 4)`` in (x, y, z, w) order (broadcasts)."""
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=-1)
-
-
-def quat_conjugate(q: np.ndarray) -> np.ndarray:
-    """Conjugate (= inverse for unit quaternions) of ``(..., 4)`` quaternions."""
-    q = np.array(q, dtype=float)
-    q[..., :3] *= -1.0
-    return q
-
-
-def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(..., 4)`` (x, y, z, w, canonical sign) of rotation matrices ``(..., 3, 3)``.
-
-    Shepperd's method: use the largest of the four squared components, so the result is
-    accurate for every rotation.
-    """
-    m = np.asarray(m, dtype=float)
-    shape = m.shape[:-2]
-    m = m.reshape(-1, 3, 3)
-    tr = np.trace(m, axis1=1, axis2=2)
-    # 4·c² for c = w, x, y, z
-    sq = np.stack([1 + tr,
-                   1 + 2 * m[:, 0, 0] - tr,
-                   1 + 2 * m[:, 1, 1] - tr,
-                   1 + 2 * m[:, 2, 2] - tr], axis=1)
-    k = np.argmax(sq, axis=1)
-    s = 2.0 * np.sqrt(np.maximum(sq[np.arange(len(m)), k], 1e-300))  # = 4·|c_k|
-    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
-    s01, s02, s12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
-    q = np.empty((len(m), 4))
-    cases = [  # (x, y, z, w) * s for k = w, x, y, z
-        np.stack([d21, d02, d10, s * s / 4], 1),
-        np.stack([s * s / 4, s01, s02, d21], 1),
-        np.stack([s01, s * s / 4, s12, d02], 1),
-        np.stack([s02, s12, s * s / 4, d10], 1),
-    ]
-    for idx, case in enumerate(cases):
-        sel = k == idx
-        q[sel] = case[sel] / s[sel, None]
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    return canonical_sign(q).reshape(shape + (4,))
-
-
-def canonical_sign(q: np.ndarray, tol: float = TIE_TOL) -> np.ndarray:
-    """``±q`` with the canonical sign: ``w > 0``; if ``|w| <= tol`` the first of x, y, z
-    with ``|c| > tol`` is positive.  Works on ``(..., 4)``; returns a new array."""
-    q = np.array(q, dtype=float)
-    comps = q[..., [3, 0, 1, 2]]
-    big = np.abs(comps) > tol
-    first = np.argmax(big, axis=-1)
-    lead = np.take_along_axis(comps, first[..., None], axis=-1)[..., 0]
-    q[lead < 0] *= -1.0
-    return q
-
-
-def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Quaternions ``(..., 4)`` of rotations by ``angle`` (rad) about unit ``axis`` (broadcasts)."""
-    axis = np.asarray(axis, dtype=float)
-    axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
-    half = 0.5 * np.asarray(angle, dtype=float)[..., None]
-    return np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1)
-
-
-def rotate_z_axis(q: np.ndarray) -> np.ndarray:
-    """``R(q) @ [0, 0, 1]`` for quaternions ``(..., 4)``: where the object's z axis points."""
-    q = np.asarray(q, dtype=float)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)], -1)
-
-
-def random_quaternions(n: int, rng: Union[np.random.Generator, int, None] = None) -> np.ndarray:
-    """``n`` orientations drawn uniformly (Haar measure) from SO(3), canonical sign."""
-    rng = np.random.default_rng(rng)
-    q = rng.normal(size=(n, 4))
-    return canonical_sign(q / np.linalg.norm(q, axis=1, keepdims=True))
-
-
-def rotation_angle(q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Rotation angle (rad, in ``[0, π]``) of ``q1⁻¹·q2`` for quaternions ``(..., 4)`` (broadcasts).
-
-    Uses ``4·atan2(|a − b|, |a + b|)`` with ``b`` the nearer of ``±q2``, which is accurate
-    for small angles too (``2·acos|a·b|`` is not).
-    """
-    a = np.asarray(q1, dtype=float)
-    b = np.asarray(q2, dtype=float)
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    sign = np.where(np.sum(a * b, axis=-1) < 0, -1.0, 1.0)[..., None]
-    b = b * sign
-    return 4.0 * np.arctan2(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
-
 
 def _identity_quat() -> np.ndarray:
     return np.array([0.0, 0.0, 0.0, 1.0])

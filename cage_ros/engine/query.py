@@ -25,11 +25,12 @@ import numpy as np
 
 from . import orientations
 from .cobstacle import VoxelGrid, point_in_collision
-from .geometry import HandGeometry, quat_to_matrix
+from .geometry import HandGeometry
 from .nominal import classify, evaluate_all, sound_box_note
 from .objects import ObjectShape
 from .result import (BASE_MEMORY, DEFAULT_MEMORY_BUDGET, DEFAULT_MODE, DEFAULT_TIME_BUDGET, MODES, CageResult,
                      GridSpec, QueryError, Verdict)
+from .rotations import quat_to_matrix
 
 
 def normalize_quaternion(q, what: str = "orientation") -> np.ndarray:

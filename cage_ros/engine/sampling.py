@@ -40,12 +40,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .clearance import CONTACT_TOL, kernel, motion_is_free, quat_mul, slerp_many
+from .clearance import CONTACT_TOL, kernel, motion_is_free
 from .cobstacle import point_in_collision
 from .escape import normalize, reach_radius
-from .geometry import HandGeometry, quat_to_matrix
+from .geometry import HandGeometry
 from .objects import ObjectShape
-from .orientations import random_quaternions
+from .rotations import quat_multiply, quat_to_matrix, random_quaternions, slerp_many
 
 #: most evaluations spent proving one rotation edge (an edge that needs more is dropped)
 _EDGE_EVALS = 400
@@ -107,8 +107,9 @@ class _Tree:
 
 
 def _angle(qa, qb) -> float:
-    """Rotation angle (rad) between unit quaternions (x, y, z, w), robust near zero, as
-    :func:`cage_ros.engine.escape.rotation_angle` (scalar arithmetic: this is on the hot path)."""
+    """Rotation angle (rad) between unit quaternions (x, y, z, w), robust near zero: the
+    formula of :func:`cage_ros.engine.rotations.rotation_angle` in scalar arithmetic (this
+    is on the hot path)."""
     ax, ay, az, aw = (float(v) for v in qa)
     bx, by, bz, bw = (float(v) for v in qb)
     # the vector part of conj(a)·b
@@ -253,7 +254,7 @@ class EscapeSearch:
             a = float(np.linalg.norm(v))
             dq = np.array([0.0, 0.0, 0.0, 1.0]) if a < 1e-12 else \
                 np.concatenate([v / a * math.sin(a / 2), [math.cos(a / 2)]])
-            return x, normalize(quat_mul(dq, t.qs[i]))
+            return x, normalize(quat_multiply(dq, t.qs[i]))
         x = self.rng.uniform(self.sample_lo, self.sample_hi)
         return x, random_quaternions(1, self.rng)[0]
 

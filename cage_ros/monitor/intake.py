@@ -87,6 +87,7 @@ from ..engine import orientations
 from ..engine.objects import ObjectShape
 from ..engine.query import normalize_quaternion
 from ..engine.result import GridSpec, QueryError
+from ..engine.rotations import rotation_angle
 
 #: refuse joint_states messages with more names than this (a malformed or hostile message)
 MAX_JOINT_NAMES = 10_000
@@ -280,11 +281,11 @@ def max_joint_change(a: Mapping[str, float], b: Mapping[str, float]) -> float:
 def pose_change(obj: ObjectShape, p0, q0, p1, q1) -> float:
     """Bound (m) on how far any point of ``obj`` moves between two poses.
 
-    ``|Δposition| + circumradius · Δangle`` (the rotation angle between the quaternions).
+    ``|Δposition| + circumradius · Δangle``
+    (:func:`cage_ros.engine.rotations.rotation_angle` between the quaternions).
     """
     dp = float(np.linalg.norm(np.asarray(p1, float) - np.asarray(p0, float)))
-    dot = min(abs(float(np.dot(q0, q1))), 1.0)
-    return dp + obj.circumradius * 2.0 * math.acos(dot)
+    return dp + obj.circumradius * float(rotation_angle(q0, q1))
 
 
 class Refusal(Exception):

@@ -22,11 +22,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from cage_ros_interfaces.msg import CageVerdict
 
-from ..engine.geometry import HandGeometry, quat_to_matrix
+from ..engine.geometry import HandGeometry
 from ..engine.objects import (MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, MeshReport, ObjectShape, ShapeError,
                               from_indexed_mesh, from_primitive)
-from ..engine.orientations import quat_multiply
 from ..engine.result import CageResult, Verdict
+from ..engine.rotations import quat_multiply, quat_to_matrix
 
 #: most voxels drawn in the caged-region CUBE_LIST (a subsample beyond this)
 DEFAULT_MAX_MARKER_VOXELS = 20_000

@@ -84,7 +84,7 @@ def _hull_edges(vertices: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
 
 def object_edges(obj, position, quaternion) -> list[tuple[np.ndarray, np.ndarray]]:
     """The object's wireframe (pairs of points, metres, hand base frame) at a pose."""
-    from ..engine.geometry import quat_to_matrix
+    from ..engine.rotations import quat_to_matrix
 
     r = quat_to_matrix(np.asarray(quaternion, dtype=float))
     p = np.asarray(position, dtype=float)
@@ -283,7 +283,7 @@ def slice_labels(scene, z: float):
     that component touches the box boundary at this one orientation.  Raises :class:`RenderError` if z is outside the box.
     """
     from ..engine.cobstacle import rasterize
-    from ..engine.geometry import quat_to_matrix
+    from ..engine.rotations import quat_to_matrix
     from ..engine.query import make_voxel_grid
 
     hand = scene.geometry()

@@ -12,7 +12,8 @@ from scipy.spatial.transform import Rotation
 from cage_ros.engine import objects
 from cage_ros.engine.cobstacle import VoxelGrid, point_in_collision, rasterize
 from cage_ros.engine.geometry import (ConvexPiece, HandGeometry, minkowski_halfspaces, point_piece_distance,
-                                      point_triangle_distance, quat_to_matrix)
+                                      point_triangle_distance)
+from cage_ros.engine.rotations import quat_to_matrix
 from independent import convex_overlap, segment_box_overlap
 
 RNG = np.random.default_rng(20261214)

@@ -14,10 +14,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cage_ros.engine import objects
-from cage_ros.engine.escape import (CONTACT_TOL, clearance, clearance_field, local_grid, rotation_angle,
-                                    rotation_is_free, slerp, translation_is_free, verify_path,
-                                    verify_step, widest_path)
-from cage_ros.engine.geometry import ConvexPiece, HandGeometry, quat_to_matrix
+from cage_ros.engine.escape import (CONTACT_TOL, clearance, clearance_field, local_grid, rotation_is_free,
+                                    translation_is_free, verify_path, verify_step, widest_path)
+from cage_ros.engine.geometry import ConvexPiece, HandGeometry
+from cage_ros.engine.rotations import quat_to_matrix, rotation_angle, slerp
 from cage_ros.model.hand import Hand
 from escape_oracle import check_path, paper_hand_scene
 

@@ -21,10 +21,11 @@ from hypothesis import strategies as st
 from cage_ros.engine import objects, orientations
 from cage_ros.engine.escape import (EscapePlanner, _segment_hits_polytope, node_chain, pair_halfspaces,
                                     pair_table, verify_path)
-from cage_ros.engine.geometry import ConvexPiece, HandGeometry, quat_to_matrix
+from cage_ros.engine.geometry import ConvexPiece, HandGeometry
 from cage_ros.engine.nominal import clear_cache, evaluate_all, slice_store
 from cage_ros.engine.query import check_cage, plan_query
 from cage_ros.engine.result import GridSpec, Verdict
+from cage_ros.engine.rotations import quat_to_matrix
 from cage_ros.model.hand import Hand
 from escape_oracle import check_path, paper_hand_scene
 

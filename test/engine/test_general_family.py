@@ -30,7 +30,7 @@ import general_family as gf  # noqa: E402
 
 from cage_ros.engine.cobstacle import point_in_collision  # noqa: E402
 from cage_ros.engine.escape import verify_path  # noqa: E402
-from cage_ros.engine.geometry import quat_to_matrix  # noqa: E402
+from cage_ros.engine.rotations import quat_to_matrix  # noqa: E402
 from cage_ros.engine.query import check_cage  # noqa: E402
 from cage_ros.engine.result import GridSpec  # noqa: E402
 from escape_oracle import check_path, paper_hand_scene  # noqa: E402
@@ -147,7 +147,7 @@ def test_peer_collision_check_agrees_with_the_exact_test(family):
     within 1e-6 m of contact on both sides (bisection between a free and a colliding one)."""
     ompl_peer = pytest.importorskip("ompl_peer")
     from cage_ros.engine.escape import exp_rotation
-    from cage_ros.engine.orientations import quat_multiply
+    from cage_ros.engine.rotations import quat_multiply
 
     rng = np.random.default_rng(7)
     by_id = gf.by_id(family)

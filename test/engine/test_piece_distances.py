@@ -13,7 +13,8 @@ from cage_ros.engine.certify import ball_blocked, within_distance
 from cage_ros.engine.cobstacle import VoxelGrid, box_slices, point_in_collision, rasterize
 from cage_ros.engine.escape import _clearance, clearance_field
 from cage_ros.engine.geometry import (ConvexPiece, HandGeometry, PieceSet, minkowski_halfspaces, piece_set,
-                                     point_piece_distance, quat_to_matrix)
+                                     point_piece_distance)
+from cage_ros.engine.rotations import quat_to_matrix
 
 
 def random_pieces(rng, n=6):

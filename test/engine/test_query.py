@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from cage_ros.engine import objects
-from cage_ros.engine.geometry import quat_to_matrix
+from cage_ros.engine.rotations import quat_to_matrix
 from cage_ros.engine.query import check_cage, estimate_memory, make_voxel_grid
 from cage_ros.engine.result import BASE_MEMORY, GridSpec, QueryError, Verdict
 from cage_ros.model.hand import Hand

@@ -19,8 +19,8 @@ from cage_ros.engine import objects
 from cage_ros.engine.certify import ball_blocked, ball_grid
 from cage_ros.engine.cobstacle import VoxelGrid, point_in_collision
 from cage_ros.engine.connectivity import summarize
-from cage_ros.engine.geometry import ConvexPiece, HandGeometry, quat_to_matrix
-from cage_ros.engine.orientations import random_quaternions
+from cage_ros.engine.geometry import ConvexPiece, HandGeometry
+from cage_ros.engine.rotations import quat_to_matrix, random_quaternions
 from cage_ros.engine.query import check_cage
 from cage_ros.engine.refine import (choose_patch, fine_ball_blocked, mixed_components, refined_ball_proof,
                                     within_piece)

@@ -18,11 +18,10 @@ import numpy as np
 import pytest
 
 from cage_ros.engine import clearance as kernels
-from cage_ros.engine import objects, orientations
+from cage_ros.engine import objects, orientations, rotations
 from cage_ros.engine.cobstacle import point_in_collision
-from cage_ros.engine.escape import (_bisect, _clearance, pair_table, perturb, reach_radius, rotation_angle,
-                                    slerp, verify_path)
-from cage_ros.engine.geometry import quat_to_matrix
+from cage_ros.engine.escape import _bisect, _clearance, pair_table, perturb, reach_radius, verify_path
+from cage_ros.engine.rotations import quat_to_matrix, rotation_angle, slerp
 from cage_ros.engine.query import check_cage
 from cage_ros.engine.result import GridSpec, Verdict
 from cage_ros.engine.sampling import EscapeSearch
@@ -135,13 +134,11 @@ def test_segment_test_equals_the_pair_table(name):
 
 
 def test_slerp_and_quaternion_matrices_match_the_engine():
-    from cage_ros.engine.escape import slerp
-
     qa, qb = orientations.random_quaternions(2, 11)
     ts = np.linspace(0, 1, 9)
-    got = kernels.slerp_many(qa, qb, ts)
+    got = rotations.slerp_many(qa, qb, ts)
     assert np.allclose(got, [slerp(qa, qb, t) for t in ts], atol=1e-15)
-    assert np.allclose(kernels.quats_to_matrices(got), [quat_to_matrix(q) for q in got], atol=1e-15)
+    assert np.allclose(rotations.quat_to_matrix(got), [quat_to_matrix(q) for q in got], atol=1e-15)
 
 
 def test_batched_bisection_proves_what_the_sequential_one_proves():
@@ -159,7 +156,7 @@ def test_batched_bisection_proves_what_the_sequential_one_proves():
         qb = perturb(qa, v)
         reach = reach_radius(obj) * rotation_angle(qa, qb) * (1 + 1e-9) + 1e-15
         batched = kernels.motion_is_free(
-            lambda ts: k.clearances(np.repeat(x[None], len(ts), 0), kernels.slerp_many(qa, qb, ts)), reach)
+            lambda ts: k.clearances(np.repeat(x[None], len(ts), 0), rotations.slerp_many(qa, qb, ts)), reach)
         sequential = _bisect(lambda t: _clearance(hand, obj, x, quat_to_matrix(slerp(qa, qb, t))), reach)
         agree += batched == sequential
         if batched:
