@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 
+from .cache import Cache, identity
 from .cobstacle import VoxelGrid
 from .connectivity import ComponentGraph, OrientationSlice
 from .geometry import HandGeometry
@@ -32,7 +33,7 @@ def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced
     may be a :func:`region_of_interest` of the user's box.  ``store``: the lazy store of
     these inputs a search has already used (its slices are kept; default: the cached one).
     """
-    key = (_fingerprint(hand, obj), vgrid, id(reduced), float(grow))
+    key = (_fingerprint(hand, obj), vgrid, identity(reduced), float(grow))
     if store is None:
         store = slice_store(hand, obj, vgrid, reduced, grow)
     hit = _EVALUATIONS.get(key)
@@ -146,7 +147,7 @@ class SliceStore:
 def slice_store(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
                 grow: float = 0.0) -> SliceStore:
     """The (cached) :class:`SliceStore` of this hand, object, region and grid."""
-    key = (_fingerprint(hand, obj), vgrid, id(reduced), float(grow))
+    key = (_fingerprint(hand, obj), vgrid, identity(reduced), float(grow))
     hit = _EVALUATIONS.get(key)
     if hit is not None and hit[0] is reduced:
         return hit[1]
@@ -156,51 +157,9 @@ def slice_store(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
     return store
 
 
-class _EvaluationCache:
-    """The last few evaluations (slices and graph), bounded in bytes; thread-safe.
-
-    A query that changes only the object's start pose (or mode) reuses them.
-    """
-
-    def __init__(self, max_bytes: int = 256 * 1024**2):
-        self.max_bytes = max_bytes
-        self._items: dict = {}
-        self._lock = threading.Lock()
-
-    def get(self, key):
-        with self._lock:
-            item = self._items.pop(key, None)
-            if item is not None:
-                self._items[key] = item  # most recent last
-            return None if item is None else item[0]
-
-    def put(self, key, value, nbytes: int) -> None:
-        with self._lock:
-            self._items.pop(key, None)
-            if nbytes > self.max_bytes:
-                return
-            self._items[key] = (value, nbytes)
-            while sum(n for _, n in self._items.values()) > self.max_bytes:
-                self._items.pop(next(iter(self._items)))
-
-    def resize(self, key, nbytes: int) -> None:
-        """Record that the value under ``key`` now holds ``nbytes`` (it grew in place)."""
-        with self._lock:
-            item = self._items.get(key)
-            if item is None:
-                return
-            self._items[key] = (item[0], nbytes)
-            if nbytes > self.max_bytes:
-                self._items.pop(key)
-            while sum(n for _, n in self._items.values()) > self.max_bytes:
-                self._items.pop(next(iter(self._items)))
-
-    def clear(self) -> None:
-        with self._lock:
-            self._items.clear()
-
-
-_EVALUATIONS = _EvaluationCache()
+#: the last few evaluations (slices and graph), bounded in bytes: a query that changes only
+#: the object's start pose (or mode) reuses them
+_EVALUATIONS = Cache(max_bytes=256 * 1024**2)
 
 
 def clear_cache() -> None:

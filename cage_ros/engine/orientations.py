@@ -57,6 +57,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .cache import Cache, identity
 # the quaternion helpers the grids are built with (defined in rotations; importable from here too)
 from .rotations import (TIE_TOL, axis_angle_quat, canonical_sign, matrix_to_quat,  # noqa: F401
                         quat_conjugate, quat_multiply, quat_to_matrix, random_quaternions,
@@ -670,7 +671,8 @@ def _symmetry_key(symmetry) -> tuple:
     return ("finite", g.shape, hashlib.sha1(np.ascontiguousarray(g).tobytes()).hexdigest())
 
 
-_REDUCE_CACHE: dict = {}
+#: reduced grids by (grid, symmetry); unbounded, as the grids themselves (a few of each)
+_REDUCE_CACHE = Cache()
 
 
 def reduce(source: OrientationGrid, symmetry) -> ReducedGrid:
@@ -692,10 +694,10 @@ def reduce(source: OrientationGrid, symmetry) -> ReducedGrid:
       equator ``y > 0``, then ``x > 0``).
     * ``'full'`` (a sphere): one class (the identity), no edges, covering radius 0.
     """
-    key = (id(source), _symmetry_key(symmetry))
+    key = (identity(source), _symmetry_key(symmetry))
     hit = _REDUCE_CACHE.get(key)
-    if hit is not None and hit[0] is source:
-        return hit[1]
+    if hit is not None:
+        return hit
     if isinstance(symmetry, str):
         builders = {"axial": _reduce_axial, "axial_flip": _reduce_axial, "full": _reduce_full}
         if symmetry not in builders:
@@ -704,7 +706,7 @@ def reduce(source: OrientationGrid, symmetry) -> ReducedGrid:
         result = builders[symmetry](source, symmetry)
     else:
         result = _reduce_finite(source, _check_group(symmetry))
-    _REDUCE_CACHE[key] = (source, result)
+    _REDUCE_CACHE.put(key, result)
     return result
 
 

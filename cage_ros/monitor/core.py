@@ -36,12 +36,12 @@ import math
 import threading
 import time
 import traceback
-from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..engine.cache import Cache
 from ..engine.objects import ShapeError
 from ..engine.query import check_cage
 from ..engine.result import CageResult, GridSpec, QueryError
@@ -122,37 +122,6 @@ class Stats:
 
     def copy(self) -> "Stats":
         return Stats(**self.__dict__)
-
-
-class ResultCache:
-    """A small LRU of results keyed by every input of a computation (thread-safe)."""
-
-    def __init__(self, size: int = RESULT_CACHE_SIZE):
-        self._size = size
-        self._items: OrderedDict = OrderedDict()
-        self._lock = threading.Lock()
-
-    def get(self, key):
-        with self._lock:
-            hit = self._items.get(key)
-            if hit is not None:
-                self._items.move_to_end(key)
-            return hit
-
-    def put(self, key, value) -> None:
-        with self._lock:
-            self._items[key] = value
-            self._items.move_to_end(key)
-            while len(self._items) > self._size:
-                self._items.popitem(last=False)
-
-    def clear(self) -> None:
-        with self._lock:
-            self._items.clear()
-
-    def __len__(self) -> int:
-        with self._lock:
-            return len(self._items)
 
 
 class Outputs:
@@ -275,7 +244,7 @@ class CageMonitor:
         self._position = config.position.copy()
         self._orientation = config.orientation.copy()
         self._stats = Stats()
-        self._cache = ResultCache()
+        self._cache = Cache(max_items=RESULT_CACHE_SIZE)  # results by every input (cache_key)
         self._last_inputs: tuple | None = None  # (version, joints, position, orientation)
         self._last_unknown_detail: str | None = None
         self._unknown_names = joint_names.UnknownNames()  # names not of the hand, reported once
