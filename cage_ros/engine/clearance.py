@@ -29,11 +29,10 @@ clearances of a whole level of midpoints are evaluated in one batch.
 from __future__ import annotations
 
 import math
-import threading
-from collections import OrderedDict
 
 import numpy as np
 
+from .cache import Cache, identity
 from .geometry import HandGeometry
 from .objects import ObjectShape
 from .rotations import quat_to_matrix
@@ -224,23 +223,16 @@ class PairKernel:
         return best.min(axis=(1, 2))
 
 
-_KERNELS: "OrderedDict[tuple, tuple]" = OrderedDict()
-_KERNELS_LOCK = threading.Lock()
+_KERNELS = Cache(max_items=16)
 
 
 def kernel(hand: HandGeometry, obj: ObjectShape) -> PairKernel:
     """The :class:`PairKernel` of ``hand`` and ``obj`` (a few are kept)."""
-    key = (id(hand), id(obj))
-    with _KERNELS_LOCK:
-        hit = _KERNELS.get(key)
-        if hit is not None and hit[0] is hand and hit[1] is obj:
-            _KERNELS.move_to_end(key)
-            return hit[2]
+    hit = _KERNELS.get(identity(hand, obj))
+    if hit is not None:
+        return hit
     k = PairKernel(hand, obj)
-    with _KERNELS_LOCK:
-        _KERNELS[key] = (hand, obj, k)
-        while len(_KERNELS) > 16:
-            _KERNELS.popitem(last=False)
+    _KERNELS.put(identity(hand, obj), k)
     return k
 
 

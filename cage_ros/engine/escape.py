@@ -57,13 +57,12 @@ around their convex hull (cautious) and checked with their real triangles.
 from __future__ import annotations
 
 import math
-import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .cache import Cache, identity
 from .clearance import kernel, motion_is_free
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
 from .geometry import (HandGeometry, PairTable, minkowski_halfspaces, pair_halfspace_table,
@@ -109,46 +108,37 @@ def pair_halfspaces(piece, part, rotation):
 _PAIR_TABLE_CACHE_SIZE = 256
 #: most bytes the cached pair tables may hold together
 _PAIR_TABLE_CACHE_BYTES = 32 * 1024**2
-_PAIR_TABLES: "OrderedDict[tuple, tuple]" = OrderedDict()
-_PAIR_TABLES_LOCK = threading.Lock()
+_PAIR_TABLES = Cache(max_items=_PAIR_TABLE_CACHE_SIZE, max_bytes=_PAIR_TABLE_CACHE_BYTES)
 
 
 def pair_table(hand: HandGeometry, obj: ObjectShape, rotation) -> PairTable:
     """The :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
     (cached by rotation: a leg, its shortcuts and its checks share one)."""
     r = np.ascontiguousarray(rotation, dtype=float)
-    key = (id(hand), id(obj), r.tobytes())
-    with _PAIR_TABLES_LOCK:
-        hit = _PAIR_TABLES.get(key)
-        if hit is not None and hit[0] is hand and hit[1] is obj:
-            _PAIR_TABLES.move_to_end(key)
-            return hit[2]
+    key = (identity(hand, obj), r.tobytes())
+    hit = _PAIR_TABLES.get(key)
+    if hit is not None:
+        return hit
     table = pair_halfspace_table(hand.pieces, obj.parts, r)
     nbytes = table.normals.nbytes + table.offsets.nbytes
     if nbytes > _PAIR_TABLE_CACHE_BYTES // 8:
         return table  # a huge hand (mesh triangles): not worth keeping
-    with _PAIR_TABLES_LOCK:
-        _PAIR_TABLES[key] = (hand, obj, table, nbytes)
-        total = sum(item[3] for item in _PAIR_TABLES.values())
-        while len(_PAIR_TABLES) > _PAIR_TABLE_CACHE_SIZE or total > _PAIR_TABLE_CACHE_BYTES:
-            total -= _PAIR_TABLES.popitem(last=False)[1][3]
+    _PAIR_TABLES.put(key, table, nbytes)
     return table
 
 
-_PART_SPHERES: dict[int, tuple] = {}
+_PART_SPHERES = Cache(max_items=64)
 
 
 def _part_spheres(obj: ObjectShape):
     """Bounding spheres ``(centres (P, 3), radii (P,))`` of the object's parts (cached)."""
-    hit = _PART_SPHERES.get(id(obj))
-    if hit is not None and hit[0] is obj:
-        return hit[1], hit[2]
+    hit = _PART_SPHERES.get(identity(obj))
+    if hit is not None:
+        return hit
     centres = np.array([(p.vertices.min(axis=0) + p.vertices.max(axis=0)) / 2 for p in obj.parts])
     radii = np.array([float(np.max(np.linalg.norm(p.vertices - c, axis=1)))
                       for p, c in zip(obj.parts, centres)])
-    if len(_PART_SPHERES) > 64:
-        _PART_SPHERES.clear()
-    _PART_SPHERES[id(obj)] = (obj, centres, radii)
+    _PART_SPHERES.put(identity(obj), (centres, radii))
     return centres, radii
 
 
@@ -274,21 +264,19 @@ def normalize(q) -> np.ndarray:
 def reach_radius(obj: ObjectShape) -> float:
     """Largest distance (m) from the reference point to a point of the object's parts,
     computed from the parts themselves (not trusting ``obj.circumradius`` alone)."""
-    hit = _REACH_RADIUS.get(id(obj))
-    if hit is not None and hit[0] is obj:
-        return hit[1]
+    hit = _REACH_RADIUS.get(identity(obj))
+    if hit is not None:
+        return hit
     r = float(obj.circumradius)
     if obj.is_sphere:
         r = max(r, float(obj.radius))
     for p in obj.parts:
         r = max(r, float(np.max(np.linalg.norm(p.vertices, axis=1))))
-    if len(_REACH_RADIUS) > 64:
-        _REACH_RADIUS.clear()
-    _REACH_RADIUS[id(obj)] = (obj, r)
+    _REACH_RADIUS.put(identity(obj), r)
     return r
 
 
-_REACH_RADIUS: dict[int, tuple] = {}
+_REACH_RADIUS = Cache(max_items=64)
 
 
 def rotation_is_free(hand: HandGeometry, obj: ObjectShape, x, qa, qb,
