@@ -14,7 +14,7 @@ from cage_ros import CageError
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / "cage_ros"
 #: not errors of the user's input: control flow inside one module
-INTERNAL = {"PlanTimeout", "Cancelled", "Refusal", "_Proved"}
+INTERNAL = {"PlanTimeout", "Cancelled", "Refusal", "_Proved", "_Refused"}
 ROS_LAYER = ("ros",)
 
 

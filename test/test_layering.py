@@ -31,7 +31,6 @@ ROS_MODULES = ("rclpy", "rosidl_runtime_py", "rosidl_parser", "cage_ros_interfac
 KNOWN_LAZY_CYCLES = [
     {"cage_ros.engine.certify", "cage_ros.engine.refine"},
     {"cage_ros.engine.clearance", "cage_ros.engine.escape"},
-    {"cage_ros.model.joint_names", "cage_ros.model.scene"},
 ]
 
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..engine.errors import CageError
+from .safe_yaml import read_yaml_file
 
 #: the largest rename file read (bytes)
 MAX_RENAME_FILE_BYTES = 1_000_000
@@ -127,14 +128,9 @@ def rename_table(data, what: str = "rename table") -> dict[str, str]:
 def load_rename_file(path) -> dict[str, str]:
     """Read a YAML rename file (``q0: finger0_joint1`` per line); :class:`JointNameError` if
     it is missing, not a regular file, larger than :data:`MAX_RENAME_FILE_BYTES` or not such a
-    mapping.  Read as scene files are (:func:`cage_ros.model.scene.read_yaml_file`: no aliases, no
-    tags)."""
-    from .scene import SceneError, read_yaml_file
-
-    try:
-        data = read_yaml_file(path, "rename file", MAX_RENAME_FILE_BYTES)
-    except SceneError as exc:
-        raise JointNameError(str(exc)) from None
+    mapping.  Read as scene files are (:func:`cage_ros.model.safe_yaml.read_yaml_file`: no
+    aliases, no tags)."""
+    data = read_yaml_file(path, "rename file", MAX_RENAME_FILE_BYTES, error=JointNameError)
     return rename_table(data, f"rename file {Path(path).name}")
 
 

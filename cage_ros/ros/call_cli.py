@@ -124,14 +124,11 @@ def _type_name(msg) -> str:
 
 def parse_yaml(text: str | None):
     """Parse the request text safely (no aliases, no Python objects); empty → ``{}``."""
-    from ..model.scene import SceneError, load_yaml_text
+    from ..model.safe_yaml import load_yaml_text
 
     if text is None or not text.strip():
         return {}
-    try:
-        data = load_yaml_text(text, what="the request")
-    except SceneError as exc:
-        raise RequestError(str(exc)) from None
+    data = load_yaml_text(text, what="the request", error=RequestError)
     if data is None:
         return {}
     if not isinstance(data, dict):

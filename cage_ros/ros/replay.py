@@ -101,14 +101,14 @@ def _bag_dir(path) -> Path:
 def _check_metadata(bag: Path) -> None:
     """Refuse what would make ``rosbags`` misbehave before it reads anything: an unparsable or
     alias-laden metadata.yaml, and storage files that are missing or not regular files."""
-    from ..model.scene import SceneError, load_yaml_text
+    from ..model.safe_yaml import YamlError, load_yaml_text
 
     try:
         text = (bag / "metadata.yaml").read_bytes()[:MAX_METADATA_BYTES + 1].decode("utf-8")
         data = load_yaml_text(text, "metadata.yaml", max_bytes=MAX_METADATA_BYTES)
     except (OSError, UnicodeDecodeError) as exc:
         raise BagError(f"cannot read bag {bag}: metadata.yaml: {_one_line(exc)}") from None
-    except SceneError as exc:
+    except YamlError as exc:
         raise BagError(f"cannot read bag {bag}: {_one_line(exc)}") from None
     info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
     if not isinstance(info, dict):
