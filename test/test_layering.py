@@ -30,7 +30,6 @@ ROS_MODULES = ("rclpy", "rosidl_runtime_py", "rosidl_parser", "cage_ros_interfac
 #: the test fails on any other cycle, and when one of these is gone (remove it here then)
 KNOWN_LAZY_CYCLES = [
     {"cage_ros.engine.certify", "cage_ros.engine.refine"},
-    {"cage_ros.engine.clearance", "cage_ros.engine.escape"},
 ]
 
 

@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from .cache import Cache, identity
-from .geometry import HandGeometry
+from .geometry import HandGeometry, PairTable, pair_halfspace_table, point_piece_distance
 from .objects import ObjectShape
 from .rotations import quat_to_matrix
 
@@ -127,8 +127,6 @@ class PairKernel:
             r = quat_to_matrix(r) if quats else r.reshape(-1, 3, 3)
             best = self.clearances_numpy(x, r)
         if len(self.hand.spheres):
-            from .escape import _sphere_clearance
-
             # one pose at a time (hands with spheres are rare; this is the exact code)
             sph = np.array([_sphere_clearance(self.hand, self.obj, xi, ri) for xi, ri in zip(x, r)])
             best = np.minimum(best, sph + self.hand.under_approximation)
@@ -155,8 +153,6 @@ class PairKernel:
             return False
         if _compiled is not None:
             return bool(_compiled.segment_hits(*self._flat, xa, xb, r.reshape(-1), float(grow)))
-        from .escape import pair_table
-
         if r.shape == (4,):
             r = quat_to_matrix(r)
         return pair_table(self.hand, self.obj, r).segment_hits(xa, xb, grow)
@@ -221,6 +217,39 @@ class PairKernel:
         axis_gap = np.maximum(wlo[:, None] - vhi[None, :, None], vlo[None, :, None] - whi[:, None])
         best = np.maximum(best, axis_gap.max(axis=3))
         return best.min(axis=(1, 2))
+
+
+#: most cached pair tables (one per rotation; a leg, a shortcut and a check share theirs)
+_PAIR_TABLE_CACHE_SIZE = 256
+#: most bytes the cached pair tables may hold together
+_PAIR_TABLE_CACHE_BYTES = 32 * 1024**2
+_PAIR_TABLES = Cache(max_items=_PAIR_TABLE_CACHE_SIZE, max_bytes=_PAIR_TABLE_CACHE_BYTES)
+
+
+def pair_table(hand: HandGeometry, obj: ObjectShape, rotation) -> PairTable:
+    """The :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
+    (cached by rotation: a leg, its shortcuts and its checks share one)."""
+    r = np.ascontiguousarray(rotation, dtype=float)
+    key = (identity(hand, obj), r.tobytes())
+    hit = _PAIR_TABLES.get(key)
+    if hit is not None:
+        return hit
+    table = pair_halfspace_table(hand.pieces, obj.parts, r)
+    nbytes = table.normals.nbytes + table.offsets.nbytes
+    if nbytes > _PAIR_TABLE_CACHE_BYTES // 8:
+        return table  # a huge hand (mesh triangles): not worth keeping
+    _PAIR_TABLES.put(key, table, nbytes)
+    return table
+
+
+def _sphere_clearance(hand: HandGeometry, obj: ObjectShape, x, r) -> float:
+    """Clearance lower bound between a polytope object and the hand's *spheres* only."""
+    best = math.inf
+    for sphere in hand.spheres:
+        local = (sphere[:3] - x) @ r
+        for part in obj.parts:
+            best = min(best, float(point_piece_distance(local[None], part)[0]) - sphere[3])
+    return best - hand.under_approximation
 
 
 _KERNELS = Cache(max_items=16)

@@ -63,10 +63,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cache import Cache, identity
-from .clearance import kernel, motion_is_free
+from .clearance import _sphere_clearance, kernel, motion_is_free, pair_table
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
-from .geometry import (HandGeometry, PairTable, minkowski_halfspaces, pair_halfspace_table,
-                       piece_set, point_piece_distance)
+from .geometry import HandGeometry, minkowski_halfspaces, piece_set, point_piece_distance
 from .objects import ObjectShape
 from .rotations import quat_conjugate, quat_multiply, quat_to_matrix, rotation_angle, slerp, slerp_many
 
@@ -102,29 +101,6 @@ def pair_halfspaces(piece, part, rotation):
     pv = part.vertices @ r.T
     hax = np.max(_AXES @ piece.vertices.T, axis=1) + np.max(-_AXES @ pv.T, axis=1)
     return np.concatenate([n, _AXES]), np.concatenate([h, hax])
-
-
-#: most cached pair tables (one per rotation; a leg, a shortcut and a check share theirs)
-_PAIR_TABLE_CACHE_SIZE = 256
-#: most bytes the cached pair tables may hold together
-_PAIR_TABLE_CACHE_BYTES = 32 * 1024**2
-_PAIR_TABLES = Cache(max_items=_PAIR_TABLE_CACHE_SIZE, max_bytes=_PAIR_TABLE_CACHE_BYTES)
-
-
-def pair_table(hand: HandGeometry, obj: ObjectShape, rotation) -> PairTable:
-    """The :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
-    (cached by rotation: a leg, its shortcuts and its checks share one)."""
-    r = np.ascontiguousarray(rotation, dtype=float)
-    key = (identity(hand, obj), r.tobytes())
-    hit = _PAIR_TABLES.get(key)
-    if hit is not None:
-        return hit
-    table = pair_halfspace_table(hand.pieces, obj.parts, r)
-    nbytes = table.normals.nbytes + table.offsets.nbytes
-    if nbytes > _PAIR_TABLE_CACHE_BYTES // 8:
-        return table  # a huge hand (mesh triangles): not worth keeping
-    _PAIR_TABLES.put(key, table, nbytes)
-    return table
 
 
 _PART_SPHERES = Cache(max_items=64)
@@ -200,16 +176,6 @@ def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> floa
         for part in parts:
             best = min(best, float(point_piece_distance(local[None], part)[0]) - sphere[3])
     return best
-
-
-def _sphere_clearance(hand: HandGeometry, obj: ObjectShape, x, r) -> float:
-    """Clearance lower bound between a polytope object and the hand's *spheres* only."""
-    best = math.inf
-    for sphere in hand.spheres:
-        local = (sphere[:3] - x) @ r
-        for part in obj.parts:
-            best = min(best, float(point_piece_distance(local[None], part)[0]) - sphere[3])
-    return best - hand.under_approximation
 
 
 def _segment_hits_polytope(xa: np.ndarray, xb: np.ndarray, n: np.ndarray, h: np.ndarray,

@@ -19,8 +19,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cage_ros.engine import objects, orientations
-from cage_ros.engine.escape import (EscapePlanner, _segment_hits_polytope, node_chain, pair_halfspaces,
-                                    pair_table, verify_path)
+from cage_ros.engine.clearance import pair_table
+from cage_ros.engine.escape import EscapePlanner, _segment_hits_polytope, node_chain, pair_halfspaces, verify_path
 from cage_ros.engine.geometry import ConvexPiece, HandGeometry
 from cage_ros.engine.nominal import clear_cache, evaluate_all, slice_store
 from cage_ros.engine.query import check_cage, plan_query

@@ -20,7 +20,8 @@ import pytest
 from cage_ros.engine import clearance as kernels
 from cage_ros.engine import objects, orientations, rotations
 from cage_ros.engine.cobstacle import point_in_collision
-from cage_ros.engine.escape import _bisect, _clearance, pair_table, perturb, reach_radius, verify_path
+from cage_ros.engine.clearance import pair_table
+from cage_ros.engine.escape import _bisect, _clearance, perturb, reach_radius, verify_path
 from cage_ros.engine.rotations import quat_to_matrix, rotation_angle, slerp
 from cage_ros.engine.query import check_cage
 from cage_ros.engine.result import GridSpec, Verdict
