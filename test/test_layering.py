@@ -28,9 +28,7 @@ ROS_MODULES = ("rclpy", "rosidl_runtime_py", "rosidl_parser", "cage_ros_interfac
 
 #: function-level import cycles inside one layer that are still there (each a set of modules);
 #: the test fails on any other cycle, and when one of these is gone (remove it here then)
-KNOWN_LAZY_CYCLES = [
-    {"cage_ros.engine.certify", "cage_ros.engine.refine"},
-]
+KNOWN_LAZY_CYCLES: list[set[str]] = []
 
 
 def module_files(package_dir: Path) -> dict[str, Path]:

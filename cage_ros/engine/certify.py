@@ -47,13 +47,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import orientations
+from .ball_distance import within_distance
 from .cobstacle import VoxelGrid, rasterize
 from .connectivity import summarize
-from .escape import verify_path
+from .escape import EscapePlanner, Leg, PlanTimeout, verify_path
 from .geometry import ConvexPiece, HandGeometry
 from .nominal import evaluate_all, slice_store
 from .objects import ObjectShape
 from .parallel import MIN_PARALLEL, worker_count
+from .refine import REFINE_FACTORS, refined_ball_proof
 from .result import DEFAULT_TIME_BUDGET, CageResult, Verdict
 from .rotations import quat_to_matrix
 from .sampling import EscapeSearch
@@ -153,107 +155,6 @@ def _cap_cover(n: np.ndarray, theta: float, sides: int = RING_SIDES) -> np.ndarr
     a = np.arange(sides) * (2 * math.pi / sides)
     ring = rho * (np.cos(a)[:, None] * u + np.sin(a)[:, None] * v)
     return np.concatenate([ring + n, ring + math.cos(theta) * n])
-
-
-def _piece_description(piece: ConvexPiece):
-    """``(normals, offsets, facet normals, edges)`` of a convex piece with three or more
-    vertices: half-spaces whose intersection is exactly the piece, the normals of its facets
-    (a flat polygon: its two sides) and its edges as vertex pairs (E, 2, 3).
-
-    Computed from the vertices alone (convex hulls), not from the piece's stored normals,
-    so that the exactness the ball test relies on does not depend on how the piece was
-    built.
-    """
-    from scipy.spatial import ConvexHull
-
-    v = np.asarray(piece.vertices, float)
-    centred = v - v.mean(axis=0)
-    scale = max(float(np.abs(centred).max()), 1e-12)
-    _, sv, vt = np.linalg.svd(centred / scale)
-    if len(sv) < 3 or sv[2] <= 1e-9 * sv[0]:
-        # flat: the polygon's ring from a 2-D hull, in-plane edge normals, both sides
-        n = vt[2]
-        uv = centred @ vt[:2].T
-        ring_idx = ConvexHull(uv).vertices if len(v) > 3 else np.arange(len(v))
-        poly = v[ring_idx]
-        ring = np.stack([poly, np.roll(poly, -1, axis=0)], axis=1)
-        inplane = np.cross(ring[:, 1] - ring[:, 0], n)
-        inplane /= np.linalg.norm(inplane, axis=1, keepdims=True)
-        sides = np.array([n, -n])
-        normals = np.concatenate([sides, inplane, -inplane])
-        offsets = np.max(normals @ v.T, axis=1)
-        desc = (normals, offsets, sides, ring)
-    else:
-        hull = ConvexHull(v)
-        normals = []
-        for eq in hull.equations[:, :3]:
-            eq = eq / np.linalg.norm(eq)
-            if not any(float(eq @ m) > 1 - 1e-9 for m in normals):
-                normals.append(eq)
-        normals = np.array(normals)
-        offsets = np.max(normals @ v.T, axis=1)
-        on = (v @ normals.T) >= offsets[None, :] - 1e-9 * (scale + float(np.abs(v).max()))
-        edges = []
-        for i in range(len(v)):
-            for j in range(i + 1, len(v)):
-                if np.count_nonzero(on[i] & on[j]) >= 2:
-                    edges.append((v[i], v[j]))
-        desc = (normals, offsets, normals, np.array(edges).reshape(-1, 2, 3))
-    return desc
-
-
-def within_distance(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, piece: ConvexPiece,
-                    radius: float) -> np.ndarray:
-    """``d(p, piece) <= radius`` for each point ``p`` of the lattice ``xs × ys × zs``
-    (a bool array of shape (len(xs), len(ys), len(zs))), exactly up to rounding.
-
-    ``piece ⊕ ball`` is the union of the piece, the facet slabs (points whose projection on
-    a facet's plane lies in the piece, at most ``radius`` from that plane) and the edge
-    capsules; each is tested directly.
-    """
-    v = piece.vertices
-    if len(v) == 1:
-        return _capsule(xs, ys, zs, v[0], v[0], radius)
-    if len(v) == 2:
-        return _capsule(xs, ys, zs, v[0], v[1], radius)
-    normals, offsets, facets, edges = _piece_description(piece)
-    out = np.ones((len(xs), len(ys), len(zs)), dtype=bool)
-    for n, hn in zip(normals, offsets):
-        out &= _linear(xs, ys, zs, n, hn) <= 0.0
-    for n, hn in zip(facets, np.max(facets @ v.T, axis=1)):
-        s = _linear(xs, ys, zs, n, hn)
-        cand = np.argwhere((np.abs(s) <= radius) & ~out)
-        if len(cand) == 0:
-            continue
-        y = np.stack([xs[cand[:, 0]], ys[cand[:, 1]], zs[cand[:, 2]]], axis=1)
-        y -= s[cand[:, 0], cand[:, 1], cand[:, 2], None] * n
-        tol = 1e-12 * max(1.0, float(np.abs(offsets).max()))
-        inside = np.all(y @ normals.T <= offsets + tol, axis=1)
-        c = cand[inside]
-        out[c[:, 0], c[:, 1], c[:, 2]] = True
-    for a, b in edges:
-        out |= _capsule(xs, ys, zs, a, b, radius)
-    return out
-
-
-def _linear(xs, ys, zs, n, h):
-    """``n·p − h`` on the lattice (separable)."""
-    return ((n[0] * xs - h)[:, None, None] + (n[1] * ys)[None, :, None]) + (n[2] * zs)[None, None, :]
-
-
-def _capsule(xs, ys, zs, a, b, radius):
-    """``d(p, [a, b]) <= radius`` on the lattice ``xs × ys × zs``."""
-    ab = np.asarray(b, float) - np.asarray(a, float)
-    dx, dy, dz = xs - a[0], ys - a[1], zs - a[2]
-    sq = (dx ** 2)[:, None, None] + (dy ** 2)[None, :, None] + (dz ** 2)[None, None, :]
-    denom = float(ab @ ab)
-    if denom <= 0:
-        return sq <= radius * radius
-    dot = ((ab[0] * dx)[:, None, None] + (ab[1] * dy)[None, :, None]) + (ab[2] * dz)[None, None, :]
-    t = np.clip(dot / denom, 0.0, 1.0)
-    # |p − a − t·ab|² = |p − a|² − 2t (p − a)·ab + t² |ab|²
-    d2 = sq - t * (2.0 * dot - t * denom)
-    return d2 <= radius * radius
 
 
 #: radius reduction (m) that absorbs rounding in the ball test's distance comparisons
@@ -514,15 +415,11 @@ class CertifiedCheck:
         raise _Proved(self.result(Verdict.ESCAPES, True, path=path, extra=extra))
 
     def planner(self, theta, max_refine=3, until=None):
-        from .escape import EscapePlanner
-
         return EscapePlanner(self.hand, self.obj, self.x0, self.q0, self.h, theta,
                              self.deadline if until is None else until, max_refine=max_refine)
 
     def plan(self, run):
         """``run()`` → ``(path, note, stats)``; the path only when the final check proves it."""
-        from .escape import PlanTimeout
-
         try:
             path, note, stats = run()
         except PlanTimeout:
@@ -600,8 +497,6 @@ class CertifiedCheck:
 
     def refined_ball(self) -> None:
         """The ball test with the voxels near the passages sub-divided (``refine``)."""
-        from .refine import REFINE_FACTORS, refined_ball_proof
-
         grid, blocked, h = self.ball_grid, self.ball_blocked, self.h
         if blocked is None or self.ball_cost is None:
             return
@@ -701,7 +596,6 @@ class CertifiedCheck:
         """An escape path along the chain of the level's cell graph, evaluating orientations
         lazily until ``lv.until``."""
         store, red, oi, until = lv.store, lv.red, lv.oi, lv.until
-        from .escape import PlanTimeout
 
         def past_until():
             if time.perf_counter() > until:
@@ -861,8 +755,6 @@ def _on_lattice(centres: np.ndarray, vgrid: VoxelGrid) -> np.ndarray:
 
 def _direct_escape(pl, vgrid: VoxelGrid):
     """One leg from the start to the outside at an orientation searched near the start's."""
-    from .escape import Leg
-
     trivial = pl.trivial_exit()
     if trivial is not None:
         return trivial, ""

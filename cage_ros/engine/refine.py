@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .ball_distance import _piece_description, within_distance
 from .cobstacle import VoxelGrid
 from .connectivity import summarize
 from .geometry import HandGeometry, point_piece_distance
@@ -140,8 +141,6 @@ def within_piece(points: np.ndarray, piece, radius: float) -> np.ndarray:
     pts = np.asarray(points, float).reshape(-1, 3)
     if len(piece.vertices) <= 2 or len(piece.face_normals) <= 2:
         return point_piece_distance(pts, piece) <= radius
-    from .certify import _piece_description
-
     normals, offsets, _, _ = _piece_description(piece)
     viol = pts @ normals.T - offsets
     k = np.argmax(viol, axis=1)
@@ -165,7 +164,7 @@ def fine_ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid, patch:
     tested only inside ``patch`` voxels (False elsewhere).  Shape ``(hi − lo)·m``.
 
     Corners are the fine lattice points, tested exactly per piece
-    (:func:`cage_ros.engine.certify.within_distance`) on the part of the lattice that a piece can
+    (:func:`cage_ros.engine.ball_distance.within_distance`) on the part of the lattice that a piece can
     reach; a sub-voxel is blocked when its corners are all in one piece's set (that set is
     convex, so the whole sub-voxel is in it)."""
     m = int(factor)
