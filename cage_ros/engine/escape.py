@@ -67,7 +67,7 @@ from .clearance import _sphere_clearance, kernel, motion_is_free, pair_table
 from .cobstacle import VoxelGrid, box_slices, point_in_collision
 from .geometry import HandGeometry, minkowski_halfspaces, piece_set, point_piece_distance
 from .objects import ObjectShape
-from .rotations import quat_conjugate, quat_multiply, quat_to_matrix, rotation_angle, slerp, slerp_many
+from .rotations import quat_multiply, quat_to_matrix, rotation_angle, slerp, slerp_many
 
 #: a pose whose clearance is below this (metres) counts as touching: not free
 CONTACT_TOL = 1e-8

@@ -340,12 +340,11 @@ class CageNode(Node):
     def _pose_in_base(self, msg: PoseStamped, cfg: NodeConfig, what: str):
         """The pose of ``msg`` in the base frame (:func:`cage_ros.monitor.intake.pose_in_base`,
         transformed with tf2 from another frame); raises :class:`Refusal`."""
-        transform = None
-        if self._tf_buffer is not None:
-            def transform(position, orientation):
-                return self._transform_to_base(msg, position, orientation, cfg, what)
+        def transform(position, orientation):
+            return self._transform_to_base(msg, position, orientation, cfg, what)
+
         return pose_in_base(msg.header.frame_id, *pose_to_arrays(msg.pose), cfg.base_frame, what,
-                            transform)
+                            None if self._tf_buffer is None else transform)
 
     def _transform_to_base(self, msg: PoseStamped, position, orientation, cfg: NodeConfig, what: str):
         """``(position, orientation)`` given in ``msg.header.frame_id``, in the base frame: the
@@ -418,21 +417,22 @@ class CageNode(Node):
         into the base frame first); raises :class:`Refusal`."""
         position, orientation = self._pose_in_base(req.object_pose, cfg, "object_pose")
         js = req.joint_state
-        make_object = None
-        if len(req.object_mesh.triangles):
-            def make_object():
-                try:
-                    obj, report, key = mesh_from_msg(req.object_mesh, "object_mesh")
-                except ShapeError as exc:
-                    raise Refusal(str(exc)) from None
-                return obj, key, mesh_notes(report, "object_mesh")
-        elif req.object.type != 0:
-            def make_object():
-                try:
-                    obj = object_from_msg(req.object)
-                except ShapeError as exc:
-                    raise Refusal(f"object: {exc}") from None
-                return obj, ("primitive", obj.kind, tuple(obj.dimensions)), ""
+        def mesh_object():
+            try:
+                obj, report, key = mesh_from_msg(req.object_mesh, "object_mesh")
+            except ShapeError as exc:
+                raise Refusal(str(exc)) from None
+            return obj, key, mesh_notes(report, "object_mesh")
+
+        def primitive_object():
+            try:
+                obj = object_from_msg(req.object)
+            except ShapeError as exc:
+                raise Refusal(f"object: {exc}") from None
+            return obj, ("primitive", obj.kind, tuple(obj.dimensions)), ""
+
+        make_object = (mesh_object if len(req.object_mesh.triangles)
+                       else primitive_object if req.object.type != 0 else None)
         no_triangles = len(req.object_mesh.vertices) if not len(req.object_mesh.triangles) else 0
         return Request(position, orientation, names=js.name, positions=js.position,
                        velocity=js.velocity, effort=js.effort, stamp=js.header.stamp,
