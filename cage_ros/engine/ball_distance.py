@@ -1,11 +1,11 @@
 """Which points of a lattice lie within a distance of a convex piece: ``piece ⊕ ball``, exactly.
 
-The inscribed-ball proofs (:mod:`cage_ros.engine.certify` at the query's voxels,
-:mod:`cage_ros.engine.refine` on refined patches) block a voxel when its centre is within
-the ball's radius of a hand piece.  :func:`within_distance` decides that for a whole
-lattice ``xs × ys × zs`` at once, up to rounding: the piece's half-spaces, its facet slabs
-and its edge capsules, each tested directly; :func:`_piece_description` gives the
-half-spaces, facets and edges from the vertices alone (convex hulls).
+:func:`within_distance` decides ``d(p, piece) <= r`` for a whole lattice ``xs × ys × zs``
+at once, up to rounding: the piece's half-spaces, its facet slabs and its edge capsules,
+each tested directly — the per-piece reference of the compiled rasters the ball proofs use
+(:meth:`cage_ros.engine.geometry.PieceSet.raster`; ``test_piece_distances`` compares them).
+:func:`_piece_description` gives the half-spaces, facets and edges from the vertices alone
+(convex hulls); :func:`cage_ros.engine.refine.within_piece` uses it too.
 """
 
 from __future__ import annotations

@@ -47,7 +47,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import orientations
-from .ball_distance import within_distance
 from .cobstacle import VoxelGrid, rasterize
 from .connectivity import summarize
 from .escape import EscapePlanner, Leg, PlanTimeout, verify_path

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .ball_distance import _piece_description, within_distance
+from .ball_distance import _piece_description
 from .cobstacle import VoxelGrid
 from .connectivity import summarize
 from .geometry import HandGeometry, point_piece_distance

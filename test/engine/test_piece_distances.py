@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from cage_ros.engine import clearance, geometry, objects
-from cage_ros.engine.certify import ball_blocked, within_distance
+from cage_ros.engine.ball_distance import within_distance
+from cage_ros.engine.certify import ball_blocked
 from cage_ros.engine.cobstacle import VoxelGrid, box_slices, point_in_collision, rasterize
 from cage_ros.engine.escape import _clearance, clearance_field
 from cage_ros.engine.geometry import (ConvexPiece, HandGeometry, PieceSet, minkowski_halfspaces, piece_set,
