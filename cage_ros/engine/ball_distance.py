@@ -5,14 +5,15 @@ at once, up to rounding: the piece's half-spaces, its facet slabs and its edge c
 each tested directly — the per-piece reference of the compiled rasters the ball proofs use
 (:meth:`cage_ros.engine.geometry.PieceSet.raster`; ``test_piece_distances`` compares them).
 :func:`_piece_description` gives the half-spaces, facets and edges from the vertices alone
-(convex hulls); :func:`cage_ros.engine.refine.within_piece` uses it too.
+(small hulls without qhull: :func:`~cage_ros.engine.geometry.facet_normals`);
+:func:`cage_ros.engine.refine.within_piece` uses it too.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .geometry import ConvexPiece
+from .geometry import ConvexPiece, facet_normals, hull_ring_2d
 
 
 def _piece_description(piece: ConvexPiece):
@@ -24,8 +25,6 @@ def _piece_description(piece: ConvexPiece):
     so that the exactness the ball test relies on does not depend on how the piece was
     built.
     """
-    from scipy.spatial import ConvexHull
-
     v = np.asarray(piece.vertices, float)
     centred = v - v.mean(axis=0)
     scale = max(float(np.abs(centred).max()), 1e-12)
@@ -34,7 +33,7 @@ def _piece_description(piece: ConvexPiece):
         # flat: the polygon's ring from a 2-D hull, in-plane edge normals, both sides
         n = vt[2]
         uv = centred @ vt[:2].T
-        ring_idx = ConvexHull(uv).vertices if len(v) > 3 else np.arange(len(v))
+        ring_idx = hull_ring_2d(uv) if len(v) > 3 else np.arange(len(v))
         poly = v[ring_idx]
         ring = np.stack([poly, np.roll(poly, -1, axis=0)], axis=1)
         inplane = np.cross(ring[:, 1] - ring[:, 0], n)
@@ -44,13 +43,7 @@ def _piece_description(piece: ConvexPiece):
         offsets = np.max(normals @ v.T, axis=1)
         desc = (normals, offsets, sides, ring)
     else:
-        hull = ConvexHull(v)
-        normals = []
-        for eq in hull.equations[:, :3]:
-            eq = eq / np.linalg.norm(eq)
-            if not any(float(eq @ m) > 1 - 1e-9 for m in normals):
-                normals.append(eq)
-        normals = np.array(normals)
+        normals = facet_normals(v)
         offsets = np.max(normals @ v.T, axis=1)
         on = (v @ normals.T) >= offsets[None, :] - 1e-9 * (scale + float(np.abs(v).max()))
         edges = []

@@ -16,6 +16,7 @@ Conventions
 
 from __future__ import annotations
 
+import itertools
 import math
 import threading
 from collections import OrderedDict
@@ -121,6 +122,63 @@ class ConvexPiece:
     def support(self, directions: np.ndarray) -> np.ndarray:
         """Support function ``h(n) = max_v n·v`` for each row of ``directions`` (N, 3)."""
         return np.max(np.asarray(directions) @ self.vertices.T, axis=1)
+
+
+#: up to this many points, :func:`facet_normals` and :func:`hull_ring_2d` work without
+#: qhull (scipy.spatial costs 0.3-1 s to import in a fresh process)
+SMALL_HULL_POINTS = 48
+
+
+def facet_normals(points: np.ndarray) -> np.ndarray:
+    """Unit outward normals (F, 3) of the facets of the convex hull of ``points`` (N, 3),
+    each facet once; the points must span 3-D.
+
+    Small sets (:data:`SMALL_HULL_POINTS`) are done by brute force — every plane through
+    three points with all points on one side is a facet plane — larger ones by qhull.
+    """
+    pts = np.asarray(points, dtype=float).reshape(-1, 3)
+    if len(pts) > SMALL_HULL_POINTS:
+        from scipy.spatial import ConvexHull
+
+        return _unique_facet_normals(ConvexHull(pts).equations[:, :3])
+    centred = pts - pts.mean(axis=0)
+    scale = max(float(np.abs(centred).max()), _EPS)
+    c = centred / scale
+    i, j, k = np.array(list(itertools.combinations(range(len(c)), 3))).T
+    n = np.cross(c[j] - c[i], c[k] - c[i])
+    norm = np.linalg.norm(n, axis=1)
+    good = norm > 1e-9
+    n = n[good] / norm[good, None]
+    d = c @ n.T - np.einsum("ij,ij->i", c[i[good]], n)  # (N, planes): signed distances
+    tol = 1e-9
+    out = np.concatenate([n[np.all(d <= tol, axis=0)], -n[np.all(d >= -tol, axis=0)]])
+    return _unique_facet_normals(out)
+
+
+def hull_ring_2d(uv: np.ndarray) -> np.ndarray:
+    """Indices of the convex hull's vertices of the 2-D points ``uv`` (N, 2), counter-clockwise
+    (Andrew's monotone chain; collinear points on an edge are dropped)."""
+    uv = np.asarray(uv, dtype=float)
+    order = sorted(range(len(uv)), key=lambda a: (uv[a, 0], uv[a, 1]))
+    if len(order) < 3:
+        return np.array(order, dtype=np.int64)
+    scale = max(float(np.abs(uv - uv.mean(axis=0)).max()), _EPS)
+
+    def turn(o, a, b):
+        return ((uv[a, 0] - uv[o, 0]) * (uv[b, 1] - uv[o, 1])
+                - (uv[a, 1] - uv[o, 1]) * (uv[b, 0] - uv[o, 0])) / (scale * scale)
+
+    lower: list[int] = []
+    for a in order:
+        while len(lower) >= 2 and turn(lower[-2], lower[-1], a) <= 1e-12:
+            lower.pop()
+        lower.append(a)
+    upper: list[int] = []
+    for a in reversed(order):
+        while len(upper) >= 2 and turn(upper[-2], upper[-1], a) <= 1e-12:
+            upper.pop()
+        upper.append(a)
+    return np.array(lower[:-1] + upper[:-1], dtype=np.int64)
 
 
 def _unique_facet_normals(normals: np.ndarray, tol: float = 1e-9) -> np.ndarray:
@@ -413,15 +471,30 @@ def point_piece_distance(points: np.ndarray, piece: ConvexPiece) -> np.ndarray:
 
 
 def piece_triangles(piece: ConvexPiece) -> np.ndarray:
-    """A triangulation (T, 3, 3) of the boundary of a flat or solid convex piece."""
-    from scipy.spatial import ConvexHull
-
+    """A triangulation (T, 3, 3) of the boundary of a flat or solid convex piece, each
+    triangle wound counter-clockwise seen from outside (small solids without qhull: a fan
+    over each facet of :func:`facet_normals`)."""
     v = piece.vertices
     if len(piece.face_normals) == 2 and np.allclose(piece.face_normals[0], -piece.face_normals[1]):
         # flat convex polygon, vertices in hull order: a fan
         return np.stack([np.repeat(v[:1], len(v) - 2, axis=0), v[1:-1], v[2:]], axis=1)
-    hull = ConvexHull(v)
-    return v[hull.simplices]
+    if len(v) > SMALL_HULL_POINTS:
+        from scipy.spatial import ConvexHull
+
+        return v[ConvexHull(v).simplices]
+    scale = max(float(np.abs(v - v.mean(axis=0)).max()), _EPS)
+    tris = []
+    for n in facet_normals(v):
+        d = v @ n
+        ring = v[d >= d.max() - 1e-9 * scale]
+        c = ring.mean(axis=0)
+        u = ring[0] - c
+        u /= np.linalg.norm(u)
+        w = np.cross(n, u)
+        order = np.argsort(np.arctan2((ring - c) @ w, (ring - c) @ u))
+        ring = ring[order]
+        tris.extend([ring[0], ring[i], ring[i + 1]] for i in range(1, len(ring) - 1))
+    return np.array(tris, dtype=float).reshape(-1, 3, 3)
 
 
 # ---------------------------------------------------------------------- sphere objects
