@@ -45,7 +45,7 @@ from .cobstacle import point_in_collision
 from .escape import normalize, reach_radius
 from .geometry import HandGeometry
 from .objects import ObjectShape
-from .rotations import quat_multiply, quat_to_matrix, random_quaternions, slerp_many
+from .rotations import matrix_to_quat, quat_multiply, quat_to_matrix, random_quaternions, slerp_many
 
 #: most evaluations spent proving one rotation edge (an edge that needs more is dropped)
 _EDGE_EVALS = 400
@@ -55,6 +55,13 @@ _EXITS_PER_NODE = 4
 #: the node's orientation (a translation only: an orientation that fits a passage is kept)
 NEAR_SHARE = 0.3
 KEEP_ORIENTATION_SHARE = 0.5
+#: the search looks for the hand's windows once this many poses found no exit, and then
+#: draws this share of its samples at window poses (see :func:`hand_windows`)
+WINDOW_AFTER_NODES = 60
+WINDOW_SHARE = 0.15
+#: windows kept (the widest, at least this far apart in direction, rad)
+WINDOW_COUNT = 8
+WINDOW_SEPARATION = math.radians(12.0)
 
 
 @dataclass
@@ -66,10 +73,12 @@ class SearchStats:
     edges_rejected: int = 0
     exits_tried: int = 0
     seconds: float = 0.0
+    windows: int = 0
 
     def summary(self) -> str:
         return (f"sampling-based search: {self.nodes} poses in the tree, {self.samples} samples, "
-                f"{self.exits_tried} straight exits tried, {self.seconds:.3f} s")
+                f"{self.exits_tried} straight exits tried, {self.windows} window poses used, "
+                f"{self.seconds:.3f} s")
 
 
 #: edge kinds: how the motion from a node's parent to the node goes
@@ -120,6 +129,152 @@ def _angle(qa, qb) -> float:
     return 2.0 * math.atan2(math.sqrt(vx * vx + vy * vy + vz * vz), w)
 
 
+# ---------------------------------------------------------------------- the hand's windows
+
+def _fibonacci_directions(n: int) -> np.ndarray:
+    """``n`` unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def hand_cloud(hand: HandGeometry, spacing: float, limit: int = 4000) -> np.ndarray:
+    """Points (N, 3) on the hand's pieces and spheres at about ``spacing`` metres: vertices
+    and points along edges (a cheap stand-in for the hand in :func:`hand_windows`; it is
+    guidance only, never part of a proof)."""
+    pts = []
+    for piece in hand.pieces:
+        v = piece.vertices
+        pts.append(v)
+        if len(v) == 2:
+            pairs = [(v[0], v[1])]
+        else:
+            c = v.mean(axis=0)
+            pts.append(c[None])
+            pairs = [(c, w) for w in v]  # spokes: the piece's inside, roughly
+        for a, b in pairs:
+            n = int(min(64, math.ceil(float(np.linalg.norm(b - a)) / spacing)))
+            if n > 1:
+                t = np.linspace(0.0, 1.0, n + 1)[1:-1, None]
+                pts.append(a + t * (b - a))
+    for sph in hand.spheres:
+        pts.append(sph[None, :3] + sph[3] * _fibonacci_directions(24))
+    cloud = np.concatenate(pts) if pts else np.zeros((0, 3))
+    if len(cloud) > limit:
+        cloud = cloud[np.linspace(0, len(cloud) - 1, limit).astype(np.int64)]
+    return cloud
+
+
+def _cloud_distance(points: np.ndarray, cloud: np.ndarray) -> np.ndarray:
+    """Distance from each point (P, 3) to the nearest cloud point, in chunks."""
+    out = np.empty(len(points))
+    step = max(1, 2_000_000 // max(1, len(cloud)))
+    c2 = np.einsum("ij,ij->i", cloud, cloud)
+    for a in range(0, len(points), step):
+        p = points[a:a + step]
+        d2 = np.einsum("ij,ij->i", p, p)[:, None] - 2.0 * p @ cloud.T + c2[None, :]
+        out[a:a + step] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
+    return out
+
+
+@dataclass(frozen=True)
+class Window:
+    """A way out between the hand's pieces, seen from ``origin``: the ray ``origin + t·d``
+    passes the hand with the most room at ``point`` (``room``: distance to the hand cloud
+    there, metres); ``narrow`` (⊥ d) points across the window's narrow way."""
+
+    origin: np.ndarray
+    direction: np.ndarray
+    point: np.ndarray
+    room: float
+    narrow: np.ndarray
+
+
+def hand_windows(hand: HandGeometry, origins, reach: float, count: int = WINDOW_COUNT,
+                 directions: int = 96, spacing: float | None = None) -> list[Window]:
+    """The widest straight ways out of the hand from ``origins``: for rays in many
+    directions, the narrowest room along the ray (distance from the ray's points to the hand
+    cloud) until it leaves the hand's box grown by ``reach``; the ``count`` rays with the
+    most room, at least :data:`WINDOW_SEPARATION` apart, each refined by a few local
+    perturbations.  Guidance for the search only (approximate distances)."""
+    lo, hi = hand.bounds()
+    size = float(np.linalg.norm(hi - lo))
+    spacing = spacing or max(size / 36.0, 1e-4)
+    cloud = hand_cloud(hand, spacing)
+    if len(cloud) == 0:
+        return []
+    out_r = size / 2 + reach
+    centre = (lo + hi) / 2
+    samples = np.linspace(0.0, 1.0, 20)
+
+    def bottleneck(o, dirs):
+        """(room, point) of each ray from ``o``: the smallest distance along the part of the
+        ray inside the sphere around the hand."""
+        oc = o - centre
+        b = dirs @ oc
+        t_end = -b + np.sqrt(np.maximum(b * b - oc @ oc + out_r * out_r, 0.0))
+        pts = o[None, None, :] + (samples[None, :, None] * t_end[:, None, None]) * dirs[:, None, :]
+        d = _cloud_distance(pts.reshape(-1, 3), cloud).reshape(len(dirs), len(samples))
+        k = np.argmin(d, axis=1)
+        return d[np.arange(len(dirs)), k], pts[np.arange(len(dirs)), k]
+
+    found: list[Window] = []
+    rng = np.random.default_rng(7)
+    for o in (np.asarray(v, float) for v in origins):
+        dirs = _fibonacci_directions(directions)
+        room, _ = bottleneck(o, dirs)
+        order = np.argsort(-room)
+        picked: list[np.ndarray] = []
+        for i in order:
+            if len(picked) >= count or room[i] <= 0:
+                break
+            if any(float(dirs[i] @ p) > math.cos(WINDOW_SEPARATION) for p in picked):
+                continue
+            picked.append(dirs[i])
+        for d in picked:  # refine: perturb the direction, keep the roomiest
+            best_d = d
+            best_room, best_pt = bottleneck(o, d[None])
+            spread = 0.1
+            for _ in range(2):
+                cand = best_d + rng.normal(scale=spread, size=(8, 3))
+                cand /= np.linalg.norm(cand, axis=1, keepdims=True)
+                r, p = bottleneck(o, cand)
+                j = int(np.argmax(r))
+                if r[j] > best_room[0]:
+                    best_d, best_room, best_pt = cand[j], r[j:j + 1], p[j:j + 1]
+                spread *= 0.5
+            pt = best_pt[0]
+            # the narrow way: toward the nearest hand point, across the ray
+            near = cloud[int(np.argmin(np.linalg.norm(cloud - pt, axis=1)))]
+            across = (pt - near) - ((pt - near) @ best_d) * best_d
+            norm = float(np.linalg.norm(across))
+            if norm <= 1e-12:
+                continue
+            narrow = across / norm
+            found.append(Window(o, best_d, pt, float(best_room[0]), narrow))
+    return found
+
+
+def window_orientations(obj: ObjectShape, window: Window) -> list[np.ndarray]:
+    """Orientations (unit quaternions) that present the object's smallest extent across the
+    window's narrow way and its largest one along the way out, or its middle one."""
+    pts = np.concatenate([p.vertices for p in obj.parts]) if obj.parts else np.zeros((1, 3))
+    ext = pts.max(axis=0) - pts.min(axis=0)
+    a_min, a_mid, a_max = (int(i) for i in np.argsort(ext, kind="stable"))
+    d, n = window.direction, window.narrow
+    w = np.cross(d, n)
+    out = []
+    for along, wide in ((a_max, a_mid), (a_mid, a_max)):
+        m = np.zeros((3, 3))  # columns: world images of the object's axes
+        m[:, a_min], m[:, wide], m[:, along] = n, w, d
+        if np.linalg.det(m) < 0:
+            m[:, wide] = -w
+        out.append(matrix_to_quat(m))
+    return out
+
+
 class EscapeSearch:
     """A random tree of checked motions from ``(x0, q0)`` to outside the hand, grown with
     RRT-Connect's greedy extension (see the module docstring).  ``deadline`` is a ``time.perf_counter()`` value; ``seed`` fixes the
@@ -154,6 +309,9 @@ class EscapeSearch:
         self.tree = _Tree(max_nodes + 1)
         self._found = None
         self._limit = max_nodes
+        # (position, quaternion, way out) of poses in the hand's windows, found once the
+        # plain search has grown WINDOW_AFTER_NODES poses without an exit (None: not yet)
+        self.window_poses: list[list] | None = None
 
     # ------------------------------------------------------------------ motions
 
@@ -186,9 +344,10 @@ class EscapeSearch:
 
     # ------------------------------------------------------------------ growing
 
-    def _extend(self, i: int, x, q) -> None:
+    def _extend(self, i: int, x, q, way_out=None) -> None:
         """Steps from node ``i`` toward ``(x, q)`` while they are free, trying an exit from
-        each new pose; sets ``self._found`` when one is free."""
+        each new pose (along ``way_out`` first, when given); sets ``self._found`` when one
+        is free."""
         t = self.tree
         while t.n < self._limit and time.perf_counter() < self.deadline:
             xa, qa = t.xs[i], t.qs[i]
@@ -204,7 +363,7 @@ class EscapeSearch:
                 return
             i = t.add(xb, qb, i, kind)
             self.stats.nodes = t.n
-            end = self._exit(xb, qb)
+            end = self._exit(xb, qb, way_out)
             if end is not None:
                 self._found = (i, end)
                 return
@@ -218,9 +377,10 @@ class EscapeSearch:
         gap = np.maximum(np.maximum(self.hand_lo - x, x - self.hand_hi), 0.0)
         return math.sqrt(float(gap @ gap)) > self.rho + self.hand.under_approximation + CONTACT_TOL
 
-    def _exit(self, x, q):
+    def _exit(self, x, q, way_out=None):
         """A free straight translation from ``x`` (orientation ``q``) to a pose clear of the
-        hand, or ``None``; the directions away from the hand's centre are tried."""
+        hand, or ``None``; ``way_out`` (a unit vector) first, then the direction away from
+        the hand's centre and random ones in its half-space."""
         away = x - self.centre
         norm = float(np.linalg.norm(away))
         dirs = [away / norm] if norm > 1e-12 else []
@@ -230,6 +390,8 @@ class EscapeSearch:
         if dirs:
             extra *= np.sign(extra @ dirs[0] + 1e-12)[:, None]
         dirs.extend(extra)
+        if way_out is not None:
+            dirs.insert(0, np.asarray(way_out, float))
         for d in dirs:
             self.stats.exits_tried += 1
             # far enough along d to leave the sphere that holds the hand's box and the object
@@ -242,21 +404,87 @@ class EscapeSearch:
     # ------------------------------------------------------------------ the search
 
     def _sample(self):
+        """A target ``(x, q, way_out)``: near the tree, at a window pose (approached from
+        inside along its way out, which is then tried first for the exit), or uniform."""
         self.stats.samples += 1
         t = self.tree
         u = self.rng.random()
+        if self.window_poses and NEAR_SHARE <= u < NEAR_SHARE + WINDOW_SHARE:
+            pose = self._window_pose(int(self.rng.integers(len(self.window_poses))))
+            if pose is not None:
+                xw, qw, d = pose
+                back = self.rng.uniform(0.0, 1.5 * self.rho)
+                return xw - back * d, qw.copy(), d
         if t.n > 1 and u < NEAR_SHARE:  # near the tree: narrow passages
             i = int(self.rng.integers(t.n))
             x = t.xs[i] + self.rng.normal(scale=2 * self.step, size=3)
             if u < NEAR_SHARE * KEEP_ORIENTATION_SHARE:  # a translation only
-                return x, t.qs[i].copy()
+                return x, t.qs[i].copy(), None
             v = self.rng.normal(scale=2 * self.step / max(self.rho, 1e-9), size=3)
             a = float(np.linalg.norm(v))
             dq = np.array([0.0, 0.0, 0.0, 1.0]) if a < 1e-12 else \
                 np.concatenate([v / a * math.sin(a / 2), [math.cos(a / 2)]])
-            return x, normalize(quat_multiply(dq, t.qs[i]))
+            return x, normalize(quat_multiply(dq, t.qs[i])), None
         x = self.rng.uniform(self.sample_lo, self.sample_hi)
-        return x, random_quaternions(1, self.rng)[0]
+        return x, random_quaternions(1, self.rng)[0], None
+
+    def _find_windows(self) -> None:
+        """The hand's windows (:func:`hand_windows`, seen from the start and, when it is
+        off-centre, from the hand's centre), each with the object turned to pass
+        (:func:`window_orientations`): candidates, moved to the most room nearby
+        (:meth:`_retract`) when first drawn."""
+        origins = [self.x0]
+        if float(np.linalg.norm(self.x0 - self.centre)) > 0.25 * self.rho:
+            origins.append(self.centre)
+        self.window_poses = [[w.point, q, w.direction, False]
+                             for w in hand_windows(self.hand, origins, self.rho)
+                             for q in window_orientations(self.obj, w)]
+
+    def _window_pose(self, k: int):
+        """Window candidate ``k`` as ``(x, q, way out)``, retracted the first time; ``None``
+        (and dropped) when it has no room."""
+        cand = self.window_poses[k]
+        if not cand[3]:
+            x, q, d, room = self._retract(cand[0], cand[1], cand[2])
+            if room <= CONTACT_TOL:
+                self.window_poses.pop(k)
+                return None
+            cand[:] = [x, q, d, True]
+            self.stats.windows += 1
+        return cand[0], cand[1], cand[2]
+
+    def _retract(self, x, q, d, rounds: int = 5, batch: int = 32):
+        """Hill-climb of the room in a window: the smallest clearance along the line
+        ``x + t·d`` (t from −0.5 ρ to 1.5 ρ) at orientation ``q``; random moves of ``x``
+        (up to 0.1 ρ), ``q`` (8°) and ``d`` (4°), halved each round, keeping the best.
+        Returns ``(x, q, d, room)``."""
+        ts = np.linspace(-0.5, 1.5, 9) * self.rho
+
+        def room(xs, qs, ds):
+            pts = xs[:, None, :] + ts[None, :, None] * ds[:, None, :]
+            c = self.kernel.clearances(pts.reshape(-1, 3), np.repeat(qs, len(ts), axis=0))
+            return c.reshape(len(xs), len(ts)).min(axis=1)
+
+        best_x, best_q, best_d = np.asarray(x, float), normalize(q), np.asarray(d, float)
+        best_c = float(room(best_x[None], best_q[None], best_d[None])[0])
+        pos, ang, turn = 0.1 * self.rho, math.radians(8.0), math.radians(4.0)
+        for _ in range(rounds):
+            xs = best_x + self.rng.normal(scale=pos, size=(batch, 3))
+            v = self.rng.normal(scale=ang, size=(batch, 3))
+            a = np.linalg.norm(v, axis=1, keepdims=True)
+            dq = np.concatenate([v / np.maximum(a, 1e-12) * np.sin(a / 2), np.cos(a / 2)], axis=1)
+            qs = quat_multiply(dq, np.repeat(best_q[None], batch, axis=0))
+            qs /= np.linalg.norm(qs, axis=1, keepdims=True)
+            ds = best_d + self.rng.normal(scale=turn, size=(batch, 3))
+            ds /= np.linalg.norm(ds, axis=1, keepdims=True)
+            half = batch // 2  # half the moves keep the orientation and the way out
+            qs[:half], ds[:half] = best_q, best_d
+            c = room(xs, qs, ds)
+            j = int(np.argmax(c))
+            if c[j] > best_c:
+                best_x, best_q, best_d, best_c = xs[j], qs[j], ds[j], float(c[j])
+            pos, ang, turn = pos / 2, ang / 2, turn / 2
+        return best_x, best_q, best_d, best_c
 
     def _shortcut(self, chain: list[int]) -> list[tuple[int, int]]:
         """``(node, kind of the motion from the previous one)`` along ``chain``, with greedy
@@ -324,8 +552,10 @@ class EscapeSearch:
                     return self._path(root, end)
             self._limit = limit
             while t.n < limit and time.perf_counter() < self.deadline:
-                x, q = self._sample()
-                self._extend(t.nearest(x, q, self.rho), x, q)
+                if self.window_poses is None and t.n >= WINDOW_AFTER_NODES:
+                    self._find_windows()
+                x, q, way_out = self._sample()
+                self._extend(t.nearest(x, q, self.rho), x, q, way_out)
                 if self._found is not None:
                     return self._path(*self._found)
             return None

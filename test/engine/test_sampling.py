@@ -25,7 +25,7 @@ from cage_ros.engine.escape import _bisect, _clearance, perturb, reach_radius, v
 from cage_ros.engine.rotations import quat_to_matrix, rotation_angle, slerp
 from cage_ros.engine.query import check_cage
 from cage_ros.engine.result import GridSpec, Verdict
-from cage_ros.engine.sampling import EscapeSearch
+from cage_ros.engine.sampling import EscapeSearch, Window, hand_windows, window_orientations
 from cage_ros.model.hand import Hand
 from escape_oracle import check_path, paper_hand_scene
 
@@ -253,3 +253,70 @@ def test_certified_mode_finds_the_turning_escape_quickly():
     scene = paper_hand_scene(PAPER_ANGLES * 0.91, half=np.asarray(obj.dimensions) / 2)
     ok, why = oracle_accepts(scene, res.escape_path, (x0, q0))
     assert ok, why
+
+
+# ------------------------------------------------------------------ the hand's windows
+
+def test_windows_of_the_paper_hand_are_its_eight_gaps():
+    """Seen from the cage's centre, the paper hand's widest ways out are the eight gaps
+    between neighbouring fingers: one window per gap, its direction in the gap's sector
+    (azimuth 22.5° + k·45°, within 6°), the narrow way across the gap (nearly ⊥ the
+    bisector plane) and ⊥ the way out."""
+    hand = scaled_hand(1.0)
+    lo, hi = hand.bounds()
+    windows = hand_windows(hand, [(lo + hi) / 2], 0.012)
+    assert len(windows) == 8
+    sectors = set()
+    for w in windows:
+        az = math.degrees(math.atan2(w.direction[1], w.direction[0])) % 360.0
+        k = round((az - 22.5) / 45.0) % 8
+        assert abs((az - 22.5 - 45.0 * k + 180.0) % 360.0 - 180.0) < 6.0, az
+        sectors.add(k)
+        bisector_normal = np.array([-math.sin(math.radians(22.5 + 45 * k)),
+                                    math.cos(math.radians(22.5 + 45 * k)), 0.0])
+        assert abs(float(w.narrow @ bisector_normal)) > 0.8, (w.narrow, bisector_normal)
+        assert abs(float(w.narrow @ w.direction)) < 1e-9
+        assert w.room > 0.006  # half the gap, less the cloud's coarseness
+    assert sectors == set(range(8))
+
+
+def test_window_orientations_turn_the_thin_side_across_the_gap():
+    obj = objects.box((0.020, 0.004, 0.030))  # thinnest along y, longest along z
+    d = np.array([1.0, 1.0, 0.0]) / math.sqrt(2)
+    n = np.array([0.0, 0.0, 1.0])
+    w = Window(np.zeros(3), d, np.zeros(3), 0.005, n)
+    first, second = (quat_to_matrix(q) for q in window_orientations(obj, w))
+    for m in (first, second):
+        assert np.allclose(m @ m.T, np.eye(3), atol=1e-12) and np.linalg.det(m) > 0
+        assert abs(float(m[:, 1] @ n)) > 1 - 1e-12  # the 4 mm axis across the gap
+    assert abs(float(first[:, 2] @ d)) > 1 - 1e-12   # the 30 mm axis along the way out
+    assert abs(float(second[:, 0] @ d)) > 1 - 1e-12  # or the 20 mm one
+
+
+@pytest.mark.parametrize("edge", [0.0160, 0.0164])
+def test_search_finds_the_face_on_escape_of_near_critical_cubes(edge):
+    """Cubes just under the paper hand's widest gap (16.619 mm) escape only face-on through
+    a gap, turned to within a fraction of a degree: the window poses find it, and the path
+    passes the exact check and the independent dense oracle.  (Node-count bound, not time.)"""
+    hand, obj = scaled_hand(1.0), objects.box((edge,) * 3)
+    x0, q0 = np.array([0.0002, -0.0003, 0.0181]), np.array([0.0, 0.0, 0.0, 1.0])
+    assert not point_in_collision(hand, obj, x0, quat_to_matrix(q0))
+    search = EscapeSearch(hand, obj, x0, q0, time.perf_counter() + 120.0, seed=0, max_nodes=3000)
+    path = search.run()
+    assert path is not None, search.stats.summary()
+    assert search.stats.windows >= 1
+    ok, why = verify_path(hand, obj, path, start=(x0, q0))
+    assert ok, why
+    scene = paper_hand_scene(PAPER_ANGLES, half=np.full(3, edge / 2))
+    ok, why = oracle_accepts(scene, path, (x0, q0))
+    assert ok, why
+
+
+def test_windows_do_not_open_the_caged_cube():
+    """The 17 mm cube cannot pass any gap: window poses have no room (none is kept) and the
+    search finds no path."""
+    hand, obj = scaled_hand(1.0), objects.box((0.017,) * 3)
+    x0, q0 = np.array([0.0, 0.0, 0.0181]), np.array([0.0, 0.0, 0.0, 1.0])
+    search = EscapeSearch(hand, obj, x0, q0, time.perf_counter() + 60.0, seed=0, max_nodes=800)
+    assert search.run() is None
+    assert search.window_poses is not None and search.stats.windows == 0
