@@ -62,14 +62,15 @@ from .sampling import EscapeSearch
 #: directions on the ring that covers each face's cap of normals
 RING_SIDES = 8
 #: share of the time budget left that the sampling-based escape search gets first (after
-#: the straight exit and the inscribed-ball test), and again before each finer orientation
+#: the straight exit and the inscribed-ball tests), and again before each finer orientation
 #: level; it also gets whatever is left before UNCERTAIN is answered
 SAMPLING_FIRST_SHARE = 0.15
 SAMPLING_LEVEL_SHARE = 0.25
-#: at most this long (seconds) and this many poses the first time, so that the CAGED
-#: proofs that follow (the refined ball, the cell graph) are not held up on a caged object
-SAMPLING_FIRST_CAP = 0.2
-SAMPLING_FIRST_NODES = 400
+#: at most this long (seconds) and this many poses the first time, so that the cell graph
+#: that follows (seconds per level) is not held up on a caged object; the search with its
+#: window poses finds most turning escapes within it (bench/ompl_peer.py)
+SAMPLING_FIRST_CAP = 0.6
+SAMPLING_FIRST_NODES = 1000
 #: before the inscribed-ball test, a short probe: this share of the time left, at most the
 #: cap (seconds) and the number of poses (most turning escapes need fewer; a slice that
 #: ends on its pose count does the same work on a loaded machine)
@@ -315,15 +316,23 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
 
     Attempts, in order (each one is recorded in the result's ``detail``):
 
-    1. the inscribed-ball CAGED test at the query's voxel size (orientation-free, cheap);
-    2. spheres (orientation-free): an escape path planned directly, re-planned on finer
+    1. a straight translation out of the hand at the start orientation (26 directions);
+    2. a short probe of the sampling-based escape search (:mod:`cage_ros.engine.sampling`;
+       at most :data:`SAMPLING_PROBE_CAP` s / :data:`SAMPLING_PROBE_NODES` poses);
+    3. the inscribed-ball CAGED test at the query's voxel size (orientation-free, cheap),
+       then with the voxels near the passages refined (:mod:`cage_ros.engine.refine`);
+    4. the sampling search again, on the same tree (at most :data:`SAMPLING_FIRST_CAP` s /
+       :data:`SAMPLING_FIRST_NODES` more poses);
+    5. spheres (orientation-free): an escape path planned directly, re-planned on finer
        local voxels where it fails, alternating with the ball test at finer voxels;
-    3. other objects, per orientation grid (the requested one, then ×8 while the predicted
-       cost fits the budget): the nominal cell graph and an escape path along its chain
-       (legs re-planned on finer local voxels, orientations searched locally around narrow
-       passages); the ball test at finer voxels; the shrunken-polytope CAGED test (boxes),
-       whose over-approximated chain also guides an escape search; a direct escape search
-       from the start.
+    6. other objects, per orientation grid (the requested one, then ×8 while the predicted
+       cost fits the budget; the sampling search gets :data:`SAMPLING_LEVEL_SHARE` of the
+       time left before each finer one): the nominal cell graph and an escape path along
+       its chain (legs re-planned on finer local voxels, orientations searched locally
+       around narrow passages); the ball test at finer voxels; the shrunken-polytope CAGED
+       test (boxes), whose over-approximated chain also guides an escape search; a direct
+       escape search from the start;
+    7. the sampling search with whatever time is left, then UNCERTAIN.
 
     The start pose must already be proved collision-free by the exact test
     (:func:`cage_ros.engine.cobstacle.point_in_collision`; :func:`cage_ros.engine.query.check_cage`
@@ -729,8 +738,8 @@ class CertifiedCheck:
         # less than the ball test; the tree is kept and grown again below
         self.sampling(SAMPLING_PROBE_SHARE, SAMPLING_PROBE_CAP, SAMPLING_PROBE_NODES)
         self.ball(0)
-        self.sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
         self.refined_ball()
+        self.sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
         if self.obj.is_sphere or (isinstance(self.obj.symmetry, str) and self.obj.symmetry == "full"):
             return self.orientation_free()
         for i, n in enumerate(s for s in orientations.VALID_SIZES if s >= self.n_orientations):
