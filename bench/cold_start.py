@@ -57,6 +57,15 @@ def commands() -> dict[str, list[str]]:
 _NEUTRAL_CWD = None
 
 
+def _env() -> dict:
+    """The children's environment: as the caller's, but with byte-code caching on (an
+    installed package has its ``.pyc`` files; ``PYTHONDONTWRITEBYTECODE`` in a developer's
+    shell would make every fresh process compile every module, ≈ 0.15 s here)."""
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
 def wall(cmd: list[str]) -> float:
     global _NEUTRAL_CWD
     if _NEUTRAL_CWD is None:
@@ -65,7 +74,7 @@ def wall(cmd: list[str]) -> float:
         _NEUTRAL_CWD = tempfile.mkdtemp(prefix="cage_cold_cwd_")
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600,
-                          cwd=_NEUTRAL_CWD)
+                          cwd=_NEUTRAL_CWD, env=_env())
     dt = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.strip()[-300:]}")
@@ -82,22 +91,22 @@ def phases(scene: str) -> dict:
     from cage_ros.model.scene import load_scene
 
     t_imports = time.perf_counter()
-    import scipy.spatial  # noqa: F401  (the certified ball proof needs it: timed on its own)
-
-    t_scipy = time.perf_counter()
     s = load_scene(scene)
     t_scene = time.perf_counter()
     r = check_cage(s.geometry(), s.obj, s.position, s.orientation, grid=s.grid, mode=s.mode)
     t_check = time.perf_counter()
     loaded = [m for m in HEAVY if m in sys.modules]
     out = {"numpy_s": t_numpy - t0, "engine_imports_s": t_imports - t_numpy,
-           "scipy_spatial_s": t_scipy - t_imports,
-           "scene_and_hand_s": t_scene - t_scipy, "check_s": t_check - t_scene,
+           "scene_and_hand_s": t_scene - t_imports, "check_s": t_check - t_scene,
            "compute_time_s": r.compute_time, "verdict": r.verdict.name, "loaded": loaded}
     # what the caches avoid, measured after the fact in this same process
     from cage_ros.engine import orientations as o
     from cage_ros.model.hand import PAPER_HAND_URDF, Hand
 
+    t = time.perf_counter()
+    import scipy.spatial  # noqa: F401  (no longer needed by the paper cubes' checks)
+
+    out["scipy_spatial_s"] = time.perf_counter() - t
     t = time.perf_counter()
     import yourdfpy  # noqa: F401  (imports trimesh)
 
@@ -163,7 +172,7 @@ def measure(repeats: int = 7, baseline: str | None = None) -> dict:
     breakdown = {}
     for name, path in SCENES.items():
         proc = subprocess.run([PY, str(Path(__file__).resolve()), "--phases", str(path)],
-                              capture_output=True, text=True, timeout=600)
+                              capture_output=True, text=True, timeout=600, env=_env())
         if proc.returncode != 0:
             print(f"phases of {name}: failed: {proc.stderr.strip()[-300:]}")
             continue
@@ -171,9 +180,9 @@ def measure(repeats: int = 7, baseline: str | None = None) -> dict:
     if breakdown:
         print("\nWhere a fresh check's time goes (one process per scene, s)")
         keys = [("numpy_s", "import numpy"), ("engine_imports_s", "import cage_ros.engine.query, scene"),
-                ("scipy_spatial_s", "import scipy.spatial (certify's ball proof)"),
                 ("scene_and_hand_s", "load scene + paper hand (prebuilt)"),
                 ("check_s", "check_cage (compute_time)"),
+                ("scipy_spatial_s", "avoided: import scipy.spatial"),
                 ("yourdfpy_trimesh_import_s", "avoided: import yourdfpy + trimesh"),
                 ("urdf_parse_s", "avoided: parse the paper hand's URDF"),
                 ("hull_576_cube_s", "avoided: build the 576 cube-reduced hull")]

@@ -25,6 +25,17 @@ sample while the edges stay free (the greedy "connect" of RRT-Connect, Kuffner &
 circumradius, uniform orientations; 30 % are drawn near a random node of the tree (within a
 few steps), half of them at the node's own orientation (a translation only): narrow
 passages that uniform samples miss, and an orientation that fits a passage is kept.
+*Window poses* (after :data:`WINDOW_AFTER_NODES` poses without an exit,
+:data:`WINDOW_SHARE` of the samples): the hand's widest straight ways out from the start
+(:func:`hand_windows`: rays in 96 directions, the room along each to a point cloud of the
+hand), the object turned to present its thinnest side across the window's narrow way and its
+longest along the way out (:func:`window_orientations`), then moved to the most room along
+that line (:meth:`EscapeSearch._retract`, a hill-climb of the compiled clearance); a sample
+is such a pose backed off into the hand along its way out, which is the first exit tried
+from the poses it adds.  Face-on escapes through a gap barely wider than the object (cubes
+within 0.02 mm of the paper hand's critical 16.619 mm) are found this way; uniform
+orientations almost never hit them.  None of this is part of a proof: every edge is still
+checked, and the path re-checked by ``verify_path``.
 (On 37 scenes, keeping the orientation in half of the near samples found 35 within 3 s,
 median 0.021 s; never keeping it found 33, median 0.051 s.)  (Measured on 36 plate,
 rod and brick scenes in perturbed paper hands: a step of 0.15 ρ with 4 exits per pose found
