@@ -166,8 +166,16 @@ def _nominal(hand, obj, position, grid):
        st.sampled_from(["box", "sphere"]),
        st.lists(st.floats(0.008, 0.022), min_size=3, max_size=3),
        st.floats(0.012, 0.020), st.sampled_from([72, 576]))
-def test_random_postures_never_contradict_a_finer_nominal_check(angles, jitter, kind, dims, z,
-                                                                 n_orient):
+def test_random_postures_certified_verdicts_hold_up(angles, jitter, kind, dims, z, n_orient):
+    """Random postures and objects: a certified ESCAPES path passes the independent dense
+    checker (the truth for an escape); a certified CAGED is not contradicted by a finer
+    nominal check (no escape found at 1 mm / 576 orientations).
+
+    A certified ESCAPES is *not* required to agree with the nominal verdict: nominal mode is
+    the paper's cell-centre test, not a proof, and a checked escape through a passage
+    narrower than its cells (a voxel, a 28° orientation cell at 576) may be closed there.
+    Such a pair (certified ESCAPES with a path the oracle accepts, fine nominal CAGED) was
+    seen on a loaded machine, where the time-limited proof steps take other routes."""
     hand = Hand.paper()
     per_finger = np.asarray(angles)[None, :] + np.asarray(jitter).reshape(8, 4)
     joints = {f"finger{f}_joint{j + 1}": math.radians(per_finger[f, j]) for f in range(8) for j in range(4)}
@@ -183,7 +191,6 @@ def test_random_postures_never_contradict_a_finer_nominal_check(angles, jitter, 
     if r.verdict == Verdict.ESCAPES:
         assert r.certified
         assert_path_checked(r, scene_for(obj, per_finger), start=(position, ID))
-        assert fine.verdict != Verdict.CAGED, (r.detail, fine.detail)
     elif r.verdict == Verdict.CAGED:
         assert r.certified
         assert fine.verdict != Verdict.ESCAPES, (r.detail, fine.detail)
