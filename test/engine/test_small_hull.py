@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from cage_ros.engine.certify import _piece_description
+from cage_ros.engine.ball_distance import _piece_description
 from cage_ros.engine.geometry import ConvexPiece, SMALL_HULL_POINTS, facet_normals, hull_ring_2d
 
 
