@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CageError
+from .errors import OneLineError
 from .geometry import ConvexPiece
 
 #: SolidPrimitive type constants (shape_msgs/SolidPrimitive).
@@ -46,13 +46,9 @@ MAX_MESH_BYTES = 16 * 1024 * 1024
 MESH_FORMATS = ("stl", "obj", "ply", "off", "dae")
 
 
-class ShapeError(CageError, ValueError):
+class ShapeError(OneLineError, ValueError):
     """An object description that cannot be used (bad type, dimensions or file); the message
     is one line (line breaks of wrapped library messages are joined)."""
-
-    def __init__(self, message="", *args):
-        lines = [line.strip() for line in str(message).splitlines()]
-        super().__init__(" ".join(line for line in lines if line), *args)
 
 
 @dataclass(frozen=True)

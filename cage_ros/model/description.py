@@ -30,7 +30,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..engine.errors import CageError
+from ..engine.errors import OneLineError
 from .packages import PackageError, PackageResolver, parse_package_items
 
 __all__ = ["DescriptionError", "DescriptionOptions", "load_hand", "scene_hand", "expand_xacro",
@@ -41,12 +41,8 @@ _XACRO_LOCK = threading.Lock()
 _ARG_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
 
 
-class DescriptionError(CageError, ValueError):
+class DescriptionError(OneLineError, ValueError):
     """A robot description that cannot be used; the message says why, on one line."""
-
-    def __init__(self, message="", *args):
-        lines = [line.strip() for line in str(message).splitlines()]
-        super().__init__(" ".join(line for line in lines if line), *args)
 
 
 def is_xacro(path: str | os.PathLike) -> bool:

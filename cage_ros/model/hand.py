@@ -77,7 +77,7 @@ from urllib.parse import unquote, urlparse
 
 import numpy as np
 
-from ..engine.errors import CageError
+from ..engine.errors import OneLineError
 from ..engine.geometry import ConvexPiece, HandGeometry
 
 __all__ = ["Hand", "HandError", "PACKAGE_DIR", "PAPER_HAND_URDF", "PAPER_HAND_PREBUILT",
@@ -122,17 +122,9 @@ _SUPPORTED_JOINTS = ("revolute", "continuous", "prismatic", "fixed")
 _BUILTIN = {"paper": PAPER_HAND_URDF}
 
 
-class HandError(CageError, ValueError):
+class HandError(OneLineError, ValueError):
     """A hand cannot be loaded, or a joint query is invalid.  The message says why, on one
     line (line breaks of wrapped library messages are joined)."""
-
-    def __init__(self, message="", *args):
-        super().__init__(_one_line(message), *args)
-
-
-def _one_line(message) -> str:
-    lines = [line.strip() for line in str(message).splitlines()]
-    return " ".join(line for line in lines if line)
 
 
 # --------------------------------------------------------------------------- model

@@ -33,7 +33,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..engine.errors import CageError
+from ..engine.errors import OneLineError
 from .safe_yaml import read_yaml_file
 
 #: the largest rename file read (bytes)
@@ -46,12 +46,8 @@ MAX_NAME_CHARS = 256
 MAX_REPORTED = 1000
 
 
-class JointNameError(CageError, ValueError):
+class JointNameError(OneLineError, ValueError):
     """A rename table, prefix or mapped message that cannot be used; one line."""
-
-    def __init__(self, message="", *args):
-        lines = [line.strip() for line in str(message).splitlines()]
-        super().__init__(" ".join(line for line in lines if line), *args)
 
 
 def _shown(text, limit: int = 60) -> str:

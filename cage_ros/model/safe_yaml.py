@@ -15,7 +15,7 @@ from pathlib import Path
 
 import yaml
 
-from ..engine.errors import CageError
+from ..engine.errors import OneLineError
 
 #: the default size limit of a YAML text or file (bytes)
 MAX_YAML_BYTES = 1_000_000
@@ -23,12 +23,8 @@ MAX_YAML_BYTES = 1_000_000
 MAX_YAML_DEPTH = 64
 
 
-class YamlError(CageError, ValueError):
+class YamlError(OneLineError, ValueError):
     """A YAML text or file that cannot be read; the message is one line."""
-
-    def __init__(self, message="", *args):
-        lines = [line.strip() for line in str(message).splitlines()]
-        super().__init__(" ".join(line for line in lines if line), *args)
 
 
 class _Refused(Exception):

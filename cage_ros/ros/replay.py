@@ -41,7 +41,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..engine.errors import CageError
+from ..engine.errors import OneLineError
 from ..model.joint_names import IDENTITY, JointNameError, JointNameMap, build_map, parse_prefix
 
 #: the largest metadata.yaml read (bytes)
@@ -60,12 +60,8 @@ PLAYABLE = {
 DEFAULT_JOINT_STATES_OUT = "joint_states"
 
 
-class BagError(CageError):
+class BagError(OneLineError):
     """A bag that cannot be played; the message says which and why, on one line."""
-
-    def __init__(self, message="", *args):
-        lines = [line.strip() for line in str(message).splitlines()]
-        super().__init__(" ".join(line for line in lines if line), *args)
 
 
 def _one_line(text) -> str:
