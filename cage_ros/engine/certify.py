@@ -251,13 +251,15 @@ def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_vox
 
 
 def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced, start_voxel, q0,
-                   progress=None):
+                   progress=None, deadline: float | None = None):
     """Per-orientation CAGED proof with the shrunken polytope.
 
     Returns ``(proved, volume, free_components, note, extra)`` (components of the linked
     over-approximated free space).  ``extra``: on a proof the centres (K, 3) of the
     confining voxels; when the over-approximated free space reaches the boundary,
-    ``(slices, start label)`` to guide an escape search; otherwise ``None``.
+    ``(slices, start label)`` to guide an escape search; otherwise ``None``.  The
+    evaluation stops between batches of orientations once ``deadline`` (a
+    ``time.perf_counter()`` value) has passed: then nothing is proved.
     """
     if obj.kind != "box":
         return False, 0.0, 0, "only for convex polytopes (boxes)", None
@@ -267,7 +269,18 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
         return False, 0.0, 0, "the shrunken polytope is empty", None
     shrunk = ObjectShape("shrunken", obj.dimensions, (k,), obj.circumradius, 0.0, obj.symmetry,
                          f"shrunken {obj.source}")
-    graph, slices = evaluate_all(hand, shrunk, vgrid, reduced, progress)
+    store = slice_store(hand, shrunk, vgrid, reduced)
+
+    def past_deadline():
+        if deadline is not None and time.perf_counter() > deadline:
+            raise _OutOfTime()
+
+    try:
+        store.ensure(range(len(store)), progress, check=past_deadline)
+    except _OutOfTime:
+        return (False, 0.0, 0, f"time budget spent ({store.evaluated} of {reduced.n} orientations "
+                "evaluated)", None)
+    graph, slices = evaluate_all(hand, shrunk, vgrid, reduced, progress, store=store)
     oi = int(reduced.nearest(q0[None])[0])
     s = slices[oi]
     flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
@@ -285,6 +298,10 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
     centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
     return True, len(voxels) * vgrid.voxel_size ** 3, count, (
         f"bounded over {len({i for i, _ in members})} orientations, {len(voxels)} voxels"), centres
+
+
+class _OutOfTime(Exception):
+    """The deadline passed during an evaluation (caught where it is raised)."""
 
 
 def _start_label(slices, vgrid: VoxelGrid, oi: int, start_voxel):
@@ -652,7 +669,8 @@ class CertifiedCheck:
             return 0.0, False
         t_poly = time.perf_counter()
         ok, volume, pcount, pnote, guide = polytope_proof(self.hand, self.obj, self.vgrid, red,
-                                                          start_voxel, self.q0, self.progress)
+                                                          start_voxel, self.q0, self.progress,
+                                                          deadline=self.deadline)
         cost = time.perf_counter() - t_poly
         self.evaluated += red.n
         self.attempts.append(Attempt("shrunken polytope", red.samples_represented, self.h, pnote))

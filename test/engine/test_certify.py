@@ -269,3 +269,25 @@ def test_shrunken_polytope_stays_inside_under_the_cell_motions():
         moved = k.vertices @ r.T + e
         assert np.all(np.abs(moved) <= half + 1e-12)
     assert shrunken_polytope(box.parts[0], math.radians(95), eps, box.symmetry) is None
+
+
+def test_polytope_proof_stops_at_its_deadline(paper):
+    """The shrunken-polytope pass over a whole orientation grid stops between batches once
+    the deadline has passed (it used to run to the end, past the query's budget under
+    load), and then proves nothing."""
+    from cage_ros.engine import orientations
+    from cage_ros.engine.certify import polytope_proof
+    from cage_ros.engine.nominal import clear_cache
+    from cage_ros.engine.query import make_voxel_grid
+
+    clear_cache()
+    obj = objects.box([0.02, 0.02, 0.02])
+    red = orientations.reduce(orientations.grid(576), obj.symmetry)
+    vgrid = make_voxel_grid(paper, obj, GridSpec(voxel_size=0.002, box_size=None, orientations=576))
+    start = vgrid.index_of(START)
+    ok, _, _, note, guide = polytope_proof(paper, obj, vgrid, red, start, ID,
+                                           deadline=time.perf_counter() - 1.0)
+    assert not ok and guide is None
+    assert note.startswith("time budget spent (0 of ")
+    ok, _, _, note, _ = polytope_proof(paper, obj, vgrid, red, start, ID, deadline=None)
+    assert "time budget" not in note  # without a deadline it runs to its verdict
