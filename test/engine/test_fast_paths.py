@@ -209,6 +209,7 @@ def test_certified_escape_of_the_15mm_cube_evaluates_part_of_the_grid(paper, n, 
     first, is given no time here)."""
     from cage_ros.engine import certify
 
+    monkeypatch.setattr(certify, "SAMPLING_PROBE_SHARE", 0.0)
     monkeypatch.setattr(certify, "SAMPLING_FIRST_SHARE", 0.0)
     monkeypatch.setattr(certify, "SAMPLING_LEVEL_SHARE", 0.0)
     clear_cache()
