@@ -273,11 +273,11 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
 
     def past_deadline():
         if deadline is not None and time.perf_counter() > deadline:
-            raise _OutOfTime()
+            raise PlanTimeout()
 
     try:
         store.ensure(range(len(store)), progress, check=past_deadline)
-    except _OutOfTime:
+    except PlanTimeout:
         return (False, 0.0, 0, f"time budget spent ({store.evaluated} of {reduced.n} orientations "
                 "evaluated)", None)
     graph, slices = evaluate_all(hand, shrunk, vgrid, reduced, progress, store=store)
@@ -298,10 +298,6 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
     centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
     return True, len(voxels) * vgrid.voxel_size ** 3, count, (
         f"bounded over {len({i for i, _ in members})} orientations, {len(voxels)} voxels"), centres
-
-
-class _OutOfTime(Exception):
-    """The deadline passed during an evaluation (caught where it is raised)."""
 
 
 def _start_label(slices, vgrid: VoxelGrid, oi: int, start_voxel):
