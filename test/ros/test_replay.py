@@ -451,8 +451,12 @@ def test_an_interrupted_replay_puts_the_object_back(signame):
         try:
             cmd = [sys.executable, "-m", "cage_ros.tools.cli", "replay", str(bag("mcap"))]
             env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+            # a test run started in the background of a non-interactive shell ignores SIGINT,
+            # and a child would inherit that: the replay gets the default disposition, as
+            # when it is started from a terminal
             proc = subprocess.Popen(cmd + ["--remap", f"/joint_states:={c.joint_topic}"], env=env,
-                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
             try:
                 wait_until(lambda: c.node.object_pose()[0][2] == pytest.approx(make_bags.ABOVE_Z), 30,
                            "the bag's lifted cube to reach the node")
