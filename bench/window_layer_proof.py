@@ -57,17 +57,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of rotation vectors (..., 3) (Rodrigues)."""
-    th = np.linalg.norm(w, axis=-1, keepdims=True)
-    k = w / np.maximum(th, 1e-300)
-    K = np.zeros(w.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
-    s, c = np.sin(th)[..., None], np.cos(th)[..., None]
-    return np.eye(3) + s * K + (1 - c) * (K @ K)
-
-
 def hand_segments(hand):
     """(P, U, L): start points, unit directions and lengths of the hand's segments (the
     segment pieces, and the edges of the polytope pieces, which lie in them)."""
@@ -204,7 +193,7 @@ def main(argv=None) -> int:
     import general_family as gf
 
     from cage_ros.engine import orientations
-    from cage_ros.engine.rotations import quat_to_matrix
+    from cage_ros.engine.rotations import quat_to_matrix, rotvec_quat
 
     scene = {s.id: s for s in gf.family()}[args.scene]
     hand, obj = scene.hand_geometry(), scene.object()
@@ -225,7 +214,7 @@ def main(argv=None) -> int:
     om, w, radius = np.zeros((len(cells_v), 3)), np.full(len(cells_v), theta), theta
     splits = [int(v) for v in args.splits.split(",") if v]
     for level in range(len(splits) + 1):
-        rot = base @ rotvec_to_matrix(om) if level else base
+        rot = base @ quat_to_matrix(rotvec_quat(om)) if level else base
         beta = np.full(len(cells_v), 2 * math.sin(min(radius, math.pi) / 2))
         blk = np.zeros(len(cells_v), bool)
         for a in range(0, len(cells_v), 20000):

@@ -101,6 +101,15 @@ def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     return np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1)
 
 
+def rotvec_quat(v: np.ndarray) -> np.ndarray:
+    """Quaternions ``(..., 4)`` of rotation vectors ``v`` (..., 3) (axis × angle, rad); the
+    identity where ``|v|`` is below 1e-12."""
+    v = np.asarray(v, dtype=float)
+    a = np.linalg.norm(v, axis=-1, keepdims=True)
+    q = np.concatenate([v / np.maximum(a, 1e-12) * np.sin(a / 2), np.cos(a / 2)], axis=-1)
+    return np.where(a < 1e-12, np.array([0.0, 0.0, 0.0, 1.0]), q)
+
+
 def rotate_z_axis(q: np.ndarray) -> np.ndarray:
     """``R(q) @ [0, 0, 1]`` for quaternions ``(..., 4)``: where the object's z axis points."""
     q = np.asarray(q, dtype=float)

@@ -56,7 +56,8 @@ from .cobstacle import point_in_collision
 from .escape import normalize, reach_radius
 from .geometry import HandGeometry
 from .objects import ObjectShape
-from .rotations import matrix_to_quat, quat_multiply, quat_to_matrix, random_quaternions, slerp_many
+from .rotations import (matrix_to_quat, quat_multiply, quat_to_matrix, random_quaternions, rotvec_quat,
+                        slerp_many)
 
 #: most evaluations spent proving one rotation edge (an edge that needs more is dropped)
 _EDGE_EVALS = 400
@@ -432,10 +433,7 @@ class EscapeSearch:
             if u < NEAR_SHARE * KEEP_ORIENTATION_SHARE:  # a translation only
                 return x, t.qs[i].copy(), None
             v = self.rng.normal(scale=2 * self.step / max(self.rho, 1e-9), size=3)
-            a = float(np.linalg.norm(v))
-            dq = np.array([0.0, 0.0, 0.0, 1.0]) if a < 1e-12 else \
-                np.concatenate([v / a * math.sin(a / 2), [math.cos(a / 2)]])
-            return x, normalize(quat_multiply(dq, t.qs[i])), None
+            return x, normalize(quat_multiply(rotvec_quat(v), t.qs[i])), None
         x = self.rng.uniform(self.sample_lo, self.sample_hi)
         return x, random_quaternions(1, self.rng)[0], None
 
@@ -481,9 +479,7 @@ class EscapeSearch:
         pos, ang, turn = 0.1 * self.rho, math.radians(8.0), math.radians(4.0)
         for _ in range(rounds):
             xs = best_x + self.rng.normal(scale=pos, size=(batch, 3))
-            v = self.rng.normal(scale=ang, size=(batch, 3))
-            a = np.linalg.norm(v, axis=1, keepdims=True)
-            dq = np.concatenate([v / np.maximum(a, 1e-12) * np.sin(a / 2), np.cos(a / 2)], axis=1)
+            dq = rotvec_quat(self.rng.normal(scale=ang, size=(batch, 3)))
             qs = quat_multiply(dq, np.repeat(best_q[None], batch, axis=0))
             qs /= np.linalg.norm(qs, axis=1, keepdims=True)
             ds = best_d + self.rng.normal(scale=turn, size=(batch, 3))

@@ -67,3 +67,14 @@ def test_matrices_and_quaternions_round_trip():
     assert np.allclose(m, Rotation.from_quat(q).as_matrix(), atol=1e-14)
     assert np.allclose(r.matrix_to_quat(m), r.canonical_sign(q), atol=1e-12)
     assert np.allclose(r.quat_to_matrix(r.quat_multiply(q, r.quat_conjugate(q))), np.eye(3), atol=1e-14)
+
+
+def test_rotvec_quat_is_the_axis_angle_rotation_and_the_identity_at_zero():
+    from cage_ros.engine.rotations import axis_angle_quat, rotvec_quat
+
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(50, 3)) * rng.uniform(1e-6, 3.0, size=(50, 1))
+    a = np.linalg.norm(v, axis=1)
+    assert np.allclose(rotvec_quat(v), axis_angle_quat(v / a[:, None], a), atol=1e-15)
+    assert np.array_equal(rotvec_quat(np.zeros(3)), [0.0, 0.0, 0.0, 1.0])
+    assert np.array_equal(rotvec_quat(np.zeros((2, 3))), [[0.0, 0.0, 0.0, 1.0]] * 2)
