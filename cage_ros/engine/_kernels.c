@@ -24,6 +24,7 @@
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #define CROSS_EPS 1e-9
 #define PAR_EPS 1e-18
@@ -773,6 +774,371 @@ fail:
     return NULL;
 }
 
+/* ---------------------------------------------------------------------------------------
+ * The window-layer proof of cage_ros.engine.layer_proof (a box object; the hand as segments).
+ *
+ * A cell is a set of poses: reference point within `delta` of the centre c, rotation within
+ * angle r of R (object -> world, row-major), beta = 2 sin(r/2).  A hand point p then has
+ * object-frame position a' with |a' - a| <= delta + beta |a|, a = R^T (p - c).  cell_blocked
+ * is 1 when a test proves that every pose of the cell puts a hand point inside the box
+ * |a'_k| < e_k (deep segment end, a robust piercing, or the wedge between two chord
+ * points); layer_proof.blocked_cells is the same arithmetic in numpy (the reference).
+ * Segments farther than |e| + delta from c are skipped: none of their points can enter
+ * the box, and they have no chord (that changes the work, not the result).
+ */
+#define LAYER_EPS 1e-9
+#define LAYER_FRACS 5
+
+typedef struct {
+    const double *P, *U, *L; /* segment starts, unit directions (rows of 3), lengths */
+    Py_ssize_t m;
+    double e[3];
+    double reach; /* |e| */
+} Segs;
+
+static inline double norm3(const double *a) { return sqrt(dot3(a, a)); }
+
+static inline double seg_point_dist(const double *p, const double *u, double len, const double *c) {
+    double d[3] = {c[0] - p[0], c[1] - p[1], c[2] - p[2]};
+    double s = dot3(d, u);
+    if (s < 0) s = 0;
+    if (s > len) s = len;
+    double q[3] = {d[0] - s * u[0], d[1] - s * u[1], d[2] - s * u[2]};
+    return norm3(q);
+}
+
+/* the robust piercing tests of one chord point (layer_proof.blocked_cells, "pierce") */
+static int pierce(const double *pp, const double *up, double len, double s0, double beta,
+                  double delta, const double *e) {
+    double x0[3] = {pp[0] + s0 * up[0], pp[1] + s0 * up[1], pp[2] + s0 * up[2]};
+    double A = delta + beta * norm3(x0);
+    double S = A / (1 - beta); /* the plane across the segment */
+    if (s0 - S >= 0 && s0 + S <= len) {
+        int good = 1;
+        for (int k = 0; k < 3 && good; k++) {
+            double t = 1 - up[k] * up[k];
+            good = fabs(x0[k]) + S * sqrt(t > 0 ? t : 0) <= e[k] - LAYER_EPS;
+        }
+        if (good) return 1;
+    }
+    for (int k = 0; k < 3; k++) { /* the planes parallel to the box's faces */
+        double sphi = fabs(up[k]);
+        if (!(sphi > beta)) continue;
+        double t = 1 - sphi * sphi, cphi = sqrt(t > 0 ? t : 0);
+        double Sk = A / (sphi - beta), r = A * (cphi + sphi) / (sphi - beta);
+        if (!(s0 - Sk >= 0 && s0 + Sk <= len && fabs(x0[k]) < e[k] - LAYER_EPS)) continue;
+        int good = 1;
+        for (int j = 0; j < 3 && good; j++)
+            if (j != k) good = fabs(x0[j]) + r <= e[j] - LAYER_EPS;
+        if (good) return 1;
+    }
+    return 0;
+}
+
+/* wk: 5 * LAYER_FRACS * m doubles; idx: the segments to visit (n of them); *first: where in
+ * idx to start (the segment that proved the last cell is tried first; it is updated) */
+static int cell_blocked(const Segs *S, const Py_ssize_t *idx, Py_ssize_t n, const double *c,
+                        const double *R, double beta, double delta, double *wk, Py_ssize_t *first) {
+    static const double fr[LAYER_FRACS] = {0.1, 0.3, 0.5, 0.7, 0.9};
+    static const double pf[3] = {0.5, 0.25, 0.75};
+    const double *e = S->e;
+    Py_ssize_t npts = 0;
+    Py_ssize_t t0 = *first < n ? *first : 0;
+    for (Py_ssize_t tt = 0; tt < n; tt++) {
+        Py_ssize_t t = tt + t0 < n ? tt + t0 : tt + t0 - n, i = idx[t];
+        const double *p = S->P + 3 * i, *u = S->U + 3 * i;
+        double len = S->L[i];
+        double d[3] = {p[0] - c[0], p[1] - c[1], p[2] - c[2]};
+        double pp[3], up[3];
+        for (int k = 0; k < 3; k++) { /* R^T (p - c), R^T u */
+            pp[k] = R[k] * d[0] + R[3 + k] * d[1] + R[6 + k] * d[2];
+            up[k] = R[k] * u[0] + R[3 + k] * u[1] + R[6 + k] * u[2];
+        }
+        for (int end = 0; end < 2; end++) { /* deep points: the segment's ends */
+            double q[3];
+            for (int k = 0; k < 3; k++) q[k] = pp[k] + (end ? len * up[k] : 0.0);
+            double A = delta + beta * norm3(q);
+            if (fabs(q[0]) + A <= e[0] - LAYER_EPS && fabs(q[1]) + A <= e[1] - LAYER_EPS
+                && fabs(q[2]) + A <= e[2] - LAYER_EPS) {
+                *first = t;
+                return 1;
+            }
+        }
+        double s_in = 0, s_out = len; /* the chord in the box (nominal pose) */
+        for (int k = 0; k < 3; k++) {
+            double uk = up[k];
+            int inside = fabs(pp[k]) < e[k];
+            if (fabs(uk) < 1e-12) {
+                if (!inside) { s_in = INFINITY; s_out = -INFINITY; }
+                continue;
+            }
+            double t1 = (-e[k] - pp[k]) / uk, t2 = (e[k] - pp[k]) / uk;
+            double lo = t1 < t2 ? t1 : t2, hi = t1 < t2 ? t2 : t1;
+            if (lo > s_in) s_in = lo;
+            if (hi < s_out) s_out = hi;
+        }
+        if (!(s_in < s_out)) continue;
+        for (int f = 0; f < 3; f++)
+            if (pierce(pp, up, len, s_in + pf[f] * (s_out - s_in), beta, delta, e)) {
+                *first = t;
+                return 1;
+            }
+        for (int f = 0; f < LAYER_FRACS; f++) { /* chord points for the wedge */
+            double s = s_in + fr[f] * (s_out - s_in);
+            double *w = wk + 5 * npts++;
+            for (int k = 0; k < 3; k++) w[k] = pp[k] + s * up[k];
+            w[3] = delta + beta * norm3(w); /* need */
+        }
+    }
+    /* the wedge: per axis, the chord point deepest above the lower face that cannot leave
+     * through the upper one, and vice versa; translation moves both alike */
+    for (int k = 0; k < 3; k++) {
+        double best1 = -INFINITY, best2 = -INFINITY;
+        Py_ssize_t i1 = -1, i2 = -1;
+        for (Py_ssize_t q = 0; q < npts; q++) {
+            const double *w = wk + 5 * q;
+            double need = w[3];
+            int lat = 1;
+            for (int j = 0; j < 3 && lat; j++)
+                if (j != k) lat = e[j] - fabs(w[j]) >= need + LAYER_EPS;
+            if (!lat) continue;
+            double below = w[k] + e[k], above = e[k] - w[k];
+            if (above > need + LAYER_EPS && below > 0 && below > best1) { best1 = below; i1 = q; }
+            if (below > need + LAYER_EPS && above > 0 && above > best2) { best2 = above; i2 = q; }
+        }
+        if (i1 < 0 || i2 < 0) continue;
+        const double *a = wk + 5 * i1, *b = wk + 5 * i2;
+        double dd[3] = {a[0] - b[0], a[1] - b[1], a[2] - b[2]};
+        if (best1 + best2 > beta * norm3(dd) + LAYER_EPS) return 1;
+    }
+    return 0;
+}
+
+static int parse_segs(PyObject *const *args, Py_buffer *v, Segs *S) {
+    /* args: P (m,3), U (m,3), L (m,), e (3,) */
+    int got = 0;
+    for (int i = 0; i < 4; i++) {
+        if (get_buf(args[i], &v[i], "d", 0) < 0) goto fail;
+        got++;
+    }
+    S->m = v[2].len / 8;
+    if (v[0].len != 24 * S->m || v[1].len != 24 * S->m || v[3].len != 24) {
+        PyErr_SetString(PyExc_ValueError, "layer kernels: bad segment arrays");
+        goto fail;
+    }
+    S->P = v[0].buf; S->U = v[1].buf; S->L = v[2].buf;
+    for (int k = 0; k < 3; k++) S->e[k] = ((const double *)v[3].buf)[k];
+    S->reach = norm3(S->e);
+    return 0;
+fail:
+    for (int i = 0; i < got; i++) PyBuffer_Release(&v[i]);
+    return -1;
+}
+
+static Py_ssize_t near_segments(const Segs *S, const double *c, double reach, Py_ssize_t *idx) {
+    Py_ssize_t n = 0;
+    for (Py_ssize_t i = 0; i < S->m; i++)
+        if (seg_point_dist(S->P + 3 * i, S->U + 3 * i, S->L[i], c) <= reach) idx[n++] = i;
+    return n;
+}
+
+/* layer_cells(P, U, L, e, centres (K,3), rotations (K,9), beta (K,), delta, out uint8 (K,)) */
+static PyObject *py_layer_cells(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 9) {
+        PyErr_SetString(PyExc_TypeError, "layer_cells takes 9 arguments");
+        return NULL;
+    }
+    Py_buffer v[4], cb, rb, bb, ob;
+    Segs S;
+    if (parse_segs(args, v, &S) < 0) return NULL;
+    int got = 0;
+    double delta = PyFloat_AsDouble(args[7]);
+    if (PyErr_Occurred()) goto fail;
+    if (get_buf(args[4], &cb, "d", 0) < 0) goto fail;
+    got = 1;
+    if (get_buf(args[5], &rb, "d", 0) < 0) goto fail;
+    got = 2;
+    if (get_buf(args[6], &bb, "d", 0) < 0) goto fail;
+    got = 3;
+    if (get_buf(args[8], &ob, "B", 1) < 0) goto fail;
+    got = 4;
+    Py_ssize_t K = ob.len;
+    if (cb.len != 24 * K || rb.len != 72 * K || bb.len != 8 * K) {
+        PyErr_SetString(PyExc_ValueError, "layer_cells: bad cell arrays");
+        goto fail;
+    }
+    double *wk = malloc(sizeof(double) * (size_t)(5 * LAYER_FRACS * S.m + 1));
+    Py_ssize_t *idx = malloc(sizeof(Py_ssize_t) * (size_t)(S.m + 1));
+    if (!wk || !idx) { free(wk); free(idx); PyErr_NoMemory(); goto fail; }
+    Py_BEGIN_ALLOW_THREADS
+    const double *C = cb.buf, *R = rb.buf, *B = bb.buf;
+    unsigned char *out = ob.buf;
+    for (Py_ssize_t k = 0; k < K; k++) {
+        Py_ssize_t n = near_segments(&S, C + 3 * k, S.reach + delta, idx), first = 0;
+        out[k] = (unsigned char)cell_blocked(&S, idx, n, C + 3 * k, R + 9 * k, B[k], delta, wk,
+                                             &first);
+    }
+    Py_END_ALLOW_THREADS
+    free(wk); free(idx);
+    for (int i = 0; i < 4; i++) PyBuffer_Release(&v[i]);
+    PyBuffer_Release(&cb); PyBuffer_Release(&rb); PyBuffer_Release(&bb); PyBuffer_Release(&ob);
+    Py_RETURN_NONE;
+fail:
+    for (int i = 0; i < 4; i++) PyBuffer_Release(&v[i]);
+    if (got > 0) PyBuffer_Release(&cb);
+    if (got > 1) PyBuffer_Release(&rb);
+    if (got > 2) PyBuffer_Release(&bb);
+    if (got > 3) PyBuffer_Release(&ob);
+    return NULL;
+}
+
+static inline double now_monotonic(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* R = B exp(w) (Rodrigues), all row-major */
+static void rot_exp(const double *B, const double *w, double *R) {
+    double th = norm3(w), M[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+    if (th > 0) {
+        double k[3] = {w[0] / th, w[1] / th, w[2] / th}, s = sin(th), c1 = 1 - cos(th);
+        double K[9] = {0, -k[2], k[1], k[2], 0, -k[0], -k[1], k[0], 0};
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 3; j++) {
+                double kk = 0;
+                for (int l = 0; l < 3; l++) kk += K[3 * i + l] * K[3 * l + j];
+                M[3 * i + j] += s * K[3 * i + j] + c1 * kk;
+            }
+    }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            R[3 * i + j] = B[3 * i] * M[j] + B[3 * i + 1] * M[3 + j] + B[3 * i + 2] * M[6 + j];
+}
+
+typedef struct {
+    const Segs *S;
+    const Py_ssize_t *idx;
+    Py_ssize_t n;
+    const double *B;       /* the root's rotation (row-major) */
+    double theta, rho, deadline;
+    int depth;
+    long long *counts; /* (depth + 1) x 2: cells tested, cells unproven */
+    double *wk;
+    volatile unsigned char *stop;
+    long long ticks;
+    Py_ssize_t first; /* cell_blocked's start */
+    int status; /* 1 all blocked so far, 0 a finest cell unproven, -1 past the deadline */
+} Refine;
+
+/* The cell (voxel centre c, half-width hv; omega-cube w, half-width hw) at level lv; level 0
+ * is the root ball |omega| <= theta.  An unproven cell is split: the root into split^3
+ * omega-cubes, later cells into 8 omega-cubes, or into 8 voxels when the voxel's
+ * half-diagonal outweighs what the next rotation split would leave (beta * rho); cubes that
+ * miss the root ball are dropped.  (Dropping the cubes that lie in another sample's Voronoi
+ * cell was tried: 16 % fewer cells, but slower, the nearness test costing more than the
+ * cells it saved.) */
+static void refine_cell(Refine *st, const double *c, double hv, const double *w, double hw,
+                        int lv, int split) {
+    if (st->status != 1) return;
+    if ((++st->ticks & 255) == 0) {
+        if (*st->stop) { st->status = -2; return; }
+        if (now_monotonic() > st->deadline) { st->status = -1; return; }
+    }
+    double r = lv == 0 ? st->theta : hw * sqrt(3.0), R[9], delta = hv * sqrt(3.0);
+    rot_exp(st->B, w, R);
+    st->counts[2 * lv]++;
+    if (cell_blocked(st->S, st->idx, st->n, c, R, 2 * sin(0.5 * (r < M_PI ? r : M_PI)), delta,
+                     st->wk, &st->first))
+        return;
+    st->counts[2 * lv + 1]++;
+    if (lv == st->depth) { st->status = 0; return; }
+    int m = lv == 0 ? split : 2;
+    double chw = hw / m;
+    if (lv > 0 && delta > 2 * sin(0.5 * chw * sqrt(3.0)) * st->rho) {
+        double chv = 0.5 * hv;
+        for (int q = 0; q < 8 && st->status == 1; q++) {
+            double cc[3] = {c[0] + ((q & 1) ? chv : -chv), c[1] + ((q & 2) ? chv : -chv),
+                            c[2] + ((q & 4) ? chv : -chv)};
+            refine_cell(st, cc, chv, w, hw, lv + 1, split);
+        }
+        return;
+    }
+    for (int a = 0; a < m; a++)
+        for (int b = 0; b < m; b++)
+            for (int k = 0; k < m; k++) {
+                double cw[3] = {w[0] + (2 * a + 1 - m) * chw, w[1] + (2 * b + 1 - m) * chw,
+                                w[2] + (2 * k + 1 - m) * chw};
+                if (norm3(cw) - chw * sqrt(3.0) > st->theta) continue; /* misses the root ball */
+                refine_cell(st, c, hv, cw, chw, lv + 1, split);
+                if (st->status != 1) return;
+            }
+}
+
+/* layer_refine(P, U, L, e, centres (V,3), bases (N,9), theta, hv, split, depth, deadline,
+ *              counts int64 (2 (depth+1),), stop uint8 (1,), rho) -> 1 proved, 0 a finest
+ * cell unproven, -1 past the deadline (perf_counter seconds), -2 stopped (stop[0] set by
+ * another caller).  Each (voxel of half-width hv, base) root cell is the ball of radius
+ * theta about the base, split as refine_cell says.  On failure stop[0] is set. */
+static PyObject *py_layer_refine(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 14) {
+        PyErr_SetString(PyExc_TypeError, "layer_refine takes 14 arguments");
+        return NULL;
+    }
+    Py_buffer v[4], cb, bb, kb, sb;
+    Segs S;
+    if (parse_segs(args, v, &S) < 0) return NULL;
+    int got = 0;
+    double theta = PyFloat_AsDouble(args[6]), hv = PyFloat_AsDouble(args[7]);
+    double rho = PyFloat_AsDouble(args[13]);
+    long split = PyLong_AsLong(args[8]), depth = PyLong_AsLong(args[9]);
+    double deadline = PyFloat_AsDouble(args[10]);
+    if (PyErr_Occurred()) goto fail;
+    if (get_buf(args[4], &cb, "d", 0) < 0) goto fail;
+    got = 1;
+    if (get_buf(args[5], &bb, "d", 0) < 0) goto fail;
+    got = 2;
+    if (get_buf(args[11], &kb, "q", 1) < 0) goto fail;
+    got = 3;
+    if (get_buf(args[12], &sb, "B", 1) < 0) goto fail;
+    got = 4;
+    Py_ssize_t V = cb.len / 24, N = bb.len / 72;
+    if (cb.len != 24 * V || bb.len != 72 * N || depth < 0 || depth > 30 || split < 2
+        || kb.len != 16 * (depth + 1) || sb.len != 1) {
+        PyErr_SetString(PyExc_ValueError, "layer_refine: bad arguments");
+        goto fail;
+    }
+    double *wk = malloc(sizeof(double) * (size_t)(5 * LAYER_FRACS * S.m + 1));
+    Py_ssize_t *idx = malloc(sizeof(Py_ssize_t) * (size_t)(S.m + 1));
+    if (!wk || !idx) { free(wk); free(idx); PyErr_NoMemory(); goto fail; }
+    int status = 1;
+    Py_BEGIN_ALLOW_THREADS
+    Refine st = {&S, idx, 0, NULL, theta, rho, deadline, (int)depth, kb.buf, wk,
+                 (volatile unsigned char *)sb.buf, 0, 0, 1};
+    const double *C = cb.buf, *B = bb.buf, zero[3] = {0, 0, 0};
+    for (Py_ssize_t k = 0; k < V && st.status == 1; k++) {
+        st.n = near_segments(&S, C + 3 * k, S.reach + hv * sqrt(3.0), idx);
+        for (Py_ssize_t b = 0; b < N && st.status == 1; b++) {
+            st.B = B + 9 * b;
+            refine_cell(&st, C + 3 * k, hv, zero, theta, 0, (int)split);
+        }
+    }
+    status = st.status;
+    if (status == 0) *(volatile unsigned char *)sb.buf = 1;
+    Py_END_ALLOW_THREADS
+    free(wk); free(idx);
+    for (int i = 0; i < 4; i++) PyBuffer_Release(&v[i]);
+    PyBuffer_Release(&cb); PyBuffer_Release(&bb); PyBuffer_Release(&kb); PyBuffer_Release(&sb);
+    return PyLong_FromLong(status);
+fail:
+    for (int i = 0; i < 4; i++) PyBuffer_Release(&v[i]);
+    if (got > 0) PyBuffer_Release(&cb);
+    if (got > 1) PyBuffer_Release(&bb);
+    if (got > 2) PyBuffer_Release(&kb);
+    if (got > 3) PyBuffer_Release(&sb);
+    return NULL;
+}
+
 static PyMethodDef methods[] = {
     {"slerps", (PyCFunction)(void (*)(void))py_slerps, METH_FASTCALL,
      "slerps(qa, qb, ts, out): out[k] = slerp(qa, qb, ts[k])"},
@@ -786,6 +1152,10 @@ static PyMethodDef methods[] = {
      "raster(kind, v, vs, t, ts, hn, hh, hs, box, origin, h, shape, reach, thr, mode, out)"},
     {"polytope_intervals", (PyCFunction)(void (*)(void))py_polytope_intervals, METH_FASTCALL,
      "polytope_intervals(normals, offsets, rs, re, box, origin, h, shape, grow, counts)"},
+    {"layer_cells", (PyCFunction)(void (*)(void))py_layer_cells, METH_FASTCALL,
+     "layer_cells(P, U, L, e, centres, rotations, beta, delta, out)"},
+    {"layer_refine", (PyCFunction)(void (*)(void))py_layer_refine, METH_FASTCALL,
+     "layer_refine(P, U, L, e, centres, bases, theta, hv, split, depth, deadline, counts, stop, rho)"},
     {NULL, NULL, 0, NULL},
 };
 

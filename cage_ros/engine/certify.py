@@ -51,6 +51,7 @@ from .cobstacle import VoxelGrid, rasterize
 from .connectivity import summarize
 from .escape import EscapePlanner, Leg, PlanTimeout, verify_path
 from .geometry import ConvexPiece, HandGeometry
+from .layer_proof import ROOT_ORIENTATIONS, layer_proof
 from .nominal import evaluate_all, slice_store
 from .objects import ObjectShape
 from .parallel import MIN_PARALLEL, worker_count
@@ -77,6 +78,10 @@ SAMPLING_FIRST_NODES = 1000
 SAMPLING_PROBE_SHARE = 0.1
 SAMPLING_PROBE_CAP = 0.1
 SAMPLING_PROBE_NODES = 150
+#: the window-layer proof (boxes, :mod:`cage_ros.engine.layer_proof`) may take this share of
+#: the time left; it runs on the ball test's grid at LAYER_LEVEL (voxels h / 2**LAYER_LEVEL)
+LAYER_SHARE = 0.6
+LAYER_LEVEL = 1
 #: extra shrinking (m) of the shrunken polytope that absorbs rounding (of its constraint
 #: rows and of the vertices qhull computes)
 _SHRINK_ROUNDING = 1e-9
@@ -336,16 +341,20 @@ def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGr
        then with the voxels near the passages refined (:mod:`cage_ros.engine.refine`);
     4. the sampling search again, on the same tree (at most :data:`SAMPLING_FIRST_CAP` s /
        :data:`SAMPLING_FIRST_NODES` more poses);
-    5. spheres (orientation-free): an escape path planned directly, re-planned on finer
+    5. boxes whose reference point the ball test lets out: the window-layer CAGED test
+       (:mod:`cage_ros.engine.layer_proof`: every pose with the reference point in the
+       narrowest layer of the ball-free way out overlaps the hand), at the ball test's
+       voxels of ``h/2``, for at most :data:`LAYER_SHARE` of the time left;
+    6. spheres (orientation-free): an escape path planned directly, re-planned on finer
        local voxels where it fails, alternating with the ball test at finer voxels;
-    6. other objects, per orientation grid (the requested one, then ×8 while the predicted
+    7. other objects, per orientation grid (the requested one, then ×8 while the predicted
        cost fits the budget; the sampling search gets :data:`SAMPLING_LEVEL_SHARE` of the
        time left before each finer one): the nominal cell graph and an escape path along
        its chain (legs re-planned on finer local voxels, orientations searched locally
        around narrow passages); the ball test at finer voxels; the shrunken-polytope CAGED
        test (boxes), whose over-approximated chain also guides an escape search; a direct
        escape search from the start;
-    7. the sampling search with whatever time is left, then UNCERTAIN.
+    8. the sampling search with whatever time is left, then UNCERTAIN.
 
     The start pose must already be proved collision-free by the exact test
     (:func:`cage_ros.engine.cobstacle.point_in_collision`; :func:`cage_ros.engine.query.check_cage`
@@ -412,6 +421,7 @@ class CertifiedCheck:
         self.ball_timed_level = 0
         self.ball_grid = None
         self.ball_blocked = None
+        self.rasters: dict[int, tuple] = {}  # ball test level -> (grid, blocked, seconds)
         self.ball_level = 1  # the next finer ball test of the orientation levels
         self.per_orientation: float | None = None  # seconds to evaluate one orientation
         self.search: EscapeSearch | None = None  # the sampling-based search (after straight())
@@ -498,13 +508,13 @@ class CertifiedCheck:
                                              f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
                 return False
         t_ball = time.perf_counter()
-        grid = ball_grid(hand, self.x0, fine)
-        blocked = ball_blocked(hand, obj.inradius, grid) if obj.inradius > 0 else None
+        earlier = self.rasters[level][2] if level in self.rasters else 0.0  # computed before
+        grid, blocked = self.raster(level)
         if level == 0:
             self.ball_grid, self.ball_blocked = grid, blocked
         out = ball_proof(hand, obj, grid, grid.index_of(self.x0), want_voxels=True, blocked=blocked)
         proved, volume, count, note = out[:4]
-        self.ball_cost, self.ball_timed_level = time.perf_counter() - t_ball, level
+        self.ball_cost, self.ball_timed_level = time.perf_counter() - t_ball + earlier, level
         if obj.is_sphere and count:
             self.count = count  # for a sphere this is its (over-approximated) free space
         self.attempts.append(Attempt("inscribed ball", 1, fine, note))
@@ -515,6 +525,35 @@ class CertifiedCheck:
             res.caged_voxels = _on_lattice(out[4], self.vgrid)
             raise _Proved(res)
         return True
+
+    def raster(self, level: int):
+        """``(grid, blocked)`` of the ball test at voxel h/2^level (``blocked`` is None for an
+        object without an inscribed ball), computed once per query."""
+        hit = self.rasters.get(level)
+        if hit is None:
+            t = time.perf_counter()
+            grid = ball_grid(self.hand, self.x0, self.h / 2 ** level)
+            blocked = ball_blocked(self.hand, self.obj.inradius, grid) if self.obj.inradius > 0 else None
+            hit = self.rasters[level] = (grid, blocked, time.perf_counter() - t)
+        return hit[:2]
+
+    def window_layer(self) -> None:
+        """The window-layer CAGED test (boxes whose reference point the ball test lets out)."""
+        if self.obj.kind != "box" or self.obj.inradius <= 0 or self.remaining() <= 0:
+            return
+        grid, blocked = self.raster(LAYER_LEVEL)
+        until = time.perf_counter() + LAYER_SHARE * self.remaining()
+        out = layer_proof(self.hand, self.obj, self.x0, grid, blocked, until)
+        self.attempts.append(Attempt("window layer", ROOT_ORIENTATIONS, grid.voxel_size, out.note))
+        if out.proved:
+            layer = np.zeros(blocked.shape, bool)
+            layer[tuple(out.layer_voxels.T)] = True
+            s = summarize(blocked | layer)
+            self.count = s.n_bounded + int(s.has_unbounded)
+            res = self.result(Verdict.CAGED, True, len(out.inside) * grid.voxel_size ** 3,
+                              extra=f"window-layer test at {grid.voxel_size:g} m voxels: {out.note}")
+            res.caged_voxels = _on_lattice(out.inside, self.vgrid)
+            raise _Proved(res)
 
     def refined_ball(self) -> None:
         """The ball test with the voxels near the passages sub-divided (``refine``)."""
@@ -754,6 +793,7 @@ class CertifiedCheck:
         self.ball(0)
         self.refined_ball()
         self.sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
+        self.window_layer()
         if self.obj.is_sphere or (isinstance(self.obj.symmetry, str) and self.obj.symmetry == "full"):
             return self.orientation_free()
         for i, n in enumerate(s for s in orientations.VALID_SIZES if s >= self.n_orientations):
