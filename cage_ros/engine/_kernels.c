@@ -835,15 +835,40 @@ static int pierce(const double *pp, const double *up, double len, double s0, dou
     return 0;
 }
 
-/* wk: 5 * LAYER_FRACS * m doubles; idx: the segments to visit (n of them); *first: where in
- * idx to start (the segment that proved the last cell is tried first; it is updated) */
+/* 1 when the segment pp + s up, 0 <= s <= len, meets the box |x_k| <= g_k */
+static inline int meets_box(const double *pp, const double *up, double len, const double *g) {
+    double s_in = 0, s_out = len;
+    for (int k = 0; k < 3; k++) {
+        if (fabs(up[k]) < 1e-12) {
+            if (fabs(pp[k]) > g[k]) return 0;
+            continue;
+        }
+        double t1 = (-g[k] - pp[k]) / up[k], t2 = (g[k] - pp[k]) / up[k];
+        if (t1 > t2) { double t = t1; t1 = t2; t2 = t; }
+        if (t1 > s_in) s_in = t1;
+        if (t2 < s_out) s_out = t2;
+    }
+    return s_in <= s_out;
+}
+
+/* wk: 5 * LAYER_FRACS * m doubles; idx: the segments to visit (n of them); *first: the
+ * segment tried first (the one that proved the last cell; updated).  keep (may be NULL): on
+ * a 0 return, the segments of idx that some pose of the cell may put inside the box (*nkeep
+ * of them) -- the only ones whose tests can succeed on a sub-cell: a point at distance d
+ * from the box has |a| <= |e| + d, so it can enter only if d <= (delta + beta |e|) / (1 - beta);
+ * the box grown by that on every axis is tested, which keeps more, never fewer. */
 static int cell_blocked(const Segs *S, const Py_ssize_t *idx, Py_ssize_t n, const double *c,
-                        const double *R, double beta, double delta, double *wk, Py_ssize_t *first) {
+                        const double *R, double beta, double delta, double *wk, Py_ssize_t *first,
+                        Py_ssize_t *keep, Py_ssize_t *nkeep) {
     static const double fr[LAYER_FRACS] = {0.1, 0.3, 0.5, 0.7, 0.9};
     static const double pf[3] = {0.5, 0.25, 0.75};
     const double *e = S->e;
-    Py_ssize_t npts = 0;
-    Py_ssize_t t0 = *first < n ? *first : 0;
+    Py_ssize_t npts = 0, t0 = 0;
+    for (Py_ssize_t t = 0; t < n; t++)
+        if (idx[t] == *first) { t0 = t; break; }
+    double grow = (delta + beta * S->reach) / (1 - beta) + LAYER_EPS;
+    double g[3] = {e[0] + grow, e[1] + grow, e[2] + grow};
+    if (nkeep) *nkeep = 0;
     for (Py_ssize_t tt = 0; tt < n; tt++) {
         Py_ssize_t t = tt + t0 < n ? tt + t0 : tt + t0 - n, i = idx[t];
         const double *p = S->P + 3 * i, *u = S->U + 3 * i;
@@ -854,13 +879,15 @@ static int cell_blocked(const Segs *S, const Py_ssize_t *idx, Py_ssize_t n, cons
             pp[k] = R[k] * d[0] + R[3 + k] * d[1] + R[6 + k] * d[2];
             up[k] = R[k] * u[0] + R[3 + k] * u[1] + R[6 + k] * u[2];
         }
+        if (!meets_box(pp, up, len, g)) continue; /* no pose of the cell puts it inside */
+        if (keep) keep[(*nkeep)++] = i;
         for (int end = 0; end < 2; end++) { /* deep points: the segment's ends */
             double q[3];
             for (int k = 0; k < 3; k++) q[k] = pp[k] + (end ? len * up[k] : 0.0);
             double A = delta + beta * norm3(q);
             if (fabs(q[0]) + A <= e[0] - LAYER_EPS && fabs(q[1]) + A <= e[1] - LAYER_EPS
                 && fabs(q[2]) + A <= e[2] - LAYER_EPS) {
-                *first = t;
+                *first = i;
                 return 1;
             }
         }
@@ -880,7 +907,7 @@ static int cell_blocked(const Segs *S, const Py_ssize_t *idx, Py_ssize_t n, cons
         if (!(s_in < s_out)) continue;
         for (int f = 0; f < 3; f++)
             if (pierce(pp, up, len, s_in + pf[f] * (s_out - s_in), beta, delta, e)) {
-                *first = t;
+                *first = i;
                 return 1;
             }
         for (int f = 0; f < LAYER_FRACS; f++) { /* chord points for the wedge */
@@ -974,9 +1001,9 @@ static PyObject *py_layer_cells(PyObject *self, PyObject *const *args, Py_ssize_
     const double *C = cb.buf, *R = rb.buf, *B = bb.buf;
     unsigned char *out = ob.buf;
     for (Py_ssize_t k = 0; k < K; k++) {
-        Py_ssize_t n = near_segments(&S, C + 3 * k, S.reach + delta, idx), first = 0;
+        Py_ssize_t n = near_segments(&S, C + 3 * k, S.reach + delta, idx), first = -1;
         out[k] = (unsigned char)cell_blocked(&S, idx, n, C + 3 * k, R + 9 * k, B[k], delta, wk,
-                                             &first);
+                                             &first, NULL, NULL);
     }
     Py_END_ALLOW_THREADS
     free(wk); free(idx);
@@ -1018,8 +1045,7 @@ static void rot_exp(const double *B, const double *w, double *R) {
 
 typedef struct {
     const Segs *S;
-    const Py_ssize_t *idx;
-    Py_ssize_t n;
+    Py_ssize_t *lists;     /* (depth + 2) x m: the segments that matter, per level */
     const double *B;       /* the root's rotation (row-major) */
     double theta, rho, deadline;
     int depth;
@@ -1039,7 +1065,7 @@ typedef struct {
  * cell was tried: 16 % fewer cells, but slower, the nearness test costing more than the
  * cells it saved.) */
 static void refine_cell(Refine *st, const double *c, double hv, const double *w, double hw,
-                        int lv, int split) {
+                        int lv, int split, const Py_ssize_t *idx, Py_ssize_t n) {
     if (st->status != 1) return;
     if ((++st->ticks & 255) == 0) {
         if (*st->stop) { st->status = -2; return; }
@@ -1048,8 +1074,9 @@ static void refine_cell(Refine *st, const double *c, double hv, const double *w,
     double r = lv == 0 ? st->theta : hw * sqrt(3.0), R[9], delta = hv * sqrt(3.0);
     rot_exp(st->B, w, R);
     st->counts[2 * lv]++;
-    if (cell_blocked(st->S, st->idx, st->n, c, R, 2 * sin(0.5 * (r < M_PI ? r : M_PI)), delta,
-                     st->wk, &st->first))
+    Py_ssize_t *kept = st->lists + (Py_ssize_t)(lv + 1) * st->S->m, nk = 0;
+    if (cell_blocked(st->S, idx, n, c, R, 2 * sin(0.5 * (r < M_PI ? r : M_PI)), delta,
+                     st->wk, &st->first, kept, &nk))
         return;
     st->counts[2 * lv + 1]++;
     if (lv == st->depth) { st->status = 0; return; }
@@ -1060,7 +1087,7 @@ static void refine_cell(Refine *st, const double *c, double hv, const double *w,
         for (int q = 0; q < 8 && st->status == 1; q++) {
             double cc[3] = {c[0] + ((q & 1) ? chv : -chv), c[1] + ((q & 2) ? chv : -chv),
                             c[2] + ((q & 4) ? chv : -chv)};
-            refine_cell(st, cc, chv, w, hw, lv + 1, split);
+            refine_cell(st, cc, chv, w, hw, lv + 1, split, kept, nk);
         }
         return;
     }
@@ -1070,7 +1097,7 @@ static void refine_cell(Refine *st, const double *c, double hv, const double *w,
                 double cw[3] = {w[0] + (2 * a + 1 - m) * chw, w[1] + (2 * b + 1 - m) * chw,
                                 w[2] + (2 * k + 1 - m) * chw};
                 if (norm3(cw) - chw * sqrt(3.0) > st->theta) continue; /* misses the root ball */
-                refine_cell(st, c, hv, cw, chw, lv + 1, split);
+                refine_cell(st, c, hv, cw, chw, lv + 1, split, kept, nk);
                 if (st->status != 1) return;
             }
 }
@@ -1109,18 +1136,18 @@ static PyObject *py_layer_refine(PyObject *self, PyObject *const *args, Py_ssize
         goto fail;
     }
     double *wk = malloc(sizeof(double) * (size_t)(5 * LAYER_FRACS * S.m + 1));
-    Py_ssize_t *idx = malloc(sizeof(Py_ssize_t) * (size_t)(S.m + 1));
+    Py_ssize_t *idx = malloc(sizeof(Py_ssize_t) * (size_t)((depth + 2) * S.m + 1));
     if (!wk || !idx) { free(wk); free(idx); PyErr_NoMemory(); goto fail; }
     int status = 1;
     Py_BEGIN_ALLOW_THREADS
-    Refine st = {&S, idx, 0, NULL, theta, rho, deadline, (int)depth, kb.buf, wk,
-                 (volatile unsigned char *)sb.buf, 0, 0, 1};
+    Refine st = {&S, idx, NULL, theta, rho, deadline, (int)depth, kb.buf, wk,
+                 (volatile unsigned char *)sb.buf, 0, -1, 1};
     const double *C = cb.buf, *B = bb.buf, zero[3] = {0, 0, 0};
     for (Py_ssize_t k = 0; k < V && st.status == 1; k++) {
-        st.n = near_segments(&S, C + 3 * k, S.reach + hv * sqrt(3.0), idx);
+        Py_ssize_t n = near_segments(&S, C + 3 * k, S.reach + hv * sqrt(3.0), idx);
         for (Py_ssize_t b = 0; b < N && st.status == 1; b++) {
             st.B = B + 9 * b;
-            refine_cell(&st, C + 3 * k, hv, zero, theta, 0, (int)split);
+            refine_cell(&st, C + 3 * k, hv, zero, theta, 0, (int)split, idx, n);
         }
     }
     status = st.status;

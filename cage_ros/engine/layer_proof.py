@@ -140,51 +140,59 @@ def hand_segments(hand: HandGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return out
 
 
-def bfs_layers(region: np.ndarray, start) -> np.ndarray:
+def bfs_layers(region: np.ndarray, start, stop_at_boundary: bool = False) -> tuple[np.ndarray, int]:
     """Breadth-first layer of every voxel of ``region`` (bool, 3-D) from ``start`` under
-    26-adjacency (int32; -1 outside the region or not reached)."""
+    26-adjacency: ``(layers (int32; -1 outside the region or not reached), the first layer
+    with a voxel on the grid's boundary (-1: none))``.  With ``stop_at_boundary`` the search
+    ends with that layer (later voxels stay -1)."""
     shape = np.asarray(region.shape)
     padded = np.zeros(tuple(shape + 2), bool)
     padded[1:-1, 1:-1, 1:-1] = region
     pshape = padded.shape
+    edge = np.zeros(pshape, bool)  # the region's voxels on the grid's boundary
+    edge[1:-1, 1:-1, 1:-1] = True
+    edge[2:-2, 2:-2, 2:-2] = False
+    edge = edge.ravel()
     strides = np.array([pshape[1] * pshape[2], pshape[2], 1])
     offs = np.array([[a, b, c] for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
                      if (a, b, c) != (0, 0, 0)]) @ strides
     dist = np.full(padded.size, -1, np.int32)
     todo = padded.ravel().copy()  # in the region and not yet reached
+    mark = np.zeros(padded.size, bool)
     s = int(np.dot(np.asarray(start) + 1, strides))
+    touch = -1
     if not todo[s]:
-        return dist.reshape(pshape)[1:-1, 1:-1, 1:-1].copy()
+        return dist.reshape(pshape)[1:-1, 1:-1, 1:-1].copy(), touch
     front = np.array([s])
     todo[s] = False
     dist[s] = 0
     layer = 0
-    while len(front):
+    if edge[s]:
+        touch = 0
+    while len(front) and not (stop_at_boundary and touch >= 0):
         layer += 1
-        nb = np.unique((front[:, None] + offs[None, :]).ravel())
+        nb = (front[:, None] + offs[None, :]).ravel()
         nb = nb[todo[nb]]  # the padding is never in the region
         todo[nb] = False
+        mark[nb] = True  # each voxel once, in index order
+        nb = np.flatnonzero(mark)
+        mark[nb] = False
         dist[nb] = layer
         front = nb
-    return dist.reshape(pshape)[1:-1, 1:-1, 1:-1].copy()
+        if touch < 0 and edge[nb].any():
+            touch = layer
+    return dist.reshape(pshape)[1:-1, 1:-1, 1:-1].copy(), touch
 
 
 def window_layer(free: np.ndarray, start) -> tuple[np.ndarray, int, list[int]] | None:
-    """Step 2 of the argument: ``(layer numbers of B, the layer j, the layer sizes)``, or
-    ``None`` when the start's component does not reach the boundary (the ball test proves
-    that case) or has no layer narrower than its pocket before the boundary."""
-    dist = bfs_layers(free, start)
+    """Step 2 of the argument: ``(layer numbers of B up to the first boundary layer, the
+    layer j, the layer sizes)``, or ``None`` when the start's component does not reach the
+    boundary (the ball test proves that case) or has no layer narrower than its pocket
+    before the boundary."""
+    dist, touch = bfs_layers(free, start, stop_at_boundary=True)
+    if touch < MIN_LAYERS:  # also -1: enclosed
+        return None
     sizes = np.bincount(dist[dist >= 0].ravel()).tolist()
-    edge = np.full(len(sizes), False)
-    for a in range(3):
-        for i in (0, -1):
-            d = dist.take(i, axis=a)
-            edge[np.unique(d[d >= 0])] = True
-    if not edge.any():
-        return None
-    touch = int(np.argmax(edge))  # the first layer on the boundary
-    if touch < MIN_LAYERS:
-        return None
     peak = int(np.argmax(sizes[:touch]))
     if peak >= touch - 1:
         return None
