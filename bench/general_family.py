@@ -35,7 +35,9 @@ Expected labels and how they are known (``Scene.expected`` / ``Scene.basis``)
   the OMPL peer (bench/ompl_peer.py: RRT and KPIECE1, several seeds) finds no escape in
   a long attack (``make bench`` reports it, and the opt-in slow test attacks every
   certified CAGED scene), and the inscribed ball of the same brick is shown to escape
-  (bench/ompl_peer.py prints the ball's certified verdict).
+  (bench/ompl_peer.py prints the ball's certified verdict).  Certified mode now proves all
+  three caged (the window-layer proof, ``cage_ros.engine.layer_proof``: a proof, so the label
+  is no longer only argued).
 * everything else: ``unknown`` a priori.  The bench upgrades a scene to "escapes
   (verified)" when a path for it passed ``cage_ros.engine.escape.verify_path`` (ours or the
   peer's).
