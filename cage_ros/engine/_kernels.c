@@ -864,11 +864,16 @@ static int cell_blocked(const Segs *S, const Py_ssize_t *idx, Py_ssize_t n, cons
     static const double pf[3] = {0.5, 0.25, 0.75};
     const double *e = S->e;
     Py_ssize_t npts = 0, t0 = 0;
+    if (nkeep) *nkeep = 0;
+    /* beta >= 1 (r >= 60 deg): the pierce reach A / (1 - beta) is no bound; claim nothing */
+    if (!(beta < 1)) {
+        if (keep) for (Py_ssize_t t = 0; t < n; t++) keep[(*nkeep)++] = idx[t];
+        return 0;
+    }
     for (Py_ssize_t t = 0; t < n; t++)
         if (idx[t] == *first) { t0 = t; break; }
     double grow = (delta + beta * S->reach) / (1 - beta) + LAYER_EPS;
     double g[3] = {e[0] + grow, e[1] + grow, e[2] + grow};
-    if (nkeep) *nkeep = 0;
     for (Py_ssize_t tt = 0; tt < n; tt++) {
         Py_ssize_t t = tt + t0 < n ? tt + t0 : tt + t0 - n, i = idx[t];
         const double *p = S->P + 3 * i, *u = S->U + 3 * i;
@@ -1063,7 +1068,10 @@ typedef struct {
  * half-diagonal outweighs what the next rotation split would leave (beta * rho); cubes that
  * miss the root ball are dropped.  (Dropping the cubes that lie in another sample's Voronoi
  * cell was tried: 16 % fewer cells, but slower, the nearness test costing more than the
- * cells it saved.) */
+ * cells it saved.)  A cell tests only the segments its parent kept; a cube of the root's
+ * split may reach past the root ball (to 1.73 theta), where the root's list was not
+ * computed: that can only prove less, each test being a proof on its own.  The deadline
+ * and the stop flag are looked at every 256 cells. */
 static void refine_cell(Refine *st, const double *c, double hv, const double *w, double hw,
                         int lv, int split, const Py_ssize_t *idx, Py_ssize_t n) {
     if (st->status != 1) return;

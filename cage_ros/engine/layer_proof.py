@@ -204,9 +204,15 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9) -> np.ndarray:
     """Numpy reference of the compiled cell test: for cells (voxel centre ``C[k]``, nominal
     rotation ``R[k]`` (3, 3), ``beta[k]``, reference point within ``delta`` of the centre),
     True where a test proves that every pose of the cell overlaps a hand segment ``(P, U,
-    L)``; box half extents ``e``."""
+    L)``; box half extents ``e``.  Cells with ``beta >= 1`` are never claimed."""
     C, R, beta = np.asarray(C, float), np.asarray(R, float), np.asarray(beta, float)
     K = len(C)
+    if np.any(beta >= 1):  # r >= 60°: the pierce reach A / (1 − β) is no bound; claim nothing
+        out = np.zeros(K, bool)
+        small = beta < 1
+        if small.any():
+            out[small] = blocked_cells(C[small], R[small], beta[small], delta, P, U, L, e, eps)
+        return out
     Pp = np.einsum("kmj,kji->kmi", P[None] - C[:, None], R)  # R^T (p - c)
     Up = np.einsum("mj,kji->kmi", U, R)
     out = np.zeros(K, bool)
