@@ -1073,7 +1073,7 @@ typedef struct {
  * computed: that can only prove less, each test being a proof on its own.  The deadline
  * and the stop flag are looked at every 256 cells. */
 static void refine_cell(Refine *st, const double *c, double hv, const double *w, double hw,
-                        int lv, int split, const Py_ssize_t *idx, Py_ssize_t n) {
+                        int lv, int split, const Py_ssize_t *idx, Py_ssize_t n, unsigned mask) {
     if (st->status != 1) return;
     if ((++st->ticks & 255) == 0) {
         if (*st->stop) { st->status = -2; return; }
@@ -1093,9 +1093,10 @@ static void refine_cell(Refine *st, const double *c, double hv, const double *w,
     if (lv > 0 && delta > 2 * sin(0.5 * chw * sqrt(3.0)) * st->rho) {
         double chv = 0.5 * hv;
         for (int q = 0; q < 8 && st->status == 1; q++) {
+            if (!(mask & (1u << q))) continue; /* not a voxel of the layer */
             double cc[3] = {c[0] + ((q & 1) ? chv : -chv), c[1] + ((q & 2) ? chv : -chv),
                             c[2] + ((q & 4) ? chv : -chv)};
-            refine_cell(st, cc, chv, w, hw, lv + 1, split, kept, nk);
+            refine_cell(st, cc, chv, w, hw, lv + 1, split, kept, nk, 255u);
         }
         return;
     }
@@ -1105,22 +1106,25 @@ static void refine_cell(Refine *st, const double *c, double hv, const double *w,
                 double cw[3] = {w[0] + (2 * a + 1 - m) * chw, w[1] + (2 * b + 1 - m) * chw,
                                 w[2] + (2 * k + 1 - m) * chw};
                 if (norm3(cw) - chw * sqrt(3.0) > st->theta) continue; /* misses the root ball */
-                refine_cell(st, c, hv, cw, chw, lv + 1, split, kept, nk);
+                refine_cell(st, c, hv, cw, chw, lv + 1, split, kept, nk, mask);
                 if (st->status != 1) return;
             }
 }
 
 /* layer_refine(P, U, L, e, centres (V,3), bases (N,9), theta, hv, split, depth, deadline,
- *              counts int64 (2 (depth+1),), stop uint8 (1,), rho) -> 1 proved, 0 a finest
- * cell unproven, -1 past the deadline (perf_counter seconds), -2 stopped (stop[0] set by
- * another caller).  Each (voxel of half-width hv, base) root cell is the ball of radius
- * theta about the base, split as refine_cell says.  On failure stop[0] is set. */
+ *              counts int64 (2 (depth+1),), stop uint8 (1,), rho, masks uint8 (V,)) -> 1
+ * proved, 0 a finest cell unproven, -1 past the deadline (perf_counter seconds), -2 stopped
+ * (stop[0] set by another caller).  Each (voxel of half-width hv, base) root cell is the
+ * ball of radius theta about the base, split as refine_cell says; the first split of root
+ * voxel k into 8 keeps only the octants whose bit is set in masks[k] (bit q: +x if q & 1,
+ * +y if q & 2, +z if q & 4), the others being no part of the set to prove.  On failure
+ * stop[0] is set. */
 static PyObject *py_layer_refine(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 14) {
-        PyErr_SetString(PyExc_TypeError, "layer_refine takes 14 arguments");
+    if (nargs != 15) {
+        PyErr_SetString(PyExc_TypeError, "layer_refine takes 15 arguments");
         return NULL;
     }
-    Py_buffer v[4], cb, bb, kb, sb;
+    Py_buffer v[4], cb, bb, kb, sb, mb;
     Segs S;
     if (parse_segs(args, v, &S) < 0) return NULL;
     int got = 0;
@@ -1137,9 +1141,11 @@ static PyObject *py_layer_refine(PyObject *self, PyObject *const *args, Py_ssize
     got = 3;
     if (get_buf(args[12], &sb, "B", 1) < 0) goto fail;
     got = 4;
+    if (get_buf(args[14], &mb, "B", 0) < 0) goto fail;
+    got = 5;
     Py_ssize_t V = cb.len / 24, N = bb.len / 72;
     if (cb.len != 24 * V || bb.len != 72 * N || depth < 0 || depth > 30 || split < 2
-        || kb.len != 16 * (depth + 1) || sb.len != 1) {
+        || kb.len != 16 * (depth + 1) || sb.len != 1 || mb.len != V) {
         PyErr_SetString(PyExc_ValueError, "layer_refine: bad arguments");
         goto fail;
     }
@@ -1151,11 +1157,12 @@ static PyObject *py_layer_refine(PyObject *self, PyObject *const *args, Py_ssize
     Refine st = {&S, idx, NULL, theta, rho, deadline, (int)depth, kb.buf, wk,
                  (volatile unsigned char *)sb.buf, 0, -1, 1};
     const double *C = cb.buf, *B = bb.buf, zero[3] = {0, 0, 0};
+    const unsigned char *masks = mb.buf;
     for (Py_ssize_t k = 0; k < V && st.status == 1; k++) {
         Py_ssize_t n = near_segments(&S, C + 3 * k, S.reach + hv * sqrt(3.0), idx);
         for (Py_ssize_t b = 0; b < N && st.status == 1; b++) {
             st.B = B + 9 * b;
-            refine_cell(&st, C + 3 * k, hv, zero, theta, 0, (int)split, idx, n);
+            refine_cell(&st, C + 3 * k, hv, zero, theta, 0, (int)split, idx, n, masks[k]);
         }
     }
     status = st.status;
@@ -1164,6 +1171,7 @@ static PyObject *py_layer_refine(PyObject *self, PyObject *const *args, Py_ssize
     free(wk); free(idx);
     for (int i = 0; i < 4; i++) PyBuffer_Release(&v[i]);
     PyBuffer_Release(&cb); PyBuffer_Release(&bb); PyBuffer_Release(&kb); PyBuffer_Release(&sb);
+    PyBuffer_Release(&mb);
     return PyLong_FromLong(status);
 fail:
     for (int i = 0; i < 4; i++) PyBuffer_Release(&v[i]);
@@ -1171,6 +1179,7 @@ fail:
     if (got > 1) PyBuffer_Release(&bb);
     if (got > 2) PyBuffer_Release(&kb);
     if (got > 3) PyBuffer_Release(&sb);
+    if (got > 4) PyBuffer_Release(&mb);
     return NULL;
 }
 
@@ -1190,7 +1199,8 @@ static PyMethodDef methods[] = {
     {"layer_cells", (PyCFunction)(void (*)(void))py_layer_cells, METH_FASTCALL,
      "layer_cells(P, U, L, e, centres, rotations, beta, delta, out)"},
     {"layer_refine", (PyCFunction)(void (*)(void))py_layer_refine, METH_FASTCALL,
-     "layer_refine(P, U, L, e, centres, bases, theta, hv, split, depth, deadline, counts, stop, rho)"},
+     "layer_refine(P, U, L, e, centres, bases, theta, hv, split, depth, deadline, counts, stop, rho, "
+     "masks)"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -79,6 +79,9 @@ except ImportError:  # pragma: no cover - the proof is then not attempted
 ROOT_ORIENTATIONS = 4608
 #: the root ball is split into ROOT_SPLIT³ ω-cubes (a split into 2³ would barely shrink it)
 ROOT_SPLIT = 4
+#: root cells hold ROOT_BLOCK³ voxels of the layer's grid (their first voxel split gives
+#: the layer's own voxels, and only those are kept); 2 measured 15–20 % faster than 1
+ROOT_BLOCK = 2
 #: at most this many splits below a root cell; a finest cell unproven ends the proof
 MAX_DEPTH = 8
 #: a voxel is split instead of the rotation cell when its half-diagonal exceeds β·ρ for the
@@ -292,6 +295,22 @@ def compiled_cells(C, R, beta, delta, P, U, L, e) -> np.ndarray:
     return out.astype(bool)
 
 
+def _root_voxels(grid: VoxelGrid, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """``(centres (V, 3), octant masks (V,) uint8, half-width)`` of the root voxels holding
+    the layer voxels ``idx`` (grid indices): blocks of ROOT_BLOCK³ (2 or 1) voxels."""
+    h = grid.voxel_size
+    if ROOT_BLOCK == 1:
+        return (np.ascontiguousarray(grid.centre(idx)), np.full(len(idx), 255, np.uint8), h / 2)
+    if ROOT_BLOCK != 2:
+        raise ValueError("ROOT_BLOCK must be 1 or 2")
+    blocks, inverse = np.unique(idx // 2, axis=0, return_inverse=True)
+    bits = ((idx[:, 0] & 1) | ((idx[:, 1] & 1) << 1) | ((idx[:, 2] & 1) << 2)).astype(np.uint8)
+    masks = np.zeros(len(blocks), np.uint8)
+    np.bitwise_or.at(masks, inverse.ravel(), (1 << bits).astype(np.uint8))
+    centres = np.asarray(grid.origin) + (2 * blocks + 1) * h
+    return np.ascontiguousarray(centres), masks, h
+
+
 def layer_proof(hand: HandGeometry, obj: ObjectShape, x0, grid: VoxelGrid, blocked: np.ndarray,
                 deadline: float, threads: int | None = None) -> LayerProof:
     """The window-layer proof (module docstring) for a box ``obj`` starting at ``x0``, on
@@ -310,7 +329,7 @@ def layer_proof(hand: HandGeometry, obj: ObjectShape, x0, grid: VoxelGrid, block
         return LayerProof(False, "window layer: no narrow layer before the boundary")
     dist, j, sizes = found
     layer_idx = np.argwhere(dist == j)
-    C = np.ascontiguousarray(grid.centre(layer_idx))
+    C, masks, hv = _root_voxels(grid, layer_idx)
     P, U, L = hand_segments(hand)
     e = np.asarray(obj.dimensions, float) / 2
     red = orientations.reduce(orientations.grid(ROOT_ORIENTATIONS), obj.symmetry)
@@ -320,11 +339,11 @@ def layer_proof(hand: HandGeometry, obj: ObjectShape, x0, grid: VoxelGrid, block
     n = max(1, min(threads or worker_count(), len(C)))
     counts = [np.zeros(2 * (MAX_DEPTH + 1), np.int64) for _ in range(n)]
     rho = RHO_SHARE * float(np.linalg.norm(e))
-    hv = grid.voxel_size / 2
 
     def run(i):
         return _compiled.layer_refine(P, U, L, e, np.ascontiguousarray(C[i::n]), bases, theta, hv,
-                                      ROOT_SPLIT, MAX_DEPTH, float(deadline), counts[i], stop, rho)
+                                      ROOT_SPLIT, MAX_DEPTH, float(deadline), counts[i], stop, rho,
+                                      np.ascontiguousarray(masks[i::n]))
 
     if n == 1:
         status = [run(0)]
@@ -333,7 +352,7 @@ def layer_proof(hand: HandGeometry, obj: ObjectShape, x0, grid: VoxelGrid, block
             status = list(pool.map(run, range(n)))
     total = np.sum(counts, axis=0).reshape(-1, 2)
     tested = int(total[:, 0].sum())
-    where = (f"layer {j} of the ball-free region ({len(C)} voxels of {grid.voxel_size:g} m, "
+    where = (f"layer {j} of the ball-free region ({len(layer_idx)} voxels of {grid.voxel_size:g} m, "
              f"{len(red.quaternions)} root orientation cells of {math.degrees(theta):.1f} deg)")
     if all(s == 1 for s in status):
         inside = grid.centre(np.argwhere((dist >= 0) & (dist < j)))

@@ -401,7 +401,7 @@ def test_the_refinement_proves_only_whole_root_cells_that_collide(brick):
             st = lp._compiled.layer_refine(P, U, L, e, np.ascontiguousarray(layer[vi[k]][None]),
                                            np.ascontiguousarray(bases[bi[k]].reshape(1, 9)), theta, H / 2,
                                            lp.ROOT_SPLIT, lp.MAX_DEPTH, time.perf_counter() + 30, counts,
-                                           np.zeros(1, np.uint8), rho)
+                                           np.zeros(1, np.uint8), rho, np.full(1, 255, np.uint8))
             assert st in (0, 1)
             c = counts.reshape(-1, 2)
             assert c[0, 0] == 1 and c[0, 1] == 1  # it was unproven at the root, as computed here
@@ -692,7 +692,8 @@ def test_brick_oc_1_is_certified_caged_by_the_window_layer(brick):
     last = int(np.max(np.flatnonzero(c[:, 0])))
     assert last >= 1 and c[last, 1] == 0 and np.all(c[last + 1:] == 0)
     assert np.all(c[:last, 1] > 0)  # each level was reached because the one above left cells
-    assert c[0, 0] == len(out.layer_voxels) * len(brick["bases"])  # every root cell once
+    # every root cell once: the blocks of 2x2x2 layer voxels times the root orientations
+    assert c[0, 0] == len(np.unique(np.asarray(out.layer_voxels) // lp.ROOT_BLOCK, axis=0)) * len(brick["bases"])
     assert c[1, 0] <= lp.ROOT_SPLIT ** 3 * c[0, 1]
     assert np.all(c[2:last + 1, 0] <= 8 * c[1:last, 1])
     assert len(out.inside) == int(np.sum((brick["dist"] >= 0) & (brick["dist"] < brick["j"])))
@@ -737,12 +738,13 @@ def test_kernels_reject_malformed_arguments(brick):
     def refine(**kw):
         a = dict(P=P, U=U, L=L, e=e, C=C, B=B, theta=theta, hv=H / 2, split=4, depth=lp.MAX_DEPTH,
                  deadline=time.perf_counter() + 5, counts=np.zeros(2 * (lp.MAX_DEPTH + 1), np.int64),
-                 stop=np.zeros(1, np.uint8), rho=0.04)
+                 stop=np.zeros(1, np.uint8), rho=0.04, masks=np.full(len(C), 255, np.uint8))
         a.update(kw)
         return lp._compiled.layer_refine(*a.values())
 
     bad = [dict(U=U[:-1]), dict(P=P[:, :2].copy()), dict(e=e[:2].copy()), dict(C=np.zeros(10)),
            dict(B=np.zeros(8)), dict(counts=np.zeros(5, np.int64)), dict(stop=np.zeros(2, np.uint8)),
+           dict(masks=np.zeros(len(C) + 1, np.uint8)), dict(masks=np.zeros(len(C), np.int64)),
            dict(split=1), dict(depth=31), dict(depth=-1), dict(P=P.astype(np.float32)),
            dict(counts=np.zeros(2 * (lp.MAX_DEPTH + 1), np.int32)), dict(L=np.ascontiguousarray(L).astype(int)),
            dict(P=np.asfortranarray(np.tile(P, (1, 2)))[:, :3]), dict(theta="x"), dict(C=[1.0, 2.0, 3.0])]
