@@ -41,6 +41,9 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-catkin-pkg</test_depend>
+  <!-- test/test_flake8.py, test/test_pep257.py -->
+  <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -46,10 +46,20 @@ if sys.prefix not in _prefixes:
     os.environ["AMENT_PREFIX_PATH"] = os.pathsep.join([sys.prefix, *_prefixes])
 
 
+@pytest.hookimpl(trylast=True)  # after the plugins' own pytest_configure (markers below)
 def pytest_configure(config):
     # lark (used by the rosidl parsers behind the message packages) imports sre_parse.
     config.addinivalue_line("filterwarnings", "ignore:module 'sre_parse' is deprecated:DeprecationWarning")
     config.addinivalue_line("filterwarnings", "ignore:module 'sre_constants' is deprecated:DeprecationWarning")
+    # the linter tests (test_flake8.py, test_pep257.py) are marked as in ROS 2 packages; the
+    # pytest plugins of ament_lint, ament_flake8 and ament_pep257 register these markers, and
+    # the lines below only where a plugin is not loaded (pytest -p no:...)
+    known = {line.split(":")[0].strip() for line in config.getini("markers")}
+    for name, what in (("linter", "a linter run on the package's code"),
+                       ("flake8", "flake8 with the ament settings (ament_flake8)"),
+                       ("pep257", "the docstring conventions (ament_pep257)")):
+        if name not in known:
+            config.addinivalue_line("markers", f"{name}: {what}")
 
 
 # ----------------------------------------------------------------------------- hypothesis
