@@ -10,7 +10,7 @@ import os
 
 from setuptools import Extension, find_packages, setup
 
-PACKAGE = "cage_ros"
+PACKAGE = 'cage_ros'
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
@@ -34,37 +34,37 @@ def share_tree(subdir):
         files = [os.path.relpath(os.path.join(dirpath, f), HERE) for f in sorted(filenames)]
         if files:
             rel = os.path.relpath(dirpath, HERE)
-            entries.append((os.path.join("share", PACKAGE, rel), files))
+            entries.append((os.path.join('share', PACKAGE, rel), files))
     return entries
 
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
-    description="Decide whether a robot hand cages an object (ROS 2 Jazzy).",
-    license="Apache-2.0",
-    maintainer="cage_ros maintainers",
-    maintainer_email="cage-ros-maintainers@example.com",
-    python_requires=">=3.10",
-    packages=find_packages(exclude=["test", "test.*"]),
-    package_data={PACKAGE: package_data_files(PACKAGE, "data")},
+    version='0.1.0',
+    description='Decide whether a robot hand cages an object (ROS 2 Jazzy).',
+    license='Apache-2.0',
+    maintainer='cage_ros maintainers',
+    maintainer_email='cage-ros-maintainers@example.com',
+    python_requires='>=3.10',
+    packages=find_packages(exclude=['test', 'test.*']),
+    package_data={PACKAGE: package_data_files(PACKAGE, 'data')},
     include_package_data=False,
     data_files=[
-        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
-        ("share/" + PACKAGE, ["package.xml"]),
-        *share_tree("launch"),
-        *share_tree("config"),
-        *share_tree("rviz"),  # issue 8: rviz/cage.rviz
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        *share_tree('launch'),
+        *share_tree('config'),
+        *share_tree('rviz'),  # issue 8: rviz/cage.rviz
     ],
     # the compiled pose and translation tests (cage_ros/engine/clearance.py has the same in numpy)
-    ext_modules=[Extension("cage_ros.engine._kernels", ["cage_ros/engine/_kernels.c"],
-                           extra_compile_args=["-O3", "-std=c99"])],
-    install_requires=["setuptools"],
+    ext_modules=[Extension('cage_ros.engine._kernels', ['cage_ros/engine/_kernels.c'],
+                           extra_compile_args=['-O3', '-std=c99'])],
+    install_requires=['setuptools'],
     zip_safe=False,
     entry_points={
-        "console_scripts": [
-            "cage-ros = cage_ros.tools.cli:main",
-            "cage_node = cage_ros.ros.node:main",
+        'console_scripts': [
+            'cage-ros = cage_ros.tools.cli:main',
+            'cage_node = cage_ros.ros.node:main',
         ],
     },
 )

@@ -36,7 +36,7 @@ def robot_points(hand_geometry, spacing: float) -> np.ndarray:
             lo, hi = v.min(axis=0), v.max(axis=0)
             mid = (lo[2] + hi[2]) / 2
             axes = [np.arange(lo[k], hi[k] + spacing / 2, spacing) for k in range(2)]
-            xy = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
+            xy = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 2)
             cand = np.column_stack([xy, np.full(len(xy), mid)])
             inside = np.all(cand @ piece.face_normals.T <= piece.support(piece.face_normals) + 1e-12, axis=1)
             pts.append(np.concatenate([cand[inside], v]))
@@ -79,14 +79,14 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
     reach = float(np.linalg.norm(half))
     m = int(np.ceil(reach / voxel_size))
     offsets = np.arange(-m, m + 1) * voxel_size
-    off = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1)
+    off = np.stack(np.meshgrid(offsets, offsets, offsets, indexing='ij'), axis=-1)
     labels = np.zeros((len(quaternions), n, n, n), dtype=np.uint16)
     boundary_labels = []
     for i, q in enumerate(quaternions):
         r = quat_to_matrix(q)
         # voxel x is blocked when a point p has x - p in -R·O, i.e. |R^T (p - x)| <= half
         stamp = np.all(np.abs((-off) @ r) <= half, axis=-1).astype(np.float32)
-        blocked = signal.fftconvolve(occupied, stamp, mode="same") > 0.5
+        blocked = signal.fftconvolve(occupied, stamp, mode='same') > 0.5
         lab, _ = ndimage.label(~blocked, structure=np.ones((3, 3, 3)))
         labels[i] = lab
         faces = np.concatenate([lab[0].ravel(), lab[-1].ravel(), lab[:, 0].ravel(), lab[:, -1].ravel(),
@@ -95,7 +95,7 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
     uf = _UnionFind()
     for i in range(len(quaternions)):
         for b in boundary_labels[i]:
-            uf.union(("inf",), (i, b))
+            uf.union(('inf',), (i, b))
     for i, j in edges:
         both = (labels[i] > 0) & (labels[j] > 0)
         keys = np.unique(labels[i][both].astype(np.int64) * 65536 + labels[j][both])
@@ -105,7 +105,7 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
     idx = tuple(int(np.floor((position[k] - origin[k]) / voxel_size)) for k in range(3))
     start_label = int(labels[start_orientation][idx])
     if start_label == 0:
-        return "UNCERTAIN", time.perf_counter() - t0
-    caged = uf.find((start_orientation, start_label)) != uf.find(("inf",))
-    return ("CAGED" if caged else "ESCAPES"), time.perf_counter() - t0
+        return 'UNCERTAIN', time.perf_counter() - t0
+    caged = uf.find((start_orientation, start_label)) != uf.find(('inf',))
+    return ('CAGED' if caged else 'ESCAPES'), time.perf_counter() - t0
 

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 import resource
 import sys
 import time
-from pathlib import Path
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--cube", type=float, required=True)
-    ap.add_argument("--orientations", type=int, required=True)
-    ap.add_argument("--mode", choices=("certified", "nominal", "baseline"), required=True)
-    ap.add_argument("--voxel", type=float, default=0.001)
+    ap.add_argument('--cube', type=float, required=True)
+    ap.add_argument('--orientations', type=int, required=True)
+    ap.add_argument('--mode', choices=('certified', 'nominal', 'baseline'), required=True)
+    ap.add_argument('--voxel', type=float, default=0.001)
     a = ap.parse_args()
 
     from cage_ros.engine import objects, orientations, parallel
@@ -28,7 +28,7 @@ def main() -> None:
     obj = objects.box([a.cube] * 3)
     start, ident = [0.0, 0.0, 0.015], [0.0, 0.0, 0.0, 1.0]
     out = {}
-    if a.mode == "baseline":
+    if a.mode == 'baseline':
         sys.path.insert(0, str(Path(__file__).resolve().parent))
         from baseline import baseline_check
 
@@ -49,11 +49,11 @@ def main() -> None:
         roi = region_of_interest(hand, obj, make_voxel_grid(hand, obj, spec), start)
         out.update(verdict=r.verdict.name, certified=r.certified, warm_s=warm, cold_s=cold,
                    evaluated=r.orientations_evaluated, voxels=roi.size, detail=r.detail)
-    out["rss_workers"] = parallel.worker_peak_rss()
+    out['rss_workers'] = parallel.worker_peak_rss()
     parallel.shutdown(wait=True)
-    out["rss_main"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    out['rss_main'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     print(json.dumps(out))
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     main()

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
@@ -37,7 +37,7 @@ def _rss_tree() -> tuple[int, list[tuple[str, int]]]:
     procs = []
     for p in me.children(recursive=True):
         try:
-            procs.append((" ".join(p.cmdline()[:3])[-60:], p.memory_info().rss))
+            procs.append((' '.join(p.cmdline()[:3])[-60:], p.memory_info().rss))
         except psutil.Error:
             continue
     return sum(r for _, r in procs), procs
@@ -54,12 +54,11 @@ def _rows(n: int = 48):
 
 
 def measure_dask() -> dict:
+    from cage_ros.tools.batch import check_rows_in_worker as check_rows
     from distributed import Client, LocalCluster
 
-    from cage_ros.tools.batch import check_rows_in_worker as check_rows
-
     t = time.perf_counter()
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host='127.0.0.1',
                            dashboard_address=None, worker_dashboard_address=None)
     client = Client(cluster)
     client.run(_noop)
@@ -80,18 +79,17 @@ def measure_dask() -> dict:
     per_worker = max(psutil.Process(p).memory_info().rss for p in worker_pids)
     client.close()
     cluster.close()
-    return dict(engine="dask", startup_s=startup, rss_idle=idle, rss_after=busy, worker_rss=per_worker,
+    return dict(engine='dask', startup_s=startup, rss_idle=idle, rss_after=busy, worker_rss=per_worker,
                 processes=len(procs), tasks_per_s=tasks, rows_per_s=rate,
                 verdicts=sorted({r.verdict for c in out for r in c}))
 
 
 def measure_ray() -> dict:
+    from cage_ros.tools.batch import check_rows_in_worker as check_rows
     import ray
 
-    from cage_ros.tools.batch import check_rows_in_worker as check_rows
-
     t = time.perf_counter()
-    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address="127.0.0.1",
+    ray.init(num_cpus=2, include_dashboard=False, _node_ip_address='127.0.0.1',
              log_to_driver=False, configure_logging=False)
     noop = ray.remote(num_cpus=1)(_noop)
     pids = set(ray.get([noop.remote(i) for i in range(8)]))
@@ -112,23 +110,23 @@ def measure_ray() -> dict:
     per_worker = 0
     for p in psutil.Process().children(recursive=True):
         try:
-            if "ray::" in " ".join(p.cmdline()) or "default_worker" in " ".join(p.cmdline()):
+            if 'ray::' in ' '.join(p.cmdline()) or 'default_worker' in ' '.join(p.cmdline()):
                 per_worker = max(per_worker, p.memory_info().rss)
         except psutil.Error:
             pass
     ray.shutdown()
-    return dict(engine="ray", startup_s=startup, rss_idle=idle, rss_after=busy, worker_rss=per_worker,
+    return dict(engine='ray', startup_s=startup, rss_idle=idle, rss_after=busy, worker_rss=per_worker,
                 processes=len(procs2), tasks_per_s=tasks, rows_per_s=rate, worker_pids=len(pids),
                 verdicts=sorted({r.verdict for c in out for r in c}))
 
 
 def main() -> int:
     results = []
-    for name, fn in (("dask", measure_dask), ("ray", measure_ray)):
+    for name, fn in (('dask', measure_dask), ('ray', measure_ray)):
         try:
-            __import__({"dask": "distributed", "ray": "ray"}[name])
+            __import__({'dask': 'distributed', 'ray': 'ray'}[name])
         except ImportError as exc:
-            print(f"{name}: not importable ({exc})")
+            print(f'{name}: not importable ({exc})')
             continue
         r = fn()
         results.append(r)
@@ -142,5 +140,5 @@ def main() -> int:
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

@@ -45,10 +45,10 @@ The scene ids are stable: ``<kind>-<n>``.
 
 from __future__ import annotations
 
-import math
-import sys
 from dataclasses import dataclass, field
 from functools import lru_cache
+import math
+import sys
 
 import numpy as np
 
@@ -64,7 +64,7 @@ CRITICAL_GAP = 2 * (PALM_RADIUS + LINKS[0] * math.cos(PAPER_ANGLES[0])) * math.s
 #: cubes within this distance (m) of the critical gap are reported separately
 NEAR_THRESHOLD = 0.0003
 
-LABELS = ("escapes", "caged", "unknown")
+LABELS = ('escapes', 'caged', 'unknown')
 
 
 @dataclass(frozen=True)
@@ -87,8 +87,8 @@ class Scene:
     hand_note: str
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float]
-    expected: str = "unknown"
-    basis: str = ""
+    expected: str = 'unknown'
+    basis: str = ''
     near_threshold: bool = False
     orientation_caged: bool = False
 
@@ -102,22 +102,22 @@ class Scene:
         return _object(self.shape)
 
     def describe_object(self) -> str:
-        if self.shape[0] == "box":
-            return "box " + "x".join(f"{d * 1000:g}" for d in self.shape[1]) + " mm"
-        if self.shape[0] == "cylinder":
+        if self.shape[0] == 'box':
+            return 'box ' + 'x'.join(f'{d * 1000:g}' for d in self.shape[1]) + ' mm'
+        if self.shape[0] == 'cylinder':
             h, r = self.shape[1]
-            return f"cylinder h {h * 1000:g} r {r * 1000:g} mm"
-        return f"mesh {self.shape[1]}"
+            return f'cylinder h {h * 1000:g} r {r * 1000:g} mm'
+        return f'mesh {self.shape[1]}'
 
 
 def joint_names() -> list[str]:
-    return [f"finger{f}_joint{j}" for f in range(8) for j in range(1, 5)]
+    return [f'finger{f}_joint{j}' for f in range(8) for j in range(1, 5)]
 
 
 def finger_angles(joints) -> np.ndarray:
     """(8, 4) joint angles (rad) of a scene's ``joints``."""
     m = dict(joints)
-    return np.array([[m[f"finger{f}_joint{j}"] for j in range(1, 5)] for f in range(8)])
+    return np.array([[m[f'finger{f}_joint{j}'] for j in range(1, 5)] for f in range(8)])
 
 
 @lru_cache(maxsize=256)
@@ -131,14 +131,14 @@ def _hand_geometry(joints):
 def _object(shape):
     from cage_ros.engine import objects
 
-    if shape[0] == "box":
+    if shape[0] == 'box':
         return objects.box(list(shape[1]))
-    if shape[0] == "cylinder":
+    if shape[0] == 'cylinder':
         return objects.cylinder(list(shape[1]))
-    if shape[0] == "mesh":
+    if shape[0] == 'mesh':
         return objects.from_triangles(mesh_triangles(shape[1], shape[2]), closed=True,
-                                      source=f"{shape[1]} (bench/general_family.py)")
-    raise ValueError(f"unknown shape {shape!r}")
+                                      source=f'{shape[1]} (bench/general_family.py)')
+    raise ValueError(f'unknown shape {shape!r}')
 
 
 # ----------------------------------------------------------------------- meshes in code
@@ -176,12 +176,12 @@ def _raw_triangles(name: str, params: tuple) -> np.ndarray:
     * ``ring`` ``(outer_radius, inner_radius, thickness, sides)``: a thin flat ring (a
       polygonal annulus extruded by ``thickness``).
     """
-    if name == "bracket":
+    if name == 'bracket':
         la, lb, w, t = params
         poly = np.array([[0, 0], [la, 0], [la, t], [t, t], [t, lb], [0, lb]], float)
         tris_xy = [(0, 1, 2), (0, 2, 3), (0, 3, 4), (0, 4, 5)]
         tris = _extrude(poly, tris_xy, w)
-    elif name == "ring":
+    elif name == 'ring':
         ro, ri, t, sides = params
         a = np.arange(int(sides)) * 2 * math.pi / int(sides)
         outer = np.column_stack([ro * np.cos(a), ro * np.sin(a)])
@@ -200,7 +200,7 @@ def _raw_triangles(name: str, params: tuple) -> np.ndarray:
             tris += [[dn(i_i), up(i_j), dn(i_j)], [dn(i_i), up(i_i), up(i_j)]]      # inner wall
         tris = np.array(tris, float)
     else:
-        raise ValueError(f"unknown mesh {name!r}")
+        raise ValueError(f'unknown mesh {name!r}')
     return tris
 
 
@@ -209,7 +209,7 @@ def solid_pieces(shape) -> list[np.ndarray]:
     solid — the same solid as :func:`mesh_triangles` bounds, centred the same way.  Used by
     the OMPL peer's collision check (bench/ompl_peer.py); boxes and cylinders are one
     piece (the engine's own polytope: ``ObjectShape.parts``)."""
-    if shape[0] != "mesh":
+    if shape[0] != 'mesh':
         return [p.vertices for p in _object(shape).parts]
     name, params = shape[1], shape[2]
     tris = mesh_triangles(name, params)
@@ -217,12 +217,12 @@ def solid_pieces(shape) -> list[np.ndarray]:
     shift = (raw.min(axis=0) + raw.max(axis=0)) / 2
     assert np.allclose(tris.reshape(-1, 3), raw - shift)
     pieces = []
-    if name == "bracket":
+    if name == 'bracket':
         la, lb, w, t = params
         for (x0, x1, y0, y1) in ((0, la, 0, t), (0, t, 0, lb)):
             pieces.append(np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1)
                                     for z in (-w / 2, w / 2)], float))
-    elif name == "ring":
+    elif name == 'ring':
         ro, ri, t, sides = params
         n = int(sides)
         a = np.arange(n) * 2 * math.pi / n
@@ -305,10 +305,10 @@ def _joints_fingers(rng) -> tuple[tuple[tuple[str, float], ...], str]:
     deltas = {}
     for f in fingers:
         for j in range(1, 5):
-            deltas[f"finger{f}_joint{j}"] = math.radians(float(rng.uniform(-15.0, 15.0)))
+            deltas[f'finger{f}_joint{j}'] = math.radians(float(rng.uniform(-15.0, 15.0)))
     joints = tuple((n, PAPER_ANGLES[int(n[-1]) - 1] + deltas.get(n, 0.0)) for n in joint_names())
-    note = "fingers " + ",".join(map(str, fingers)) + " changed by " + ", ".join(
-        f"{math.degrees(deltas[f'finger{f}_joint{j}']):+.0f}" for f in fingers for j in range(1, 5)) + "°"
+    note = 'fingers ' + ','.join(map(str, fingers)) + ' changed by ' + ', '.join(
+        f"{math.degrees(deltas[f'finger{f}_joint{j}']):+.0f}" for f in fingers for j in range(1, 5)) + '°'
     return joints, note
 
 
@@ -330,23 +330,23 @@ def _place(rng, joints, shape, centre_z: float, spread: float, random_orientatio
 def _hand_draw(rng) -> tuple[tuple, str]:
     if rng.random() < 0.5:
         factor = float(rng.uniform(0.7, 1.15))
-        return _joints_scaled(factor), f"all joints x{factor:.2f}"
+        return _joints_scaled(factor), f'all joints x{factor:.2f}'
     return _joints_fingers(rng)
 
 
 #: (kind, shape, how many) of the randomly posed general shapes
 GENERAL = (
-    ("plate", ("box", (0.030, 0.030, 0.004)), 5),
-    ("plate", ("box", (0.025, 0.020, 0.006)), 5),
-    ("rod", ("box", (0.006, 0.006, 0.035)), 4),
-    ("rod", ("box", (0.008, 0.008, 0.030)), 4),
-    ("brick", ("box", (0.012, 0.018, 0.024)), 4),
-    ("brick", ("box", (0.010, 0.015, 0.020)), 3),
-    ("brick", ("box", (0.014, 0.016, 0.020)), 3),
-    ("cylinder", ("cylinder", (0.024, 0.006)), 2),
-    ("cylinder", ("cylinder", (0.030, 0.004)), 1),
-    ("bracket", ("mesh", "bracket", (0.020, 0.016, 0.010, 0.003)), 2),
-    ("ring", ("mesh", "ring", (0.010, 0.008, 0.002, 16)), 2),
+    ('plate', ('box', (0.030, 0.030, 0.004)), 5),
+    ('plate', ('box', (0.025, 0.020, 0.006)), 5),
+    ('rod', ('box', (0.006, 0.006, 0.035)), 4),
+    ('rod', ('box', (0.008, 0.008, 0.030)), 4),
+    ('brick', ('box', (0.012, 0.018, 0.024)), 4),
+    ('brick', ('box', (0.010, 0.015, 0.020)), 3),
+    ('brick', ('box', (0.014, 0.016, 0.020)), 3),
+    ('cylinder', ('cylinder', (0.024, 0.006)), 2),
+    ('cylinder', ('cylinder', (0.030, 0.004)), 1),
+    ('bracket', ('mesh', 'bracket', (0.020, 0.016, 0.010, 0.003)), 2),
+    ('ring', ('mesh', 'ring', (0.010, 0.008, 0.002, 16)), 2),
 )
 #: cube edges (m), paper hand unperturbed
 CUBES = tuple(round(0.0160 + 0.0002 * k, 4) for k in range(7))
@@ -366,7 +366,7 @@ def family(seed: int = SEED) -> list[Scene]:
 
     def next_id(kind):
         counts[kind] = counts.get(kind, 0) + 1
-        return f"{kind}-{counts[kind]}"
+        return f'{kind}-{counts[kind]}'
 
     for kind, shape, n in GENERAL:
         made = 0
@@ -383,7 +383,7 @@ def family(seed: int = SEED) -> list[Scene]:
     from cage_ros.engine.cobstacle import point_in_collision
 
     for a in CUBES:
-        shape = ("box", (a, a, a))
+        shape = ('box', (a, a, a))
         circum = objects.sphere([a * math.sqrt(3) / 2])
         while True:
             spot = _place(rng, paper, shape, centre_z=0.018, spread=0.0005)
@@ -391,17 +391,17 @@ def family(seed: int = SEED) -> list[Scene]:
                                                            np.array(spot[0]), np.eye(3)):
                 break
         near = abs(a - CRITICAL_GAP) <= NEAR_THRESHOLD
-        label = "escapes" if a < CRITICAL_GAP else "caged"
+        label = 'escapes' if a < CRITICAL_GAP else 'caged'
         basis = (f"geometry: edge {a * 1000:.1f} mm {'<' if a < CRITICAL_GAP else '>'} the paper hand's "
-                 f"widest gap {CRITICAL_GAP * 1000:.3f} mm between two vertical second links "
-                 + ("(face-on it passes)" if a < CRITICAL_GAP else "(its inscribed ball cannot pass)")
+                 f'widest gap {CRITICAL_GAP * 1000:.3f} mm between two vertical second links '
+                 + ('(face-on it passes)' if a < CRITICAL_GAP else '(its inscribed ball cannot pass)')
                  + "; the start's circumscribed sphere is free, so every orientation is reachable")
-        scenes.append(Scene(next_id("cube"), "cube", shape, paper, "paper hand", *spot,
+        scenes.append(Scene(next_id('cube'), 'cube', shape, paper, 'paper hand', *spot,
                             expected=label, basis=basis, near_threshold=near))
 
     for dims, factor in ORIENTATION_CAGED:
         joints = _joints_scaled(factor)
-        shape = ("box", dims)
+        shape = ('box', dims)
         angles = finger_angles(joints)
         gap = widest_gap(angles)
         z_lo, z_hi = slab_window(angles[0], angles[1], dims[0])
@@ -409,13 +409,13 @@ def family(seed: int = SEED) -> list[Scene]:
             spot = _place(rng, joints, shape, centre_z=0.017, spread=0.001)
             if spot is not None:
                 break
-        basis = (f"inscribed ball (diameter {dims[0] * 1000:.1f} mm) < widest gap {gap * 1000:.2f} mm, "
-                 f"so the ball escapes; a {dims[0] * 1000:.1f} mm slab between two fingers clears them "
-                 f"only for z in [{z_lo * 1000:.1f}, {z_hi * 1000:.1f}] mm ({(z_hi - z_lo) * 1000:.1f} mm), "
+        basis = (f'inscribed ball (diameter {dims[0] * 1000:.1f} mm) < widest gap {gap * 1000:.2f} mm, '
+                 f'so the ball escapes; a {dims[0] * 1000:.1f} mm slab between two fingers clears them '
+                 f'only for z in [{z_lo * 1000:.1f}, {z_hi * 1000:.1f}] mm ({(z_hi - z_lo) * 1000:.1f} mm), '
                  f"less than the brick's other edges {dims[1] * 1000:.1f} and {dims[2] * 1000:.1f} mm; "
                  "evidence: the OMPL peer's long attack finds no escape")
-        scenes.append(Scene(next_id("brick-oc"), "brick-oc", shape, joints, f"all joints x{factor:.2f}",
-                            *spot, expected="caged", basis=basis, orientation_caged=True))
+        scenes.append(Scene(next_id('brick-oc'), 'brick-oc', shape, joints, f'all joints x{factor:.2f}',
+                            *spot, expected='caged', basis=basis, orientation_caged=True))
     return scenes
 
 
@@ -425,13 +425,13 @@ def by_id(scenes=None) -> dict[str, Scene]:
 
 def main() -> int:
     scenes = family()
-    print(f"{len(scenes)} scenes (seed {SEED}); critical gap {CRITICAL_GAP * 1000:.3f} mm")
+    print(f'{len(scenes)} scenes (seed {SEED}); critical gap {CRITICAL_GAP * 1000:.3f} mm')
     for s in scenes:
-        flags = ("near-threshold " if s.near_threshold else "") + ("orientation-caged" if s.orientation_caged else "")
-        print(f"{s.id:12s} {s.describe_object():30s} {s.hand_note:55s} z={s.position[2] * 1000:5.1f} mm "
-              f"{s.expected:8s} {flags}")
+        flags = ('near-threshold ' if s.near_threshold else '') + ('orientation-caged' if s.orientation_caged else '')
+        print(f'{s.id:12s} {s.describe_object():30s} {s.hand_note:55s} z={s.position[2] * 1000:5.1f} mm '
+              f'{s.expected:8s} {flags}')
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

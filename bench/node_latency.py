@@ -12,40 +12,39 @@ whether the verdict for the last state arrived (no backlog: the node takes the n
 from __future__ import annotations
 
 import os
+from pathlib import Path
 import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 DURATION_S = 12.0
 RATE_HZ = 100.0
 
 
-def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = "certified") -> dict:
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    os.environ.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
+def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = 'certified') -> dict:
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    os.environ.setdefault('ROS_DOMAIN_ID', str(150 + os.getpid() % 50))
+    from cage_ros.model.hand import Hand
+    from cage_ros_interfaces.msg import CageVerdict
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from cage_ros.model.hand import Hand
-    from cage_ros_interfaces.msg import CageVerdict
-
-    exe = Path(sys.executable).with_name("cage_node")
-    cmd = [str(exe) if exe.exists() else "cage_node", "--ros-args", "-p", f"voxel_size:={voxel}",
-           "-p", f"orientation_samples:={orientations}", "-p", f"mode:={mode}"]
+    exe = Path(sys.executable).with_name('cage_node')
+    cmd = [str(exe) if exe.exists() else 'cage_node', '--ros-args', '-p', f'voxel_size:={voxel}',
+           '-p', f'orientation_samples:={orientations}', '-p', f'mode:={mode}']
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rclpy.init()
-    node = rclpy.create_node("cage_latency_bench")
+    node = rclpy.create_node('cage_latency_bench')
     arrivals: list[tuple[int, float, int]] = []
     latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-    node.create_subscription(CageVerdict, "/cage_node/verdict",
+    node.create_subscription(CageVerdict, '/cage_node/verdict',
                              lambda m: arrivals.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
                                                         time.time(), m.verdict)), latched)
-    pub = node.create_publisher(JointState, "/joint_states", 10)
+    pub = node.create_publisher(JointState, '/joint_states', 10)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     hand = Hand.paper()
@@ -83,7 +82,7 @@ def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = "certifi
         except subprocess.TimeoutExpired:
             proc.kill()
     sent_set = set(sent)
-    names = {0: "UNKNOWN", 1: "CAGED", 2: "ESCAPES", 3: "UNCERTAIN", 4: "IN_COLLISION"}
+    names = {0: 'UNKNOWN', 1: 'CAGED', 2: 'ESCAPES', 3: 'UNCERTAIN', 4: 'IN_COLLISION'}
     first: dict[int, tuple[float, int]] = {}
     final: dict[int, tuple[float, int]] = {}
     for stamp, arr, verdict in arrivals:
@@ -95,28 +94,28 @@ def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = "certifi
     counts: dict[str, int] = {}
     for _, v in first.values():
         counts[names.get(v, str(v))] = counts.get(names.get(v, str(v)), 0) + 1
-    out = {"sent": len(sent), "verdicts": len(lat),
-           "median_s": statistics.median(lat) if lat else None,
-           "p95_s": lat[int(0.95 * (len(lat) - 1))] if lat else None,
-           "first_verdicts": counts,
-           "refined": len(refined),
-           "refined_median_s": statistics.median(refined) if refined else None,
-           "last_answered": sent[-1] in first if sent else False}
-    print(f"\nNode latency ({orientations} orientations, {voxel:g} m, {mode}; joint_states at "
-          f"{RATE_HZ:.0f} Hz for {DURATION_S:.0f} s, hand closing and opening)")
+    out = {'sent': len(sent), 'verdicts': len(lat),
+           'median_s': statistics.median(lat) if lat else None,
+           'p95_s': lat[int(0.95 * (len(lat) - 1))] if lat else None,
+           'first_verdicts': counts,
+           'refined': len(refined),
+           'refined_median_s': statistics.median(refined) if refined else None,
+           'last_answered': sent[-1] in first if sent else False}
+    print(f'\nNode latency ({orientations} orientations, {voxel:g} m, {mode}; joint_states at '
+          f'{RATE_HZ:.0f} Hz for {DURATION_S:.0f} s, hand closing and opening)')
     print(f"  states sent {out['sent']}, states answered {out['verdicts']} (the node skips states "
-          f"that arrive while it computes: it always takes the newest)")
+          f'that arrive while it computes: it always takes the newest)')
     print(f"  first verdict per state: median latency {_s(out['median_s'])}, p95 {_s(out['p95_s'])}; "
           f"verdicts {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}")
-    tail = "" if not refined else f", median latency of the refined verdict {_s(out['refined_median_s'])}"
+    tail = '' if not refined else f", median latency of the refined verdict {_s(out['refined_median_s'])}"
     print(f"  refined afterwards (UNCERTAIN first, no newer state came): {out['refined']}{tail}")
     print(f"  verdict for the last state: {'yes' if out['last_answered'] else 'NO (backlog or lost)'}")
     return out
 
 
 def _s(x) -> str:
-    return "-" if x is None else f"{x:.3f} s"
+    return '-' if x is None else f'{x:.3f} s'
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     measure(*(int(a) if i == 0 else float(a) if i == 1 else a for i, a in enumerate(sys.argv[1:])))

@@ -47,15 +47,15 @@ node): ``compute_time`` is "warm".
 from __future__ import annotations
 
 import argparse
+from dataclasses import asdict, dataclass
 import json
 import math
 import os
+from pathlib import Path
 import statistics
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -64,7 +64,7 @@ sys.path.insert(0, str(HERE))
 
 import general_family  # noqa: E402
 
-PLANNERS = ("RRT", "KPIECE1")
+PLANNERS = ('RRT', 'KPIECE1')
 #: a pose whose clearance bound is at most this (m) counts as touching
 CONTACT_TOL = 1e-8
 #: most clearance evaluations per OMPL edge's proof (beyond: the edge is refused)
@@ -74,8 +74,8 @@ MIN_PROOF_CLEARANCE = 2e-6
 #: displacement (m) between the quick-refusal samples of an edge
 PRECHECK_STEP = 0.001
 #: the peer's runs in the quick bench and the scenes of `--quick`
-QUICK_SCENES = ("plate-1", "plate-6", "rod-1", "rod-5", "brick-1", "brick-5", "cylinder-1",
-                "bracket-1", "ring-1", "cube-1", "cube-4", "cube-7", "brick-oc-1")
+QUICK_SCENES = ('plate-1', 'plate-6', 'rod-1', 'rod-5', 'brick-1', 'brick-5', 'cylinder-1',
+                'bracket-1', 'ring-1', 'cube-1', 'cube-4', 'cube-7', 'brick-oc-1')
 
 
 # ======================================================================================
@@ -261,7 +261,7 @@ class PeerRun:
     verified: bool
     seconds: float
     poses: int = 0
-    why: str = ""
+    why: str = ''
     path: list | None = None
 
 
@@ -394,10 +394,9 @@ def to_project_path(states: list[tuple[np.ndarray, np.ndarray]], start) -> list:
 
 def plan_run(scene, planner: str, seed: int, budget: float, sat: SolidSAT | None = None) -> PeerRun:
     """Plan an escape for ``scene`` with OMPL ``planner`` (seed already set) for ``budget`` s."""
+    from cage_ros.engine.escape import final_pose_is_clear, verify_path
     import ompl.base as ob
     import ompl.geometric as og
-
-    from cage_ros.engine.escape import final_pose_is_clear, verify_path
 
     hand, obj = scene.hand_geometry(), scene.object()
     sat = sat or SolidSAT(hand, general_family.solid_pieces(scene.shape))
@@ -474,8 +473,8 @@ def plan_run(scene, planner: str, seed: int, budget: float, sat: SolidSAT | None
     rot.x, rot.y, rot.z, rot.w = map(float, scene.orientation)
     ss.setStartState(st)
     ss.setGoal(goal)
-    p = {"RRT": og.RRT, "KPIECE1": og.KPIECE1}[planner](si)
-    if hasattr(p, "setRange"):
+    p = {'RRT': og.RRT, 'KPIECE1': og.KPIECE1}[planner](si)
+    if hasattr(p, 'setRange'):
         p.setRange(0.008)
     ss.setPlanner(p)
     t0 = time.perf_counter()
@@ -483,7 +482,7 @@ def plan_run(scene, planner: str, seed: int, budget: float, sat: SolidSAT | None
     exact = bool(ss.haveExactSolutionPath())
     run = PeerRun(scene.id, planner, seed, budget, exact, False, budget)
     if not exact:
-        run.why = "no exact solution within the budget"
+        run.why = 'no exact solution within the budget'
         return run
     states = [xq(s) for s in ss.getSolutionPath().getStates()]
     poses = to_project_path(states, (scene.position, scene.orientation))
@@ -517,20 +516,20 @@ def peer_runs(scene_ids, planners, seeds, budget, keep_paths=False, timeout_per_
     runs = []
     for planner in planners:
         for seed in seeds:
-            cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--planner", planner,
-                   "--seed", str(seed), "--peer-budget", str(budget), "--scenes", ",".join(scene_ids)]
+            cmd = [sys.executable, str(Path(__file__).resolve()), '--worker', '--planner', planner,
+                   '--seed', str(seed), '--peer-budget', str(budget), '--scenes', ','.join(scene_ids)]
             if keep_paths:
-                cmd.append("--keep-paths")
+                cmd.append('--keep-paths')
             proc = subprocess.run(cmd, capture_output=True, text=True,
                                   timeout=len(scene_ids) * (budget + timeout_per_scene) + 60)
             got = {}
             for line in proc.stdout.splitlines():
-                if line.startswith("{"):
+                if line.startswith('{'):
                     d = json.loads(line)
-                    got[d["scene"]] = PeerRun(**d)
+                    got[d['scene']] = PeerRun(**d)
             for sid in scene_ids:
                 runs.append(got.get(sid) or PeerRun(sid, planner, seed, budget, False, False, budget,
-                                                    why=f"worker failed: {proc.stderr.strip()[-200:]}"))
+                                                    why=f'worker failed: {proc.stderr.strip()[-200:]}'))
     return runs
 
 
@@ -560,21 +559,21 @@ def our_runs(scene_ids, budget: float | None, orientations: int = 4608, voxel: f
     spec = GridSpec(voxel_size=voxel, orientations=orientations)
     # warm-up: grids loaded, workers started
     check_cage(Hand.paper().geometry(), objects.box([0.02] * 3), [0, 0, 0.015], [0, 0, 0, 1],
-               grid=spec, mode="certified", time_budget=budget)
+               grid=spec, mode='certified', time_budget=budget)
     scenes = general_family.by_id()
     out = []
     for sid in scene_ids:
         s = scenes[sid]
         clear_cache()
         r = check_cage(s.hand_geometry(), s.object(), s.position, s.orientation, grid=spec,
-                       mode="certified", time_budget=budget)
+                       mode='certified', time_budget=budget)
         ok = None
-        if r.verdict.name == "ESCAPES":
+        if r.verdict.name == 'ESCAPES':
             ok = bool(verify_path(s.hand_geometry(), s.object(), r.escape_path,
                                   start=(np.array(s.position), np.array(s.orientation)))[0])
         out.append(OurRun(sid, r.verdict.name, bool(r.certified), float(r.compute_time), ok,
                           r.detail[:120]))
-        print(f"  ours {sid:12s} {r.verdict.name:10s} {r.compute_time:7.3f} s", file=sys.stderr, flush=True)
+        print(f'  ours {sid:12s} {r.verdict.name:10s} {r.compute_time:7.3f} s', file=sys.stderr, flush=True)
     return out
 
 
@@ -587,7 +586,7 @@ def ball_escapes(scene, budget: float = 5.0) -> str:
 
     r = min(scene.shape[1]) / 2
     res = check_cage(scene.hand_geometry(), objects.sphere([r]), scene.position, [0, 0, 0, 1],
-                     grid=GridSpec(voxel_size=0.001, orientations=72), mode="certified", time_budget=budget)
+                     grid=GridSpec(voxel_size=0.001, orientations=72), mode='certified', time_budget=budget)
     return res.verdict.name
 
 
@@ -615,64 +614,64 @@ def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, 
         unverified = sum(r.found and not r.verified for p in planners for r in per[p])
         peer = min(med.values())
         known = s.expected
-        if any(solved.values()) or (o and o.verdict == "ESCAPES" and o.path_ok):
-            known_now = "escapes (verified path)"
+        if any(solved.values()) or (o and o.verdict == 'ESCAPES' and o.path_ok):
+            known_now = 'escapes (verified path)'
         else:
-            known_now = known + (" (" + ("geometry" if s.kind == "cube" else "argument + peer") + ")"
-                                 if known != "unknown" else "")
+            known_now = known + (' (' + ('geometry' if s.kind == 'cube' else 'argument + peer') + ')'
+                                 if known != 'unknown' else '')
         ratio = (peer / o.compute_time) if o and o.compute_time > 0 else math.nan
         if o:
             warm.append(o.compute_time)
             if s.near_threshold:
                 near += 1
-                uncertain_near += o.verdict == "UNCERTAIN"
+                uncertain_near += o.verdict == 'UNCERTAIN'
             else:
                 nonnear += 1
-                uncertain += o.verdict == "UNCERTAIN"
-            if o.verdict == "ESCAPES" or any(solved.values()):
+                uncertain += o.verdict == 'UNCERTAIN'
+            if o.verdict == 'ESCAPES' or any(solved.values()):
                 escapes_rows += 1
-                faster += o.verdict == "ESCAPES" and o.compute_time < peer
+                faster += o.verdict == 'ESCAPES' and o.compute_time < peer
             if s.orientation_caged:
-                oc.append((sid, o.verdict, o.compute_time, balls.get(sid, "-")))
+                oc.append((sid, o.verdict, o.compute_time, balls.get(sid, '-')))
         rows.append([sid, s.describe_object(), s.hand_note[:34], known_now,
-                     (o.verdict + ("" if o.certified or o.verdict == "UNCERTAIN" else " (not certified)"))
-                     if o else "-",
-                     f"{o.compute_time:.2f}" if o else "-",
-                     *[f"{med[p]:.2f} ({solved[p]}/{len(per[p])})" for p in planners],
-                     f"{ratio:.2f}" if ratio == ratio else "-",
-                     ("near-threshold " if s.near_threshold else "") + ("orientation-caged " if s.orientation_caged else "")
-                     + (f"{unverified} unverified peer path(s)" if unverified else "")])
-    header = ["scene", "object", "hand", "label (how known)", "ours", "ours s",
-              *[f"{p} median s (verified/runs)" for p in planners], "peer/ours", "notes"]
-    print(f"\nGeneral family: ours = certified, 1 mm voxels, 4608 orientations, budget {budget:g} s; "
+                     (o.verdict + ('' if o.certified or o.verdict == 'UNCERTAIN' else ' (not certified)'))
+                     if o else '-',
+                     f'{o.compute_time:.2f}' if o else '-',
+                     *[f'{med[p]:.2f} ({solved[p]}/{len(per[p])})' for p in planners],
+                     f'{ratio:.2f}' if ratio == ratio else '-',
+                     ('near-threshold ' if s.near_threshold else '') + ('orientation-caged ' if s.orientation_caged else '')
+                     + (f'{unverified} unverified peer path(s)' if unverified else '')])
+    header = ['scene', 'object', 'hand', 'label (how known)', 'ours', 'ours s',
+              *[f'{p} median s (verified/runs)' for p in planners], 'peer/ours', 'notes']
+    print(f'\nGeneral family: ours = certified, 1 mm voxels, 4608 orientations, budget {budget:g} s; '
           f"peer = OMPL {', '.join(planners)}, seeds {','.join(map(str, seeds))}, {peer_budget:g} s per run "
           f"(a failure counts as {peer_budget:g} s); peer/ours uses the faster planner's median")
-    print("| " + " | ".join(header) + " |")
-    print("|" + "---|" * len(header))
+    print('| ' + ' | '.join(header) + ' |')
+    print('|' + '---|' * len(header))
     for r in rows:
-        print("| " + " | ".join(str(c) for c in r) + " |")
+        print('| ' + ' | '.join(str(c) for c in r) + ' |')
     summary = {
-        "escapes_scenes": escapes_rows,
-        "ours_faster": faster,
-        "ours_faster_share": faster / escapes_rows if escapes_rows else math.nan,
-        "median_warm_compute_time": _median(warm),
-        "uncertain_share_non_near": uncertain / nonnear if nonnear else math.nan,
-        "uncertain_near": f"{uncertain_near}/{near}",
-        "orientation_caged": oc,
-        "peer_unverified_paths": sum(r.found and not r.verified for r in runs),
+        'escapes_scenes': escapes_rows,
+        'ours_faster': faster,
+        'ours_faster_share': faster / escapes_rows if escapes_rows else math.nan,
+        'median_warm_compute_time': _median(warm),
+        'uncertain_share_non_near': uncertain / nonnear if nonnear else math.nan,
+        'uncertain_near': f'{uncertain_near}/{near}',
+        'orientation_caged': oc,
+        'peer_unverified_paths': sum(r.found and not r.verified for r in runs),
     }
-    print("\n| total | figure | target |")
-    print("|---|---|---|")
-    print(f"| ESCAPES scenes where ours is faster than the peer | {faster}/{escapes_rows} "
+    print('\n| total | figure | target |')
+    print('|---|---|---|')
+    print(f'| ESCAPES scenes where ours is faster than the peer | {faster}/{escapes_rows} '
           f"({summary['ours_faster_share']:.0%}) | ≥ 80 % |")
     print(f"| median warm compute_time (all scenes) | {summary['median_warm_compute_time']:.3f} s | ≤ 0.05 s (ESCAPES) |")
-    esc_times = [o.compute_time for o in ours if o.verdict == "ESCAPES"]
-    print(f"| median warm compute_time of our ESCAPES | {_median(esc_times):.3f} s | ≤ 0.05 s |")
-    print(f"| UNCERTAIN, non-colliding scenes (near-threshold cubes apart) | {uncertain}/{nonnear} "
+    esc_times = [o.compute_time for o in ours if o.verdict == 'ESCAPES']
+    print(f'| median warm compute_time of our ESCAPES | {_median(esc_times):.3f} s | ≤ 0.05 s |')
+    print(f'| UNCERTAIN, non-colliding scenes (near-threshold cubes apart) | {uncertain}/{nonnear} '
           f"({summary['uncertain_share_non_near']:.0%}) | ≤ 5 % |")
     print(f"| UNCERTAIN, near-threshold cubes (±0.3 mm) | {summary['uncertain_near']} | reported apart |")
     for sid, v, t, ball in oc:
-        print(f"| orientation-caged {sid} | {v} in {t:.2f} s (inscribed ball: {ball}) | CAGED ≤ 2 s |")
+        print(f'| orientation-caged {sid} | {v} in {t:.2f} s (inscribed ball: {ball}) | CAGED ≤ 2 s |')
     print(f"| peer paths that failed verify_path | {summary['peer_unverified_paths']} | 0 expected |")
     return summary
 
@@ -684,7 +683,7 @@ def measure() -> None:
 
     rng = np.random.default_rng(1)
     scenes = general_family.by_id()
-    for sid in ("plate-1", "brick-1", "cylinder-1", "bracket-1", "ring-1"):
+    for sid in ('plate-1', 'brick-1', 'cylinder-1', 'bracket-1', 'ring-1'):
         s = scenes[sid]
         hand, obj = s.hand_geometry(), s.object()
         sat = SolidSAT(hand, general_family.solid_pieces(s.shape))
@@ -697,39 +696,39 @@ def measure() -> None:
         b = [clearance(hand, obj, x, r) for x, r in zip(xs, rots)]
         t_eng = (time.perf_counter() - t) / 60
         agree = sum((p > CONTACT_TOL) == (q > CONTACT_TOL) for p, q in zip(a, b))
-        print(f"{sid:12s} peer check {t_sat * 1e3:.2f} ms, engine clearance {t_eng * 1e3:.2f} ms, "
-              f"free/colliding agree on {agree}/60")
+        print(f'{sid:12s} peer check {t_sat * 1e3:.2f} ms, engine clearance {t_eng * 1e3:.2f} ms, '
+              f'free/colliding agree on {agree}/60')
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help=f"only {len(QUICK_SCENES)} scenes, 2 seeds, short budgets")
-    ap.add_argument("--scenes", default="", help="comma-separated scene ids (default: the whole family)")
-    ap.add_argument("--budget", type=float, default=None,
+    ap.add_argument('--quick', action='store_true', help=f'only {len(QUICK_SCENES)} scenes, 2 seeds, short budgets')
+    ap.add_argument('--scenes', default='', help='comma-separated scene ids (default: the whole family)')
+    ap.add_argument('--budget', type=float, default=None,
                     help="our certified time budget per scene (s; default: the engine's default, 20 s)")
-    ap.add_argument("--peer-budget", type=float, default=None, help="the peer's budget per run (s; default 5, quick 2)")
-    ap.add_argument("--seeds", default="", help="comma-separated OMPL seeds (default 1,2,3; quick 1,2)")
-    ap.add_argument("--planners", default=",".join(PLANNERS))
-    ap.add_argument("--no-ours", action="store_true", help="only the peer")
-    ap.add_argument("--json", default="", help="also write the per-run results to this file")
-    ap.add_argument("--from-json", default="", help="print the tables again from a --json file of an earlier run")
-    ap.add_argument("--measure", action="store_true", help="only time the peer's pose check against the engine's")
-    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--planner", default="RRT", help=argparse.SUPPRESS)
-    ap.add_argument("--seed", type=int, default=1, help=argparse.SUPPRESS)
-    ap.add_argument("--keep-paths", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument('--peer-budget', type=float, default=None, help="the peer's budget per run (s; default 5, quick 2)")
+    ap.add_argument('--seeds', default='', help='comma-separated OMPL seeds (default 1,2,3; quick 1,2)')
+    ap.add_argument('--planners', default=','.join(PLANNERS))
+    ap.add_argument('--no-ours', action='store_true', help='only the peer')
+    ap.add_argument('--json', default='', help='also write the per-run results to this file')
+    ap.add_argument('--from-json', default='', help='print the tables again from a --json file of an earlier run')
+    ap.add_argument('--measure', action='store_true', help="only time the peer's pose check against the engine's")
+    ap.add_argument('--worker', action='store_true', help=argparse.SUPPRESS)
+    ap.add_argument('--planner', default='RRT', help=argparse.SUPPRESS)
+    ap.add_argument('--seed', type=int, default=1, help=argparse.SUPPRESS)
+    ap.add_argument('--keep-paths', action='store_true', help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.measure:
         measure()
         return 0
     if a.from_json:
         d = json.loads(Path(a.from_json).read_text())
-        ours = [OurRun(**o) for o in d["ours"]]
-        runs = [PeerRun(**r) for r in d["peer"]]
-        m = d["meta"]
-        report(m["scenes"], ours, runs, m["planners"], m["seeds"], m["peer_budget"], m["budget"], m["balls"])
+        ours = [OurRun(**o) for o in d['ours']]
+        runs = [PeerRun(**r) for r in d['peer']]
+        m = d['meta']
+        report(m['scenes'], ours, runs, m['planners'], m['seeds'], m['peer_budget'], m['budget'], m['balls'])
         return 0
-    ids = [s for s in a.scenes.split(",") if s] or (list(QUICK_SCENES) if a.quick
+    ids = [s for s in a.scenes.split(',') if s] or (list(QUICK_SCENES) if a.quick
                                                    else [s.id for s in general_family.family()])
     known = general_family.by_id()
     bad = [s for s in ids if s not in known]
@@ -740,11 +739,11 @@ def main(argv=None) -> int:
     if a.worker:
         worker(a.planner, a.seed, peer_budget, ids, a.keep_paths)
         return 0
-    seeds = [int(s) for s in a.seeds.split(",") if s] or ([1, 2] if a.quick else [1, 2, 3])
-    planners = [p for p in a.planners.split(",") if p]
+    seeds = [int(s) for s in a.seeds.split(',') if s] or ([1, 2] if a.quick else [1, 2, 3])
+    planners = [p for p in a.planners.split(',') if p]
     budget = a.budget if a.budget is not None else (5.0 if a.quick else None)
     t0 = time.perf_counter()
-    print(f"OMPL peer bench — {os.cpu_count()} CPUs, {len(ids)} scenes", flush=True)
+    print(f'OMPL peer bench — {os.cpu_count()} CPUs, {len(ids)} scenes', flush=True)
     ours = [] if a.no_ours else our_runs(ids, budget)
     balls = {sid: ball_escapes(known[sid]) for sid in ids if known[sid].orientation_caged}
     runs = peer_runs(ids, planners, seeds, peer_budget)
@@ -752,15 +751,15 @@ def main(argv=None) -> int:
 
     summary = report(ids, ours, runs, planners, seeds, peer_budget,
                      budget if budget is not None else DEFAULT_TIME_BUDGET, balls)
-    print(f"(bench wall time {time.perf_counter() - t0:.0f} s)")
+    print(f'(bench wall time {time.perf_counter() - t0:.0f} s)')
     if a.json:
         meta = dict(scenes=ids, planners=planners, seeds=seeds, peer_budget=peer_budget,
                     budget=budget if budget is not None else DEFAULT_TIME_BUDGET, balls=balls)
-        Path(a.json).write_text(json.dumps({"meta": meta, "ours": [asdict(o) for o in ours],
-                                            "peer": [asdict(r) for r in runs],
-                                            "summary": summary}, indent=1, default=str))
+        Path(a.json).write_text(json.dumps({'meta': meta, 'ours': [asdict(o) for o in ours],
+                                            'peer': [asdict(r) for r in runs],
+                                            'summary': summary}, indent=1, default=str))
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

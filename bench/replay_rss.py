@@ -21,34 +21,34 @@ runs :func:`measure` for a few loops and bounds the growth.
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 import gc
 import os
+from pathlib import Path
 import sys
 import threading
 import time
-from dataclasses import dataclass
-from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_BAG = ROOT / "test" / "data" / "bags" / "paper_close_open_sqlite3"
+DEFAULT_BAG = ROOT / 'test' / 'data' / 'bags' / 'paper_close_open_sqlite3'
 #: the tests' fast grid (test/node_harness.py FAST_PARAMS)
-NODE_PARAMS = {"voxel_size": 0.002, "orientation_samples": 576, "mode": "nominal"}
+NODE_PARAMS = {'voxel_size': 0.002, 'orientation_samples': 576, 'mode': 'nominal'}
 MIB = 1024 * 1024
 
 
 def _safe_dds_env() -> None:
-    if os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") != "OFF":
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
-    os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    if os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') != 'OFF':
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+    os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 
 
-def rss_bytes(pid: int | str = "self") -> int:
+def rss_bytes(pid: int | str = 'self') -> int:
     """Resident memory of a process (bytes), from ``VmRSS`` in /proc/PID/status; 0 if gone."""
     try:
-        with open(f"/proc/{pid}/status") as fh:
+        with open(f'/proc/{pid}/status') as fh:
             for line in fh:
-                if line.startswith("VmRSS:"):
+                if line.startswith('VmRSS:'):
                     return int(line.split()[1]) * 1024
     except OSError:
         pass
@@ -61,7 +61,7 @@ def worker_pids() -> list[int]:
 
     with parallel._pool_lock:  # noqa: SLF001 - read-only look at the pool's processes
         pool = parallel._pool  # noqa: SLF001
-        procs = list(getattr(pool, "_processes", {}) or {}) if pool is not None else []
+        procs = list(getattr(pool, '_processes', {}) or {}) if pool is not None else []
     return [int(p) for p in procs]
 
 
@@ -79,10 +79,10 @@ class LoopSample:
     objects: int = 0          # objects tracked by Python's garbage collector (after a collection)
 
     def line(self) -> str:
-        return (f"loop {self.loop:3d}: rss {self.rss / MIB:7.1f} MiB, workers {self.workers} "
-                f"{self.workers_rss / MIB:7.1f} MiB (peak {self.workers_peak / MIB:6.1f} MiB), "
-                f"played {self.published}, accepted {self.accepted}, computed {self.computations}, "
-                f"objects {self.objects}, {self.seconds:.2f} s")
+        return (f'loop {self.loop:3d}: rss {self.rss / MIB:7.1f} MiB, workers {self.workers} '
+                f'{self.workers_rss / MIB:7.1f} MiB (peak {self.workers_peak / MIB:6.1f} MiB), '
+                f'played {self.published}, accepted {self.accepted}, computed {self.computations}, '
+                f'objects {self.objects}, {self.seconds:.2f} s')
 
 
 def _settle(node, timeout: float = 20.0, quiet: float = 0.3) -> None:
@@ -110,18 +110,17 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
     to :func:`cage_ros.ros.replay.play` (the test injects a leak through it, to check the check).
     """
     _safe_dds_env()
+    from cage_ros.engine import parallel
+    from cage_ros.ros import replay
+    from cage_ros.ros.node import CageNode
     import rclpy
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from cage_ros.engine import parallel
-    from cage_ros.ros import replay
-    from cage_ros.ros.node import CageNode
-
-    name = f"replay_rss_{os.getpid()}"
-    joint_topic = f"/{name}/joint_states_in"
-    remaps = {"/joint_states": joint_topic, "/cage_node/object_pose": f"/{name}/object_pose"}
+    name = f'replay_rss_{os.getpid()}'
+    joint_topic = f'/{name}/joint_states_in'
+    remaps = {'/joint_states': joint_topic, '/cage_node/object_pose': f'/{name}/object_pose'}
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = player = executor = thread = None
@@ -129,13 +128,13 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
     try:
         values = {**NODE_PARAMS, **(params or {})}
         node = CageNode(name, context=context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
-                        cli_args=["--ros-args", "-r", f"joint_states:={joint_topic}"])
-        player = rclpy.create_node(f"{name}_player", context=context)
+                        cli_args=['--ros-args', '-r', f'joint_states:={joint_topic}'])
+        player = rclpy.create_node(f'{name}_player', context=context)
         executor = MultiThreadedExecutor(num_threads=node.executor_threads(), context=context)
         executor.add_node(node)
 
         thread = threading.Thread(target=replay.spin_executor, args=(executor, context),
-                                  name="replay_rss_executor", daemon=True)
+                                  name='replay_rss_executor', daemon=True)
         thread.start()
         parallel.warm_up()
         for k in range(1, loops + 1):
@@ -173,25 +172,25 @@ def growth(samples: list[LoopSample], start_loop: int = 2) -> tuple[int, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--loops", type=int, default=50, help="how many times to play the bag (default 50)")
-    parser.add_argument("--rate", type=float, default=20.0,
-                        help="playback speed factor (default 20: a loop of the 10.45 s bag takes 0.5 s)")
-    parser.add_argument("--bag", default=str(DEFAULT_BAG), help="the bag (default: the shipped sqlite3 bag)")
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--loops', type=int, default=50, help='how many times to play the bag (default 50)')
+    parser.add_argument('--rate', type=float, default=20.0,
+                        help='playback speed factor (default 20: a loop of the 10.45 s bag takes 0.5 s)')
+    parser.add_argument('--bag', default=str(DEFAULT_BAG), help='the bag (default: the shipped sqlite3 bag)')
     args = parser.parse_args(argv)
     if args.loops < 2:
-        parser.error("--loops must be at least 2")
-    print(f"replaying {args.bag} {args.loops} times at {args.rate:g}x into an in-process cage_node "
+        parser.error('--loops must be at least 2')
+    print(f'replaying {args.bag} {args.loops} times at {args.rate:g}x into an in-process cage_node '
           f"({', '.join(f'{k}={v}' for k, v in NODE_PARAMS.items())})", flush=True)
     samples = measure(args.loops, args.rate, args.bag, on_loop=lambda s: print(s.line(), flush=True))
     main_growth, workers_growth = growth(samples)
     played = sum(s.published for s in samples[1:])
-    print(f"growth from loop 2 to loop {samples[-1].loop}: this process {main_growth / MIB:+.1f} MiB, "
-          f"workers {workers_growth / MIB:+.1f} MiB, over {played} messages played "
-          f"({main_growth / max(1, played):+.0f} bytes per message); "
-          f"worker peak {samples[-1].workers_peak / MIB:.1f} MiB")
+    print(f'growth from loop 2 to loop {samples[-1].loop}: this process {main_growth / MIB:+.1f} MiB, '
+          f'workers {workers_growth / MIB:+.1f} MiB, over {played} messages played '
+          f'({main_growth / max(1, played):+.0f} bytes per message); '
+          f'worker peak {samples[-1].workers_peak / MIB:.1f} MiB')
     return 0
 
 
-if __name__ == "__main__":  # the engine's worker pool uses forkserver: the guard is required
+if __name__ == '__main__':  # the engine's worker pool uses forkserver: the guard is required
     sys.exit(main())

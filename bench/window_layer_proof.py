@@ -48,9 +48,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -82,8 +82,8 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9):
     """For cells (voxel centre ``C[k]``, nominal rotation ``R[k]``, ``beta[k]``), True where a
     test proves that every pose of the cell overlaps a hand segment; box half extents ``e``."""
     K = len(C)
-    Pp = np.einsum("kmj,kji->kmi", P[None] - C[:, None], R)  # R^T (p - c)
-    Up = np.einsum("mj,kji->kmi", U, R)
+    Pp = np.einsum('kmj,kji->kmi', P[None] - C[:, None], R)  # R^T (p - c)
+    Up = np.einsum('mj,kji->kmi', U, R)
     out = np.zeros(K, bool)
     for pts in (Pp, Pp + L[None, :, None] * Up):  # deep points: the segment ends
         A = delta + beta[:, None] * np.linalg.norm(pts, axis=2)
@@ -92,7 +92,7 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9):
     s_out = np.broadcast_to(L, Pp.shape[:2]).copy()
     for k in range(3):  # the chord of each segment in the box (nominal pose)
         u = Up[..., k]
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide='ignore', invalid='ignore'):
             t1 = (-e[k] - Pp[..., k]) / u
             t2 = (e[k] - Pp[..., k]) / u
         par = np.abs(u) < 1e-12
@@ -102,7 +102,7 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9):
     has = s_in < s_out
     # wedge: two chord points near opposite faces of one axis
     fr = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid='ignore'):
         sp = s_in[..., None] + fr * (s_out - s_in)[..., None]
     pts = (Pp[:, :, None, :] + sp[..., None] * Up[:, :, None, :]).reshape(K, -1, 3)
     valid = np.repeat(has, len(fr), axis=1)
@@ -139,7 +139,7 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9):
         for k in range(3):  # the planes parallel to the box's faces
             sphi = np.abs(u[:, k])
             cphi = np.sqrt(np.maximum(0, 1 - sphi ** 2))
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide='ignore', invalid='ignore'):
                 S = A / (sphi - b)
                 r = A * (cphi + sphi) / (sphi - b)
             good = (sphi > b) & (s0 - S >= 0) & (s0 + S <= L[mi]) & (np.abs(x0[:, k]) < e[k] - eps)
@@ -153,10 +153,9 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9):
 
 def window_layer(hand, obj, x0, h):
     """``(voxel centres of the layer, its index, the layer sizes)`` (step 2 above)."""
+    from cage_ros.engine.certify import ball_blocked, ball_grid
     import cc3d
     from scipy import ndimage
-
-    from cage_ros.engine.certify import ball_blocked, ball_grid
 
     g = ball_grid(hand, x0, h)
     free = ~ball_blocked(hand, obj.inradius, g)
@@ -186,33 +185,32 @@ def window_layer(hand, obj, x0, h):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default="brick-oc-1", help="a box scene of bench/general_family.py")
-    ap.add_argument("--voxel", type=float, default=0.0005)
-    ap.add_argument("--splits", default="4,2,2", help="ω-cube splits per refinement level")
+    ap.add_argument('--scene', default='brick-oc-1', help='a box scene of bench/general_family.py')
+    ap.add_argument('--voxel', type=float, default=0.0005)
+    ap.add_argument('--splits', default='4,2,2', help='ω-cube splits per refinement level')
     args = ap.parse_args(argv)
-    import general_family as gf
-
     from cage_ros.engine import orientations
     from cage_ros.engine.rotations import quat_to_matrix, rotvec_quat
+    import general_family as gf
 
     scene = {s.id: s for s in gf.family()}[args.scene]
     hand, obj = scene.hand_geometry(), scene.object()
-    if obj.kind != "box":
-        raise SystemExit("boxes only")
+    if obj.kind != 'box':
+        raise SystemExit('boxes only')
     x0, h, e = np.array(scene.position), args.voxel, np.array(obj.dimensions) / 2
     P, U, L = hand_segments(hand)
     t0 = time.perf_counter()
     C, j, sizes = window_layer(hand, obj, x0, h)
     if C is None:
-        print(f"no layer found (layer sizes {sizes[:40]})")
+        print(f'no layer found (layer sizes {sizes[:40]})')
         return 1
-    print(f"{scene.id}: {obj.source}; layer {j} of the ball-free region: {len(C)} voxels of {h * 1000:g} mm")
+    print(f'{scene.id}: {obj.source}; layer {j} of the ball-free region: {len(C)} voxels of {h * 1000:g} mm')
     red = orientations.reduce(orientations.grid(4608), obj.symmetry)
     theta, delta = red.covering_radius, h * math.sqrt(3) / 2
     cells_v = np.repeat(np.arange(len(C)), red.n)
     base = quat_to_matrix(red.quaternions)[np.tile(np.arange(red.n), len(C))]
     om, w, radius = np.zeros((len(cells_v), 3)), np.full(len(cells_v), theta), theta
-    splits = [int(v) for v in args.splits.split(",") if v]
+    splits = [int(v) for v in args.splits.split(',') if v]
     for level in range(len(splits) + 1):
         rot = base @ quat_to_matrix(rotvec_quat(om)) if level else base
         beta = np.full(len(cells_v), 2 * math.sin(min(radius, math.pi) / 2))
@@ -221,18 +219,18 @@ def main(argv=None) -> int:
             sl = slice(a, a + 20000)
             blk[sl] = blocked_cells(C[cells_v[sl]], rot[sl], beta[sl], delta, P, U, L, e)
         todo = ~blk
-        print(f"level {level}: cells of radius {math.degrees(radius):.2f}°: {len(cells_v)} tested, "
-              f"{int(todo.sum())} unproven ({time.perf_counter() - t0:.1f} s)", flush=True)
+        print(f'level {level}: cells of radius {math.degrees(radius):.2f}°: {len(cells_v)} tested, '
+              f'{int(todo.sum())} unproven ({time.perf_counter() - t0:.1f} s)', flush=True)
         if not todo.any():
-            print(f"CAGED: every pose with its reference point in layer {j} overlaps the hand "
-                  f"({time.perf_counter() - t0:.1f} s)")
+            print(f'CAGED: every pose with its reference point in layer {j} overlaps the hand '
+                  f'({time.perf_counter() - t0:.1f} s)')
             return 0
         if level == len(splits):
             break
         m = splits[level]
         cells_v, base, om, w = cells_v[todo], base[todo], om[todo], w[todo]
         offs = (np.arange(m) + 0.5) / m * 2 - 1
-        sub = np.stack(np.meshgrid(offs, offs, offs, indexing="ij"), -1).reshape(-1, 3)
+        sub = np.stack(np.meshgrid(offs, offs, offs, indexing='ij'), -1).reshape(-1, 3)
         cells_v = np.repeat(cells_v, len(sub))
         base = np.repeat(base, len(sub), axis=0)
         om = np.repeat(om, len(sub), axis=0) + np.tile(sub, (len(w), 1)) * np.repeat(w, len(sub))[:, None]
@@ -240,9 +238,9 @@ def main(argv=None) -> int:
         radius = float(w[0] * math.sqrt(3))
         keep = np.linalg.norm(om, axis=1) - w * math.sqrt(3) <= theta  # cubes that meet the root ball
         cells_v, base, om, w = cells_v[keep], base[keep], om[keep], w[keep]
-    print(f"not proved: {int(todo.sum())} cells unproven ({time.perf_counter() - t0:.1f} s)")
+    print(f'not proved: {int(todo.sum())} cells unproven ({time.perf_counter() - t0:.1f} s)')
     return 1
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

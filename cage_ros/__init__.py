@@ -15,10 +15,10 @@ Every user-facing error is a :class:`CageError` (``from cage_ros import CageErro
 
 from .engine.errors import CageError
 
-__version__ = "0.1.0"
+__version__ = '0.1.0'
 
 #: the public API (cage_ros/api.py), imported on first use so that ``import cage_ros`` stays cheap
-_API = ("CageChecker", "CheckResult", "Query")
+_API = ('CageChecker', 'CheckResult', 'Query')
 
 
 def __getattr__(name):
@@ -33,4 +33,4 @@ def __dir__():
     return sorted([*globals(), *_API])
 
 
-__all__ = ["CageError", *_API]
+__all__ = ['CageError', *_API]

@@ -28,23 +28,31 @@ quaternions are (x, y, z, w) in the hand's base frame.
 
 from __future__ import annotations
 
+from collections import deque
+from dataclasses import dataclass, field
+from itertools import islice
 import math
 import os
-import uuid
-from collections import deque
-from itertools import islice
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence, Union
+import uuid
 
 import numpy as np
 
 from .engine.query import check_cage, normalize_quaternion
-from .engine.result import (DEFAULT_MEMORY_BUDGET, DEFAULT_MODE, DEFAULT_TIME_BUDGET, MODES, CageResult,
-                            GridSpec, QueryError, Verdict)
+from .engine.result import (
+    CageResult,
+    DEFAULT_MEMORY_BUDGET,
+    DEFAULT_MODE,
+    DEFAULT_TIME_BUDGET,
+    GridSpec,
+    MODES,
+    QueryError,
+    Verdict,
+)
 
 #: a hand: ``"paper"``, a URDF file path, or a loaded :class:`cage_ros.model.hand.Hand`
-HandLike = Union[str, os.PathLike, "Hand"]  # noqa: F821 - Hand is imported lazily
+HandLike = Union[str, os.PathLike, 'Hand']  # noqa: F821 - Hand is imported lazily
 #: a pose: ``(position, orientation)``, 7 numbers ``x y z qx qy qz qw``, 3 numbers (identity
 #: orientation), or a mapping ``{"position": [...], "orientation": [...]}``
 PoseLike = Union[Sequence[float], tuple[Sequence[float], Sequence[float]], Mapping[str, Sequence[float]]]
@@ -95,7 +103,7 @@ class CheckResult:
         return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
     @classmethod
-    def from_cage_result(cls, r: CageResult) -> "CheckResult":
+    def from_cage_result(cls, r: CageResult) -> 'CheckResult':
         return cls(verdict=Verdict(r.verdict), certified=bool(r.certified),
                    free_components=int(r.free_components), caged_volume=float(r.caged_volume),
                    orientation_samples=int(r.orientation_samples), voxel_size=float(r.voxel_size),
@@ -105,7 +113,7 @@ class CheckResult:
 
     @classmethod
     def failed(cls, reason: str, grid: GridSpec | None = None, mode: str = DEFAULT_MODE,
-               compute_time: float = 0.0) -> "CheckResult":
+               compute_time: float = 0.0) -> 'CheckResult':
         """The ``UNKNOWN`` answer of a query that cannot be answered, ``reason`` in ``detail``."""
         grid = grid or GridSpec()
         return cls(Verdict.UNKNOWN, False, 0, 0.0, int(grid.orientations), float(grid.voxel_size), (),
@@ -115,10 +123,10 @@ class CheckResult:
 def as_pose(pose: PoseLike) -> tuple[np.ndarray, np.ndarray]:
     """``(position (3,), unit quaternion (4,))`` from any :data:`PoseLike`; raises QueryError."""
     if isinstance(pose, Mapping):
-        unknown = set(pose) - {"position", "orientation"}
-        if unknown or "position" not in pose:
+        unknown = set(pose) - {'position', 'orientation'}
+        if unknown or 'position' not in pose:
             raise QueryError(f"a pose mapping has 'position' and optionally 'orientation', got keys {sorted(map(str, pose))}")
-        position, orientation = pose["position"], pose.get("orientation", (0.0, 0.0, 0.0, 1.0))
+        position, orientation = pose['position'], pose.get('orientation', (0.0, 0.0, 0.0, 1.0))
     elif (isinstance(pose, (tuple, list)) and len(pose) == 2
           and all(isinstance(p, (Sequence, np.ndarray)) for p in pose)):
         position, orientation = pose
@@ -129,11 +137,11 @@ def as_pose(pose: PoseLike) -> tuple[np.ndarray, np.ndarray]:
         elif flat.shape == (7,):
             position, orientation = flat[:3], flat[3:]
         else:
-            raise QueryError(f"a pose is (position, orientation), 7 numbers (x y z qx qy qz qw) or 3 "
-                             f"numbers, got {len(flat)} numbers")
+            raise QueryError(f'a pose is (position, orientation), 7 numbers (x y z qx qy qz qw) or 3 '
+                             f'numbers, got {len(flat)} numbers')
     x = np.asarray(position, dtype=float).reshape(-1)
     if x.shape != (3,) or not np.all(np.isfinite(x)):
-        raise QueryError(f"position must be 3 finite numbers (metres), got {x.tolist()}")
+        raise QueryError(f'position must be 3 finite numbers (metres), got {x.tolist()}')
     return x, normalize_quaternion(orientation)
 
 
@@ -146,13 +154,13 @@ def _load_hand(hand: HandLike):
         try:
             return Hand.load(os.fspath(hand))
         except HandError as exc:
-            raise QueryError(f"hand: {exc}") from None
+            raise QueryError(f'hand: {exc}') from None
     raise TypeError(f"hand must be 'paper', a URDF path or a cage_ros.model.hand.Hand, got {type(hand).__name__}")
 
 
 def _load_object(obj, base_dir: Path | None = None):
     from .engine.objects import ObjectShape
-    from .model.scene import SceneError, parse_object
+    from .model.scene import parse_object, SceneError
 
     if isinstance(obj, ObjectShape):
         return obj
@@ -161,12 +169,12 @@ def _load_object(obj, base_dir: Path | None = None):
             return parse_object(dict(obj), base_dir)
         except SceneError as exc:
             raise QueryError(str(exc)) from None
-    raise TypeError("object must be a cage_ros.engine.objects.ObjectShape or a scene-file mapping "
+    raise TypeError('object must be a cage_ros.engine.objects.ObjectShape or a scene-file mapping '
                     f"such as {{'type': 'box', 'dimensions': [0.02, 0.02, 0.02]}}, got {type(obj).__name__}")
 
 
 def _grid_spec(grid) -> GridSpec:
-    from .model.scene import SceneError, parse_grid
+    from .model.scene import parse_grid, SceneError
 
     if grid is None:
         return GridSpec()
@@ -229,7 +237,7 @@ class CageChecker:
     grid or mode.
     """
 
-    def __init__(self, hand: HandLike = "paper", object: Any = None, *,  # noqa: A002 - the issue's name
+    def __init__(self, hand: HandLike = 'paper', object: Any = None, *,  # noqa: A002 - the issue's name
                  grid: GridSpec | Mapping | None = None, mode: str = DEFAULT_MODE,
                  time_budget: float = DEFAULT_TIME_BUDGET,
                  memory_budget: int = DEFAULT_MEMORY_BUDGET, workers: int | None = None):
@@ -238,7 +246,7 @@ class CageChecker:
         if mode not in MODES:
             raise QueryError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
         if not (isinstance(time_budget, (int, float)) and math.isfinite(time_budget) and time_budget > 0):
-            raise QueryError(f"time_budget must be a finite number of seconds > 0, got {time_budget!r}")
+            raise QueryError(f'time_budget must be a finite number of seconds > 0, got {time_budget!r}')
         self.hand = _load_hand(hand)
         self.object = _load_object(object)
         self.grid = _grid_spec(grid)
@@ -249,8 +257,8 @@ class CageChecker:
         self._token = uuid.uuid4().hex  # names this checker in the worker processes' caches
 
     def __repr__(self) -> str:
-        return (f"CageChecker(hand={self.hand.name!r}, object={self.object.source!r}, grid={self.grid}, "
-                f"mode={self.mode!r}, time_budget={self.time_budget})")
+        return (f'CageChecker(hand={self.hand.name!r}, object={self.object.source!r}, grid={self.grid}, '
+                f'mode={self.mode!r}, time_budget={self.time_budget})')
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -278,7 +286,7 @@ class CageChecker:
         joints, pose = q
         return self.check(joints, pose)
 
-    def check_many(self, queries: Iterable[Query | tuple], *, errors: str = "report",
+    def check_many(self, queries: Iterable[Query | tuple], *, errors: str = 'report',
                    chunk_size: int = 4) -> Iterator[CheckResult]:
         """Answer many queries, in order, on the engine's worker processes.
 
@@ -288,7 +296,7 @@ class CageChecker:
         reason in ``detail``, the others go on) or ``"raise"``.  With one worker (or
         ``CAGE_ROS_WORKERS=1``) the queries are checked in this process.
         """
-        if errors not in ("report", "raise"):
+        if errors not in ('report', 'raise'):
             raise ValueError(f"errors must be 'report' or 'raise', got {errors!r}")
         from .engine import parallel
 
@@ -300,7 +308,7 @@ class CageChecker:
         chunks = chunked(queries, max(1, int(chunk_size)))
         for results in map_in_pool(_check_chunk, self._spec(), chunks, workers):
             for r in results:
-                if errors == "raise" and r.error:
+                if errors == 'raise' and r.error:
                     raise QueryError(r.detail)
                 yield r
 
@@ -308,9 +316,9 @@ class CageChecker:
         try:
             return self._check_query(q)
         except QUERY_ERRORS as exc:
-            if errors == "raise":
+            if errors == 'raise':
                 raise
-            return CheckResult.failed(" ".join(str(exc).split()), self.grid, self.mode)
+            return CheckResult.failed(' '.join(str(exc).split()), self.grid, self.mode)
 
     def _spec(self) -> tuple:
         return (self._token, self.hand, self.object, self.grid, self.mode, self.time_budget,
@@ -341,7 +349,7 @@ def worker_setup() -> None:
     import signal
     import threading
 
-    os.environ["CAGE_ROS_WORKERS"] = "1"
+    os.environ['CAGE_ROS_WORKERS'] = '1'
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -358,7 +366,7 @@ def _check_chunk(spec: tuple, queries: list) -> list[CheckResult]:
     _WORKER_CHECKERS[token] = checker
     while len(_WORKER_CHECKERS) > 4:
         _WORKER_CHECKERS.pop(next(iter(_WORKER_CHECKERS)))
-    return [checker._checked(q, "report") for q in queries]
+    return [checker._checked(q, 'report') for q in queries]
 
 
 def map_in_pool(fn, spec, chunks: Iterable[list], workers: int, window: int | None = None,
@@ -387,8 +395,8 @@ def map_in_pool(fn, spec, chunks: Iterable[list], workers: int, window: int | No
             if entry[1] is None:  # lost twice
                 pending.popleft()
                 if on_lost is None:
-                    raise BrokenProcessPool("a worker process died twice while checking a chunk")
-                yield on_lost(entry[0], "a worker process died twice while checking this chunk")
+                    raise BrokenProcessPool('a worker process died twice while checking a chunk')
+                yield on_lost(entry[0], 'a worker process died twice while checking this chunk')
                 continue
             try:
                 result = entry[1].result()
@@ -412,4 +420,4 @@ def map_in_pool(fn, spec, chunks: Iterable[list], workers: int, window: int | No
                 e[1].cancel()
 
 
-__all__ = ["CageChecker", "CheckResult", "Query", "as_pose", "answer", "HandLike", "PoseLike"]
+__all__ = ['CageChecker', 'CheckResult', 'Query', 'as_pose', 'answer', 'HandLike', 'PoseLike']

@@ -14,6 +14,12 @@ the launch says so in one line and runs ``cage_node`` alone.  When either proces
 launch shuts down (and so stops the other): nothing is left running on its own.
 """
 
+from cage_ros.ros.launch_support import (
+    find_node_executable,
+    RVIZ_EXECUTABLE,
+    rviz_missing_message,
+    RVIZ_PACKAGE,
+)
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, LogInfo, OpaqueFunction, Shutdown
 from launch.conditions import evaluate_condition_expression
@@ -21,51 +27,48 @@ from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
 
-from cage_ros.ros.launch_support import (RVIZ_EXECUTABLE, RVIZ_PACKAGE, find_node_executable,
-                                         rviz_missing_message)
-
-PACKAGE = "cage_ros"
-PARAMS_FILE = ("config", "paper_hand.yaml")
-RVIZ_FILE = ("rviz", "cage.rviz")
+PACKAGE = 'cage_ros'
+PARAMS_FILE = ('config', 'paper_hand.yaml')
+RVIZ_FILE = ('rviz', 'cage.rviz')
 
 
 def _rviz(context, share):
     """RViz when ``rviz:=true`` and it can be found; a log line when it cannot."""
-    if not evaluate_condition_expression(context, [LaunchConfiguration("rviz")]):
+    if not evaluate_condition_expression(context, [LaunchConfiguration('rviz')]):
         return []
     if find_node_executable(RVIZ_PACKAGE, RVIZ_EXECUTABLE) is None:
         return [LogInfo(msg=rviz_missing_message())]
     return [Node(
         package=RVIZ_PACKAGE,
         executable=RVIZ_EXECUTABLE,
-        name="rviz2",
-        arguments=["-d", PathJoinSubstitution([share, *RVIZ_FILE])],
-        output="log",
-        on_exit=Shutdown(reason="rviz2 exited"),
+        name='rviz2',
+        arguments=['-d', PathJoinSubstitution([share, *RVIZ_FILE])],
+        output='log',
+        on_exit=Shutdown(reason='rviz2 exited'),
     )]
 
 
 def generate_launch_description():
     share = FindPackageShare(PACKAGE)
-    params_file = LaunchConfiguration("params_file")
-    joint_states = LaunchConfiguration("joint_states")
+    params_file = LaunchConfiguration('params_file')
+    joint_states = LaunchConfiguration('joint_states')
     return LaunchDescription([
-        DeclareLaunchArgument("params_file", default_value=PathJoinSubstitution([share, *PARAMS_FILE]),
-                              description="cage_node parameter file (ROS 2 YAML)"),
-        DeclareLaunchArgument("joint_states", default_value="/joint_states",
+        DeclareLaunchArgument('params_file', default_value=PathJoinSubstitution([share, *PARAMS_FILE]),
+                              description='cage_node parameter file (ROS 2 YAML)'),
+        DeclareLaunchArgument('joint_states', default_value='/joint_states',
                               description="the hand's sensor_msgs/JointState topic"),
-        DeclareLaunchArgument("rviz", default_value="false",
+        DeclareLaunchArgument('rviz', default_value='false',
                               description="also start RViz with the package's cage.rviz (if rviz2 is installed)"),
         # decided before cage_node starts: a failure here cannot leave cage_node behind
         OpaqueFunction(function=_rviz, args=[share]),
         Node(
             package=PACKAGE,
-            executable="cage_node",
-            name="cage_node",
-            output="screen",
+            executable='cage_node',
+            name='cage_node',
+            output='screen',
             emulate_tty=True,
             parameters=[params_file],
-            remappings=[("joint_states", joint_states)],
-            on_exit=Shutdown(reason="cage_node exited"),
+            remappings=[('joint_states', joint_states)],
+            on_exit=Shutdown(reason='cage_node exited'),
         ),
     ])

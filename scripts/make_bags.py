@@ -34,10 +34,10 @@ writes), 8 or 9.  ``test/data/bags/`` holds one: :data:`RECORDING_NAME`, sqlite3
 from __future__ import annotations
 
 import argparse
-import shutil
-import sys
 from dataclasses import dataclass
 from pathlib import Path
+import shutil
+import sys
 
 import numpy as np
 
@@ -45,16 +45,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 #: where the bags live (small: about 0.1 MB each)
-OUT_DIR = ROOT / "test" / "data" / "bags"
-BAG_NAME = "paper_close_open"
-STORAGES = ("sqlite3", "mcap")
+OUT_DIR = ROOT / 'test' / 'data' / 'bags'
+BAG_NAME = 'paper_close_open'
+STORAGES = ('sqlite3', 'mcap')
 #: the first message's stamp: 2023-11-14T22:13:20Z
 BASE_TIME_NS = 1_700_000_000 * 1_000_000_000
 RATE_HZ = 10.0
 POSE_OFFSET_NS = 50_000_000
-JOINT_STATES_TOPIC = "/joint_states"
-OBJECT_POSE_TOPIC = "/cage_node/object_pose"
-FRAME = "hand_base"
+JOINT_STATES_TOPIC = '/joint_states'
+OBJECT_POSE_TOPIC = '/cage_node/object_pose'
+FRAME = 'hand_base'
 INSIDE_Z = 0.015   # the cube's centre inside the closed hand (m)
 ABOVE_Z = 0.060    # above the fingertips (which meet near z = 0.038 m)
 
@@ -79,13 +79,13 @@ class Phase:
 
 
 TIMELINE: tuple[Phase, ...] = (
-    Phase("open", 0.0, 1.0, (0.0, 0.0), INSIDE_Z),
-    Phase("closing", 1.0, 3.0, (0.0, 1.0), INSIDE_Z),
-    Phase("closed", 3.0, 4.5, (1.0, 1.0), INSIDE_Z),
-    Phase("lifted", 4.5, 6.0, (1.0, 1.0), ABOVE_Z),
-    Phase("closed_again", 6.0, 7.5, (1.0, 1.0), INSIDE_Z),
-    Phase("opening", 7.5, 9.5, (1.0, 0.0), INSIDE_Z),
-    Phase("open_again", 9.5, 10.5, (0.0, 0.0), INSIDE_Z),
+    Phase('open', 0.0, 1.0, (0.0, 0.0), INSIDE_Z),
+    Phase('closing', 1.0, 3.0, (0.0, 1.0), INSIDE_Z),
+    Phase('closed', 3.0, 4.5, (1.0, 1.0), INSIDE_Z),
+    Phase('lifted', 4.5, 6.0, (1.0, 1.0), ABOVE_Z),
+    Phase('closed_again', 6.0, 7.5, (1.0, 1.0), INSIDE_Z),
+    Phase('opening', 7.5, 9.5, (1.0, 0.0), INSIDE_Z),
+    Phase('open_again', 9.5, 10.5, (0.0, 0.0), INSIDE_Z),
 )
 DURATION = TIMELINE[-1].end
 
@@ -95,7 +95,7 @@ def phase_at(t: float) -> Phase:
     for phase in TIMELINE:
         if phase.start <= t < phase.end:
             return phase
-    raise ValueError(f"t = {t} s is outside the timeline [0, {DURATION})")
+    raise ValueError(f't = {t} s is outside the timeline [0, {DURATION})')
 
 
 def phase_of_stamp(stamp_ns: int) -> Phase:
@@ -126,12 +126,12 @@ def messages(typestore, joint_topic: str = JOINT_STATES_TOPIC, joint_name=None):
     paper = np.array([hand.default_positions()[j] for j in joints])
     names = [joint_name(j) for j in joints] if joint_name is not None else joints
     T = typestore.types
-    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
-    JointState = T["sensor_msgs/msg/JointState"]
-    PoseStamped, Pose = T["geometry_msgs/msg/PoseStamped"], T["geometry_msgs/msg/Pose"]
-    Point, Quaternion = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"]
+    Time, Header = T['builtin_interfaces/msg/Time'], T['std_msgs/msg/Header']
+    JointState = T['sensor_msgs/msg/JointState']
+    PoseStamped, Pose = T['geometry_msgs/msg/PoseStamped'], T['geometry_msgs/msg/Pose']
+    Point, Quaternion = T['geometry_msgs/msg/Point'], T['geometry_msgs/msg/Quaternion']
 
-    def header(ns: int, frame: str = ""):
+    def header(ns: int, frame: str = ''):
         return Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame)
 
     empty = np.zeros(0, dtype=np.float64)
@@ -140,18 +140,24 @@ def messages(typestore, joint_topic: str = JOINT_STATES_TOPIC, joint_name=None):
         js = JointState(header=header(ns), name=names,
                         position=(hand_scale(t) * paper).astype(np.float64),
                         velocity=empty, effort=empty)
-        yield ns, joint_topic, "sensor_msgs/msg/JointState", js
+        yield ns, joint_topic, 'sensor_msgs/msg/JointState', js
         pns = ns + POSE_OFFSET_NS
         pose = PoseStamped(header=header(pns, FRAME), pose=Pose(
             position=Point(x=0.0, y=0.0, z=phase_at(t).object_z),
             orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)))
-        yield pns, OBJECT_POSE_TOPIC, "geometry_msgs/msg/PoseStamped", pose
+        yield pns, OBJECT_POSE_TOPIC, 'geometry_msgs/msg/PoseStamped', pose
 
 
 def _qos(depth: int = 10):
     """The QoS that joint_state_publisher offers: reliable, volatile, keep last ``depth``."""
-    from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                    QosReliability, QosTime)
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
 
     zero = QosTime(sec=0, nsec=0)
     return Qos(history=QosHistory.KEEP_LAST, depth=depth, reliability=QosReliability.RELIABLE,
@@ -167,16 +173,16 @@ def write_bag(path: Path, storage: str, version: int = 9, stream=None) -> int:
     :func:`messages`), given a typestore; ``version`` 5 is written as 8 and then rewritten
     (:func:`downgrade_to_v5`; rosbags writes versions 8 and 9)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_typestore
+    from rosbags.typesys import get_typestore, Stores
 
     typestore = get_typestore(Stores.ROS2_JAZZY)
-    plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
+    plugin = {'sqlite3': StoragePlugin.SQLITE3, 'mcap': StoragePlugin.MCAP}[storage]
     if version not in (5, 8, 9):
-        raise ValueError(f"metadata version must be 5, 8 or 9, got {version}")
+        raise ValueError(f'metadata version must be 5, 8 or 9, got {version}')
     writer = Writer(path, version=8 if version == 5 else version, storage_plugin=plugin)
     count = 0
     if version != 5:  # custom_data arrived with version 6
-        writer.set_custom_data("generator", "cage_ros scripts/make_bags.py")
+        writer.set_custom_data('generator', 'cage_ros scripts/make_bags.py')
     writer.open()
     try:
         connections = {}
@@ -202,48 +208,48 @@ def downgrade_to_v5(path: Path, storage: str) -> None:
 
     import yaml
 
-    meta_path = Path(path) / "metadata.yaml"
+    meta_path = Path(path) / 'metadata.yaml'
     meta = yaml.safe_load(meta_path.read_text())
-    info = meta["rosbag2_bagfile_information"]
-    info["version"] = 5
-    info.pop("custom_data", None)
-    info.pop("ros_distro", None)
-    for topic in info["topics_with_message_count"]:
-        topic["topic_metadata"].pop("type_description_hash", None)
+    info = meta['rosbag2_bagfile_information']
+    info['version'] = 5
+    info.pop('custom_data', None)
+    info.pop('ros_distro', None)
+    for topic in info['topics_with_message_count']:
+        topic['topic_metadata'].pop('type_description_hash', None)
     text = yaml.safe_dump(meta, sort_keys=False)
     meta_path.write_text(text)
-    if storage == "sqlite3":
-        db = Path(path) / info["relative_file_paths"][0]
+    if storage == 'sqlite3':
+        db = Path(path) / info['relative_file_paths'][0]
         conn = sqlite3.connect(db)
         try:
             conn.executescript(
-                "DROP TABLE message_definitions;"
-                "ALTER TABLE topics DROP COLUMN type_description_hash;"
+                'DROP TABLE message_definitions;'
+                'ALTER TABLE topics DROP COLUMN type_description_hash;'
                 "UPDATE schema SET schema_version = 3, ros_distro = 'humble';")
-            conn.execute("UPDATE metadata SET metadata_version = 5, metadata = ?", (text,))
+            conn.execute('UPDATE metadata SET metadata_version = 5, metadata = ?', (text,))
             conn.commit()
-            conn.execute("VACUUM")
+            conn.execute('VACUUM')
         finally:
             conn.close()
 
 
 # ----------------------------------------------------------------------------- a recording as real ones look
 
-RECORDING_NAME = "servo_q_names_sqlite3_v5"
-RECORDING_JOINT_TOPIC = "/servo/out/state"
-RECORDING_RENAMES_FILE = "servo_q_names.yaml"
-ODOMETRY_TOPIC, ODOMETRY_TYPE = "/fmu/out/vehicle_odometry", "px4_msgs/msg/VehicleOdometry"
-CHATTER_TOPIC = "/chatter"
+RECORDING_NAME = 'servo_q_names_sqlite3_v5'
+RECORDING_JOINT_TOPIC = '/servo/out/state'
+RECORDING_RENAMES_FILE = 'servo_q_names.yaml'
+ODOMETRY_TOPIC, ODOMETRY_TYPE = '/fmu/out/vehicle_odometry', 'px4_msgs/msg/VehicleOdometry'
+CHATTER_TOPIC = '/chatter'
 #: a cut-down px4_msgs/msg/VehicleOdometry (its package is not installed: not decodable here)
-ODOMETRY_MSG = "uint64 timestamp\nfloat32[3] position\nfloat32[4] q\n"
+ODOMETRY_MSG = 'uint64 timestamp\nfloat32[3] position\nfloat32[4] q\n'
 #: seconds from the start: a joint state stamped 0.5 s before the previous one (refused as late)
 LATE_AT, LATE_STAMP = 10.45, 9.9
 
 
 def recording_name(joint: str) -> str:
     """The driver's name of a paper-hand joint: ``finger{f}_joint{j}`` → ``q{4f+j-1}``."""
-    f, j = joint.removeprefix("finger").split("_joint")
-    return f"q{4 * int(f) + int(j) - 1}"
+    f, j = joint.removeprefix('finger').split('_joint')
+    return f'q{4 * int(f) + int(j) - 1}'
 
 
 def recording_renames() -> dict[str, str]:
@@ -259,25 +265,25 @@ def recording_messages(typestore):
 
     typestore.register(get_types_from_msg(ODOMETRY_MSG, ODOMETRY_TYPE))
     T = typestore.types
-    Odometry, String = T[ODOMETRY_TYPE], T["std_msgs/msg/String"]
+    Odometry, String = T[ODOMETRY_TYPE], T['std_msgs/msg/String']
     out = list(messages(typestore, RECORDING_JOINT_TOPIC, recording_name))
     joint_msgs = [m for m in out if m[1] == RECORDING_JOINT_TOPIC]
     by_stamp = {ns: msg for ns, topic, _, msg in joint_msgs}
     late = by_stamp[BASE_TIME_NS + int(round(LATE_STAMP * 1e9))]
     out.append((BASE_TIME_NS + int(round(LATE_AT * 1e9)), RECORDING_JOINT_TOPIC,
-                "sensor_msgs/msg/JointState", late))
+                'sensor_msgs/msg/JointState', late))
     for k, t in enumerate(tick_times()[::5]):
         ns = BASE_TIME_NS + int(round(t * 1e9)) + 20_000_000
         out.append((ns, ODOMETRY_TOPIC, ODOMETRY_TYPE, Odometry(
             timestamp=np.uint64(ns // 1000), position=np.zeros(3, dtype=np.float32),
             q=np.array([0, 0, 0, 1], dtype=np.float32))))
         if k % 4 == 0:
-            out.append((ns + 1_000_000, CHATTER_TOPIC, "std_msgs/msg/String", String(data=f"tick {k}")))
+            out.append((ns + 1_000_000, CHATTER_TOPIC, 'std_msgs/msg/String', String(data=f'tick {k}')))
     out.sort(key=lambda m: m[0])
     return out
 
 
-def write_recording(path: Path, storage: str = "sqlite3", version: int = 5) -> int:
+def write_recording(path: Path, storage: str = 'sqlite3', version: int = 5) -> int:
     """Write :func:`recording_messages` to the new directory ``path``; the number of messages."""
     return write_bag(path, storage, version, stream=recording_messages)
 
@@ -285,27 +291,27 @@ def write_recording(path: Path, storage: str = "sqlite3", version: int = 5) -> i
 def write_renames(path: Path) -> None:
     """Write the rename table of the recording (``q0: finger0_joint1`` per line)."""
     lines = ["# q names of the servo driver -> the paper hand's URDF joints (cage-ros replay --rename-file)"]
-    lines += [f"{a}: {b}" for a, b in recording_renames().items()]
-    Path(path).write_text("\n".join(lines) + "\n")
+    lines += [f'{a}: {b}' for a, b in recording_renames().items()]
+    Path(path).write_text('\n'.join(lines) + '\n')
 
 
 def bag_path(storage: str, out_dir: Path = OUT_DIR) -> Path:
-    return Path(out_dir) / f"{BAG_NAME}_{storage}"
+    return Path(out_dir) / f'{BAG_NAME}_{storage}'
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=OUT_DIR, help=f"output folder (default {OUT_DIR})")
-    parser.add_argument("--recording", type=Path, metavar="DIR",
-                        help="write only a recording as real ones look, to the new folder DIR")
-    parser.add_argument("--storage", choices=STORAGES, default="sqlite3", help="with --recording")
-    parser.add_argument("--version", type=int, choices=(5, 8, 9), default=5, help="with --recording")
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--out', type=Path, default=OUT_DIR, help=f'output folder (default {OUT_DIR})')
+    parser.add_argument('--recording', type=Path, metavar='DIR',
+                        help='write only a recording as real ones look, to the new folder DIR')
+    parser.add_argument('--storage', choices=STORAGES, default='sqlite3', help='with --recording')
+    parser.add_argument('--version', type=int, choices=(5, 8, 9), default=5, help='with --recording')
     args = parser.parse_args(argv)
     if args.recording is not None:
         if args.recording.exists():
-            parser.error(f"{args.recording} exists")
+            parser.error(f'{args.recording} exists')
         n = write_recording(args.recording, args.storage, args.version)
-        print(f"wrote {args.recording} ({args.storage}, metadata version {args.version}, {n} messages)")
+        print(f'wrote {args.recording} ({args.storage}, metadata version {args.version}, {n} messages)')
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
     for storage in STORAGES:
@@ -314,15 +320,15 @@ def main(argv=None) -> int:
             shutil.rmtree(path)
         n = write_bag(path, storage)
         size = sum(f.stat().st_size for f in path.iterdir())
-        print(f"wrote {path} ({storage}, {n} messages, {DURATION:g} s, {size / 1024:.0f} KiB)")
+        print(f'wrote {path} ({storage}, {n} messages, {DURATION:g} s, {size / 1024:.0f} KiB)')
     path = Path(args.out) / RECORDING_NAME
     if path.exists():
         shutil.rmtree(path)
-    n = write_recording(path, "sqlite3", 5)
+    n = write_recording(path, 'sqlite3', 5)
     write_renames(Path(args.out) / RECORDING_RENAMES_FILE)
-    print(f"wrote {path} (sqlite3, metadata version 5, {n} messages) and {RECORDING_RENAMES_FILE}")
+    print(f'wrote {path} (sqlite3, metadata version 5, {n} messages) and {RECORDING_RENAMES_FILE}')
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

@@ -21,9 +21,9 @@ queries do); they go to the user cache only.
 
 from __future__ import annotations
 
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -32,17 +32,17 @@ sys.path.insert(0, str(ROOT))
 
 from cage_ros.engine import orientations as o  # noqa: E402
 
-OUT = ROOT / "cage_ros" / "data" / "grids"
+OUT = ROOT / 'cage_ros' / 'data' / 'grids'
 #: the finite groups of the built-in box objects
 GROUPS = {
-    "cube": o.cube_group(),
-    "box": o.box_group((1.0, 2.0, 3.0)),
-    "square_x": o.box_group((2.0, 1.0, 1.0)),
-    "square_y": o.box_group((1.0, 2.0, 1.0)),
-    "square_z": o.box_group((1.0, 1.0, 2.0)),
+    'cube': o.cube_group(),
+    'box': o.box_group((1.0, 2.0, 3.0)),
+    'square_x': o.box_group((2.0, 1.0, 1.0)),
+    'square_y': o.box_group((1.0, 2.0, 1.0)),
+    'square_z': o.box_group((1.0, 1.0, 2.0)),
 }
 #: size -> the finite groups whose reductions are shipped (the unreduced grid always is)
-SHIPPED = {72: tuple(GROUPS), 576: tuple(GROUPS), 4608: tuple(GROUPS), 36864: ("cube",)}
+SHIPPED = {72: tuple(GROUPS), 576: tuple(GROUPS), 4608: tuple(GROUPS), 36864: ('cube',)}
 
 
 def _write(name: str, points: np.ndarray, labels: np.ndarray) -> None:
@@ -50,11 +50,11 @@ def _write(name: str, points: np.ndarray, labels: np.ndarray) -> None:
     t0 = time.perf_counter()
     hull = o.sphere_hull_graph(full, labels)
     dt = time.perf_counter() - t0
-    path = OUT / f"{name}.npz"
+    path = OUT / f'{name}.npz'
     o.save_hull_entry(path, points, hull, labels)
-    print(f"{path.name}: {len(points)} points, {len(hull.edges)} edges, covering "
-          f"{np.degrees(hull.covering_angle):.3f} deg (sphere angle), hull {dt:.1f} s, "
-          f"{path.stat().st_size / 1e3:.0f} kB", flush=True)
+    print(f'{path.name}: {len(points)} points, {len(hull.edges)} edges, covering '
+          f'{np.degrees(hull.covering_angle):.3f} deg (sphere angle), hull {dt:.1f} s, '
+          f'{path.stat().st_size / 1e3:.0f} kB', flush=True)
 
 
 def main(sizes: list[int]) -> None:
@@ -62,12 +62,12 @@ def main(sizes: list[int]) -> None:
     for n in sizes:
         g = o.OrientationGrid(*o.hopf_grid(n))  # not the cached one: no shipped file used
         idx = np.arange(n)
-        _write(f"hopf_{n}", g.quaternions, np.concatenate([idx, idx]))
-        for key in SHIPPED.get(n, ("cube",)):
+        _write(f'hopf_{n}', g.quaternions, np.concatenate([idx, idx]))
+        for key in SHIPPED.get(n, ('cube',)):
             group = GROUPS[key]
             _, members, lab = o.finite_class_members(g.quaternions, group)
             _write(o.reduced_cache_name(n, group), members, np.concatenate([lab, lab]))
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     main([int(a) for a in sys.argv[1:]] or list(SHIPPED))

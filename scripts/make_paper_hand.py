@@ -50,21 +50,21 @@ JOINT_LIMIT = math.pi / 2  # rad, symmetric
 VISUAL_RADIUS = 0.0008  # m, display only
 EFFORT, VELOCITY = 1.0, 2.0  # nominal; the URDF spec requires them, the paper gives none
 
-PALM_MESH = "paper_palm.stl"
-URDF_NAME = "paper_hand.urdf"
-PREBUILT_NAME = "paper_hand.npz"
-PACKAGE_URL = "package://cage_ros/data/hands/"
+PALM_MESH = 'paper_palm.stl'
+URDF_NAME = 'paper_hand.urdf'
+PREBUILT_NAME = 'paper_hand.npz'
+PACKAGE_URL = 'package://cage_ros/data/hands/'
 
 
 def _fmt(x: float) -> str:
     """Shortest exact text for a float (repr), with -0.0 written as 0."""
     if x == 0.0:
-        return "0"
+        return '0'
     return repr(float(x))
 
 
 def _vec(*xs: float) -> str:
-    return " ".join(_fmt(x) for x in xs)
+    return ' '.join(_fmt(x) for x in xs)
 
 
 def palm_triangles() -> list[tuple[tuple[float, float, float], ...]]:
@@ -91,20 +91,20 @@ def palm_stl() -> str:
     def sub(a, b):
         return tuple(p - q for p, q in zip(a, b))
 
-    lines = ["solid paper_palm"]
+    lines = ['solid paper_palm']
     for a, b, c in palm_triangles():
         u, v = sub(b, a), sub(c, a)
         n = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
         norm = math.sqrt(sum(x * x for x in n))
         n = tuple(x / norm for x in n)
-        lines.append(f"  facet normal {_vec(*n)}")
-        lines.append("    outer loop")
+        lines.append(f'  facet normal {_vec(*n)}')
+        lines.append('    outer loop')
         for p in (a, b, c):
-            lines.append(f"      vertex {_vec(*p)}")
-        lines.append("    endloop")
-        lines.append("  endfacet")
-    lines.append("endsolid paper_palm")
-    return "\n".join(lines) + "\n"
+            lines.append(f'      vertex {_vec(*p)}')
+        lines.append('    endloop')
+        lines.append('  endfacet')
+    lines.append('endsolid paper_palm')
+    return '\n'.join(lines) + '\n'
 
 
 def _segment_link(name: str, length: float, material: str) -> str:
@@ -148,13 +148,13 @@ def paper_hand_urdf() -> str:
 """]
     for k in range(N_FINGERS):
         theta = k * math.pi / 4
-        out.append(f"\n  <!-- finger {k}: at {k * 45} degrees -->\n")
-        parent = "hand_base"
+        out.append(f'\n  <!-- finger {k}: at {k * 45} degrees -->\n')
+        parent = 'hand_base'
         # joint 1 at the palm vertex, x axis radially outward
         origin = (f'<origin xyz="{_vec(PALM_RADIUS * math.cos(theta), PALM_RADIUS * math.sin(theta), 0)}"'
                   f' rpy="{_vec(0, 0, theta)}"/>')
         for j, length in enumerate(LINK_LENGTHS, start=1):
-            link = f"finger{k}_link{j}"
+            link = f'finger{k}_link{j}'
             out.append(f"""  <joint name="finger{k}_joint{j}" type="revolute">
     <parent link="{parent}"/>
     <child link="{link}"/>
@@ -164,7 +164,7 @@ def paper_hand_urdf() -> str:
 effort="{_fmt(EFFORT)}" velocity="{_fmt(VELOCITY)}"/>
   </joint>
 """)
-            out.append(_segment_link(link, length, "finger_blue"))
+            out.append(_segment_link(link, length, 'finger_blue'))
             parent = link
             origin = f'<origin xyz="{_vec(length, 0, 0)}" rpy="0 0 0"/>'
         out.append(f"""  <joint name="finger{k}_tip_joint" type="fixed">
@@ -187,23 +187,23 @@ effort="{_fmt(EFFORT)}" velocity="{_fmt(VELOCITY)}"/>
       <state_interface name="position"><param name="initial_value">{_fmt(math.radians(deg))}</param></state_interface>
     </joint>
 """)
-    out.append("  </ros2_control>\n</robot>\n")
-    return "".join(out)
+    out.append('  </ros2_control>\n</robot>\n')
+    return ''.join(out)
 
 
 def main(argv=None) -> int:
-    default_out = Path(__file__).resolve().parent.parent / "cage_ros" / "data" / "hands"
+    default_out = Path(__file__).resolve().parent.parent / 'cage_ros' / 'data' / 'hands'
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=default_out, help=f"output folder (default {default_out})")
+    parser.add_argument('--out', type=Path, default=default_out, help=f'output folder (default {default_out})')
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / URDF_NAME).write_text(paper_hand_urdf())
     (args.out / PALM_MESH).write_text(palm_stl())
-    print(f"wrote {args.out / URDF_NAME} and {args.out / PALM_MESH}")
+    print(f'wrote {args.out / URDF_NAME} and {args.out / PALM_MESH}')
     if args.out.resolve() == default_out.resolve():
         write_prebuilt(args.out)
     else:
-        print(f"(the prebuilt {PREBUILT_NAME} is written only into {default_out})")
+        print(f'(the prebuilt {PREBUILT_NAME} is written only into {default_out})')
     return 0
 
 
@@ -219,9 +219,9 @@ def write_prebuilt(folder: Path) -> Path:
     urdf = folder / URDF_NAME
     out = folder / PREBUILT_NAME
     save_prebuilt(Hand.from_urdf(urdf), out, [urdf, folder / PALM_MESH])
-    print(f"wrote {out} ({out.stat().st_size} bytes)")
+    print(f'wrote {out} ({out.stat().st_size} bytes)')
     return out
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     raise SystemExit(main())

@@ -40,7 +40,7 @@ def box_hits_segments(center, rot, half, seg_a, seg_b) -> np.ndarray:
         dk, pk, hk = d[:, k], p0[:, k], half[k]
         par = np.abs(dk) < 1e-300
         hit &= ~(par & ((pk < -hk) | (pk > hk)))
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide='ignore', invalid='ignore'):
             ta = (-hk - pk) / dk
             tb = (hk - pk) / dk
         lo = np.where(par, -np.inf, np.minimum(ta, tb))
@@ -80,10 +80,10 @@ def point_polytope_distance(p, vertices) -> float:
     k = len(v)
     fun = lambda lam: float(np.sum((lam @ v - p) ** 2))
     jac = lambda lam: 2 * v @ (lam @ v - p)
-    res = minimize(fun, np.full(k, 1.0 / k), jac=jac, method="SLSQP", bounds=[(0, 1)] * k,
-                   constraints=[{"type": "eq", "fun": lambda lam: lam.sum() - 1,
-                                 "jac": lambda lam: np.ones(k)}],
-                   options={"ftol": 1e-16, "maxiter": 500})
+    res = minimize(fun, np.full(k, 1.0 / k), jac=jac, method='SLSQP', bounds=[(0, 1)] * k,
+                   constraints=[{'type': 'eq', 'fun': lambda lam: lam.sum() - 1,
+                                 'jac': lambda lam: np.ones(k)}],
+                   options={'ftol': 1e-16, 'maxiter': 500})
     return math.sqrt(max(res.fun, 0.0))
 
 
@@ -136,7 +136,7 @@ class Scene:
 
 def _dist_to_segments(x, a, b):
     ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", x - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+    t = np.clip(np.einsum('ij,ij->i', x - a, ab) / np.einsum('ij,ij->i', ab, ab), 0.0, 1.0)
     return np.linalg.norm(x - (a + t[:, None] * ab), axis=1)
 
 
@@ -145,13 +145,13 @@ def check_path(scene: Scene, path, start=None, spacing: float = 2e-5,
     """Dense, inflated check of a whole path; ``(ok, why)``.  ``require_exit``: the last pose
     must have the object's bounding sphere clear of the hand's bounding box."""
     if len(path) < 2:
-        return False, "fewer than two poses"
+        return False, 'fewer than two poses'
     if start is not None:
         if not np.array_equal(np.asarray(path[0][0], float), np.asarray(start[0], float)):
-            return False, "the path does not start at the start position"
+            return False, 'the path does not start at the start position'
         qa, qb = np.asarray(path[0][1], float), np.asarray(start[1], float)
         if abs(abs(float(qa @ qb)) - 1.0) > 1e-12:
-            return False, "the path does not start at the start orientation"
+            return False, 'the path does not start at the start orientation'
     for k in range(len(path) - 1):
         (xa, qa), (xb, qb) = path[k], path[k + 1]
         xa, xb = np.asarray(xa, float), np.asarray(xb, float)
@@ -159,7 +159,7 @@ def check_path(scene: Scene, path, start=None, spacing: float = 2e-5,
         angle = (ra.inv() * rb).magnitude()
         moved = float(np.linalg.norm(xb - xa))
         if moved > 0 and angle > 1e-12:
-            return False, f"step {k} moves and turns at once"
+            return False, f'step {k} moves and turns at once'
         reach = moved + scene.circumradius * angle
         n = max(1, int(math.ceil(reach / spacing)))
         inflate = reach / (2 * n) + 1e-12
@@ -172,14 +172,14 @@ def check_path(scene: Scene, path, start=None, spacing: float = 2e-5,
             xs = xa + ts[:, None] * (xb - xa)
         for x, r in zip(xs, rots):
             if scene.collides(x, r, inflate):
-                return False, f"step {k} collides (inflation {inflate:.2e} m) at {x}"
+                return False, f'step {k} collides (inflation {inflate:.2e} m) at {x}'
     if not require_exit:
-        return True, ""
+        return True, ''
     x_last = np.asarray(path[-1][0], float)
     gap = np.maximum(np.maximum(scene.lo - x_last, x_last - scene.hi), 0.0)
     if float(np.linalg.norm(gap)) <= scene.circumradius:
         return False, "the last pose is not clear of the hand's bounding box"
-    return True, ""
+    return True, ''
 
 
 def paper_hand_scene(angles_deg=(50.0, 40.0, 40.0, 40.0), palm_thickness=0.002,

@@ -23,7 +23,7 @@ def convex_overlap(va: np.ndarray, vb: np.ndarray) -> bool:
     a_eq[3, :na] = 1
     a_eq[4, na:] = 1
     b_eq = np.array([0, 0, 0, 1, 1], float)
-    res = linprog(np.zeros(na + nb), A_eq=a_eq, b_eq=b_eq, bounds=(0, None), method="highs")
+    res = linprog(np.zeros(na + nb), A_eq=a_eq, b_eq=b_eq, bounds=(0, None), method='highs')
     return res.status == 0
 
 

@@ -8,26 +8,25 @@ keeps DDS on localhost and in a private domain.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 import faulthandler
 import itertools
 import os
 import sys
 import threading
 import time
-from contextlib import contextmanager
 
+from cage_ros.model.hand import Hand
 import pytest
 import rclpy
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from cage_ros.model.hand import Hand
-
 #: fast grid for tests: 2 mm voxels, 576 orientations (about 0.2 s per query here)
 # The node's mechanics (intake, worker, outputs, service) are tested with the paper's
 # nominal test at 2 mm: fast and deterministic.  Certified answers: test_node.py asks for them.
-FAST_PARAMS = {"voxel_size": 0.002, "orientation_samples": 576, "mode": "nominal"}
+FAST_PARAMS = {'voxel_size': 0.002, 'orientation_samples': 576, 'mode': 'nominal'}
 PAPER = Hand.paper()
 PAPER_JOINTS = PAPER.joint_names
 CLOSED = PAPER.default_positions()          # 50/40/40/40 degrees: cages the 0.020 m cube
@@ -39,7 +38,7 @@ HALF = {j: 0.5 * q for j, q in CLOSED.items()}
 WATCHDOG_S = 240.0
 #: the fuzz tests try this many times their usual number of inputs (CAGE_ROS_FUZZ_FACTOR=20:
 #: the long run)
-FUZZ_FACTOR = max(1, int(os.environ.get("CAGE_ROS_FUZZ_FACTOR", "1")))
+FUZZ_FACTOR = max(1, int(os.environ.get('CAGE_ROS_FUZZ_FACTOR', '1')))
 
 
 def fuzz_settings(examples: int):
@@ -66,8 +65,8 @@ def watchdog():
     output capture the dump is lost with the process; ``CAGE_ROS_WATCHDOG_FILE=path`` appends
     it to that file instead.
     """
-    path = os.environ.get("CAGE_ROS_WATCHDOG_FILE")
-    out = open(path, "a") if path else sys.stderr
+    path = os.environ.get('CAGE_ROS_WATCHDOG_FILE')
+    out = open(path, 'a') if path else sys.stderr
     if path:
         out.write(f"\n== watchdog armed for {os.environ.get('PYTEST_CURRENT_TEST', '?')} "
                   f"(pid {os.getpid()}, {time.strftime('%H:%M:%S')})\n")
@@ -89,7 +88,7 @@ def wait_until(predicate, timeout: float, what: str, poll: float = 0.01):
         if value:
             return value
         if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+            raise AssertionError(f'timed out after {timeout:g} s waiting for {what}')
         time.sleep(poll)
 
 
@@ -119,8 +118,8 @@ class Recorder:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     last = self.messages[-1] if self.messages else None
-                    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}; "
-                                         f"{len(self.messages)} messages, last: {last!r:.400}")
+                    raise AssertionError(f'timed out after {timeout:g} s waiting for {what}; '
+                                         f'{len(self.messages)} messages, last: {last!r:.400}')
                 self._cond.wait(min(left, 0.5))  # re-check now and then (predicates may act)
 
     def snapshot(self) -> list:
@@ -136,7 +135,7 @@ class Graph:
         rclpy.init(context=self.context)
         self.executor = MultiThreadedExecutor(num_threads=threads, context=self.context)
         self.nodes = []
-        self._thread = threading.Thread(target=self._spin, name="test_executor", daemon=True)
+        self._thread = threading.Thread(target=self._spin, name='test_executor', daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
@@ -157,14 +156,14 @@ class Graph:
         self.executor.add_node(node)
         return node
 
-    def cage_node(self, name: str = "cage_node", **params):
+    def cage_node(self, name: str = 'cage_node', **params):
         from cage_ros.ros.node import CageNode
 
         values = {**FAST_PARAMS, **params}
         overrides = [Parameter(k, value=v) for k, v in values.items()]
         return self.add(CageNode(name, context=self.context, parameter_overrides=overrides))
 
-    def helper(self, name: str = "test_helper"):
+    def helper(self, name: str = 'test_helper'):
         return self.add(rclpy.create_node(name, context=self.context))
 
     def close(self) -> None:
@@ -173,7 +172,7 @@ class Graph:
             node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         self._thread.join(timeout=5.0)
-        assert not self._thread.is_alive(), "the executor thread did not stop"
+        assert not self._thread.is_alive(), 'the executor thread did not stop'
 
 
 @contextmanager
@@ -188,17 +187,17 @@ def graph(threads: int = 16):
 _cage_ids = itertools.count()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def g():
     """One rclpy context and executor per test module (import this fixture to use it)."""
     with graph() as gr:
         yield gr
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def helper(g, request):
     """The test module's own node, for publishers, subscribers and clients."""
-    return g.helper(f"{request.module.__name__}_helper")
+    return g.helper(f'{request.module.__name__}_helper')
 
 
 @pytest.fixture
@@ -207,8 +206,8 @@ def make_cage(g, helper):
     the test."""
     made = []
 
-    def make(**params) -> "Cage":
-        cage = Cage(g, helper, f"cage_{next(_cage_ids)}", **params)
+    def make(**params) -> 'Cage':
+        cage = Cage(g, helper, f'cage_{next(_cage_ids)}', **params)
         made.append(cage)
         return cage
 
@@ -219,9 +218,8 @@ def make_cage(g, helper):
 
 def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):
     """A sensor_msgs/JointState with ``positions`` (and ``extra`` joints of another robot)."""
-    from sensor_msgs.msg import JointState
-
     from cage_ros.ros.ros_convert import ns_to_stamp
+    from sensor_msgs.msg import JointState
 
     msg = JointState()
     items = list(positions.items()) + list((extra or {}).items())
@@ -235,15 +233,15 @@ def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):
 def node_command(*params: str) -> list[str]:
     """The command line of ``cage_node`` (the console script, as ``ros2 run`` starts it) with
     ``-p`` parameters."""
-    import shutil
     from pathlib import Path
+    import shutil
 
-    exe = Path(sys.executable).with_name("cage_node")
-    cmd = [str(exe)] if exe.exists() else ([shutil.which("cage_node")] if shutil.which("cage_node")
-                                            else [sys.executable, "-m", "cage_ros.ros.node"])
-    cmd.append("--ros-args")
+    exe = Path(sys.executable).with_name('cage_node')
+    cmd = [str(exe)] if exe.exists() else ([shutil.which('cage_node')] if shutil.which('cage_node')
+                                            else [sys.executable, '-m', 'cage_ros.ros.node'])
+    cmd.append('--ros-args')
     for p in params:
-        cmd += ["-p", p]
+        cmd += ['-p', p]
     return cmd
 
 
@@ -253,7 +251,7 @@ def start_process(cmd: list[str]):
     also ends what it started (the engine's worker processes hold its stdout open)."""
     import subprocess
 
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
                             start_new_session=True)
 
@@ -270,8 +268,8 @@ def kill_process_group(proc) -> str:
     try:
         out, _ = proc.communicate(timeout=10)
     except subprocess.TimeoutExpired:
-        out = "(no output: the pipe stayed open)"
-    return out or ""
+        out = '(no output: the pipe stayed open)'
+    return out or ''
 
 
 def reliable(depth: int = 10) -> QoSProfile:
@@ -283,31 +281,30 @@ class Cage:
     topics and service (all discovered before the constructor returns)."""
 
     def __init__(self, g: Graph, helper, name: str, **params):
+        from cage_ros.ros.node import CageNode, LATEST_STATE_QOS
+        from cage_ros_interfaces.msg import CageVerdict
+        from cage_ros_interfaces.srv import CheckCage
         from geometry_msgs.msg import PoseStamped
         from sensor_msgs.msg import JointState
         from std_msgs.msg import UInt32
         from visualization_msgs.msg import MarkerArray
 
-        from cage_ros.ros.node import LATEST_STATE_QOS, CageNode
-        from cage_ros_interfaces.msg import CageVerdict
-        from cage_ros_interfaces.srv import CheckCage
-
         self.g, self.helper, self.name = g, helper, name
-        self.joint_topic = f"/{name}/joint_states_in"
+        self.joint_topic = f'/{name}/joint_states_in'
         values = {**FAST_PARAMS, **params}
         self.node = g.add(CageNode(name, context=g.context,
                                    parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
-                                   cli_args=["--ros-args", "-r", f"joint_states:={self.joint_topic}"]))
+                                   cli_args=['--ros-args', '-r', f'joint_states:={self.joint_topic}']))
         self.js_pub = helper.create_publisher(JointState, self.joint_topic, reliable())
-        self.pose_pub = helper.create_publisher(PoseStamped, f"/{name}/object_pose", reliable())
-        self.verdicts = Recorder(helper, CageVerdict, f"/{name}/verdict", LATEST_STATE_QOS)
-        self.components = Recorder(helper, UInt32, f"/{name}/free_components", LATEST_STATE_QOS)
-        self.markers = Recorder(helper, MarkerArray, f"/{name}/markers", LATEST_STATE_QOS)
-        self.client = helper.create_client(CheckCage, f"/{name}/check_cage")
+        self.pose_pub = helper.create_publisher(PoseStamped, f'/{name}/object_pose', reliable())
+        self.verdicts = Recorder(helper, CageVerdict, f'/{name}/verdict', LATEST_STATE_QOS)
+        self.components = Recorder(helper, UInt32, f'/{name}/free_components', LATEST_STATE_QOS)
+        self.markers = Recorder(helper, MarkerArray, f'/{name}/markers', LATEST_STATE_QOS)
+        self.client = helper.create_client(CheckCage, f'/{name}/check_cage')
         self.Request = CheckCage.Request
         wait_until(lambda: self.js_pub.get_subscription_count() >= 1
-                   and self.pose_pub.get_subscription_count() >= 1, 10, f"{name} to subscribe")
-        assert self.client.wait_for_service(timeout_sec=10), f"{name}/check_cage did not appear"
+                   and self.pose_pub.get_subscription_count() >= 1, 10, f'{name} to subscribe')
+        assert self.client.wait_for_service(timeout_sec=10), f'{name}/check_cage did not appear'
         self.verdicts.wait_for(lambda ms: ms, 10, f"{name}'s latched first verdict")
         self._stamp = 1_000_000_000
 
@@ -334,11 +331,11 @@ class Cage:
         return found[-1]
 
     def wait_stats(self, predicate, timeout: float, what: str):
-        return wait_until(lambda: predicate(self.node.stats()), timeout, f"{self.name}: {what}")
+        return wait_until(lambda: predicate(self.node.stats()), timeout, f'{self.name}: {what}')
 
     def call(self, request=None, timeout: float = 60.0):
         future = self.client.call_async(request if request is not None else self.Request())
-        wait_until(future.done, timeout, f"{self.name}/check_cage to answer")
+        wait_until(future.done, timeout, f'{self.name}/check_cage to answer')
         return future.result()
 
     def request(self, *, joints: dict | None = None, z: float = 0.015, nominal: bool = True, **fields):

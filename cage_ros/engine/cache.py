@@ -12,15 +12,15 @@ CPython gives a freed object's address to the next one).
 
 from __future__ import annotations
 
-import threading
 from collections import OrderedDict
+import threading
 
 
 class identity:  # noqa: N801 - used like a function: identity(hand, obj)
     """A key part equal to another only for the very same objects (``is``); it keeps them
     alive, so an ``id()`` in its hash always belongs to them."""
 
-    __slots__ = ("objects", "_hash")
+    __slots__ = ('objects', '_hash')
 
     def __init__(self, *objects):
         self.objects = objects

@@ -40,14 +40,14 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from . import orientations
-from .cobstacle import VoxelGrid, rasterize
+from .cobstacle import rasterize, VoxelGrid
 from .connectivity import summarize
 from .escape import EscapePlanner, Leg, PlanTimeout, verify_path
 from .geometry import ConvexPiece, HandGeometry
@@ -55,7 +55,7 @@ from .nominal import evaluate_all, slice_store
 from .objects import ObjectShape
 from .parallel import MIN_PARALLEL, worker_count
 from .refine import REFINE_FACTORS, refined_ball_proof
-from .result import DEFAULT_TIME_BUDGET, CageResult, Verdict
+from .result import CageResult, DEFAULT_TIME_BUDGET, Verdict
 from .rotations import quat_to_matrix
 from .sampling import EscapeSearch
 
@@ -92,7 +92,7 @@ class Attempt:
     outcome: str
 
     def __str__(self) -> str:
-        return f"{self.test} @ {self.orientations} orientations, {self.voxel_size:g} m: {self.outcome}"
+        return f'{self.test} @ {self.orientations} orientations, {self.voxel_size:g} m: {self.outcome}'
 
 
 def voxel_error(voxel_size: float) -> float:
@@ -145,7 +145,7 @@ def _cap_cover(n: np.ndarray, theta: float, sides: int = RING_SIDES) -> np.ndarr
     if theta <= 0:
         return n[None].copy()
     if not theta < math.pi / 2:
-        raise ValueError("the cap cover needs theta < 90°")
+        raise ValueError('the cap cover needs theta < 90°')
     u = np.cross(n, [1.0, 0.0, 0.0])
     if np.linalg.norm(u) < 0.5:
         u = np.cross(n, [0.0, 1.0, 0.0])
@@ -184,7 +184,7 @@ def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarr
 
     def corners(a, b):
         axes = [o[k] + np.arange(a[k], b[k] + 1) * h for k in range(3)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        pts = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
         return pts, tuple(int(b[k] - a[k] + 1) for k in range(3))
 
     def fill(a, b, inside):
@@ -230,24 +230,24 @@ def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_vox
     ``blocked``: :func:`ball_blocked` of this grid when already computed.
     """
     if obj.inradius <= 0:
-        return False, 0.0, 0, "the object has no inscribed ball about its reference point"
+        return False, 0.0, 0, 'the object has no inscribed ball about its reference point'
     if blocked is None:
         blocked = ball_blocked(hand, obj.inradius, vgrid)
     s = summarize(blocked)
     flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
     if not s.is_free(flat)[0]:
-        return False, 0.0, 0, "start cell blocked (inconsistent: the start pose is free)"
+        return False, 0.0, 0, 'start cell blocked (inconsistent: the start pose is free)'
     label = int(s.label_at(flat)[0])
     components = s.n_bounded + int(s.has_unbounded)
     if label < 0:
-        return False, 0.0, components, "the reference point can reach the boundary"
+        return False, 0.0, components, 'the reference point can reach the boundary'
     voxels = s.bounded_index[s.bounded_label == label]
     count = len(voxels)
     if want_voxels:
         centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
         return (True, count * vgrid.voxel_size ** 3, components,
-                f"reference point confined to {count} voxels", centres)
-    return True, count * vgrid.voxel_size ** 3, components, f"reference point confined to {count} voxels"
+                f'reference point confined to {count} voxels', centres)
+    return True, count * vgrid.voxel_size ** 3, components, f'reference point confined to {count} voxels'
 
 
 def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced, start_voxel, q0,
@@ -261,14 +261,14 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
     evaluation stops between batches of orientations once ``deadline`` (a
     ``time.perf_counter()`` value) has passed: then nothing is proved.
     """
-    if obj.kind != "box":
-        return False, 0.0, 0, "only for convex polytopes (boxes)", None
+    if obj.kind != 'box':
+        return False, 0.0, 0, 'only for convex polytopes (boxes)', None
     k = shrunken_polytope(obj.parts[0], reduced.covering_radius, voxel_error(vgrid.voxel_size),
                           obj.symmetry)
     if k is None:
-        return False, 0.0, 0, "the shrunken polytope is empty", None
-    shrunk = ObjectShape("shrunken", obj.dimensions, (k,), obj.circumradius, 0.0, obj.symmetry,
-                         f"shrunken {obj.source}")
+        return False, 0.0, 0, 'the shrunken polytope is empty', None
+    shrunk = ObjectShape('shrunken', obj.dimensions, (k,), obj.circumradius, 0.0, obj.symmetry,
+                         f'shrunken {obj.source}')
     store = slice_store(hand, shrunk, vgrid, reduced)
 
     def past_deadline():
@@ -278,26 +278,26 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
     try:
         store.ensure(range(len(store)), progress, check=past_deadline)
     except PlanTimeout:
-        return (False, 0.0, 0, f"time budget spent ({store.evaluated} of {reduced.n} orientations "
-                "evaluated)", None)
+        return (False, 0.0, 0, f'time budget spent ({store.evaluated} of {reduced.n} orientations '
+                'evaluated)', None)
     graph, slices = evaluate_all(hand, shrunk, vgrid, reduced, progress, store=store)
     oi = int(reduced.nearest(q0[None])[0])
     s = slices[oi]
     flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
     if not s.is_free(flat)[0]:
-        return False, 0.0, 0, "start cell blocked (inconsistent: the start pose is free)", None
+        return False, 0.0, 0, 'start cell blocked (inconsistent: the start pose is free)', None
     label = int(s.label_at(flat)[0])
     node = graph.node(oi, label)
     count = graph.component_count()
     if graph.same(node, graph.infinity):
-        return (False, 0.0, count, "the over-approximated free space reaches the boundary",
+        return (False, 0.0, count, 'the over-approximated free space reaches the boundary',
                 (slices, label))
     members = graph.members(node)
     voxels = np.unique(np.concatenate([slices[i].bounded_index[slices[i].bounded_label == lab]
                                        for i, lab in members]))
     centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
     return True, len(voxels) * vgrid.voxel_size ** 3, count, (
-        f"bounded over {len({i for i, _ in members})} orientations, {len(voxels)} voxels"), centres
+        f'bounded over {len({i for i, _ in members})} orientations, {len(voxels)} voxels'), centres
 
 
 def _start_label(slices, vgrid: VoxelGrid, oi: int, start_voxel):
@@ -421,11 +421,11 @@ class CertifiedCheck:
     def remaining(self) -> float:
         return self.deadline - time.perf_counter()
 
-    def result(self, verdict, certified, volume=0.0, path=(), extra="") -> CageResult:
-        tried = "; ".join(str(a) for a in self.attempts)
-        detail = f"certified: {extra}" if certified else f"not proved: {tried}"
+    def result(self, verdict, certified, volume=0.0, path=(), extra='') -> CageResult:
+        tried = '; '.join(str(a) for a in self.attempts)
+        detail = f'certified: {extra}' if certified else f'not proved: {tried}'
         if certified and len(self.attempts) > 1:
-            detail += f" (tried: {tried})"
+            detail += f' (tried: {tried})'
         return CageResult(verdict, certified, self.count, volume,
                           orientations_evaluated=self.evaluated,
                           compute_time=time.perf_counter() - self.t0, detail=detail,
@@ -444,14 +444,14 @@ class CertifiedCheck:
         try:
             path, note, stats = run()
         except PlanTimeout:
-            return None, "time budget spent while planning"
+            return None, 'time budget spent while planning'
         if path is not None:
             ok, why = verify_path(self.hand, self.obj, path, start=(self.x0, self.q0))
             if not ok:  # the planner checks as it goes; this is the final, independent pass
-                return None, f"planned path rejected by the final check: {why}"
-            return path, (f"path of {len(path)} poses checked as a continuous motion"
-                          + (f" ({stats})" if stats else ""))
-        return None, note + (f" ({stats})" if stats else "")
+                return None, f'planned path rejected by the final check: {why}'
+            return path, (f'path of {len(path)} poses checked as a continuous motion'
+                          + (f' ({stats})' if stats else ''))
+        return None, note + (f' ({stats})' if stats else '')
 
     def chain_planner(self, red, oi, slices, label, ensure=None, until=None):
         """A :meth:`plan` job: an escape path along a chain of free cells of ``slices``
@@ -459,7 +459,7 @@ class CertifiedCheck:
         def run():
             pl = self.planner(red.covering_radius, until=until)
             path, note = pl.plan_chain(slices, red, self.vgrid, oi, label, ensure=ensure)
-            return path, note, pl.stats.summary() if pl.stats.legs else ""
+            return path, note, pl.stats.summary() if pl.stats.legs else ''
         return run
 
     # ------------------------------------------------------------------ proof steps
@@ -468,10 +468,10 @@ class CertifiedCheck:
         """The cheapest escape: one straight translation out of the hand at the start
         orientation."""
         path, note = self.plan(lambda: (self.planner(0.0).straight_exit(),
-                                        "no straight translation out is free", ""))
+                                        'no straight translation out is free', ''))
         if path is not None:
-            self.escaped(path, f"a straight translation out of the hand: {note}")
-        self.attempts.append(Attempt("straight escape (26 directions)", 1, self.h, note))
+            self.escaped(path, f'a straight translation out of the hand: {note}')
+        self.attempts.append(Attempt('straight escape (26 directions)', 1, self.h, note))
 
     def sampling(self, share: float, cap: float = math.inf, more_nodes: int | None = None) -> None:
         """Grow the sampling-based search (one tree for the whole query) for ``share`` of
@@ -482,9 +482,9 @@ class CertifiedCheck:
             return
         until = time.perf_counter() + min(share * self.remaining(), cap)
         nodes = None if more_nodes is None else search.tree.n + more_nodes
-        path, note = self.plan(lambda: (search.run(until, nodes), "no path found yet", ""))
-        note = f"{note} ({search.stats.summary()})"
-        self.attempts.append(Attempt("sampling-based escape search", 1, self.h, note))
+        path, note = self.plan(lambda: (search.run(until, nodes), 'no path found yet', ''))
+        note = f'{note} ({search.stats.summary()})'
+        self.attempts.append(Attempt('sampling-based escape search', 1, self.h, note))
         if path is not None:
             self.escaped(path, note)
 
@@ -494,8 +494,8 @@ class CertifiedCheck:
         if self.ball_cost is not None:
             predicted = self.ball_cost * 8 ** (level - self.ball_timed_level)
             if predicted > self.remaining():
-                self.attempts.append(Attempt("inscribed ball", 1, fine,
-                                             f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                self.attempts.append(Attempt('inscribed ball', 1, fine,
+                                             f'skipped: predicted {predicted:.1f} s exceeds the budget left'))
                 return False
         t_ball = time.perf_counter()
         grid = ball_grid(hand, self.x0, fine)
@@ -507,11 +507,11 @@ class CertifiedCheck:
         self.ball_cost, self.ball_timed_level = time.perf_counter() - t_ball, level
         if obj.is_sphere and count:
             self.count = count  # for a sphere this is its (over-approximated) free space
-        self.attempts.append(Attempt("inscribed ball", 1, fine, note))
+        self.attempts.append(Attempt('inscribed ball', 1, fine, note))
         if proved:
             self.count = count
             res = self.result(Verdict.CAGED, True, volume,
-                              extra=f"inscribed-ball test at {fine:g} m voxels: {note}")
+                              extra=f'inscribed-ball test at {fine:g} m voxels: {note}')
             res.caged_voxels = _on_lattice(out[4], self.vgrid)
             raise _Proved(res)
         return True
@@ -524,17 +524,17 @@ class CertifiedCheck:
         for factor in REFINE_FACTORS:
             predicted = self.ball_cost * factor ** 2
             if predicted > self.remaining():
-                self.attempts.append(Attempt("refined inscribed ball", 1, h / factor,
-                                             f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                self.attempts.append(Attempt('refined inscribed ball', 1, h / factor,
+                                             f'skipped: predicted {predicted:.1f} s exceeds the budget left'))
                 return
             out = refined_ball_proof(self.hand, self.obj.inradius, grid, blocked, self.x0, factor,
                                      deadline=self.deadline)
-            self.attempts.append(Attempt("refined inscribed ball", 1, h / factor, out.note))
+            self.attempts.append(Attempt('refined inscribed ball', 1, h / factor, out.note))
             if out.proved:
                 self.count = out.components
                 res = self.result(Verdict.CAGED, True, out.volume,
-                                  extra=f"inscribed-ball test, voxels near the passages refined to "
-                                        f"{h / factor:g} m: {out.note}")
+                                  extra=f'inscribed-ball test, voxels near the passages refined to '
+                                        f'{h / factor:g} m: {out.note}')
                 res.caged_voxels = _on_lattice(out.caged_centres, self.vgrid)
                 raise _Proved(res)
             if out.patch_voxels == 0:
@@ -545,10 +545,10 @@ class CertifiedCheck:
         def run():
             pl = self.planner(theta)
             path, note = _direct_escape(pl, self.vgrid)
-            return path, note, pl.stats.summary() if pl.stats.legs else ""
+            return path, note, pl.stats.summary() if pl.stats.legs else ''
 
         path, dnote = self.plan(run)
-        self.attempts.append(Attempt("direct escape (orientation search from the start)", samples,
+        self.attempts.append(Attempt('direct escape (orientation search from the start)', samples,
                                      self.h, dnote))
         if path is not None:
             self.escaped(path, dnote)
@@ -573,7 +573,7 @@ class CertifiedCheck:
                 return path, note, pl.stats.summary()
 
             path, note = self.plan(run)
-            self.attempts.append(Attempt("escape path", 1, self.h / 2 ** k, note))
+            self.attempts.append(Attempt('escape path', 1, self.h / 2 ** k, note))
             if path is not None:
                 self.escaped(path, note)
             if not self.ball(k):
@@ -588,7 +588,7 @@ class CertifiedCheck:
         obj, hand, vgrid = self.obj, self.hand, self.vgrid
         t_reduce = time.perf_counter()
         red = orientations.reduce(orientations.grid(n), obj.symmetry)
-        passes = 2 if obj.kind == "box" else 1
+        passes = 2 if obj.kind == 'box' else 1
         level_start = time.perf_counter()
         store = slice_store(hand, obj, vgrid, red)
         oi = int(red.nearest(self.q0[None])[0])
@@ -601,10 +601,10 @@ class CertifiedCheck:
                 summarize(rasterize(hand, obj, quat_to_matrix(self.q0), vgrid))
             self.per_orientation = (time.perf_counter() - t_one) / max(1, min(worker_count(), 4))
             predicted = self.per_orientation * red.n
-            label = "nominal graph"
+            label = 'nominal graph'
         else:
             predicted = self.per_orientation * red.n * passes + (time.perf_counter() - t_reduce)
-            label = "refinement"
+            label = 'refinement'
         fits = predicted <= self.remaining()
         # The chain search evaluates orientations lazily: only those its breadth-first
         # search reaches (all of them only when the start's component is bounded).  When
@@ -634,15 +634,15 @@ class CertifiedCheck:
         store.ensure([oi], self.progress)
         label = _start_label(store, self.vgrid, oi, start_voxel)
         if label is None:
-            self.attempts.append(Attempt("escape path", red.samples_represented, self.h,
-                                         "the start cell cannot be placed at this resolution"))
+            self.attempts.append(Attempt('escape path', red.samples_represented, self.h,
+                                         'the start cell cannot be placed at this resolution'))
             return
         t_plan = time.perf_counter()
         path, note = self.plan(self.chain_planner(red, oi, store, label, ensure, until))
         # planning time without the orientations the search evaluated on the way
         lv.plan_time = time.perf_counter() - t_plan - (store.eval_seconds - eval_start)
-        self.attempts.append(Attempt("escape path", red.samples_represented, self.h,
-                                     f"{note} ({store.evaluated} of {red.n} orientations evaluated)"))
+        self.attempts.append(Attempt('escape path', red.samples_represented, self.h,
+                                     f'{note} ({store.evaluated} of {red.n} orientations evaluated)'))
         if path is not None:
             self.evaluated += store.evaluated
             self.count = store.partial_graph().component_count()
@@ -660,8 +660,8 @@ class CertifiedCheck:
         over-approximated chain; ``(cost, ran)``."""
         red = lv.red
         if nominal_cost > self.remaining():
-            self.attempts.append(Attempt("shrunken polytope", red.samples_represented, self.h,
-                                         f"skipped: predicted {nominal_cost:.0f} s exceeds the budget left"))
+            self.attempts.append(Attempt('shrunken polytope', red.samples_represented, self.h,
+                                         f'skipped: predicted {nominal_cost:.0f} s exceeds the budget left'))
             return 0.0, False
         t_poly = time.perf_counter()
         ok, volume, pcount, pnote, guide = polytope_proof(self.hand, self.obj, self.vgrid, red,
@@ -669,16 +669,16 @@ class CertifiedCheck:
                                                           deadline=self.deadline)
         cost = time.perf_counter() - t_poly
         self.evaluated += red.n
-        self.attempts.append(Attempt("shrunken polytope", red.samples_represented, self.h, pnote))
+        self.attempts.append(Attempt('shrunken polytope', red.samples_represented, self.h, pnote))
         if ok:
             self.count = pcount
-            res = self.result(Verdict.CAGED, True, volume, extra=f"shrunken-polytope test: {pnote}")
+            res = self.result(Verdict.CAGED, True, volume, extra=f'shrunken-polytope test: {pnote}')
             res.caged_voxels = guide  # on a proof, the last item holds the region's voxels
             raise _Proved(res)
         if guide is not None and self.remaining() > 0:
             gslices, glabel = guide
             path, gnote = self.plan(self.chain_planner(red, lv.oi, gslices, glabel))
-            self.attempts.append(Attempt("escape path along the over-approximated chain",
+            self.attempts.append(Attempt('escape path along the over-approximated chain',
                                          red.samples_represented, self.h, gnote))
             if path is not None:
                 self.escaped(path, gnote)
@@ -706,8 +706,8 @@ class CertifiedCheck:
             self.fields = previous
         if not fits:
             self.attempts.append(Attempt(lv.label, red.samples_represented, self.h,
-                                         f"skipped: predicted {predicted:.0f} s exceeds the "
-                                         f"{max(self.remaining(), 0):.0f} s left of the budget"))
+                                         f'skipped: predicted {predicted:.0f} s exceeds the '
+                                         f'{max(self.remaining(), 0):.0f} s left of the budget'))
             self.direct_once(red)
             self.finer_balls()
             return False
@@ -724,7 +724,7 @@ class CertifiedCheck:
         self.ball_level += int(self.ball(self.ball_level))
         if self.remaining() <= 0:
             return False
-        poly_cost, poly_ran = (self.polytope(lv, start_voxel, nominal_cost) if self.obj.kind == "box"
+        poly_cost, poly_ran = (self.polytope(lv, start_voxel, nominal_cost) if self.obj.kind == 'box'
                                else (0.0, False))
         # cost of evaluating one orientation (both passes), for predicting the next level
         self.per_orientation = (nominal_cost + poly_cost) / (red.n * (1 + int(poly_ran)))
@@ -754,7 +754,7 @@ class CertifiedCheck:
         self.ball(0)
         self.refined_ball()
         self.sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
-        if self.obj.is_sphere or (isinstance(self.obj.symmetry, str) and self.obj.symmetry == "full"):
+        if self.obj.is_sphere or (isinstance(self.obj.symmetry, str) and self.obj.symmetry == 'full'):
             return self.orientation_free()
         for i, n in enumerate(s for s in orientations.VALID_SIZES if s >= self.n_orientations):
             if self.remaining() <= 0:
@@ -779,11 +779,11 @@ def _direct_escape(pl, vgrid: VoxelGrid):
     """One leg from the start to the outside at an orientation searched near the start's."""
     trivial = pl.trivial_exit()
     if trivial is not None:
-        return trivial, ""
+        return trivial, ''
     lo = np.asarray(vgrid.origin)
     hi = lo + np.asarray(vgrid.shape) * vgrid.voxel_size
     leg = Leg(pl.x0.copy(), None, lo, hi)
     res = pl.run_leg(pl.q0, pl.q0, leg, optimise=True)
     if res is None:
-        return None, "no checked path"
-    return [(pl.x0.copy(), pl.q0.copy())] + res[1], ""
+        return None, 'no checked path'
+    return [(pl.x0.copy(), pl.q0.copy())] + res[1], ''

@@ -33,7 +33,7 @@ import math
 import numpy as np
 
 from .cache import Cache, identity
-from .geometry import HandGeometry, PairTable, pair_halfspace_table, point_piece_distance
+from .geometry import HandGeometry, pair_halfspace_table, PairTable, point_piece_distance
 from .objects import ObjectShape
 from .rotations import quat_to_matrix
 
@@ -105,7 +105,7 @@ class PairKernel:
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape):
         if obj.is_sphere:
-            raise ValueError("PairKernel handles polytope objects; spheres need no rotation")
+            raise ValueError('PairKernel handles polytope objects; spheres need no rotation')
         self.hand, self.obj = hand, obj
         self.piece_groups = _group(hand.pieces)
         self.part_groups = _group(obj.parts)
@@ -185,7 +185,7 @@ class PairKernel:
             proj = np.matmul(wr, fn.T)                                      # (K, P, nw, G·nf)
             omin = proj.min(axis=2) + (x @ fn.T)[:, None]                   # (K, P, G·nf)
             omax = proj.max(axis=2) + (x @ fn.T)[:, None]
-            pv = np.einsum("gvd,gfd->gfv", v, f)                            # (G, nf, nv)
+            pv = np.einsum('gvd,gfd->gfv', v, f)                            # (G, nf, nv)
             pmin, pmax = pv.min(axis=2).reshape(-1), pv.max(axis=2).reshape(-1)
             gap = np.maximum(omin - pmax, pmin - omax)                      # (K, P, G·nf)
             best = np.maximum(best, gap.reshape(k, p, g, nf).max(axis=3).transpose(0, 2, 1))
@@ -194,7 +194,7 @@ class PairKernel:
         # (B) the parts' facet normals (object frame, fixed)
         if fw.shape[1]:
             nfw = fw.shape[1]
-            ow = np.einsum("pwd,pfd->pfw", w, fw)                           # (P, nfw, nw)
+            ow = np.einsum('pwd,pfd->pfw', w, fw)                           # (P, nfw, nw)
             omin, omax = ow.min(axis=2).reshape(-1), ow.max(axis=2).reshape(-1)
             proj = np.matmul(vo, fw.reshape(-1, 3).T)                       # (K, G, nv, P·nfw)
             gap = np.maximum(omin - proj.max(axis=2), proj.min(axis=2) - omax)

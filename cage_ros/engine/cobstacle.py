@@ -21,13 +21,20 @@ half-spaces (used by callers that want an under- or over-approximation).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
-from .geometry import (ConvexPiece, HandGeometry, PieceSet, minkowski_halfspaces, pair_halfspace_table,
-                       piece_set, point_piece_distance)
+from .geometry import (
+    ConvexPiece,
+    HandGeometry,
+    minkowski_halfspaces,
+    pair_halfspace_table,
+    piece_set,
+    PieceSet,
+    point_piece_distance,
+)
 from .objects import ObjectShape
 
 _NZ_EPS = 1e-12
@@ -46,15 +53,15 @@ class VoxelGrid:
     shape: tuple[int, int, int]
 
     @staticmethod
-    def cube(center, box_size: float, voxel_size: float) -> "VoxelGrid":
+    def cube(center, box_size: float, voxel_size: float) -> 'VoxelGrid':
         """A cube of edge ``box_size`` centred on ``center``, ``round(box/voxel)`` voxels a side."""
         if not (math.isfinite(voxel_size) and voxel_size > 0):
-            raise ValueError(f"voxel_size must be finite and > 0 (metres), got {voxel_size}")
+            raise ValueError(f'voxel_size must be finite and > 0 (metres), got {voxel_size}')
         if not (math.isfinite(box_size) and box_size > 0):
-            raise ValueError(f"box_size must be finite and > 0 (metres), got {box_size}")
+            raise ValueError(f'box_size must be finite and > 0 (metres), got {box_size}')
         n = int(round(box_size / voxel_size))
         if n < 3:
-            raise ValueError(f"box_size {box_size} m holds fewer than 3 voxels of {voxel_size} m")
+            raise ValueError(f'box_size {box_size} m holds fewer than 3 voxels of {voxel_size} m')
         c = np.asarray(center, dtype=float)
         edge = n * voxel_size
         return VoxelGrid(tuple(float(v) for v in c - edge / 2), float(voxel_size), (n, n, n))
@@ -73,7 +80,7 @@ class VoxelGrid:
         """The box's corner opposite ``origin`` (metres)."""
         return np.asarray(self.origin) + np.asarray(self.shape) * self.voxel_size
 
-    def crop(self, lo, hi) -> "VoxelGrid":
+    def crop(self, lo, hi) -> 'VoxelGrid':
         """The sub-grid on the same voxel lattice that covers ``[lo, hi]`` (clipped to this box)."""
         o, h = np.asarray(self.origin), self.voxel_size
         a = np.clip(np.floor((np.asarray(lo, float) - o) / h).astype(int), 0, np.asarray(self.shape))
@@ -160,7 +167,7 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
 def _compiled_intervals():
     from . import geometry
 
-    return None if geometry._compiled is None else getattr(geometry._compiled, "polytope_intervals", None)
+    return None if geometry._compiled is None else getattr(geometry._compiled, 'polytope_intervals', None)
 
 
 def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectShape,
@@ -213,7 +220,7 @@ def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: Convex
     zlo = np.max(rhs[..., down] / nz[down], axis=2) if down.any() else np.full(rhs.shape[:2], -np.inf)
     feasible = np.all(rhs[..., flat] >= 0, axis=2) if flat.any() else np.ones(rhs.shape[:2], bool)
     o, h, n = grid.origin[2], grid.voxel_size, grid.shape[2]
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid='ignore'):
         klo = np.ceil((zlo - o) / h - 0.5)
         khi = np.floor((zhi - o) / h - 0.5)
     klo = np.clip(np.nan_to_num(klo, nan=n, posinf=n, neginf=0), 0, n).astype(np.int64)
@@ -235,7 +242,7 @@ def box_slices(grid: VoxelGrid, lo, hi):
         return None, None
     sl = tuple(slice(a, b) for a, b in ranges)
     axes = [grid.axis_centres(a)[ranges[a][0]:ranges[a][1]] for a in range(3)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    pts = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
     return sl, pts
 
 
@@ -284,7 +291,7 @@ def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid)
         xa, xb, ya, yb = max(xa, ia), min(xb, ib), max(ya, ja), min(yb, jb)
         if xa >= xb or ya >= yb:
             continue
-        X, Y = np.meshgrid(grid.axis_centres(0)[xa:xb], grid.axis_centres(1)[ya:yb], indexing="ij")
+        X, Y = np.meshgrid(grid.axis_centres(0)[xa:xb], grid.axis_centres(1)[ya:yb], indexing='ij')
         # barycentric coordinates of (X, Y) in the projected triangle
         d = (b[k, 1] - c[k, 1]) * (a[k, 0] - c[k, 0]) + (c[k, 0] - b[k, 0]) * (a[k, 1] - c[k, 1])
         if abs(d) < 1e-30:

@@ -16,11 +16,11 @@ def one_line(message) -> str:
     """``message`` on one line: its lines stripped and joined by spaces, blank ones dropped
     (wrapped library messages, multi-line reasons)."""
     lines = [line.strip() for line in str(message).splitlines()]
-    return " ".join(line for line in lines if line)
+    return ' '.join(line for line in lines if line)
 
 
 class OneLineError(CageError):
     """A :class:`CageError` whose message is always one line (:func:`one_line`)."""
 
-    def __init__(self, message="", *args):
+    def __init__(self, message='', *args):
         super().__init__(one_line(message), *args)

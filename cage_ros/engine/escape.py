@@ -56,15 +56,15 @@ around their convex hull (cautious) and checked with their real triangles.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from .cache import Cache, identity
 from .clearance import _sphere_clearance, kernel, motion_is_free, pair_table
-from .cobstacle import VoxelGrid, box_slices, point_in_collision
+from .cobstacle import box_slices, point_in_collision, VoxelGrid
 from .geometry import HandGeometry, minkowski_halfspaces, piece_set, point_piece_distance
 from .objects import ObjectShape
 from .rotations import quat_multiply, quat_to_matrix, rotation_angle, slerp, slerp_many
@@ -305,12 +305,12 @@ def verify_step(hand: HandGeometry, obj: ObjectShape, pa, pb,
     moved = bool(np.any(xa != xb))
     turned = bool(np.any(np.asarray(qa, float) != np.asarray(qb, float))) and rotation_angle(qa, qb) > 0
     if moved and turned:
-        return "changes position and orientation at once"
+        return 'changes position and orientation at once'
     if moved and not translation_is_free(hand, obj, xa, xb, quat_to_matrix(normalize(qa)), max_evals):
-        return "translation collides"
+        return 'translation collides'
     if turned and not rotation_is_free(hand, obj, xa, normalize(qa), normalize(qb), max_evals):
-        return "rotation could not be proved free"
-    return ""
+        return 'rotation could not be proved free'
+    return ''
 
 
 def verify_path(hand: HandGeometry, obj: ObjectShape, poses, start=None) -> tuple[bool, str]:
@@ -319,29 +319,29 @@ def verify_path(hand: HandGeometry, obj: ObjectShape, poses, start=None) -> tupl
     ``start``: optional ``(position, quaternion)`` the path must begin with.
     """
     if len(poses) < 2:
-        return False, "a path needs at least two poses"
+        return False, 'a path needs at least two poses'
     for k, (x, q) in enumerate(poses):
         x, q = np.asarray(x, float), np.asarray(q, float)
         if x.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(q))):
-            return False, f"pose {k} is not a finite position and quaternion"
+            return False, f'pose {k} is not a finite position and quaternion'
         if abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:
-            return False, f"pose {k} has a non-unit quaternion"
+            return False, f'pose {k} has a non-unit quaternion'
     if start is not None:
         x0, q0 = np.asarray(start[0], float), normalize(start[1])
         if np.any(np.asarray(poses[0][0], float) != x0) or rotation_angle(poses[0][1], q0) > 1e-12:
-            return False, "the path does not begin at the start pose"
+            return False, 'the path does not begin at the start pose'
     x_first, q_first = poses[0]
     if point_in_collision(hand, obj, np.asarray(x_first, float), quat_to_matrix(normalize(q_first))):
-        return False, "the first pose collides"
+        return False, 'the first pose collides'
     if clearance(hand, obj, x_first, quat_to_matrix(normalize(q_first))) <= CONTACT_TOL:
-        return False, "the first pose touches the hand"
+        return False, 'the first pose touches the hand'
     for k in range(len(poses) - 1):
         why = verify_step(hand, obj, poses[k], poses[k + 1])
         if why:
-            return False, f"step {k}: {why}"
+            return False, f'step {k}: {why}'
     if not final_pose_is_clear(hand, obj, poses[-1][0]):
         return False, "the last pose is not clear of the hand's bounding box"
-    return True, ""
+    return True, ''
 
 
 # ======================================================================================
@@ -366,13 +366,13 @@ def perturb(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 def nearest_member(reduced, rep: int, q_current) -> np.ndarray:
     """The orientation of class ``rep`` nearest to ``q_current`` (same hemisphere)."""
     q = normalize(q_current)
-    if reduced.symmetry == "full":
+    if reduced.symmetry == 'full':
         return q.copy()
-    if reduced.symmetry in ("axial", "axial_flip"):
+    if reduced.symmetry in ('axial', 'axial_flip'):
         r = quat_to_matrix(q)
         axis = r[:, 2]
         target = quat_to_matrix(reduced.quaternions[rep])[:, 2]
-        if reduced.symmetry == "axial_flip" and float(axis @ target) < 0:
+        if reduced.symmetry == 'axial_flip' and float(axis @ target) < 0:
             target = -target
         out = quat_multiply(_shortest_arc(axis, target), q)
     else:
@@ -641,14 +641,14 @@ class PlanStats:
         parts = [f"{self.legs} translation leg{'s' if self.legs != 1 else ''}"]
         if self.refined_stretches:
             parts.append(f"{self.refined_stretches} stretch{'es' if self.refined_stretches != 1 else ''} "
-                         f"re-planned on finer voxels "
-                         f"(down to {self.finest_voxel * 1000:g} mm)")
+                         f're-planned on finer voxels '
+                         f'(down to {self.finest_voxel * 1000:g} mm)')
         if self.orientation_searches:
-            moved = ", ".join(f"{m:.1f}°" for m in self.orientation_moves)
-            parts.append(f"{self.orientation_searches} local orientation "
+            moved = ', '.join(f'{m:.1f}°' for m in self.orientation_moves)
+            parts.append(f'{self.orientation_searches} local orientation '
                          f"search{'es' if self.orientation_searches != 1 else ''} "
-                         f"({self.orientation_evals} orientations tried; moved {moved})")
-        return ", ".join(parts)
+                         f'({self.orientation_evals} orientations tried; moved {moved})')
+        return ', '.join(parts)
 
 
 class PlanTimeout(Exception):
@@ -710,7 +710,7 @@ class EscapePlanner:
                 goal[tuple(idx)] = True
             return goal
         axes = [grid.axis_centres(a) for a in range(3)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        pts = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1)
         return self.outside(pts, h)
 
     def field(self, q, grid: VoxelGrid) -> np.ndarray:
@@ -912,7 +912,7 @@ class EscapePlanner:
             return None
         turn = rotation_angle(q_prev, q) > 0
         if turn and not self.rotation_ok(leg.start, q_prev, q):
-            self.stats.notes.append("rotation at a leg start failed")
+            self.stats.notes.append('rotation at a leg start failed')
             return None
         self.margins = []
         pts = self.plan_translation(q, leg, self.h, 0, res)
@@ -962,10 +962,10 @@ class EscapePlanner:
         clear = reach_radius(self.obj) + self.hand.under_approximation + self.h
         centre = (self.hand_lo + self.hand_hi) / 2
         dirs = _OFFSETS26 / np.linalg.norm(_OFFSETS26, axis=1, keepdims=True)
-        for d in dirs[np.argsort(-(dirs @ (self.x0 - centre)), kind="stable")]:
+        for d in dirs[np.argsort(-(dirs @ (self.x0 - centre)), kind='stable')]:
             self._check_time()
             # leave the box grown by `clear` through the first slab face along d
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide='ignore', invalid='ignore'):
                 exits = np.where(d > 0, (self.hand_hi + clear - self.x0) / d,
                                  np.where(d < 0, (self.hand_lo - clear - self.x0) / d, np.inf))
             t = float(np.min(exits))
@@ -1001,14 +1001,14 @@ class EscapePlanner:
         ``slices`` may be a lazy store (see :func:`node_chain` for ``ensure``)."""
         trivial = self.trivial_exit()
         if trivial is not None:
-            return trivial, ""
+            return trivial, ''
         adjacency = [[] for _ in range(len(slices))]
         for i, j in np.asarray(reduced.edges).reshape(-1, 2):
             adjacency[int(i)].append(int(j))
             adjacency[int(j)].append(int(i))
         hops = node_chain(slices, adjacency, start_orientation, start_label, ensure)
         if hops is None:
-            return None, "no chain of free cells reaches the boundary"
+            return None, 'no chain of free cells reaches the boundary'
         nodes = [(start_orientation, start_label)] + [(j, b) for j, b, _ in hops]
         masks = [_component_mask(slices[i], a, vgrid.shape) for i, a in nodes]
         # the orientation of each node: the nearest member of its class to the previous one
@@ -1023,8 +1023,8 @@ class EscapePlanner:
         result = self._descend(0, nodes, masks, witnesses, reduced, vgrid, x_start, self.q0,
                                self.q0, poses)
         if result is None:
-            return None, "the chain of cells could not be turned into a checked path"
-        return result, ""
+            return None, 'the chain of cells could not be turned into a checked path'
+        return result, ''
 
     def _descend(self, k, nodes, masks, witnesses, reduced, vgrid, x_cur, q_prev, q_nominal,
                  poses):

@@ -16,11 +16,11 @@ Conventions
 
 from __future__ import annotations
 
+from collections import OrderedDict
+from dataclasses import dataclass, field
 import itertools
 import math
 import threading
-from collections import OrderedDict
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -67,7 +67,7 @@ class ConvexPiece:
     edge_dirs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @staticmethod
-    def from_points(points: np.ndarray, tol: float = 1e-10) -> "ConvexPiece":
+    def from_points(points: np.ndarray, tol: float = 1e-10) -> 'ConvexPiece':
         """The convex hull of ``points`` (N, 3), with its facet normals and edge directions.
 
         Handles the degenerate cases: one point, collinear points (a segment) and coplanar
@@ -77,7 +77,7 @@ class ConvexPiece:
 
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
-            raise ValueError("a convex piece needs at least one point")
+            raise ValueError('a convex piece needs at least one point')
         centred = pts - pts.mean(axis=0)
         scale = max(float(np.abs(centred).max()), _EPS)
         _, s, vt = np.linalg.svd(centred / scale, full_matrices=False)
@@ -106,14 +106,14 @@ class ConvexPiece:
         return ConvexPiece(verts, normals, _unique_directions(edges))
 
     @staticmethod
-    def segment(a, b) -> "ConvexPiece":
+    def segment(a, b) -> 'ConvexPiece':
         return ConvexPiece.from_points(np.array([a, b], dtype=float))
 
     @property
     def is_segment(self) -> bool:
         return len(self.vertices) == 2 and len(self.face_normals) == 0
 
-    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "ConvexPiece":
+    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> 'ConvexPiece':
         """This piece moved by ``p -> rotation @ p + translation``."""
         r = np.asarray(rotation, dtype=float)
         t = np.asarray(translation, dtype=float)
@@ -149,7 +149,7 @@ def facet_normals(points: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(n, axis=1)
     good = norm > 1e-9
     n = n[good] / norm[good, None]
-    d = c @ n.T - np.einsum("ij,ij->i", c[i[good]], n)  # (N, planes): signed distances
+    d = c @ n.T - np.einsum('ij,ij->i', c[i[good]], n)  # (N, planes): signed distances
     tol = 1e-9
     out = np.concatenate([n[np.all(d <= tol, axis=0)], -n[np.all(d >= -tol, axis=0)]])
     return _unique_facet_normals(out)
@@ -237,11 +237,11 @@ class HandGeometry:
             c, r = self.spheres[:, :3], self.spheres[:, 3:]
             pts += [c - r, c + r]
         if not pts:
-            raise ValueError("the hand has no collision geometry")
+            raise ValueError('the hand has no collision geometry')
         allp = np.concatenate(pts, axis=0)
         return allp.min(axis=0), allp.max(axis=0)
 
-    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "HandGeometry":
+    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> 'HandGeometry':
         r = np.asarray(rotation, dtype=float)
         t = np.asarray(translation, dtype=float)
         sph = self.spheres.copy()
@@ -298,7 +298,7 @@ class PairTable:
     ``+inf``: they constrain nothing.
     """
 
-    __slots__ = ("normals", "offsets", "starts", "ends", "n_parts")
+    __slots__ = ('normals', 'offsets', 'starts', 'ends', 'n_parts')
 
     def __init__(self, normals, offsets, starts, n_parts):
         self.normals = normals
@@ -323,7 +323,7 @@ class PairTable:
         num = self.offsets + grow - n @ xa
         den = n @ (xb - xa)
         pos, neg = den > 1e-18, den < -1e-18
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide='ignore', invalid='ignore'):
             ratio = num / den
         t1 = np.minimum(np.minimum.reduceat(np.where(pos, ratio, np.inf), starts), 1.0)
         t0 = np.maximum(np.maximum.reduceat(np.where(neg, ratio, -np.inf), starts), 0.0)
@@ -366,10 +366,10 @@ def pair_halfspace_table(pieces, parts, rotation) -> PairTable:
             normals = np.concatenate(cand, axis=1)
             normals = np.concatenate([normals, -normals], axis=1)            # (G, K, 3)
             degenerate = np.concatenate([degenerate, degenerate], axis=1)
-            offsets = (np.einsum("gkc,gvc->gkv", normals, v).max(axis=2)
+            offsets = (np.einsum('gkc,gvc->gkv', normals, v).max(axis=2)
                        + (-normals @ pv.T).max(axis=2))
             offsets[degenerate] = np.inf
-            hax = (np.einsum("kc,gvc->gkv", _AXES, v).max(axis=2) + part_axes[None, :])
+            hax = (np.einsum('kc,gvc->gkv', _AXES, v).max(axis=2) + part_axes[None, :])
             for row, i in enumerate(idx):
                 blocks[(i, j)] = (np.concatenate([normals[row], _AXES]),
                                   np.concatenate([offsets[row], hax[row]]))
@@ -450,7 +450,7 @@ def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return np.einsum("...k,...k->...", u, v)
+    return np.einsum('...k,...k->...', u, v)
 
 
 def point_piece_distance(points: np.ndarray, piece: ConvexPiece) -> np.ndarray:
@@ -580,7 +580,7 @@ class PieceSet:
             return out
         for i, p in enumerate(pts):
             gap = np.maximum(np.maximum(self.box[:, :3] - p, p - self.box[:, 3:]), 0.0)
-            lower = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+            lower = np.sqrt(np.einsum('ij,ij->i', gap, gap))
             best = math.inf
             for k in np.argsort(lower):
                 if lower[k] > best:
@@ -660,7 +660,7 @@ def _lattice_within(axes, piece, thr) -> np.ndarray:
     return _lattice_distance(axes, piece) <= thr
 
 
-_PIECE_SETS: "OrderedDict[int, tuple]" = OrderedDict()
+_PIECE_SETS: 'OrderedDict[int, tuple]' = OrderedDict()
 _PIECE_SETS_LOCK = threading.Lock()
 
 

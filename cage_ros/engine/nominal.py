@@ -26,7 +26,7 @@ from .rotations import quat_to_matrix
 
 def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
                  progress=None, grow: float = 0.0,
-                 store: "SliceStore | None" = None) -> tuple[ComponentGraph, list[OrientationSlice]]:
+                 store: 'SliceStore | None' = None) -> tuple[ComponentGraph, list[OrientationSlice]]:
     """Rasterise and label every representative orientation, then link neighbours.
 
     Free components that touch the boundary of ``vgrid`` count as unbounded, so ``vgrid``
@@ -191,7 +191,7 @@ def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_inde
     s = slices[orientation_index]
     flat = np.ravel_multi_index(voxel, vgrid.shape)
     if s.is_free(np.array([flat]))[0]:
-        return graph.node(orientation_index, int(s.label_at(np.array([flat]))[0])), ""
+        return graph.node(orientation_index, int(s.label_at(np.array([flat]))[0])), ''
     offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
                         if (a, b, c) != (0, 0, 0)])
     nb = np.asarray(voxel) + offsets
@@ -199,12 +199,12 @@ def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_inde
     flats = np.ravel_multi_index(nb.T, vgrid.shape)
     free = s.is_free(flats)
     if not free.any():
-        return None, "the start cell and all its neighbours are blocked at this resolution"
+        return None, 'the start cell and all its neighbours are blocked at this resolution'
     nodes = {graph.uf.find(graph.node(orientation_index, int(lab)))
              for lab in s.label_at(flats[free])}
     if len(nodes) > 1:
-        return None, "the start cell is blocked and its free neighbours lie in different components"
-    return nodes.pop(), "start cell blocked at this resolution; placed by its free neighbours"
+        return None, 'the start cell is blocked and its free neighbours lie in different components'
+    return nodes.pop(), 'start cell blocked at this resolution; placed by its free neighbours'
 
 
 def classify(graph: ComponentGraph, slices, vgrid: VoxelGrid, reduced, start_voxel, q,
@@ -216,20 +216,20 @@ def classify(graph: ComponentGraph, slices, vgrid: VoxelGrid, reduced, start_vox
     evaluated = sum(s is not None for s in slices)
     if node is None:
         return CageResult(Verdict.UNCERTAIN, False, count, 0.0, orientations_evaluated=evaluated,
-                          detail=f"nominal: {note}", **base)
+                          detail=f'nominal: {note}', **base)
     if graph.same(node, graph.infinity):
         detail = "nominal: the object's component reaches the box boundary"
         return CageResult(Verdict.ESCAPES, False, count, 0.0, orientations_evaluated=evaluated,
-                          detail=(detail + f" ({note})" if note else detail), **base)
+                          detail=(detail + f' ({note})' if note else detail), **base)
     members = graph.members(node)
     voxels = np.unique(np.concatenate([slices[i].bounded_index[slices[i].bounded_label == lab]
                                        for i, lab in members]))
     volume = len(voxels) * vgrid.voxel_size ** 3
     centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
     detail = (f"nominal: the object's component is bounded ({len(members)} components over "
-              f"{len({i for i, _ in members})} orientations, {len(voxels)} voxels)")
+              f'{len({i for i, _ in members})} orientations, {len(voxels)} voxels)')
     return CageResult(Verdict.CAGED, False, count, volume, orientations_evaluated=evaluated,
-                      detail=(detail + f"; {note}" if note else detail), caged_voxels=centres, **base)
+                      detail=(detail + f'; {note}' if note else detail), caged_voxels=centres, **base)
 
 
 def sound_box_note(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid) -> str:
@@ -237,10 +237,10 @@ def sound_box_note(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid) -> st
     lo, hi = hand.bounds()
     r = obj.circumradius
     if vgrid.contains_box(lo - r, hi + r):
-        return ""
+        return ''
     return ("the position box does not hold the hand grown by the object's circumradius; "
-            "boundary cells may not really connect to infinity")
+            'boundary cells may not really connect to infinity')
 
 
-__all__ = ["evaluate_all", "SliceStore", "slice_store", "classify", "start_node", "sound_box_note",
-           "clear_cache"]
+__all__ = ['evaluate_all', 'SliceStore', 'slice_store', 'classify', 'start_node', 'sound_box_note',
+           'clear_cache']

@@ -18,9 +18,9 @@ Curved solids (cylinder, cone) are represented for rasterisation by a polytope t
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import math
 import os
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +30,7 @@ from .geometry import ConvexPiece
 
 #: SolidPrimitive type constants (shape_msgs/SolidPrimitive).
 BOX, SPHERE, CYLINDER, CONE, PRISM = 1, 2, 3, 4, 5
-PRIMITIVE_NAMES = {BOX: "box", SPHERE: "sphere", CYLINDER: "cylinder", CONE: "cone", PRISM: "prism"}
+PRIMITIVE_NAMES = {BOX: 'box', SPHERE: 'sphere', CYLINDER: 'cylinder', CONE: 'cone', PRISM: 'prism'}
 
 #: the largest object (m): a dimension, or a mesh's extent along an axis
 MAX_DIMENSION = 10.0
@@ -43,7 +43,7 @@ MAX_MESH_VERTICES = 3 * MAX_MESH_TRIANGLES
 #: refuse mesh files larger than this (bytes); 20 000 triangles of ASCII STL take about 5 MB
 MAX_MESH_BYTES = 16 * 1024 * 1024
 #: mesh file formats read (by file name extension); others are refused
-MESH_FORMATS = ("stl", "obj", "ply", "off", "dae")
+MESH_FORMATS = ('stl', 'obj', 'ply', 'off', 'dae')
 
 
 class ShapeError(OneLineError, ValueError):
@@ -84,7 +84,7 @@ class ObjectShape:
 
     @property
     def is_sphere(self) -> bool:
-        return self.kind == "sphere"
+        return self.kind == 'sphere'
 
     def vertices(self) -> np.ndarray:
         """All polytope vertices of the object (object frame), for bounding boxes."""
@@ -99,23 +99,23 @@ def _show(value, limit: int = 80) -> str:
     try:
         text = repr(value)
     except Exception:  # noqa: BLE001 - a repr that fails must not hide the real error
-        text = f"<{type(value).__name__}>"
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+        text = f'<{type(value).__name__}>'
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def _positive_dims(kind: str, dims, count: int) -> tuple[float, ...]:
     try:
         values = tuple(float(d) for d in dims)
     except (TypeError, ValueError, OverflowError):
-        raise ShapeError(f"{kind}: dimensions must be finite numbers, got {_show(dims)}") from None
+        raise ShapeError(f'{kind}: dimensions must be finite numbers, got {_show(dims)}') from None
     if len(values) != count:
-        raise ShapeError(f"{kind}: expected {count} dimension(s), got {len(values)}: {_show(list(values))}")
+        raise ShapeError(f'{kind}: expected {count} dimension(s), got {len(values)}: {_show(list(values))}')
     for v in values:
         if not math.isfinite(v) or v <= 0.0:
-            raise ShapeError(f"{kind}: dimensions must be finite and > 0 (metres), got {_show(list(values))}")
+            raise ShapeError(f'{kind}: dimensions must be finite and > 0 (metres), got {_show(list(values))}')
         if v > MAX_DIMENSION:
-            raise ShapeError(f"{kind}: dimension {v} m is larger than {MAX_DIMENSION:g} m; dimensions are "
-                             "in metres")
+            raise ShapeError(f'{kind}: dimension {v} m is larger than {MAX_DIMENSION:g} m; dimensions are '
+                             'in metres')
     return values
 
 
@@ -129,53 +129,53 @@ def _circle(radius: float, z: float, sides: int = CURVED_SIDES) -> np.ndarray:
 def box(dims) -> ObjectShape:
     from .orientations import box_group
 
-    x, y, z = _positive_dims("box", dims, 3)
+    x, y, z = _positive_dims('box', dims, 3)
     half = np.array([x, y, z]) / 2
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
     piece = ConvexPiece(corners, np.concatenate([np.eye(3), -np.eye(3)]), np.eye(3))
-    return ObjectShape("box", (x, y, z), (piece,), float(np.linalg.norm(half)), float(half.min()),
-                       box_group((x, y, z)), f"box {x:g} x {y:g} x {z:g} m")
+    return ObjectShape('box', (x, y, z), (piece,), float(np.linalg.norm(half)), float(half.min()),
+                       box_group((x, y, z)), f'box {x:g} x {y:g} x {z:g} m')
 
 
 def sphere(dims) -> ObjectShape:
-    (r,) = _positive_dims("sphere", dims, 1)
-    return ObjectShape("sphere", (r,), (), r, r, "full", f"sphere r={r:g} m", radius=r)
+    (r,) = _positive_dims('sphere', dims, 1)
+    return ObjectShape('sphere', (r,), (), r, r, 'full', f'sphere r={r:g} m', radius=r)
 
 
 def cylinder(dims) -> ObjectShape:
-    h, r = _positive_dims("cylinder", dims, 2)
+    h, r = _positive_dims('cylinder', dims, 2)
     pts = np.concatenate([_circle(r, -h / 2), _circle(r, h / 2)])
     piece = ConvexPiece.from_points(pts)
-    return ObjectShape("cylinder", (h, r), (piece,), float(np.max(np.linalg.norm(pts, axis=1))),
-                       min(r, h / 2), "axial_flip", f"cylinder h={h:g} r={r:g} m")
+    return ObjectShape('cylinder', (h, r), (piece,), float(np.max(np.linalg.norm(pts, axis=1))),
+                       min(r, h / 2), 'axial_flip', f'cylinder h={h:g} r={r:g} m')
 
 
 def cone(dims) -> ObjectShape:
-    h, r = _positive_dims("cone", dims, 2)
+    h, r = _positive_dims('cone', dims, 2)
     pts = np.concatenate([_circle(r, -h / 2), [[0.0, 0.0, h / 2]]])
     piece = ConvexPiece.from_points(pts)
     # inscribed ball about the origin: distance from the origin to the base plane and to
     # the slanted surface (a line from (r, -h/2) to (0, h/2) in the (rho, z) half-plane)
     slant = h * r / (2 * math.hypot(h, r))
-    return ObjectShape("cone", (h, r), (piece,), float(np.max(np.linalg.norm(pts, axis=1))),
-                       min(h / 2, slant), "axial", f"cone h={h:g} r={r:g} m")
+    return ObjectShape('cone', (h, r), (piece,), float(np.max(np.linalg.norm(pts, axis=1))),
+                       min(h / 2, slant), 'axial', f'cone h={h:g} r={r:g} m')
 
 
 def from_primitive(type_id: int, dims) -> ObjectShape:
     """An object from a ``shape_msgs/SolidPrimitive`` type constant and its dimensions."""
     makers = {BOX: box, SPHERE: sphere, CYLINDER: cylinder, CONE: cone}
     if isinstance(type_id, bool) or type_id not in makers:
-        name = PRIMITIVE_NAMES.get(type_id, "unknown")
-        raise ShapeError(f"unsupported SolidPrimitive type {type_id} ({name}); "
-                         "supported: 1 box, 2 sphere, 3 cylinder, 4 cone")
+        name = PRIMITIVE_NAMES.get(type_id, 'unknown')
+        raise ShapeError(f'unsupported SolidPrimitive type {type_id} ({name}); '
+                         'supported: 1 box, 2 sphere, 3 cylinder, 4 cone')
     return makers[type_id](dims)
 
 
 def from_name(kind: str, dims) -> ObjectShape:
     """An object from a type name (``box|sphere|cylinder|cone``) and its dimensions."""
     by_name = {v: k for k, v in PRIMITIVE_NAMES.items()}
-    if kind not in by_name or kind == "prism":
-        raise ShapeError(f"unknown object type {_show(kind)}; expected box, sphere, cylinder, cone or mesh")
+    if kind not in by_name or kind == 'prism':
+        raise ShapeError(f'unknown object type {_show(kind)}; expected box, sphere, cylinder, cone or mesh')
     return from_primitive(by_name[kind], dims)
 
 
@@ -194,9 +194,9 @@ def mesh(path: str | Path, scale: float = 1.0) -> ObjectShape:
             raise TypeError
         scale = float(scale)
     except (TypeError, ValueError, OverflowError):
-        raise ShapeError(f"mesh scale must be a finite number > 0, got {_show(scale)}") from None
+        raise ShapeError(f'mesh scale must be a finite number > 0, got {_show(scale)}') from None
     if not (math.isfinite(scale) and scale > 0):
-        raise ShapeError(f"mesh scale must be finite and > 0, got {scale}")
+        raise ShapeError(f'mesh scale must be finite and > 0, got {scale}')
     vertices, faces, closed = read_mesh_arrays(path, scale)
     return from_triangles(vertices[faces], closed=closed, source=path.name)
 
@@ -213,7 +213,7 @@ def read_mesh_arrays(path: str | Path, scale: float = 1.0) -> tuple[np.ndarray, 
     path = Path(path)
     loaded = read_mesh(path)
     faces = np.asarray(loaded.faces).astype(np.int64)
-    tris = _checked_triangles(loaded.vertices, faces, f"mesh {path.name}", scale)
+    tris = _checked_triangles(loaded.vertices, faces, f'mesh {path.name}', scale)
     lo, hi = tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0)
     vertices = np.asarray(loaded.vertices, dtype=float) * scale - (lo + (hi - lo) / 2)
     return vertices, faces, bool(loaded.is_watertight)
@@ -244,16 +244,16 @@ class MeshReport:
         degenerate triangles (empty for a clean closed mesh)."""
         out = []
         if not self.closed:
-            out.append(f"the mesh is open ({self.open_edges} edges do not join exactly two triangles): "
-                       "it is taken as a surface without interior (the hand may pass into it where it "
-                       "is open; no inscribed ball is used)")
+            out.append(f'the mesh is open ({self.open_edges} edges do not join exactly two triangles): '
+                       'it is taken as a surface without interior (the hand may pass into it where it '
+                       'is open; no inscribed ball is used)')
         if self.degenerate:
-            out.append(f"{self.degenerate} of its {self.triangles} triangles have zero area: each is "
-                       "kept as the segment it is (a point is ignored)")
+            out.append(f'{self.degenerate} of its {self.triangles} triangles have zero area: each is '
+                       'kept as the segment it is (a point is ignored)')
         return tuple(out)
 
 
-def from_indexed_mesh(vertices, faces, source: str = "mesh") -> tuple[ObjectShape, MeshReport]:
+def from_indexed_mesh(vertices, faces, source: str = 'mesh') -> tuple[ObjectShape, MeshReport]:
     """A mesh object from vertices (V, 3) in metres and triangles (T, 3) of vertex indices,
     in the object's own frame: the origin is the reference point (no re-centring).
 
@@ -299,23 +299,23 @@ def check_mesh_arrays(verts: np.ndarray, faces: np.ndarray, name: str,
     tmax = MAX_MESH_TRIANGLES if max_triangles is None else int(max_triangles)
     vmax = MAX_MESH_VERTICES if max_vertices is None else int(max_vertices)
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise ShapeError(f"{name} has no triangles")
+        raise ShapeError(f'{name} has no triangles')
     if verts.ndim != 2 or verts.shape[1] != 3:
-        raise ShapeError(f"{name}: its vertices are not 3-D points (shape {verts.shape})")
+        raise ShapeError(f'{name}: its vertices are not 3-D points (shape {verts.shape})')
     if len(faces) > tmax:
-        raise ShapeError(f"{name} has {len(faces)} triangles; at most {tmax} are "
-                         "supported (simplify it first)")
+        raise ShapeError(f'{name} has {len(faces)} triangles; at most {tmax} are '
+                         'supported (simplify it first)')
     if len(verts) > vmax:
-        raise ShapeError(f"{name} has {len(verts)} vertices; at most {vmax} are "
-                         "supported (simplify it first)")
-    if faces.dtype.kind not in "iu":
-        raise ShapeError(f"{name}: vertex indices must be integers")
+        raise ShapeError(f'{name} has {len(verts)} vertices; at most {vmax} are '
+                         'supported (simplify it first)')
+    if faces.dtype.kind not in 'iu':
+        raise ShapeError(f'{name}: vertex indices must be integers')
     if faces.min() < 0 or faces.max() >= len(verts):
         bad = int(faces.max()) if faces.max() >= len(verts) else int(faces.min())
-        raise ShapeError(f"{name}: a triangle refers to vertex {bad}, which does not exist "
-                         f"({len(verts)} vertices)")
+        raise ShapeError(f'{name}: a triangle refers to vertex {bad}, which does not exist '
+                         f'({len(verts)} vertices)')
     if not np.all(np.isfinite(verts)):
-        raise ShapeError(f"{name} has non-finite vertices")
+        raise ShapeError(f'{name} has non-finite vertices')
 
 
 def _checked_triangles(vertices, faces, name: str, scale: float) -> np.ndarray:
@@ -325,23 +325,23 @@ def _checked_triangles(vertices, faces, name: str, scale: float) -> np.ndarray:
     verts = np.asarray(vertices, dtype=float)
     idx = np.asarray(faces)
     check_mesh_arrays(verts, idx, name)
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over='ignore', invalid='ignore'):
         tris = verts[idx] * scale
     if not np.all(np.isfinite(tris)):
-        raise ShapeError(f"{name}: non-finite vertices (after scale {scale:g})")
+        raise ShapeError(f'{name}: non-finite vertices (after scale {scale:g})')
     lo, hi = tris.reshape(-1, 3).min(axis=0), tris.reshape(-1, 3).max(axis=0)
-    with np.errstate(over="ignore", invalid="ignore"):
+    with np.errstate(over='ignore', invalid='ignore'):
         extent = hi - lo
     if not np.all(extent <= MAX_DIMENSION):
-        raise ShapeError(f"{name} is {float(np.max(extent)):g} m across (times scale {scale:g}); "
-                         f"objects larger than {MAX_DIMENSION:g} m are refused: mesh units are metres "
-                         "(a mesh in millimetres needs scale: 0.001)")
+        raise ShapeError(f'{name} is {float(np.max(extent)):g} m across (times scale {scale:g}); '
+                         f'objects larger than {MAX_DIMENSION:g} m are refused: mesh units are metres '
+                         '(a mesh in millimetres needs scale: 0.001)')
     if np.any(extent <= 0):
-        raise ShapeError(f"{name} is flat (zero extent along an axis)")
+        raise ShapeError(f'{name} is flat (zero extent along an axis)')
     return tris
 
 
-def from_triangles(triangles: np.ndarray, closed: bool = True, source: str = "mesh") -> ObjectShape:
+def from_triangles(triangles: np.ndarray, closed: bool = True, source: str = 'mesh') -> ObjectShape:
     """A mesh object from (T, 3, 3) triangles in its own frame (origin = reference point)."""
     tris = np.asarray(triangles, dtype=float).reshape(-1, 3, 3)
     parts = []
@@ -358,7 +358,7 @@ def from_triangles(triangles: np.ndarray, closed: bool = True, source: str = "me
     circum = float(np.max(np.linalg.norm(pts, axis=1)))
     inr = _mesh_inradius(tris) if closed else 0.0
     ident = np.array([[0.0, 0.0, 0.0, 1.0]])
-    return ObjectShape("mesh", (), tuple(parts), circum, inr, ident, source,
+    return ObjectShape('mesh', (), tuple(parts), circum, inr, ident, source,
                        solid_triangles=tris if closed else np.zeros((0, 3, 3)))
 
 
@@ -383,17 +383,17 @@ def point_in_mesh(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     a, b, c = tris[:, 0], tris[:, 1], tris[:, 2]
     e1, e2 = b - a, c - a
     pvec = np.cross(d, e2)  # (T, 3)
-    det = np.einsum("ij,ij->i", e1, pvec)
+    det = np.einsum('ij,ij->i', e1, pvec)
     ok = np.abs(det) > 1e-18
     inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
     inside = np.zeros(len(pts), dtype=bool)
     for start in range(0, len(pts), 4096):
         p = pts[start:start + 4096]
         tvec = p[:, None, :] - a[None]
-        u = np.einsum("ptk,tk->pt", tvec, pvec) * inv
+        u = np.einsum('ptk,tk->pt', tvec, pvec) * inv
         qvec = np.cross(tvec, e1[None])
-        v = np.einsum("k,ptk->pt", d, qvec) * inv
-        t = np.einsum("ptk,tk->pt", qvec, e2) * inv
+        v = np.einsum('k,ptk->pt', d, qvec) * inv
+        t = np.einsum('ptk,tk->pt', qvec, e2) * inv
         hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
         inside[start:start + 4096] = (hit.sum(axis=1) % 2) == 1
     return inside
@@ -406,7 +406,7 @@ def point_in_mesh(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
 # resolver: no other file (an OBJ's .mtl, textures, a glTF's buffers) is ever opened.
 
 
-def _regular_file_size(path: Path, what: str = "mesh file") -> int:
+def _regular_file_size(path: Path, what: str = 'mesh file') -> int:
     """Size (bytes) of ``path`` if it is a regular file; ShapeError otherwise (no hang on a
     FIFO or a device, no exception for an impossible name)."""
     import stat
@@ -414,14 +414,14 @@ def _regular_file_size(path: Path, what: str = "mesh file") -> int:
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise ShapeError(f"{what} not found: {path}") from None
+        raise ShapeError(f'{what} not found: {path}') from None
     except (OSError, ValueError) as exc:
         why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-        raise ShapeError(f"cannot read {what} {_show(str(path))}: {why}") from None
+        raise ShapeError(f'cannot read {what} {_show(str(path))}: {why}') from None
     if stat.S_ISDIR(st.st_mode):
-        raise ShapeError(f"{what} {path} is a directory, not a file")
+        raise ShapeError(f'{what} {path} is a directory, not a file')
     if not stat.S_ISREG(st.st_mode):
-        raise ShapeError(f"{what} {path} is not a regular file")
+        raise ShapeError(f'{what} {path} is not a regular file')
     return st.st_size
 
 
@@ -429,112 +429,112 @@ def read_mesh_bytes(path: str | Path) -> tuple[bytes, str]:
     """``(bytes, format)`` of a mesh file, refused before reading if it is not a regular file,
     empty, larger than :data:`MAX_MESH_BYTES` or not of a format in :data:`MESH_FORMATS`."""
     path = Path(path)
-    fmt = path.suffix.lower().lstrip(".")
+    fmt = path.suffix.lower().lstrip('.')
     if fmt not in MESH_FORMATS:
         raise ShapeError(f"mesh {path.name}: format {path.suffix or '(no extension)'!r} is not "
                          f"supported (supported: {', '.join('.' + f for f in MESH_FORMATS)})")
     size = _regular_file_size(path)
     if size == 0:
-        raise ShapeError(f"mesh file is empty: {path}")
+        raise ShapeError(f'mesh file is empty: {path}')
     if size > MAX_MESH_BYTES:
-        raise ShapeError(f"mesh {path.name} is {size} bytes; at most {MAX_MESH_BYTES} are "
-                         "supported (simplify it first)")
+        raise ShapeError(f'mesh {path.name} is {size} bytes; at most {MAX_MESH_BYTES} are '
+                         'supported (simplify it first)')
     try:
-        with open(path, "rb") as fh:
+        with open(path, 'rb') as fh:
             data = fh.read(MAX_MESH_BYTES + 1)
     except OSError as exc:
-        raise ShapeError(f"cannot read mesh {path}: {exc.strerror or exc}") from None
+        raise ShapeError(f'cannot read mesh {path}: {exc.strerror or exc}') from None
     if len(data) > MAX_MESH_BYTES:
-        raise ShapeError(f"mesh {path.name} is larger than {MAX_MESH_BYTES} bytes")
+        raise ShapeError(f'mesh {path.name} is larger than {MAX_MESH_BYTES} bytes')
     if not data:
-        raise ShapeError(f"mesh file is empty: {path}")
+        raise ShapeError(f'mesh file is empty: {path}')
     return data, fmt
 
 
 def _too_many(name: str, what: str, count: int, limit: int, claimed: bool = True) -> ShapeError:
-    verb = "claims" if claimed else "has"
-    return ShapeError(f"mesh {name} {verb} {count} {what}; at most {limit} are supported "
-                      "(simplify it first)")
+    verb = 'claims' if claimed else 'has'
+    return ShapeError(f'mesh {name} {verb} {count} {what}; at most {limit} are supported '
+                      '(simplify it first)')
 
 
 def _check_stl(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
                vmax: int = MAX_MESH_VERTICES) -> None:
-    count = int.from_bytes(data[80:84], "little") if len(data) >= 84 else None
+    count = int.from_bytes(data[80:84], 'little') if len(data) >= 84 else None
     if count is not None and len(data) == 84 + 50 * count:  # binary: the size matches the header
         if count > tmax:
-            raise _too_many(name, "triangles in its binary STL header", count, tmax)
+            raise _too_many(name, 'triangles in its binary STL header', count, tmax)
         return
-    if data[:1024].lstrip()[:5].lower() == b"solid" and b"\0" not in data[:1024]:
-        triangles = data.lower().count(b"vertex") // 3  # ASCII: three vertices per facet
+    if data[:1024].lstrip()[:5].lower() == b'solid' and b'\0' not in data[:1024]:
+        triangles = data.lower().count(b'vertex') // 3  # ASCII: three vertices per facet
         if triangles > tmax:
-            raise _too_many(name, "triangles (ASCII STL)", triangles, tmax, claimed=False)
+            raise _too_many(name, 'triangles (ASCII STL)', triangles, tmax, claimed=False)
         return
     if count is None:
-        raise ShapeError(f"mesh {name}: not an STL file ({len(data)} bytes: shorter than a binary "
-                         "STL header and not ASCII STL)")
+        raise ShapeError(f'mesh {name}: not an STL file ({len(data)} bytes: shorter than a binary '
+                         'STL header and not ASCII STL)')
     if count > tmax:
-        raise _too_many(name, "triangles in its binary STL header", count, tmax)
-    raise ShapeError(f"mesh {name}: binary STL header claims {count} triangles "
-                     f"({84 + 50 * count} bytes), but the file has {len(data)} bytes")
+        raise _too_many(name, 'triangles in its binary STL header', count, tmax)
+    raise ShapeError(f'mesh {name}: binary STL header claims {count} triangles '
+                     f'({84 + 50 * count} bytes), but the file has {len(data)} bytes')
 
 
 def _check_obj(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
                vmax: int = MAX_MESH_VERTICES) -> None:
     import re
 
-    faces = len(re.findall(rb"(?m)^[ \t]*f[ \t]", data))
+    faces = len(re.findall(rb'(?m)^[ \t]*f[ \t]', data))
     if faces > tmax:
-        raise _too_many(name, "faces (OBJ)", faces, tmax, claimed=False)
-    vertices = len(re.findall(rb"(?m)^[ \t]*v[ \t]", data))
+        raise _too_many(name, 'faces (OBJ)', faces, tmax, claimed=False)
+    vertices = len(re.findall(rb'(?m)^[ \t]*v[ \t]', data))
     if vertices > vmax:
-        raise _too_many(name, "vertices (OBJ)", vertices, vmax, claimed=False)
+        raise _too_many(name, 'vertices (OBJ)', vertices, vmax, claimed=False)
 
 
 def _header_int(token: bytes, name: str, what: str) -> int:
     try:
         value = int(token)
     except ValueError:
-        raise ShapeError(f"mesh {name}: malformed {what}: {_show(token)}") from None
+        raise ShapeError(f'mesh {name}: malformed {what}: {_show(token)}') from None
     if value < 0:
-        raise ShapeError(f"mesh {name}: negative count in {what}: {value}")
+        raise ShapeError(f'mesh {name}: negative count in {what}: {value}')
     return value
 
 
 def _check_ply(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
                vmax: int = MAX_MESH_VERTICES) -> None:
-    end = data.find(b"end_header", 0, 65536)
-    if not data.startswith(b"ply") or end < 0:
+    end = data.find(b'end_header', 0, 65536)
+    if not data.startswith(b'ply') or end < 0:
         raise ShapeError(f"mesh {name}: not a PLY file (it must start with 'ply' and have an "
                          "'end_header' line within its first 64 KiB)")
     for line in data[:end].splitlines():
         words = line.split()
-        if len(words) >= 3 and words[0] == b"element":
-            count = _header_int(words[2], name, "PLY element count")
-            limit = tmax if words[1] == b"face" else vmax
+        if len(words) >= 3 and words[0] == b'element':
+            count = _header_int(words[2], name, 'PLY element count')
+            limit = tmax if words[1] == b'face' else vmax
             if count > limit:
                 raise _too_many(name, f"{words[1].decode('ascii', 'replace')} elements in its "
-                                "PLY header", count, limit)
+                                'PLY header', count, limit)
 
 
 def _check_off(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
                vmax: int = MAX_MESH_VERTICES) -> None:
     tokens: list[bytes] = []
     for line in data[:65536].splitlines():
-        line = line.split(b"#", 1)[0]
+        line = line.split(b'#', 1)[0]
         tokens.extend(line.split())
         if len(tokens) >= 4:
             break
-    if not tokens or not tokens[0].endswith(b"OFF"):
+    if not tokens or not tokens[0].endswith(b'OFF'):
         raise ShapeError(f"mesh {name}: not an OFF file (it must start with 'OFF')")
     counts = tokens[1:4]
     if len(counts) < 2:
-        raise ShapeError(f"mesh {name}: OFF header has no vertex and face counts")
-    vertices = _header_int(counts[0], name, "OFF vertex count")
-    faces = _header_int(counts[1], name, "OFF face count")
+        raise ShapeError(f'mesh {name}: OFF header has no vertex and face counts')
+    vertices = _header_int(counts[0], name, 'OFF vertex count')
+    faces = _header_int(counts[1], name, 'OFF face count')
     if faces > tmax:
-        raise _too_many(name, "faces in its OFF header", faces, tmax)
+        raise _too_many(name, 'faces in its OFF header', faces, tmax)
     if vertices > vmax:
-        raise _too_many(name, "vertices in its OFF header", vertices, vmax)
+        raise _too_many(name, 'vertices in its OFF header', vertices, vmax)
 
 
 def _check_dae(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
@@ -550,23 +550,23 @@ def _check_dae(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
     try:
         root = etree.fromstring(data, parser=parser)
     except (etree.XMLSyntaxError, ValueError) as exc:
-        raise ShapeError(f"mesh {name}: malformed COLLADA XML: {exc}") from None
+        raise ShapeError(f'mesh {name}: malformed COLLADA XML: {exc}') from None
     if root is None:
-        raise ShapeError(f"mesh {name}: empty COLLADA document")
+        raise ShapeError(f'mesh {name}: empty COLLADA document')
     if root.getroottree().docinfo.internalDTD is not None or any(True for _ in root.iter(etree.Entity)):
-        raise ShapeError(f"mesh {name}: XML entity / DTD declarations are not allowed in a mesh")
+        raise ShapeError(f'mesh {name}: XML entity / DTD declarations are not allowed in a mesh')
     claimed = 0
     for el in root.iter():
-        tag = el.tag if isinstance(el.tag, str) else ""
-        if re.sub(r"^\{[^}]*\}", "", tag) in ("triangles", "polylist", "polygons", "tristrips",
-                                              "trifans"):
-            claimed += _header_int((el.get("count") or "0").encode(), name, "COLLADA count")
+        tag = el.tag if isinstance(el.tag, str) else ''
+        if re.sub(r'^\{[^}]*\}', '', tag) in ('triangles', 'polylist', 'polygons', 'tristrips',
+                                              'trifans'):
+            claimed += _header_int((el.get('count') or '0').encode(), name, 'COLLADA count')
     if claimed > tmax:
-        raise _too_many(name, "triangles in its COLLADA primitives", claimed, tmax)
+        raise _too_many(name, 'triangles in its COLLADA primitives', claimed, tmax)
 
 
-_HEADER_CHECKS = {"stl": _check_stl, "obj": _check_obj, "ply": _check_ply, "off": _check_off,
-                  "dae": _check_dae}
+_HEADER_CHECKS = {'stl': _check_stl, 'obj': _check_obj, 'ply': _check_ply, 'off': _check_off,
+                  'dae': _check_dae}
 
 
 def read_mesh(path: str | Path, max_triangles: int | None = None, max_vertices: int | None = None):
@@ -593,11 +593,11 @@ def read_mesh(path: str | Path, max_triangles: int | None = None, max_vertices: 
     import trimesh
 
     try:
-        with np.errstate(all="ignore"):  # overflowing coordinates: refused below, not warned about
+        with np.errstate(all='ignore'):  # overflowing coordinates: refused below, not warned about
             loaded = trimesh.load_mesh(io.BytesIO(data), file_type=fmt, resolver=None, process=True)
     except Exception as exc:  # noqa: BLE001 - trimesh raises many types for bad files
-        raise ShapeError(f"cannot read mesh {path}: {type(exc).__name__}: {_show(str(exc), 200)}") from None
-    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))))
-    verts = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))))
-    check_mesh_arrays(verts, faces, f"mesh {path}", tmax, vmax)
+        raise ShapeError(f'cannot read mesh {path}: {type(exc).__name__}: {_show(str(exc), 200)}') from None
+    faces = np.asarray(getattr(loaded, 'faces', np.zeros((0, 3))))
+    verts = np.asarray(getattr(loaded, 'vertices', np.zeros((0, 3))))
+    check_mesh_arrays(verts, faces, f'mesh {path}', tmax, vmax)
     return loaded

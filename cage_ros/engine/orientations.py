@@ -47,27 +47,37 @@ cache is not an error.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import functools
 import hashlib
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
 from .cache import Cache, identity
+
 # the quaternion helpers the grids are built with (defined in rotations; importable from here too)
-from .rotations import (TIE_TOL, axis_angle_quat, canonical_sign, matrix_to_quat,  # noqa: F401
-                        quat_conjugate, quat_multiply, quat_to_matrix, random_quaternions,
-                        rotate_z_axis, rotation_angle)
+from .rotations import (  # noqa: F401
+    axis_angle_quat,
+    canonical_sign,
+    matrix_to_quat,
+    quat_conjugate,
+    quat_multiply,
+    quat_to_matrix,
+    random_quaternions,
+    rotate_z_axis,
+    rotation_angle,
+    TIE_TOL,
+)
 
 __all__ = [
-    "VALID_SIZES", "healpix_centres", "hopf_grid", "HopfGrid", "OrientationGrid", "grid",
-    "ReducedGrid", "reduce", "cube_group", "box_group", "identity_group",
-    "canonicalise", "sphere_hull_graph", "SphereHull", "shortest_arc_quat",
-    "finite_class_members", "reduced_cache_name", "save_hull_entry", "hull_cache_digest",
+    'VALID_SIZES', 'healpix_centres', 'hopf_grid', 'HopfGrid', 'OrientationGrid', 'grid',
+    'ReducedGrid', 'reduce', 'cube_group', 'box_group', 'identity_group',
+    'canonicalise', 'sphere_hull_graph', 'SphereHull', 'shortest_arc_quat',
+    'finite_class_members', 'reduced_cache_name', 'save_hull_entry', 'hull_cache_digest',
 ]
 
 #: The sizes :func:`hopf_grid` accepts: 72·8^k for resolution levels k = 0..3.
@@ -77,7 +87,7 @@ VALID_SIZES = (72, 576, 4608, 36864)
 #: small one costs the import of scipy.spatial (0.3-1 s) in a fresh process.
 DISK_CACHE_MIN_POINTS = 0
 
-_DATA_DIR = Path(__file__).resolve().parents[1] / "data" / "grids"
+_DATA_DIR = Path(__file__).resolve().parents[1] / 'data' / 'grids'
 
 
 # ---------------------------------------------------------------------------------------
@@ -103,7 +113,7 @@ def healpix_centres(nside: int) -> np.ndarray:
     The set is symmetric under ``d → −d``.
     """
     if nside < 1:
-        raise ValueError("nside must be >= 1")
+        raise ValueError('nside must be >= 1')
     z_list, phi_list = [], []
     for i in range(1, 4 * nside):
         if i < nside or i > 3 * nside:
@@ -134,7 +144,7 @@ def shortest_arc_quat(d: np.ndarray) -> np.ndarray:
     q = np.stack([-d[..., 1], d[..., 0], np.zeros(d.shape[:-1]), 1.0 + d[..., 2]], axis=-1)
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(norm < 1e-12):
-        raise ValueError("shortest_arc_quat is undefined for d = -z")
+        raise ValueError('shortest_arc_quat is undefined for d = -z')
     return q / norm
 
 
@@ -157,7 +167,7 @@ class HopfGrid(NamedTuple):
 
 def _level(n: int) -> int:
     if n not in VALID_SIZES:
-        raise ValueError(f"Hopf grid size must be one of {VALID_SIZES} (72·8^k), got {n}")
+        raise ValueError(f'Hopf grid size must be one of {VALID_SIZES} (72·8^k), got {n}')
     return VALID_SIZES.index(n)
 
 
@@ -230,14 +240,14 @@ def sphere_hull_graph(points: np.ndarray, labels: np.ndarray | None = None,
     labels = np.arange(len(pts)) if labels is None else np.asarray(labels)
     hull = ConvexHull(pts)
     if len(hull.vertices) != len(pts):
-        raise ValueError(f"{len(pts) - len(hull.vertices)} points are not hull vertices "
-                         "(duplicates or not on the sphere)")
+        raise ValueError(f'{len(pts) - len(hull.vertices)} points are not hull vertices '
+                         '(duplicates or not on the sphere)')
     simp = hull.simplices
     normals = hull.equations[:, :-1]
     normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    facet_cos = np.einsum("fd,fkd->fk", normals, pts[simp]).min(axis=1)
+    facet_cos = np.einsum('fd,fkd->fk', normals, pts[simp]).min(axis=1)
     if float(facet_cos.min()) <= 0.0:
-        raise ValueError("a Delaunay cap reaches a hemisphere: the point set is too sparse")
+        raise ValueError('a Delaunay cap reaches a hemisphere: the point set is too sparse')
     covering = float(np.arccos(min(1.0, float(facet_cos.min())))) + margin
     pairs = np.concatenate([_simplex_pairs(simp),
                             _cospherical_pairs(pts, normals, facet_cos, cospherical_tol)])
@@ -278,12 +288,12 @@ def _label_edges(pairs: np.ndarray, labels: np.ndarray) -> np.ndarray:
 
 
 def _cache_dir() -> Path:
-    env = os.environ.get("CAGE_ROS_CACHE_DIR")
+    env = os.environ.get('CAGE_ROS_CACHE_DIR')
     if env:
         return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg) if xdg else Path.home() / ".cache"
-    return base / "cage_ros"
+    xdg = os.environ.get('XDG_CACHE_HOME')
+    base = Path(xdg) if xdg else Path.home() / '.cache'
+    return base / 'cage_ros'
 
 
 def _load_entry(path: Path, points: np.ndarray, labels: np.ndarray) -> SphereHull | None:
@@ -291,14 +301,14 @@ def _load_entry(path: Path, points: np.ndarray, labels: np.ndarray) -> SphereHul
     (points within 1e-12, labels equal) and is well formed; else None (never an error)."""
     try:
         with np.load(path, allow_pickle=False) as f:
-            stored = f["points"]
+            stored = f['points']
             if stored.shape != points.shape or not np.allclose(stored, points, rtol=0, atol=1e-12):
                 return None
-            stored_labels = f["labels"]
+            stored_labels = f['labels']
             if stored_labels.shape != labels.shape or not np.array_equal(stored_labels, labels):
                 return None
-            edges = f["edges"].astype(np.int64)
-            covering = float(f["covering_angle"])
+            edges = f['edges'].astype(np.int64)
+            covering = float(f['covering_angle'])
     except Exception:  # noqa: BLE001 - missing, truncated, corrupt (CRC), foreign: recompute
         return None
     n_labels = int(labels.max()) + 1 if len(labels) else 0
@@ -315,9 +325,9 @@ def save_hull_entry(path: Path, points: np.ndarray, hull: SphereHull, labels: np
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with os.fdopen(fd, 'wb') as fh:
             np.savez_compressed(fh, points=points, labels=np.asarray(labels, dtype=np.int64),
                                 edges=hull.edges.astype(np.int32),
                                 covering_angle=np.float64(hull.covering_angle))
@@ -352,10 +362,10 @@ def _cached_sphere_hull(name: str, points: np.ndarray, labels: np.ndarray) -> Sp
     if len(full) < DISK_CACHE_MIN_POINTS:
         return sphere_hull_graph(full, labels)
     try:
-        user_path = _cache_dir() / f"{name}-{hull_cache_digest(points, labels)}.npz"
+        user_path = _cache_dir() / f'{name}-{hull_cache_digest(points, labels)}.npz'
     except (OSError, RuntimeError):  # no home directory
         user_path = None
-    for path in (_DATA_DIR / f"{name}.npz", user_path):
+    for path in (_DATA_DIR / f'{name}.npz', user_path):
         if path is not None and path.is_file():
             entry = _load_entry(path, points, labels)
             if entry is not None:
@@ -459,12 +469,12 @@ class OrientationGrid(_GraphMixin):
         return len(self.quaternions)
 
     def __repr__(self) -> str:
-        return f"OrientationGrid(n={self.n})"
+        return f'OrientationGrid(n={self.n})'
 
     @functools.cached_property
     def _hull(self) -> SphereHull:
         labels = np.concatenate([np.arange(self.n), np.arange(self.n)])
-        return _cached_sphere_hull(f"hopf_{self.n}", self.quaternions, labels)
+        return _cached_sphere_hull(f'hopf_{self.n}', self.quaternions, labels)
 
     @property
     def edges(self) -> np.ndarray:
@@ -525,14 +535,14 @@ def box_group(dims) -> np.ndarray:
     """
     dims = np.asarray(dims, dtype=float).reshape(3)
     if np.any(dims <= 0):
-        raise ValueError("box edge lengths must be positive")
+        raise ValueError('box edge lengths must be positive')
     mats = _proper_signed_permutations()
     # m maps axis `perm[i]`-direction to axis i; the box is invariant iff the permutation
     # only exchanges (numerically) equal edges.
     permuted = np.abs(mats) @ dims
     same = np.all(np.abs(permuted - dims) <= 1e-9 * dims.max(), axis=1)
     q = matrix_to_quat(mats[same])
-    order = np.argsort(-np.abs(q[:, 3]), kind="stable")  # identity first
+    order = np.argsort(-np.abs(q[:, 3]), kind='stable')  # identity first
     return q[order]
 
 
@@ -548,12 +558,12 @@ def _check_group(group: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     g = canonical_sign(g / np.linalg.norm(g, axis=1, keepdims=True))
     gram = np.abs(g @ g.T)
     if np.any(gram[~np.eye(len(g), dtype=bool)] > 1 - tol):
-        raise ValueError("the symmetry group lists a rotation twice")
+        raise ValueError('the symmetry group lists a rotation twice')
     if not np.any(np.abs(g[:, 3]) > 1 - tol):
-        raise ValueError("the symmetry group must contain the identity")
+        raise ValueError('the symmetry group must contain the identity')
     prods = quat_multiply(g[:, None, :], g[None, :, :]).reshape(-1, 4)
     if np.any(np.max(np.abs(prods @ g.T), axis=1) < 1 - tol):
-        raise ValueError("the symmetry quaternions are not closed under multiplication")
+        raise ValueError('the symmetry quaternions are not closed under multiplication')
     return g
 
 
@@ -623,16 +633,16 @@ class ReducedGrid(_GraphMixin):
         return len(self.quaternions)
 
     def __repr__(self) -> str:
-        return (f"ReducedGrid(symmetry={self.symmetry!r}, n={self.n}, "
-                f"samples_represented={self.samples_represented})")
+        return (f'ReducedGrid(symmetry={self.symmetry!r}, n={self.n}, '
+                f'samples_represented={self.samples_represented})')
 
     @functools.cached_property
     def _index(self):
         from scipy.spatial import cKDTree
 
-        if self.symmetry == "finite":
+        if self.symmetry == 'finite':
             return _AntipodalIndex(self.members)
-        if self.symmetry in ("axial", "axial_flip"):
+        if self.symmetry in ('axial', 'axial_flip'):
             return cKDTree(self._axis_dirs)
         return None
 
@@ -648,10 +658,10 @@ class ReducedGrid(_GraphMixin):
         single = q.ndim == 1
         q = np.atleast_2d(q)
         q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        if self.symmetry == "finite":
+        if self.symmetry == 'finite':
             canon, _ = canonicalise(q, self.group)
             out = self.member_rep[self._index.query(canon)]
-        elif self.symmetry in ("axial", "axial_flip"):
+        elif self.symmetry in ('axial', 'axial_flip'):
             _, idx = self._index.query(rotate_z_axis(q))
             out = self._axis_rep[idx]
         else:
@@ -668,7 +678,7 @@ def _symmetry_key(symmetry) -> tuple:
     if isinstance(symmetry, str):
         return (symmetry,)
     g = np.asarray(symmetry, dtype=float).reshape(-1, 4)
-    return ("finite", g.shape, hashlib.sha1(np.ascontiguousarray(g).tobytes()).hexdigest())
+    return ('finite', g.shape, hashlib.sha1(np.ascontiguousarray(g).tobytes()).hexdigest())
 
 
 #: reduced grids by (grid, symmetry); unbounded, as the grids themselves (a few of each)
@@ -699,9 +709,9 @@ def reduce(source: OrientationGrid, symmetry) -> ReducedGrid:
     if hit is not None:
         return hit
     if isinstance(symmetry, str):
-        builders = {"axial": _reduce_axial, "axial_flip": _reduce_axial, "full": _reduce_full}
+        builders = {'axial': _reduce_axial, 'axial_flip': _reduce_axial, 'full': _reduce_full}
         if symmetry not in builders:
-            raise ValueError(f"unknown symmetry {symmetry!r}: use a (G, 4) group, "
+            raise ValueError(f'unknown symmetry {symmetry!r}: use a (G, 4) group, '
                              "'axial', 'axial_flip' or 'full'")
         result = builders[symmetry](source, symmetry)
     else:
@@ -716,7 +726,7 @@ def reduced_cache_name(n: int, group: np.ndarray) -> str:
     g = np.round(g, 9) + 0.0  # +0.0 turns -0.0 into 0.0
     g = g[np.lexsort(g.T[::-1])]
     digest = hashlib.sha1(np.ascontiguousarray(g).tobytes()).hexdigest()[:8]
-    return f"hopf_{n}_g{len(g)}_{digest}"
+    return f'hopf_{n}_g{len(g)}_{digest}'
 
 
 def finite_class_members(quaternions: np.ndarray, group: np.ndarray
@@ -742,7 +752,7 @@ def _reduce_finite(source: OrientationGrid, group: np.ndarray) -> ReducedGrid:
     else:
         labels = np.concatenate([member_rep, member_rep])
         hull = _cached_sphere_hull(reduced_cache_name(source.n, group), members, labels)
-    return ReducedGrid(reps, hull.edges, 2.0 * hull.covering_angle, len(members), "finite",
+    return ReducedGrid(reps, hull.edges, 2.0 * hull.covering_angle, len(members), 'finite',
                        group, members, member_rep)
 
 
@@ -758,7 +768,7 @@ def _axis_representatives(dirs: np.ndarray, flip: bool, tol: float = TIE_TOL) ->
 
 
 def _reduce_axial(source: OrientationGrid, symmetry: str) -> ReducedGrid:
-    flip = symmetry == "axial_flip"
+    flip = symmetry == 'axial_flip'
     dirs = source.base_points
     keep = _axis_representatives(dirs, flip)
     rep_of_dir = np.full(len(dirs), -1)
@@ -769,11 +779,11 @@ def _reduce_axial(source: OrientationGrid, symmetry: str) -> ReducedGrid:
 
         dist, partner = cKDTree(dirs).query(-dirs[~keep])
         if np.max(dist, initial=0.0) > 1e-9:
-            raise ValueError("base points are not antipodally symmetric")
+            raise ValueError('base points are not antipodally symmetric')
         rep_of_dir[~keep] = rep_of_dir[partner]
         if np.any(rep_of_dir < 0):
-            raise ValueError("antipodal pairing failed")
-    hull = _cached_sphere_hull(f"hopf_{source.n}_{symmetry}", dirs, rep_of_dir)
+            raise ValueError('antipodal pairing failed')
+    hull = _cached_sphere_hull(f'hopf_{source.n}_{symmetry}', dirs, rep_of_dir)
     reps = shortest_arc_quat(dirs[keep])
     return ReducedGrid(reps, hull.edges, hull.covering_angle, source.n, symmetry,
                        identity_group(), source.quaternions, rep_of_dir[source.base_index],
@@ -782,5 +792,5 @@ def _reduce_axial(source: OrientationGrid, symmetry: str) -> ReducedGrid:
 
 def _reduce_full(source: OrientationGrid, symmetry: str) -> ReducedGrid:
     return ReducedGrid(_identity_quat()[None, :], np.zeros((0, 2), dtype=np.int64), 0.0,
-                       source.n, "full", identity_group(), source.quaternions,
+                       source.n, 'full', identity_group(), source.quaternions,
                        np.zeros(source.n, dtype=np.int64))

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .cobstacle import VoxelGrid, rasterize
+from .cobstacle import rasterize, VoxelGrid
 from .connectivity import OrientationSlice, summarize
 
 #: below this many orientations the pool's overhead is not worth it
@@ -44,7 +44,7 @@ _inline_evaluated = 0
 
 
 def worker_count() -> int:
-    env = os.environ.get("CAGE_ROS_WORKERS", "").strip()
+    env = os.environ.get('CAGE_ROS_WORKERS', '').strip()
     if env:
         try:
             return max(1, int(env))
@@ -57,10 +57,10 @@ def _get_pool(workers: int) -> ProcessPoolExecutor:
     global _pool
     with _pool_lock:
         if _pool is None:
-            import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
+            import multiprocessing
 
-            ctx = multiprocessing.get_context("forkserver")
+            ctx = multiprocessing.get_context('forkserver')
             _pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
             atexit.register(shutdown)
         return _pool
@@ -81,13 +81,13 @@ def get_pool(workers: int | None = None) -> ProcessPoolExecutor:
 def worker_peak_rss() -> int:
     """Largest peak resident memory (bytes) among the live worker processes (Linux), else 0."""
     with _pool_lock:
-        procs = list(getattr(_pool, "_processes", {}).values()) if _pool is not None else []
+        procs = list(getattr(_pool, '_processes', {}).values()) if _pool is not None else []
     peak = 0
     for proc in procs:
         try:
-            with open(f"/proc/{proc.pid}/status") as fh:
+            with open(f'/proc/{proc.pid}/status') as fh:
                 for line in fh:
-                    if line.startswith("VmHWM:"):
+                    if line.startswith('VmHWM:'):
                         peak = max(peak, int(line.split()[1]) * 1024)
         except OSError:
             continue

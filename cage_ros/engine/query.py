@@ -17,31 +17,40 @@ CAGED / ESCAPES answers.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
+import time
 from typing import Callable
 
 import numpy as np
 
 from . import orientations
-from .cobstacle import VoxelGrid, point_in_collision
+from .cobstacle import point_in_collision, VoxelGrid
 from .geometry import HandGeometry
 from .nominal import classify, evaluate_all, sound_box_note
 from .objects import ObjectShape
-from .result import (BASE_MEMORY, DEFAULT_MEMORY_BUDGET, DEFAULT_MODE, DEFAULT_TIME_BUDGET, MODES, CageResult,
-                     GridSpec, QueryError, Verdict)
+from .result import (
+    BASE_MEMORY,
+    CageResult,
+    DEFAULT_MEMORY_BUDGET,
+    DEFAULT_MODE,
+    DEFAULT_TIME_BUDGET,
+    GridSpec,
+    MODES,
+    QueryError,
+    Verdict,
+)
 from .rotations import quat_to_matrix
 
 
-def normalize_quaternion(q, what: str = "orientation") -> np.ndarray:
+def normalize_quaternion(q, what: str = 'orientation') -> np.ndarray:
     """``q`` (x, y, z, w) as a unit quaternion; refuses NaN, zero and far-from-unit input."""
     q = np.asarray(q, dtype=float).reshape(-1)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
-        raise QueryError(f"{what} must be 4 finite numbers (x, y, z, w), got {q.tolist()}")
+        raise QueryError(f'{what} must be 4 finite numbers (x, y, z, w), got {q.tolist()}')
     n = float(np.linalg.norm(q))
     if abs(n - 1.0) > 1e-3:
-        raise QueryError(f"{what} quaternion is not unit length (norm {n:.6g}); "
-                         "send a normalised (x, y, z, w)")
+        raise QueryError(f'{what} quaternion is not unit length (norm {n:.6g}); '
+                         'send a normalised (x, y, z, w)')
     return q / n
 
 
@@ -65,11 +74,11 @@ def estimate_memory(grid: VoxelGrid, n_orientations: int) -> int:
 
 
 def format_bytes(n: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
-        if n < 1024 or unit == "TiB":
-            return f"{n:.1f} {unit}"
+    for unit in ('B', 'KiB', 'MiB', 'GiB', 'TiB'):
+        if n < 1024 or unit == 'TiB':
+            return f'{n:.1f} {unit}'
         n /= 1024
-    return f"{n:.1f} TiB"
+    return f'{n:.1f} TiB'
 
 
 @dataclass(frozen=True)
@@ -84,10 +93,10 @@ class QueryPlan:
     memory: int
 
     def memory_message(self, budget: int) -> str:
-        shape = "x".join(str(v) for v in self.region.shape)
-        return (f"this grid needs about {format_bytes(self.memory)} ({shape} voxels x "
-                f"{len(self.reduced.quaternions)} orientations), more than the budget of "
-                f"{format_bytes(budget)}")
+        shape = 'x'.join(str(v) for v in self.region.shape)
+        return (f'this grid needs about {format_bytes(self.memory)} ({shape} voxels x '
+                f'{len(self.reduced.quaternions)} orientations), more than the budget of '
+                f'{format_bytes(budget)}')
 
 
 def plan_query(hand: HandGeometry, obj: ObjectShape, position, grid: GridSpec) -> QueryPlan:
@@ -98,11 +107,11 @@ def plan_query(hand: HandGeometry, obj: ObjectShape, position, grid: GridSpec) -
     grid.validate()
     x = np.asarray(position, dtype=float).reshape(-1)
     if x.shape != (3,) or not np.all(np.isfinite(x)):
-        raise QueryError(f"position must be 3 finite numbers (metres), got {x.tolist()}")
+        raise QueryError(f'position must be 3 finite numbers (metres), got {x.tolist()}')
     box = make_voxel_grid(hand, obj, grid)
     if box.index_of(x) is None:
-        raise QueryError(f"object position {x.tolist()} m is outside the position box "
-                         f"(origin {list(box.origin)}, edge {box.edge_length:g} m)")
+        raise QueryError(f'object position {x.tolist()} m is outside the position box '
+                         f'(origin {list(box.origin)}, edge {box.edge_length:g} m)')
     region = region_of_interest(hand, obj, box, x)
     reduced = orientations.reduce(orientations.grid(grid.orientations), obj.symmetry)
     return QueryPlan(box, region, region.index_of(x), reduced,
@@ -130,7 +139,7 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
     """
     t0 = time.perf_counter()
     if mode not in MODES:
-        raise QueryError(f"mode must be one of {MODES}, got {mode!r}")
+        raise QueryError(f'mode must be one of {MODES}, got {mode!r}')
     x = np.asarray(position, dtype=float).reshape(-1)
     q = normalize_quaternion(orientation)
     rot = quat_to_matrix(q)
@@ -146,7 +155,7 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
         return CageResult(Verdict.IN_COLLISION, True, 0, 0.0, orientations_evaluated=0,
                           compute_time=time.perf_counter() - t0,
                           detail="the object's start pose overlaps the hand", **base)
-    if mode == "certified":
+    if mode == 'certified':
         from .certify import certified_check
 
         return certified_check(hand, obj, x, q, vgrid, grid.orientations, base, t0, progress,
@@ -156,7 +165,7 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
     result = classify(graph, slices, vgrid, reduced, start_voxel, q, base)
     note = sound_box_note(hand, obj, box)
     if note:
-        result.detail += f"; warning: {note}"
+        result.detail += f'; warning: {note}'
     result.compute_time = time.perf_counter() - t0
     return result
 
@@ -181,5 +190,5 @@ def region_of_interest(hand: HandGeometry, obj: ObjectShape, box: VoxelGrid, pos
     return box.crop(lo, hi)
 
 
-__all__ = ["check_cage", "estimate_memory", "make_voxel_grid", "normalize_quaternion", "plan_query",
-           "QueryPlan", "format_bytes", "region_of_interest"]
+__all__ = ['check_cage', 'estimate_memory', 'make_voxel_grid', 'normalize_quaternion', 'plan_query',
+           'QueryPlan', 'format_bytes', 'region_of_interest']

@@ -42,9 +42,9 @@ time × ``m²``) does not fit the budget left.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -181,8 +181,8 @@ def fine_ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid, patch:
     pv = np.argwhere(patch[lo_idx[0]:hi_idx[0], lo_idx[1]:hi_idx[1], lo_idx[2]:hi_idx[2]])
     centres = forigin + (pv + 0.5) * h
     sub = np.arange(m + 1) * hf
-    corner_off = np.stack(np.meshgrid(sub, sub, sub, indexing="ij"), axis=-1).reshape(-1, 3)
-    cells = np.stack(np.meshgrid(*(np.arange(m),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    corner_off = np.stack(np.meshgrid(sub, sub, sub, indexing='ij'), axis=-1).reshape(-1, 3)
+    cells = np.stack(np.meshgrid(*(np.arange(m),) * 3, indexing='ij'), axis=-1).reshape(-1, 3)
 
     def corners_full(inside):
         c = inside
@@ -295,23 +295,23 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     if start is None:
         return RefinedBall(False, "the start is outside the ball test's box", m, 0)
     if blocked[start]:
-        return RefinedBall(False, "start cell blocked (inconsistent: the start pose is free)", m, 0)
+        return RefinedBall(False, 'start cell blocked (inconsistent: the start pose is free)', m, 0)
     if not may_close(hand, radius, grid, blocked, start):
-        return RefinedBall(False, "the passage is wider than the inscribed ball even at the "
-                           "finest voxels (voxel centres within the inscribed radius of the "
-                           "hand leave it open)", m, 0)
+        return RefinedBall(False, 'the passage is wider than the inscribed ball even at the '
+                           'finest voxels (voxel centres within the inscribed radius of the '
+                           'hand leave it open)', m, 0)
     patch = choose_patch(hand, grid, ~blocked, radius)
     count = int(patch.sum())
     if count == 0:
-        return RefinedBall(False, "no voxel near a passage to refine", m, 0)
+        return RefinedBall(False, 'no voxel near a passage to refine', m, 0)
     idx = np.argwhere(patch)
     lo_idx = np.maximum(idx.min(axis=0) - 1, 0)
     hi_idx = np.minimum(idx.max(axis=0) + 2, np.asarray(grid.shape))
     if int(np.prod(hi_idx - lo_idx)) * m ** 3 > max_fine_cells:
-        return RefinedBall(False, f"the box of {count} passage voxels is too large at 1/{m}",
+        return RefinedBall(False, f'the box of {count} passage voxels is too large at 1/{m}',
                            m, count)
     if deadline is not None and time.perf_counter() > deadline:
-        return RefinedBall(False, "time budget spent", m, count)
+        return RefinedBall(False, 'time budget spent', m, count)
     fine = fine_ball_blocked(hand, radius, grid, patch, m, lo_idx, hi_idx)
     coarse, labels, fine_root, coarse_root, inf_root = mixed_components(
         blocked, patch, m, fine, lo_idx, hi_idx)
@@ -320,7 +320,7 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     if np.all(p >= 0) and np.all(p < np.asarray(labels.shape)):
         lab = int(labels[tuple(p)])
         if lab == 0:
-            return RefinedBall(False, "start cell blocked (inconsistent: the start pose is free)",
+            return RefinedBall(False, 'start cell blocked (inconsistent: the start pose is free)',
                                m, count)
         root = int(fine_root[lab])
     else:
@@ -328,8 +328,8 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
         root = inf_root if lab < 0 else int(coarse_root[lab])
     components = len(np.unique(np.concatenate([coarse_root, fine_root[1:], [inf_root]])))
     if root == inf_root:
-        return RefinedBall(False, f"the reference point can reach the boundary ({count} voxels "
-                           f"near passages refined to {hf:g} m)", m, count, components=components)
+        return RefinedBall(False, f'the reference point can reach the boundary ({count} voxels '
+                           f'near passages refined to {hf:g} m)', m, count, components=components)
     # the confining cells: fine cells in the box, coarse bounded voxels outside it
     fsel = (fine_root[labels] == root) & (labels > 0)
     n_fine = int(np.count_nonzero(fsel))
@@ -341,7 +341,7 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     cvox = cvox[~inside_box.ravel()[cvox]]
     centres = grid.centre(np.concatenate([cin, np.stack(np.unravel_index(cvox, grid.shape), axis=1)]))
     volume = len(cvox) * h ** 3 + n_fine * hf ** 3
-    return RefinedBall(True, f"reference point confined to {n_fine} cells of {hf:g} m and "
-                       f"{len(cvox)} of {h:g} m ({count} voxels near passages refined)",
+    return RefinedBall(True, f'reference point confined to {n_fine} cells of {hf:g} m and '
+                       f'{len(cvox)} of {h:g} m ({count} voxels near passages refined)',
                        m, count, volume, components, centres)
 

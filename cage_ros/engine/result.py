@@ -8,18 +8,18 @@ defaults (modes, time and memory budgets) that both the nominal evaluation
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import enum
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import CageError
 from . import orientations
+from .errors import CageError
 
-MODES = ("nominal", "certified")
+MODES = ('nominal', 'certified')
 #: the mode used when a caller does not choose one
-DEFAULT_MODE = "certified"
+DEFAULT_MODE = 'certified'
 #: default time budget of a certified query (seconds): refinement stops past it.  The
 #: paper's cases take a few seconds; undecidable-at-this-resolution ones use it all.
 DEFAULT_TIME_BUDGET = 20.0
@@ -63,16 +63,16 @@ class GridSpec:
     def validate(self) -> None:
         if not (isinstance(self.voxel_size, (int, float)) and math.isfinite(self.voxel_size)
                 and self.voxel_size > 0):
-            raise QueryError(f"voxel_size must be a finite number > 0 (metres), got {self.voxel_size!r}")
+            raise QueryError(f'voxel_size must be a finite number > 0 (metres), got {self.voxel_size!r}')
         if self.box_size is not None and not (math.isfinite(self.box_size) and self.box_size > 0):
-            raise QueryError(f"box_size must be a finite number > 0 (metres), got {self.box_size!r}")
+            raise QueryError(f'box_size must be a finite number > 0 (metres), got {self.box_size!r}')
         if self.orientations not in orientations.VALID_SIZES:
-            raise QueryError(f"orientations must be one of {list(orientations.VALID_SIZES)}, "
-                             f"got {self.orientations!r}")
+            raise QueryError(f'orientations must be one of {list(orientations.VALID_SIZES)}, '
+                             f'got {self.orientations!r}')
         if self.box_center is not None:
             c = np.asarray(self.box_center, dtype=float)
             if c.shape != (3,) or not np.all(np.isfinite(c)):
-                raise QueryError(f"box_center must be 3 finite numbers (metres), got {self.box_center!r}")
+                raise QueryError(f'box_center must be 3 finite numbers (metres), got {self.box_center!r}')
 
 
 @dataclass
@@ -88,7 +88,7 @@ class CageResult:
     voxel_size: float
     mode: str
     compute_time: float = 0.0
-    detail: str = ""
+    detail: str = ''
     escape_path: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     box_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
     box_size: float = 0.0
@@ -98,23 +98,23 @@ class CageResult:
     def to_dict(self) -> dict:
         """JSON-ready summary (the ``cage-ros check --json`` schema)."""
         return {
-            "verdict": self.verdict.name,
-            "certified": bool(self.certified),
-            "free_components": int(self.free_components),
-            "caged_volume": float(self.caged_volume),
-            "orientation_samples": int(self.orientation_samples),
-            "orientations_evaluated": int(self.orientations_evaluated),
-            "voxel_size": float(self.voxel_size),
-            "mode": self.mode,
-            "escape_path": [{"position": [float(v) for v in p], "orientation": [float(v) for v in q]}
+            'verdict': self.verdict.name,
+            'certified': bool(self.certified),
+            'free_components': int(self.free_components),
+            'caged_volume': float(self.caged_volume),
+            'orientation_samples': int(self.orientation_samples),
+            'orientations_evaluated': int(self.orientations_evaluated),
+            'voxel_size': float(self.voxel_size),
+            'mode': self.mode,
+            'escape_path': [{'position': [float(v) for v in p], 'orientation': [float(v) for v in q]}
                             for p, q in self.escape_path],
-            "compute_time": float(self.compute_time),
-            "detail": self.detail,
-            "box_origin": [float(v) for v in self.box_origin],
-            "box_size": float(self.box_size),
-            "covering_radius": float(self.covering_radius),
+            'compute_time': float(self.compute_time),
+            'detail': self.detail,
+            'box_origin': [float(v) for v in self.box_origin],
+            'box_size': float(self.box_size),
+            'covering_radius': float(self.covering_radius),
         }
 
 
-__all__ = ["Verdict", "GridSpec", "CageResult", "QueryError", "MODES", "DEFAULT_MODE",
-           "DEFAULT_TIME_BUDGET", "DEFAULT_MEMORY_BUDGET", "BASE_MEMORY"]
+__all__ = ['Verdict', 'GridSpec', 'CageResult', 'QueryError', 'MODES', 'DEFAULT_MODE',
+           'DEFAULT_TIME_BUDGET', 'DEFAULT_MEMORY_BUDGET', 'BASE_MEMORY']

@@ -19,9 +19,9 @@ try:  # built by `pip install -e .` / colcon from _kernels.c; the numpy code is 
 except ImportError:  # pragma: no cover - a build without a C compiler
     _compiled = None
 
-__all__ = ["TIE_TOL", "quat_multiply", "quat_conjugate", "quat_to_matrix", "matrix_to_quat",
-           "canonical_sign", "axis_angle_quat", "rotate_z_axis", "random_quaternions",
-           "rotation_angle", "slerp", "slerp_many"]
+__all__ = ['TIE_TOL', 'quat_multiply', 'quat_conjugate', 'quat_to_matrix', 'matrix_to_quat',
+           'canonical_sign', 'axis_angle_quat', 'rotate_z_axis', 'random_quaternions',
+           'rotation_angle', 'slerp', 'slerp_many']
 
 #: Tolerance used when ranking candidates (ties within it are broken by the next key).
 TIE_TOL = 1e-9

@@ -45,9 +45,9 @@ halving, 0.08 ρ / 0.22 ρ steps and 2 or 8 exits per pose were each slower or f
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,8 +56,14 @@ from .cobstacle import point_in_collision
 from .escape import normalize, reach_radius
 from .geometry import HandGeometry
 from .objects import ObjectShape
-from .rotations import (matrix_to_quat, quat_multiply, quat_to_matrix, random_quaternions, rotvec_quat,
-                        slerp_many)
+from .rotations import (
+    matrix_to_quat,
+    quat_multiply,
+    quat_to_matrix,
+    random_quaternions,
+    rotvec_quat,
+    slerp_many,
+)
 
 #: most evaluations spent proving one rotation edge (an edge that needs more is dropped)
 _EDGE_EVALS = 400
@@ -88,9 +94,9 @@ class SearchStats:
     windows: int = 0
 
     def summary(self) -> str:
-        return (f"sampling-based search: {self.nodes} poses in the tree, {self.samples} samples, "
-                f"{self.exits_tried} straight exits tried, {self.windows} window poses used, "
-                f"{self.seconds:.3f} s")
+        return (f'sampling-based search: {self.nodes} poses in the tree, {self.samples} samples, '
+                f'{self.exits_tried} straight exits tried, {self.windows} window poses used, '
+                f'{self.seconds:.3f} s')
 
 
 #: edge kinds: how the motion from a node's parent to the node goes
@@ -183,10 +189,10 @@ def _cloud_distance(points: np.ndarray, cloud: np.ndarray) -> np.ndarray:
     """Distance from each point (P, 3) to the nearest cloud point, in chunks."""
     out = np.empty(len(points))
     step = max(1, 2_000_000 // max(1, len(cloud)))
-    c2 = np.einsum("ij,ij->i", cloud, cloud)
+    c2 = np.einsum('ij,ij->i', cloud, cloud)
     for a in range(0, len(points), step):
         p = points[a:a + step]
-        d2 = np.einsum("ij,ij->i", p, p)[:, None] - 2.0 * p @ cloud.T + c2[None, :]
+        d2 = np.einsum('ij,ij->i', p, p)[:, None] - 2.0 * p @ cloud.T + c2[None, :]
         out[a:a + step] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
     return out
 
@@ -274,7 +280,7 @@ def window_orientations(obj: ObjectShape, window: Window) -> list[np.ndarray]:
     window's narrow way and its largest one along the way out, or its middle one."""
     pts = np.concatenate([p.vertices for p in obj.parts]) if obj.parts else np.zeros((1, 3))
     ext = pts.max(axis=0) - pts.min(axis=0)
-    a_min, a_mid, a_max = (int(i) for i in np.argsort(ext, kind="stable"))
+    a_min, a_mid, a_max = (int(i) for i in np.argsort(ext, kind='stable'))
     d, n = window.direction, window.narrow
     w = np.cross(d, n)
     out = []
@@ -295,7 +301,7 @@ class EscapeSearch:
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, deadline: float,
                  seed: int = 0, max_nodes: int = 20_000, start_free: bool = False):
         if obj.is_sphere:
-            raise ValueError("the sampling-based search is for objects that turn, not spheres")
+            raise ValueError('the sampling-based search is for objects that turn, not spheres')
         self.hand, self.obj = hand, obj
         self.kernel = kernel(hand, obj)
         self.x0 = np.asarray(x0, dtype=float).copy()

@@ -23,22 +23,22 @@ No ROS import here.
 
 from __future__ import annotations
 
-import os
-import re
-import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
+import re
+import threading
 
-from ..engine.errors import OneLineError
 from .packages import PackageError, PackageResolver, parse_package_items
+from ..engine.errors import OneLineError
 
-__all__ = ["DescriptionError", "DescriptionOptions", "load_hand", "scene_hand", "expand_xacro",
-           "parse_xacro_args", "is_xacro", "add_arguments", "options_from_args"]
+__all__ = ['DescriptionError', 'DescriptionOptions', 'load_hand', 'scene_hand', 'expand_xacro',
+           'parse_xacro_args', 'is_xacro', 'add_arguments', 'options_from_args']
 
 #: xacro keeps its state in module globals: one expansion at a time in this process
 _XACRO_LOCK = threading.Lock()
-_ARG_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_\-]*$")
+_ARG_NAME = re.compile(r'^[A-Za-z_][A-Za-z0-9_\-]*$')
 
 
 class DescriptionError(OneLineError, ValueError):
@@ -47,7 +47,7 @@ class DescriptionError(OneLineError, ValueError):
 
 def is_xacro(path: str | os.PathLike) -> bool:
     """True for ``*.xacro`` file names (``hand.urdf.xacro``, ``hand.xacro``)."""
-    return str(path).lower().endswith(".xacro")
+    return str(path).lower().endswith('.xacro')
 
 
 def parse_xacro_args(items: str | Iterable[str] | Mapping[str, object]) -> dict[str, str]:
@@ -59,25 +59,25 @@ def parse_xacro_args(items: str | Iterable[str] | Mapping[str, object]) -> dict[
         pairs = []
         for k, v in items.items():
             if isinstance(v, bool):
-                v = "true" if v else "false"
+                v = 'true' if v else 'false'
             elif not isinstance(v, (str, int, float)):
-                raise DescriptionError(f"xacro argument {str(k)[:60]!r} must be text or a number, "
-                                       f"got {type(v).__name__}")
+                raise DescriptionError(f'xacro argument {str(k)[:60]!r} must be text or a number, '
+                                       f'got {type(v).__name__}')
             pairs.append((str(k), str(v)))
     else:
         if isinstance(items, str):
             items = items.split()
         pairs = []
         for item in items:
-            name, sep, value = str(item).partition(":=")
+            name, sep, value = str(item).partition(':=')
             if not sep:
-                raise DescriptionError(f"xacro argument {str(item)[:80]!r} must be name:=value")
+                raise DescriptionError(f'xacro argument {str(item)[:80]!r} must be name:=value')
             pairs.append((name.strip(), value))
     for name, value in pairs:
         if not _ARG_NAME.match(name):
-            raise DescriptionError(f"{name[:60]!r} is not a xacro argument name")
+            raise DescriptionError(f'{name[:60]!r} is not a xacro argument name')
         if name in out:
-            raise DescriptionError(f"xacro argument {name!r} is given twice")
+            raise DescriptionError(f'xacro argument {name!r} is given twice')
         out[name] = value
     return out
 
@@ -97,18 +97,18 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
     path = Path(path)
     try:
         if not path.is_file():
-            raise DescriptionError(f"xacro file not found: {str(path)[:200]!r}")
+            raise DescriptionError(f'xacro file not found: {str(path)[:200]!r}')
         if path.stat().st_size > MAX_URDF_BYTES:
-            raise DescriptionError(f"xacro file {str(path)[:200]!r} is larger than {MAX_URDF_BYTES} bytes")
+            raise DescriptionError(f'xacro file {str(path)[:200]!r} is larger than {MAX_URDF_BYTES} bytes')
     except (OSError, ValueError) as e:  # ValueError: a NUL byte in the name
         why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
-        raise DescriptionError(f"cannot read xacro file {str(path)[:200]!r}: {why}") from None
+        raise DescriptionError(f'cannot read xacro file {str(path)[:200]!r}: {why}') from None
     try:
         import xacro
         from xacro import substitution_args
     except ImportError:
         raise DescriptionError(f"{path.name}: expanding xacro files needs the 'xacro' Python package "
-                               "(pip install xacro)") from None
+                               '(pip install xacro)') from None
     resolver = packages if packages is not None else PackageResolver()
 
     missing: list[str] = []  # why $(find) failed (xacro's own message repeats it, with class names)
@@ -122,25 +122,25 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
 
     mappings = {str(k): str(v) for k, v in (args or {}).items()}
     with _XACRO_LOCK:
-        saved = (substitution_args._eval_find, substitution_args._eval_dict.get("find"))
+        saved = (substitution_args._eval_find, substitution_args._eval_dict.get('find'))
         substitution_args._eval_find = find
-        substitution_args._eval_dict["find"] = find
+        substitution_args._eval_dict['find'] = find
         try:
             doc = xacro.process_file(str(path), mappings=mappings)
             text = doc.toxml()
         except RecursionError:
-            raise DescriptionError(f"{path.name}: xacro: macros nested too deeply") from None
+            raise DescriptionError(f'{path.name}: xacro: macros nested too deeply') from None
         except Exception as e:  # noqa: BLE001 - xacro raises XacroException, ExpatError, NameError …
             if missing:
-                raise DescriptionError(f"{path.name}: xacro $(find): {missing[0]}") from None
+                raise DescriptionError(f'{path.name}: xacro $(find): {missing[0]}') from None
             msg = str(e) or type(e).__name__
-            raise DescriptionError(f"{path.name}: xacro: {msg[:400]}") from None
+            raise DescriptionError(f'{path.name}: xacro: {msg[:400]}') from None
         finally:
             substitution_args._eval_find, found = saved
-            substitution_args._eval_dict["find"] = found
+            substitution_args._eval_dict['find'] = found
     if len(text) > MAX_URDF_BYTES:
-        raise DescriptionError(f"{path.name}: the xacro output is {len(text)} characters; at most "
-                               f"{MAX_URDF_BYTES} are supported")
+        raise DescriptionError(f'{path.name}: the xacro output is {len(text)} characters; at most '
+                               f'{MAX_URDF_BYTES} are supported')
     return text
 
 
@@ -159,19 +159,19 @@ def load_hand(spec: str | os.PathLike, *, base_dir: str | os.PathLike | None = N
     DescriptionError : a xacro problem, xacro arguments for a non-xacro hand, a hand without
         collision geometry.
     """
-    from .hand import Hand, _is_xml_text
+    from .hand import _is_xml_text, Hand
 
     resolver = packages if packages is not None else PackageResolver()
     text = str(spec) if isinstance(spec, (str, os.PathLike)) else spec
-    if isinstance(text, str) and text.strip() == "paper":
+    if isinstance(text, str) and text.strip() == 'paper':
         if xacro_args:
             raise DescriptionError("xacro_args are given but the hand is 'paper', not a xacro file")
         return Hand.paper()
     if isinstance(text, str) and _is_xml_text(text):
         if xacro_args:
-            raise DescriptionError("xacro_args are given but the hand is URDF text, not a xacro file")
+            raise DescriptionError('xacro_args are given but the hand is URDF text, not a xacro file')
         hand = Hand.from_urdf(text, base_dir=base_dir, package_dirs=resolver)
-        label = "the URDF text"
+        label = 'the URDF text'
     else:
         path = Path(text)
         if base_dir is not None and not path.is_absolute():
@@ -181,13 +181,13 @@ def load_hand(spec: str | os.PathLike, *, base_dir: str | os.PathLike | None = N
             hand = Hand.from_urdf(urdf, base_dir=path.parent, package_dirs=resolver)
         else:
             if xacro_args:
-                raise DescriptionError(f"xacro_args are given but {path.name} is not a .xacro file")
+                raise DescriptionError(f'xacro_args are given but {path.name} is not a .xacro file')
             hand = Hand.load(str(path), package_dirs=resolver)
         label = path.name
     geometry = hand.geometry()
     if not geometry.pieces and not len(geometry.spheres):
-        raise DescriptionError(f"{label}: hand {hand.name!r} has no collision geometry (none of its "
-                               f"{len(hand.link_names)} links has a <collision> element); a caging "
+        raise DescriptionError(f'{label}: hand {hand.name!r} has no collision geometry (none of its '
+                               f'{len(hand.link_names)} links has a <collision> element); a caging '
                                "query needs the hand's collision shapes")
     return hand
 
@@ -216,7 +216,7 @@ def scene_hand(spec: str, packages, xacro_args, base_dir: str | os.PathLike | No
     if not isinstance(packages, Mapping) or not all(isinstance(k, str) and isinstance(v, str) and v
                                                     for k, v in packages.items()):
         raise DescriptionError(f"'packages' must be a mapping of package name to folder, got "
-                               f"{str(packages)[:80]!r}")
+                               f'{str(packages)[:80]!r}')
     try:
         resolver = PackageResolver(dict(packages), base_dir=base_dir).with_explicit(
             options.packages, base_dir=Path.cwd())
@@ -226,7 +226,7 @@ def scene_hand(spec: str, packages, xacro_args, base_dir: str | os.PathLike | No
     if xacro_args is not None:
         if not isinstance(xacro_args, Mapping):
             raise DescriptionError(f"'xacro_args' must be a mapping of argument name to value, got "
-                                   f"{str(xacro_args)[:80]!r}")
+                                   f'{str(xacro_args)[:80]!r}')
         try:
             args = parse_xacro_args(xacro_args)
         except DescriptionError as e:
@@ -261,29 +261,29 @@ def _xacro_item(text: str) -> tuple[str, str]:
 def add_arguments(parser) -> None:
     """``--package NAME=DIR`` and ``--xacro-arg NAME:=VALUE`` (both repeatable) on an argparse
     parser of a subcommand that reads a scene."""
-    parser.add_argument("--package", dest="packages", action="append", type=_package_item, default=[],
-                        metavar="NAME=DIR", help="folder of ROS package NAME, for package://NAME/ and "
-                        "$(find NAME) (repeatable; before the ament index and ROS_PACKAGE_PATH)")
-    parser.add_argument("--xacro-arg", dest="xacro_args", action="append", type=_xacro_item, default=[],
-                        metavar="NAME:=VALUE", help="an argument of a xacro hand (repeatable; over "
+    parser.add_argument('--package', dest='packages', action='append', type=_package_item, default=[],
+                        metavar='NAME=DIR', help='folder of ROS package NAME, for package://NAME/ and '
+                        '$(find NAME) (repeatable; before the ament index and ROS_PACKAGE_PATH)')
+    parser.add_argument('--xacro-arg', dest='xacro_args', action='append', type=_xacro_item, default=[],
+                        metavar='NAME:=VALUE', help='an argument of a xacro hand (repeatable; over '
                         "the scene's xacro_args)")
 
 
 def options_from_args(args) -> DescriptionOptions:
     """The :class:`DescriptionOptions` of parsed :func:`add_arguments` arguments."""
     packages: dict[str, str] = {}
-    for name, folder in getattr(args, "packages", None) or []:
+    for name, folder in getattr(args, 'packages', None) or []:
         if name in packages:
-            raise DescriptionError(f"--package {name}= is given twice")
+            raise DescriptionError(f'--package {name}= is given twice')
         packages[name] = folder
-    return DescriptionOptions(packages, dict(getattr(args, "xacro_args", None) or []))
+    return DescriptionOptions(packages, dict(getattr(args, 'xacro_args', None) or []))
 
 
 # --------------------------------------------------------------------------- the node's parameters
 
 
-def hand_from_parameters(hand: str, robot_description: str = "", packages: str = "",
-                         xacro_args: str = ""):
+def hand_from_parameters(hand: str, robot_description: str = '', packages: str = '',
+                         xacro_args: str = ''):
     """The node's hand from its parameters: ``robot_description`` (URDF text) when it is not
     empty, else ``hand``; ``packages`` holds ``NAME=DIR`` items, ``xacro_args``
     ``name:=value`` items (both separated by white space).
@@ -294,23 +294,23 @@ def hand_from_parameters(hand: str, robot_description: str = "", packages: str =
     try:
         resolver = PackageResolver(parse_package_items(packages))
     except PackageError as e:
-        raise DescriptionError(f"packages: {e}") from None
+        raise DescriptionError(f'packages: {e}') from None
     try:
         args = parse_xacro_args(xacro_args)
     except DescriptionError as e:
-        raise DescriptionError(f"xacro_args: {e}") from None
+        raise DescriptionError(f'xacro_args: {e}') from None
     if robot_description.strip():
-        which, spec = "robot_description", robot_description
-        if not robot_description.lstrip("\ufeff \t\r\n").startswith("<"):
+        which, spec = 'robot_description', robot_description
+        if not robot_description.lstrip('\ufeff \t\r\n').startswith('<'):
             raise DescriptionError("robot_description must be the URDF XML text (it starts with '<')")
     else:
-        which, spec = "hand", hand
+        which, spec = 'hand', hand
         if not spec.strip():
             raise DescriptionError("hand must be 'paper', a URDF or xacro file path or URDF XML text, got ''")
     try:
         return load_hand(spec, packages=resolver, xacro_args=args or None)
     except (HandError, DescriptionError) as e:
-        raise DescriptionError(f"{which}: {e}") from None
+        raise DescriptionError(f'{which}: {e}') from None
 
 
 # --------------------------------------------------------------------------- a hand of a whole robot
@@ -324,21 +324,21 @@ def subtree(urdf_text: str, root_link: str, name: str | None = None) -> str:
     Raises DescriptionError when ``root_link`` is not a link of the description."""
     from lxml import etree
 
-    from .hand import HandError, _parse_xml
+    from .hand import _parse_xml, HandError
 
     try:
-        root = _parse_xml(urdf_text.encode("utf-8"), "the URDF text")
+        root = _parse_xml(urdf_text.encode('utf-8'), 'the URDF text')
     except HandError as e:
         raise DescriptionError(str(e)) from None
-    links = {el.get("name"): el for el in root.findall("link")}
+    links = {el.get('name'): el for el in root.findall('link')}
     if root_link not in links:
-        raise DescriptionError(f"link {root_link[:80]!r} is not in the description "
-                               f"({len(links)} links)")
-    joints = root.findall("joint")
+        raise DescriptionError(f'link {root_link[:80]!r} is not in the description '
+                               f'({len(links)} links)')
+    joints = root.findall('joint')
 
     def ends(j):
-        p, c = j.find("parent"), j.find("child")
-        return (None if p is None else p.get("link")), (None if c is None else c.get("link"))
+        p, c = j.find('parent'), j.find('child')
+        return (None if p is None else p.get('link')), (None if c is None else c.get('link'))
 
     keep, grew = {root_link}, True
     while grew:
@@ -348,7 +348,7 @@ def subtree(urdf_text: str, root_link: str, name: str | None = None) -> str:
             if parent in keep and child not in keep and child in links:
                 keep.add(child)
                 grew = True
-    out = etree.Element("robot", name=name or root.get("name", "robot"))
+    out = etree.Element('robot', name=name or root.get('name', 'robot'))
     out.extend(links[n] for n in links if n in keep)
     out.extend(j for j in joints if ends(j)[0] in keep)
-    return etree.tostring(out).decode("utf-8")
+    return etree.tostring(out).decode('utf-8')

@@ -28,13 +28,13 @@ message.
 
 from __future__ import annotations
 
-import difflib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+import difflib
 from pathlib import Path
 
-from ..engine.errors import OneLineError
 from .safe_yaml import read_yaml_file
+from ..engine.errors import OneLineError
 
 #: the largest rename file read (bytes)
 MAX_RENAME_FILE_BYTES = 1_000_000
@@ -59,23 +59,23 @@ def check_name(name, what: str, allow_empty: bool = False) -> str:
     """``name`` if it can be a joint name (or a prefix): a string without white space or
     control characters, at most :data:`MAX_NAME_CHARS` long; else :class:`JointNameError`."""
     if not isinstance(name, str):
-        raise JointNameError(f"{what} must be a string, got {type(name).__name__} {_shown(name)}")
+        raise JointNameError(f'{what} must be a string, got {type(name).__name__} {_shown(name)}')
     if not name and not allow_empty:
-        raise JointNameError(f"{what} is empty")
+        raise JointNameError(f'{what} is empty')
     if len(name) > MAX_NAME_CHARS:
-        raise JointNameError(f"{what} is longer than {MAX_NAME_CHARS} characters: {_shown(name)}")
+        raise JointNameError(f'{what} is longer than {MAX_NAME_CHARS} characters: {_shown(name)}')
     if any(c.isspace() or not c.isprintable() for c in name):
-        raise JointNameError(f"{what} must not contain white space or control characters: {_shown(name)}")
+        raise JointNameError(f'{what} must not contain white space or control characters: {_shown(name)}')
     return name
 
 
-def parse_item(item: str, what: str = "rename", form: str = "FROM:=TO") -> tuple[str, str]:
+def parse_item(item: str, what: str = 'rename', form: str = 'FROM:=TO') -> tuple[str, str]:
     """``'FROM:=TO'`` → ``('FROM', 'TO')`` (either side may be empty; the caller checks)."""
     if not isinstance(item, str):
-        raise JointNameError(f"{what} must be a string {form}, got {type(item).__name__}")
-    src, sep, dst = item.partition(":=")
+        raise JointNameError(f'{what} must be a string {form}, got {type(item).__name__}')
+    src, sep, dst = item.partition(':=')
     if not sep:
-        raise JointNameError(f"{what} must be {form}, got {_shown(item)}")
+        raise JointNameError(f'{what} must be {form}, got {_shown(item)}')
     return src.strip(), dst.strip()
 
 
@@ -83,40 +83,40 @@ def split_items(text: str) -> list[str]:
     """``'q0:=a q1:=b'`` or ``'q0:=a, q1:=b'`` → ``['q0:=a', 'q1:=b']`` (a string parameter's
     items: separated by white space or commas, which joint names never contain here)."""
     if not isinstance(text, str):
-        raise JointNameError(f"renames must be a string of FROM:=TO items, got {type(text).__name__}")
-    return [item for item in text.replace(",", " ").split() if item]
+        raise JointNameError(f'renames must be a string of FROM:=TO items, got {type(text).__name__}')
+    return [item for item in text.replace(',', ' ').split() if item]
 
 
 def parse_rename(item: str) -> tuple[str, str]:
     """``'q0:=finger0_joint1'`` → ``('q0', 'finger0_joint1')``; both names required."""
-    src, dst = parse_item(item, "rename")
-    check_name(src, f"rename {_shown(item)}: the recorded name (before :=)")
+    src, dst = parse_item(item, 'rename')
+    check_name(src, f'rename {_shown(item)}: the recorded name (before :=)')
     check_name(dst, f"rename {_shown(item)}: the hand's joint name (after :=)")
     return src, dst
 
 
 def parse_prefix(item: str) -> tuple[str, str]:
     """``'STRIP:=ADD'`` → ``(strip, add)``: ``'right_hand_:='`` strips, ``':=left_'`` adds."""
-    strip, add = parse_item(item, "joint prefix", "STRIP:=ADD (right_hand_:= strips, :=left_ adds)")
-    check_name(strip, "joint prefix to strip (before :=)", allow_empty=True)
-    check_name(add, "joint prefix to add (after :=)", allow_empty=True)
+    strip, add = parse_item(item, 'joint prefix', 'STRIP:=ADD (right_hand_:= strips, :=left_ adds)')
+    check_name(strip, 'joint prefix to strip (before :=)', allow_empty=True)
+    check_name(add, 'joint prefix to add (after :=)', allow_empty=True)
     return strip, add
 
 
-def rename_table(data, what: str = "rename table") -> dict[str, str]:
+def rename_table(data, what: str = 'rename table') -> dict[str, str]:
     """A rename table from parsed YAML: a mapping ``FROM: TO`` of strings (or ``None``/``{}``
     for none)."""
     if data is None:
         return {}
     if not isinstance(data, Mapping):
         raise JointNameError(f"{what} must be a mapping of recorded name to the hand's joint name "
-                             f"(q0: finger0_joint1), got {type(data).__name__}")
+                             f'(q0: finger0_joint1), got {type(data).__name__}')
     if len(data) > MAX_RENAMES:
-        raise JointNameError(f"{what} has {len(data)} entries, more than {MAX_RENAMES}")
+        raise JointNameError(f'{what} has {len(data)} entries, more than {MAX_RENAMES}')
     out = {}
     for src, dst in data.items():
-        check_name(src, f"{what}: a recorded name")
-        check_name(dst, f"{what}: the target of {_shown(src)}")
+        check_name(src, f'{what}: a recorded name')
+        check_name(dst, f'{what}: the target of {_shown(src)}')
         out[src] = dst
     return out
 
@@ -126,8 +126,8 @@ def load_rename_file(path) -> dict[str, str]:
     it is missing, not a regular file, larger than :data:`MAX_RENAME_FILE_BYTES` or not such a
     mapping.  Read as scene files are (:func:`cage_ros.model.safe_yaml.read_yaml_file`: no
     aliases, no tags)."""
-    data = read_yaml_file(path, "rename file", MAX_RENAME_FILE_BYTES, error=JointNameError)
-    return rename_table(data, f"rename file {Path(path).name}")
+    data = read_yaml_file(path, 'rename file', MAX_RENAME_FILE_BYTES, error=JointNameError)
+    return rename_table(data, f'rename file {Path(path).name}')
 
 
 @dataclass(frozen=True)
@@ -138,12 +138,12 @@ class JointNameMap:
     """
 
     renames: tuple[tuple[str, str], ...] = ()
-    strip_prefix: str = ""
-    add_prefix: str = ""
+    strip_prefix: str = ''
+    add_prefix: str = ''
     _table: dict = field(default=None, init=False, repr=False, compare=False, hash=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "_table", dict(self.renames))
+        object.__setattr__(self, '_table', dict(self.renames))
 
     @property
     def is_identity(self) -> bool:
@@ -178,31 +178,31 @@ class JointNameMap:
             first: dict[str, str] = {}
             for src, dst in zip(names, out):
                 if dst in first:
-                    raise JointNameError(f"{_shown(first[dst])} and {_shown(src)} both become "
-                                         f"{_shown(dst)} after the joint-name mapping")
+                    raise JointNameError(f'{_shown(first[dst])} and {_shown(src)} both become '
+                                         f'{_shown(dst)} after the joint-name mapping')
                 first[dst] = src
         return out
 
     def describe(self) -> str:
         """A short human description (``'3 renames, prefix 'right_' -> ''``)."""
         if self.is_identity:
-            return "no joint-name mapping"
+            return 'no joint-name mapping'
         parts = []
         if self._table:
-            shown = ", ".join(f"{a}:={b}" for a, b in self.renames[:3])
-            more = f", … ({len(self.renames)} in all)" if len(self.renames) > 3 else ""
-            parts.append(f"renames {shown}{more}")
+            shown = ', '.join(f'{a}:={b}' for a, b in self.renames[:3])
+            more = f', … ({len(self.renames)} in all)' if len(self.renames) > 3 else ''
+            parts.append(f'renames {shown}{more}')
         if self.strip_prefix or self.add_prefix:
-            parts.append(f"prefix {self.strip_prefix!r} -> {self.add_prefix!r}")
-        return "; ".join(parts)
+            parts.append(f'prefix {self.strip_prefix!r} -> {self.add_prefix!r}')
+        return '; '.join(parts)
 
 
 #: the map that changes nothing
 IDENTITY = JointNameMap()
 
 
-def build_map(renames: Iterable[str] = (), rename_file=None, strip_prefix: str = "",
-              add_prefix: str = "", table: Mapping[str, str] | None = None) -> JointNameMap:
+def build_map(renames: Iterable[str] = (), rename_file=None, strip_prefix: str = '',
+              add_prefix: str = '', table: Mapping[str, str] | None = None) -> JointNameMap:
     """The one place a :class:`JointNameMap` is validated and built.
 
     Parameters
@@ -226,17 +226,17 @@ def build_map(renames: Iterable[str] = (), rename_file=None, strip_prefix: str =
     for item in renames or ():
         src, dst = parse_rename(item)
         if given.get(src, dst) != dst:
-            raise JointNameError(f"rename: {src!r} is renamed twice, to {given[src]!r} and {dst!r}")
+            raise JointNameError(f'rename: {src!r} is renamed twice, to {given[src]!r} and {dst!r}')
         given[src] = dst
     merged.update(given)
     if len(merged) > MAX_RENAMES:
-        raise JointNameError(f"the rename table has {len(merged)} entries, more than {MAX_RENAMES}")
-    check_name(strip_prefix, "joint prefix to strip", allow_empty=True)
-    check_name(add_prefix, "joint prefix to add", allow_empty=True)
+        raise JointNameError(f'the rename table has {len(merged)} entries, more than {MAX_RENAMES}')
+    check_name(strip_prefix, 'joint prefix to strip', allow_empty=True)
+    check_name(add_prefix, 'joint prefix to add', allow_empty=True)
     sources: dict[str, str] = {}
     for src, dst in sorted(merged.items()):
         if dst in sources:
-            raise JointNameError(f"rename: {sources[dst]!r} and {src!r} both rename to {dst!r}")
+            raise JointNameError(f'rename: {sources[dst]!r} and {src!r} both rename to {dst!r}')
         sources[dst] = src
     return JointNameMap(tuple((s, d) for s, d in merged.items() if s != d), strip_prefix, add_prefix)
 
@@ -256,8 +256,8 @@ def unknown_names_message(unknown: Sequence[str], known: Sequence[str], limit: i
     for name in list(unknown)[:limit]:
         near = closest_names(name, known)
         parts.append(f"{_shown(name)[1:-1]} (closest: {', '.join(near) if near else 'none'})")
-    more = f", … ({len(unknown)} in all)" if len(unknown) > limit else ""
-    return ", ".join(parts) + more
+    more = f', … ({len(unknown)} in all)' if len(unknown) > limit else ''
+    return ', '.join(parts) + more
 
 
 class UnknownNames:
@@ -288,8 +288,8 @@ class UnknownNames:
         fresh = self.new(names)
         if not fresh:
             return None
-        return (f"{len(fresh)} joint name(s) not of the hand, ignored (reported once): "
-                f"{unknown_names_message(fresh, known)}")
+        return (f'{len(fresh)} joint name(s) not of the hand, ignored (reported once): '
+                f'{unknown_names_message(fresh, known)}')
 
     def clear(self) -> None:
         """Forget what was reported (the hand changed, or the mapping did)."""

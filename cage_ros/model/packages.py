@@ -25,16 +25,16 @@ No ROS import: the environment variables are read as ``ament_index_python`` read
 
 from __future__ import annotations
 
-import os
-import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+import os
 from pathlib import Path
+import re
 
 from ..engine.errors import CageError
 
-__all__ = ["PackageError", "PackageNotFound", "PackageResolver", "parse_package_items",
-           "enclosing_package", "MAX_CRAWL_DEPTH", "MAX_CRAWL_DIRS"]
+__all__ = ['PackageError', 'PackageNotFound', 'PackageResolver', 'parse_package_items',
+           'enclosing_package', 'MAX_CRAWL_DEPTH', 'MAX_CRAWL_DIRS']
 
 #: ROS_PACKAGE_PATH entries are crawled at most this many folder levels down
 MAX_CRAWL_DEPTH = 4
@@ -43,7 +43,7 @@ MAX_CRAWL_DIRS = 5000
 #: a package.xml larger than this is not read for its <name>
 _MAX_PACKAGE_XML = 256 * 1024
 #: ROS package names (REP 144, relaxed: '-' as example-robot-data uses it)
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+_NAME = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.\-]*$')
 _CAGE_ROS_DIR = Path(__file__).resolve().parents[1]
 
 
@@ -57,12 +57,12 @@ class PackageNotFound(PackageError):
 
 def _short(text: str, limit: int = 120) -> str:
     text = str(text)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def _check_name(name: str) -> str:
     if not isinstance(name, str) or not _NAME.match(name) or len(name) > 200:
-        raise PackageError(f"{_short(repr(name), 80)} is not a ROS package name")
+        raise PackageError(f'{_short(repr(name), 80)} is not a ROS package name')
     return name
 
 
@@ -73,30 +73,30 @@ def parse_package_items(items: str | Iterable[str]) -> dict[str, str]:
     Raises PackageError for an item without ``=``, a bad name, an empty folder or a name
     given twice."""
     if isinstance(items, str):
-        items = [i for i in re.split(r"[\s,]+", items) if i]
+        items = [i for i in re.split(r'[\s,]+', items) if i]
     out: dict[str, str] = {}
     for item in items:
-        name, sep, folder = str(item).partition("=")
+        name, sep, folder = str(item).partition('=')
         name = name.strip()
         if not sep or not folder.strip():
-            raise PackageError(f"package item {_short(repr(item), 80)} must be NAME=DIR")
+            raise PackageError(f'package item {_short(repr(item), 80)} must be NAME=DIR')
         _check_name(name)
         if name in out:
-            raise PackageError(f"package {name!r} is given twice")
+            raise PackageError(f'package {name!r} is given twice')
         out[name] = folder.strip()
     return out
 
 
 def _package_xml_name(folder: Path) -> str | None:
     """The ``<name>`` in ``folder/package.xml`` (None when absent or unreadable)."""
-    path = folder / "package.xml"
+    path = folder / 'package.xml'
     try:
         if not path.is_file() or path.stat().st_size > _MAX_PACKAGE_XML:
             return None
-        text = path.read_text(encoding="utf-8", errors="replace")
+        text = path.read_text(encoding='utf-8', errors='replace')
     except OSError:
         return None
-    m = re.search(r"<name>\s*([^<\s]+)\s*</name>", text)
+    m = re.search(r'<name>\s*([^<\s]+)\s*</name>', text)
     return m.group(1) if m else None
 
 
@@ -107,7 +107,7 @@ def enclosing_package(path: str | os.PathLike, max_levels: int = 8) -> Path | No
     if not folder.is_dir():
         folder = folder.parent
     for _ in range(max_levels + 1):
-        if (folder / "package.xml").is_file():
+        if (folder / 'package.xml').is_file():
             return folder
         if folder.parent == folder:
             return None
@@ -132,9 +132,9 @@ class PackageResolver:
 
     def __post_init__(self):
         if self.ament_prefix_path is None:
-            self.ament_prefix_path = os.environ.get("AMENT_PREFIX_PATH", "")
+            self.ament_prefix_path = os.environ.get('AMENT_PREFIX_PATH', '')
         if self.ros_package_path is None:
-            self.ros_package_path = os.environ.get("ROS_PACKAGE_PATH", "")
+            self.ros_package_path = os.environ.get('ROS_PACKAGE_PATH', '')
         explicit = {}
         for name, folder in dict(self.explicit).items():
             _check_name(str(name))
@@ -145,7 +145,7 @@ class PackageResolver:
         self.explicit = explicit
 
     def with_explicit(self, more: Mapping[str, str | os.PathLike],
-                      base_dir: str | os.PathLike | None = None) -> "PackageResolver":
+                      base_dir: str | os.PathLike | None = None) -> 'PackageResolver':
         """A new resolver with ``more`` explicit folders added (they win over this one's)."""
         explicit = dict(self.explicit)
         for name, folder in more.items():
@@ -180,31 +180,31 @@ class PackageResolver:
         if name in self.explicit:
             folder = self.explicit[name]
             if not folder.is_dir():
-                raise PackageError(f"package {name!r}: the folder given for it, {_short(str(folder))}, "
-                                   "is not a folder")
+                raise PackageError(f'package {name!r}: the folder given for it, {_short(str(folder))}, '
+                                   'is not a folder')
             return folder.resolve()
-        searched.append("explicit packages: " + (", ".join(sorted(self.explicit)) or "none"))
-        if name == "cage_ros":
+        searched.append('explicit packages: ' + (', '.join(sorted(self.explicit)) or 'none'))
+        if name == 'cage_ros':
             return _CAGE_ROS_DIR
-        prefixes = [p for p in (self.ament_prefix_path or "").split(os.pathsep) if p]
+        prefixes = [p for p in (self.ament_prefix_path or '').split(os.pathsep) if p]
         for prefix in prefixes:
-            share = Path(prefix) / "share"
-            marker = share / "ament_index" / "resource_index" / "packages" / name
+            share = Path(prefix) / 'share'
+            marker = share / 'ament_index' / 'resource_index' / 'packages' / name
             folder = share / name
-            if (marker.is_file() or not (share / "ament_index").is_dir()) and folder.is_dir():
+            if (marker.is_file() or not (share / 'ament_index').is_dir()) and folder.is_dir():
                 return folder.resolve()
             if marker.is_file():  # indexed but its share folder is missing
                 continue
-        searched.append("AMENT_PREFIX_PATH: " + (", ".join(f"{p}/share/{name}" for p in prefixes)
-                                                 or "unset"))
-        entries = [p for p in (self.ros_package_path or "").split(os.pathsep) if p]
+        searched.append('AMENT_PREFIX_PATH: ' + (', '.join(f'{p}/share/{name}' for p in prefixes)
+                                                 or 'unset'))
+        entries = [p for p in (self.ros_package_path or '').split(os.pathsep) if p]
         for entry in entries:
             hit = self._crawl(Path(entry), name)
             if hit is not None:
                 return hit.resolve()
-        searched.append("ROS_PACKAGE_PATH: " + (", ".join(entries) or "unset"))
+        searched.append('ROS_PACKAGE_PATH: ' + (', '.join(entries) or 'unset'))
         raise PackageNotFound(f"package {name!r} not found (searched {_short('; '.join(searched), 600)}); "
-                              f"give its folder with packages: {{{name}: DIR}} in the scene, "
+                              f'give its folder with packages: {{{name}: DIR}} in the scene, '
                               f"--package {name}=DIR or the node's packages parameter")
 
     @staticmethod
@@ -231,7 +231,7 @@ class PackageResolver:
                 try:
                     with os.scandir(folder) as it:
                         children = sorted(e.path for e in it
-                                          if e.is_dir(follow_symlinks=False) and not e.name.startswith("."))
+                                          if e.is_dir(follow_symlinks=False) and not e.name.startswith('.'))
                 except OSError:
                     continue
                 nxt.extend(Path(c) for c in children)

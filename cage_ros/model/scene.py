@@ -28,19 +28,19 @@ built.  Every message is one line and quotes at most a short excerpt of the inpu
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
+import math
 from pathlib import Path
 
 import numpy as np
 
-from ..engine import objects
-from ..engine.result import DEFAULT_MODE, MODES, GridSpec
 from . import safe_yaml
-from .safe_yaml import MAX_YAML_DEPTH, YamlError, _show  # noqa: F401 - MAX_YAML_DEPTH: documented here
+from .safe_yaml import _show, MAX_YAML_DEPTH, YamlError  # noqa: F401 - MAX_YAML_DEPTH: documented here
+from ..engine import objects
+from ..engine.result import DEFAULT_MODE, GridSpec, MODES
 
 MAX_SCENE_BYTES = 1_000_000
-TOP_KEYS = {"hand", "joints", "joint_names", "object", "pose", "grid", "mode", "packages", "xacro_args"}
+TOP_KEYS = {'hand', 'joints', 'joint_names', 'object', 'pose', 'grid', 'mode', 'packages', 'xacro_args'}
 
 
 class SceneError(YamlError):
@@ -48,7 +48,7 @@ class SceneError(YamlError):
     :class:`~cage_ros.model.safe_yaml.YamlError`, so also a ``CageError`` and a ``ValueError``)."""
 
 
-def load_yaml_text(text: str, what: str = "scene", max_bytes: int = MAX_SCENE_BYTES):
+def load_yaml_text(text: str, what: str = 'scene', max_bytes: int = MAX_SCENE_BYTES):
     """Parse YAML safely (:func:`cage_ros.model.safe_yaml.load_yaml_text`); :class:`SceneError`."""
     return safe_yaml.load_yaml_text(text, what, max_bytes, error=SceneError)
 
@@ -79,7 +79,7 @@ def _is_file(path: Path) -> bool:
         return False
 
 
-def read_yaml_file(path: str | Path, what: str = "scene file", max_bytes: int = MAX_SCENE_BYTES):
+def read_yaml_file(path: str | Path, what: str = 'scene file', max_bytes: int = MAX_SCENE_BYTES):
     """Read a small YAML file safely (:func:`cage_ros.model.safe_yaml.read_yaml_file`: a
     regular file of at most ``max_bytes``, UTF-8, no aliases or tags); :class:`SceneError`."""
     return safe_yaml.read_yaml_file(path, what, max_bytes, error=SceneError)
@@ -100,9 +100,9 @@ def _hint(value) -> str:
         try:
             float(value)
         except ValueError:
-            return ""
-        return " (YAML reads it as text: write exponents with a dot, e.g. 1.0e-3)"
-    return ""
+            return ''
+        return ' (YAML reads it as text: write exponents with a dot, e.g. 1.0e-3)'
+    return ''
 
 
 def _numbers(value, count: int, key: str) -> np.ndarray:
@@ -131,13 +131,13 @@ def _number(value, key: str, positive: bool = True) -> float:
         v = math.inf
     if not math.isfinite(v) or (positive and v <= 0):
         raise SceneError(f"'{_cut(key)}' must be a finite number{' > 0' if positive else ''}, "
-                         f"got {_show(value)}")
+                         f'got {_show(value)}')
     return v
 
 
 def _cut(text: str, limit: int = 60) -> str:
     text = str(text)
-    return text if len(text) <= limit else text[:limit - 3] + "..."
+    return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
 def _mapping(value, key: str, allowed: set[str]) -> dict:
@@ -145,33 +145,33 @@ def _mapping(value, key: str, allowed: set[str]) -> dict:
         raise SceneError(f"'{key}' must be a mapping, got {type(value).__name__}")
     unknown = sorted(_cut(k) for k in value if not isinstance(k, str) or k not in allowed)
     if unknown:
-        shown = ", ".join(unknown[:8]) + (f", … ({len(unknown)} in all)" if len(unknown) > 8 else "")
+        shown = ', '.join(unknown[:8]) + (f', … ({len(unknown)} in all)' if len(unknown) > 8 else '')
         raise SceneError(f"unknown key(s) in '{key}': {shown} "
                          f"(allowed: {', '.join(sorted(allowed))})")
     return value
 
 
-def parse_object(spec, base_dir: Path | None = None, key: str = "object") -> objects.ObjectShape:
-    spec = _mapping(spec, key, {"type", "dimensions", "file", "scale"})
-    kind = spec.get("type")
+def parse_object(spec, base_dir: Path | None = None, key: str = 'object') -> objects.ObjectShape:
+    spec = _mapping(spec, key, {'type', 'dimensions', 'file', 'scale'})
+    kind = spec.get('type')
     if kind is None:
         raise SceneError(f"'{key}.type' is missing (box, sphere, cylinder, cone or mesh)")
     try:
-        if kind == "mesh":
-            if "file" not in spec:
+        if kind == 'mesh':
+            if 'file' not in spec:
                 raise SceneError(f"'{key}.file' is missing for a mesh object")
-            if not isinstance(spec["file"], str) or not spec["file"]:
+            if not isinstance(spec['file'], str) or not spec['file']:
                 raise SceneError(f"'{key}.file' must be a file name, got {_show(spec['file'])}")
-            f = Path(spec["file"])
+            f = Path(spec['file'])
             if base_dir is not None and not f.is_absolute():
                 f = base_dir / f
-            scale = _number(spec.get("scale", 1.0), f"{key}.scale")
+            scale = _number(spec.get('scale', 1.0), f'{key}.scale')
             return objects.mesh(f, scale=scale)
         if not isinstance(kind, str):
             raise SceneError(f"'{key}.type' must be box, sphere, cylinder, cone or mesh, got {_show(kind)}")
-        if "dimensions" not in spec:
+        if 'dimensions' not in spec:
             raise SceneError(f"'{key}.dimensions' is missing")
-        dims = spec["dimensions"]
+        dims = spec['dimensions']
         if not isinstance(dims, (list, tuple)):
             raise SceneError(f"'{key}.dimensions' must be a list of numbers (metres), got {_show(dims)}")
         return objects.from_name(str(kind), dims)
@@ -180,18 +180,18 @@ def parse_object(spec, base_dir: Path | None = None, key: str = "object") -> obj
 
 
 def parse_grid(spec) -> GridSpec:
-    spec = _mapping(spec or {}, "grid", {"voxel_size", "box_size", "orientations", "box_center"})
+    spec = _mapping(spec or {}, 'grid', {'voxel_size', 'box_size', 'orientations', 'box_center'})
     g = GridSpec()
-    voxel = _number(spec.get("voxel_size", g.voxel_size), "grid.voxel_size")
-    box = spec.get("box_size", g.box_size)
-    box = None if box in (None, "auto") else _number(box, "grid.box_size")
-    n = spec.get("orientations", g.orientations)
+    voxel = _number(spec.get('voxel_size', g.voxel_size), 'grid.voxel_size')
+    box = spec.get('box_size', g.box_size)
+    box = None if box in (None, 'auto') else _number(box, 'grid.box_size')
+    n = spec.get('orientations', g.orientations)
     from ..engine.orientations import VALID_SIZES
 
     if isinstance(n, bool) or not isinstance(n, int) or n not in VALID_SIZES:
         raise SceneError(f"'grid.orientations' must be one of {list(VALID_SIZES)}, got {_show(n)}")
-    center = spec.get("box_center")
-    center = None if center is None else tuple(_numbers(center, 3, "grid.box_center"))
+    center = spec.get('box_center')
+    center = None if center is None else tuple(_numbers(center, 3, 'grid.box_center'))
     if box is not None and box / voxel > 2000:
         raise SceneError(f"'grid': {box} m / {voxel} m is more than 2000 voxels a side")
     return GridSpec(voxel_size=voxel, box_size=box, orientations=n, box_center=center)
@@ -199,12 +199,12 @@ def parse_grid(spec) -> GridSpec:
 
 def _mapped_joints(joints_raw: dict, spec, base_dir: Path | None) -> dict:
     """``joints`` with its names through the scene's ``joint_names`` mapping (none: as is)."""
-    from .joint_names import JointNameError, build_map
+    from .joint_names import build_map, JointNameError
 
     if spec is None:
         return joints_raw
-    spec = _mapping(spec, "joint_names", {"renames", "renames_file", "strip_prefix", "add_prefix"})
-    file = spec.get("renames_file")
+    spec = _mapping(spec, 'joint_names', {'renames', 'renames_file', 'strip_prefix', 'add_prefix'})
+    file = spec.get('renames_file')
     if file is not None:
         if not isinstance(file, str) or not file:
             raise SceneError(f"'joint_names.renames_file' must be a file name, got {_show(file)}")
@@ -212,8 +212,8 @@ def _mapped_joints(joints_raw: dict, spec, base_dir: Path | None) -> dict:
         if base_dir is not None and not file.is_absolute():
             file = base_dir / file
     try:
-        names = build_map(rename_file=file, table=spec.get("renames") or {},
-                          strip_prefix=spec.get("strip_prefix", ""), add_prefix=spec.get("add_prefix", ""))
+        names = build_map(rename_file=file, table=spec.get('renames') or {},
+                          strip_prefix=spec.get('strip_prefix', ''), add_prefix=spec.get('add_prefix', ''))
         keys = [k for k in joints_raw if isinstance(k, str)]
         mapped = dict(zip(keys, names.apply(keys)))
     except JointNameError as exc:
@@ -232,7 +232,7 @@ def load_hand_spec(hand_spec, base_dir: Path | None = None, packages=None, xacro
 
     if not isinstance(hand_spec, str) or not hand_spec:
         raise SceneError(f"'hand' must be 'paper' or a URDF file path, got {_show(hand_spec)}")
-    if hand_spec != "paper":
+    if hand_spec != 'paper':
         p = Path(hand_spec)
         if base_dir is not None and not p.is_absolute():
             p = base_dir / p
@@ -260,40 +260,40 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
         raise SceneError("a scene must be a YAML mapping with at least 'object' and 'pose'")
     unknown = sorted(_cut(k) for k in data if not isinstance(k, str) or k not in TOP_KEYS)
     if unknown:
-        shown = ", ".join(unknown[:8]) + (f", … ({len(unknown)} in all)" if len(unknown) > 8 else "")
+        shown = ', '.join(unknown[:8]) + (f', … ({len(unknown)} in all)' if len(unknown) > 8 else '')
         raise SceneError(f"unknown key(s): {shown} (allowed: {', '.join(sorted(TOP_KEYS))})")
-    for key in ("object", "pose"):
+    for key in ('object', 'pose'):
         if key not in data:
             raise SceneError(f"'{key}' is missing")
-    hand_options = {k: data[k] for k in ("packages", "xacro_args") if data.get(k) is not None}
+    hand_options = {k: data[k] for k in ('packages', 'xacro_args') if data.get(k) is not None}
     if description is not None:
-        hand_options["description"] = description
-    hand = load_hand(data.get("hand", "paper"), base_dir, **hand_options)
-    joints_raw = data.get("joints") or {}
+        hand_options['description'] = description
+    hand = load_hand(data.get('hand', 'paper'), base_dir, **hand_options)
+    joints_raw = data.get('joints') or {}
     if not isinstance(joints_raw, dict):
         raise SceneError(f"'joints' must be a mapping of joint name to position, got {_show(joints_raw)}")
-    joints_raw = _mapped_joints(joints_raw, data.get("joint_names"), base_dir)
+    joints_raw = _mapped_joints(joints_raw, data.get('joint_names'), base_dir)
     known = set(hand.joint_names)
     unknown_joints = sorted(_cut(n) for n in joints_raw if not isinstance(n, str) or n not in known)
     if unknown_joints:
         from .joint_names import unknown_names_message
 
         raise SceneError(f"'joints': unknown joint(s) for hand {_show(hand.name)}: "
-                         f"{unknown_names_message(unknown_joints, hand.joint_names, limit=8)}")
+                         f'{unknown_names_message(unknown_joints, hand.joint_names, limit=8)}')
     joints = {}
     for name, value in joints_raw.items():
-        joints[name] = _number(value, f"joints.{name}", positive=False)
-    obj = parse_object(data["object"], base_dir)
-    pose = _mapping(data["pose"], "pose", {"position", "orientation"})
-    if "position" not in pose:
+        joints[name] = _number(value, f'joints.{name}', positive=False)
+    obj = parse_object(data['object'], base_dir)
+    pose = _mapping(data['pose'], 'pose', {'position', 'orientation'})
+    if 'position' not in pose:
         raise SceneError("'pose.position' is missing")
-    position = _numbers(pose["position"], 3, "pose.position")
-    orientation = _numbers(pose.get("orientation", [0.0, 0.0, 0.0, 1.0]), 4, "pose.orientation")
+    position = _numbers(pose['position'], 3, 'pose.position')
+    orientation = _numbers(pose.get('orientation', [0.0, 0.0, 0.0, 1.0]), 4, 'pose.orientation')
     norm = float(np.linalg.norm(orientation))
     if abs(norm - 1.0) > 1e-3:
         raise SceneError(f"'pose.orientation' must be a unit quaternion (x, y, z, w); norm is {norm:.6g}")
-    grid = parse_grid(data.get("grid"))
-    mode = data.get("mode", DEFAULT_MODE)
+    grid = parse_grid(data.get('grid'))
+    mode = data.get('mode', DEFAULT_MODE)
     if not isinstance(mode, str) or mode not in MODES:
         raise SceneError(f"'mode' must be one of {', '.join(MODES)}, got {_show(mode)}")
     return Scene(hand, joints, obj, position, orientation / norm, grid, mode, source, data)

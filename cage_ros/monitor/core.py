@@ -32,25 +32,37 @@ most ``max_queued_queries`` accepted (running or waiting); more are refused as b
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 import math
 import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
+from .intake import (
+    check_stamp,
+    IntakeError,
+    joint_update,
+    max_joint_change,
+    MAX_JOINT_NAMES,
+    OutOfLimitsError,
+    pose_change,
+    Refusal,
+    request_grid,
+    short_list,
+    STAMP_FUTURE_WARN_NS,
+    stamp_order,
+    what_if_joints,
+)
+from .params import build_config, ConfigError, NodeConfig, VOXEL_RANGE
 from ..engine.cache import Cache
 from ..engine.objects import ShapeError
 from ..engine.query import check_cage
 from ..engine.result import CageResult, GridSpec, QueryError
 from ..model import joint_names
 from ..model.hand import HandError
-from .intake import (MAX_JOINT_NAMES, STAMP_FUTURE_WARN_NS, IntakeError, OutOfLimitsError, Refusal,
-                     check_stamp, joint_update, max_joint_change, pose_change,
-                     request_grid, short_list, stamp_order, what_if_joints)
-from .params import VOXEL_RANGE, ConfigError, NodeConfig, build_config
 
 #: seconds between repeats of the same throttled warning
 WARN_THROTTLE_S = 5.0
@@ -101,7 +113,7 @@ class Stats:
     object_poses_refused: int = 0
     objects_accepted: int = 0  # objects taken from ~/object and ~/object_mesh
     objects_refused: int = 0
-    last_refusal: str = ""  # why the last joint state, object pose or object was refused
+    last_refusal: str = ''  # why the last joint state, object pose or object was refused
     computations: int = 0
     refinements: int = 0  # UNCERTAIN quick answers computed again with the full time budget
     computations_failed: int = 0
@@ -113,14 +125,14 @@ class Stats:
     queries_in_flight: int = 0
     last_compute_time: float = math.nan
     last_latency: float = math.nan
-    last_verdict: str = "UNKNOWN"
-    last_detail: str = ""
-    last_error: str = ""
+    last_verdict: str = 'UNKNOWN'
+    last_detail: str = ''
+    last_error: str = ''
     last_error_time: float | None = None
     last_failed: bool = False
     verdict_changes: int = 0  # computed verdicts that differ from the one before (each logged once)
 
-    def copy(self) -> "Stats":
+    def copy(self) -> 'Stats':
         return Stats(**self.__dict__)
 
 
@@ -155,13 +167,13 @@ class Log:
         del self.lines[:-1000]
 
     def info(self, text, **_kw):
-        self._add("info", text)
+        self._add('info', text)
 
     def warning(self, text, **_kw):
-        self._add("warning", text)
+        self._add('warning', text)
 
     def error(self, text, **_kw):
-        self._add("error", text)
+        self._add('error', text)
 
 
 @dataclass(frozen=True)
@@ -291,7 +303,7 @@ class CageMonitor:
 
     def start(self) -> None:
         """Start the monitor worker (a daemon thread)."""
-        self._worker = threading.Thread(target=self._worker_loop, name="cage_monitor", daemon=True)
+        self._worker = threading.Thread(target=self._worker_loop, name='cage_monitor', daemon=True)
         self._worker.start()
 
     @property
@@ -333,7 +345,7 @@ class CageMonitor:
                 keep = set(cfg.hand.joint_names)
                 self._joints = {k: q for k, q in self._joints.items() if k in keep}
                 self._joint_stamps = {k: t for k, t in self._joint_stamps.items() if k in keep}
-            if {"object_position", "object_orientation"} & set(changed):
+            if {'object_position', 'object_orientation'} & set(changed):
                 self._position = cfg.position.copy()
                 self._orientation = cfg.orientation.copy()
             self._mark_dirty()
@@ -346,11 +358,11 @@ class CageMonitor:
         try:
             cfg = build_config(values, previous=self._config)
         except ConfigError as exc:
-            self.log.warning(f"parameter change refused: {exc}")
+            self.log.warning(f'parameter change refused: {exc}')
             return str(exc)
         except Exception as exc:  # a bug must not take the parameter service down
-            self.log.error(f"parameter change refused (internal error): {exc!r}")
-            return f"internal error: {exc!r}"
+            self.log.error(f'parameter change refused (internal error): {exc!r}')
+            return f'internal error: {exc!r}'
         self.set_config(cfg, changed)
         self.log.info(f"parameters changed: {', '.join(sorted(changed))}")
         return None
@@ -378,11 +390,11 @@ class CageMonitor:
             if isinstance(exc, OutOfLimitsError):
                 with self._cond:
                     self._stats.joint_states_out_of_limits += 1
-            return self._refuse_joint_state(f"joint_states: {exc}")
+            return self._refuse_joint_state(f'joint_states: {exc}')
         unknown = update.ignored and self._unknown_names.report(update.ignored, cfg.hand.joint_names)
         if unknown:
-            self.log.warning(f"joint_states: {unknown}; map names with the joint_renames, "
-                             "joint_renames_file, joint_strip_prefix, joint_add_prefix parameters")
+            self.log.warning(f'joint_states: {unknown}; map names with the joint_renames, '
+                             'joint_renames_file, joint_strip_prefix, joint_add_prefix parameters')
         if not update.positions:
             with self._cond:
                 self._stats.joint_states_ignored += 1
@@ -390,22 +402,22 @@ class CageMonitor:
             if none_yet:  # a hint for mismatched names; silent once the hand's joints arrive
                 self.log.warning(
                     f"joint_states: a message naming {short_list(names, 4)} has none of the hand's "
-                    f"joints ({short_list(cfg.hand.joint_names, 4)}); ignored",
+                    f'joints ({short_list(cfg.hand.joint_names, 4)}); ignored',
                     throttle_duration_sec=WARN_THROTTLE_S)
-            return "ignored", "none of the hand's joints"
+            return 'ignored', "none of the hand's joints"
         now_ns = self._clock_ns()
         if stamp_ns == 0:
             stamp_ns = now_ns
         notes = []
         if update.clamped:
-            notes.append(f"position(s) of {short_list(update.clamped)} outside the URDF limits; "
-                         "clamped into them")
+            notes.append(f'position(s) of {short_list(update.clamped)} outside the URDF limits; '
+                         'clamped into them')
         ahead = False
         with self._cond:
             newest = max((self._joint_stamps[j] for j in update.positions if j in self._joint_stamps),
                          default=None)
             order = stamp_order(stamp_ns, newest)
-            if order == "late":
+            if order == 'late':
                 self._stats.joint_states_late += 1
             else:
                 self._joints.update(update.positions)
@@ -416,31 +428,31 @@ class CageMonitor:
                 s = self._stats
                 s.joint_states_accepted += 1
                 s.joint_states_clamped += bool(update.clamped)
-                s.stamp_resets += order == "reset"
+                s.stamp_resets += order == 'reset'
                 ahead = now_ns > 0 and stamp_ns - now_ns > STAMP_FUTURE_WARN_NS
                 s.stamps_in_future += ahead
                 self._mark_dirty()
-        if order == "late":
+        if order == 'late':
             return self._refuse_joint_state(
-                f"joint_states: stamp {stamp_ns * 1e-9:.9f} s is {(newest - stamp_ns) * 1e-9:.3f} s older "
-                "than the newest state already applied to these joints: a late (out-of-order) message; "
-                "dropped, the newer state is kept")
-        if order == "reset":
-            notes.append(f"stamp jumped back by {(newest - stamp_ns) * 1e-9:.3f} s: taken as a clock reset "
-                         "(a bag replayed in a loop, a simulation reset); accepted")
+                f'joint_states: stamp {stamp_ns * 1e-9:.9f} s is {(newest - stamp_ns) * 1e-9:.3f} s older '
+                'than the newest state already applied to these joints: a late (out-of-order) message; '
+                'dropped, the newer state is kept')
+        if order == 'reset':
+            notes.append(f'stamp jumped back by {(newest - stamp_ns) * 1e-9:.3f} s: taken as a clock reset '
+                         '(a bag replayed in a loop, a simulation reset); accepted')
         if ahead:
             notes.append(f"stamp is {(stamp_ns - now_ns) * 1e-9:.3f} s ahead of the node's clock "
                          "(clocks not synchronised, or use_sim_time differs from the publisher's); accepted")
         for note in notes:
-            self.log.warning(f"joint_states: {note}", throttle_duration_sec=WARN_THROTTLE_S)
-        return "accepted", "; ".join(notes)
+            self.log.warning(f'joint_states: {note}', throttle_duration_sec=WARN_THROTTLE_S)
+        return 'accepted', '; '.join(notes)
 
     def _refuse_joint_state(self, reason: str) -> tuple[str, str]:
         with self._cond:
             self._stats.joint_states_refused += 1
             self._stats.last_refusal = reason
         self.log.warning(reason, throttle_duration_sec=WARN_THROTTLE_S)
-        return "refused", reason
+        return 'refused', reason
 
     def take_object_pose(self, pose: Callable[[NodeConfig], tuple]) -> tuple[str, str]:
         """Move the monitored object to ``pose(config)`` — ``(position, orientation)`` in the
@@ -454,12 +466,12 @@ class CageMonitor:
                 self._stats.object_poses_refused += 1
                 self._stats.last_refusal = str(exc)
             self.log.warning(str(exc), throttle_duration_sec=WARN_THROTTLE_S)
-            return "refused", str(exc)
+            return 'refused', str(exc)
         with self._cond:
             self._position, self._orientation = position, orientation
             self._stats.object_poses_accepted += 1
             self._mark_dirty()
-        return "accepted", ""
+        return 'accepted', ''
 
     def take_object(self, make_object: Callable[[], tuple], topic: str) -> tuple[str, str]:
         """Make ``make_object()`` — ``(ObjectShape, key, note)``, converted from ``topic``'s
@@ -467,35 +479,35 @@ class CageMonitor:
         reason)`` as :meth:`take_joint_state` does.  A refused object changes nothing (the old
         one stays); the reason goes to the log and to ``last_refusal``."""
         cfg = self._config
-        note = ""
+        note = ''
         try:
             obj, key, note = make_object()
-            new = build_config(cfg.values, previous=cfg, object_override=(obj, ("topic",) + key))
+            new = build_config(cfg.values, previous=cfg, object_override=(obj, ('topic',) + key))
         except (ShapeError, ConfigError) as exc:
-            text = str(exc) if str(exc).startswith(topic) else f"{topic}: {exc}"
-            reason = f"{text}; the monitored object ({cfg.obj.source}) is kept"
+            text = str(exc) if str(exc).startswith(topic) else f'{topic}: {exc}'
+            reason = f'{text}; the monitored object ({cfg.obj.source}) is kept'
             with self._cond:
                 self._stats.objects_refused += 1
                 self._stats.last_refusal = reason
             self.log.warning(reason, throttle_duration_sec=WARN_THROTTLE_S)
-            return "refused", reason
+            return 'refused', reason
         with self._cond:
             self._config = new
             self._stats.objects_accepted += 1
             self._mark_dirty()
-        self.log.info(f"monitored object replaced from {topic}: {obj.source}"
-                      + (f" ({note})" if note else ""))
-        return "accepted", note
+        self.log.info(f'monitored object replaced from {topic}: {obj.source}'
+                      + (f' ({note})' if note else ''))
+        return 'accepted', note
 
     def internal_error(self, where: str, exc: BaseException) -> str:
         """Count and log an unexpected exception (with its traceback); returns its text."""
         text = exc_text(exc)
         with self._cond:
             self._stats.internal_errors += 1
-            self._stats.last_error = f"{where}: internal error: {text}"
+            self._stats.last_error = f'{where}: internal error: {text}'
             self._stats.last_error_time = time.monotonic()
         if not self._stopping.is_set():
-            self.log.error(f"{where}: internal error: {text}\n{traceback.format_exc(limit=8)}",
+            self.log.error(f'{where}: internal error: {text}\n{traceback.format_exc(limit=8)}',
                            throttle_duration_sec=WARN_THROTTLE_S)
         return text
 
@@ -519,11 +531,11 @@ class CageMonitor:
                 except BaseException as exc:  # a bug (any exception, SystemExit too): report, keep serving
                     if self._stopping.is_set():
                         return
-                    text = self.internal_error("monitor", exc)
+                    text = self.internal_error('monitor', exc)
                     self._last_inputs = None  # the next state is computed, even if unchanged
                     with self._cond:
                         self._retry_at = time.monotonic() + ERROR_RETRY_S
-                    self._record_failure(f"internal error in the monitor: {text}", snap)
+                    self._record_failure(f'internal error in the monitor: {text}', snap)
             except Exception:  # the reporting itself failed: the thread must still not die
                 if self._stopping.is_set():
                     return
@@ -553,7 +565,7 @@ class CageMonitor:
         missing = [j for j in cfg.hand.joint_names if j not in snap.joints]
         if missing and cfg.require_all_joints:
             detail = (f"waiting for {len(missing)} of the hand's {len(cfg.hand.joint_names)} joints on "
-                      f"joint_states: {short_list(missing)}")
+                      f'joint_states: {short_list(missing)}')
             if detail != self._last_unknown_detail:
                 self._last_unknown_detail = detail
                 self.outputs.unknown(detail, cfg, snap.stamp_ns)
@@ -572,13 +584,13 @@ class CageMonitor:
             if self._stopping.is_set() or self._config.version != cfg.version:
                 raise Cancelled()
 
-        quick = cfg.mode == "certified" and 0 < cfg.quick_time_budget < cfg.time_budget
+        quick = cfg.mode == 'certified' and 0 < cfg.quick_time_budget < cfg.time_budget
         if quick and self._cache.get(cache_key(cfg, joints, cfg.obj_key, snap.position,
                                                snap.orientation, cfg.grid, cfg.mode,
                                                cfg.time_budget)) is not None:
             quick = False  # the full answer is known: publish it alone
         result = self._answer_snapshot(snap, joints, cancel, cfg.quick_time_budget if quick else None)
-        if not quick or result is None or result.verdict.name != "UNCERTAIN":
+        if not quick or result is None or result.verdict.name != 'UNCERTAIN':
             return
         if self._moved_since(cfg, joints, snap):
             # the hand moved on: its newest state comes first; should it come back to this
@@ -636,13 +648,13 @@ class CageMonitor:
         if changed:  # one line per verdict change, not one per message
             self.log.info(
                 f"verdict {result.verdict.name}{' (certified)' if result.certified else ''}: "
-                f"{result.free_components} free components, {result.compute_time:.2f} s — {result.detail}")
+                f'{result.free_components} free components, {result.compute_time:.2f} s — {result.detail}')
         if cfg.publish_markers:
             try:  # markers are a picture of the verdict: a failure here must not replace it
                 self.outputs.markers(result, geometry, snap)
             except Exception as exc:
                 self.count_marker_failure()
-                self.internal_error("markers", exc)
+                self.internal_error('markers', exc)
         return result
 
     def _record_failure(self, reason: str, snap: Snapshot) -> None:
@@ -654,9 +666,9 @@ class CageMonitor:
             s.last_error = reason
             s.last_error_time = time.monotonic()
             s.last_failed = True
-            s.last_verdict = "UNKNOWN"
-        self.outputs.unknown(f"cannot compute: {reason}", snap.config, snap.stamp_ns)
-        self.log.warning(f"monitor: {reason}", throttle_duration_sec=WARN_THROTTLE_S)
+            s.last_verdict = 'UNKNOWN'
+        self.outputs.unknown(f'cannot compute: {reason}', snap.config, snap.stamp_ns)
+        self.log.warning(f'monitor: {reason}', throttle_duration_sec=WARN_THROTTLE_S)
 
     def evaluate(self, cfg: NodeConfig, joints: dict, obj, obj_key, position, orientation,
                  grid: GridSpec, mode: str, progress, time_budget: float | None = None):
@@ -679,7 +691,7 @@ class CageMonitor:
 
     # ------------------------------------------------------------------ diagnostics
 
-    def diagnostics(self, description_status: str = "") -> tuple[str, str, dict[str, str]]:
+    def diagnostics(self, description_status: str = '') -> tuple[str, str, dict[str, str]]:
         """``(level, message, values)`` of ``/diagnostics`` at this moment: level ``'OK'``,
         ``'WARN'`` or ``'ERROR'``; ``description_status``: '' or why the last
         robot_description was refused (the node's)."""
@@ -690,49 +702,49 @@ class CageMonitor:
             n_missing = sum(1 for j in cfg.hand.joint_names if j not in self._joints)
         now = time.monotonic()
         if s.last_failed:
-            level, message = "ERROR", f"computation failed: {s.last_error}"
+            level, message = 'ERROR', f'computation failed: {s.last_error}'
         elif received is None:
-            level, message = "WARN", "no joint state received yet"
+            level, message = 'WARN', 'no joint state received yet'
         elif n_missing and cfg.require_all_joints:
-            level, message = "WARN", f"waiting for {n_missing} joints"
+            level, message = 'WARN', f'waiting for {n_missing} joints'
         else:
-            level, message = "OK", f"verdict {s.last_verdict}"
+            level, message = 'OK', f'verdict {s.last_verdict}'
         values = {
-            "verdict": s.last_verdict,
-            "state_age": "" if received is None else f"{now - received:.3f}",
-            "compute_time": _fmt(s.last_compute_time),
-            "verdict_latency": _fmt(s.last_latency),
-            "last_error": s.last_error,
-            "last_error_age": "" if s.last_error_time is None else f"{now - s.last_error_time:.1f}",
-            "joints_missing": str(n_missing),
-            "joint_states_accepted": str(s.joint_states_accepted),
-            "joint_states_refused": str(s.joint_states_refused),
-            "joint_states_late": str(s.joint_states_late),
-            "joint_states_ignored": str(s.joint_states_ignored),
-            "joint_states_clamped": str(s.joint_states_clamped),
-            "joint_states_out_of_limits": str(s.joint_states_out_of_limits),
-            "stamp_resets": str(s.stamp_resets),
-            "stamps_in_future": str(s.stamps_in_future),
-            "object_poses_accepted": str(s.object_poses_accepted),
-            "object_poses_refused": str(s.object_poses_refused),
-            "object": cfg.obj.source,
-            "objects_accepted": str(s.objects_accepted),
-            "objects_refused": str(s.objects_refused),
-            "last_refusal": s.last_refusal,
-            "computations": str(s.computations),
-            "refinements": str(s.refinements),
-            "computations_failed": str(s.computations_failed),
-            "internal_errors": str(s.internal_errors),
-            "cache_hits": str(s.cache_hits),
-            "queries_answered": str(s.queries_answered),
-            "queries_refused": str(s.queries_refused),
-            "queries_in_flight": str(s.queries_in_flight),
-            "grid": f"{cfg.grid.voxel_size:g} m x {cfg.grid.orientations} orientations, {cfg.mode}",
-            "hand": cfg.hand.name,
-            "robot_description": description_status,
+            'verdict': s.last_verdict,
+            'state_age': '' if received is None else f'{now - received:.3f}',
+            'compute_time': _fmt(s.last_compute_time),
+            'verdict_latency': _fmt(s.last_latency),
+            'last_error': s.last_error,
+            'last_error_age': '' if s.last_error_time is None else f'{now - s.last_error_time:.1f}',
+            'joints_missing': str(n_missing),
+            'joint_states_accepted': str(s.joint_states_accepted),
+            'joint_states_refused': str(s.joint_states_refused),
+            'joint_states_late': str(s.joint_states_late),
+            'joint_states_ignored': str(s.joint_states_ignored),
+            'joint_states_clamped': str(s.joint_states_clamped),
+            'joint_states_out_of_limits': str(s.joint_states_out_of_limits),
+            'stamp_resets': str(s.stamp_resets),
+            'stamps_in_future': str(s.stamps_in_future),
+            'object_poses_accepted': str(s.object_poses_accepted),
+            'object_poses_refused': str(s.object_poses_refused),
+            'object': cfg.obj.source,
+            'objects_accepted': str(s.objects_accepted),
+            'objects_refused': str(s.objects_refused),
+            'last_refusal': s.last_refusal,
+            'computations': str(s.computations),
+            'refinements': str(s.refinements),
+            'computations_failed': str(s.computations_failed),
+            'internal_errors': str(s.internal_errors),
+            'cache_hits': str(s.cache_hits),
+            'queries_answered': str(s.queries_answered),
+            'queries_refused': str(s.queries_refused),
+            'queries_in_flight': str(s.queries_in_flight),
+            'grid': f'{cfg.grid.voxel_size:g} m x {cfg.grid.orientations} orientations, {cfg.mode}',
+            'hand': cfg.hand.name,
+            'robot_description': description_status,
         }
-        if description_status and level == "OK":
-            level, message = "WARN", f"robot_description {description_status}"[:MAX_ERROR_CHARS]
+        if description_status and level == 'OK':
+            level, message = 'WARN', f'robot_description {description_status}'[:MAX_ERROR_CHARS]
         return level, message, values
 
     # ------------------------------------------------------------------ the service
@@ -750,8 +762,8 @@ class CageMonitor:
             if not busy:
                 self._stats.queries_in_flight += 1
         if busy:
-            return self._refuse(cfg, f"busy: {cfg.max_queued_queries} queries are being "
-                                     "answered or waiting; try again later")
+            return self._refuse(cfg, f'busy: {cfg.max_queued_queries} queries are being '
+                                     'answered or waiting; try again later')
         try:
             query = self.prepare_query(prepare(cfg), cfg)
 
@@ -776,14 +788,14 @@ class CageMonitor:
         except (QueryError, HandError, ShapeError) as exc:
             return self._refuse(cfg, str(exc))
         except Cancelled:
-            return self._refuse(cfg, "the node is shutting down")
+            return self._refuse(cfg, 'the node is shutting down')
         except MemoryError:
-            return self._refuse(cfg, "out of memory while answering; use a coarser grid")
+            return self._refuse(cfg, 'out of memory while answering; use a coarser grid')
         except ValueError as exc:  # the engine refusing a grid (e.g. fewer than 3 voxels in the box)
             return self._refuse(cfg, exc_text(exc, with_type=False))
         except BaseException as exc:  # a bug (SystemExit too) must not reach the executor
-            text = self.internal_error("check_cage", exc)
-            return self._refuse(cfg, f"internal error: {text}")
+            text = self.internal_error('check_cage', exc)
+            return self._refuse(cfg, f'internal error: {text}')
         finally:
             with self._cond:
                 self._stats.queries_in_flight -= 1
@@ -811,22 +823,22 @@ class CageMonitor:
 
         def run():
             try:
-                box["value"] = fn()
+                box['value'] = fn()
             except BaseException as exc:  # handed to the waiting thread
-                box["error"] = exc
+                box['error'] = exc
             finally:
                 with self._cond:
-                    box["done"] = True
+                    box['done'] = True
                     self._cond.notify_all()
 
-        threading.Thread(target=run, name="cage_query", daemon=True).start()
+        threading.Thread(target=run, name='cage_query', daemon=True).start()
         with self._cond:
-            self._cond.wait_for(lambda: "done" in box or self._stopping.is_set())
-        if "done" not in box:
+            self._cond.wait_for(lambda: 'done' in box or self._stopping.is_set())
+        if 'done' not in box:
             raise Cancelled()
-        if "error" in box:
-            raise box["error"]
-        return box["value"]
+        if 'error' in box:
+            raise box['error']
+        return box['value']
 
     def prepare_query(self, req: Request, cfg: NodeConfig) -> Query:
         """Validate a request and resolve its defaults (the rules:
@@ -836,13 +848,13 @@ class CageMonitor:
         stamp, stamp_ns = None, 0
         if len(req.names) == 0:
             if len(req.positions):
-                raise Refusal(f"joint_state has {len(req.positions)} positions but no names")
+                raise Refusal(f'joint_state has {len(req.positions)} positions but no names')
             with self._cond:
                 latest = dict(self._joints)
                 stamp_ns = self._stamp_ns
                 received = self._received is not None
             if not received:
-                raise Refusal("no joint state received yet on joint_states; send the posture to "
+                raise Refusal('no joint state received yet on joint_states; send the posture to '
                               "test in joint_state (a what-if query) or wait for the hand's joint states")
             given: dict = {}
         else:
@@ -855,20 +867,20 @@ class CageMonitor:
         missing = [j for j in hand.joint_names if j not in merged]
         if missing and cfg.require_all_joints:
             raise Refusal(f"joint_state: {len(missing)} of the hand's joints are neither in the request "
-                          f"nor received on joint_states: {short_list(missing)} (send them, or set "
-                          "require_all_joints to false to use their URDF defaults)")
+                          f'nor received on joint_states: {short_list(missing)} (send them, or set '
+                          'require_all_joints to false to use their URDF defaults)')
         joints = full_posture(cfg, merged)
 
-        notes = ""
+        notes = ''
         if req.make_object is None:
             obj, obj_key = cfg.obj, cfg.obj_key
         else:
             obj, obj_key, notes = req.make_object()
         grid = request_grid(req.orientation_samples, req.voxel_size, cfg.grid, VOXEL_RANGE)
-        mode = "nominal" if req.nominal else "certified"
+        mode = 'nominal' if req.nominal else 'certified'
         if req.mesh_vertices_without_triangles:
-            notes = (f"object_mesh has {req.mesh_vertices_without_triangles} vertices but no triangles: "
-                     "ignored, object used")
+            notes = (f'object_mesh has {req.mesh_vertices_without_triangles} vertices but no triangles: '
+                     'ignored, object used')
         return Query(joints=joints, obj=obj, obj_key=obj_key, position=position,
                      orientation=orientation, grid=grid, mode=mode, stamp=stamp,
                      stamp_ns=stamp_ns, notes=notes)
@@ -890,9 +902,9 @@ def cache_key(cfg: NodeConfig, joints: dict, obj_key, position, orientation, gri
 
 def exc_text(exc: BaseException, with_type: bool = True) -> str:
     """``Type: message`` of an exception, cut to :data:`MAX_ERROR_CHARS`."""
-    text = f"{type(exc).__name__}: {exc}" if with_type else str(exc)
-    return text if len(text) <= MAX_ERROR_CHARS else text[:MAX_ERROR_CHARS] + "…"
+    text = f'{type(exc).__name__}: {exc}' if with_type else str(exc)
+    return text if len(text) <= MAX_ERROR_CHARS else text[:MAX_ERROR_CHARS] + '…'
 
 
 def _fmt(x: float) -> str:
-    return "" if x is None or not math.isfinite(x) else f"{x:.3f}"
+    return '' if x is None or not math.isfinite(x) else f'{x:.3f}'

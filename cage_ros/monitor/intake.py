@@ -75,15 +75,15 @@ produce a megabyte of log.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+import math
 from typing import NamedTuple
 
 import numpy as np
 
-from ..engine.errors import CageError
 from ..engine import orientations
+from ..engine.errors import CageError
 from ..engine.objects import ObjectShape
 from ..engine.query import normalize_quaternion
 from ..engine.result import GridSpec, QueryError
@@ -109,7 +109,7 @@ class OutOfLimitsError(IntakeError):
     """A joint_states position further outside its joint's limits than the tolerance."""
 
 
-def check_stamp(stamp, what: str = "header.stamp") -> int:
+def check_stamp(stamp, what: str = 'header.stamp') -> int:
     """A message stamp as integer nanoseconds; raises :class:`IntakeError` for an invalid time.
 
     ``builtin_interfaces/Time`` allows a negative ``sec`` and a ``nanosec`` of 10**9 or more;
@@ -117,8 +117,8 @@ def check_stamp(stamp, what: str = "header.stamp") -> int:
     """
     sec, nanosec = int(stamp.sec), int(stamp.nanosec)
     if sec < 0 or nanosec >= 1_000_000_000:
-        raise IntakeError(f"{what} (sec={sec}, nanosec={nanosec}) is not a valid time "
-                          "(sec must be >= 0 and nanosec < 1000000000)")
+        raise IntakeError(f'{what} (sec={sec}, nanosec={nanosec}) is not a valid time '
+                          '(sec must be >= 0 and nanosec < 1000000000)')
     return sec * 1_000_000_000 + nanosec
 
 
@@ -131,8 +131,8 @@ def stamp_order(stamp_ns: int, newest_ns: int | None,
     ``'reset'``: older by more — a clock reset (bag loop, simulation reset), to be accepted.
     """
     if newest_ns is None or stamp_ns >= newest_ns:
-        return "new"
-    return "late" if newest_ns - stamp_ns <= window_ns else "reset"
+        return 'new'
+    return 'late' if newest_ns - stamp_ns <= window_ns else 'reset'
 
 
 def shown(text, limit: int = MAX_SHOWN_CHARS) -> str:
@@ -145,9 +145,9 @@ def short_list(items, limit: int = 6) -> str:
     """``'a, b, c, … (40 in all)'``: at most ``limit`` items of ``items`` (strings as they are,
     each cut to :data:`MAX_SHOWN_CHARS`)."""
     items = list(items)
-    cut = [s if len(s) <= MAX_SHOWN_CHARS else s[:MAX_SHOWN_CHARS] + "…"
+    cut = [s if len(s) <= MAX_SHOWN_CHARS else s[:MAX_SHOWN_CHARS] + '…'
            for s in (str(i) for i in items[:limit])]
-    return ", ".join(cut) + (f", … ({len(items)} in all)" if len(items) > limit else "")
+    return ', '.join(cut) + (f', … ({len(items)} in all)' if len(items) > limit else '')
 
 
 @dataclass(frozen=True)
@@ -167,23 +167,23 @@ class JointUpdate:
 
 def check_joint_arrays(names: Sequence[str], positions: Sequence[float],
                        velocity: Sequence[float] = (), effort: Sequence[float] = (),
-                       what: str = "") -> None:
+                       what: str = '') -> None:
     """The structure of a ``sensor_msgs/JointState``: raises :class:`IntakeError` unless there
     are 1 to :data:`MAX_JOINT_NAMES` distinct, non-empty names, as many positions, and
     ``velocity`` / ``effort`` are empty or as long as ``name``.  Costs O(len(names)).
     """
-    pre = f"{what}: " if what else ""
+    pre = f'{what}: ' if what else ''
     n_names, n_pos = len(names), len(positions)
     if n_names > MAX_JOINT_NAMES:
-        raise IntakeError(f"{pre}{n_names} joint names (more than {MAX_JOINT_NAMES})")
+        raise IntakeError(f'{pre}{n_names} joint names (more than {MAX_JOINT_NAMES})')
     if n_names == 0:
-        raise IntakeError(f"{pre}no joint names ({n_pos} positions); nothing to apply")
+        raise IntakeError(f'{pre}no joint names ({n_pos} positions); nothing to apply')
     if n_names != n_pos:
-        raise IntakeError(f"{pre}{n_names} joint names but {n_pos} positions")
-    for field_name, arr in (("velocity", velocity), ("effort", effort)):
+        raise IntakeError(f'{pre}{n_names} joint names but {n_pos} positions')
+    for field_name, arr in (('velocity', velocity), ('effort', effort)):
         if len(arr) not in (0, n_names):
-            raise IntakeError(f"{pre}{n_names} joint names but {len(arr)} {field_name} values "
-                              f"({field_name} must be empty or one per name)")
+            raise IntakeError(f'{pre}{n_names} joint names but {len(arr)} {field_name} values '
+                              f'({field_name} must be empty or one per name)')
     seen: set[str] = set()
     dups: set[str] = set()
     for n in names:
@@ -191,8 +191,8 @@ def check_joint_arrays(names: Sequence[str], positions: Sequence[float],
             dups.add(n)
         seen.add(n)
     if dups:
-        raise IntakeError(f"{pre}duplicate joint name(s) {short_list(sorted(map(repr, dups)))}")
-    if "" in seen:
+        raise IntakeError(f'{pre}duplicate joint name(s) {short_list(sorted(map(repr, dups)))}')
+    if '' in seen:
         raise IntakeError(f"{pre}joint name #{list(names).index('')} is empty")
 
 
@@ -221,7 +221,7 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
     try:
         check_joint_arrays(names, positions, velocity, effort)
     except IntakeError as exc:
-        raise IntakeError(f"{exc}; message dropped") from None
+        raise IntakeError(f'{exc}; message dropped') from None
     accepted: dict[str, float] = {}
     ignored: list[str] = []
     clamped: list[str] = []
@@ -235,23 +235,23 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
             continue
         x = float(value)
         if not math.isfinite(x):
-            bad.append(f"{name}={x}")
+            bad.append(f'{name}={x}')
             continue
         lo, hi = bounds
         if x < lo or x > hi:
             tol = tolerance.get(name, math.inf)
             if x < lo - tol or x > hi + tol:
-                far.append(f"{name}={x:g} not in [{lo:g}, {hi:g}] ± {tol:g}")
+                far.append(f'{name}={x:g} not in [{lo:g}, {hi:g}] ± {tol:g}')
                 continue
             clamped.append(name)
             x = min(max(x, lo), hi)
         accepted[name] = x
     if bad:
-        raise IntakeError(f"non-finite position(s) {short_list(bad)}; message dropped")
+        raise IntakeError(f'non-finite position(s) {short_list(bad)}; message dropped')
     if far:
-        raise OutOfLimitsError(f"position(s) far outside the URDF limits (more than the tolerance, "
-                               f"rad or m): {short_list(far)}; not a posture of this hand, message "
-                               "dropped")
+        raise OutOfLimitsError(f'position(s) far outside the URDF limits (more than the tolerance, '
+                               f'rad or m): {short_list(far)}; not a posture of this hand, message '
+                               'dropped')
     return JointUpdate(accepted, tuple(ignored), tuple(clamped))
 
 
@@ -267,8 +267,8 @@ def prismatic_joints(urdf_xml: str, joint_names: Sequence[str]) -> frozenset[str
         root = ET.fromstring(urdf_xml)
     except (ET.ParseError, TypeError, ValueError):
         return frozenset()
-    return frozenset(j.get("name") for j in root.iter("joint")
-                     if j.get("type") == "prismatic" and j.get("name") in wanted)
+    return frozenset(j.get('name') for j in root.iter('joint')
+                     if j.get('type') == 'prismatic' and j.get('name') in wanted)
 
 
 def max_joint_change(a: Mapping[str, float], b: Mapping[str, float]) -> float:
@@ -304,9 +304,9 @@ def check_pose(position, orientation, what: str) -> tuple[np.ndarray, np.ndarray
     position is finite and the quaternion of unit length (within 1e-3; normalised here)."""
     position = np.asarray(position, dtype=float)
     if not np.all(np.isfinite(position)):
-        raise Refusal(f"{what}: position must be 3 finite numbers (m), got {position.tolist()}")
+        raise Refusal(f'{what}: position must be 3 finite numbers (m), got {position.tolist()}')
     try:
-        orientation = normalize_quaternion(orientation, f"{what}: orientation")
+        orientation = normalize_quaternion(orientation, f'{what}: orientation')
     except QueryError as exc:
         raise Refusal(str(exc)) from None
     return position, orientation
@@ -321,12 +321,12 @@ def pose_in_base(frame: str, position, orientation, base_frame: str, what: str,
     it raises :class:`Refusal`), or ``None`` when there is none — a pose in another frame is
     then refused.
     """
-    if frame not in ("", base_frame) and transform is None:
+    if frame not in ('', base_frame) and transform is None:
         raise Refusal(f"{what}: header.frame_id is {shown(frame)}, but poses must be in the hand's "
-                      f"base frame {base_frame!r} (or empty): tf2_ros is not installed, so the "
-                      "node cannot transform them; transform the pose first")
+                      f'base frame {base_frame!r} (or empty): tf2_ros is not installed, so the '
+                      'node cannot transform them; transform the pose first')
     position, orientation = check_pose(position, orientation, what)
-    if frame not in ("", base_frame):
+    if frame not in ('', base_frame):
         position, orientation = transform(position, orientation)
     return position, orientation
 
@@ -336,24 +336,24 @@ def what_if_joints(names: Sequence[str], positions: Sequence[float], velocity: S
                    limits: Mapping[str, tuple[float, float]]) -> dict[str, float]:
     """The posture of a what-if request (see the module docstring); raises :class:`Refusal`."""
     if len(names) != len(positions):
-        raise Refusal(f"joint_state has {len(names)} names but {len(positions)} positions")
+        raise Refusal(f'joint_state has {len(names)} names but {len(positions)} positions')
     try:
-        check_joint_arrays(names, positions, velocity, effort, what="joint_state")
+        check_joint_arrays(names, positions, velocity, effort, what='joint_state')
     except IntakeError as exc:
         raise Refusal(str(exc)) from None
     names, values = list(names), [float(v) for v in positions]
     known = set(joint_names)
     unknown = [n for n in names if n not in known]
     if unknown:
-        raise Refusal(f"joint_state: unknown joint name(s) {short_list(map(repr, unknown))}; hand "
-                      f"{hand_name!r} has {len(known)} joints: {short_list(joint_names)}")
-    bad = [f"{n}={v}" for n, v in zip(names, values) if not math.isfinite(v)]
+        raise Refusal(f'joint_state: unknown joint name(s) {short_list(map(repr, unknown))}; hand '
+                      f'{hand_name!r} has {len(known)} joints: {short_list(joint_names)}')
+    bad = [f'{n}={v}' for n, v in zip(names, values) if not math.isfinite(v)]
     if bad:
-        raise Refusal(f"joint_state: positions must be finite numbers: {short_list(bad)}")
-    out = [f"{n}={v:g} not in [{limits[n][0]:g}, {limits[n][1]:g}]"
+        raise Refusal(f'joint_state: positions must be finite numbers: {short_list(bad)}')
+    out = [f'{n}={v:g} not in [{limits[n][0]:g}, {limits[n][1]:g}]'
            for n, v in zip(names, values) if not limits[n][0] <= v <= limits[n][1]]
     if out:
-        raise Refusal(f"joint_state: outside the joint limits (rad or m): {short_list(out)}")
+        raise Refusal(f'joint_state: outside the joint limits (rad or m): {short_list(out)}')
     return dict(zip(names, values))
 
 
@@ -368,6 +368,6 @@ def request_grid(orientation_samples: int, voxel_size: float, default: GridSpec,
     lo, hi = voxel_range
     if not (voxel == 0 or lo <= voxel <= hi):
         raise Refusal(f"voxel_size must be 0 (the node's default, {default.voxel_size:g} m) or a "
-                      f"finite size from {lo:g} to {hi:g} in metres; got {voxel}")
+                      f'finite size from {lo:g} to {hi:g} in metres; got {voxel}')
     return GridSpec(voxel_size=voxel or default.voxel_size, box_size=default.box_size,
                     orientations=n)

@@ -12,8 +12,8 @@ from __future__ import annotations
 import os
 
 #: the package and executable of RViz
-RVIZ_PACKAGE = "rviz2"
-RVIZ_EXECUTABLE = "rviz2"
+RVIZ_PACKAGE = 'rviz2'
+RVIZ_EXECUTABLE = 'rviz2'
 
 
 def find_node_executable(package: str, executable: str) -> str | None:
@@ -26,12 +26,12 @@ def find_node_executable(package: str, executable: str) -> str | None:
         prefix = get_package_prefix(package)
     except (PackageNotFoundError, ValueError, LookupError):
         return None
-    path = os.path.join(prefix, "lib", package, executable)
+    path = os.path.join(prefix, 'lib', package, executable)
     return path if os.path.isfile(path) and os.access(path, os.X_OK) else None
 
 
 def rviz_missing_message() -> str:
     """The log line of a launch with ``rviz:=true`` on a machine without RViz."""
-    return (f"rviz:=true, but RViz was not found (no executable lib/{RVIZ_PACKAGE}/{RVIZ_EXECUTABLE} "
+    return (f'rviz:=true, but RViz was not found (no executable lib/{RVIZ_PACKAGE}/{RVIZ_EXECUTABLE} '
             f"of a package '{RVIZ_PACKAGE}' on AMENT_PREFIX_PATH; on Ubuntu: apt install "
-            f"ros-jazzy-rviz2): starting cage_node without RViz")
+            f'ros-jazzy-rviz2): starting cage_node without RViz')

@@ -49,46 +49,70 @@ import sys
 import threading
 import time
 
-import rclpy
+from cage_ros_interfaces.msg import CageVerdict
+from cage_ros_interfaces.srv import CheckCage
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                ParameterType, SetParametersResult)
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    qos_profile_sensor_data,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 from rclpy.time import Time as RosTime
 from sensor_msgs.msg import JointState
 from shape_msgs.msg import Mesh, SolidPrimitive
 from std_msgs.msg import String, UInt32
 from visualization_msgs.msg import MarkerArray
 
-from cage_ros_interfaces.msg import CageVerdict
-from cage_ros_interfaces.srv import CheckCage
-
+from .ros_convert import (
+    apply_transform,
+    build_markers,
+    mesh_from_msg,
+    mesh_notes,
+    ns_to_stamp,
+    object_from_msg,
+    pose_to_arrays,
+    transform_to_arrays,
+    unknown_verdict,
+    verdict_to_msg,
+)
 from ..engine import parallel
 from ..engine.objects import ShapeError
-from ..monitor.core import CageMonitor, Outputs, Request, Stats, exc_text
-from ..monitor.intake import IntakeError, Refusal, check_stamp, pose_in_base, shown
-from ..monitor.params import (PARAMETER_NAMES, PARAMETERS, ConfigError, NodeConfig, ParamSpec,
-                              build_config)
-from .ros_convert import (apply_transform, build_markers, mesh_from_msg, mesh_notes, ns_to_stamp,
-                          object_from_msg, pose_to_arrays, transform_to_arrays, unknown_verdict,
-                          verdict_to_msg)
+from ..monitor.core import CageMonitor, exc_text, Outputs, Request, Stats
+from ..monitor.intake import check_stamp, IntakeError, pose_in_base, Refusal, shown
+from ..monitor.params import (
+    build_config,
+    ConfigError,
+    NodeConfig,
+    PARAMETER_NAMES,
+    PARAMETERS,
+    ParamSpec,
+)
 
 try:  # a full ROS install has tf2_ros; the PyPI wheels do not (poses must then be in the base frame)
     import tf2_ros
 except ImportError:
     tf2_ros = None
 
-__all__ = ["CageNode", "ConfigError", "NodeConfig", "PARAMETERS", "PARAMETER_NAMES", "build_config",
-           "main", "make_executor"]
+__all__ = ['CageNode', 'ConfigError', 'NodeConfig', 'PARAMETERS', 'PARAMETER_NAMES', 'build_config',
+           'main', 'make_executor']
 
-NODE_NAME = "cage_node"
+NODE_NAME = 'cage_node'
 
 #: joint_states: the sensor-data profile (best effort, keep last 5) accepts both reliable
 #: publishers (joint_state_broadcaster, joint_state_publisher) and best-effort ones.
@@ -121,17 +145,17 @@ STOP_JOIN_S = 2.0
 #: GIL switch interval of the node's process (s; Python's default is 0.005)
 GIL_SWITCH_INTERVAL = 0.0005
 
-_PARAMETER_TYPES = {"string": ParameterType.PARAMETER_STRING, "double": ParameterType.PARAMETER_DOUBLE,
-                    "integer": ParameterType.PARAMETER_INTEGER, "bool": ParameterType.PARAMETER_BOOL,
-                    "double_array": ParameterType.PARAMETER_DOUBLE_ARRAY}
-_DIAGNOSTIC_LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
-                      "ERROR": DiagnosticStatus.ERROR}
+_PARAMETER_TYPES = {'string': ParameterType.PARAMETER_STRING, 'double': ParameterType.PARAMETER_DOUBLE,
+                    'integer': ParameterType.PARAMETER_INTEGER, 'bool': ParameterType.PARAMETER_BOOL,
+                    'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY}
+_DIAGNOSTIC_LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
+                      'ERROR': DiagnosticStatus.ERROR}
 
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     """The ``ParameterDescriptor`` of one entry of the parameter table."""
     d = ParameterDescriptor(name=spec.name, type=_PARAMETER_TYPES[spec.type], read_only=spec.read_only,
-                            description=spec.description + (f" [{spec.unit}]" if spec.unit else ""),
+                            description=spec.description + (f' [{spec.unit}]' if spec.unit else ''),
                             additional_constraints=spec.constraints)
     if spec.float_range is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.float_range[0]),
@@ -145,7 +169,7 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
 class _Publisher(Outputs):
     """The monitor's outputs as messages on ``~/verdict``, ``~/free_components``, ``~/markers``."""
 
-    def __init__(self, node: "CageNode"):
+    def __init__(self, node: 'CageNode'):
         self.node = node
 
     def verdict(self, result, config: NodeConfig, stamp_ns: int) -> None:
@@ -180,7 +204,7 @@ class CageNode(Node):
         try:
             config = build_config({name: self.get_parameter(name).value for name in PARAMETER_NAMES})
         except ConfigError as exc:
-            self.get_logger().fatal(f"cannot start: {exc}")
+            self.get_logger().fatal(f'cannot start: {exc}')
             self.destroy_node()
             raise
         self.monitor = CageMonitor(config, _Publisher(self), self.get_logger(),
@@ -193,38 +217,38 @@ class CageNode(Node):
 
         self._intake_group = MutuallyExclusiveCallbackGroup()
         self._service_group = ReentrantCallbackGroup()
-        self._verdict_pub = self.create_publisher(CageVerdict, "~/verdict", LATEST_STATE_QOS)
-        self._components_pub = self.create_publisher(UInt32, "~/free_components", LATEST_STATE_QOS)
-        self._markers_pub = self.create_publisher(MarkerArray, "~/markers", LATEST_STATE_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_QOS)
-        self.create_subscription(JointState, "joint_states", self._on_joint_state,
+        self._verdict_pub = self.create_publisher(CageVerdict, '~/verdict', LATEST_STATE_QOS)
+        self._components_pub = self.create_publisher(UInt32, '~/free_components', LATEST_STATE_QOS)
+        self._markers_pub = self.create_publisher(MarkerArray, '~/markers', LATEST_STATE_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_state,
                                  JOINT_STATES_QOS, callback_group=self._intake_group)
         # a pose in another frame may wait up to transform_timeout for tf2: not in the intake
-        self.create_subscription(PoseStamped, "~/object_pose", self._on_object_pose,
+        self.create_subscription(PoseStamped, '~/object_pose', self._on_object_pose,
                                  OBJECT_POSE_QOS, callback_group=MutuallyExclusiveCallbackGroup())
         # the node's default group, which also serves the parameter services: an object from a
         # topic and a parameter change never build a configuration at the same time
-        self.create_subscription(SolidPrimitive, "~/object", self._on_object, OBJECT_QOS)
-        self.create_subscription(Mesh, "~/object_mesh", self._on_object_mesh, OBJECT_QOS)
-        self._description_status = ""  # '' or why the last robot_description message was refused
+        self.create_subscription(SolidPrimitive, '~/object', self._on_object, OBJECT_QOS)
+        self.create_subscription(Mesh, '~/object_mesh', self._on_object_mesh, OBJECT_QOS)
+        self._description_status = ''  # '' or why the last robot_description message was refused
         if config.subscribe_robot_description:  # default group: serialised with parameters
-            self.create_subscription(String, "robot_description", self._on_robot_description,
+            self.create_subscription(String, 'robot_description', self._on_robot_description,
                                      ROBOT_DESCRIPTION_QOS)
-        self.create_service(CheckCage, "~/check_cage", self._on_check_cage,
+        self.create_service(CheckCage, '~/check_cage', self._on_check_cage,
                             callback_group=self._service_group)
         self.create_timer(config.diagnostics_period, self._publish_diagnostics,
                           callback_group=self._intake_group)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._publish_verdict(unknown_verdict(
-            "waiting for joint_states", config.base_frame, self.get_clock().now().to_msg()))
+            'waiting for joint_states', config.base_frame, self.get_clock().now().to_msg()))
         self.monitor.start()
         self._worker = self.monitor.worker
         cfg = config
         self.get_logger().info(
-            f"monitoring hand {cfg.hand.name!r} ({len(cfg.hand.joint_names)} joints, frame "
-            f"{cfg.base_frame!r}), object {cfg.obj.source}, grid {cfg.grid.voxel_size:g} m x "
-            f"{cfg.grid.orientations} orientations, {cfg.mode} mode")
+            f'monitoring hand {cfg.hand.name!r} ({len(cfg.hand.joint_names)} joints, frame '
+            f'{cfg.base_frame!r}), object {cfg.obj.source}, grid {cfg.grid.voxel_size:g} m x '
+            f'{cfg.grid.orientations} orientations, {cfg.mode} mode')
 
     # ------------------------------------------------------------------ the monitor's state
 
@@ -257,14 +281,14 @@ class CageNode(Node):
 
         Waiting service calls are answered "the node is shutting down" at once; a running
         computation ends at its next progress step (it runs in a daemon thread)."""
-        monitor = getattr(self, "monitor", None)
+        monitor = getattr(self, 'monitor', None)
         if monitor is not None:
             monitor.stop()
 
     def destroy_node(self, join_timeout: float = STOP_JOIN_S):
         """:meth:`stop`, wait up to ``join_timeout`` s for the monitor worker, then destroy."""
         self.stop()
-        monitor = getattr(self, "monitor", None)
+        monitor = getattr(self, 'monitor', None)
         if monitor is not None:
             monitor.join(join_timeout)
         return super().destroy_node()
@@ -284,26 +308,26 @@ class CageNode(Node):
         if not changed:
             return SetParametersResult(successful=True)
         reason = self.monitor.change_parameters(changed)
-        return SetParametersResult(successful=reason is None, reason=reason or "")
+        return SetParametersResult(successful=reason is None, reason=reason or '')
 
     def _on_robot_description(self, msg: String) -> None:
         """A new description on the robot_description topic becomes the robot_description
         parameter (validated like any change: a bad one is refused and the old hand kept)."""
-        self._guard("robot_description callback", self._take_robot_description, msg)
+        self._guard('robot_description callback', self._take_robot_description, msg)
 
     def _take_robot_description(self, msg: String) -> None:
-        if msg.data == self.config.values["robot_description"]:
+        if msg.data == self.config.values['robot_description']:
             return
-        result = self.set_parameters([Parameter("robot_description", Parameter.Type.STRING,
+        result = self.set_parameters([Parameter('robot_description', Parameter.Type.STRING,
                                                 msg.data)])[0]
-        self._description_status = "" if result.successful else f"refused: {result.reason}"
+        self._description_status = '' if result.successful else f'refused: {result.reason}'
         if result.successful:
-            self.get_logger().info(f"robot_description: now monitoring hand {self.config.hand.name!r}")
+            self.get_logger().info(f'robot_description: now monitoring hand {self.config.hand.name!r}')
 
     # ------------------------------------------------------------------ intake
 
     def _on_joint_state(self, msg: JointState) -> None:
-        self._guard("joint_states callback", self.take_joint_state, msg)
+        self._guard('joint_states callback', self.take_joint_state, msg)
 
     def take_joint_state(self, msg: JointState) -> tuple[str, str]:
         """Forward one ``joint_states`` message (:meth:`CageMonitor.take_joint_state`)."""
@@ -311,31 +335,31 @@ class CageNode(Node):
                                              msg.header.stamp)
 
     def _on_object_pose(self, msg: PoseStamped) -> None:
-        self._guard("~/object_pose callback", self.take_object_pose, msg)
+        self._guard('~/object_pose callback', self.take_object_pose, msg)
 
     def take_object_pose(self, msg: PoseStamped) -> tuple[str, str]:
         """Forward one ``~/object_pose`` message (:meth:`CageMonitor.take_object_pose`)."""
-        return self.monitor.take_object_pose(lambda cfg: self._pose_in_base(msg, cfg, "~/object_pose"))
+        return self.monitor.take_object_pose(lambda cfg: self._pose_in_base(msg, cfg, '~/object_pose'))
 
     def _on_object(self, msg: SolidPrimitive) -> None:
-        self._guard("~/object callback", self.take_object, msg)
+        self._guard('~/object callback', self.take_object, msg)
 
     def _on_object_mesh(self, msg: Mesh) -> None:
-        self._guard("~/object_mesh callback", self.take_object, msg)
+        self._guard('~/object_mesh callback', self.take_object, msg)
 
     def take_object(self, msg) -> tuple[str, str]:
         """Forward ``msg`` (``shape_msgs/SolidPrimitive`` from ``~/object`` or ``shape_msgs/Mesh``
         from ``~/object_mesh``) as the monitored object (:meth:`CageMonitor.take_object`)."""
         if isinstance(msg, Mesh):
             def convert():
-                obj, report, key = mesh_from_msg(msg, "~/object_mesh")
-                return obj, key, mesh_notes(report, "~/object_mesh")
-            return self.monitor.take_object(convert, "~/object_mesh")
+                obj, report, key = mesh_from_msg(msg, '~/object_mesh')
+                return obj, key, mesh_notes(report, '~/object_mesh')
+            return self.monitor.take_object(convert, '~/object_mesh')
 
         def convert_primitive():
             obj = object_from_msg(msg)
-            return obj, ("primitive", obj.kind, tuple(obj.dimensions)), ""
-        return self.monitor.take_object(convert_primitive, "~/object")
+            return obj, ('primitive', obj.kind, tuple(obj.dimensions)), ''
+        return self.monitor.take_object(convert_primitive, '~/object')
 
     def _pose_in_base(self, msg: PoseStamped, cfg: NodeConfig, what: str):
         """The pose of ``msg`` in the base frame (:func:`cage_ros.monitor.intake.pose_in_base`,
@@ -352,7 +376,7 @@ class CageNode(Node):
         ``transform_timeout``."""
         frame = msg.header.frame_id
         try:
-            stamp_ns = check_stamp(msg.header.stamp, f"{what}: header.stamp")
+            stamp_ns = check_stamp(msg.header.stamp, f'{what}: header.stamp')
         except IntakeError as exc:
             raise Refusal(str(exc)) from None
         timeout = cfg.transform_timeout
@@ -362,8 +386,8 @@ class CageNode(Node):
                 Duration(seconds=timeout))
             return apply_transform(*transform_to_arrays(tf.transform), position, orientation)
         except Exception as exc:  # noqa: BLE001 - tf2's TransformException and kin, a bad transform
-            raise Refusal(f"{what}: cannot transform the pose from {shown(frame)} into the base frame "
-                          f"{cfg.base_frame!r} (waited up to {timeout:g} s): {exc_text(exc)}") from None
+            raise Refusal(f'{what}: cannot transform the pose from {shown(frame)} into the base frame '
+                          f'{cfg.base_frame!r} (waited up to {timeout:g} s): {exc_text(exc)}') from None
 
     # ------------------------------------------------------------------ outputs
 
@@ -374,19 +398,19 @@ class CageNode(Node):
             publisher.publish(msg)
         except Exception as exc:  # the context may be shutting down under us
             if not self.monitor.stopping and self.context.ok():
-                self.get_logger().error(f"publish failed: {exc!r}")
+                self.get_logger().error(f'publish failed: {exc!r}')
 
     def _publish_verdict(self, msg: CageVerdict) -> None:
         self._publish(self._verdict_pub, msg)
         self._publish(self._components_pub, UInt32(data=int(msg.free_components)))
 
     def _publish_diagnostics(self) -> None:
-        self._guard("diagnostics", lambda: self._publish(self._diag_pub, self.diagnostics()))
+        self._guard('diagnostics', lambda: self._publish(self._diag_pub, self.diagnostics()))
 
     def diagnostics(self) -> DiagnosticArray:
         """The ``/diagnostics`` message of this moment (see the README)."""
         level, message, values = self.monitor.diagnostics(self._description_status)
-        status = DiagnosticStatus(name=f"{self.get_name()}: caging monitor",
+        status = DiagnosticStatus(name=f'{self.get_name()}: caging monitor',
                                   hardware_id=self.config.hand.name,
                                   level=_DIAGNOSTIC_LEVELS[level], message=message)
         status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
@@ -415,21 +439,21 @@ class CageNode(Node):
     def _request(self, req: CheckCage.Request, cfg: NodeConfig) -> Request:
         """A :class:`~cage_ros.monitor.core.Request` from the message (the pose transformed
         into the base frame first); raises :class:`Refusal`."""
-        position, orientation = self._pose_in_base(req.object_pose, cfg, "object_pose")
+        position, orientation = self._pose_in_base(req.object_pose, cfg, 'object_pose')
         js = req.joint_state
         def mesh_object():
             try:
-                obj, report, key = mesh_from_msg(req.object_mesh, "object_mesh")
+                obj, report, key = mesh_from_msg(req.object_mesh, 'object_mesh')
             except ShapeError as exc:
                 raise Refusal(str(exc)) from None
-            return obj, key, mesh_notes(report, "object_mesh")
+            return obj, key, mesh_notes(report, 'object_mesh')
 
         def primitive_object():
             try:
                 obj = object_from_msg(req.object)
             except ShapeError as exc:
-                raise Refusal(f"object: {exc}") from None
-            return obj, ("primitive", obj.kind, tuple(obj.dimensions)), ""
+                raise Refusal(f'object: {exc}') from None
+            return obj, ('primitive', obj.kind, tuple(obj.dimensions)), ''
 
         make_object = (mesh_object if len(req.object_mesh.triangles)
                        else primitive_object if req.object.type != 0 else None)
@@ -473,7 +497,7 @@ def stop_engine_workers(grace: float = WORKER_GRACE_S) -> int:
     # Abandoned computations that lose their pool finish in this process; this keeps them
     # (and anything else) from starting a new pool while the interpreter exits
     # (CAGE_ROS_WORKERS=1 disables the pool, see cage_ros.engine.parallel).
-    os.environ["CAGE_ROS_WORKERS"] = "1"
+    os.environ['CAGE_ROS_WORKERS'] = '1'
     parallel.shutdown(wait=False)
     children = multiprocessing.active_children()  # the pool's workers: the node starts no others
     deadline = time.monotonic() + grace
@@ -497,13 +521,13 @@ def _exit_watchdog(status: int, delay: float = EXIT_WATCHDOG_S) -> None:
         time.sleep(delay)
         try:
             sys.stderr.write(f"cage_node: the interpreter's exit did not finish within {delay:g} s "
-                             "(an engine worker ended mid-message?); ending the process now\n")
+                             '(an engine worker ended mid-message?); ending the process now\n')
             sys.stdout.flush()
             sys.stderr.flush()
         finally:
             os._exit(status)
 
-    threading.Thread(target=run, name="cage_exit_watchdog", daemon=True).start()
+    threading.Thread(target=run, name='cage_exit_watchdog', daemon=True).start()
 
 
 def _exit_now(status: int) -> None:
@@ -553,14 +577,14 @@ def main(args=None) -> int:
     try:
         node = CageNode()
         # start the engine's worker processes now, not on the first query
-        warm = threading.Thread(target=_warm_up, name="cage_warm_up", daemon=True)
+        warm = threading.Thread(target=_warm_up, name='cage_warm_up', daemon=True)
         warm.start()
         executor = make_executor(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ConfigError as exc:
-        print(f"cage_node: {exc}", file=sys.stderr)
+        print(f'cage_node: {exc}', file=sys.stderr)
         status = 2
     except Exception:
         # A signal shuts the context down while the executor builds its wait set: rclpy then
@@ -593,5 +617,5 @@ def main(args=None) -> int:
     return status
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     raise SystemExit(main())

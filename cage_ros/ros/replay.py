@@ -32,32 +32,32 @@ decompress to more than :data:`MAX_CHUNK_BYTES` are refused.  Error messages are
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import math
 import os
+from pathlib import Path
 import stat
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 
 from ..engine.errors import OneLineError
-from ..model.joint_names import IDENTITY, JointNameError, JointNameMap, build_map, parse_prefix
+from ..model.joint_names import build_map, IDENTITY, JointNameError, JointNameMap, parse_prefix
 
 #: the largest metadata.yaml read (bytes)
 MAX_METADATA_BYTES = 16 * 1024 * 1024
 #: the largest uncompressed MCAP chunk accepted (bytes); rosbag2 writes chunks of a few MB
 MAX_CHUNK_BYTES = 256 * 1024 * 1024
 
-JOINT_STATE = "sensor_msgs/msg/JointState"
-POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 #: message types played by default, by the last name of the topic
 PLAYABLE = {
-    "joint_states": JOINT_STATE,
-    "object_pose": POSE_STAMPED,
+    'joint_states': JOINT_STATE,
+    'object_pose': POSE_STAMPED,
 }
 #: where ``--joint-states-topic`` publishes (relative: the replay node's namespace)
-DEFAULT_JOINT_STATES_OUT = "joint_states"
+DEFAULT_JOINT_STATES_OUT = 'joint_states'
 
 
 class BagError(OneLineError):
@@ -66,8 +66,8 @@ class BagError(OneLineError):
 
 def _one_line(text) -> str:
     """``text`` on one line (library messages often span several), at most 300 characters."""
-    line = " ".join(str(text).split())
-    return line if len(line) <= 300 else line[:297] + "..."
+    line = ' '.join(str(text).split())
+    return line if len(line) <= 300 else line[:297] + '...'
 
 
 def _stat(path: Path):
@@ -80,47 +80,47 @@ def _stat(path: Path):
 def _bag_dir(path) -> Path:
     p = Path(path)
     st = _stat(p)
-    if st is not None and stat.S_ISREG(st.st_mode) and p.suffix in (".db3", ".mcap", ".yaml"):
+    if st is not None and stat.S_ISREG(st.st_mode) and p.suffix in ('.db3', '.mcap', '.yaml'):
         p = p.parent  # a storage file or metadata.yaml inside the bag folder
         st = _stat(p)
     if st is None:
-        raise BagError(f"bag not found: {_one_line(path)}")
-    meta = _stat(p / "metadata.yaml")
+        raise BagError(f'bag not found: {_one_line(path)}')
+    meta = _stat(p / 'metadata.yaml')
     if not stat.S_ISDIR(st.st_mode) or meta is None or not stat.S_ISREG(meta.st_mode):
-        raise BagError(f"{path} is not a rosbag2 bag (a folder with metadata.yaml and .db3/.mcap files)")
+        raise BagError(f'{path} is not a rosbag2 bag (a folder with metadata.yaml and .db3/.mcap files)')
     if meta.st_size > MAX_METADATA_BYTES:
-        raise BagError(f"bag {p}: metadata.yaml is {meta.st_size} bytes; at most {MAX_METADATA_BYTES} "
-                       "are supported")
+        raise BagError(f'bag {p}: metadata.yaml is {meta.st_size} bytes; at most {MAX_METADATA_BYTES} '
+                       'are supported')
     return p
 
 
 def _check_metadata(bag: Path) -> None:
     """Refuse what would make ``rosbags`` misbehave before it reads anything: an unparsable or
     alias-laden metadata.yaml, and storage files that are missing or not regular files."""
-    from ..model.safe_yaml import YamlError, load_yaml_text
+    from ..model.safe_yaml import load_yaml_text, YamlError
 
     try:
-        text = (bag / "metadata.yaml").read_bytes()[:MAX_METADATA_BYTES + 1].decode("utf-8")
-        data = load_yaml_text(text, "metadata.yaml", max_bytes=MAX_METADATA_BYTES)
+        text = (bag / 'metadata.yaml').read_bytes()[:MAX_METADATA_BYTES + 1].decode('utf-8')
+        data = load_yaml_text(text, 'metadata.yaml', max_bytes=MAX_METADATA_BYTES)
     except (OSError, UnicodeDecodeError) as exc:
-        raise BagError(f"cannot read bag {bag}: metadata.yaml: {_one_line(exc)}") from None
+        raise BagError(f'cannot read bag {bag}: metadata.yaml: {_one_line(exc)}') from None
     except YamlError as exc:
-        raise BagError(f"cannot read bag {bag}: {_one_line(exc)}") from None
-    info = data.get("rosbag2_bagfile_information") if isinstance(data, dict) else None
+        raise BagError(f'cannot read bag {bag}: {_one_line(exc)}') from None
+    info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
     if not isinstance(info, dict):
         raise BagError(f"cannot read bag {bag}: metadata.yaml has no 'rosbag2_bagfile_information' "
-                       "mapping")
-    files = info.get("relative_file_paths", [])
+                       'mapping')
+    files = info.get('relative_file_paths', [])
     if not isinstance(files, list) or not all(isinstance(f, str) and f for f in files):
         raise BagError(f"cannot read bag {bag}: metadata.yaml: 'relative_file_paths' must be a list "
-                       "of file names")
+                       'of file names')
     for name in files:
         st = _stat(bag / name)
         if st is None:
-            raise BagError(f"cannot read bag {bag}: storage file {_one_line(name)!r} listed in "
-                           "metadata.yaml is missing")
+            raise BagError(f'cannot read bag {bag}: storage file {_one_line(name)!r} listed in '
+                           'metadata.yaml is missing')
         if not stat.S_ISREG(st.st_mode):
-            raise BagError(f"cannot read bag {bag}: storage file {_one_line(name)!r} is not a regular file")
+            raise BagError(f'cannot read bag {bag}: storage file {_one_line(name)!r} is not a regular file')
 
 
 def _open_reader(path: Path):
@@ -131,15 +131,15 @@ def _open_reader(path: Path):
         reader = Reader(path)
         reader.open()
     except Exception as exc:  # rosbags raises ReaderError, sqlite3 and YAML errors …
-        raise BagError(f"cannot read bag {path}: {_one_line(exc)}") from None
+        raise BagError(f'cannot read bag {path}: {_one_line(exc)}') from None
     try:
-        inner = getattr(reader, "storage", reader)  # rosbags 0.11: Reader wraps a DirectoryReader
-        for storage in getattr(inner, "storages", None) or getattr(reader, "storages", None) or ():
-            for chunk in getattr(storage, "chunks", ()):
-                size = int(getattr(chunk, "uncompressed_size", 0))
+        inner = getattr(reader, 'storage', reader)  # rosbags 0.11: Reader wraps a DirectoryReader
+        for storage in getattr(inner, 'storages', None) or getattr(reader, 'storages', None) or ():
+            for chunk in getattr(storage, 'chunks', ()):
+                size = int(getattr(chunk, 'uncompressed_size', 0))
                 if size > MAX_CHUNK_BYTES:
-                    raise BagError(f"cannot read bag {path}: an MCAP chunk would decompress to {size} "
-                                   f"bytes; at most {MAX_CHUNK_BYTES} are supported")
+                    raise BagError(f'cannot read bag {path}: an MCAP chunk would decompress to {size} '
+                                   f'bytes; at most {MAX_CHUNK_BYTES} are supported')
     except BaseException:
         reader.close()
         raise
@@ -155,20 +155,20 @@ def parse_remaps(remaps) -> dict[str, str]:
     recorded name may be written without its leading slash)."""
     out = {}
     for item in remaps or ():
-        src, sep, dst = str(item).partition(":=")
+        src, sep, dst = str(item).partition(':=')
         src, dst = src.strip(), dst.strip()
-        if not sep or not src.strip("/") or not dst:
-            raise BagError(f"--remap expects /recorded/name:=new_name, got {_one_line(item)!r}")
+        if not sep or not src.strip('/') or not dst:
+            raise BagError(f'--remap expects /recorded/name:=new_name, got {_one_line(item)!r}')
         src = _absolute(src)
         if out.get(src, dst) != dst:
-            raise BagError(f"--remap: {src} is remapped twice, to {out[src]} and {dst}")
+            raise BagError(f'--remap: {src} is remapped twice, to {out[src]} and {dst}')
         out[src] = dst
     return out
 
 
 def _absolute(name: str) -> str:
     """A recorded topic name as rosbag2 stores it: absolute, no trailing slash."""
-    return "/" + str(name).strip().strip("/")
+    return '/' + str(name).strip().strip('/')
 
 
 def undecodable_reason(msgtype: str) -> str:
@@ -176,23 +176,23 @@ def undecodable_reason(msgtype: str) -> str:
     message package must be importable (``px4_msgs`` is not, in this venv)."""
     import importlib
 
-    parts = str(msgtype).split("/")
-    if len(parts) != 3 or parts[1] != "msg" or not all(parts):
-        return f"type {msgtype!r} is not a ROS 2 message type (pkg/msg/Name)"
+    parts = str(msgtype).split('/')
+    if len(parts) != 3 or parts[1] != 'msg' or not all(parts):
+        return f'type {msgtype!r} is not a ROS 2 message type (pkg/msg/Name)'
     try:
-        module = importlib.import_module(f"{parts[0]}.msg")
+        module = importlib.import_module(f'{parts[0]}.msg')
     except Exception:  # noqa: BLE001 - ImportError, or a broken package
-        return f"type not decodable here (no Python message package {parts[0]!r})"
+        return f'type not decodable here (no Python message package {parts[0]!r})'
     if not hasattr(module, parts[2]):
-        return f"type not decodable here ({parts[0]}.msg has no {parts[2]})"
-    return ""
+        return f'type not decodable here ({parts[0]}.msg has no {parts[2]})'
+    return ''
 
 
 def _message_class(msgtype: str):
     import importlib
 
-    pkg, _, name = msgtype.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    pkg, _, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{pkg}.msg'), name)
 
 
 @dataclass(frozen=True)
@@ -230,8 +230,8 @@ class BagPlan:
 
 def _topic_list(items, limit: int = 12) -> str:
     items = list(items)
-    text = ", ".join(items[:limit]) + (f", … ({len(items)} in all)" if len(items) > limit else "")
-    return text or "none"
+    text = ', '.join(items[:limit]) + (f', … ({len(items)} in all)' if len(items) > limit else '')
+    return text or 'none'
 
 
 def plan_bag(path, remaps: dict[str, str] | None = None, joint_states_topic: str | None = None) -> BagPlan:
@@ -258,25 +258,25 @@ def plan_bag(path, remaps: dict[str, str] | None = None, joint_states_topic: str
         topics = {topic: (info.msgtype, info.msgcount) for topic, info in reader.topics.items()}
     finally:
         reader.close()
-    listed = _topic_list(f"{t} ({m})" for t, (m, _) in sorted(topics.items()))
+    listed = _topic_list(f'{t} ({m})' for t, (m, _) in sorted(topics.items()))
     joint_topics = sorted(t for t, (m, _) in topics.items() if m == JOINT_STATE)
     for src in remaps:
         if src not in topics:
-            raise BagError(f"--remap {src}:={remaps[src]}: bag {bag} has no topic {src} (its topics: {listed})")
+            raise BagError(f'--remap {src}:={remaps[src]}: bag {bag} has no topic {src} (its topics: {listed})')
     chosen = None
     if joint_states_topic is not None:
         chosen = _absolute(joint_states_topic)
         if chosen not in topics:
-            raise BagError(f"--joint-states-topic {joint_states_topic}: bag {bag} has no topic {chosen} "
-                           f"(its {JOINT_STATE} topics: {_topic_list(joint_topics)})")
+            raise BagError(f'--joint-states-topic {joint_states_topic}: bag {bag} has no topic {chosen} '
+                           f'(its {JOINT_STATE} topics: {_topic_list(joint_topics)})')
         if topics[chosen][0] != JOINT_STATE:
-            raise BagError(f"--joint-states-topic {joint_states_topic}: {chosen} is of type "
+            raise BagError(f'--joint-states-topic {joint_states_topic}: {chosen} is of type '
                            f"{topics[chosen][0]}, not {JOINT_STATE} (the bag's {JOINT_STATE} topics: "
-                           f"{_topic_list(joint_topics)})")
+                           f'{_topic_list(joint_topics)})')
 
     tracks, skipped = [], []
     for topic, (msgtype, count) in sorted(topics.items()):
-        base = topic.rstrip("/").rsplit("/", 1)[-1]
+        base = topic.rstrip('/').rsplit('/', 1)[-1]
         if chosen is not None and msgtype == JOINT_STATE:
             selected = topic == chosen or topic in remaps
             out = remaps.get(topic, DEFAULT_JOINT_STATES_OUT if topic == chosen else topic)
@@ -285,32 +285,32 @@ def plan_bag(path, remaps: dict[str, str] | None = None, joint_states_topic: str
             out = remaps.get(topic, topic)
         why_not = undecodable_reason(msgtype)
         if selected and why_not:
-            raise BagError(f"bag {bag}: topic {topic} is selected but its {why_not} ({msgtype})")
+            raise BagError(f'bag {bag}: topic {topic} is selected but its {why_not} ({msgtype})')
         if selected:
             tracks.append(Track(topic, out, msgtype, count))
         elif why_not:
             skipped.append(Skipped(topic, msgtype, count, why_not))
         elif msgtype == JOINT_STATE:
             skipped.append(Skipped(topic, msgtype, count,
-                                   f"not selected (--joint-states-topic {topic} or --remap "
-                                   f"{topic}:=joint_states plays it)"))
+                                   f'not selected (--joint-states-topic {topic} or --remap '
+                                   f'{topic}:=joint_states plays it)'))
         else:
             skipped.append(Skipped(topic, msgtype, count,
-                                   f"not selected (only joint states and object poses are played by "
-                                   f"default; --remap {topic}:=NAME plays it)"))
+                                   f'not selected (only joint states and object poses are played by '
+                                   f'default; --remap {topic}:=NAME plays it)'))
     if not any(t.is_joint_states for t in tracks):
         if not joint_topics:
-            raise BagError(f"bag {bag} has no joint_states topic of type {JOINT_STATE} (its topics: {listed})")
+            raise BagError(f'bag {bag} has no joint_states topic of type {JOINT_STATE} (its topics: {listed})')
         if len(joint_topics) == 1:
             (only,) = joint_topics
             raise BagError(
-                f"bag {bag} has no joint_states topic, but one {JOINT_STATE} topic: {only} "
-                f"({topics[only][1]} messages); play it with --joint-states-topic {only} (published on "
-                f"joint_states) or --remap {only}:=joint_states")
+                f'bag {bag} has no joint_states topic, but one {JOINT_STATE} topic: {only} '
+                f'({topics[only][1]} messages); play it with --joint-states-topic {only} (published on '
+                f'joint_states) or --remap {only}:=joint_states')
         raise BagError(
-            f"bag {bag} has no joint_states topic, but {len(joint_topics)} {JOINT_STATE} topics: "
+            f'bag {bag} has no joint_states topic, but {len(joint_topics)} {JOINT_STATE} topics: '
             f"{_topic_list(f'{t} ({topics[t][1]} messages)' for t in joint_topics)}; choose one with "
-            "--joint-states-topic NAME (published on joint_states) or --remap NAME:=joint_states")
+            '--joint-states-topic NAME (published on joint_states) or --remap NAME:=joint_states')
     return BagPlan(bag, tuple(tracks), tuple(skipped))
 
 
@@ -344,12 +344,12 @@ class PlayStats:
 
     def drop(self, reason: str) -> None:
         if reason not in self.not_published and len(self.not_published) >= MAX_DROP_REASONS:
-            reason = "other reasons"
+            reason = 'other reasons'
         self.not_published[reason] = self.not_published.get(reason, 0) + 1
 
 
 def _stamp_ns(msg) -> int | None:
-    header = getattr(msg, "header", None)
+    header = getattr(msg, 'header', None)
     if header is None:
         return None
     stamp = header.stamp
@@ -387,7 +387,7 @@ def play(node, path, rate: float = 1.0, loop: bool = False, remaps: dict[str, st
     from rclpy.serialization import deserialize_message
 
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0):
-        raise BagError(f"rate must be a finite number > 0, got {rate!r}")
+        raise BagError(f'rate must be a finite number > 0, got {rate!r}')
     plan = plan or plan_bag(path, remaps, joint_states_topic)
     names = names or IDENTITY
     stop = stop or threading.Event()
@@ -400,7 +400,7 @@ def play(node, path, rate: float = 1.0, loop: bool = False, remaps: dict[str, st
             try:
                 pub = node.create_publisher(cls, t.out_topic, qos)
             except Exception as exc:  # an invalid topic name (rclpy's InvalidTopicNameException …)
-                raise BagError(f"cannot publish {t.topic} on {t.out_topic!r}: {_one_line(exc)}") from None
+                raise BagError(f'cannot publish {t.topic} on {t.out_topic!r}: {_one_line(exc)}') from None
             pubs[t.topic] = (pub, cls, t.out_topic, t.is_joint_states and not names.is_identity)
             stats.published.setdefault(t.out_topic, 0)
             stats.played.setdefault(t.topic, 0)
@@ -470,13 +470,13 @@ def _play_once(bag: Path, pubs: dict, rate: float, stop: threading.Event, stats:
                 try:
                     msg = deserialize_message(bytes(raw), cls)
                 except Exception as exc:
-                    raise BagError(f"bag {bag}: a message on {conn.topic} at t={timestamp} ns "
-                                   f"cannot be decoded as {conn.msgtype}: {_one_line(exc)}") from None
+                    raise BagError(f'bag {bag}: a message on {conn.topic} at t={timestamp} ns '
+                                   f'cannot be decoded as {conn.msgtype}: {_one_line(exc)}') from None
                 if rename:
                     try:
                         msg.name = names.apply(list(msg.name))
                     except JointNameError as exc:
-                        stats.drop(f"{conn.topic}: {exc}")
+                        stats.drop(f'{conn.topic}: {exc}')
                         continue
                 pub.publish(msg)
                 stats.published[out_topic] += 1
@@ -489,7 +489,7 @@ def _play_once(bag: Path, pubs: dict, rate: float, stop: threading.Event, stats:
         except BagError:
             raise
         except Exception as exc:  # damaged storage discovered while reading
-            raise BagError(f"cannot read bag {bag}: {_one_line(exc)}") from None
+            raise BagError(f'cannot read bag {bag}: {_one_line(exc)}') from None
     finally:
         reader.close()
 
@@ -498,7 +498,7 @@ def _play_once(bag: Path, pubs: dict, rate: float, stop: threading.Event, stats:
 
 
 #: keys of the node's /diagnostics values that count intake outcomes (reported as deltas)
-_COUNTER_PREFIXES = ("joint_states_", "object_poses_")
+_COUNTER_PREFIXES = ('joint_states_', 'object_poses_')
 #: most distinct warnings of a node kept for the report
 MAX_NODE_MESSAGES = 12
 
@@ -522,7 +522,7 @@ class NodeIntake:
     node: NodeId
     counts: dict = field(default_factory=dict)  # counter key -> change during the replay
     baseline: bool = False  # a reading from before the replay was there (else: counts since start)
-    last_refusal: str = ""
+    last_refusal: str = ''
     warnings: list = field(default_factory=list)  # distinct WARN/ERROR log lines of the node
     verdicts: list = field(default_factory=list)  # VerdictChange on its ~/verdict during the replay
 
@@ -539,10 +539,10 @@ class VerdictChange:
     received: float  # time.monotonic()
 
     def line(self, first_stamp_ns: int | None = None) -> str:
-        when = (f"t={(self.stamp_ns - first_stamp_ns) / 1e9:6.2f} s" if first_stamp_ns is not None
-                and self.stamp_ns >= first_stamp_ns else "t=   -    ")
-        cert = " (certified)" if self.certified else ""
-        return f"{self.node.fqn}: {when}  {self.verdict}{cert}, {self.free_components} free components"
+        when = (f't={(self.stamp_ns - first_stamp_ns) / 1e9:6.2f} s' if first_stamp_ns is not None
+                and self.stamp_ns >= first_stamp_ns else 't=   -    ')
+        cert = ' (certified)' if self.certified else ''
+        return f'{self.node.fqn}: {when}  {self.verdict}{cert}, {self.free_components} free components'
 
 
 class NodeWatch:
@@ -562,8 +562,8 @@ class NodeWatch:
         volatile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                               reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE)
-        self._subs = [node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, volatile),
-                      node.create_subscription(Log, "/rosout", self._on_log, volatile)]
+        self._subs = [node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, volatile),
+                      node.create_subscription(Log, '/rosout', self._on_log, volatile)]
         self._verdicts: dict[NodeId, list] = {}
 
     def watch_verdicts(self, target: NodeId, on_change=None) -> bool:
@@ -595,7 +595,7 @@ class NodeWatch:
             if on_change is not None:
                 on_change(change)
 
-        self._subs.append(self._node.create_subscription(CageVerdict, f"{target.fqn}/verdict", on_verdict, latched))
+        self._subs.append(self._node.create_subscription(CageVerdict, f'{target.fqn}/verdict', on_verdict, latched))
         return True
 
     def verdict_changes(self, target: NodeId, after: float = -math.inf) -> list:
@@ -612,9 +612,9 @@ class NodeWatch:
         with self._lock:
             for status in msg.status:
                 values = {kv.key: kv.value for kv in status.values}
-                if "joint_states_accepted" not in values:
+                if 'joint_states_accepted' not in values:
                     continue
-                name = status.name.split(":", 1)[0].strip()
+                name = status.name.split(':', 1)[0].strip()
                 self._readings.setdefault(name, []).append((now, values))
                 del self._readings[name][:-2]
             self._lock.notify_all()
@@ -654,14 +654,14 @@ class NodeWatch:
 
     def warnings(self, node: NodeId) -> list[str]:
         """Distinct WARN/ERROR messages that ``node`` logged since the watch began."""
-        logger = ".".join(p for p in node.namespace.strip("/").split("/") if p)
-        logger = f"{logger}.{node.name}" if logger else node.name
+        logger = '.'.join(p for p in node.namespace.strip('/').split('/') if p)
+        logger = f'{logger}.{node.name}' if logger else node.name
         with self._lock:
             return list(self._logs.get(logger, ()))
 
 
 #: the name the graph gives an endpoint whose node it has not discovered yet
-_UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+_UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 
 
 def subscribers(node, topic: str) -> list[NodeId]:
@@ -689,7 +689,7 @@ def intake_delta(before: dict | None, after: dict) -> dict[str, int]:
     the counters of ``after`` as they are)."""
     out = {}
     for key, value in after.items():
-        if not key.startswith(_COUNTER_PREFIXES) and key != "stamp_resets":
+        if not key.startswith(_COUNTER_PREFIXES) and key != 'stamp_resets':
             continue
         now = _int(value)
         if now is None:
@@ -702,7 +702,7 @@ def intake_delta(before: dict | None, after: dict) -> dict[str, int]:
 def _taken(values: dict, before: dict | None) -> int:
     """Joint states the node has dealt with (accepted + refused + ignored) since ``before``."""
     d = intake_delta(before, values)
-    return sum(d.get(f"joint_states_{k}", 0) for k in ("accepted", "refused", "ignored"))
+    return sum(d.get(f'joint_states_{k}', 0) for k in ('accepted', 'refused', 'ignored'))
 
 
 # ----------------------------------------------------------------------------- restoring the pose
@@ -718,7 +718,7 @@ class PoseRestore:
 
 
 #: the parameters that hold a cage node's configured object pose
-POSE_PARAMETERS = ("object_position", "object_orientation")
+POSE_PARAMETERS = ('object_position', 'object_orientation')
 
 
 def _call(client, request, timeout: float):
@@ -741,14 +741,14 @@ def restore_object_pose(node, target: NodeId, timeout: float = 3.0) -> PoseResto
     from rcl_interfaces.srv import GetParameters, SetParametersAtomically
     from rclpy.parameter import Parameter
 
-    get = node.create_client(GetParameters, f"{target.fqn}/get_parameters")
-    put = node.create_client(SetParametersAtomically, f"{target.fqn}/set_parameters_atomically")
+    get = node.create_client(GetParameters, f'{target.fqn}/get_parameters')
+    put = node.create_client(SetParametersAtomically, f'{target.fqn}/set_parameters_atomically')
     try:
         if not (get.wait_for_service(timeout_sec=timeout) and put.wait_for_service(timeout_sec=timeout)):
-            return PoseRestore(target, False, f"its parameter services did not answer within {timeout:g} s")
+            return PoseRestore(target, False, f'its parameter services did not answer within {timeout:g} s')
         got = _call(get, GetParameters.Request(names=list(POSE_PARAMETERS)), timeout)
         if got is None:
-            return PoseRestore(target, False, f"get_parameters did not answer within {timeout:g} s")
+            return PoseRestore(target, False, f'get_parameters did not answer within {timeout:g} s')
         if len(got.values) != 2 or any(v.type != ParameterType.PARAMETER_DOUBLE_ARRAY for v in got.values):
             return None
         position, orientation = (list(v.double_array_value) for v in got.values)
@@ -757,12 +757,12 @@ def restore_object_pose(node, target: NodeId, timeout: float = 3.0) -> PoseResto
             Parameter(POSE_PARAMETERS[1], Parameter.Type.DOUBLE_ARRAY, orientation).to_parameter_msg()])
         res = _call(put, request, timeout)
         if res is None:
-            return PoseRestore(target, False, f"set_parameters_atomically did not answer within {timeout:g} s")
+            return PoseRestore(target, False, f'set_parameters_atomically did not answer within {timeout:g} s')
         if not res.result.successful:
-            return PoseRestore(target, False, f"the node refused: {_one_line(res.result.reason)}")
-        fmt = lambda xs: "[" + ", ".join(f"{x:g}" for x in xs) + "]"  # noqa: E731
-        return PoseRestore(target, True, f"object_position {fmt(position)} m, "
-                                         f"object_orientation {fmt(orientation)}")
+            return PoseRestore(target, False, f'the node refused: {_one_line(res.result.reason)}')
+        fmt = lambda xs: '[' + ', '.join(f'{x:g}' for x in xs) + ']'  # noqa: E731
+        return PoseRestore(target, True, f'object_position {fmt(position)} m, '
+                                         f'object_orientation {fmt(orientation)}')
     finally:
         node.destroy_client(get)
         node.destroy_client(put)
@@ -780,7 +780,7 @@ class ReplayReport:
     names: JointNameMap = IDENTITY
     intake: list = field(default_factory=list)  # NodeIntake, one per node the joint states reached
     restored: list = field(default_factory=list)  # PoseRestore
-    error: str = ""  # a BagError met while playing
+    error: str = ''  # a BagError met while playing
     first_stamp_ns: int | None = None  # header stamp of the first joint state played
     started: float = math.inf  # time.monotonic() when the playback began
 
@@ -871,9 +871,9 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
                                 verdicts=watch.verdict_changes(target))
             if got is not None:
                 intake.counts = intake_delta(base_values, got[1])
-                refusal = got[1].get("last_refusal", "")
-                refused = any(v > 0 for k, v in intake.counts.items() if k.endswith("_refused"))
-                if refusal and (refused or refusal != (base_values or {}).get("last_refusal")):
+                refusal = got[1].get('last_refusal', '')
+                refused = any(v > 0 for k, v in intake.counts.items() if k.endswith('_refused'))
+                if refusal and (refused or refusal != (base_values or {}).get('last_refusal')):
                     intake.last_refusal = refusal
             report.intake.append(intake)
         if restore_pose and not hurry.is_set():
@@ -898,51 +898,51 @@ def format_report(report: ReplayReport) -> list[str]:
     """The end-of-replay report as lines (what ``cage-ros replay`` prints on stderr)."""
     stats, plan = report.stats, report.plan
     lines = []
-    state = "interrupted" if stats.interrupted else ("stopped by an error" if report.error else "done")
-    lines.append(f"replay of {plan.bag.name} {state}: {stats.total} messages in {stats.wall_time:.2f} s"
-                 + (f", {stats.loops} loops" if stats.loops > 1 else ""))
+    state = 'interrupted' if stats.interrupted else ('stopped by an error' if report.error else 'done')
+    lines.append(f'replay of {plan.bag.name} {state}: {stats.total} messages in {stats.wall_time:.2f} s'
+                 + (f', {stats.loops} loops' if stats.loops > 1 else ''))
     for t in plan.tracks:
-        arrow = f" -> {t.out_topic}" if t.out_topic != t.topic else ""
-        mapped = f" (names: {report.names.describe()})" if t.is_joint_states and not report.names.is_identity else ""
-        lines.append(f"  played  {t.topic}{arrow}: {stats.played.get(t.topic, 0)} of {t.count} messages{mapped}")
+        arrow = f' -> {t.out_topic}' if t.out_topic != t.topic else ''
+        mapped = f' (names: {report.names.describe()})' if t.is_joint_states and not report.names.is_identity else ''
+        lines.append(f'  played  {t.topic}{arrow}: {stats.played.get(t.topic, 0)} of {t.count} messages{mapped}')
     for reason, n in stats.not_published.items():
-        lines.append(f"  not published: {n} message(s): {reason}")
+        lines.append(f'  not published: {n} message(s): {reason}')
     for s in plan.skipped:
-        lines.append(f"  skipped {s.topic} ({s.msgtype}, {s.count} messages): {s.reason}")
+        lines.append(f'  skipped {s.topic} ({s.msgtype}, {s.count} messages): {s.reason}')
     if not report.intake and any(t.is_joint_states for t in plan.tracks):
-        lines.append("  no node subscribed to the joint states: nothing took them")
+        lines.append('  no node subscribed to the joint states: nothing took them')
     for intake in report.intake:
         c = intake.counts
-        who = f"  node {intake.node.fqn}"
+        who = f'  node {intake.node.fqn}'
         if not c:
-            lines.append(f"{who}: no /diagnostics reading (its intake counts are unknown)")
+            lines.append(f'{who}: no /diagnostics reading (its intake counts are unknown)')
         else:
-            since = "" if intake.baseline else " (its counters: no reading from before the replay)"
-            js = ", ".join(f"{k[len('joint_states_'):]} {v}" for k, v in c.items() if k.startswith("joint_states_"))
-            poses = ", ".join(f"{k[len('object_poses_'):]} {v}" for k, v in c.items()
-                              if k.startswith("object_poses_"))
-            lines.append(f"{who} took joint states: {js}" + (f"; object poses: {poses}" if poses else "") + since)
+            since = '' if intake.baseline else ' (its counters: no reading from before the replay)'
+            js = ', '.join(f"{k[len('joint_states_'):]} {v}" for k, v in c.items() if k.startswith('joint_states_'))
+            poses = ', '.join(f"{k[len('object_poses_'):]} {v}" for k, v in c.items()
+                              if k.startswith('object_poses_'))
+            lines.append(f'{who} took joint states: {js}' + (f'; object poses: {poses}' if poses else '') + since)
             played = sum(n for topic, n in stats.played.items() if plan_track(plan, topic).is_joint_states)
-            taken = sum(c.get(f"joint_states_{k}", 0) for k in ("accepted", "refused", "ignored"))
+            taken = sum(c.get(f'joint_states_{k}', 0) for k in ('accepted', 'refused', 'ignored'))
             if intake.baseline and taken < played:
-                lines.append(f"    {played - taken} of the {played} joint states played were not counted by the "
-                             "node (dropped by its best-effort queue, or not delivered)")
+                lines.append(f'    {played - taken} of the {played} joint states played were not counted by the '
+                             'node (dropped by its best-effort queue, or not delivered)')
         if intake.verdicts:
-            shown = " -> ".join(c.verdict + (" (before the replay)" if c.received <= report.started else "")
+            shown = ' -> '.join(c.verdict + (' (before the replay)' if c.received <= report.started else '')
                                 for c in intake.verdicts[-20:])
-            more = f"… ({len(intake.verdicts)} in all) " if len(intake.verdicts) > 20 else ""
-            lines.append(f"    its verdicts: {more}{shown}")
+            more = f'… ({len(intake.verdicts)} in all) ' if len(intake.verdicts) > 20 else ''
+            lines.append(f'    its verdicts: {more}{shown}')
         if intake.last_refusal:
-            lines.append(f"    last refusal: {intake.last_refusal}")
+            lines.append(f'    last refusal: {intake.last_refusal}')
         for text in intake.warnings:
             if text != intake.last_refusal:
-                lines.append(f"    the node warned: {text}")
+                lines.append(f'    the node warned: {text}')
     for r in report.restored:
         if r.ok:
-            lines.append(f"  object pose of {r.node.fqn} put back to its parameters: {r.detail}")
+            lines.append(f'  object pose of {r.node.fqn} put back to its parameters: {r.detail}')
         else:
-            lines.append(f"  object pose of {r.node.fqn} NOT put back: {r.detail} (set its object_position "
-                         "parameter to put it back)")
+            lines.append(f'  object pose of {r.node.fqn} NOT put back: {r.detail} (set its object_position '
+                         'parameter to put it back)')
     return lines
 
 
@@ -952,47 +952,47 @@ def format_report(report: ReplayReport) -> list[str]:
 def add_parser(subparsers) -> None:
     """Register ``cage-ros replay`` (called from :func:`cage_ros.tools.cli.build_parser`)."""
     p = subparsers.add_parser(
-        "replay", help="play joint_states (and ~/object_pose) from a rosbag2 bag into the graph",
-        description=__doc__.split("\n\n")[1].replace("\n", " ").replace("``", "")
-        .replace(":mod:", ""))
-    p.add_argument("bag", help="the bag folder (with metadata.yaml), sqlite3 or MCAP storage")
-    p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
-    p.add_argument("--loop", action="store_true", help="play again and again until interrupted")
-    p.add_argument("--remap", action="append", default=[], metavar="/RECORDED:=NAME",
-                   help="play the recorded topic /RECORDED and publish it on NAME, as ros2 bag play "
-                        "--remaps does (repeatable); e.g. /servo/out/state:=joint_states")
-    p.add_argument("--joint-states-topic", metavar="/RECORDED",
-                   help="the recorded sensor_msgs/msg/JointState topic to play as the joint states, "
-                        "published on joint_states (or where --remap says); other JointState topics "
-                        "are then skipped")
-    p.add_argument("--rename", action="append", default=[], metavar="FROM:=TO",
+        'replay', help='play joint_states (and ~/object_pose) from a rosbag2 bag into the graph',
+        description=__doc__.split('\n\n')[1].replace('\n', ' ').replace('``', '')
+        .replace(':mod:', ''))
+    p.add_argument('bag', help='the bag folder (with metadata.yaml), sqlite3 or MCAP storage')
+    p.add_argument('--rate', type=float, default=1.0, help='playback speed factor (default 1.0)')
+    p.add_argument('--loop', action='store_true', help='play again and again until interrupted')
+    p.add_argument('--remap', action='append', default=[], metavar='/RECORDED:=NAME',
+                   help='play the recorded topic /RECORDED and publish it on NAME, as ros2 bag play '
+                        '--remaps does (repeatable); e.g. /servo/out/state:=joint_states')
+    p.add_argument('--joint-states-topic', metavar='/RECORDED',
+                   help='the recorded sensor_msgs/msg/JointState topic to play as the joint states, '
+                        'published on joint_states (or where --remap says); other JointState topics '
+                        'are then skipped')
+    p.add_argument('--rename', action='append', default=[], metavar='FROM:=TO',
                    help="rename a recorded joint name to the hand's (repeatable), e.g. q0:=finger0_joint1")
-    p.add_argument("--rename-file", metavar="FILE.yaml",
+    p.add_argument('--rename-file', metavar='FILE.yaml',
                    help="a YAML file of renames, one 'recorded_name: hand_joint_name' per line "
-                        "(--rename items override its entries)")
-    p.add_argument("--joint-prefix", metavar="STRIP:=ADD",
-                   help="replace the prefix STRIP of recorded joint names by ADD: right_hand_:= strips "
-                        "right_hand_, :=left_ adds left_ (names in the rename table are left alone)")
-    p.add_argument("--wait-for-subscriber", type=float, default=5.0, metavar="S",
-                   help="wait up to S seconds for a joint_states subscriber first (default 5)")
-    p.add_argument("--report-wait", type=float, default=3.0, metavar="S",
+                        '(--rename items override its entries)')
+    p.add_argument('--joint-prefix', metavar='STRIP:=ADD',
+                   help='replace the prefix STRIP of recorded joint names by ADD: right_hand_:= strips '
+                        'right_hand_, :=left_ adds left_ (names in the rename table are left alone)')
+    p.add_argument('--wait-for-subscriber', type=float, default=5.0, metavar='S',
+                   help='wait up to S seconds for a joint_states subscriber first (default 5)')
+    p.add_argument('--report-wait', type=float, default=3.0, metavar='S',
                    help="wait up to S seconds after the end for the nodes' /diagnostics, for the "
-                        "report (default 3; 0: report what has arrived)")
-    p.add_argument("--keep-object-pose", action="store_true",
+                        'report (default 3; 0: report what has arrived)')
+    p.add_argument('--keep-object-pose', action='store_true',
                    help="leave the receiving node's object where the bag's last object_pose put it "
-                        "(default: put it back to its object_position/object_orientation parameters)")
-    p.add_argument("--quiet", action="store_true", help="no report, no verdict lines")
+                        '(default: put it back to its object_position/object_orientation parameters)')
+    p.add_argument('--quiet', action='store_true', help='no report, no verdict lines')
     p.set_defaults(func=cmd_replay)
 
 
 def ensure_local_dds() -> None:
     """Keep DDS discovery on this machine unless the caller chose otherwise."""
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 
 def names_from_args(args) -> JointNameMap:
     """The joint-name mapping of ``--rename``, ``--rename-file`` and ``--joint-prefix``."""
-    strip, add = parse_prefix(args.joint_prefix) if args.joint_prefix else ("", "")
+    strip, add = parse_prefix(args.joint_prefix) if args.joint_prefix else ('', '')
     return build_map(args.rename, args.rename_file, strip, add)
 
 
@@ -1000,8 +1000,8 @@ def cmd_replay(args) -> int:
     try:
         remaps = parse_remaps(args.remap)
         if not (math.isfinite(args.rate) and args.rate > 0):
-            raise BagError(f"--rate must be a finite number > 0, got {args.rate}")
-        for opt in ("wait_for_subscriber", "report_wait"):
+            raise BagError(f'--rate must be a finite number > 0, got {args.rate}')
+        for opt in ('wait_for_subscriber', 'report_wait'):
             value = getattr(args, opt)
             if not (math.isfinite(value) and value >= 0):
                 raise BagError(f"--{opt.replace('_', '-')} must be a finite number >= 0, got {value}")
@@ -1011,7 +1011,7 @@ def cmd_replay(args) -> int:
             raise BagError(str(exc)) from None
         plan = plan_bag(args.bag, remaps, args.joint_states_topic)
     except BagError as exc:
-        print(f"cage-ros replay: error: {exc}", file=sys.stderr)
+        print(f'cage-ros replay: error: {exc}', file=sys.stderr)
         return 2
     ensure_local_dds()
     import signal
@@ -1023,41 +1023,41 @@ def cmd_replay(args) -> int:
     context = rclpy.Context()
     # args=[]: never sys.argv, whose FROM:=TO options rcl would take for remapping rules
     rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("cage_replay", context=context)
+    node = rclpy.create_node('cage_replay', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=spin_executor, args=(executor, context), name="cage_replay_executor",
+    spinner = threading.Thread(target=spin_executor, args=(executor, context), name='cage_replay_executor',
                                daemon=True)
     spinner.start()
     if not args.quiet:
         for t in plan.tracks:
-            arrow = f" -> {t.out_topic}" if t.out_topic != t.topic else ""
-            print(f"playing {t.topic}{arrow} ({t.msgtype}, {t.count} messages)", file=sys.stderr)
+            arrow = f' -> {t.out_topic}' if t.out_topic != t.topic else ''
+            print(f'playing {t.topic}{arrow} ({t.msgtype}, {t.count} messages)', file=sys.stderr)
         if not names.is_identity:
-            print(f"joint names: {names.describe()}", file=sys.stderr)
+            print(f'joint names: {names.describe()}', file=sys.stderr)
     stop, hurry, finished = threading.Event(), threading.Event(), threading.Event()
     outcome: dict = {}
 
     def run():
         try:
-            outcome["report"] = replay(node, plan.bag, rate=args.rate, loop=args.loop, names=names,
+            outcome['report'] = replay(node, plan.bag, rate=args.rate, loop=args.loop, names=names,
                                        wait_for_subscribers=args.wait_for_subscriber, stop=stop,
                                        hurry=hurry, report_wait=args.report_wait,
                                        restore_pose=not args.keep_object_pose, plan=plan,
                                        on_verdict=None if args.quiet else say_verdict)
         except BaseException as exc:  # noqa: BLE001 - handed to the main thread
-            outcome["error"] = exc
+            outcome['error'] = exc
         finally:
             finished.set()
 
     def say_verdict(change: VerdictChange, first_stamp_ns) -> None:
-        print(f"  verdict {change.line(first_stamp_ns)}", file=sys.stderr, flush=True)
+        print(f'  verdict {change.line(first_stamp_ns)}', file=sys.stderr, flush=True)
 
     def on_term(_signum, _frame):
         (hurry if stop.is_set() else stop).set()
 
     previous_term = signal.signal(signal.SIGTERM, on_term)
-    worker = threading.Thread(target=run, name="cage_replay_player", daemon=True)
+    worker = threading.Thread(target=run, name='cage_replay_player', daemon=True)
     worker.start()
     try:
         # an Event, not worker.join(): a KeyboardInterrupt inside Thread.join can leave the
@@ -1071,28 +1071,28 @@ def cmd_replay(args) -> int:
                 else:
                     stop.set()
                     if not args.quiet:
-                        print("interrupted: reporting (Ctrl-C again to skip)", file=sys.stderr)
+                        print('interrupted: reporting (Ctrl-C again to skip)', file=sys.stderr)
     finally:
         signal.signal(signal.SIGTERM, previous_term)
         executor.shutdown(timeout_sec=2.0)
         node.destroy_node()
         rclpy.try_shutdown(context=context)
         spinner.join(timeout=2.0)
-    if "error" in outcome:
-        exc = outcome["error"]
+    if 'error' in outcome:
+        exc = outcome['error']
         if isinstance(exc, BagError):
-            print(f"cage-ros replay: error: {exc}", file=sys.stderr)
+            print(f'cage-ros replay: error: {exc}', file=sys.stderr)
             return 2
         raise exc
-    report: ReplayReport = outcome["report"]
+    report: ReplayReport = outcome['report']
     if not args.quiet:
         for line in format_report(report):
             print(line, file=sys.stderr)
         stats = report.stats
-        counts = ", ".join(f"{topic}: {n}" for topic, n in stats.published.items())
-        print(f"played {stats.total} messages ({counts}) in {stats.wall_time:.2f} s", file=sys.stderr)
+        counts = ', '.join(f'{topic}: {n}' for topic, n in stats.published.items())
+        print(f'played {stats.total} messages ({counts}) in {stats.wall_time:.2f} s', file=sys.stderr)
     if report.error:
-        print(f"cage-ros replay: error: {report.error}", file=sys.stderr)
+        print(f'cage-ros replay: error: {report.error}', file=sys.stderr)
         return 2
     return 130 if report.stats.interrupted else 0
 

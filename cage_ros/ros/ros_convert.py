@@ -14,17 +14,23 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
 from builtin_interfaces.msg import Time
+from cage_ros_interfaces.msg import CageVerdict
 from geometry_msgs.msg import Point, Pose, PoseArray
+import numpy as np
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cage_ros_interfaces.msg import CageVerdict
-
 from ..engine.geometry import HandGeometry
-from ..engine.objects import (MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, MeshReport, ObjectShape, ShapeError,
-                              from_indexed_mesh, from_primitive)
+from ..engine.objects import (
+    from_indexed_mesh,
+    from_primitive,
+    MAX_MESH_TRIANGLES,
+    MAX_MESH_VERTICES,
+    MeshReport,
+    ObjectShape,
+    ShapeError,
+)
 from ..engine.result import CageResult, Verdict
 from ..engine.rotations import quat_multiply, quat_to_matrix
 
@@ -76,7 +82,7 @@ def object_from_msg(primitive) -> ObjectShape:
     return from_primitive(int(primitive.type), [float(d) for d in primitive.dimensions])
 
 
-def mesh_from_msg(mesh, what: str = "object_mesh") -> tuple[ObjectShape, MeshReport, tuple]:
+def mesh_from_msg(mesh, what: str = 'object_mesh') -> tuple[ObjectShape, MeshReport, tuple]:
     """``shape_msgs/Mesh`` → ``(ObjectShape, MeshReport, key)``, with the checks of a mesh file.
 
     The vertices (m) are in the object's own frame: its origin is the reference point that
@@ -87,18 +93,18 @@ def mesh_from_msg(mesh, what: str = "object_mesh") -> tuple[ObjectShape, MeshRep
     """
     n_tri, n_vert = len(mesh.triangles), len(mesh.vertices)
     if n_tri == 0:
-        raise ShapeError(f"{what} has no triangles")
+        raise ShapeError(f'{what} has no triangles')
     if n_tri > MAX_MESH_TRIANGLES:
-        raise ShapeError(f"{what} has {n_tri} triangles; at most {MAX_MESH_TRIANGLES} are supported "
-                         "(simplify it first)")
+        raise ShapeError(f'{what} has {n_tri} triangles; at most {MAX_MESH_TRIANGLES} are supported '
+                         '(simplify it first)')
     if n_vert > MAX_MESH_VERTICES:
-        raise ShapeError(f"{what} has {n_vert} vertices; at most {MAX_MESH_VERTICES} are supported "
-                         "(simplify it first)")
+        raise ShapeError(f'{what} has {n_vert} vertices; at most {MAX_MESH_VERTICES} are supported '
+                         '(simplify it first)')
     vertices, faces = mesh_to_arrays(mesh)
     obj, report = from_indexed_mesh(vertices, faces, source=what)
-    shape = "closed" if report.closed else "open"
-    obj = dataclasses.replace(obj, source=f"mesh from {what} ({n_tri} triangles, {shape})")
-    key = ("mesh_msg", vertices.tobytes(), faces.tobytes())
+    shape = 'closed' if report.closed else 'open'
+    obj = dataclasses.replace(obj, source=f'mesh from {what} ({n_tri} triangles, {shape})')
+    key = ('mesh_msg', vertices.tobytes(), faces.tobytes())
     return obj, report, key
 
 
@@ -121,10 +127,10 @@ def mesh_to_msg(vertices, faces):
     return msg
 
 
-def mesh_notes(report: MeshReport, what: str = "object_mesh") -> str:
+def mesh_notes(report: MeshReport, what: str = 'object_mesh') -> str:
     """The reply's remark on an accepted mesh: what the engine does with an open mesh and
     with degenerate triangles; '' for a clean closed mesh."""
-    return "; ".join(f"{what}: {note}" for note in report.notes())
+    return '; '.join(f'{what}: {note}' for note in report.notes())
 
 
 # ----------------------------------------------------------------------------- frames
@@ -198,7 +204,7 @@ VERDICT_NAMES = {int(v): v.name for v in Verdict}
 
 def verdict_name(value: int) -> str:
     """``2`` → ``'ESCAPES'`` (the name of a CageVerdict constant)."""
-    return VERDICT_NAMES.get(int(value), f"<{int(value)}>")
+    return VERDICT_NAMES.get(int(value), f'<{int(value)}>')
 
 
 # ----------------------------------------------------------------------------- markers
@@ -282,19 +288,19 @@ def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
 
     segments = [p.vertices for p in hand.pieces if p.is_segment]
     if segments:
-        m = _marker("hand", 0, Marker.LINE_LIST, frame_id, stamp, _GREY)
+        m = _marker('hand', 0, Marker.LINE_LIST, frame_id, stamp, _GREY)
         m.scale.x = LINE_WIDTH
         m.points = _points(np.concatenate(segments, axis=0))
         out.markers.append(m)
     solids = [convex_triangles(p.vertices) for p in hand.pieces if not p.is_segment]
     solids = [t for t in solids if len(t)]
     if solids:
-        m = _marker("hand", 1, Marker.TRIANGLE_LIST, frame_id, stamp, _GREY)
+        m = _marker('hand', 1, Marker.TRIANGLE_LIST, frame_id, stamp, _GREY)
         m.scale.x = m.scale.y = m.scale.z = 1.0
         m.points = _points(np.concatenate(solids, axis=0))
         out.markers.append(m)
     for k, (cx, cy, cz, r) in enumerate(np.asarray(hand.spheres, float).reshape(-1, 4)):
-        m = _marker("hand", 2 + k, Marker.SPHERE, frame_id, stamp, _GREY)
+        m = _marker('hand', 2 + k, Marker.SPHERE, frame_id, stamp, _GREY)
         m.pose.position = Point(x=float(cx), y=float(cy), z=float(cz))
         m.scale.x = m.scale.y = m.scale.z = 2.0 * float(r)
         out.markers.append(m)
@@ -305,18 +311,18 @@ def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
         centres = np.asarray(result.caged_voxels, float).reshape(-1, 3)
         if len(centres) > max_voxels > 0:
             centres = centres[np.linspace(0, len(centres) - 1, max_voxels).astype(int)]
-        m = _marker("caged_region", 0, Marker.CUBE_LIST, frame_id, stamp, _CAGED_REGION)
+        m = _marker('caged_region', 0, Marker.CUBE_LIST, frame_id, stamp, _CAGED_REGION)
         m.scale.x = m.scale.y = m.scale.z = float(result.voxel_size)
         m.points = _points(centres)
         out.markers.append(m)
     if result is not None and len(result.escape_path) >= 2:
-        m = _marker("escape_path", 0, Marker.LINE_STRIP, frame_id, stamp, _ESCAPE_PATH)
+        m = _marker('escape_path', 0, Marker.LINE_STRIP, frame_id, stamp, _ESCAPE_PATH)
         m.scale.x = 2 * LINE_WIDTH
         m.points = _points(np.array([p for p, _ in result.escape_path], dtype=float))
         out.markers.append(m)
         outlines = escape_path_outlines(obj, result.escape_path)
         if len(outlines):
-            m = _marker("escape_path", 1, Marker.LINE_LIST, frame_id, stamp, _ESCAPE_PATH)
+            m = _marker('escape_path', 1, Marker.LINE_LIST, frame_id, stamp, _ESCAPE_PATH)
             m.scale.x = LINE_WIDTH
             m.points = _points(outlines)
             out.markers.append(m)
@@ -374,13 +380,13 @@ def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | N
     """The object at its pose, coloured by the verdict (green caged, red escapes, yellow otherwise)."""
     rgba = _UNDECIDED if result is None else _VERDICT_COLOURS.get(result.verdict, _UNDECIDED)
     pose = arrays_to_pose(position, quaternion)
-    primitive = {"box": Marker.CUBE, "sphere": Marker.SPHERE, "cylinder": Marker.CYLINDER}
+    primitive = {'box': Marker.CUBE, 'sphere': Marker.SPHERE, 'cylinder': Marker.CYLINDER}
     if obj.kind in primitive:
-        m = _marker("object", 0, primitive[obj.kind], frame_id, stamp, rgba)
+        m = _marker('object', 0, primitive[obj.kind], frame_id, stamp, rgba)
         m.pose = pose
-        if obj.kind == "box":
+        if obj.kind == 'box':
             m.scale.x, m.scale.y, m.scale.z = (float(d) for d in obj.dimensions)
-        elif obj.kind == "sphere":
+        elif obj.kind == 'sphere':
             m.scale.x = m.scale.y = m.scale.z = 2.0 * float(obj.radius)
         else:  # cylinder: dimensions (height, radius), axis z
             h, r = obj.dimensions
@@ -394,7 +400,7 @@ def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | N
         parts = [convex_triangles(p.vertices) for p in obj.parts]
         parts = [t for t in parts if len(t)]
         tris = np.concatenate(parts, axis=0) if parts else np.zeros((0, 3, 3))
-    m = _marker("object", 0, Marker.TRIANGLE_LIST, frame_id, stamp, rgba)
+    m = _marker('object', 0, Marker.TRIANGLE_LIST, frame_id, stamp, rgba)
     m.pose = pose
     m.scale.x = m.scale.y = m.scale.z = 1.0
     m.points = _points(tris)

@@ -24,9 +24,9 @@ from ..engine.errors import CageError
 
 #: the named postures of the paper hand: joint → position (rad), from its URDF defaults
 #: (the paper's 50/40/40/40 degrees) scaled by this factor
-POSTURES = {"paper-closed": 1.0, "paper-half": 0.5, "paper-open": 0.0}
-DEFAULT_JOINT_STATES = "/joint_states"
-DEFAULT_VERDICT = "/cage_node/verdict"
+POSTURES = {'paper-closed': 1.0, 'paper-half': 0.5, 'paper-open': 0.0}
+DEFAULT_JOINT_STATES = '/joint_states'
+DEFAULT_VERDICT = '/cage_node/verdict'
 
 
 class TopicError(CageError):
@@ -46,9 +46,9 @@ def posture(name: str) -> dict[str, float]:
 
 def joint_state_yaml(positions: dict[str, float]) -> str:
     """The JointState as one line of YAML flow syntax (``ros2 topic pub``'s argument)."""
-    names = ", ".join(positions)
-    values = ", ".join(repr(float(v)) for v in positions.values())
-    return f"{{name: [{names}], position: [{values}]}}"
+    names = ', '.join(positions)
+    values = ', '.join(repr(float(v)) for v in positions.values())
+    return f'{{name: [{names}], position: [{values}]}}'
 
 
 def publish_posture(positions: dict[str, float], topic: str = DEFAULT_JOINT_STATES,
@@ -67,17 +67,17 @@ def publish_posture(positions: dict[str, float], topic: str = DEFAULT_JOINT_STAT
     log = log or (lambda text: None)
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"cage_ros_pose_{os.getpid()}", context=context)
+    node = rclpy.create_node(f'cage_ros_pose_{os.getpid()}', context=context)
     try:
         pub = node.create_publisher(JointState, topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         deadline = time.monotonic() + wait
         while pub.get_subscription_count() == 0:
             if time.monotonic() > deadline:
-                raise TopicError(f"no subscriber on {topic} within {wait:g} s (is cage_node running, "
-                                 "in the same ROS_DOMAIN_ID?)")
+                raise TopicError(f'no subscriber on {topic} within {wait:g} s (is cage_node running, '
+                                 'in the same ROS_DOMAIN_ID?)')
             time.sleep(0.05)
-        log(f"publishing {len(positions)} joint positions on {topic} "
-            + (f"for {duration:g} s" if duration > 0 else "until interrupted (Ctrl-C)"))
+        log(f'publishing {len(positions)} joint positions on {topic} '
+            + (f'for {duration:g} s' if duration > 0 else 'until interrupted (Ctrl-C)'))
         msg = JointState(name=list(positions), position=[float(v) for v in positions.values()])
         count = max(1, round(duration * rate)) if duration > 0 else None  # None: until interrupted
         sent = 0
@@ -109,7 +109,7 @@ def wait_verdicts(topic: str = DEFAULT_VERDICT, count: int = 1, timeout: float =
 
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node(f"cage_ros_verdict_{os.getpid()}", context=context)
+    node = rclpy.create_node(f'cage_ros_verdict_{os.getpid()}', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     got = []
@@ -124,8 +124,8 @@ def wait_verdicts(topic: str = DEFAULT_VERDICT, count: int = 1, timeout: float =
         deadline = time.monotonic() + timeout
         while count == 0 or len(got) < count:
             if not got and time.monotonic() > deadline:
-                raise TopicError(f"no verdict on {topic} within {timeout:g} s (is cage_node running, "
-                                 "in the same ROS_DOMAIN_ID?)")
+                raise TopicError(f'no verdict on {topic} within {timeout:g} s (is cage_node running, '
+                                 'in the same ROS_DOMAIN_ID?)')
             executor.spin_once(timeout_sec=0.1)
         return got
     finally:
@@ -140,7 +140,7 @@ def verdict_yaml(msg) -> str:
     from .ros_convert import verdict_name
 
     text = message_to_yaml(msg)
-    return text.replace(f"\nverdict: {msg.verdict}\n", f"\nverdict: {msg.verdict}  # {verdict_name(msg.verdict)}\n", 1)
+    return text.replace(f'\nverdict: {msg.verdict}\n', f'\nverdict: {msg.verdict}  # {verdict_name(msg.verdict)}\n', 1)
 
 
 # ----------------------------------------------------------------------------- the commands
@@ -149,28 +149,28 @@ def verdict_yaml(msg) -> str:
 def add_parsers(subparsers) -> None:
     """Register ``cage-ros pose`` and ``cage-ros verdict`` (from :func:`cage_ros.tools.cli.build_parser`)."""
     p = subparsers.add_parser(
-        "pose", help="publish a posture of the paper hand on joint_states",
-        description="Publish a ready sensor_msgs/JointState of the paper hand (all 32 joints) on "
+        'pose', help='publish a posture of the paper hand on joint_states',
+        description='Publish a ready sensor_msgs/JointState of the paper hand (all 32 joints) on '
                     "joint_states, reliable, stamped now. paper-closed: the paper's 50/40/40/40 deg "
-                    "(cages the 0.020 m cube); paper-half: half of it; paper-open: all 0.")
-    p.add_argument("name", choices=list(POSTURES), help="the posture")
-    p.add_argument("--topic", default=DEFAULT_JOINT_STATES, help=f"default {DEFAULT_JOINT_STATES}")
-    p.add_argument("--rate", type=float, default=10.0, help="messages per second (default 10)")
-    p.add_argument("--duration", type=float, default=1.0,
-                   help="seconds to publish (default 1; 0: until Ctrl-C, like joint_state_publisher)")
-    p.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a subscriber (default 10)")
-    p.add_argument("--yaml", action="store_true",
-                   help="print the message as YAML for `ros2 topic pub` instead of publishing it")
+                    '(cages the 0.020 m cube); paper-half: half of it; paper-open: all 0.')
+    p.add_argument('name', choices=list(POSTURES), help='the posture')
+    p.add_argument('--topic', default=DEFAULT_JOINT_STATES, help=f'default {DEFAULT_JOINT_STATES}')
+    p.add_argument('--rate', type=float, default=10.0, help='messages per second (default 10)')
+    p.add_argument('--duration', type=float, default=1.0,
+                   help='seconds to publish (default 1; 0: until Ctrl-C, like joint_state_publisher)')
+    p.add_argument('--wait', type=float, default=10.0, help='seconds to wait for a subscriber (default 10)')
+    p.add_argument('--yaml', action='store_true',
+                   help='print the message as YAML for `ros2 topic pub` instead of publishing it')
     p.set_defaults(func=cmd_pose)
     p = subparsers.add_parser(
-        "verdict", help="print cage_node's latest verdict (reliable, transient local)",
-        description="Print the latest CageVerdict as YAML. The node publishes it reliable + transient "
-                    "local (depth 1), and this subscribes the same way, so the latched verdict arrives at "
-                    "once (with ros2: ros2 topic echo --once --qos-durability transient_local "
-                    "--qos-reliability reliable /cage_node/verdict).")
-    p.add_argument("topic", nargs="?", default=DEFAULT_VERDICT, help=f"default {DEFAULT_VERDICT}")
-    p.add_argument("--follow", action="store_true", help="keep printing each new verdict until Ctrl-C")
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a verdict (default 10)")
+        'verdict', help="print cage_node's latest verdict (reliable, transient local)",
+        description='Print the latest CageVerdict as YAML. The node publishes it reliable + transient '
+                    'local (depth 1), and this subscribes the same way, so the latched verdict arrives at '
+                    'once (with ros2: ros2 topic echo --once --qos-durability transient_local '
+                    '--qos-reliability reliable /cage_node/verdict).')
+    p.add_argument('topic', nargs='?', default=DEFAULT_VERDICT, help=f'default {DEFAULT_VERDICT}')
+    p.add_argument('--follow', action='store_true', help='keep printing each new verdict until Ctrl-C')
+    p.add_argument('--timeout', type=float, default=10.0, help='seconds to wait for a verdict (default 10)')
     p.set_defaults(func=cmd_verdict)
 
 
@@ -181,10 +181,10 @@ def cmd_pose(args) -> int:
     if args.yaml:
         print(joint_state_yaml(positions))
         return 0
-    for flag, value, ok in (("--rate", args.rate, args.rate > 0), ("--duration", args.duration, args.duration >= 0),
-                            ("--wait", args.wait, args.wait >= 0)):
+    for flag, value, ok in (('--rate', args.rate, args.rate > 0), ('--duration', args.duration, args.duration >= 0),
+                            ('--wait', args.wait, args.wait >= 0)):
         if not (math.isfinite(value) and ok):
-            print(f"cage-ros pose: error: {flag} must be a finite number "
+            print(f'cage-ros pose: error: {flag} must be a finite number '
                   f"{'> 0' if flag == '--rate' else '>= 0'}, got {value}", file=sys.stderr)
             return 2
     ensure_local_dds()
@@ -192,12 +192,12 @@ def cmd_pose(args) -> int:
         sent = publish_posture(positions, args.topic, args.rate, args.duration, args.wait,
                                log=lambda text: print(text, file=sys.stderr))
     except TopicError as exc:
-        print(f"cage-ros pose: error: {exc}", file=sys.stderr)
+        print(f'cage-ros pose: error: {exc}', file=sys.stderr)
         return 4
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print('interrupted', file=sys.stderr)
         return 130
-    print(f"published {args.name} ({len(positions)} joints) on {args.topic}: {sent} messages")
+    print(f'published {args.name} ({len(positions)} joints) on {args.topic}: {sent} messages')
     return 0
 
 
@@ -205,19 +205,19 @@ def cmd_verdict(args) -> int:
     from .replay import ensure_local_dds
 
     if not (math.isfinite(args.timeout) and args.timeout > 0):
-        print(f"cage-ros verdict: error: --timeout must be a finite number > 0, got {args.timeout}",
+        print(f'cage-ros verdict: error: --timeout must be a finite number > 0, got {args.timeout}',
               file=sys.stderr)
         return 2
     ensure_local_dds()
 
     def show(msg):
-        sys.stdout.write(verdict_yaml(msg) + "---\n")
+        sys.stdout.write(verdict_yaml(msg) + '---\n')
         sys.stdout.flush()
 
     try:
         wait_verdicts(args.topic, 0 if args.follow else 1, args.timeout, on_message=show)
     except TopicError as exc:
-        print(f"cage-ros verdict: error: {exc}", file=sys.stderr)
+        print(f'cage-ros verdict: error: {exc}', file=sys.stderr)
         return 4
     except KeyboardInterrupt:
         return 0 if args.follow else 130

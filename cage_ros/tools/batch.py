@@ -26,19 +26,19 @@ at most a few chunks of rows are in flight, so memory does not grow with the tab
 
 from __future__ import annotations
 
+from collections import OrderedDict
+from dataclasses import dataclass, field
 import math
 import os
+from pathlib import Path
 import signal
 import sys
 import threading
 import time
-from collections import OrderedDict
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
+from ..api import answer, CheckResult, chunked, map_in_pool, worker_setup
 from ..engine.errors import CageError
-from ..api import CheckResult, answer, chunked, map_in_pool, worker_setup
 from ..engine.result import DEFAULT_MEMORY_BUDGET, QueryError
 
 #: rows of input read at once (one Arrow record batch)
@@ -46,8 +46,8 @@ READ_BATCH = 1024
 #: output rows per Parquet row group / CSV write
 ROWS_PER_GROUP = 256
 #: pose columns of a CSV / Parquet query table
-POSITION_COLUMNS = ("x", "y", "z")
-ORIENTATION_COLUMNS = ("qx", "qy", "qz", "qw")
+POSITION_COLUMNS = ('x', 'y', 'z')
+ORIENTATION_COLUMNS = ('qx', 'qy', 'qz', 'qw')
 #: the default time budget of one row (s): a screening wants many answers; UNCERTAIN rows
 #: can be checked again alone with a larger budget
 DEFAULT_BATCH_TIME_BUDGET = 2.0
@@ -61,18 +61,18 @@ def _schema():
     import pyarrow as pa
 
     return pa.schema([
-        ("id", pa.string()), ("row", pa.int64()), ("verdict", pa.string()), ("certified", pa.bool_()),
-        ("free_components", pa.int64()), ("caged_volume", pa.float64()), ("compute_time", pa.float64()),
-        ("orientations_evaluated", pa.int64()), ("escape_path_length", pa.float64()),
-        ("escape_path_poses", pa.int64()), ("detail", pa.string()),
+        ('id', pa.string()), ('row', pa.int64()), ('verdict', pa.string()), ('certified', pa.bool_()),
+        ('free_components', pa.int64()), ('caged_volume', pa.float64()), ('compute_time', pa.float64()),
+        ('orientations_evaluated', pa.int64()), ('escape_path_length', pa.float64()),
+        ('escape_path_poses', pa.int64()), ('detail', pa.string()),
     ])
 
 
 #: the output columns (see the README): id, row, verdict, certified, free_components,
 #: caged_volume (m³), compute_time (s), orientations_evaluated, escape_path_length (m),
 #: escape_path_poses, detail
-COLUMNS = ("id", "row", "verdict", "certified", "free_components", "caged_volume", "compute_time",
-           "orientations_evaluated", "escape_path_length", "escape_path_poses", "detail")
+COLUMNS = ('id', 'row', 'verdict', 'certified', 'free_components', 'caged_volume', 'compute_time',
+           'orientations_evaluated', 'escape_path_length', 'escape_path_poses', 'detail')
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ class BatchRow:
     id: str
     row: int
     scene: dict = field(default_factory=dict)
-    error: str = ""
+    error: str = ''
 
 
 @dataclass(frozen=True)
@@ -117,19 +117,19 @@ class BatchRecord:
     detail: str
 
     @classmethod
-    def of(cls, row: BatchRow, r: CheckResult) -> "BatchRecord":
+    def of(cls, row: BatchRow, r: CheckResult) -> 'BatchRecord':
         return cls(row.id, row.row, r.verdict.name, r.certified, r.free_components, r.caged_volume,
                    r.compute_time, r.orientations_evaluated, r.escape_path_length, len(r.escape_path),
                    r.detail)
 
     @classmethod
-    def failed(cls, row: BatchRow, reason: str, seconds: float = 0.0) -> "BatchRecord":
-        return cls(row.id, row.row, "UNKNOWN", False, 0, 0.0, seconds, 0, 0.0, 0, _one_line(reason))
+    def failed(cls, row: BatchRow, reason: str, seconds: float = 0.0) -> 'BatchRecord':
+        return cls(row.id, row.row, 'UNKNOWN', False, 0, 0.0, seconds, 0, 0.0, 0, _one_line(reason))
 
 
 def _one_line(text, limit: int = 1000) -> str:
-    line = " ".join(str(text).split())
-    return line if len(line) <= limit else line[:limit - 3] + "..."
+    line = ' '.join(str(text).split())
+    return line if len(line) <= limit else line[:limit - 3] + '...'
 
 
 # ----------------------------------------------------------------- the workers' side
@@ -161,10 +161,10 @@ def scene_of(job: BatchJob, row: BatchRow) -> dict:
     job's ``mode`` / ``orientations`` overrides."""
     data = {**job.base, **row.scene}
     if job.mode is not None:
-        data["mode"] = job.mode
+        data['mode'] = job.mode
     if job.orientations is not None:
-        grid = data.get("grid") or {}
-        data["grid"] = {**grid, "orientations": job.orientations} if isinstance(grid, dict) else grid
+        grid = data.get('grid') or {}
+        data['grid'] = {**grid, 'orientations': job.orientations} if isinstance(grid, dict) else grid
     return data
 
 
@@ -177,7 +177,7 @@ def check_rows(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
     """
     from ..engine.objects import ShapeError
     from ..model.hand import HandError
-    from ..model.scene import SceneError, parse_scene
+    from ..model.scene import parse_scene, SceneError
 
     base_dir = None if job.base_dir is None else Path(job.base_dir)
     out = []
@@ -194,9 +194,9 @@ def check_rows(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
         except (SceneError, QueryError, HandError, ShapeError, ValueError, TypeError) as exc:
             out.append(BatchRecord.failed(row, exc, time.perf_counter() - t0))
         except MemoryError:
-            out.append(BatchRecord.failed(row, "out of memory", time.perf_counter() - t0))
+            out.append(BatchRecord.failed(row, 'out of memory', time.perf_counter() - t0))
         except Exception as exc:  # noqa: BLE001 - one row's bug must not stop the batch
-            out.append(BatchRecord.failed(row, f"internal error: {type(exc).__name__}: {exc}",
+            out.append(BatchRecord.failed(row, f'internal error: {type(exc).__name__}: {exc}',
                                           time.perf_counter() - t0))
     return out
 
@@ -213,28 +213,28 @@ def check_rows_in_worker(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecor
 def table_format(path: Path) -> str:
     """``csv``, ``parquet`` or ``jsonl`` from a file name."""
     name = path.name.lower()
-    for suffix, fmt in ((".csv", "csv"), (".parquet", "parquet"), (".pq", "parquet"),
-                        (".jsonl", "jsonl"), (".ndjson", "jsonl")):
+    for suffix, fmt in (('.csv', 'csv'), ('.parquet', 'parquet'), ('.pq', 'parquet'),
+                        ('.jsonl', 'jsonl'), ('.ndjson', 'jsonl')):
         if name.endswith(suffix):
             return fmt
-    raise BatchError(f"{path}: unknown table format (expected .csv, .parquet or .jsonl)")
+    raise BatchError(f'{path}: unknown table format (expected .csv, .parquet or .jsonl)')
 
 
 def count_rows(path: Path) -> int | None:
     """Rows of the table (for the progress bar): Parquet's metadata, else lines counted."""
     fmt = table_format(path)
-    if fmt == "parquet":
+    if fmt == 'parquet':
         import pyarrow.parquet as pq
 
         return pq.ParquetFile(path).metadata.num_rows
     lines = 0
-    last = b"\n"
-    with open(path, "rb") as fh:
+    last = b'\n'
+    with open(path, 'rb') as fh:
         while chunk := fh.read(1 << 20):
-            lines += chunk.count(b"\n")
+            lines += chunk.count(b'\n')
             last = chunk[-1:]
-    lines += last != b"\n"
-    if fmt == "csv":
+    lines += last != b'\n'
+    if fmt == 'csv':
         lines -= 1  # the header
     return max(0, lines)
 
@@ -243,7 +243,7 @@ def _csv_batches(path: Path):
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
-    header = table_columns(path, "csv")
+    header = table_columns(path, 'csv')
     reader = pacsv.open_csv(path, read_options=pacsv.ReadOptions(block_size=1 << 20),
                             convert_options=pacsv.ConvertOptions(
                                 column_types={name: pa.string() for name in header},
@@ -279,33 +279,33 @@ def table_columns(path: Path, fmt: str) -> list[str]:
     """The column names of a CSV / Parquet query table (its header / schema)."""
     import csv
 
-    if fmt == "parquet":
+    if fmt == 'parquet':
         import pyarrow.parquet as pq
 
         try:
             return list(pq.ParquetFile(path).schema_arrow.names)
         except Exception as exc:  # noqa: BLE001 - pyarrow's errors for a file that is not Parquet
-            raise BatchError(f"{path}: not a readable Parquet file: {_one_line(exc, 200)}") from None
+            raise BatchError(f'{path}: not a readable Parquet file: {_one_line(exc, 200)}') from None
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
+        with open(path, newline='', encoding='utf-8') as fh:
             header = next(csv.reader(fh), None)
     except (UnicodeDecodeError, csv.Error) as exc:
-        raise BatchError(f"{path}: not a readable CSV file: {_one_line(exc, 200)}") from None
+        raise BatchError(f'{path}: not a readable CSV file: {_one_line(exc, 200)}') from None
     if not header:
-        raise BatchError(f"{path}: empty CSV (the first line must name the columns)")
+        raise BatchError(f'{path}: empty CSV (the first line must name the columns)')
     return header
 
 
 def check_columns(path: Path, names: list[str], joint_names: Iterable[str]) -> None:
     """Refuse a table whose columns are not ``id``, pose columns or joints of the hand."""
-    known = set(joint_names) | {"id"} | set(POSITION_COLUMNS) | set(ORIENTATION_COLUMNS)
+    known = set(joint_names) | {'id'} | set(POSITION_COLUMNS) | set(ORIENTATION_COLUMNS)
     unknown = [c for c in names if c not in known]
     if unknown:
-        shown = ", ".join(unknown[:8]) + (f", … ({len(unknown)} in all)" if len(unknown) > 8 else "")
+        shown = ', '.join(unknown[:8]) + (f', … ({len(unknown)} in all)' if len(unknown) > 8 else '')
         raise BatchError(f"{path.name}: unknown column(s) {shown}: a column is 'id', one of "
                          f"{' '.join(POSITION_COLUMNS + ORIENTATION_COLUMNS)} or a joint of the hand")
     if len(set(names)) != len(names):
-        raise BatchError(f"{path.name}: a column name appears twice")
+        raise BatchError(f'{path.name}: a column name appears twice')
 
 
 def _table_rows(path: Path, fmt: str, base: dict, joint_names: Iterable[str]) -> Iterator[BatchRow]:
@@ -313,12 +313,12 @@ def _table_rows(path: Path, fmt: str, base: dict, joint_names: Iterable[str]) ->
     were checked by :func:`check_columns`)."""
     import pyarrow as pa
 
-    batches = _csv_batches(path) if fmt == "csv" else _parquet_batches(path)
+    batches = _csv_batches(path) if fmt == 'csv' else _parquet_batches(path)
     known = set(joint_names)
-    base_joints = dict(base.get("joints") or {})
-    base_pose = base.get("pose") or {}
-    base_position = list(base_pose.get("position", [0.0, 0.0, 0.0]))
-    base_orientation = list(base_pose.get("orientation", [0.0, 0.0, 0.0, 1.0]))
+    base_joints = dict(base.get('joints') or {})
+    base_pose = base.get('pose') or {}
+    base_position = list(base_pose.get('position', [0.0, 0.0, 0.0]))
+    base_orientation = list(base_pose.get('orientation', [0.0, 0.0, 0.0, 1.0]))
     n = 0
     while True:
         try:
@@ -326,10 +326,10 @@ def _table_rows(path: Path, fmt: str, base: dict, joint_names: Iterable[str]) ->
         except StopIteration:
             return
         except (pa.ArrowException, OSError) as exc:
-            raise BatchError(f"{path.name}: cannot read the rows after row {n}: {_one_line(exc, 300)}") from None
+            raise BatchError(f'{path.name}: cannot read the rows after row {n}: {_one_line(exc, 300)}') from None
         names = batch.schema.names
         cols = {name: batch.column(name).to_pylist() for name in names}
-        ids = cols.pop("id", None)
+        ids = cols.pop('id', None)
         joint_cols = [(c, cols[c]) for c in names if c in known]
         pos_cols = [(i, c, cols[c]) for i, c in enumerate(POSITION_COLUMNS) if c in cols]
         ori_cols = [(i, c, cols[c]) for i, c in enumerate(ORIENTATION_COLUMNS) if c in cols]
@@ -351,8 +351,8 @@ def _table_rows(path: Path, fmt: str, base: dict, joint_names: Iterable[str]) ->
                     v = _number(values[k], c)
                     if v is not None:
                         orientation[i] = v
-                yield BatchRow(rid, n, {"joints": joints,
-                                        "pose": {"position": position, "orientation": orientation}})
+                yield BatchRow(rid, n, {'joints': joints,
+                                        'pose': {'position': position, 'orientation': orientation}})
             except ValueError as exc:
                 yield BatchRow(rid, n, error=str(exc))
             n += 1
@@ -361,22 +361,22 @@ def _table_rows(path: Path, fmt: str, base: dict, joint_names: Iterable[str]) ->
 def _jsonl_rows(path: Path) -> Iterator[BatchRow]:
     import json
 
-    with open(path, encoding="utf-8", errors="replace") as fh:  # a bad byte spoils one line only
+    with open(path, encoding='utf-8', errors='replace') as fh:  # a bad byte spoils one line only
         for n, line in enumerate(fh):
             rid = str(n)
             if not line.strip():
-                yield BatchRow(rid, n, error=f"line {n + 1} is empty")
+                yield BatchRow(rid, n, error=f'line {n + 1} is empty')
                 continue
             try:
                 data = json.loads(line)
             except ValueError as exc:
-                yield BatchRow(rid, n, error=f"line {n + 1} is not JSON: {exc}")
+                yield BatchRow(rid, n, error=f'line {n + 1} is not JSON: {exc}')
                 continue
             if not isinstance(data, dict):
-                yield BatchRow(rid, n, error=f"line {n + 1} is not a JSON object (a scene mapping)")
+                yield BatchRow(rid, n, error=f'line {n + 1} is not a JSON object (a scene mapping)')
                 continue
-            if "id" in data:
-                rid = str(data.pop("id"))
+            if 'id' in data:
+                rid = str(data.pop('id'))
             yield BatchRow(rid, n, data)
 
 
@@ -385,19 +385,19 @@ def _absolute_paths(data: dict, base_dir: Path) -> dict:
     and ``packages`` folders made absolute (the rows' relative paths are relative to another
     folder)."""
     data = dict(data)
-    hand = data.get("hand")
-    if isinstance(hand, str) and hand != "paper" and not Path(hand).is_absolute():
-        data["hand"] = str(base_dir / hand)
-    obj = data.get("object")
-    if isinstance(obj, dict) and isinstance(obj.get("file"), str) and not Path(obj["file"]).is_absolute():
-        data["object"] = {**obj, "file": str(base_dir / obj["file"])}
-    names = data.get("joint_names")
-    if (isinstance(names, dict) and isinstance(names.get("renames_file"), str)
-            and not Path(names["renames_file"]).is_absolute()):
-        data["joint_names"] = {**names, "renames_file": str(base_dir / names["renames_file"])}
-    packages = data.get("packages")
+    hand = data.get('hand')
+    if isinstance(hand, str) and hand != 'paper' and not Path(hand).is_absolute():
+        data['hand'] = str(base_dir / hand)
+    obj = data.get('object')
+    if isinstance(obj, dict) and isinstance(obj.get('file'), str) and not Path(obj['file']).is_absolute():
+        data['object'] = {**obj, 'file': str(base_dir / obj['file'])}
+    names = data.get('joint_names')
+    if (isinstance(names, dict) and isinstance(names.get('renames_file'), str)
+            and not Path(names['renames_file']).is_absolute()):
+        data['joint_names'] = {**names, 'renames_file': str(base_dir / names['renames_file'])}
+    packages = data.get('packages')
     if isinstance(packages, dict):
-        data["packages"] = {k: str(base_dir / v) if isinstance(v, str) and not Path(v).is_absolute() else v
+        data['packages'] = {k: str(base_dir / v) if isinstance(v, str) and not Path(v).is_absolute() else v
                             for k, v in packages.items()}
     return data
 
@@ -407,7 +407,7 @@ def _absolute_paths(data: dict, base_dir: Path) -> dict:
 def output_format(path: Path, fmt: str | None) -> str:
     if fmt is not None:
         return fmt
-    return "csv" if path.name.lower().endswith(".csv") else "parquet"
+    return 'csv' if path.name.lower().endswith('.csv') else 'parquet'
 
 
 def read_table(path: str | Path):
@@ -417,7 +417,7 @@ def read_table(path: str | Path):
 
     path = Path(path)
     schema = _schema()
-    if output_format(path, None) == "csv":
+    if output_format(path, None) == 'csv':
         return pacsv.read_csv(path, convert_options=pacsv.ConvertOptions(
             column_types={f.name: f.type for f in schema}, strings_can_be_null=False,
             quoted_strings_can_be_null=False))
@@ -432,7 +432,7 @@ class ResultWriter:
     def __init__(self, path: Path, fmt: str, resume: bool, rows_per_group: int = ROWS_PER_GROUP):
         self.path = Path(path)
         self.fmt = fmt
-        self.partial = self.path.with_name(self.path.name + ".partial")
+        self.partial = self.path.with_name(self.path.name + '.partial')
         self.rows_per_group = rows_per_group
         self.schema = _schema()
         self.buffer: list[BatchRecord] = []
@@ -441,9 +441,9 @@ class ResultWriter:
         self.written = 0
         self._writer = None
         if self.path.exists() and not resume:
-            raise BatchError(f"output {self.path} exists: pass --resume to continue it, or remove it")
+            raise BatchError(f'output {self.path} exists: pass --resume to continue it, or remove it')
         if not self.path.parent.is_dir():
-            raise BatchError(f"output folder {self.path.parent} does not exist")
+            raise BatchError(f'output folder {self.path.parent} does not exist')
         self._open()
         if resume and self.path.exists():
             self._copy_existing()
@@ -452,7 +452,7 @@ class ResultWriter:
         import pyarrow.csv as pacsv
         import pyarrow.parquet as pq
 
-        if self.fmt == "csv":
+        if self.fmt == 'csv':
             self._writer = pacsv.CSVWriter(str(self.partial), self.schema)
         else:
             self._writer = pq.ParquetWriter(str(self.partial), self.schema)
@@ -462,7 +462,7 @@ class ResultWriter:
         import pyarrow.parquet as pq
 
         try:
-            if self.fmt == "csv":
+            if self.fmt == 'csv':
                 batches = pacsv.open_csv(self.path, convert_options=pacsv.ConvertOptions(
                     column_types={f.name: f.type for f in self.schema}, strings_can_be_null=False,
                     quoted_strings_can_be_null=False))
@@ -472,14 +472,14 @@ class ResultWriter:
                 import pyarrow as pa
 
                 table = pa.Table.from_batches([batch]).select(list(COLUMNS)).cast(self.schema)
-                ids = table.column("id").to_pylist()
+                ids = table.column('id').to_pylist()
                 self.done.update(ids)
                 self.kept += len(ids)
                 self._writer.write_table(table)
         except Exception as exc:  # noqa: BLE001 - any unreadable file is the same to a user
             self._abort()
-            raise BatchError(f"--resume: cannot read the existing output {self.path}: "
-                             f"{type(exc).__name__}: {_one_line(exc, 200)}") from None
+            raise BatchError(f'--resume: cannot read the existing output {self.path}: '
+                             f'{type(exc).__name__}: {_one_line(exc, 200)}') from None
 
     def write(self, records: Iterable[BatchRecord]) -> None:
         self.buffer.extend(records)
@@ -527,7 +527,7 @@ class Progress:
         self.total = total
         self.enabled = enabled
         self.stream = stream or sys.stderr
-        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.tty = bool(getattr(self.stream, 'isatty', lambda: False)())
         self.interval = interval if not self.tty else 0.2
         self.t0 = time.monotonic()
         self.last = 0.0
@@ -537,11 +537,11 @@ class Progress:
     def line(self) -> str:
         elapsed = max(time.monotonic() - self.t0, 1e-9)
         rate = self.done / elapsed
-        total = "?" if self.total is None else str(self.total)
-        text = f"checked {self.done + self.skipped}/{total} rows  {rate:.1f} rows/s"
+        total = '?' if self.total is None else str(self.total)
+        text = f'checked {self.done + self.skipped}/{total} rows  {rate:.1f} rows/s'
         if self.total is not None and rate > 0:
             left = max(0, self.total - self.done - self.skipped) / rate
-            text += f"  ETA {int(left // 3600)}:{int(left % 3600 // 60):02d}:{int(left % 60):02d}"
+            text += f'  ETA {int(left // 3600)}:{int(left % 3600 // 60):02d}:{int(left % 60):02d}'
         return text
 
     def update(self, n: int) -> None:
@@ -553,14 +553,14 @@ class Progress:
             return
         self.last = now
         if self.tty:
-            self.stream.write("\r" + self.line() + "   ")
+            self.stream.write('\r' + self.line() + '   ')
         else:
-            self.stream.write(self.line() + "\n")
+            self.stream.write(self.line() + '\n')
         self.stream.flush()
 
     def close(self) -> None:
         if self.enabled:
-            self.stream.write(("\r" if self.tty else "") + self.line() + "\n")
+            self.stream.write(('\r' if self.tty else '') + self.line() + '\n')
             self.stream.flush()
 
 
@@ -577,7 +577,7 @@ class LocalRunner:
 
     def describe(self) -> str:
         return f"{self.workers} local worker process{'es' if self.workers > 1 else ''}" \
-            if self.workers > 1 else "this process"
+            if self.workers > 1 else 'this process'
 
     def map(self, job: BatchJob, chunks: Iterable[list[BatchRow]]) -> Iterator[list[BatchRecord]]:
         if self.workers <= 1:
@@ -604,16 +604,16 @@ class DaskRunner:
         try:
             from distributed import Client
         except ImportError as exc:  # pragma: no cover - distributed is in requirements.lock
-            raise BatchError(f"--cluster needs dask distributed: {exc}") from None
+            raise BatchError(f'--cluster needs dask distributed: {exc}') from None
         try:
             self.client = Client(address, timeout=timeout, set_as_default=False)
         except (OSError, TimeoutError) as exc:
-            raise BatchError(f"cannot reach the Dask scheduler at {address}: {_one_line(exc, 200)}") from None
+            raise BatchError(f'cannot reach the Dask scheduler at {address}: {_one_line(exc, 200)}') from None
         self.address = address
 
     def describe(self) -> str:
         n = sum(self.client.nthreads().values())
-        return f"Dask cluster {self.address} ({len(self.client.nthreads())} workers, {n} threads)"
+        return f'Dask cluster {self.address} ({len(self.client.nthreads())} workers, {n} threads)'
 
     def map(self, job: BatchJob, chunks: Iterable[list[BatchRow]]) -> Iterator[list[BatchRecord]]:
         from collections import deque
@@ -665,38 +665,38 @@ class BatchSummary:
         return self.checked / self.seconds if self.seconds > 0 else 0.0
 
     def line(self) -> str:
-        counts = ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
-        kept = f" ({self.kept} kept from the earlier run)" if self.kept else ""
-        return (f"{self.checked} rows checked in {self.seconds:.1f} s ({self.rate:.1f} rows/s){kept}: "
+        counts = ', '.join(f'{k} {v}' for k, v in sorted(self.counts.items()))
+        kept = f' ({self.kept} kept from the earlier run)' if self.kept else ''
+        return (f'{self.checked} rows checked in {self.seconds:.1f} s ({self.rate:.1f} rows/s){kept}: '
                 f"{counts or 'nothing to do'} -> {self.output}")
 
 
 def load_job(queries: Path, scene: Path | None, time_budget: float, mode: str | None,
              orientations: int | None, memory_budget: int = DEFAULT_MEMORY_BUDGET):
     """The :class:`BatchJob` and the input rows of a batch (validated before any check)."""
-    from ..model.scene import SceneError, load_scene
+    from ..model.scene import load_scene, SceneError
 
     fmt = table_format(queries)
     if not queries.is_file():
-        raise BatchError(f"query table not found: {queries}")
+        raise BatchError(f'query table not found: {queries}')
     base: dict = {}
     hand = None
     if scene is not None:
         s = load_scene(scene)
         base = _absolute_paths(s.raw, s.source.parent.resolve())
         hand = s.hand
-    elif fmt != "jsonl":
-        raise BatchError("a CSV or Parquet query table needs --scene BASE.yaml (hand, object, grid, mode)")
+    elif fmt != 'jsonl':
+        raise BatchError('a CSV or Parquet query table needs --scene BASE.yaml (hand, object, grid, mode)')
     if not (math.isfinite(time_budget) and time_budget > 0):
-        raise BatchError(f"--time-budget must be a number of seconds > 0, got {time_budget}")
-    if mode is not None and mode not in ("nominal", "certified"):
-        raise BatchError(f"--mode must be nominal or certified, got {mode}")
+        raise BatchError(f'--time-budget must be a number of seconds > 0, got {time_budget}')
+    if mode is not None and mode not in ('nominal', 'certified'):
+        raise BatchError(f'--mode must be nominal or certified, got {mode}')
     if orientations is not None:
         from ..engine.orientations import VALID_SIZES
 
         if orientations not in VALID_SIZES:
-            raise SceneError(f"--orientations must be one of {list(VALID_SIZES)}, got {orientations}")
-    if fmt == "jsonl":
+            raise SceneError(f'--orientations must be one of {list(VALID_SIZES)}, got {orientations}')
+    if fmt == 'jsonl':
         job = BatchJob(base, str(queries.resolve().parent), time_budget, memory_budget, mode, orientations)
         rows = _jsonl_rows(queries)
     else:
@@ -724,7 +724,7 @@ def run_batch(queries: str | Path, output: str | Path, *, scene: str | Path | No
     job, rows = load_job(queries, None if scene is None else Path(scene), time_budget, mode, orientations)
     fmt = output_format(output, output_format_name)
     if output.resolve() == queries.resolve():
-        raise BatchError("the output must not be the query table")
+        raise BatchError('the output must not be the query table')
     total = count_rows(queries)
     writer = ResultWriter(output, fmt, resume)
     runner = None
@@ -761,24 +761,24 @@ def run_batch(queries: str | Path, output: str | Path, *, scene: str | Path | No
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("batch", help="check a table of queries (CSV, Parquet, JSON Lines) against a base scene",
-                       description="Check every row of a query table against a base scene; "
-                                   "writes one output row per input row (see the README: Batch screening).")
-    p.add_argument("queries", help="query table: .csv or .parquet (joint columns, x y z qx qy qz qw, id), "
-                                   "or .jsonl (one scene mapping per line)")
-    p.add_argument("--scene", help="base scene YAML (hand, object, pose, grid, mode); required for CSV/Parquet")
-    p.add_argument("-o", "--output", help="output table (default: QUERIES with .cage.parquet)")
-    p.add_argument("--format", choices=("parquet", "csv"), help="output format (default: from -o, else parquet)")
-    p.add_argument("--resume", action="store_true", help="keep the rows already in the output, check the rest")
-    p.add_argument("--cluster", metavar="ADDRESS", help="a Dask scheduler, e.g. tcp://head:8786 (default: this machine)")
-    p.add_argument("--workers", type=int, help="local worker processes (default: CAGE_ROS_WORKERS or the CPUs, at most 4)")
-    p.add_argument("--chunk-size", type=int, default=4, help="rows per task (default 4)")
-    p.add_argument("--time-budget", type=float, default=DEFAULT_BATCH_TIME_BUDGET,
-                   help=f"seconds one certified row may take (default {DEFAULT_BATCH_TIME_BUDGET})")
-    p.add_argument("--mode", choices=("nominal", "certified"), help="override the scenes' mode")
-    p.add_argument("--orientations", type=int, help="override grid.orientations (72, 576, 4608, 36864)")
-    p.add_argument("--progress", action=argparse_bool(), default=None,
-                   help="progress on stderr (default: when stderr is a terminal)")
+    p = sub.add_parser('batch', help='check a table of queries (CSV, Parquet, JSON Lines) against a base scene',
+                       description='Check every row of a query table against a base scene; '
+                                   'writes one output row per input row (see the README: Batch screening).')
+    p.add_argument('queries', help='query table: .csv or .parquet (joint columns, x y z qx qy qz qw, id), '
+                                   'or .jsonl (one scene mapping per line)')
+    p.add_argument('--scene', help='base scene YAML (hand, object, pose, grid, mode); required for CSV/Parquet')
+    p.add_argument('-o', '--output', help='output table (default: QUERIES with .cage.parquet)')
+    p.add_argument('--format', choices=('parquet', 'csv'), help='output format (default: from -o, else parquet)')
+    p.add_argument('--resume', action='store_true', help='keep the rows already in the output, check the rest')
+    p.add_argument('--cluster', metavar='ADDRESS', help='a Dask scheduler, e.g. tcp://head:8786 (default: this machine)')
+    p.add_argument('--workers', type=int, help='local worker processes (default: CAGE_ROS_WORKERS or the CPUs, at most 4)')
+    p.add_argument('--chunk-size', type=int, default=4, help='rows per task (default 4)')
+    p.add_argument('--time-budget', type=float, default=DEFAULT_BATCH_TIME_BUDGET,
+                   help=f'seconds one certified row may take (default {DEFAULT_BATCH_TIME_BUDGET})')
+    p.add_argument('--mode', choices=('nominal', 'certified'), help="override the scenes' mode")
+    p.add_argument('--orientations', type=int, help='override grid.orientations (72, 576, 4608, 36864)')
+    p.add_argument('--progress', action=argparse_bool(), default=None,
+                   help='progress on stderr (default: when stderr is a terminal)')
     p.set_defaults(func=cmd_batch)
 
 
@@ -793,15 +793,15 @@ def cmd_batch(args) -> int:
     if args.output:
         output = Path(args.output)
     else:
-        suffix = ".cage.csv" if args.format == "csv" else ".cage.parquet"
-        output = queries.with_name(queries.name.rsplit(".", 1)[0] + suffix)
+        suffix = '.cage.csv' if args.format == 'csv' else '.cage.parquet'
+        output = queries.with_name(queries.name.rsplit('.', 1)[0] + suffix)
     summary = run_batch(queries, output, scene=args.scene, output_format_name=args.format,
                         cluster=args.cluster, workers=args.workers, resume=args.resume,
                         chunk_size=args.chunk_size, time_budget=args.time_budget, mode=args.mode,
                         orientations=args.orientations, progress=args.progress)
     print(summary.line())
     if summary.interrupted:
-        print(f"interrupted: {summary.checked + summary.kept} rows are in {summary.output}; "
-              "run the same command with --resume to check the rest", file=sys.stderr)
+        print(f'interrupted: {summary.checked + summary.kept} rows are in {summary.output}; '
+              'run the same command with --resume to check the rest', file=sys.stderr)
         return 130
     return 0

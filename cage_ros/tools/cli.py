@@ -18,38 +18,38 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
+import sys
 
 from .common import Progress, run_scene
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "data" / "examples"
+EXAMPLES = Path(__file__).resolve().parents[1] / 'data' / 'examples'
 
 
 def format_result(result, scene=None) -> str:
     """A short human summary of a :class:`cage_ros.engine.result.CageResult`."""
-    cert = "certified" if result.certified else "not certified"
-    lines = [f"verdict: {result.verdict.name} ({cert}, {result.mode} mode)"]
+    cert = 'certified' if result.certified else 'not certified'
+    lines = [f'verdict: {result.verdict.name} ({cert}, {result.mode} mode)']
     if scene is not None:
-        lines.append(f"object: {scene.obj.source} at {[round(float(v), 6) for v in scene.position]} m")
-    lines.append(f"free components: {result.free_components}")
+        lines.append(f'object: {scene.obj.source} at {[round(float(v), 6) for v in scene.position]} m')
+    lines.append(f'free components: {result.free_components}')
     if result.caged_volume:
-        lines.append(f"caged volume: {result.caged_volume:.3e} m^3")
-    lines.append(f"orientations: {result.orientation_samples} samples, {result.orientations_evaluated} "
-                 f"evaluated (covering radius {result.covering_radius * 57.29577951308232:.2f} deg)")
-    lines.append(f"voxels: {result.voxel_size:g} m in a {result.box_size:g} m box")
+        lines.append(f'caged volume: {result.caged_volume:.3e} m^3')
+    lines.append(f'orientations: {result.orientation_samples} samples, {result.orientations_evaluated} '
+                 f'evaluated (covering radius {result.covering_radius * 57.29577951308232:.2f} deg)')
+    lines.append(f'voxels: {result.voxel_size:g} m in a {result.box_size:g} m box')
     if result.escape_path:
-        lines.append(f"escape path: {len(result.escape_path)} poses")
-    lines.append(f"time: {result.compute_time:.3f} s")
+        lines.append(f'escape path: {len(result.escape_path)} poses')
+    lines.append(f'time: {result.compute_time:.3f} s')
     if result.detail:
-        lines.append(f"detail: {result.detail}")
-    return "\n".join(lines)
+        lines.append(f'detail: {result.detail}')
+    return '\n'.join(lines)
 
 
 def cmd_check(args) -> int:
     from ..model.description import options_from_args
 
-    progress = Progress(f"checking {Path(args.scene).name}", enabled=None if not args.quiet else False)
+    progress = Progress(f'checking {Path(args.scene).name}', enabled=None if not args.quiet else False)
     try:
         scene, result = run_scene(args.scene, args.mode, args.orientations, progress, options_from_args(args))
     finally:
@@ -63,10 +63,10 @@ def cmd_check(args) -> int:
 
 def cmd_demo(args) -> int:
     print("cage_ros demo: the paper's eight-fingered hand (joints 50/40/40/40 deg)\n")
-    for name in ("paper_cube_20mm.yaml", "paper_cube_15mm.yaml"):
+    for name in ('paper_cube_20mm.yaml', 'paper_cube_15mm.yaml'):
         path = EXAMPLES / name
-        print(f"== {name}")
-        progress = Progress("  evaluating orientations")
+        print(f'== {name}')
+        progress = Progress('  evaluating orientations')
         try:
             scene, result = run_scene(path, progress=progress)
         finally:
@@ -78,27 +78,27 @@ def cmd_demo(args) -> int:
 
     available, why = live_demo_available()
     if not available:
-        print(f"(live node demo skipped: {why})")
+        print(f'(live node demo skipped: {why})')
         return 0
     return run_live_demo()
     # --- end live node demo ---
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="cage-ros", description=(
-        "Decide whether a robot hand cages an object (discretised 6-D configuration space)."))
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("check", help="answer the caging query in a scene file")
-    p.add_argument("scene", help="scene YAML file (see README: scene file schema)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
-    p.add_argument("--mode", choices=("nominal", "certified"), help="override the scene's mode")
-    p.add_argument("--orientations", type=int, help="override grid.orientations (72, 576, 4608, 36864)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser = argparse.ArgumentParser(prog='cage-ros', description=(
+        'Decide whether a robot hand cages an object (discretised 6-D configuration space).'))
+    sub = parser.add_subparsers(dest='command', required=True)
+    p = sub.add_parser('check', help='answer the caging query in a scene file')
+    p.add_argument('scene', help='scene YAML file (see README: scene file schema)')
+    p.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
+    p.add_argument('--mode', choices=('nominal', 'certified'), help="override the scene's mode")
+    p.add_argument('--orientations', type=int, help='override grid.orientations (72, 576, 4608, 36864)')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
     from ..model.description import add_arguments
 
     add_arguments(p)  # --package NAME=DIR, --xacro-arg NAME:=VALUE
     p.set_defaults(func=cmd_check)
-    p = sub.add_parser("demo", help="run the paper's two cubes (and the live node demo when ROS is present)")
+    p = sub.add_parser('demo', help="run the paper's two cubes (and the live node demo when ROS is present)")
     p.set_defaults(func=cmd_demo)
     # --- ROS subcommands (issue 4): `call` (cage_ros/ros/call_cli.py), `replay` (cage_ros/ros/replay.py) ---
     from ..ros import call_cli, replay
@@ -127,8 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
 def one_line(text, limit: int = 1000) -> str:
     """An error message on one line (library messages may span several), at most ``limit``
     characters."""
-    line = " ".join(str(text).split())
-    return line if len(line) <= limit else line[:limit - 3] + "..."
+    line = ' '.join(str(text).split())
+    return line if len(line) <= limit else line[:limit - 3] + '...'
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,39 +140,39 @@ def main(argv: list[str] | None = None) -> int:
     """
     import os
 
+    from .batch import BatchError
     from ..engine.objects import ShapeError
     from ..engine.result import QueryError
     from ..model.description import DescriptionError
     from ..model.hand import HandError
     from ..model.scene import SceneError
     from ..ros.replay import BagError
-    from .batch import BatchError
 
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except (SceneError, QueryError, HandError, ShapeError, BagError, BatchError, DescriptionError) as exc:
-        print(f"cage-ros {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        print(f'cage-ros {args.command}: error: {one_line(exc)}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        print('interrupted', file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `cage-ros check … --json | head -1`
         try:
-            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - no flush error at exit
+            sys.stdout = open(os.devnull, 'w')  # noqa: SIM115 - no flush error at exit
         except OSError:
             pass
         return 1
     except MemoryError:
-        print(f"cage-ros {args.command}: error: out of memory", file=sys.stderr)
+        print(f'cage-ros {args.command}: error: out of memory', file=sys.stderr)
         return 1
     except Exception as exc:  # noqa: BLE001 - one line, not a traceback, for a user
-        if os.environ.get("CAGE_ROS_DEBUG"):
+        if os.environ.get('CAGE_ROS_DEBUG'):
             raise
-        print(f"cage-ros {args.command}: internal error: {type(exc).__name__}: {one_line(exc)} "
-              "(set CAGE_ROS_DEBUG=1 to see the traceback)", file=sys.stderr)
+        print(f'cage-ros {args.command}: internal error: {type(exc).__name__}: {one_line(exc)} '
+              '(set CAGE_ROS_DEBUG=1 to see the traceback)', file=sys.stderr)
         return 1
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

@@ -4,8 +4,8 @@ a progress bar and "load a scene file and answer it".  Imports nothing heavy at 
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
+import sys
 
 
 class Progress:
@@ -27,7 +27,7 @@ class Progress:
 
     def close(self) -> None:
         if self.shown:
-            sys.stderr.write("\n")
+            sys.stderr.write('\n')
             sys.stderr.flush()
 
 

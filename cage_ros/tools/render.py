@@ -25,12 +25,12 @@ from ..engine.errors import CageError
 
 MM = 1000.0  # axes are drawn in millimetres
 
-HAND_COLOUR = "#1f3b73"
-OBJECT_COLOUR = "#d62728"
-CAGED_COLOUR = "#2ca02c"
-PATH_COLOUR = "#ff7f0e"
+HAND_COLOUR = '#1f3b73'
+OBJECT_COLOUR = '#d62728'
+CAGED_COLOUR = '#2ca02c'
+PATH_COLOUR = '#ff7f0e'
 #: the viewpoints of the overview picture: (title, kind, axes) — kind '3d' or a 2-D projection
-VIEWS = (("perspective", "3d", None), ("top view (x-y)", "2d", (0, 1)), ("side view (x-z)", "2d", (0, 2)))
+VIEWS = (('perspective', '3d', None), ('top view (x-y)', '2d', (0, 1)), ('side view (x-z)', '2d', (0, 2)))
 
 
 class RenderError(CageError, ValueError):
@@ -96,9 +96,9 @@ def object_edges(obj, position, quaternion) -> list[tuple[np.ndarray, np.ndarray
             w = ring @ r.T + p
             edges += [(w[i], w[i + 1]) for i in range(len(w) - 1)]
         return edges
-    parts = obj.parts if obj.kind != "mesh" else obj.parts[:4000]
+    parts = obj.parts if obj.kind != 'mesh' else obj.parts[:4000]
     edges = []
-    if obj.kind == "mesh":  # one flat triangle per face: draw the triangles' edges
+    if obj.kind == 'mesh':  # one flat triangle per face: draw the triangles' edges
         for part in parts:
             v = part.vertices @ r.T + p
             edges += [(v[i], v[(i + 1) % len(v)]) for i in range(len(v))]
@@ -139,7 +139,7 @@ def _draw_edges(ax, edges, dims, **style) -> None:
         pts = np.stack([a, b]) * MM
         kw = dict(style)
         if not first:
-            kw.pop("label", None)
+            kw.pop('label', None)
         first = False
         if dims is None:
             ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], **kw)
@@ -164,7 +164,7 @@ def render_scene(scene, result, out: str | Path, *, dpi: int = 110, max_points: 
     """Write the overview PNG of ``(scene, result)`` (from :func:`cage_ros.tools.common.run_scene`)."""
     import matplotlib
 
-    matplotlib.use("Agg")
+    matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
     hand = scene.geometry()
@@ -187,45 +187,45 @@ def render_scene(scene, result, out: str | Path, *, dpi: int = 110, max_points: 
     centre, half = (lo + hi) / 2, float(np.max(hi - lo)) / 2 * 1.1 + 1.0
 
     fig = plt.figure(figsize=(15, 5.4))
-    cert = "certified" if result.certified else "not certified"
-    fig.suptitle(f"{result.verdict.name} ({cert}, {result.mode} mode) - {scene.obj.source} at "
+    cert = 'certified' if result.certified else 'not certified'
+    fig.suptitle(f'{result.verdict.name} ({cert}, {result.mode} mode) - {scene.obj.source} at '
                  f"({', '.join(f'{v * MM:.1f}' for v in scene.position)}) mm"
-                 + (f" - {scene.source.name}" if scene.source is not None else ""), fontsize=12)
+                 + (f' - {scene.source.name}' if scene.source is not None else ''), fontsize=12)
     for col, (title, kind, dims) in enumerate(VIEWS):
-        if kind == "3d":
-            ax = fig.add_subplot(1, 3, col + 1, projection="3d")
+        if kind == '3d':
+            ax = fig.add_subplot(1, 3, col + 1, projection='3d')
         else:
             ax = fig.add_subplot(1, 3, col + 1)
-        _draw_edges(ax, lines, dims, color=HAND_COLOUR, linewidth=2.2, label="hand")
+        _draw_edges(ax, lines, dims, color=HAND_COLOUR, linewidth=2.2, label='hand')
         _draw_edges(ax, solids, dims, color=HAND_COLOUR, linewidth=1.0, alpha=0.6,
-                    label=None if lines else "hand")
+                    label=None if lines else 'hand')
         _draw_spheres(ax, hand.spheres, dims)
         if caged is not None and len(caged):
             c = caged * MM
             if dims is None:
                 ax.scatter(c[:, 0], c[:, 1], c[:, 2], s=2, color=CAGED_COLOUR, alpha=0.15,
-                           depthshade=False, label=f"caged region ({len(result.caged_voxels)} voxels)")
+                           depthshade=False, label=f'caged region ({len(result.caged_voxels)} voxels)')
             else:
-                ax.scatter(c[:, dims[0]], c[:, dims[1]], s=9, color=CAGED_COLOUR, alpha=0.06, marker="s",
-                           linewidths=0, label=f"caged region ({len(result.caged_voxels)} voxels)")
-        _draw_edges(ax, obj_edges, dims, color=OBJECT_COLOUR, linewidth=1.6, label="object")
+                ax.scatter(c[:, dims[0]], c[:, dims[1]], s=9, color=CAGED_COLOUR, alpha=0.06, marker='s',
+                           linewidths=0, label=f'caged region ({len(result.caged_voxels)} voxels)')
+        _draw_edges(ax, obj_edges, dims, color=OBJECT_COLOUR, linewidth=1.6, label='object')
         for g in ghosts:
             _draw_edges(ax, g, dims, color=PATH_COLOUR, linewidth=0.8, alpha=0.6)
         if len(path_points):
             p = path_points * MM
             if dims is None:
-                ax.plot(p[:, 0], p[:, 1], p[:, 2], "-o", color=PATH_COLOUR, markersize=3, linewidth=2,
-                        label=f"escape path ({len(path)} poses)")
+                ax.plot(p[:, 0], p[:, 1], p[:, 2], '-o', color=PATH_COLOUR, markersize=3, linewidth=2,
+                        label=f'escape path ({len(path)} poses)')
             else:
-                ax.plot(p[:, dims[0]], p[:, dims[1]], "-o", color=PATH_COLOUR, markersize=3, linewidth=2,
-                        label=f"escape path ({len(path)} poses)")
-        names = "xyz"
+                ax.plot(p[:, dims[0]], p[:, dims[1]], '-o', color=PATH_COLOUR, markersize=3, linewidth=2,
+                        label=f'escape path ({len(path)} poses)')
+        names = 'xyz'
         if dims is None:
             for setter, i in ((ax.set_xlim, 0), (ax.set_ylim, 1), (ax.set_zlim, 2)):
                 setter(centre[i] - half, centre[i] + half)
-            ax.set_xlabel("x [mm]")
-            ax.set_ylabel("y [mm]")
-            ax.set_zlabel("z [mm]")
+            ax.set_xlabel('x [mm]')
+            ax.set_ylabel('y [mm]')
+            ax.set_zlabel('z [mm]')
             ax.view_init(elev=28, azim=-55)
             try:
                 ax.set_box_aspect((1, 1, 1))
@@ -234,14 +234,14 @@ def render_scene(scene, result, out: str | Path, *, dpi: int = 110, max_points: 
         else:
             ax.set_xlim(centre[dims[0]] - half, centre[dims[0]] + half)
             ax.set_ylim(centre[dims[1]] - half, centre[dims[1]] + half)
-            ax.set_aspect("equal")
-            ax.set_xlabel(f"{names[dims[0]]} [mm]")
-            ax.set_ylabel(f"{names[dims[1]]} [mm]")
+            ax.set_aspect('equal')
+            ax.set_xlabel(f'{names[dims[0]]} [mm]')
+            ax.set_ylabel(f'{names[dims[1]]} [mm]')
             ax.grid(True, linewidth=0.3)
         ax.set_title(title, fontsize=10)
         if col == 0:
-            leg = ax.legend(loc="upper left", fontsize=8)
-            for h in getattr(leg, "legend_handles", getattr(leg, "legendHandles", [])):
+            leg = ax.legend(loc='upper left', fontsize=8)
+            for h in getattr(leg, 'legend_handles', getattr(leg, 'legendHandles', [])):
                 try:
                     h.set_alpha(1.0)
                 except AttributeError:
@@ -260,16 +260,16 @@ def render_scene(scene, result, out: str | Path, *, dpi: int = 110, max_points: 
 
 def parse_slice(spec: str) -> float:
     """``'z=0.015'`` → 0.015 (metres).  Only horizontal cuts (z) are supported."""
-    text = str(spec).strip().replace(" ", "")
-    axis, sep, value = text.partition("=")
-    if not sep or axis.lower() != "z":
-        raise RenderError(f"--slice must look like z=0.015 (metres), got {spec!r}")
+    text = str(spec).strip().replace(' ', '')
+    axis, sep, value = text.partition('=')
+    if not sep or axis.lower() != 'z':
+        raise RenderError(f'--slice must look like z=0.015 (metres), got {spec!r}')
     try:
         z = float(value)
     except ValueError:
-        raise RenderError(f"--slice height must be a number in metres, got {value!r}") from None
+        raise RenderError(f'--slice height must be a number in metres, got {value!r}') from None
     if not np.isfinite(z):
-        raise RenderError(f"--slice height must be finite, got {value!r}")
+        raise RenderError(f'--slice height must be finite, got {value!r}')
     return z
 
 
@@ -290,8 +290,8 @@ def slice_labels(scene, z: float):
     grid = make_voxel_grid(hand, scene.obj, scene.grid)
     k = int(np.floor((z - grid.origin[2]) / grid.voxel_size))
     if not 0 <= k < grid.shape[2]:
-        raise RenderError(f"--slice z={z} m is outside the position box "
-                          f"[{grid.origin[2]:.4f}, {grid.upper[2]:.4f}] m")
+        raise RenderError(f'--slice z={z} m is outside the position box '
+                          f'[{grid.origin[2]:.4f}, {grid.upper[2]:.4f}] m')
     blocked = rasterize(hand, scene.obj, quat_to_matrix(scene.orientation), grid)
     try:
         import cc3d
@@ -315,7 +315,7 @@ def render_slice(scene, result, z: float, out: str | Path, *, dpi: int = 110) ->
     """Write the 2-D slice PNG at height ``z`` (metres) through the start orientation."""
     import matplotlib
 
-    matplotlib.use("Agg")
+    matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
@@ -326,39 +326,39 @@ def render_slice(scene, result, z: float, out: str | Path, *, dpi: int = 110) ->
     for i, lab in enumerate(present, start=1):
         compact[labels == lab] = i
     n = len(present)
-    base = plt.get_cmap("tab10")
+    base = plt.get_cmap('tab10')
     colours = [(0.55, 0.55, 0.55, 1.0)] + [base(i % 10) for i in range(n)]
     cmap = ListedColormap(colours)
 
     ext = [grid.origin[0] * MM, grid.upper[0] * MM, grid.origin[1] * MM, grid.upper[1] * MM]
     fig, ax = plt.subplots(figsize=(7.5, 7))
-    ax.imshow(compact.T, origin="lower", extent=ext, cmap=cmap, vmin=-0.5, vmax=n + 0.5,
-              interpolation="nearest")
+    ax.imshow(compact.T, origin='lower', extent=ext, cmap=cmap, vmin=-0.5, vmax=n + 0.5,
+              interpolation='nearest')
     # the hand's segments, projected, for orientation
     lines, solids = hand_segments(scene.geometry())
-    _draw_edges(ax, lines, (0, 1), color="black", linewidth=0.8, alpha=0.5)
+    _draw_edges(ax, lines, (0, 1), color='black', linewidth=0.8, alpha=0.5)
     _draw_edges(ax, object_edges(scene.obj, scene.position, scene.orientation), (0, 1),
-                color=OBJECT_COLOUR, linewidth=1.0, linestyle="--")
-    ax.plot(scene.position[0] * MM, scene.position[1] * MM, "*", color="white", markeredgecolor="black",
-            markersize=14, label="start position")
+                color=OBJECT_COLOUR, linewidth=1.0, linestyle='--')
+    ax.plot(scene.position[0] * MM, scene.position[1] * MM, '*', color='white', markeredgecolor='black',
+            markersize=14, label='start position')
     zc = grid.axis_centres(2)[k]
     if start_label is None:
-        start_note = "start position outside the box"
+        start_note = 'start position outside the box'
     elif start_label == 0:
-        start_note = "start voxel blocked at this orientation"
+        start_note = 'start voxel blocked at this orientation'
     else:
-        where = ("reaches the box boundary" if start_escapes else "stays inside the hand")
-        start_note = f"start component {where} at this orientation"
+        where = ('reaches the box boundary' if start_escapes else 'stays inside the hand')
+        start_note = f'start component {where} at this orientation'
         if start_label in present:
-            start_note += f" (colour {int(np.searchsorted(present, start_label)) + 1} here)"
-    ax.set_title(f"C-space slice at z = {zc * MM:.1f} mm, start orientation "
-                 f"{np.round(scene.orientation, 3).tolist()}\n"
-                 f"{n} free component(s) in this cut, coloured by 3-D component; grey: blocked\n"
-                 f"{start_note}; overall verdict {result.verdict.name}"
+            start_note += f' (colour {int(np.searchsorted(present, start_label)) + 1} here)'
+    ax.set_title(f'C-space slice at z = {zc * MM:.1f} mm, start orientation '
+                 f'{np.round(scene.orientation, 3).tolist()}\n'
+                 f'{n} free component(s) in this cut, coloured by 3-D component; grey: blocked\n'
+                 f'{start_note}; overall verdict {result.verdict.name}'
                  f" ({'certified' if result.certified else 'not certified'})", fontsize=9)
-    ax.set_xlabel("x [mm] (object reference point)")
-    ax.set_ylabel("y [mm]")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_xlabel('x [mm] (object reference point)')
+    ax.set_ylabel('y [mm]')
+    ax.legend(loc='upper right', fontsize=8)
     fig.tight_layout()
     out = Path(out)
     fig.savefig(out, dpi=dpi)
@@ -386,8 +386,8 @@ def cmd_render(args) -> int:
             raise SceneError(str(exc)) from None
     out = Path(args.output)
     if not out.parent.is_dir():
-        raise SceneError(f"output directory does not exist: {out.parent}")
-    progress = Progress(f"checking {Path(args.scene).name}", enabled=None if not args.quiet else False)
+        raise SceneError(f'output directory does not exist: {out.parent}')
+    progress = Progress(f'checking {Path(args.scene).name}', enabled=None if not args.quiet else False)
     try:
         scene, result = run_scene(args.scene, args.mode, args.orientations, progress,
                                   options_from_args(args))
@@ -400,21 +400,21 @@ def cmd_render(args) -> int:
             render_slice(scene, result, z, out)
     except RenderError as exc:
         raise SceneError(str(exc)) from None
-    cert = "certified" if result.certified else "not certified"
-    print(f"{result.verdict.name} ({cert}): wrote {out}", file=sys.stdout)
+    cert = 'certified' if result.certified else 'not certified'
+    print(f'{result.verdict.name} ({cert}): wrote {out}', file=sys.stdout)
     return 0
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register ``cage-ros render`` on the subparsers ``sub`` of :func:`cage_ros.tools.cli.build_parser`."""
-    p = sub.add_parser("render", help="draw the hand, the object, the caged region and the escape path to a PNG")
-    p.add_argument("scene", help="scene YAML file (see README: scene file schema)")
-    p.add_argument("-o", "--output", required=True, help="the PNG to write")
-    p.add_argument("--mode", choices=("nominal", "certified"), help="override the scene's mode")
-    p.add_argument("--orientations", type=int, help="override grid.orientations (72, 576, 4608, 36864)")
-    p.add_argument("--slice", metavar="z=Z", help="instead: a 2-D cut at height Z (metres) through the start "
+    p = sub.add_parser('render', help='draw the hand, the object, the caged region and the escape path to a PNG')
+    p.add_argument('scene', help='scene YAML file (see README: scene file schema)')
+    p.add_argument('-o', '--output', required=True, help='the PNG to write')
+    p.add_argument('--mode', choices=('nominal', 'certified'), help="override the scene's mode")
+    p.add_argument('--orientations', type=int, help='override grid.orientations (72, 576, 4608, 36864)')
+    p.add_argument('--slice', metavar='z=Z', help='instead: a 2-D cut at height Z (metres) through the start '
                    "orientation's C-space slice, free components coloured by component")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
     from ..model.description import add_arguments
 
     add_arguments(p)  # --package NAME=DIR, --xacro-arg NAME:=VALUE

@@ -5,31 +5,30 @@ from __future__ import annotations
 import gc
 import threading
 
-import numpy as np
-
 from cage_ros.engine.cache import Cache, identity
+import numpy as np
 
 
 def test_least_recently_used_goes_first_when_over_the_count():
     c = Cache(max_items=2)
-    c.put("a", 1)
-    c.put("b", 2)
-    assert c.get("a") == 1  # a is now the most recent
-    c.put("c", 3)
-    assert (c.get("a"), c.get("b"), c.get("c")) == (1, None, 3)
+    c.put('a', 1)
+    c.put('b', 2)
+    assert c.get('a') == 1  # a is now the most recent
+    c.put('c', 3)
+    assert (c.get('a'), c.get('b'), c.get('c')) == (1, None, 3)
     assert len(c) == 2
 
 
 def test_bounded_in_bytes_with_growth_in_place():
     c = Cache(max_bytes=100)
-    c.put("a", "A", 40)
-    c.put("b", "B", 40)
-    c.put("huge", "H", 101)  # larger than the whole bound: not kept
-    assert c.get("huge") is None and c.nbytes == 80
-    c.resize("a", 70)  # a grew: the least recent (a itself is older than b) goes
-    assert c.get("a") is None and c.get("b") == "B" and c.nbytes == 40
-    c.put("b", "B2", 10)  # replacing an entry replaces its size
-    assert c.nbytes == 10 and c.get("b") == "B2"
+    c.put('a', 'A', 40)
+    c.put('b', 'B', 40)
+    c.put('huge', 'H', 101)  # larger than the whole bound: not kept
+    assert c.get('huge') is None and c.nbytes == 80
+    c.resize('a', 70)  # a grew: the least recent (a itself is older than b) goes
+    assert c.get('a') is None and c.get('b') == 'B' and c.nbytes == 40
+    c.put('b', 'B2', 10)  # replacing an entry replaces its size
+    assert c.nbytes == 10 and c.get('b') == 'B2'
     c.clear()
     assert len(c) == 0 and c.nbytes == 0
 
@@ -37,8 +36,8 @@ def test_bounded_in_bytes_with_growth_in_place():
 def test_identity_keys_match_only_the_same_objects_and_keep_them_alive():
     a, b = np.zeros(3), np.zeros(3)  # equal values, different objects; not hashable by value
     c = Cache()
-    c.put((identity(a), 1), "for a")
-    assert c.get((identity(a), 1)) == "for a"
+    c.put((identity(a), 1), 'for a')
+    assert c.get((identity(a), 1)) == 'for a'
     assert c.get((identity(b), 1)) is None
     # the key holds the object: its id cannot be handed to a new object while it is cached
     key_id = id(a)

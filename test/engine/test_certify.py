@@ -10,17 +10,16 @@ separating-axis tests, inflated by the largest motion between samples).
 import math
 import time
 
-import numpy as np
-import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
 from cage_ros.engine import objects
 from cage_ros.engine.escape import verify_path
 from cage_ros.engine.query import check_cage
 from cage_ros.engine.result import GridSpec, Verdict
 from cage_ros.model.hand import Hand
 from escape_oracle import check_path, paper_hand_scene
+from hypothesis import given, HealthCheck, settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
 
 START = np.array([0.0, 0.0, 0.015])
 ID = np.array([0.0, 0.0, 0.0, 1.0])
@@ -31,13 +30,13 @@ GAP = 2 * LINK2_RADIUS * math.sin(math.pi / 8)
 TIMINGS: dict = {}
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def paper():
     return Hand.paper().geometry()
 
 
 def certified(hand, obj, position=START, orientation=ID, grid=GridSpec(), **kw):
-    return check_cage(hand, obj, position, orientation, grid=grid, mode="certified", **kw)
+    return check_cage(hand, obj, position, orientation, grid=grid, mode='certified', **kw)
 
 
 def assert_path_checked(result, scene, start=(START, ID)):
@@ -45,12 +44,12 @@ def assert_path_checked(result, scene, start=(START, ID)):
     path = result.escape_path
     assert len(path) >= 2
     assert np.array_equal(path[0][0], start[0])
-    why = ""
+    why = ''
     for spacing in (2e-5, 2e-6, 2e-7):  # a path that grazes an obstacle needs fine samples
         ok, why = check_path(scene, path, start=start, spacing=spacing)
         if ok:
             return
-    pytest.fail(f"the independent check rejects the escape path: {why}")
+    pytest.fail(f'the independent check rejects the escape path: {why}')
 
 
 def scene_for(obj, angles=(50.0, 40.0, 40.0, 40.0)):
@@ -77,28 +76,28 @@ def test_paper_15mm_cube_is_certified_escapes_by_default(paper):
     cube = objects.box([0.015] * 3)
     t = time.perf_counter()
     r = certified(paper, cube)
-    TIMINGS["15 mm cube"] = time.perf_counter() - t
+    TIMINGS['15 mm cube'] = time.perf_counter() - t
     assert r.verdict == Verdict.ESCAPES and r.certified, r.detail
-    assert r.detail.startswith("certified:")
+    assert r.detail.startswith('certified:')
     assert verify_path(paper, cube, r.escape_path, start=(START, ID))[0]
     assert_path_checked(r, scene_for(cube))
     d = r.to_dict()
-    assert len(d["escape_path"]) == len(r.escape_path)
+    assert len(d['escape_path']) == len(r.escape_path)
 
 
 def test_paper_20mm_cube_is_certified_caged_by_default(paper):
     t = time.perf_counter()
     r = certified(paper, objects.box([0.020] * 3))
-    TIMINGS["20 mm cube"] = time.perf_counter() - t
+    TIMINGS['20 mm cube'] = time.perf_counter() - t
     assert r.verdict == Verdict.CAGED and r.certified, r.detail
     assert r.caged_volume > 0 and r.escape_path == []
 
 
 def test_the_paper_cases_are_fast():
     # a few seconds on this machine; generous bound for slower ones
-    assert TIMINGS, "run with the two tests above"
+    assert TIMINGS, 'run with the two tests above'
     for name, seconds in TIMINGS.items():
-        assert seconds < 20, f"{name}: {seconds:.1f} s"
+        assert seconds < 20, f'{name}: {seconds:.1f} s'
 
 
 # ------------------------------------------------------------------ cube sweep
@@ -106,11 +105,11 @@ def test_the_paper_cases_are_fast():
 SWEEP = [0.010, 0.013, 0.015, 0.0155, 0.016, 0.0165, 0.0167, 0.017, 0.0175, 0.018, 0.020, 0.022]
 
 
-@pytest.mark.parametrize("edge", SWEEP)
+@pytest.mark.parametrize('edge', SWEEP)
 def test_cube_sweep_never_contradicts_the_gap(paper, edge):
     cube = objects.box([edge] * 3)
     r = certified(paper, cube, time_budget=12.0)
-    print(f"cube {edge * 1000:g} mm: {r.verdict.name} in {r.compute_time:.1f} s")
+    print(f'cube {edge * 1000:g} mm: {r.verdict.name} in {r.compute_time:.1f} s')
     if edge <= 0.0155:
         assert not (r.verdict == Verdict.CAGED and r.certified), r.detail
     if edge >= 0.0175:
@@ -136,13 +135,13 @@ def test_cube_sweep_never_contradicts_the_gap(paper, edge):
 SPHERE_PASS = GAP / 2
 
 
-@pytest.mark.parametrize("offset, expected", [
+@pytest.mark.parametrize('offset, expected', [
     (-0.003, Verdict.ESCAPES), (-0.0005, Verdict.ESCAPES), (+0.0005, Verdict.CAGED),
     (+0.002, Verdict.CAGED), (-0.0001, None), (+0.0001, None)])
 def test_spheres_on_both_sides_of_the_passing_size(paper, offset, expected):
     ball = objects.sphere([SPHERE_PASS + offset])
     r = certified(paper, ball, time_budget=12.0)
-    print(f"sphere r = {ball.radius * 1000:.4f} mm: {r.verdict.name} in {r.compute_time:.1f} s")
+    print(f'sphere r = {ball.radius * 1000:.4f} mm: {r.verdict.name} in {r.compute_time:.1f} s')
     if expected is not None:
         assert r.verdict == expected and r.certified, r.detail
     elif offset < 0:
@@ -156,14 +155,14 @@ def test_spheres_on_both_sides_of_the_passing_size(paper, offset, expected):
 # ------------------------------------------------------------------ random scenes
 
 def _nominal(hand, obj, position, grid):
-    return check_cage(hand, obj, position, ID, grid=grid, mode="nominal")
+    return check_cage(hand, obj, position, ID, grid=grid, mode='nominal')
 
 
 @settings(max_examples=8, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(st.lists(st.floats(35.0, 60.0), min_size=4, max_size=4),
        st.lists(st.floats(-6.0, 6.0), min_size=32, max_size=32),
-       st.sampled_from(["box", "sphere"]),
+       st.sampled_from(['box', 'sphere']),
        st.lists(st.floats(0.008, 0.022), min_size=3, max_size=3),
        st.floats(0.012, 0.020), st.sampled_from([72, 576]))
 def test_random_postures_certified_verdicts_hold_up(angles, jitter, kind, dims, z, n_orient):
@@ -178,16 +177,16 @@ def test_random_postures_certified_verdicts_hold_up(angles, jitter, kind, dims, 
     seen on a loaded machine, where the time-limited proof steps take other routes."""
     hand = Hand.paper()
     per_finger = np.asarray(angles)[None, :] + np.asarray(jitter).reshape(8, 4)
-    joints = {f"finger{f}_joint{j + 1}": math.radians(per_finger[f, j]) for f in range(8) for j in range(4)}
+    joints = {f'finger{f}_joint{j + 1}': math.radians(per_finger[f, j]) for f in range(8) for j in range(4)}
     geometry = hand.geometry(joints)
-    obj = objects.box(dims) if kind == "box" else objects.sphere([dims[0] / 2])
+    obj = objects.box(dims) if kind == 'box' else objects.sphere([dims[0] / 2])
     position = np.array([0.0, 0.0, z])
     coarse = GridSpec(voxel_size=0.002, orientations=n_orient)
     r = certified(geometry, obj, position, grid=coarse, time_budget=6.0)
     if r.verdict == Verdict.IN_COLLISION:
         return
     fine = _nominal(geometry, obj, position, GridSpec(voxel_size=0.001, orientations=576))
-    print(f"{kind} {np.round(dims, 4)} z={z:.3f}: certified {r.verdict.name}, fine nominal {fine.verdict.name}")
+    print(f'{kind} {np.round(dims, 4)} z={z:.3f}: certified {r.verdict.name}, fine nominal {fine.verdict.name}')
     if r.verdict == Verdict.ESCAPES:
         assert r.certified
         assert_path_checked(r, scene_for(obj, per_finger), start=(position, ID))
@@ -217,7 +216,7 @@ def test_ball_test_blocks_only_fully_covered_voxels(paper):
         if inside:
             dxy = 0.0
         else:
-            t = np.clip(np.einsum("ij,ij->i", xy - edges[:, 0], e) / np.einsum("ij,ij->i", e, e), 0, 1)
+            t = np.clip(np.einsum('ij,ij->i', xy - edges[:, 0], e) / np.einsum('ij,ij->i', e, e), 0, 1)
             dxy = float(np.min(np.linalg.norm(xy - (edges[:, 0] + t[:, None] * e), axis=1)))
         dz = max(abs(float(p[2])) - 0.001, 0.0)
         return math.hypot(dxy, dz)
@@ -288,6 +287,6 @@ def test_polytope_proof_stops_at_its_deadline(paper):
     ok, _, _, note, guide = polytope_proof(paper, obj, vgrid, red, start, ID,
                                            deadline=time.perf_counter() - 1.0)
     assert not ok and guide is None
-    assert note.startswith("time budget spent (0 of ")
+    assert note.startswith('time budget spent (0 of ')
     ok, _, _, note, _ = polytope_proof(paper, obj, vgrid, red, start, ID, deadline=None)
-    assert "time budget" not in note  # without a deadline it runs to its verdict
+    assert 'time budget' not in note  # without a deadline it runs to its verdict

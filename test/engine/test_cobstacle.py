@@ -5,16 +5,20 @@ independently (test/independent.py: a linear programme on convex hulls, Liang–
 clipping), so a wrong candidate normal or support value cannot go unnoticed.
 """
 
+from cage_ros.engine import objects
+from cage_ros.engine.cobstacle import point_in_collision, rasterize, VoxelGrid
+from cage_ros.engine.geometry import (
+    ConvexPiece,
+    HandGeometry,
+    minkowski_halfspaces,
+    point_piece_distance,
+    point_triangle_distance,
+)
+from cage_ros.engine.rotations import quat_to_matrix
+from independent import convex_overlap, segment_box_overlap
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from cage_ros.engine import objects
-from cage_ros.engine.cobstacle import VoxelGrid, point_in_collision, rasterize
-from cage_ros.engine.geometry import (ConvexPiece, HandGeometry, minkowski_halfspaces, point_piece_distance,
-                                      point_triangle_distance)
-from cage_ros.engine.rotations import quat_to_matrix
-from independent import convex_overlap, segment_box_overlap
 
 RNG = np.random.default_rng(20261214)
 
@@ -37,7 +41,7 @@ def test_convex_piece_degenerate_cases():
         ConvexPiece.from_points(np.zeros((0, 3)))
 
 
-@pytest.mark.parametrize("trial", range(6))
+@pytest.mark.parametrize('trial', range(6))
 def test_minkowski_halfspaces_agree_with_independent_overlap(trial):
     """x is in piece ⊕ (−R·part) exactly when the part placed at x meets the piece."""
     rng = np.random.default_rng(trial)
@@ -50,7 +54,7 @@ def test_minkowski_halfspaces_agree_with_independent_overlap(trial):
     for x in rng.normal(size=(150, 3)) * 0.012:
         inside = bool(np.all(n @ x <= h))
         placed = part.vertices @ r.T + x
-        assert inside == convex_overlap(piece.vertices, placed), f"disagree at x={x}"
+        assert inside == convex_overlap(piece.vertices, placed), f'disagree at x={x}'
         agree += 1
     assert agree == 150
 
@@ -102,12 +106,12 @@ def _scene():
     return HandGeometry(pieces, np.array([[0.0, -0.012, 0.004, 0.003]]))
 
 
-@pytest.mark.parametrize("shape", ["box", "cylinder", "cone", "sphere"])
+@pytest.mark.parametrize('shape', ['box', 'cylinder', 'cone', 'sphere'])
 def test_rasterize_equals_exact_point_test(shape):
     """Every voxel's classification is the exact test at its centre."""
     hand = _scene()
-    obj = {"box": objects.box([0.010, 0.006, 0.004]), "cylinder": objects.cylinder([0.008, 0.003]),
-           "cone": objects.cone([0.008, 0.004]), "sphere": objects.sphere([0.004])}[shape]
+    obj = {'box': objects.box([0.010, 0.006, 0.004]), 'cylinder': objects.cylinder([0.008, 0.003]),
+           'cone': objects.cone([0.008, 0.004]), 'sphere': objects.sphere([0.004])}[shape]
     grid = VoxelGrid.cube([0, 0, 0], 0.04, 0.001)
     r = random_rotation(7)
     blocked = rasterize(hand, obj, r, grid)
@@ -147,15 +151,15 @@ def test_mesh_object_fills_its_interior(tmp_path):
     """A robot segment entirely inside a hollow-looking mesh cube still collides."""
     import trimesh
 
-    path = tmp_path / "cube.stl"
+    path = tmp_path / 'cube.stl'
     trimesh.creation.box(extents=[0.02, 0.02, 0.02]).export(path)
     obj = objects.mesh(path)
-    assert obj.kind == "mesh" and obj.inradius == pytest.approx(0.01)
+    assert obj.kind == 'mesh' and obj.inradius == pytest.approx(0.01)
     hand = HandGeometry((ConvexPiece.segment([-0.002, 0, 0], [0.002, 0, 0]),))
     grid = VoxelGrid.cube([0, 0, 0], 0.04, 0.001)
     blocked = rasterize(hand, obj, np.eye(3), grid)
     centre = grid.index_of([0.0003, 0.0003, 0.0003])
-    assert blocked[centre], "the segment is inside the cube: the centre position must be blocked"
+    assert blocked[centre], 'the segment is inside the cube: the centre position must be blocked'
     assert point_in_collision(hand, obj, [0.0, 0.0, 0.0], np.eye(3))
     # and it agrees with the box primitive of the same size everywhere
     same = rasterize(hand, objects.box([0.02, 0.02, 0.02]), np.eye(3), grid)

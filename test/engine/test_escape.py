@@ -8,18 +8,26 @@ accepts, the oracle must accept too.
 
 import math
 
-import numpy as np
-import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
 from cage_ros.engine import objects
-from cage_ros.engine.escape import (CONTACT_TOL, clearance, clearance_field, local_grid, rotation_is_free,
-                                    translation_is_free, verify_path, verify_step, widest_path)
+from cage_ros.engine.escape import (
+    clearance,
+    clearance_field,
+    CONTACT_TOL,
+    local_grid,
+    rotation_is_free,
+    translation_is_free,
+    verify_path,
+    verify_step,
+    widest_path,
+)
 from cage_ros.engine.geometry import ConvexPiece, HandGeometry
 from cage_ros.engine.rotations import quat_to_matrix, rotation_angle, slerp
 from cage_ros.model.hand import Hand
 from escape_oracle import check_path, paper_hand_scene
+from hypothesis import given, HealthCheck, settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
 
 ID = np.array([0.0, 0.0, 0.0, 1.0])
 
@@ -35,7 +43,7 @@ def axis_quat(axis, deg):
     return np.concatenate([axis * math.sin(a / 2), [math.cos(a / 2)]])
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def paper():
     return Hand.paper().geometry()
 
@@ -47,11 +55,11 @@ def one_segment(a, b, under=0.0):
 
 def oracle_ok(scene, path, start=None, require_exit=True):
     """The oracle at decreasing sample spacing (a near-contact path needs a fine one)."""
-    why = ""
+    why = ''
     for spacing in (2e-5, 2e-6, 2e-7):
         ok, why = check_path(scene, path, start=start, spacing=spacing, require_exit=require_exit)
         if ok:
-            return True, ""
+            return True, ''
     return False, why
 
 
@@ -94,19 +102,19 @@ def test_verify_path_rejects_malformed_paths(paper):
     assert verify_path(paper, cube, [start])[0] is False
     # position and orientation change in one step
     ok, why = verify_path(paper, cube, [start, (far[0], yaw(10))])
-    assert not ok and "at once" in why
+    assert not ok and 'at once' in why
     # a non-unit quaternion
     ok, why = verify_path(paper, cube, [start, (start[0], ID * 1.01)])
-    assert not ok and "non-unit" in why
+    assert not ok and 'non-unit' in why
     # last pose inside the hand's bounding box
     ok, why = verify_path(paper, cube, [start, (np.array([0.0, 0.0, 0.02]), ID)])
-    assert not ok and "bounding box" in why
+    assert not ok and 'bounding box' in why
     # not from the given start pose
     ok, why = verify_path(paper, cube, [out, (np.array([0.0, 0.0, 0.1]), ID)], start=start)
-    assert not ok and "start" in why
+    assert not ok and 'start' in why
     # through the fingers: collides
     ok, why = verify_path(paper, cube, [start, far])
-    assert not ok and "collides" in why
+    assert not ok and 'collides' in why
     del out
 
 
@@ -122,7 +130,7 @@ def test_first_pose_inside_a_closed_mesh_is_rejected():
     path = [(np.zeros(3), ID), (np.array([0.0, 0.0, 0.2]), ID)]
     assert clearance(hand, mesh, np.zeros(3), np.eye(3)) > 0.005  # surfaces far apart
     ok, why = verify_path(hand, mesh, path)
-    assert not ok and "first pose" in why
+    assert not ok and 'first pose' in why
 
 
 def test_under_approximation_is_demanded_as_clearance():
@@ -229,6 +237,6 @@ def test_whatever_the_engine_accepts_the_oracle_accepts(x, y, z, ax, ay, az, deg
         step = [(p0, q0), (p0 + [dx, dy, dz], q0)]
     if clearance(hand, cube, p0, quat_to_matrix(q0)) <= CONTACT_TOL:
         return
-    if verify_step(hand, cube, *step) == "":
+    if verify_step(hand, cube, *step) == '':
         ok, why = oracle_ok(scene, step, require_exit=False)
         assert ok, why

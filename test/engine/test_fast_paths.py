@@ -13,14 +13,15 @@
 
 import math
 
-import numpy as np
-import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
 from cage_ros.engine import objects, orientations
 from cage_ros.engine.clearance import pair_table
-from cage_ros.engine.escape import EscapePlanner, _segment_hits_polytope, node_chain, pair_halfspaces, verify_path
+from cage_ros.engine.escape import (
+    _segment_hits_polytope,
+    EscapePlanner,
+    node_chain,
+    pair_halfspaces,
+    verify_path,
+)
 from cage_ros.engine.geometry import ConvexPiece, HandGeometry
 from cage_ros.engine.nominal import clear_cache, evaluate_all, slice_store
 from cage_ros.engine.query import check_cage, plan_query
@@ -28,12 +29,16 @@ from cage_ros.engine.result import GridSpec, Verdict
 from cage_ros.engine.rotations import quat_to_matrix
 from cage_ros.model.hand import Hand
 from escape_oracle import check_path, paper_hand_scene
+from hypothesis import given, HealthCheck, settings
+from hypothesis import strategies as st
+import numpy as np
+import pytest
 
 ID = np.array([0.0, 0.0, 0.0, 1.0])
 START = np.array([0.0, 0.0, 0.015])
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def paper():
     return Hand.paper().geometry()
 
@@ -56,8 +61,8 @@ def mixed_hand(rng):
     return HandGeometry(tuple(pieces))
 
 
-OBJECTS = [objects.box([0.015, 0.01, 0.02]), objects.from_name("cylinder", (0.02, 0.006)),
-           objects.from_name("cone", (0.02, 0.008))]
+OBJECTS = [objects.box([0.015, 0.01, 0.02]), objects.from_name('cylinder', (0.02, 0.006)),
+           objects.from_name('cone', (0.02, 0.008))]
 
 
 @settings(max_examples=30, deadline=None)
@@ -160,7 +165,7 @@ def test_ensure_stops_between_batches_and_keeps_what_it_computed(paper):
     def check():
         seen.append(store.evaluated)
         if len(seen) > 1:
-            raise TimeoutError("stop")
+            raise TimeoutError('stop')
 
     with pytest.raises(TimeoutError):
         store.ensure(range(plan.reduced.n), check=check)
@@ -180,7 +185,7 @@ def test_straight_exit_of_an_open_hand_passes_the_oracle():
     assert verify_path(open_hand, cube, path, start=(START, ID))[0]
     r = check_cage(open_hand, cube, START, ID, grid=GridSpec(voxel_size=0.001, orientations=4608))
     assert r.verdict == Verdict.ESCAPES and r.certified and r.orientations_evaluated == 0, r.detail
-    assert "straight translation" in r.detail
+    assert 'straight translation' in r.detail
 
 
 def test_no_straight_exit_where_the_cube_is_caged(paper):
@@ -188,9 +193,9 @@ def test_no_straight_exit_where_the_cube_is_caged(paper):
     assert EscapePlanner(paper, cube, START, ID, 0.001, 0.0, math.inf).straight_exit() is None
 
 
-@pytest.mark.parametrize("angles", [(25.0, 20.0, 20.0, 20.0), (40.0, 30.0, 30.0, 30.0)])
+@pytest.mark.parametrize('angles', [(25.0, 20.0, 20.0, 20.0), (40.0, 30.0, 30.0, 30.0)])
 def test_straight_exits_pass_the_independent_oracle(angles):
-    joints = {f"finger{f}_joint{j + 1}": math.radians(angles[j]) for f in range(8) for j in range(4)}
+    joints = {f'finger{f}_joint{j + 1}': math.radians(angles[j]) for f in range(8) for j in range(4)}
     hand = Hand.paper().geometry(joints)
     cube = objects.box([0.012] * 3)
     path = EscapePlanner(hand, cube, START, ID, 0.001, 0.0, math.inf).straight_exit()
@@ -203,22 +208,22 @@ def test_straight_exits_pass_the_independent_oracle(angles):
 # ------------------------------------------------------------------ laziness on the paper's case
 
 
-@pytest.mark.parametrize("n", [576, 4608])
+@pytest.mark.parametrize('n', [576, 4608])
 def test_certified_escape_of_the_15mm_cube_evaluates_part_of_the_grid(paper, n, monkeypatch):
     """The lazy chain search (the sampling-based search, which usually finds this escape
     first, is given no time here)."""
     from cage_ros.engine import certify
 
-    monkeypatch.setattr(certify, "SAMPLING_PROBE_SHARE", 0.0)
-    monkeypatch.setattr(certify, "SAMPLING_FIRST_SHARE", 0.0)
-    monkeypatch.setattr(certify, "SAMPLING_LEVEL_SHARE", 0.0)
+    monkeypatch.setattr(certify, 'SAMPLING_PROBE_SHARE', 0.0)
+    monkeypatch.setattr(certify, 'SAMPLING_FIRST_SHARE', 0.0)
+    monkeypatch.setattr(certify, 'SAMPLING_LEVEL_SHARE', 0.0)
     clear_cache()
     cube = objects.box([0.015] * 3)
     r = check_cage(paper, cube, START, ID, grid=GridSpec(voxel_size=0.001, orientations=n))
     assert r.verdict == Verdict.ESCAPES and r.certified, r.detail
     red = orientations.reduce(orientations.grid(n), cube.symmetry)
     assert 0 < r.orientations_evaluated < red.n, r.detail
-    assert f"of {red.n} orientations evaluated" in r.detail
+    assert f'of {red.n} orientations evaluated' in r.detail
     assert r.free_components >= 1
     assert verify_path(paper, cube, r.escape_path, start=(START, ID))[0]
 
@@ -233,14 +238,14 @@ def test_two_threads_on_one_store_do_not_wait_for_each_other(paper):
     clear_cache()
     store = slice_store(paper, cube, plan.region, plan.reduced)
     started = threading.Event()
-    full = threading.Thread(target=store.complete, kwargs={"progress": lambda d, n: started.set()})
+    full = threading.Thread(target=store.complete, kwargs={'progress': lambda d, n: started.set()})
     full.start()
     try:
-        assert started.wait(30), "the full evaluation did not start"
+        assert started.wait(30), 'the full evaluation did not start'
         last = plan.reduced.n - 1
         store.ensure([last])
         assert store.slices[last] is not None
-        assert full.is_alive(), "the single orientation waited for the whole evaluation"
+        assert full.is_alive(), 'the single orientation waited for the whole evaluation'
     finally:
         full.join(120)
     assert store.evaluated == plan.reduced.n

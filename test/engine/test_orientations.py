@@ -8,24 +8,23 @@ from __future__ import annotations
 
 import os
 
+from cage_ros.engine import orientations as o
 import numpy as np
 import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from cage_ros.engine import orientations as o
-
 SOUNDNESS_DEG = {72: 56.3, 576: 27.9, 4608: 13.9, 36864: 6.95}
 FAST_SIZES = (72, 576, 4608)
-slow = pytest.mark.skipif(not os.environ.get("CAGE_ROS_SLOW_TESTS"),
-                          reason="set CAGE_ROS_SLOW_TESTS=1 for the 36864 recomputation")
+slow = pytest.mark.skipif(not os.environ.get('CAGE_ROS_SLOW_TESTS'),
+                          reason='set CAGE_ROS_SLOW_TESTS=1 for the 36864 recomputation')
 
 
 @pytest.fixture(autouse=True)
 def _private_cache(tmp_path_factory, monkeypatch):
     """Keep the user cache of the tests out of the real home directory."""
-    monkeypatch.setenv("CAGE_ROS_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cache"))
+    monkeypatch.setenv('CAGE_ROS_CACHE_DIR', str(tmp_path_factory.getbasetemp() / 'cache'))
 
 
 def _nearest_angle(quats: np.ndarray, tree: cKDTree, q: np.ndarray) -> np.ndarray:
@@ -128,7 +127,7 @@ def test_healpix_centres():
     assert np.allclose(np.sort(np.unique(np.round(d1[:, 2], 12))), [-2 / 3, 0, 2 / 3])
 
 
-@pytest.mark.parametrize("n", o.VALID_SIZES)
+@pytest.mark.parametrize('n', o.VALID_SIZES)
 def test_hopf_grid_structure(n):
     h = o.hopf_grid(n)
     k = o.VALID_SIZES.index(n)
@@ -153,11 +152,11 @@ def test_hopf_grid_structure(n):
 
 def test_invalid_size_names_valid_sizes():
     for bad in (0, 71, 100, 4609, 72 * 8 ** 4):
-        with pytest.raises(ValueError, match="72, 576, 4608, 36864"):
+        with pytest.raises(ValueError, match='72, 576, 4608, 36864'):
             o.hopf_grid(bad)
 
 
-@pytest.mark.parametrize("n", (72, 576))
+@pytest.mark.parametrize('n', (72, 576))
 def test_grid_is_isometric_to_the_paper_formula(n):
     """Yershova et al.'s own map (w, x, y, z) = (cos θ/2 cos ψ/2, cos θ/2 sin ψ/2,
     sin θ/2 cos(φ + ψ/2), sin θ/2 sin(φ + ψ/2)) gives the same pairwise distances."""
@@ -174,7 +173,7 @@ def test_grid_is_isometric_to_the_paper_formula(n):
 
 # -------------------------------------------------------------- covering radius and graph
 
-@pytest.mark.parametrize("n", FAST_SIZES)
+@pytest.mark.parametrize('n', FAST_SIZES)
 def test_covering_radius_is_rigorous_and_tight(n):
     g = o.grid(n)
     sampled = _sampled_covering(g.quaternions)
@@ -197,7 +196,7 @@ def test_covering_radius_36864_shipped():
     assert g.degrees.min() >= 6 and _is_connected(g.n, g.edges)
 
 
-@pytest.mark.parametrize("n", FAST_SIZES)
+@pytest.mark.parametrize('n', FAST_SIZES)
 def test_neighbour_graph(n):
     g = o.grid(n)
     _assert_clean_edges(n, g.edges)
@@ -228,7 +227,7 @@ def test_graph_is_the_voronoi_touching_graph():
     pts = np.concatenate([g.quaternions, -g.quaternions])
     hull = ConvexHull(pts)
     c = hull.equations[:, :4]
-    facet_cos = np.einsum("fd,fkd->fk", c, pts[hull.simplices]).min(axis=1)
+    facet_cos = np.einsum('fd,fkd->fk', c, pts[hull.simplices]).min(axis=1)
     dots = np.abs(c @ g.quaternions.T)  # (F, n)
     on_sphere = dots >= facet_cos[:, None] - 1e-9
     touching = set()
@@ -272,24 +271,24 @@ def test_random_sample_is_much_worse():
 # ----------------------------------------------------------------------------- disk cache
 
 def test_disk_cache_roundtrip_and_stale_entry(tmp_path, monkeypatch):
-    monkeypatch.setenv("CAGE_ROS_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(o, "DISK_CACHE_MIN_POINTS", 100)
+    monkeypatch.setenv('CAGE_ROS_CACHE_DIR', str(tmp_path))
+    monkeypatch.setattr(o, 'DISK_CACHE_MIN_POINTS', 100)
     q = o.hopf_grid(576).quaternions
     labels = np.concatenate([np.arange(576), np.arange(576)])
-    first = o._cached_sphere_hull("test_grid", q, labels)
-    files = list(tmp_path.glob("test_grid-*.npz"))
+    first = o._cached_sphere_hull('test_grid', q, labels)
+    files = list(tmp_path.glob('test_grid-*.npz'))
     assert len(files) == 1
-    second = o._cached_sphere_hull("test_grid", q, labels)
+    second = o._cached_sphere_hull('test_grid', q, labels)
     assert np.array_equal(first.edges, second.edges)
     assert first.covering_angle == second.covering_angle
     # a stale file (other points under the same name) is ignored, never trusted
     bogus = o.SphereHull(np.zeros((1, 2), dtype=np.int64), 0.0)
     o.save_hull_entry(files[0], q[::-1].copy(), bogus, labels)
-    third = o._cached_sphere_hull("test_grid", q, labels)
+    third = o._cached_sphere_hull('test_grid', q, labels)
     assert np.array_equal(third.edges, first.edges)
     # so is an entry for the same points with other labels
     o.save_hull_entry(files[0], q, bogus, labels[::-1].copy())
-    fourth = o._cached_sphere_hull("test_grid", q, labels)
+    fourth = o._cached_sphere_hull('test_grid', q, labels)
     assert np.array_equal(fourth.edges, first.edges)
 
 
@@ -312,11 +311,11 @@ def test_shipped_36864_data_matches_recomputation():
 # ------------------------------------------------------------------------- symmetry groups
 
 def _box_vertices(dims):
-    signs = np.array(np.meshgrid(*[[-1, 1]] * 3, indexing="ij")).reshape(3, -1).T
+    signs = np.array(np.meshgrid(*[[-1, 1]] * 3, indexing='ij')).reshape(3, -1).T
     return 0.5 * signs * np.asarray(dims, dtype=float)
 
 
-@pytest.mark.parametrize("dims,size", [((1, 1, 1), 24), ((0.02, 0.02, 0.05), 8),
+@pytest.mark.parametrize('dims,size', [((1, 1, 1), 24), ((0.02, 0.02, 0.05), 8),
                                        ((2, 1, 2), 8), ((1, 2, 3), 4),
                                        ((1, 1 + 1e-12, 1), 24), ((1, 1 + 1e-6, 1), 8)])
 def test_box_group(dims, size):
@@ -338,7 +337,7 @@ def test_group_validation():
     with pytest.raises(ValueError):
         o.reduce(o.grid(72), o.box_group((1, 2, 3))[:3])  # not closed
     with pytest.raises(ValueError):
-        o.reduce(o.grid(72), "helical")
+        o.reduce(o.grid(72), 'helical')
 
 
 def test_canonicalise_is_a_class_function():
@@ -356,7 +355,7 @@ def test_canonicalise_is_a_class_function():
 
 # ----------------------------------------------------------------------- finite reduction
 
-@pytest.mark.parametrize("n", (576, 4608))
+@pytest.mark.parametrize('n', (576, 4608))
 def test_cube_reduction(n):
     g = o.grid(n)
     group = o.cube_group()
@@ -417,10 +416,10 @@ def _random_spin(q, seed):
     return o.quat_multiply(q, o.axis_angle_quat(np.array([0.0, 0.0, 1.0]), psi))
 
 
-@pytest.mark.parametrize("n", (72, 576, 4608))
+@pytest.mark.parametrize('n', (72, 576, 4608))
 def test_axial_reduction(n):
     g = o.grid(n)
-    r = o.reduce(g, "axial")
+    r = o.reduce(g, 'axial')
     assert r.n == len(g.base_points) and r.samples_represented == n
     assert np.allclose(o.rotate_z_axis(r.quaternions), g.base_points, atol=1e-13)
     q = o.random_quaternions(3000, 9)
@@ -436,10 +435,10 @@ def test_axial_reduction(n):
     assert len(r.class_members(0)) == len(g.fibre_angles)
 
 
-@pytest.mark.parametrize("n", (72, 576, 4608))
+@pytest.mark.parametrize('n', (72, 576, 4608))
 def test_axial_flip_reduction(n):
     g = o.grid(n)
-    r = o.reduce(g, "axial_flip")
+    r = o.reduce(g, 'axial_flip')
     assert 2 * r.n == len(g.base_points) and r.samples_represented == n
     z = o.rotate_z_axis(r.quaternions)
     lead = z[:, [2, 1, 0]][np.arange(r.n), np.argmax(np.abs(z[:, [2, 1, 0]]) > 1e-9, axis=1)]
@@ -459,7 +458,7 @@ def test_axial_flip_reduction(n):
 
 
 def test_full_reduction():
-    r = o.reduce(o.grid(576), "full")
+    r = o.reduce(o.grid(576), 'full')
     assert r.n == 1 and len(r.edges) == 0 and r.covering_radius == 0.0
     assert r.samples_represented == 576
     assert np.all(r.nearest(o.random_quaternions(10, 13)) == 0)

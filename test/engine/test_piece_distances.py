@@ -5,17 +5,22 @@ points.  The clearance of a sphere, its collision test, its C-obstacle raster, t
 planner's clearance field and the inscribed-ball raster are each compared with the
 reference loop they used to be."""
 
-import numpy as np
-import pytest
-
 from cage_ros.engine import clearance, geometry, objects
 from cage_ros.engine.ball_distance import within_distance
 from cage_ros.engine.certify import ball_blocked
-from cage_ros.engine.cobstacle import VoxelGrid, box_slices, point_in_collision, rasterize
+from cage_ros.engine.cobstacle import box_slices, point_in_collision, rasterize, VoxelGrid
 from cage_ros.engine.escape import _clearance, clearance_field
-from cage_ros.engine.geometry import (ConvexPiece, HandGeometry, PieceSet, minkowski_halfspaces, piece_set,
-                                     point_piece_distance)
+from cage_ros.engine.geometry import (
+    ConvexPiece,
+    HandGeometry,
+    minkowski_halfspaces,
+    piece_set,
+    PieceSet,
+    point_piece_distance,
+)
 from cage_ros.engine.rotations import quat_to_matrix
+import numpy as np
+import pytest
 
 
 def random_pieces(rng, n=6):
@@ -39,17 +44,17 @@ def reference_distances(pieces, pts):
     return np.min([point_piece_distance(pts, p) for p in pieces], axis=0)
 
 
-@pytest.fixture(params=["compiled", "numpy"])
+@pytest.fixture(params=['compiled', 'numpy'])
 def backend(request, monkeypatch):
-    if request.param == "numpy":
-        monkeypatch.setattr(geometry, "_compiled", None)
-        monkeypatch.setattr(clearance, "_compiled", None)
+    if request.param == 'numpy':
+        monkeypatch.setattr(geometry, '_compiled', None)
+        monkeypatch.setattr(clearance, '_compiled', None)
     else:
-        assert geometry._compiled is not None, "the C kernel is not built (make setup)"
+        assert geometry._compiled is not None, 'the C kernel is not built (make setup)'
     return request.param
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize('seed', range(3))
 def test_distances_match_the_per_piece_reference(seed, backend):
     rng = np.random.default_rng(seed)
     pieces = random_pieces(rng)
@@ -69,12 +74,12 @@ def _hand(seed):
     return HandGeometry(tuple(random_pieces(rng, 4)), spheres, under_approximation=0.0)
 
 
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize('seed', range(3))
 def test_sphere_clearance_and_collision_match_the_reference(seed, backend):
     hand = _hand(seed)
     rng = np.random.default_rng(seed)
     r = 0.006
-    sphere = objects.from_name("sphere", [r])
+    sphere = objects.from_name('sphere', [r])
     for x in rng.normal(size=(60, 3)) * 0.04:
         d = reference_distances(hand.pieces, x[None])[0]
         ds = float(np.min(np.linalg.norm(hand.spheres[:, :3] - x, axis=1) - hand.spheres[:, 3]))
@@ -87,7 +92,7 @@ def test_sphere_raster_matches_the_per_piece_reference(backend):
     hand = _hand(0)
     r = 0.005
     grid = VoxelGrid.cube([0, 0, 0], 0.14, 0.004)
-    got = rasterize(hand, objects.from_name("sphere", [r]), np.eye(3), grid)
+    got = rasterize(hand, objects.from_name('sphere', [r]), np.eye(3), grid)
     ref = np.zeros(grid.shape, dtype=bool)
     near = np.zeros(grid.shape, dtype=bool)  # voxels whose verdict rounding could flip
     for piece in hand.pieces:  # the code rasterize used before issue 14
@@ -108,7 +113,7 @@ def test_clearance_field_of_a_sphere_is_the_exact_clearance(backend):
     hand = _hand(1)
     r, cap = 0.004, 0.01
     grid = VoxelGrid.cube([0, 0, 0], 0.12, 0.004)
-    f = clearance_field(hand, objects.from_name("sphere", [r]), np.eye(3), grid, cap)
+    f = clearance_field(hand, objects.from_name('sphere', [r]), np.eye(3), grid, cap)
     _, pts = box_slices(grid, np.asarray(grid.origin), grid.upper)
     d = reference_distances(hand.pieces, pts)
     d = np.minimum(d, np.min(np.linalg.norm(pts[:, None] - hand.spheres[None, :, :3], axis=2)
@@ -137,13 +142,13 @@ def test_ball_raster_matches_the_corner_test_it_replaced(backend):
     assert np.array_equal(got, ref)
 
 
-@pytest.mark.parametrize("seed", range(2))
+@pytest.mark.parametrize('seed', range(2))
 def test_polytope_collision_test_matches_the_pair_loop(seed):
     """point_in_collision for polytope objects: the exact pair test only for the pieces whose
     C-obstacle's bounding box holds x; compared with the loop over every pair it replaced."""
     rng = np.random.default_rng(seed)
     hand = HandGeometry(tuple(random_pieces(rng, 5)))
-    box = objects.from_name("box", [0.02, 0.01, 0.015])
+    box = objects.from_name('box', [0.02, 0.01, 0.015])
     hits = 0
     for x in rng.normal(size=(80, 3)) * 0.04:
         rot = quat_to_matrix(_unit(rng))
@@ -165,7 +170,7 @@ def test_piece_set_is_cached_by_hand():
     assert piece_set(HandGeometry(hand.pieces)) is not piece_set(hand)
 
 
-@pytest.mark.parametrize("kind, dims", [("box", [0.02, 0.01, 0.015]), ("cylinder", [0.01, 0.02])])
+@pytest.mark.parametrize('kind, dims', [('box', [0.02, 0.01, 0.015]), ('cylinder', [0.01, 0.02])])
 def test_polytope_raster_compiled_matches_the_numpy_one(kind, dims, monkeypatch):
     """cobstacle.rasterize of a polytope object: the compiled column intervals
     (_kernels.polytope_intervals) and the numpy code per pair give the same voxels."""
@@ -178,8 +183,8 @@ def test_polytope_raster_compiled_matches_the_numpy_one(kind, dims, monkeypatch)
         for grow in (0.0, 0.002):
             compiled = rasterize(hand, obj, rot, grid, grow)
             with monkeypatch.context() as m:
-                m.setattr(geometry, "_compiled", None)
-                m.setattr(clearance, "_compiled", None)
+                m.setattr(geometry, '_compiled', None)
+                m.setattr(clearance, '_compiled', None)
                 reference = rasterize(hand, obj, rot, grid, grow)
             assert reference.sum() > 1000
             assert np.array_equal(compiled, reference)

@@ -3,33 +3,32 @@ invariances and refusals.  (Certified mode: test_certify.py.)"""
 
 import math
 
-import numpy as np
-import pytest
-
 from cage_ros.engine import objects
-from cage_ros.engine.rotations import quat_to_matrix
 from cage_ros.engine.query import check_cage, estimate_memory, make_voxel_grid
 from cage_ros.engine.result import BASE_MEMORY, GridSpec, QueryError, Verdict
+from cage_ros.engine.rotations import quat_to_matrix
 from cage_ros.model.hand import Hand
+import numpy as np
+import pytest
 
 START = [0.0, 0.0, 0.015]
 IDENTITY = [0.0, 0.0, 0.0, 1.0]
 G576 = GridSpec(orientations=576)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def paper():
     return Hand.paper().geometry()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def open_hand():
     hand = Hand.paper()
     return hand.geometry({name: 0.0 for name in hand.joint_names})
 
 
 def nominal(geometry, obj, position=START, orientation=IDENTITY, grid=G576):
-    return check_cage(geometry, obj, position, orientation, grid=grid, mode="nominal")
+    return check_cage(geometry, obj, position, orientation, grid=grid, mode='nominal')
 
 
 def yaw(angle):
@@ -62,7 +61,7 @@ def test_paper_cases_at_4608(paper):
 
 # The widest gap a sphere can pass: between two vertical second links 0.0166179 m apart,
 # i.e. a passing radius of 0.0083 m.  Nominal voxels are 1 mm, so test well clear of it.
-@pytest.mark.parametrize("radius,expected", [(0.0065, Verdict.ESCAPES), (0.0075, Verdict.ESCAPES),
+@pytest.mark.parametrize('radius,expected', [(0.0065, Verdict.ESCAPES), (0.0075, Verdict.ESCAPES),
                                              (0.0095, Verdict.CAGED), (0.0105, Verdict.CAGED)])
 def test_sphere_on_both_sides_of_the_passing_size(paper, radius, expected):
     assert nominal(paper, objects.sphere([radius])).verdict == expected
@@ -109,8 +108,8 @@ def test_moving_hand_and_object_together_changes_nothing(paper):
 def test_symmetry_reduction_matches_the_unreduced_answer(paper):
     """The cube's 24-fold reduction gives the same verdict as treating it as asymmetric."""
     cube = objects.box([0.020] * 3)
-    plain = objects.ObjectShape("box", cube.dimensions, cube.parts, cube.circumradius, cube.inradius,
-                                np.array([[0.0, 0.0, 0.0, 1.0]]), "cube without symmetry")
+    plain = objects.ObjectShape('box', cube.dimensions, cube.parts, cube.circumradius, cube.inradius,
+                                np.array([[0.0, 0.0, 0.0, 1.0]]), 'cube without symmetry')
     a = nominal(paper, cube, grid=GridSpec(orientations=72, voxel_size=0.002))
     b = nominal(paper, plain, grid=GridSpec(orientations=72, voxel_size=0.002))
     assert b.orientations_evaluated == 72 > a.orientations_evaluated
@@ -119,21 +118,21 @@ def test_symmetry_reduction_matches_the_unreduced_answer(paper):
 
 def test_refusals(paper):
     cube = objects.box([0.02] * 3)
-    with pytest.raises(QueryError, match="unit"):
-        check_cage(paper, cube, START, [0, 0, 0, 2.0], mode="nominal")
-    with pytest.raises(QueryError, match="finite"):
-        check_cage(paper, cube, START, [0, 0, float("nan"), 1.0], mode="nominal")
-    with pytest.raises(QueryError, match="outside the position box"):
-        check_cage(paper, cube, [1.0, 0, 0], IDENTITY, mode="nominal")
-    with pytest.raises(QueryError, match="orientations must be one of"):
-        check_cage(paper, cube, START, IDENTITY, grid=GridSpec(orientations=100), mode="nominal")
-    with pytest.raises(QueryError, match="mode"):
-        check_cage(paper, cube, START, IDENTITY, mode="guess")
-    with pytest.raises(QueryError, match="voxel_size"):
-        check_cage(paper, cube, START, IDENTITY, grid=GridSpec(voxel_size=-1.0), mode="nominal")
-    with pytest.raises(QueryError, match=r"needs about .*GiB"):
+    with pytest.raises(QueryError, match='unit'):
+        check_cage(paper, cube, START, [0, 0, 0, 2.0], mode='nominal')
+    with pytest.raises(QueryError, match='finite'):
+        check_cage(paper, cube, START, [0, 0, float('nan'), 1.0], mode='nominal')
+    with pytest.raises(QueryError, match='outside the position box'):
+        check_cage(paper, cube, [1.0, 0, 0], IDENTITY, mode='nominal')
+    with pytest.raises(QueryError, match='orientations must be one of'):
+        check_cage(paper, cube, START, IDENTITY, grid=GridSpec(orientations=100), mode='nominal')
+    with pytest.raises(QueryError, match='mode'):
+        check_cage(paper, cube, START, IDENTITY, mode='guess')
+    with pytest.raises(QueryError, match='voxel_size'):
+        check_cage(paper, cube, START, IDENTITY, grid=GridSpec(voxel_size=-1.0), mode='nominal')
+    with pytest.raises(QueryError, match=r'needs about .*GiB'):
         check_cage(paper, cube, START, IDENTITY, grid=GridSpec(voxel_size=0.0001, box_size=0.1),
-                   mode="nominal", memory_budget=1024 ** 3)
+                   mode='nominal', memory_budget=1024 ** 3)
 
 
 def test_memory_estimate_grows_with_the_grid(paper):

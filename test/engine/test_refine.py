@@ -11,28 +11,32 @@
 
 import math
 
+from cage_ros.engine import objects
+from cage_ros.engine.certify import ball_blocked, ball_grid
+from cage_ros.engine.cobstacle import point_in_collision, VoxelGrid
+from cage_ros.engine.connectivity import summarize
+from cage_ros.engine.geometry import ConvexPiece, HandGeometry
+from cage_ros.engine.query import check_cage
+from cage_ros.engine.refine import (
+    choose_patch,
+    fine_ball_blocked,
+    mixed_components,
+    refined_ball_proof,
+    within_piece,
+)
+from cage_ros.engine.result import GridSpec, Verdict
+from cage_ros.engine.rotations import quat_to_matrix, random_quaternions
+from cage_ros.model.hand import Hand
 import cc3d
 import numpy as np
 import pytest
-
-from cage_ros.engine import objects
-from cage_ros.engine.certify import ball_blocked, ball_grid
-from cage_ros.engine.cobstacle import VoxelGrid, point_in_collision
-from cage_ros.engine.connectivity import summarize
-from cage_ros.engine.geometry import ConvexPiece, HandGeometry
-from cage_ros.engine.rotations import quat_to_matrix, random_quaternions
-from cage_ros.engine.query import check_cage
-from cage_ros.engine.refine import (choose_patch, fine_ball_blocked, mixed_components, refined_ball_proof,
-                                    within_piece)
-from cage_ros.engine.result import GridSpec, Verdict
-from cage_ros.model.hand import Hand
 
 START = np.array([0.0, 0.0, 0.015])
 LINK2_RADIUS = 0.014 + 0.012 * math.cos(math.radians(50))
 GAP = 2 * LINK2_RADIUS * math.sin(math.pi / 8)  # the paper hand's widest gap, 16.62 mm
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def paper():
     return Hand.paper().geometry()
 
@@ -95,7 +99,7 @@ def test_within_piece_matches_exact_distances(paper):
         assert np.array_equal(within_piece(pts, palm, radius), exact)
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize('seed', range(6))
 def test_mixed_linking_equals_a_full_fine_labelling(seed):
     """Random coarse masks, patches and fine masks: the start's cell is enclosed by the mixed
     linking iff it is enclosed in the whole box labelled at the fine voxels (coarse cells
@@ -139,7 +143,7 @@ def _wire_cube(edge: float, centre=(0.0, 0.0, 0.0)) -> HandGeometry:
     return HandGeometry(tuple(ConvexPiece.segment(v[i], v[j]) for i, j in segs))
 
 
-@pytest.mark.parametrize("offset, caged", [(+0.00015, True), (-0.0001, False), (-0.0002, False)])
+@pytest.mark.parametrize('offset, caged', [(+0.00015, True), (-0.0001, False), (-0.0002, False)])
 def test_wire_cube_cage_holds_a_ball_just_larger_than_its_faces(offset, caged):
     """A ball passes a square face of edge L iff its radius is below L/2 (the face centre is
     L/2 from the edges); just above, only the refined test proves it at 1 mm voxels."""
@@ -187,6 +191,6 @@ def test_translation_by_whole_voxels_keeps_the_answer(paper):
 def test_certified_mode_proves_the_near_threshold_cube(paper):
     cube = objects.box([GAP + 0.0003] * 3)
     r = check_cage(paper, cube, START, [0, 0, 0, 1], grid=GridSpec(voxel_size=0.001, orientations=4608),
-                   mode="certified", time_budget=60.0)
+                   mode='certified', time_budget=60.0)
     assert r.verdict == Verdict.CAGED and r.certified, r.detail
-    assert "refined" in r.detail
+    assert 'refined' in r.detail

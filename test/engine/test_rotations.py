@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import math
 
+from cage_ros.engine import rotations as r
+from cage_ros.engine.sampling import _angle
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
-from cage_ros.engine import rotations as r
-from cage_ros.engine.sampling import _angle
 
 
 def _four_atan2(a, b):

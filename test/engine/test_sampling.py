@@ -14,20 +14,19 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
-import pytest
-
 from cage_ros.engine import clearance as kernels
 from cage_ros.engine import objects, orientations, rotations
-from cage_ros.engine.cobstacle import point_in_collision
 from cage_ros.engine.clearance import pair_table
+from cage_ros.engine.cobstacle import point_in_collision
 from cage_ros.engine.escape import _bisect, _clearance, perturb, reach_radius, verify_path
-from cage_ros.engine.rotations import quat_to_matrix, rotation_angle, slerp
 from cage_ros.engine.query import check_cage
 from cage_ros.engine.result import GridSpec, Verdict
-from cage_ros.engine.sampling import EscapeSearch, Window, hand_windows, window_orientations
+from cage_ros.engine.rotations import quat_to_matrix, rotation_angle, slerp
+from cage_ros.engine.sampling import EscapeSearch, hand_windows, Window, window_orientations
 from cage_ros.model.hand import Hand
 from escape_oracle import check_path, paper_hand_scene
+import numpy as np
+import pytest
 
 PAPER_ANGLES = np.array([50.0, 40.0, 40.0, 40.0])
 
@@ -51,7 +50,7 @@ def l_bracket() -> objects.ObjectShape:
         j = (i + 1) % 6
         tris.append([bottom[i], bottom[j], top[j]])
         tris.append([bottom[i], top[j], top[i]])
-    return objects.from_triangles(np.array(tris), closed=True, source="L bracket")
+    return objects.from_triangles(np.array(tris), closed=True, source='L bracket')
 
 
 def oracle_accepts(scene, path, start) -> tuple[bool, str]:
@@ -64,7 +63,7 @@ def oracle_accepts(scene, path, start) -> tuple[bool, str]:
             if ok:
                 break
         if not ok:
-            return False, f"step {k}: {why}"
+            return False, f'step {k}: {why}'
     return check_path(scene, path[-2:], spacing=1.0, require_exit=True)[0] or \
         check_path(scene, path[-2:], spacing=2e-5, require_exit=True)
 
@@ -77,15 +76,15 @@ def random_poses(n, seed, spread=0.012):
 
 
 OBJECTS = {
-    "plate": objects.box((0.030, 0.030, 0.004)),
-    "rod": objects.box((0.006, 0.006, 0.035)),
-    "cylinder": objects.cylinder((0.024, 0.005)),
-    "cone": objects.cone((0.02, 0.008)),
+    'plate': objects.box((0.030, 0.030, 0.004)),
+    'rod': objects.box((0.006, 0.006, 0.035)),
+    'cylinder': objects.cylinder((0.024, 0.005)),
+    'cone': objects.cone((0.02, 0.008)),
 }
 
 
-@pytest.mark.parametrize("name", sorted(OBJECTS))
-@pytest.mark.parametrize("scale", [0.8, 1.0, 1.12])
+@pytest.mark.parametrize('name', sorted(OBJECTS))
+@pytest.mark.parametrize('scale', [0.8, 1.0, 1.12])
 def test_kernel_equals_the_one_pose_bound(name, scale):
     hand, obj = scaled_hand(scale), OBJECTS[name]
     xs, qs = random_poses(150, seed=int(scale * 100))
@@ -116,7 +115,7 @@ def test_kernel_bounds_the_one_pose_code_for_a_mesh_object():
     assert np.all((got <= 0) == (ref <= 0))  # the same overlap test
 
 
-@pytest.mark.parametrize("name", ["plate", "cylinder"])
+@pytest.mark.parametrize('name', ['plate', 'cylinder'])
 def test_segment_test_equals_the_pair_table(name):
     hand, obj = scaled_hand(1.0), OBJECTS[name]
     xs, qs = random_poses(200, seed=7)
@@ -173,10 +172,10 @@ def test_batched_bisection_proves_what_the_sequential_one_proves():
 # ---------------------------------------------------------------------- the search
 
 SCENES = [  # (hand scale, object, position, orientation seed): each escapes only by turning
-    (1.09, "plate", (0.0, 0.0, 0.016), 3),
-    (0.91, "plate", (0.001, -0.001, 0.015), 5),
-    (1.13, "rod", (0.0, 0.0, 0.018), 7),
-    (0.95, "cylinder", (0.0, 0.001, 0.016), 9),
+    (1.09, 'plate', (0.0, 0.0, 0.016), 3),
+    (0.91, 'plate', (0.001, -0.001, 0.015), 5),
+    (1.13, 'rod', (0.0, 0.0, 0.018), 7),
+    (0.95, 'cylinder', (0.0, 0.001, 0.016), 9),
 ]
 
 
@@ -186,10 +185,10 @@ def _start(hand, obj, position, seed):
         q = orientations.random_quaternions(1, rng)[0]
         if not point_in_collision(hand, obj, np.asarray(position), quat_to_matrix(q)):
             return q
-    pytest.skip("no collision-free start orientation")  # pragma: no cover
+    pytest.skip('no collision-free start orientation')  # pragma: no cover
 
 
-@pytest.mark.parametrize("scale,name,position,seed", SCENES)
+@pytest.mark.parametrize('scale,name,position,seed', SCENES)
 def test_search_paths_pass_the_independent_check(scale, name, position, seed):
     hand, obj = scaled_hand(scale), OBJECTS[name]
     x0 = np.asarray(position, float)
@@ -199,14 +198,14 @@ def test_search_paths_pass_the_independent_check(scale, name, position, seed):
     assert path is not None, search.stats.summary()
     ok, why = verify_path(hand, obj, path, start=(x0, q0))
     assert ok, why
-    if name in ("plate", "rod"):  # the oracle models boxes
+    if name in ('plate', 'rod'):  # the oracle models boxes
         scene = paper_hand_scene(PAPER_ANGLES * scale, half=np.asarray(obj.dimensions) / 2)
         ok, why = oracle_accepts(scene, path, (x0, q0))
         assert ok, why
 
 
 def test_search_is_reproducible_and_resumable():
-    hand, obj = scaled_hand(1.13), OBJECTS["rod"]
+    hand, obj = scaled_hand(1.13), OBJECTS['rod']
     x0 = np.array([0.0, 0.0, 0.018])
     q0 = _start(hand, obj, x0, 7)
     a = EscapeSearch(hand, obj, x0, q0, time.perf_counter() + 60, seed=4, max_nodes=40).run()
@@ -233,7 +232,7 @@ def test_search_refuses_spheres_and_a_colliding_start():
     hand = scaled_hand(1.0)
     with pytest.raises(ValueError):
         EscapeSearch(hand, objects.sphere((0.005,)), np.zeros(3), np.array([0, 0, 0, 1.0]), 0.0)
-    obj = OBJECTS["plate"]
+    obj = OBJECTS['plate']
     x0, q0 = np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 1.0])  # through the palm
     assert point_in_collision(hand, obj, x0, quat_to_matrix(q0))
     assert EscapeSearch(hand, obj, x0, q0, time.perf_counter() + 5).run() is None
@@ -242,12 +241,12 @@ def test_search_refuses_spheres_and_a_colliding_start():
 def test_certified_mode_finds_the_turning_escape_quickly():
     """A plate in a slightly opened paper hand: no straight exit, the inscribed ball escapes;
     certified mode answers ESCAPES through the search, and its path passes the oracle."""
-    hand, obj = scaled_hand(0.91), OBJECTS["plate"]
+    hand, obj = scaled_hand(0.91), OBJECTS['plate']
     x0 = np.array([0.001, -0.001, 0.015])
     q0 = _start(hand, obj, x0, 5)
-    res = check_cage(hand, obj, x0, q0, GridSpec(0.001, 0.1, 4608), mode="certified", time_budget=20)
+    res = check_cage(hand, obj, x0, q0, GridSpec(0.001, 0.1, 4608), mode='certified', time_budget=20)
     assert res.verdict == Verdict.ESCAPES and res.certified, res.detail
-    assert "sampling-based search" in res.detail and "straight escape" in res.detail
+    assert 'sampling-based search' in res.detail and 'straight escape' in res.detail
     ok, why = verify_path(hand, obj, res.escape_path, start=(x0, q0))
     assert ok, why
     scene = paper_hand_scene(PAPER_ANGLES * 0.91, half=np.asarray(obj.dimensions) / 2)
@@ -293,7 +292,7 @@ def test_window_orientations_turn_the_thin_side_across_the_gap():
     assert abs(float(second[:, 0] @ d)) > 1 - 1e-12  # or the 20 mm one
 
 
-@pytest.mark.parametrize("edge", [0.0160, 0.0164])
+@pytest.mark.parametrize('edge', [0.0160, 0.0164])
 def test_search_finds_the_face_on_escape_of_near_critical_cubes(edge):
     """Cubes just under the paper hand's widest gap (16.619 mm) escape only face-on through
     a gap, turned to within a fraction of a degree: the window poses find it, and the path

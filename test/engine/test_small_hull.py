@@ -2,12 +2,11 @@
 scipy's qhull: same facet planes, same 2-D rings, on random sets and on degenerate ones
 (coplanar points on facets, boxes, prisms, duplicated points)."""
 
+from cage_ros.engine.ball_distance import _piece_description
+from cage_ros.engine.geometry import ConvexPiece, facet_normals, hull_ring_2d, SMALL_HULL_POINTS
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
-
-from cage_ros.engine.ball_distance import _piece_description
-from cage_ros.engine.geometry import ConvexPiece, SMALL_HULL_POINTS, facet_normals, hull_ring_2d
 
 
 def _qhull_normals(pts):
@@ -29,7 +28,7 @@ def _box(e):
     return np.array([[x, y, z] for x in (-e[0], e[0]) for y in (-e[1], e[1]) for z in (-e[2], e[2])])
 
 
-@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize('seed', range(20))
 def test_random_sets_match_qhull(seed):
     rng = np.random.default_rng(seed)
     n = int(rng.integers(4, SMALL_HULL_POINTS + 1))
@@ -37,13 +36,13 @@ def test_random_sets_match_qhull(seed):
     _same_directions(facet_normals(pts), _qhull_normals(pts))
 
 
-@pytest.mark.parametrize("pts", [
+@pytest.mark.parametrize('pts', [
     _box([0.01, 0.02, 0.003]),
     np.concatenate([_box([0.01, 0.01, 0.01]), [[0.0, 0.0, 0.01], [0.005, 0.0, 0.01], [0, 0, 0]]]),
     np.concatenate([_box([1.0, 1.0, 1.0])] * 2),  # every point twice
     np.array([[np.cos(a) * 0.014, np.sin(a) * 0.014, z] for a in np.arange(8) * np.pi / 4
               for z in (-0.001, 0.001)]),  # the paper hand's palm prism
-], ids=["box", "box with points on faces", "duplicates", "octagonal prism"])
+], ids=['box', 'box with points on faces', 'duplicates', 'octagonal prism'])
 def test_degenerate_sets_match_qhull(pts):
     normals = facet_normals(pts)
     _same_directions(normals, _qhull_normals(pts))
@@ -56,7 +55,7 @@ def test_large_sets_fall_back_to_qhull():
     _same_directions(facet_normals(pts), _qhull_normals(pts))
 
 
-@pytest.mark.parametrize("seed", range(20))
+@pytest.mark.parametrize('seed', range(20))
 def test_ring_2d_matches_qhull(seed):
     rng = np.random.default_rng(100 + seed)
     uv = rng.normal(size=(int(rng.integers(3, 40)), 2))
@@ -85,7 +84,7 @@ def test_piece_description_is_the_exact_piece():
     assert len(edges) == len(ConvexHull(piece.vertices).simplices) * 3 // 2
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize('seed', range(6))
 def test_piece_triangles_cover_the_hull_surface(seed):
     """The qhull-free triangulation of a small solid: the same surface area and enclosed
     volume as qhull's hull, every triangle on a facet plane, wound outward."""
@@ -101,6 +100,6 @@ def test_piece_triangles_cover_the_hull_surface(seed):
     cross = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     assert np.isclose(0.5 * np.linalg.norm(cross, axis=1).sum(), hull.area, rtol=1e-9)
     centre = piece.vertices.mean(axis=0)
-    assert np.all(np.einsum("ij,ij->i", cross, tris[:, 0] - centre) > 0)  # outward
-    volume = np.einsum("ij,ij->i", cross, tris[:, 0] - centre).sum() / 6.0
+    assert np.all(np.einsum('ij,ij->i', cross, tris[:, 0] - centre) > 0)  # outward
+    volume = np.einsum('ij,ij->i', cross, tris[:, 0] - centre).sum() / 6.0
     assert np.isclose(volume, hull.volume, rtol=1e-9)

@@ -11,14 +11,12 @@ from __future__ import annotations
 
 import time
 
+from node_harness import Cage, CLOSED, graph, OPEN, wait_until, watchdog  # noqa: F401 (autouse fixture)
 import pytest
 
-from node_harness import CLOSED, OPEN, Cage, graph, wait_until, watchdog  # noqa: F401 (autouse fixture)
-
-pytest.importorskip("rclpy")
-from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
-
+pytest.importorskip('rclpy')
 from cage_ros.ros.ros_convert import stamp_to_ns  # noqa: E402
+from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
 
 RATE_HZ = 1000.0
 DURATION_S = 2.0
@@ -27,8 +25,8 @@ DURATION_S = 2.0
 @pytest.fixture
 def cage():
     with graph() as g:
-        helper = g.helper("flood_helper")
-        c = Cage(g, helper, "cage_flood")
+        helper = g.helper('flood_helper')
+        c = Cage(g, helper, 'cage_flood')
         try:
             yield c
         finally:
@@ -69,10 +67,10 @@ def test_flood_verdict_follows_newest_state_without_backlog(cage):
     latency = time.monotonic() - t_end
     stats = c.node.stats()
     computed = stats.computations - n0.computations
-    assert stats.cache_hits == n0.cache_hits, "every posture of the flood is new"
+    assert stats.cache_hits == n0.cache_hits, 'every posture of the flood is new'
     accepted = stats.joint_states_accepted - n0.joint_states_accepted
 
-    assert final.verdict == CageVerdict.ESCAPES, "the last (half-closed) posture lets the cube out"
+    assert final.verdict == CageVerdict.ESCAPES, 'the last (half-closed) posture lets the cube out'
     assert stamp_to_ns(final.header.stamp) == last_stamp
     # joint_states is best effort with a short queue: under a flood the middleware drops what
     # the executor cannot take in time (the newest state is what matters); how many it takes
@@ -80,16 +78,16 @@ def test_flood_verdict_follows_newest_state_without_backlog(cage):
     assert accepted > 0
     # no backlog: a few computations for thousands of states, the last within ~2 computations
     assert computed <= (t_end - t0 + latency) / max(compute * 0.5, 0.05) + 3, (
-        f"{computed} computations for {accepted} states in {t_end - t0:.1f} s: a backlog")
-    assert computed < n / 20, f"{computed} computations for {n} states sent: a backlog"
+        f'{computed} computations for {accepted} states in {t_end - t0:.1f} s: a backlog')
+    assert computed < n / 20, f'{computed} computations for {n} states sent: a backlog'
     assert latency < 2 * compute + 3.0, f"the newest state's verdict came {latency:.2f} s after the flood"
     # intake was never blocked by a computation: the accepted count rose steadily
     steps = [b - a for a, b in zip(accepted_during, accepted_during[1:])]
-    assert min(steps) > 0, f"intake stalled during the flood: accepted counts {accepted_during}"
-    wait_until(answer.done, 30, "the service call made during the flood")
+    assert min(steps) > 0, f'intake stalled during the flood: accepted counts {accepted_during}'
+    wait_until(answer.done, 30, 'the service call made during the flood')
     assert answer.result().success and answer.result().verdict.verdict == CageVerdict.ESCAPES
     # once idle, nothing more is computed (the worker does not replay stale states)
     time.sleep(0.5)  # a quiet period: nothing may happen in it
     assert c.node.stats().computations == stats.computations
-    print(f"\nflood: {n} joint states at {sent_rate:.0f} Hz, {accepted} accepted, {computed} computed, "
-          f"final verdict {latency:.2f} s after the last message (compute {compute:.2f} s)")
+    print(f'\nflood: {n} joint states at {sent_rate:.0f} Hz, {accepted} accepted, {computed} computed, '
+          f'final verdict {latency:.2f} s after the last message (compute {compute:.2f} s)')

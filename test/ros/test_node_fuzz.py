@@ -19,36 +19,33 @@ import re
 
 import pytest
 
-hypothesis = pytest.importorskip("hypothesis")
+hypothesis = pytest.importorskip('hypothesis')
 from hypothesis import given, note  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
+from node_harness import Cage, CLOSED, fuzz_settings, g, joint_state, PAPER, PAPER_JOINTS, watchdog  # noqa: E402, F401 (watchdog: an autouse fixture)
 
-from node_harness import (  # noqa: E402, F401 (watchdog: an autouse fixture)
-    CLOSED, PAPER, PAPER_JOINTS, Cage, fuzz_settings, g, joint_state, watchdog)
-
-pytest.importorskip("rclpy")
+pytest.importorskip('rclpy')
 from builtin_interfaces.msg import Time  # noqa: E402
+from cage_ros.monitor.intake import MAX_JOINT_NAMES  # noqa: E402
+from cage_ros.ros.node import PARAMETERS  # noqa: E402
+from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
+from cage_ros_interfaces.srv import CheckCage  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from cage_ros.ros.node import PARAMETERS  # noqa: E402
-from cage_ros.monitor.intake import MAX_JOINT_NAMES  # noqa: E402
-from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
-from cage_ros_interfaces.srv import CheckCage  # noqa: E402
-
 # Absurd inputs (1e308 m, say) make numpy warn of overflow inside the engine before the
 # node refuses them; the refusal is what is tested here.
-pytestmark = [pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning"),
-              pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")]
+pytestmark = [pytest.mark.filterwarnings('ignore:overflow encountered:RuntimeWarning'),
+              pytest.mark.filterwarnings('ignore:invalid value encountered:RuntimeWarning')]
 
 LIMITS = PAPER.limits()
 #: the joint_limit_tolerance default (rad; the paper hand's joints are all revolute)
 LIMIT_TOLERANCE = 0.05
-BASE = "hand_base"
+BASE = 'hand_base'
 #: a coarse grid so that the requests that are answered take a few tens of milliseconds
-FUZZ_PARAMS = {"voxel_size": 0.004, "orientation_samples": 72, "mode": "nominal",
-               "time_budget": 0.5, "memory_budget": 96 * 2**20}
+FUZZ_PARAMS = {'voxel_size': 0.004, 'orientation_samples': 72, 'mode': 'nominal',
+               'time_budget': 0.5, 'memory_budget': 96 * 2**20}
 _ids = itertools.count()
 COUNTS: dict[str, int] = {}
 
@@ -57,22 +54,22 @@ def _count(what: str) -> None:
     COUNTS[what] = COUNTS.get(what, 0) + 1
 
 
-@pytest.fixture(scope="module", autouse=True)
+@pytest.fixture(scope='module', autouse=True)
 def report_counts():
     yield
-    print("\nfuzz inputs tried: " + ", ".join(f"{k} {v}" for k, v in sorted(COUNTS.items())))
+    print('\nfuzz inputs tried: ' + ', '.join(f'{k} {v}' for k, v in sorted(COUNTS.items())))
 
 
 def fresh_node(g, **params):
-    return g.cage_node(f"cage_fuzz{next(_ids)}", **{**FUZZ_PARAMS, **params})
+    return g.cage_node(f'cage_fuzz{next(_ids)}', **{**FUZZ_PARAMS, **params})
 
 
 # ============================================================================ strategies
 
 #: text as ROS strings carry it (no NUL, no lone surrogates: neither survives serialisation)
-ros_text = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00"), max_size=12)
+ros_text = st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'), max_size=12)
 joint_names = st.one_of(st.sampled_from(PAPER_JOINTS), st.sampled_from(PAPER_JOINTS),
-                        st.sampled_from(["", "arm_joint1", "finger0_joint1 ", "FINGER0_JOINT1", "finger9_joint1"]),
+                        st.sampled_from(['', 'arm_joint1', 'finger0_joint1 ', 'FINGER0_JOINT1', 'finger9_joint1']),
                         ros_text)
 EDGE_FLOATS = [math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, -0.0, math.pi / 2,
                math.nextafter(math.pi / 2, 4.0), -math.pi / 2 - 1e-9]
@@ -96,23 +93,23 @@ def stamps(draw) -> Time:
 def _js_fault(draw, msg: JointState) -> None:
     """Set one part of a joint_states message to an edge or bad value."""
     n = len(msg.name)
-    kind = draw(st.sampled_from(["name", "name", "position", "position", "length", "velocity", "effort",
-                                 "empty", "stamp", "stamp"]))
-    if kind == "name" and n:
+    kind = draw(st.sampled_from(['name', 'name', 'position', 'position', 'length', 'velocity', 'effort',
+                                 'empty', 'stamp', 'stamp']))
+    if kind == 'name' and n:
         names = list(msg.name)
         names[draw(st.integers(0, n - 1))] = draw(joint_names)
         msg.name = names
-    elif kind == "position" and msg.position:
+    elif kind == 'position' and msg.position:
         pos = list(msg.position)
         pos[draw(st.integers(0, len(pos) - 1))] = draw(positions)
         msg.position = pos
-    elif kind == "length":
+    elif kind == 'length':
         msg.position = (list(msg.position) + [0.0] * 3)[:draw(st.integers(0, n + 2))]
-    elif kind in ("velocity", "effort"):
+    elif kind in ('velocity', 'effort'):
         setattr(msg, kind, [0.0] * draw(st.integers(0, n + 2)))
-    elif kind == "empty":
+    elif kind == 'empty':
         msg.name, msg.position = [], []
-    elif kind == "stamp":
+    elif kind == 'stamp':
         msg.header.stamp = draw(stamps())
 
 
@@ -124,7 +121,7 @@ def joint_state_sequences(draw, max_len: int = 25) -> list[JointState]:
     out = []
     for _ in range(draw(st.integers(1, max_len))):
         names = draw(st.lists(st.sampled_from(PAPER_JOINTS), min_size=0, max_size=32, unique=True))
-        names += draw(st.lists(st.sampled_from(["arm_joint1", "arm_joint2", "wrist"]), max_size=3, unique=True))
+        names += draw(st.lists(st.sampled_from(['arm_joint1', 'arm_joint2', 'wrist']), max_size=3, unique=True))
         names = draw(st.permutations(names))
         msg = JointState()
         msg.name = names
@@ -156,44 +153,44 @@ class IntakeModel:
         n = len(names)
         reasons = []
         if n > MAX_JOINT_NAMES:
-            reasons.append(r"more than \d+")
+            reasons.append(r'more than \d+')
         if n == 0:
-            reasons.append(r"no joint names")
+            reasons.append(r'no joint names')
         if len(pos) != n:
-            reasons.append(r"\d+ joint names but \d+ positions")
+            reasons.append(r'\d+ joint names but \d+ positions')
         if len(msg.velocity) not in (0, n):
-            reasons.append(r"velocity values")
+            reasons.append(r'velocity values')
         if len(msg.effort) not in (0, n):
-            reasons.append(r"effort values")
+            reasons.append(r'effort values')
         if len(set(names)) != n:
-            reasons.append(r"duplicate joint name")
-        if "" in names:
-            reasons.append(r"joint name #\d+ is empty")
+            reasons.append(r'duplicate joint name')
+        if '' in names:
+            reasons.append(r'joint name #\d+ is empty')
         hand = {k: float(v) for k, v in zip(names, pos) if k in LIMITS}
         if any(not math.isfinite(v) for v in hand.values()):
-            reasons.append(r"non-finite position")
+            reasons.append(r'non-finite position')
         if any(math.isfinite(v) and not LIMITS[k][0] - LIMIT_TOLERANCE <= v <= LIMITS[k][1] + LIMIT_TOLERANCE
                for k, v in hand.items()):
-            reasons.append(r"far outside the URDF limits")
+            reasons.append(r'far outside the URDF limits')
         sec, nsec = msg.header.stamp.sec, msg.header.stamp.nanosec
         if sec < 0 or nsec >= 1_000_000_000:
-            reasons.append(r"not a valid time")
+            reasons.append(r'not a valid time')
         if reasons:
-            return "refused", reasons
+            return 'refused', reasons
         if not hand:
-            return "ignored", []
+            return 'ignored', []
         stamp = sec * 1_000_000_000 + nsec or now_ns
         newest = max((self.stamps[j] for j in hand if j in self.stamps), default=None)
         if newest is not None and 0 < newest - stamp <= 1_000_000_000:
-            return "refused", [r"late \(out-of-order\)"]
+            return 'refused', [r'late \(out-of-order\)']
         for j, v in hand.items():
             lo, hi = LIMITS[j]
             self.joints[j] = min(max(v, lo), hi)
             self.stamps[j] = stamp
-        return "accepted", []
+        return 'accepted', []
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def intake_node(g):
     return fresh_node(g)
 
@@ -212,13 +209,13 @@ def test_fuzz_joint_states(intake_node, msgs):
         now = node.get_clock().now().nanoseconds
         expected, patterns = model.apply(msg, now)
         outcome, reason = node.take_joint_state(msg)
-        _count(f"joint_states ({outcome})")
-        note(f"{list(msg.name)[:6]} {list(msg.position)[:6]} v{len(msg.velocity)} e{len(msg.effort)} "
-             f"stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec}: {outcome} {reason!r}")
-        assert outcome == expected, f"expected {expected} ({patterns}), got {outcome}: {reason}"
-        if outcome == "refused":
-            assert any(re.search(p, reason) for p in patterns), f"reason {reason!r} is none of {patterns}"
-            assert len(reason) < 1000, "a refusal must not quote the whole input"
+        _count(f'joint_states ({outcome})')
+        note(f'{list(msg.name)[:6]} {list(msg.position)[:6]} v{len(msg.velocity)} e{len(msg.effort)} '
+             f'stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec}: {outcome} {reason!r}')
+        assert outcome == expected, f'expected {expected} ({patterns}), got {outcome}: {reason}'
+        if outcome == 'refused':
+            assert any(re.search(p, reason) for p in patterns), f'reason {reason!r} is none of {patterns}'
+            assert len(reason) < 1000, 'a refusal must not quote the whole input'
         assert node.joint_positions() == model.joints
     assert node.stats().internal_errors == errors0
 
@@ -229,8 +226,8 @@ def test_fuzz_joint_states(intake_node, msgs):
 def test_fuzz_huge_joint_states(intake_node, n, hand_first, dup):
     """Messages at and over the size limit: the limit holds exactly, and checking costs
     a single pass (a duplicate among 50 000 names is found at once)."""
-    _count("huge joint_states (10 000 to 50 000 names)")
-    names = [f"other_{i}" for i in range(n)]
+    _count('huge joint_states (10 000 to 50 000 names)')
+    names = [f'other_{i}' for i in range(n)]
     if hand_first:
         names[:len(PAPER_JOINTS)] = PAPER_JOINTS
     if dup:
@@ -241,36 +238,36 @@ def test_fuzz_huge_joint_states(intake_node, n, hand_first, dup):
     before = intake_node.joint_positions()
     outcome, reason = intake_node.take_joint_state(msg)
     if n > MAX_JOINT_NAMES:
-        assert outcome == "refused" and f"{n} joint names (more than {MAX_JOINT_NAMES})" in reason
+        assert outcome == 'refused' and f'{n} joint names (more than {MAX_JOINT_NAMES})' in reason
     elif dup:
         first = names[0]
-        assert outcome == "refused" and f"duplicate joint name(s) '{first}'" in reason, reason
+        assert outcome == 'refused' and f"duplicate joint name(s) '{first}'" in reason, reason
     else:
-        assert outcome == ("accepted" if hand_first else "ignored"), reason
-    if outcome != "accepted":
+        assert outcome == ('accepted' if hand_first else 'ignored'), reason
+    if outcome != 'accepted':
         assert intake_node.joint_positions() == before
 
 
 # ============================================================================ object poses
 
-frames = st.one_of(st.sampled_from(["", BASE, BASE, "", "world", "/hand_base", "hand_base "]), ros_text)
+frames = st.one_of(st.sampled_from(['', BASE, BASE, '', 'world', '/hand_base', 'hand_base ']), ros_text)
 coords = st.one_of(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.sampled_from(EDGE_FLOATS),
                    st.floats(allow_nan=True, allow_infinity=True))
 
 
 @st.composite
 def quaternions(draw):
-    kind = draw(st.sampled_from(["unit", "unit", "identity", "raw", "scaled"]))
-    if kind == "identity":
+    kind = draw(st.sampled_from(['unit', 'unit', 'identity', 'raw', 'scaled']))
+    if kind == 'identity':
         return (0.0, 0.0, 0.0, 1.0)
-    if kind == "raw":
+    if kind == 'raw':
         return tuple(draw(st.lists(coords, min_size=4, max_size=4)))
     v = draw(st.lists(st.floats(-1, 1), min_size=4, max_size=4))
     norm = math.sqrt(sum(x * x for x in v))
     if norm < 1e-3:
         return (0.0, 0.0, 0.0, 1.0)
     scale = draw(st.sampled_from([1.0, 1.0, 1.0 + 5e-4, 1.0 - 5e-4, 1.002, 0.5, 0.0]))
-    return tuple(x / norm * (scale if kind == "scaled" else 1.0) for x in v)
+    return tuple(x / norm * (scale if kind == 'scaled' else 1.0) for x in v)
 
 
 def pose_msg(frame, position, q) -> PoseStamped:
@@ -285,29 +282,29 @@ def pose_msg(frame, position, q) -> PoseStamped:
 def pose_reasons(frame, position, q) -> list[str]:
     """The refusal reasons that apply to a pose (the documented rules)."""
     reasons = []
-    if frame not in ("", BASE):
-        reasons.append(r"frame_id is .*base frame")
+    if frame not in ('', BASE):
+        reasons.append(r'frame_id is .*base frame')
     if not all(math.isfinite(v) for v in position):
-        reasons.append(r"position must be 3 finite numbers")
+        reasons.append(r'position must be 3 finite numbers')
     if not all(math.isfinite(v) for v in q):
-        reasons.append(r"orientation must be 4 finite numbers")
+        reasons.append(r'orientation must be 4 finite numbers')
     elif abs(math.sqrt(sum(v * v for v in q)) - 1.0) > 1e-3:
-        reasons.append(r"not unit length")
+        reasons.append(r'not unit length')
     return reasons
 
 
 @st.composite
 def object_poses(draw):
     """(frame, position, quaternion): a good pose (inside the box or not), or one with a fault."""
-    frame = draw(st.sampled_from(["", BASE]))
+    frame = draw(st.sampled_from(['', BASE]))
     position = draw(st.tuples(st.floats(-0.08, 0.08), st.floats(-0.08, 0.08), st.floats(-0.05, 0.1)))
     q = draw(quaternions().filter(lambda q: abs(math.sqrt(sum(v * v for v in q)) - 1) < 1e-6))
-    fault = draw(st.sampled_from([None, None, "frame", "position", "orientation"]))
-    if fault == "frame":
+    fault = draw(st.sampled_from([None, None, 'frame', 'position', 'orientation']))
+    if fault == 'frame':
         frame = draw(frames)
-    elif fault == "position":
+    elif fault == 'position':
         position = draw(st.tuples(coords, coords, coords))
-    elif fault == "orientation":
+    elif fault == 'orientation':
         q = draw(quaternions())
     return frame, position, q
 
@@ -319,15 +316,15 @@ def test_fuzz_object_poses(intake_node, pose):
     node = intake_node
     before = node.object_pose()
     outcome, reason = node.take_object_pose(pose_msg(frame, position, q))
-    _count(f"object poses ({outcome})")
+    _count(f'object poses ({outcome})')
     reasons = pose_reasons(frame, position, q)
     if reasons:
-        assert outcome == "refused" and any(re.search(p, reason) for p in reasons), (outcome, reason, reasons)
+        assert outcome == 'refused' and any(re.search(p, reason) for p in reasons), (outcome, reason, reasons)
         assert len(reason) < 1000
         after = node.object_pose()
-        assert (after[0] == before[0]).all() and (after[1] == before[1]).all(), "a refused pose changed the state"
+        assert (after[0] == before[0]).all() and (after[1] == before[1]).all(), 'a refused pose changed the state'
     else:
-        assert outcome == "accepted", reason
+        assert outcome == 'accepted', reason
         p, o = node.object_pose()
         assert p.tolist() == list(position)
         assert o.tolist() == pytest.approx([v / math.sqrt(sum(x * x for x in q)) for v in q])
@@ -349,10 +346,10 @@ def _what_if(draw, names=None) -> JointState:
 
 
 def _fault_pose(draw, req):
-    pose = draw(st.sampled_from(["frame", "position", "orientation"]))
-    if pose == "frame":
+    pose = draw(st.sampled_from(['frame', 'position', 'orientation']))
+    if pose == 'frame':
         req.object_pose.header.frame_id = draw(frames)
-    elif pose == "position":
+    elif pose == 'position':
         p = req.object_pose.pose.position
         p.x, p.y, p.z = draw(st.tuples(coords, coords, coords))
     else:
@@ -368,16 +365,16 @@ def _fault_joints(draw, req):
             return
         js = req.joint_state = _what_if(draw, draw(st.lists(joint_names, min_size=1, max_size=8)))
     n = len(js.name)
-    kind = draw(st.sampled_from(["name", "position", "length", "velocity", "effort"]))
-    if kind == "name":
+    kind = draw(st.sampled_from(['name', 'position', 'length', 'velocity', 'effort']))
+    if kind == 'name':
         names = list(js.name)
         names[draw(st.integers(0, n - 1))] = draw(joint_names)
         js.name = names
-    elif kind == "position":
+    elif kind == 'position':
         pos = list(js.position)
         pos[draw(st.integers(0, n - 1))] = draw(positions)
         js.position = pos
-    elif kind == "length":
+    elif kind == 'length':
         js.position = (list(js.position) + [0.0] * 3)[:draw(st.integers(0, n + 2))]
     else:
         setattr(js, kind, [0.0] * draw(st.integers(0, n + 2)))
@@ -408,16 +405,16 @@ FAULTS = [_fault_pose, _fault_joints, _fault_object, _fault_orientations, _fault
 def requests(draw) -> CheckCage.Request:
     """A request that can be answered, then 0 to 2 fields set to edge or bad values."""
     req = CheckCage.Request()
-    req.object_pose.header.frame_id = draw(st.sampled_from(["", BASE]))
+    req.object_pose.header.frame_id = draw(st.sampled_from(['', BASE]))
     p = req.object_pose.pose.position
     p.x, p.y, p.z = draw(st.one_of(st.just((0.0, 0.0, 0.015)),
                                    st.tuples(st.floats(-0.03, 0.03), st.floats(-0.03, 0.03), st.floats(0.0, 0.05))))
     o = req.object_pose.pose.orientation
     o.x, o.y, o.z, o.w = draw(quaternions().filter(lambda q: abs(math.sqrt(sum(v * v for v in q)) - 1) < 1e-6))
-    what_if = draw(st.sampled_from(["latest", "latest", "all", "some"]))
-    if what_if == "all":
+    what_if = draw(st.sampled_from(['latest', 'latest', 'all', 'some']))
+    if what_if == 'all':
         req.joint_state = _what_if(draw)
-    elif what_if == "some":
+    elif what_if == 'some':
         req.joint_state = _what_if(draw, draw(st.lists(st.sampled_from(PAPER_JOINTS), min_size=1, max_size=6,
                                                        unique=True)))
     if draw(st.booleans()):
@@ -442,70 +439,70 @@ def request_reasons(req: CheckCage.Request) -> list[str]:
     js = req.joint_state
     names, pos = list(js.name), list(js.position)
     if not names and pos:
-        reasons.append(r"positions but no names")
+        reasons.append(r'positions but no names')
     if names:
         if len(pos) != len(names):
-            reasons.append(r"\d+ names but \d+ positions")
+            reasons.append(r'\d+ names but \d+ positions')
         if len(js.velocity) not in (0, len(names)) or len(js.effort) not in (0, len(names)):
-            reasons.append(r"velocity values|effort values")
+            reasons.append(r'velocity values|effort values')
         if len(set(names)) != len(names):
-            reasons.append(r"duplicate joint name")
-        if "" in names:
-            reasons.append(r"joint name #\d+ is empty")
+            reasons.append(r'duplicate joint name')
+        if '' in names:
+            reasons.append(r'joint name #\d+ is empty')
         if any(n not in LIMITS for n in names):
-            reasons.append(r"unknown joint name")
+            reasons.append(r'unknown joint name')
         given_ = [(n, p) for n, p in zip(names, pos) if n in LIMITS]
         if any(not math.isfinite(p) for _, p in given_):
-            reasons.append(r"positions must be finite")
+            reasons.append(r'positions must be finite')
         elif any(not LIMITS[n][0] <= p <= LIMITS[n][1] for n, p in given_):
-            reasons.append(r"outside the joint limits")
+            reasons.append(r'outside the joint limits')
     kind, dims = req.object.type, list(req.object.dimensions)
     if kind not in (0, 1, 2, 3, 4):
-        reasons.append(r"unsupported SolidPrimitive type")
+        reasons.append(r'unsupported SolidPrimitive type')
     elif kind:
         if len(dims) != SOLID_DIMS[kind]:
-            reasons.append(r"expected \d dimension")
+            reasons.append(r'expected \d dimension')
         else:
             if any(not (math.isfinite(d) and d > 0) for d in dims):
-                reasons.append(r"dimensions must be finite and > 0")
+                reasons.append(r'dimensions must be finite and > 0')
             if any(d > 10 for d in dims):
-                reasons.append(r"larger than 10 m")
+                reasons.append(r'larger than 10 m')
     if req.orientation_samples not in (0, 72, 576, 4608, 36864):
-        reasons.append(r"orientation_samples must be 0 .* or one of")
+        reasons.append(r'orientation_samples must be 0 .* or one of')
     v = req.voxel_size
     if not (v == 0 or 1e-5 <= v <= 1.0):
-        reasons.append(r"voxel_size must be 0 .* from 1e-05 to 1 in metres")
+        reasons.append(r'voxel_size must be 0 .* from 1e-05 to 1 in metres')
     return reasons
 
 
 #: refusals that only the engine can decide (they depend on the geometry and the grid)
-ENGINE_REASONS = (r"outside the position box", r"needs about [\d.]+ [KMGTP]?i?B .*more than the budget",
-                  r"holds fewer than 3 voxels")
+ENGINE_REASONS = (r'outside the position box', r'needs about [\d.]+ [KMGTP]?i?B .*more than the budget',
+                  r'holds fewer than 3 voxels')
 
 
 def check_response(req, r, monitored_before, node) -> str:
     reasons = request_reasons(req)
-    note(f"request reasons {reasons}; response success={r.success} {r.message!r}")
+    note(f'request reasons {reasons}; response success={r.success} {r.message!r}')
     if r.success:
-        assert not reasons, f"answered a request that must be refused ({reasons})"
-        assert r.message == "" and r.verdict.verdict in (CageVerdict.CAGED, CageVerdict.ESCAPES,
+        assert not reasons, f'answered a request that must be refused ({reasons})'
+        assert r.message == '' and r.verdict.verdict in (CageVerdict.CAGED, CageVerdict.ESCAPES,
                                                          CageVerdict.UNCERTAIN, CageVerdict.IN_COLLISION)
-        outcome = "answered"
+        outcome = 'answered'
     else:
         assert r.verdict.verdict == CageVerdict.UNKNOWN and r.message and r.verdict.detail == r.message
-        assert "internal error" not in r.message, r.message
-        assert len(r.message) < 1000, "a refusal must not quote the whole request"
+        assert 'internal error' not in r.message, r.message
+        assert len(r.message) < 1000, 'a refusal must not quote the whole request'
         allowed = reasons or list(ENGINE_REASONS)
-        assert any(re.search(p, r.message) for p in allowed), f"{r.message!r} is none of {allowed}"
-        outcome = "refused"
-    assert node.joint_positions() == monitored_before, "a query changed the monitored state"
+        assert any(re.search(p, r.message) for p in allowed), f'{r.message!r} is none of {allowed}'
+        outcome = 'refused'
+    assert node.joint_positions() == monitored_before, 'a query changed the monitored state'
     return outcome
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def service_cage(g):
-    helper = g.helper("fuzz_service_helper")
-    cage = Cage(g, helper, f"cage_fuzz{next(_ids)}", **FUZZ_PARAMS)
+    helper = g.helper('fuzz_service_helper')
+    cage = Cage(g, helper, f'cage_fuzz{next(_ids)}', **FUZZ_PARAMS)
     cage.node.take_joint_state(joint_state(CLOSED, 1_000_000_000))
     yield cage
     cage.close()
@@ -519,7 +516,7 @@ def test_fuzz_service_requests(service_cage, req):
     node = service_cage.node
     before = node.joint_positions()
     r = node.answer(req)
-    _count(f"check_cage requests ({check_response(req, r, before, node)})")
+    _count(f'check_cage requests ({check_response(req, r, before, node)})')
 
 
 @fuzz_settings(25)
@@ -529,7 +526,7 @@ def test_fuzz_service_over_dds(service_cage, req):
     node = service_cage.node
     before = node.joint_positions()
     r = service_cage.call(req, timeout=30)
-    _count(f"check_cage over DDS ({check_response(req, r, before, node)})")
+    _count(f'check_cage over DDS ({check_response(req, r, before, node)})')
 
 
 def test_service_still_answers_after_the_fuzz(service_cage):
@@ -547,15 +544,15 @@ any_value = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**63, 2**63 - 1), st.booleans(), ros_text,
     st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1, max_size=5))
 TYPED = {
-    "double": st.one_of(st.sampled_from([0.0, -1.0, 1e-6, 1e-5, 0.002, 0.003, 0.5, 1.0, 20.0, 1e300]
+    'double': st.one_of(st.sampled_from([0.0, -1.0, 1e-6, 1e-5, 0.002, 0.003, 0.5, 1.0, 20.0, 1e300]
                                         + EDGE_FLOATS), st.floats(0.0, 2.0)),
-    "integer": st.one_of(st.sampled_from([0, 1, -1, 72, 576, 4608, 100, 2**20, 2**40, 2**40 + 1, 2**63 - 1]),
+    'integer': st.one_of(st.sampled_from([0, 1, -1, 72, 576, 4608, 100, 2**20, 2**40, 2**40 + 1, 2**63 - 1]),
                          st.integers(-10, 10**6)),
-    "string": st.one_of(ros_text, st.sampled_from(["paper", "", " ", "box", "sphere", "cylinder", "cone", "mesh",
-                                                   "torus", "nominal", "certified", "<robot", "<robot name='x'/>",
-                                                   "/", ".", "hand base", "hand_base", "tab\there"])),
-    "bool": st.booleans(),
-    "double_array": st.lists(st.one_of(st.floats(-0.05, 0.05), st.floats(0.001, 0.05), st.sampled_from(EDGE_FLOATS)),
+    'string': st.one_of(ros_text, st.sampled_from(['paper', '', ' ', 'box', 'sphere', 'cylinder', 'cone', 'mesh',
+                                                   'torus', 'nominal', 'certified', '<robot', "<robot name='x'/>",
+                                                   '/', '.', 'hand base', 'hand_base', 'tab\there'])),
+    'bool': st.booleans(),
+    'double_array': st.lists(st.one_of(st.floats(-0.05, 0.05), st.floats(0.001, 0.05), st.sampled_from(EDGE_FLOATS)),
                              min_size=1, max_size=5),
 }
 
@@ -569,7 +566,7 @@ def parameter_changes(draw):
     return name, draw(st.one_of(typed, typed, typed, any_value))
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def param_node(g):
     return fresh_node(g)  # no joint states: parameter changes cost no computation
 
@@ -580,27 +577,27 @@ def test_fuzz_parameters(param_node, changes):
     """Any value for any parameter: accepted and in effect, or refused with a reason and the
     old configuration kept whole."""
     node = param_node
-    _count("parameter sets")
+    _count('parameter sets')
     expected = dict(node.config.values)
     params = [Parameter(name, value=v) for name, v in changes]
     results = node.set_parameters(params)  # one at a time, in order, as rclpy applies them
     for (name, value), result in zip(changes, results):
-        note(f"{name}={value!r}: {result.successful} {result.reason!r}")
+        note(f'{name}={value!r}: {result.successful} {result.reason!r}')
         _count(f"parameter values ({'accepted' if result.successful else 'refused'})")
         if result.successful:
             expected[name] = value
         else:
-            assert result.reason, f"{name}={value!r} refused without a reason"
-            assert "internal error" not in result.reason, result.reason
+            assert result.reason, f'{name}={value!r} refused without a reason'
+            assert 'internal error' not in result.reason, result.reason
     got = node.config.values
     assert got.keys() == expected.keys()
     for name, value in expected.items():
-        assert _same(got[name], value), f"{name}: {got[name]!r}, expected {value!r}"
+        assert _same(got[name], value), f'{name}: {got[name]!r}, expected {value!r}'
         assert _same(node.get_parameter(name).value, value)
 
 
 def _same(a, b) -> bool:
-    if isinstance(a, (list, tuple)) or hasattr(a, "tolist") or type(a).__name__ == "array":
+    if isinstance(a, (list, tuple)) or hasattr(a, 'tolist') or type(a).__name__ == 'array':
         return list(a) == list(b)
     return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
 

@@ -21,17 +21,17 @@ from __future__ import annotations
 
 import faulthandler
 import importlib.util
-import sys
 from pathlib import Path
+import sys
 
 import pytest
 
-pytest.importorskip("rclpy")
+pytest.importorskip('rclpy')
 
 ROOT = Path(__file__).resolve().parents[2]
-_spec = importlib.util.spec_from_file_location("replay_rss", ROOT / "bench" / "replay_rss.py")
+_spec = importlib.util.spec_from_file_location('replay_rss', ROOT / 'bench' / 'replay_rss.py')
 replay_rss = importlib.util.module_from_spec(_spec)
-sys.modules.setdefault("replay_rss", replay_rss)
+sys.modules.setdefault('replay_rss', replay_rss)
 _spec.loader.exec_module(replay_rss)
 
 MIB = 1024 * 1024
@@ -59,20 +59,20 @@ def _measure(loops: int, on_publish=None):
 
 
 def _report(samples) -> str:
-    return "\n".join(s.line() for s in samples)
+    return '\n'.join(s.line() for s in samples)
 
 
 def test_memory_is_bounded_over_a_replay_loop():
     samples = _measure(LOOPS)
     assert all(s.published == 210 for s in samples), _report(samples)
     second, last = samples[1], samples[-1]
-    assert last.accepted - second.accepted > 20 * (LOOPS - 2), "the node took too few joint states:\n" + _report(samples)
+    assert last.accepted - second.accepted > 20 * (LOOPS - 2), 'the node took too few joint states:\n' + _report(samples)
     rss_growth, workers_growth = replay_rss.growth(samples)
     assert rss_growth < RSS_GROWTH_BOUND, _report(samples)
     assert workers_growth < RSS_GROWTH_BOUND, _report(samples)
     assert last.objects - second.objects < OBJECT_GROWTH_BOUND, _report(samples)
-    print(f"\nloop 2 -> {LOOPS}: rss {rss_growth / MIB:+.1f} MiB, workers {workers_growth / MIB:+.1f} MiB, "
-          f"objects {last.objects - second.objects:+d}, {last.accepted - second.accepted} joint states accepted")
+    print(f'\nloop 2 -> {LOOPS}: rss {rss_growth / MIB:+.1f} MiB, workers {workers_growth / MIB:+.1f} MiB, '
+          f'objects {last.objects - second.objects:+d}, {last.accepted - second.accepted} joint states accepted')
 
 
 def test_the_check_sees_a_per_message_leak():
