@@ -38,7 +38,9 @@ def robot_points(hand_geometry, spacing: float) -> np.ndarray:
             axes = [np.arange(lo[k], hi[k] + spacing / 2, spacing) for k in range(2)]
             xy = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 2)
             cand = np.column_stack([xy, np.full(len(xy), mid)])
-            inside = np.all(cand @ piece.face_normals.T <= piece.support(piece.face_normals) + 1e-12, axis=1)
+            inside = np.all(
+                cand @ piece.face_normals.T <= piece.support(piece.face_normals) + 1e-12, axis=1
+            )
             pts.append(np.concatenate([cand[inside], v]))
     return np.concatenate(pts)
 
@@ -89,7 +91,8 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
         blocked = signal.fftconvolve(occupied, stamp, mode='same') > 0.5
         lab, _ = ndimage.label(~blocked, structure=np.ones((3, 3, 3)))
         labels[i] = lab
-        faces = np.concatenate([lab[0].ravel(), lab[-1].ravel(), lab[:, 0].ravel(), lab[:, -1].ravel(),
+        faces = np.concatenate([lab[0].ravel(), lab[-1].ravel(), lab[:, 0].ravel(),
+                                lab[:, -1].ravel(),
                                 lab[:, :, 0].ravel(), lab[:, :, -1].ravel()])
         boundary_labels.append(set(np.unique(faces[faces > 0]).tolist()))
     uf = _UnionFind()
@@ -101,7 +104,9 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
         keys = np.unique(labels[i][both].astype(np.int64) * 65536 + labels[j][both])
         for key in keys:
             uf.union((int(i), int(key) // 65536), (int(j), int(key) % 65536))
-    start_orientation = int(np.argmax(np.abs(np.asarray(quaternions) @ np.asarray(orientation, float))))
+    start_orientation = int(
+        np.argmax(np.abs(np.asarray(quaternions) @ np.asarray(orientation, float)))
+    )
     idx = tuple(int(np.floor((position[k] - origin[k]) / voxel_size)) for k in range(3))
     start_label = int(labels[start_orientation][idx])
     if start_label == 0:

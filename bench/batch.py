@@ -59,13 +59,16 @@ def write_queries(path: Path, n: int, seed: int = 0, z: float = 0.015) -> Path:
 
     rng = np.random.default_rng(seed)
     names = ['id', *JOINTS, 'x', 'y', 'z', 'qx', 'qy', 'qz', 'qw']
-    with pq.ParquetWriter(path, pa.schema([('id', pa.string())] + [(c, pa.float64()) for c in names[1:]])) as w:
+    with pq.ParquetWriter(
+        path, pa.schema([('id', pa.string())] + [(c, pa.float64()) for c in names[1:]])
+    ) as w:
         for start in range(0, n, 5000):
             rows = [posture(i, rng) for i in range(start, min(n, start + 5000))]
             cols = {'id': [f'g{seed}_{i}' for i in range(start, start + len(rows))]}
             for k, j in enumerate(JOINTS):
                 cols[j] = [r[k] for r in rows]
-            for c, v in zip(('x', 'y', 'z', 'qx', 'qy', 'qz', 'qw'), (0.0, 0.0, z, 0.0, 0.0, 0.0, 1.0)):
+            for c, v in zip(('x', 'y', 'z', 'qx', 'qy', 'qz', 'qw'),
+                            (0.0, 0.0, z, 0.0, 0.0, 0.0, 1.0)):
                 cols[c] = [v] * len(rows)
             w.write_table(pa.table(cols, schema=w.schema))
     return path
@@ -76,7 +79,8 @@ def paper_rows(n: int, voxel: float = 0.002, orientations: int = 576, seed: int 
     from cage_ros.tools.batch import load_job
 
     folder = Path(tempfile.mkdtemp(prefix='cage_batch_'))
-    job, rows = load_job(write_queries(folder / 'q.parquet', n, seed), write_scene(folder, voxel, orientations),
+    job, rows = load_job(write_queries(folder / 'q.parquet', n, seed),
+                         write_scene(folder, voxel, orientations),
                          2.0, None, None)
     return job, list(rows)
 
@@ -113,7 +117,8 @@ def _rss_self() -> int:
 def _tables(rows: int, workers: int) -> tuple[Path, Path, Path, Path]:
     """A folder, the 1 mm / 4608 scene, a warm-up table (4 rows a worker) and the main table."""
     folder = Path(tempfile.mkdtemp(prefix='cage_batch_'))
-    return (folder, write_scene(folder), write_queries(folder / 'warm.parquet', 4 * workers, seed=1),
+    return (folder, write_scene(folder),
+            write_queries(folder / 'warm.parquet', 4 * workers, seed=1),
             write_queries(folder / 'main.parquet', rows, seed=2))
 
 
@@ -144,19 +149,24 @@ def part_cluster(rows: int, workers: int) -> dict:
                       dashboard_address=None, worker_dashboard_address=None) as cluster, \
             Client(cluster) as client:
         startup = time.perf_counter() - t
-        run_batch(warm, folder / 'warm.out.parquet', scene=scene, cluster=cluster.scheduler_address,
+        run_batch(warm, folder / 'warm.out.parquet', scene=scene,
+                  cluster=cluster.scheduler_address,
                   progress=False)
         cpu0 = sum(client.run(time.process_time).values())
-        s = run_batch(main, folder / 'main.out.parquet', scene=scene, cluster=cluster.scheduler_address,
+        s = run_batch(main, folder / 'main.out.parquet', scene=scene,
+                      cluster=cluster.scheduler_address,
                       progress=False)
         cpu = sum(client.run(time.process_time).values()) - cpu0
 
         def hwm():
             with open('/proc/self/status') as fh:
-                return next(int(line.split()[1]) * 1024 for line in fh if line.startswith('VmHWM:'))
+                return next(
+                    int(line.split()[1]) * 1024 for line in fh if line.startswith('VmHWM:')
+                )
 
         rss = max(client.run(hwm).values())
-    return dict(rows=s.checked, seconds=s.seconds, rows_per_s=s.rate, counts=s.counts, workers=workers,
+    return dict(rows=s.checked, seconds=s.seconds, rows_per_s=s.rate, counts=s.counts,
+                workers=workers,
                 startup_s=startup, worker_rss=rss, cpu_s=cpu, load=os.getloadavg()[0])
 
 
@@ -175,7 +185,8 @@ def part_driver_rss(rows: int) -> dict:
 
 
 def _run_part(name: str, **kwargs) -> dict:
-    args = [PY, str(Path(__file__).resolve()), '--part', name] + [f"--{k.replace('_', '-')}={v}" for k, v in kwargs.items()]
+    args = [PY, str(Path(__file__).resolve()), '--part',
+            name] + [f"--{k.replace('_', '-')}={v}" for k, v in kwargs.items()]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=7200)
     if proc.returncode != 0:
         return {'error': (proc.stderr.strip().splitlines() or ['failed'])[-1]}
@@ -187,9 +198,12 @@ def mib(x) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument('--rows', type=int, default=200, help='rows of the throughput runs (default 200)')
-    ap.add_argument('--big-rows', type=int, default=100_000, help='rows of the driver-memory run (default 10^5)')
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--rows', type=int, default=200,
+                    help='rows of the throughput runs (default 200)')
+    ap.add_argument('--big-rows', type=int, default=100_000,
+                    help='rows of the driver-memory run (default 10^5)')
     ap.add_argument('--part', choices=('local', 'cluster', 'driver'), help=argparse.SUPPRESS)
     ap.add_argument('--workers', type=int, default=2, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -203,14 +217,16 @@ def main(argv=None) -> int:
         print(json.dumps(part_driver_rss(a.big_rows)))
         return 0
 
-    print(f'\nBatch screening (cage-ros batch), {os.cpu_count()} CPUs: paper hand, 0.020 m cube, 1 mm voxels, '
+    print(f'\nBatch screening (cage-ros batch), {os.cpu_count()} CPUs: paper hand, 0.020 m cube, '
+          '1 mm voxels, '
           f'4608 orientations, certified, {a.rows} rows half caged / half escaping')
     loc = _run_part('local', rows=a.rows, workers=2)
     if 'error' in loc:
         print(f"  local: error: {loc['error']}")
     else:
         print(f"  local, 2 worker processes: {loc['rows_per_s']:.1f} rows/s warm (target >= 20), "
-              f"{loc['cold_rows_per_s']:.1f} rows/s including start-up ({loc['warmup_s']:.1f} s warm-up); "
+              f"{loc['cold_rows_per_s']:.1f} rows/s including start-up ({loc['warmup_s']:.1f} s "
+              'warm-up); '
               f"{loc['counts']}; worker peak RSS {mib(loc['worker_rss'])} MiB (target <= 400), "
               f"driver {mib(loc['driver_rss'])} MiB")
         print(f"    the workers used {loc['cpu_s']:.1f} CPU s for {loc['rows']} rows: "
@@ -222,18 +238,24 @@ def main(argv=None) -> int:
         if 'error' in c:
             print(f"  Dask local cluster: error: {c['error']}")
         else:
-            print(f"  Dask local cluster, {c['workers']} worker(s): {c['rows_per_s']:.1f} rows/s warm, "
-                  f"start-up {c['startup_s']:.1f} s, worker peak RSS {mib(c['worker_rss'])} MiB; {c['counts']}; "
+            print(f"  Dask local cluster, {c['workers']} worker(s): {c['rows_per_s']:.1f} rows/s "
+                  'warm, '
+                  f"start-up {c['startup_s']:.1f} s, worker peak RSS {mib(c['worker_rss'])} MiB; "
+                  f"{c['counts']}; "
                   f"{c['cpu_s']:.1f} worker CPU s (load average {c['load']:.1f})")
     if 'error' not in c1 and 'error' not in c2:
-        print(f"  Dask 2 workers / 1 worker: {c2['rows_per_s'] / c1['rows_per_s']:.2f}x (target >= 1.7x)")
+        print(f"  Dask 2 workers / 1 worker: {c2['rows_per_s'] / c1['rows_per_s']:.2f}x (target "
+              '>= 1.7x)')
     d = _run_part('driver', big_rows=a.big_rows)
     if 'error' in d:
         print(f"  driver RSS: error: {d['error']}")
     else:
-        print(f"  driver on a {d['rows']}-row Parquet input ({d['input_bytes'] / 2**20:.1f} MiB): peak RSS "
-              f"{mib(d['driver_rss'])} MiB (target < 500; {mib(d['rss_before_batch'])} MiB before the batch), "
-              f"{d['rows_per_s']:.0f} rows/s, output {d['out_rows']} rows, {d['out_unique_ids']} distinct ids")
+        print(f"  driver on a {d['rows']}-row Parquet input ({d['input_bytes'] / 2**20:.1f} MiB): "
+              'peak RSS '
+              f"{mib(d['driver_rss'])} MiB (target < 500; {mib(d['rss_before_batch'])} MiB before "
+              'the batch), '
+              f"{d['rows_per_s']:.0f} rows/s, output {d['out_rows']} rows, {d['out_unique_ids']} "
+              'distinct ids')
     sys.stdout.flush()
     return 0
 

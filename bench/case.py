@@ -33,7 +33,8 @@ def main() -> None:
         from baseline import baseline_check
 
         g = orientations.grid(a.orientations)
-        verdict, seconds = baseline_check(hand, [a.cube / 2] * 3, start, ident, g.quaternions, g.edges,
+        verdict, seconds = baseline_check(hand, [a.cube / 2] * 3, start, ident, g.quaternions,
+                                          g.edges,
                                           voxel_size=a.voxel)
         out.update(verdict=verdict, certified=False, warm_s=seconds, cold_s=seconds,
                    evaluated=a.orientations)

@@ -79,7 +79,8 @@ def measure_dask() -> dict:
     per_worker = max(psutil.Process(p).memory_info().rss for p in worker_pids)
     client.close()
     cluster.close()
-    return dict(engine='dask', startup_s=startup, rss_idle=idle, rss_after=busy, worker_rss=per_worker,
+    return dict(engine='dask', startup_s=startup, rss_idle=idle, rss_after=busy,
+                worker_rss=per_worker,
                 processes=len(procs), tasks_per_s=tasks, rows_per_s=rate,
                 verdicts=sorted({r.verdict for c in out for r in c}))
 
@@ -115,7 +116,8 @@ def measure_ray() -> dict:
         except psutil.Error:
             pass
     ray.shutdown()
-    return dict(engine='ray', startup_s=startup, rss_idle=idle, rss_after=busy, worker_rss=per_worker,
+    return dict(engine='ray', startup_s=startup, rss_idle=idle, rss_after=busy,
+                worker_rss=per_worker,
                 processes=len(procs2), tasks_per_s=tasks, rows_per_s=rate, worker_pids=len(pids),
                 verdicts=sorted({r.verdict for c in out for r in c}))
 
@@ -135,7 +137,8 @@ def main() -> int:
           f"{'worker MiB':>10}  {'processes':>9}  {'empty tasks/s':>13}  {'rows/s':>6}")
     for r in results:
         print(f"{r['engine']:6}  {r['startup_s']:10.1f}  {r['rss_idle'] / 2**20:12.0f}  "
-              f"{r['rss_after'] / 2**20:13.0f}  {r['worker_rss'] / 2**20:10.0f}  {r['processes']:9d}  "
+              f"{r['rss_after'] / 2**20:13.0f}  {r['worker_rss'] / 2**20:10.0f}  "
+              f"{r['processes']:9d}  "
               f"{r['tasks_per_s']:13.0f}  {r['rows_per_s']:6.1f}")
     return 0
 

@@ -73,7 +73,8 @@ def wall(cmd: list[str]) -> float:
 
         _NEUTRAL_CWD = tempfile.mkdtemp(prefix='cage_cold_cwd_')
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, timeout=600,
+    proc = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                          timeout=600,
                           cwd=_NEUTRAL_CWD, env=_env())
     dt = time.perf_counter() - t0
     if proc.returncode != 0:
@@ -135,7 +136,8 @@ def baseline_commands(rev: str, folder: Path) -> dict[str, list[str]]:
         tar.extractall(folder, filter='data')
     out = {}
     for name, path in SCENES.items():
-        args = ['-c', 'import sys; from cage_ros.tools.cli import main; sys.exit(main())', 'check', str(path),
+        args = ['-c', 'import sys; from cage_ros.tools.cli import main; sys.exit(main())', 'check',
+                str(path),
                 '--quiet']
         out[f'{name} at {rev}'] = ['env', f'PYTHONPATH={folder}', PY] + args
         out[f'{name} this tree'] = [PY] + args
@@ -156,7 +158,8 @@ def measure(repeats: int = 7, baseline: str | None = None) -> dict:
         for name, cmd in cmds.items():
             times[name].append(wall(cmd))
     print(f'\nCold start (fresh processes, median of {repeats}; {os.cpu_count()} CPUs, '
-          f"load average {os.getloadavg()[0]:.1f}, workers={os.environ.get('CAGE_ROS_WORKERS', 'default')})")
+          f'load average {os.getloadavg()[0]:.1f}, '
+          f"workers={os.environ.get('CAGE_ROS_WORKERS', 'default')})")
     floor = statistics.median(times['python -c pass'])
     rows = []
     for name, ts in times.items():
@@ -179,7 +182,8 @@ def measure(repeats: int = 7, baseline: str | None = None) -> dict:
         breakdown[name] = json.loads(proc.stdout.strip().splitlines()[-1])
     if breakdown:
         print("\nWhere a fresh check's time goes (one process per scene, s)")
-        keys = [('numpy_s', 'import numpy'), ('engine_imports_s', 'import cage_ros.engine.query, scene'),
+        keys = [('numpy_s', 'import numpy'),
+                ('engine_imports_s', 'import cage_ros.engine.query, scene'),
                 ('scene_and_hand_s', 'load scene + paper hand (prebuilt)'),
                 ('check_s', 'check_cage (compute_time)'),
                 ('scipy_spatial_s', 'avoided: import scipy.spatial'),
@@ -200,14 +204,17 @@ def measure(repeats: int = 7, baseline: str | None = None) -> dict:
             print(f'{label.ljust(w)}  ' + '  '.join(cells))
         for n in names:
             b = breakdown[n]
-            print(f"{n}: {b['verdict']}; heavy modules loaded by the check: {', '.join(b['loaded']) or 'none'}")
+            print(f"{n}: {b['verdict']}; heavy modules loaded by the check: "
+                  f"{', '.join(b['loaded']) or 'none'}")
     return {'median_s': {k: statistics.median(v) for k, v in times.items()}, 'phases': breakdown}
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--repeats', type=int, default=7)
-    ap.add_argument('--baseline', metavar='REV', help='also time the checks with the code of this git '
+    ap.add_argument('--baseline', metavar='REV',
+                    help='also time the checks with the code of this git '
                     'revision (e.g. the commit before the cold-start work), in the same run')
     ap.add_argument('--phases', metavar='SCENE', help=argparse.SUPPRESS)
     args = ap.parse_args(argv)

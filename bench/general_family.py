@@ -143,7 +143,8 @@ def _object(shape):
 
 # ----------------------------------------------------------------------- meshes in code
 
-def _extrude(polygon_xy: np.ndarray, triangles_xy: list[tuple[int, int, int]], thickness: float) -> np.ndarray:
+def _extrude(polygon_xy: np.ndarray, triangles_xy: list[tuple[int, int, int]],
+             thickness: float) -> np.ndarray:
     """A prism over a simple polygon (counter-clockwise ``polygon_xy``, triangulated by
     ``triangles_xy``), ``thickness`` along z, centred on z = 0: (T, 3, 3) triangles."""
     t = thickness / 2
@@ -228,8 +229,10 @@ def solid_pieces(shape) -> list[np.ndarray]:
         a = np.arange(n) * 2 * math.pi / n
         for i in range(n):
             j = (i + 1) % n
-            ring = [(ro * math.cos(a[i]), ro * math.sin(a[i])), (ro * math.cos(a[j]), ro * math.sin(a[j])),
-                    (ri * math.cos(a[j]), ri * math.sin(a[j])), (ri * math.cos(a[i]), ri * math.sin(a[i]))]
+            ring = [(ro * math.cos(a[i]), ro * math.sin(a[i])),
+                    (ro * math.cos(a[j]), ro * math.sin(a[j])),
+                    (ri * math.cos(a[j]), ri * math.sin(a[j])),
+                    (ri * math.cos(a[i]), ri * math.sin(a[i]))]
             pieces.append(np.array([[u, v, z] for u, v in ring for z in (-t / 2, t / 2)], float))
     return [p - shift for p in pieces]
 
@@ -307,8 +310,17 @@ def _joints_fingers(rng) -> tuple[tuple[tuple[str, float], ...], str]:
         for j in range(1, 5):
             deltas[f'finger{f}_joint{j}'] = math.radians(float(rng.uniform(-15.0, 15.0)))
     joints = tuple((n, PAPER_ANGLES[int(n[-1]) - 1] + deltas.get(n, 0.0)) for n in joint_names())
-    note = 'fingers ' + ','.join(map(str, fingers)) + ' changed by ' + ', '.join(
-        f"{math.degrees(deltas[f'finger{f}_joint{j}']):+.0f}" for f in fingers for j in range(1, 5)) + '°'
+    note = (
+        'fingers '
+        + ','.join(map(str, fingers))
+        + ' changed by '
+        + ', '.join(
+            f"{math.degrees(deltas[f'finger{f}_joint{j}']):+.0f}"
+            for f in fingers
+            for j in range(1, 5)
+        )
+        + '°'
+    )
     return joints, note
 
 
@@ -372,7 +384,8 @@ def family(seed: int = SEED) -> list[Scene]:
         made = 0
         while made < n:
             joints, note = _hand_draw(rng)
-            spot = _place(rng, joints, shape, centre_z=float(rng.uniform(0.015, 0.019)), spread=0.003)
+            spot = _place(rng, joints, shape, centre_z=float(rng.uniform(0.015, 0.019)),
+                          spread=0.003)
             if spot is None:
                 continue  # this hand leaves no room near the centre: draw another hand
             scenes.append(Scene(next_id(kind), kind, shape, joints, note, *spot))
@@ -392,9 +405,11 @@ def family(seed: int = SEED) -> list[Scene]:
                 break
         near = abs(a - CRITICAL_GAP) <= NEAR_THRESHOLD
         label = 'escapes' if a < CRITICAL_GAP else 'caged'
-        basis = (f"geometry: edge {a * 1000:.1f} mm {'<' if a < CRITICAL_GAP else '>'} the paper hand's "
+        basis = (f"geometry: edge {a * 1000:.1f} mm {'<' if a < CRITICAL_GAP else '>'} the paper "
+                 "hand's "
                  f'widest gap {CRITICAL_GAP * 1000:.3f} mm between two vertical second links '
-                 + ('(face-on it passes)' if a < CRITICAL_GAP else '(its inscribed ball cannot pass)')
+                 + ('(face-on it passes)' if a < CRITICAL_GAP else '(its inscribed ball cannot '
+                                                                   'pass)')
                  + "; the start's circumscribed sphere is free, so every orientation is reachable")
         scenes.append(Scene(next_id('cube'), 'cube', shape, paper, 'paper hand', *spot,
                             expected=label, basis=basis, near_threshold=near))
@@ -409,12 +424,17 @@ def family(seed: int = SEED) -> list[Scene]:
             spot = _place(rng, joints, shape, centre_z=0.017, spread=0.001)
             if spot is not None:
                 break
-        basis = (f'inscribed ball (diameter {dims[0] * 1000:.1f} mm) < widest gap {gap * 1000:.2f} mm, '
-                 f'so the ball escapes; a {dims[0] * 1000:.1f} mm slab between two fingers clears them '
-                 f'only for z in [{z_lo * 1000:.1f}, {z_hi * 1000:.1f}] mm ({(z_hi - z_lo) * 1000:.1f} mm), '
-                 f"less than the brick's other edges {dims[1] * 1000:.1f} and {dims[2] * 1000:.1f} mm; "
+        basis = (f'inscribed ball (diameter {dims[0] * 1000:.1f} mm) < widest gap '
+                 f'{gap * 1000:.2f} mm, '
+                 f'so the ball escapes; a {dims[0] * 1000:.1f} mm slab between two fingers clears '
+                 'them '
+                 f'only for z in [{z_lo * 1000:.1f}, {z_hi * 1000:.1f}] mm '
+                 f'({(z_hi - z_lo) * 1000:.1f} mm), '
+                 f"less than the brick's other edges {dims[1] * 1000:.1f} and "
+                 f'{dims[2] * 1000:.1f} mm; '
                  "evidence: the OMPL peer's long attack finds no escape")
-        scenes.append(Scene(next_id('brick-oc'), 'brick-oc', shape, joints, f'all joints x{factor:.2f}',
+        scenes.append(Scene(next_id('brick-oc'), 'brick-oc', shape, joints,
+                            f'all joints x{factor:.2f}',
                             *spot, expected='caged', basis=basis, orientation_caged=True))
     return scenes
 
@@ -427,8 +447,11 @@ def main() -> int:
     scenes = family()
     print(f'{len(scenes)} scenes (seed {SEED}); critical gap {CRITICAL_GAP * 1000:.3f} mm')
     for s in scenes:
-        flags = ('near-threshold ' if s.near_threshold else '') + ('orientation-caged' if s.orientation_caged else '')
-        print(f'{s.id:12s} {s.describe_object():30s} {s.hand_note:55s} z={s.position[2] * 1000:5.1f} mm '
+        flags = ('near-threshold ' if s.near_threshold else '') + (
+            'orientation-caged' if s.orientation_caged else ''
+        )
+        print(f'{s.id:12s} {s.describe_object():30s} {s.hand_note:55s} '
+              f'z={s.position[2] * 1000:5.1f} mm '
               f'{s.expected:8s} {flags}')
     return 0
 

@@ -27,10 +27,12 @@ def main(argv=None) -> int:
 
     argv = sys.argv[1:] if argv is None else argv
     cube = trimesh.creation.box(extents=(0.02, 0.02, 0.02))
-    mesh, _ = objects.from_indexed_mesh(np.asarray(cube.vertices), np.asarray(cube.faces), 'cube mesh')
+    mesh, _ = objects.from_indexed_mesh(np.asarray(cube.vertices), np.asarray(cube.faces),
+                                        'cube mesh')
     box = objects.box([0.02, 0.02, 0.02])
     paper = Hand.paper()
-    runs = [('certified', 576), ('nominal', 72)] + ([('nominal', 576)] if '--nominal-576' in argv else [])
+    runs = [('certified', 576),
+            ('nominal', 72)] + ([('nominal', 576)] if '--nominal-576' in argv else [])
     print('posture  object  mode       orientations  verdict      certified  time (s)')
     for posture, joints in (('closed', None), ('open', {j: 0.0 for j in paper.joint_names})):
         hand = paper.geometry(joints)

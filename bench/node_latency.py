@@ -41,9 +41,14 @@ def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = 'certifi
     arrivals: list[tuple[int, float, int]] = []
     latched = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-    node.create_subscription(CageVerdict, '/cage_node/verdict',
-                             lambda m: arrivals.append((m.header.stamp.sec * 10**9 + m.header.stamp.nanosec,
-                                                        time.time(), m.verdict)), latched)
+    node.create_subscription(
+        CageVerdict,
+        '/cage_node/verdict',
+        lambda m: arrivals.append(
+            (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, time.time(), m.verdict)
+        ),
+        latched,
+    )
     pub = node.create_publisher(JointState, '/joint_states', 10)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
@@ -52,7 +57,9 @@ def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = 'certifi
     names = list(hand.joint_names)
     try:
         t_wait = time.time() + 30
-        while not arrivals and time.time() < t_wait:  # the node is up when its latched verdict arrives
+        while (
+            not arrivals and time.time() < t_wait
+        ):  # the node is up when its latched verdict arrives
             ex.spin_once(timeout_sec=0.1)
         sent: list[int] = []
         t0 = time.time()
@@ -105,11 +112,17 @@ def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = 'certifi
           f'{RATE_HZ:.0f} Hz for {DURATION_S:.0f} s, hand closing and opening)')
     print(f"  states sent {out['sent']}, states answered {out['verdicts']} (the node skips states "
           f'that arrive while it computes: it always takes the newest)')
-    print(f"  first verdict per state: median latency {_s(out['median_s'])}, p95 {_s(out['p95_s'])}; "
+    print(f"  first verdict per state: median latency {_s(out['median_s'])}, p95 "
+          f"{_s(out['p95_s'])}; "
           f"verdicts {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))}")
-    tail = '' if not refined else f", median latency of the refined verdict {_s(out['refined_median_s'])}"
+    tail = (
+        ''
+        if not refined
+        else f", median latency of the refined verdict {_s(out['refined_median_s'])}"
+    )
     print(f"  refined afterwards (UNCERTAIN first, no newer state came): {out['refined']}{tail}")
-    print(f"  verdict for the last state: {'yes' if out['last_answered'] else 'NO (backlog or lost)'}")
+    print('  verdict for the last state: '
+          f"{'yes' if out['last_answered'] else 'NO (backlog or lost)'}")
     return out
 
 

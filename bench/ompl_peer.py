@@ -101,10 +101,13 @@ class SolidSAT:
             raise ValueError("the peer's check does not handle hand spheres")
         is_seg = [len(p.vertices) == 2 and len(p.face_normals) == 0 for p in hand.pieces]
         segs = [p for p, k in zip(hand.pieces, is_seg) if k]
-        self.seg_a = np.ascontiguousarray([s.vertices[0] for s in segs], dtype=float).reshape(-1, 3)
-        self.seg_b = np.ascontiguousarray([s.vertices[1] for s in segs], dtype=float).reshape(-1, 3)
+        self.seg_a = np.ascontiguousarray([s.vertices[0] for s in segs],
+                                          dtype=float).reshape(-1, 3)
+        self.seg_b = np.ascontiguousarray([s.vertices[1] for s in segs],
+                                          dtype=float).reshape(-1, 3)
         self.seg_d = np.ascontiguousarray(_unit(self.seg_b - self.seg_a)[0])
-        polys = [(p.vertices, p.face_normals, p.edge_dirs) for p, k in zip(hand.pieces, is_seg) if not k]
+        polys = [(p.vertices, p.face_normals, p.edge_dirs) for p,
+                 k in zip(hand.pieces, is_seg) if not k]
         self.hand_polys = _pack(polys)
         self.under = float(hand.under_approximation)
         parts = []
@@ -129,7 +132,8 @@ class SolidSAT:
     def clearance(self, x: np.ndarray, r: np.ndarray) -> float:
         """A lower bound on the distance (m); > 0 iff the object misses the hand."""
         return float(_sat_clearance(np.asarray(x, float), np.ascontiguousarray(r, dtype=float),
-                                    self.seg_a, self.seg_b, self.seg_d, *self.hand_polys, *self.parts,
+                                    self.seg_a, self.seg_b, self.seg_d, *self.hand_polys,
+                                    *self.parts,
                                     CONTACT_TOL)) - self.under
 
     def free(self, x, r) -> bool:
@@ -159,7 +163,12 @@ def _moved(pts, start, count, r, x):
     out = np.empty((count, 3))
     for i in range(count):
         for c in range(3):
-            out[i, c] = x[c] + r[c, 0] * pts[start + i, 0] + r[c, 1] * pts[start + i, 1] + r[c, 2] * pts[start + i, 2]
+            out[i, c] = (
+                x[c]
+                + r[c, 0] * pts[start + i, 0]
+                + r[c, 1] * pts[start + i, 1]
+                + r[c, 2] * pts[start + i, 2]
+            )
     return out
 
 
@@ -177,7 +186,8 @@ def _span(pts, k0, k1, ax):
 @_njit
 def _unit_cross(u, w):
     """``(u × w / |u × w|, ok)``; ``ok`` False when u and w are parallel."""
-    ax = np.array([u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2], u[0] * w[1] - u[1] * w[0]])
+    ax = np.array([u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2],
+                   u[0] * w[1] - u[1] * w[0]])
     nrm = np.sqrt(ax[0] ** 2 + ax[1] ** 2 + ax[2] ** 2)
     if nrm <= 1e-9:
         return ax, False
@@ -194,7 +204,8 @@ def _segment_gap(a, b, v, ax):
 
 
 @_njit
-def _sat_clearance(x, r, seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo, pv, pvo, pn, pno, pe, peo, stop):
+def _sat_clearance(x, r, seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo, pv, pvo, pn, pno, pe, peo,
+                   stop):
     """max-over-axes separation, minimised over (hand piece, object piece) pairs; returns
     early once it is <= ``stop``.  Object piece vertices/normals/edges are in the object
     frame and are moved by ``x + r·v``.  Separating axes: segment × piece: the piece's face
@@ -392,7 +403,8 @@ def to_project_path(states: list[tuple[np.ndarray, np.ndarray]], start) -> list:
     return poses
 
 
-def plan_run(scene, planner: str, seed: int, budget: float, sat: SolidSAT | None = None) -> PeerRun:
+def plan_run(scene, planner: str, seed: int, budget: float,
+             sat: SolidSAT | None = None) -> PeerRun:
     """Plan an escape for ``scene`` with OMPL ``planner`` (seed already set) for ``budget`` s."""
     from cage_ros.engine.escape import final_pose_is_clear, verify_path
     import ompl.base as ob
@@ -401,7 +413,8 @@ def plan_run(scene, planner: str, seed: int, budget: float, sat: SolidSAT | None
     hand, obj = scene.hand_geometry(), scene.object()
     sat = sat or SolidSAT(hand, general_family.solid_pieces(scene.shape))
     motion = _Motion(sat)
-    motion.edge_free(np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3), np.array([0, 0, 0, 1.0]))  # compile
+    motion.edge_free(np.zeros(3), np.array([0, 0, 0, 1.0]), np.zeros(3),
+                     np.array([0, 0, 0, 1.0]))  # compile
     lo, hi = hand.bounds()
     margin = sat.reach + 0.005
     space = ob.SE3StateSpace()
@@ -443,7 +456,9 @@ def plan_run(scene, planner: str, seed: int, budget: float, sat: SolidSAT | None
         def distanceGoal(self, s):
             x = np.array([s.getX(), s.getY(), s.getZ()])
             gap = float(np.linalg.norm(np.maximum(np.maximum(lo - x, x - hi), 0.0)))
-            return max(0.0, sat.reach + CONTACT_TOL - gap) + (0.0 if final_pose_is_clear(hand, obj, x) else 1e-9)
+            return max(0.0, sat.reach + CONTACT_TOL - gap) + (
+                0.0 if final_pose_is_clear(hand, obj, x) else 1e-9
+            )
 
         def isSatisfied(self, s, *rest):
             return final_pose_is_clear(hand, obj, np.array([s.getX(), s.getY(), s.getZ()]))
@@ -487,7 +502,8 @@ def plan_run(scene, planner: str, seed: int, budget: float, sat: SolidSAT | None
     states = [xq(s) for s in ss.getSolutionPath().getStates()]
     poses = to_project_path(states, (scene.position, scene.orientation))
     elapsed = time.perf_counter() - t0
-    ok, why = verify_path(hand, obj, poses, start=(np.array(scene.position), np.array(scene.orientation)))
+    ok, why = verify_path(hand, obj, poses,
+                          start=(np.array(scene.position), np.array(scene.orientation)))
     run.verified, run.poses, run.why = bool(ok), len(poses), why
     run.seconds = min(elapsed, budget) if ok else budget
     if ok:
@@ -517,7 +533,8 @@ def peer_runs(scene_ids, planners, seeds, budget, keep_paths=False, timeout_per_
     for planner in planners:
         for seed in seeds:
             cmd = [sys.executable, str(Path(__file__).resolve()), '--worker', '--planner', planner,
-                   '--seed', str(seed), '--peer-budget', str(budget), '--scenes', ','.join(scene_ids)]
+                   '--seed', str(seed), '--peer-budget', str(budget), '--scenes',
+                   ','.join(scene_ids)]
             if keep_paths:
                 cmd.append('--keep-paths')
             proc = subprocess.run(cmd, capture_output=True, text=True,
@@ -528,8 +545,10 @@ def peer_runs(scene_ids, planners, seeds, budget, keep_paths=False, timeout_per_
                     d = json.loads(line)
                     got[d['scene']] = PeerRun(**d)
             for sid in scene_ids:
-                runs.append(got.get(sid) or PeerRun(sid, planner, seed, budget, False, False, budget,
-                                                    why=f'worker failed: {proc.stderr.strip()[-200:]}'))
+                runs.append(got.get(sid) or PeerRun(sid, planner, seed, budget, False, False,
+                                                    budget,
+                                                    why='worker failed: '
+                                                        f'{proc.stderr.strip()[-200:]}'))
     return runs
 
 
@@ -573,7 +592,8 @@ def our_runs(scene_ids, budget: float | None, orientations: int = 4608, voxel: f
                                   start=(np.array(s.position), np.array(s.orientation)))[0])
         out.append(OurRun(sid, r.verdict.name, bool(r.certified), float(r.compute_time), ok,
                           r.detail[:120]))
-        print(f'  ours {sid:12s} {r.verdict.name:10s} {r.compute_time:7.3f} s', file=sys.stderr, flush=True)
+        print(f'  ours {sid:12s} {r.verdict.name:10s} {r.compute_time:7.3f} s', file=sys.stderr,
+              flush=True)
     return out
 
 
@@ -586,7 +606,8 @@ def ball_escapes(scene, budget: float = 5.0) -> str:
 
     r = min(scene.shape[1]) / 2
     res = check_cage(scene.hand_geometry(), objects.sphere([r]), scene.position, [0, 0, 0, 1],
-                     grid=GridSpec(voxel_size=0.001, orientations=72), mode='certified', time_budget=budget)
+                     grid=GridSpec(voxel_size=0.001, orientations=72), mode='certified',
+                     time_budget=budget)
     return res.verdict.name
 
 
@@ -598,7 +619,8 @@ def _median(xs):
     return statistics.median(xs) if xs else math.nan
 
 
-def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, peer_budget, budget,
+def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, peer_budget,
+           budget,
            balls: dict[str, str]) -> dict:
     scenes = general_family.by_id()
     ours_by = {o.scene: o for o in ours}
@@ -617,8 +639,11 @@ def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, 
         if any(solved.values()) or (o and o.verdict == 'ESCAPES' and o.path_ok):
             known_now = 'escapes (verified path)'
         else:
-            known_now = known + (' (' + ('geometry' if s.kind == 'cube' else 'argument + peer') + ')'
-                                 if known != 'unknown' else '')
+            known_now = known + (
+                ' (' + ('geometry' if s.kind == 'cube' else 'argument + peer') + ')'
+                if known != 'unknown'
+                else ''
+            )
         ratio = (peer / o.compute_time) if o and o.compute_time > 0 else math.nan
         if o:
             warm.append(o.compute_time)
@@ -633,18 +658,32 @@ def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, 
                 faster += o.verdict == 'ESCAPES' and o.compute_time < peer
             if s.orientation_caged:
                 oc.append((sid, o.verdict, o.compute_time, balls.get(sid, '-')))
-        rows.append([sid, s.describe_object(), s.hand_note[:34], known_now,
-                     (o.verdict + ('' if o.certified or o.verdict == 'UNCERTAIN' else ' (not certified)'))
-                     if o else '-',
-                     f'{o.compute_time:.2f}' if o else '-',
-                     *[f'{med[p]:.2f} ({solved[p]}/{len(per[p])})' for p in planners],
-                     f'{ratio:.2f}' if ratio == ratio else '-',
-                     ('near-threshold ' if s.near_threshold else '') + ('orientation-caged ' if s.orientation_caged else '')
-                     + (f'{unverified} unverified peer path(s)' if unverified else '')])
+        rows.append(
+            [
+                sid,
+                s.describe_object(),
+                s.hand_note[:34],
+                known_now,
+                (
+                    o.verdict
+                    + ('' if o.certified or o.verdict == 'UNCERTAIN' else ' (not certified)')
+                )
+                if o
+                else '-',
+                f'{o.compute_time:.2f}' if o else '-',
+                *[f'{med[p]:.2f} ({solved[p]}/{len(per[p])})' for p in planners],
+                f'{ratio:.2f}' if ratio == ratio else '-',
+                ('near-threshold ' if s.near_threshold else '')
+                + ('orientation-caged ' if s.orientation_caged else '')
+                + (f'{unverified} unverified peer path(s)' if unverified else ''),
+            ]
+        )
     header = ['scene', 'object', 'hand', 'label (how known)', 'ours', 'ours s',
               *[f'{p} median s (verified/runs)' for p in planners], 'peer/ours', 'notes']
-    print(f'\nGeneral family: ours = certified, 1 mm voxels, 4608 orientations, budget {budget:g} s; '
-          f"peer = OMPL {', '.join(planners)}, seeds {','.join(map(str, seeds))}, {peer_budget:g} s per run "
+    print(f'\nGeneral family: ours = certified, 1 mm voxels, 4608 orientations, budget {budget:g} '
+          's; '
+          f"peer = OMPL {', '.join(planners)}, seeds {','.join(map(str, seeds))}, {peer_budget:g} "
+          's per run '
           f"(a failure counts as {peer_budget:g} s); peer/ours uses the faster planner's median")
     print('| ' + ' | '.join(header) + ' |')
     print('|' + '---|' * len(header))
@@ -664,15 +703,20 @@ def report(scene_ids, ours: list[OurRun], runs: list[PeerRun], planners, seeds, 
     print('|---|---|---|')
     print(f'| ESCAPES scenes where ours is faster than the peer | {faster}/{escapes_rows} '
           f"({summary['ours_faster_share']:.0%}) | ≥ 80 % |")
-    print(f"| median warm compute_time (all scenes) | {summary['median_warm_compute_time']:.3f} s | ≤ 0.05 s (ESCAPES) |")
+    print(f"| median warm compute_time (all scenes) | {summary['median_warm_compute_time']:.3f} s "
+          '| ≤ 0.05 s (ESCAPES) |')
     esc_times = [o.compute_time for o in ours if o.verdict == 'ESCAPES']
     print(f'| median warm compute_time of our ESCAPES | {_median(esc_times):.3f} s | ≤ 0.05 s |')
-    print(f'| UNCERTAIN, non-colliding scenes (near-threshold cubes apart) | {uncertain}/{nonnear} '
+    print('| UNCERTAIN, non-colliding scenes (near-threshold cubes apart) | '
+          f'{uncertain}/{nonnear} '
           f"({summary['uncertain_share_non_near']:.0%}) | ≤ 5 % |")
-    print(f"| UNCERTAIN, near-threshold cubes (±0.3 mm) | {summary['uncertain_near']} | reported apart |")
+    print(f"| UNCERTAIN, near-threshold cubes (±0.3 mm) | {summary['uncertain_near']} | reported "
+          'apart |')
     for sid, v, t, ball in oc:
-        print(f'| orientation-caged {sid} | {v} in {t:.2f} s (inscribed ball: {ball}) | CAGED ≤ 2 s |')
-    print(f"| peer paths that failed verify_path | {summary['peer_unverified_paths']} | 0 expected |")
+        print(f'| orientation-caged {sid} | {v} in {t:.2f} s (inscribed ball: {ball}) | CAGED ≤ 2 '
+              's |')
+    print(f"| peer paths that failed verify_path | {summary['peer_unverified_paths']} | 0 "
+          'expected |')
     return summary
 
 
@@ -701,18 +745,26 @@ def measure() -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument('--quick', action='store_true', help=f'only {len(QUICK_SCENES)} scenes, 2 seeds, short budgets')
-    ap.add_argument('--scenes', default='', help='comma-separated scene ids (default: the whole family)')
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--quick', action='store_true',
+                    help=f'only {len(QUICK_SCENES)} scenes, 2 seeds, short budgets')
+    ap.add_argument('--scenes', default='',
+                    help='comma-separated scene ids (default: the whole family)')
     ap.add_argument('--budget', type=float, default=None,
-                    help="our certified time budget per scene (s; default: the engine's default, 20 s)")
-    ap.add_argument('--peer-budget', type=float, default=None, help="the peer's budget per run (s; default 5, quick 2)")
-    ap.add_argument('--seeds', default='', help='comma-separated OMPL seeds (default 1,2,3; quick 1,2)')
+                    help="our certified time budget per scene (s; default: the engine's default, "
+                         '20 s)')
+    ap.add_argument('--peer-budget', type=float, default=None,
+                    help="the peer's budget per run (s; default 5, quick 2)")
+    ap.add_argument('--seeds', default='',
+                    help='comma-separated OMPL seeds (default 1,2,3; quick 1,2)')
     ap.add_argument('--planners', default=','.join(PLANNERS))
     ap.add_argument('--no-ours', action='store_true', help='only the peer')
     ap.add_argument('--json', default='', help='also write the per-run results to this file')
-    ap.add_argument('--from-json', default='', help='print the tables again from a --json file of an earlier run')
-    ap.add_argument('--measure', action='store_true', help="only time the peer's pose check against the engine's")
+    ap.add_argument('--from-json', default='',
+                    help='print the tables again from a --json file of an earlier run')
+    ap.add_argument('--measure', action='store_true',
+                    help="only time the peer's pose check against the engine's")
     ap.add_argument('--worker', action='store_true', help=argparse.SUPPRESS)
     ap.add_argument('--planner', default='RRT', help=argparse.SUPPRESS)
     ap.add_argument('--seed', type=int, default=1, help=argparse.SUPPRESS)
@@ -726,14 +778,16 @@ def main(argv=None) -> int:
         ours = [OurRun(**o) for o in d['ours']]
         runs = [PeerRun(**r) for r in d['peer']]
         m = d['meta']
-        report(m['scenes'], ours, runs, m['planners'], m['seeds'], m['peer_budget'], m['budget'], m['balls'])
+        report(m['scenes'], ours, runs, m['planners'], m['seeds'], m['peer_budget'], m['budget'],
+               m['balls'])
         return 0
     ids = [s for s in a.scenes.split(',') if s] or (list(QUICK_SCENES) if a.quick
                                                    else [s.id for s in general_family.family()])
     known = general_family.by_id()
     bad = [s for s in ids if s not in known]
     if bad:
-        print(f"unknown scene id(s): {', '.join(bad)} (see bench/general_family.py)", file=sys.stderr)
+        print(f"unknown scene id(s): {', '.join(bad)} (see bench/general_family.py)",
+              file=sys.stderr)
         return 2
     peer_budget = a.peer_budget if a.peer_budget is not None else (2.0 if a.quick else 5.0)
     if a.worker:

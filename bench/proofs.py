@@ -34,7 +34,8 @@ def scenes():
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--budget', type=float, default=20.0, help='time_budget per query (s)')
     ap.add_argument('--orientations', type=int, default=4608)
     ap.add_argument('--voxel', type=float, default=0.001)
@@ -49,7 +50,8 @@ def main(argv=None) -> int:
     hand = Hand.paper().geometry()
     spec = GridSpec(voxel_size=a.voxel, orientations=a.orientations)
     start, ident = [0.0, 0.0, 0.015], [0.0, 0.0, 0.0, 1.0]
-    print(f'near-threshold cubes, paper hand, {a.voxel:g} m voxels, {a.orientations} orientations, '
+    print(f'near-threshold cubes, paper hand, {a.voxel:g} m voxels, {a.orientations} '
+          'orientations, '
           f'certified, budget {a.budget:g} s, {os.cpu_count()} CPUs')
     rows = []
     for name, edge, truth in scenes():

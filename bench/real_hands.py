@@ -56,18 +56,22 @@ def visual_as_collision(text: str) -> str:
     def link(m):
         body = re.sub(r'<collision>.*?</collision>', '', m.group(0), flags=re.S)
         vis = re.findall(r'<visual>(.*?)</visual>', body, flags=re.S)
-        vis = [re.sub(r'<material[^>]*/>|<material[^>]*>.*?</material>', '', v, flags=re.S) for v in vis]
-        return body.replace('</link>', ''.join(f'<collision>{v}</collision>' for v in vis) + '</link>')
+        vis = [re.sub(r'<material[^>]*/>|<material[^>]*>.*?</material>', '', v,
+                      flags=re.S) for v in vis]
+        return body.replace('</link>',
+                            ''.join(f'<collision>{v}</collision>' for v in vis) + '</link>')
     return re.sub(r'<link\b[^>]*>.*?</link>', link, text, flags=re.S)
 
 
 def ring_urdf(folder: Path) -> Path:
     import trimesh
 
-    ring = trimesh.creation.torus(major_radius=0.04, minor_radius=0.012, major_sections=200, minor_sections=60)
+    ring = trimesh.creation.torus(major_radius=0.04, minor_radius=0.012, major_sections=200,
+                                  minor_sections=60)
     ring.export(folder / 'ring.stl')
     path = folder / 'ring.urdf'
-    path.write_text('<robot name="ring"><link name="base"><collision><geometry><mesh filename="ring.stl"/>'
+    path.write_text('<robot name="ring"><link name="base"><collision><geometry><mesh '
+                    'filename="ring.stl"/>'
                     '</geometry></collision></link></robot>')
     return path
 
@@ -107,7 +111,9 @@ if __name__ == "__main__":
 
 
 def resolver():
-    prefix = Path(importlib.metadata.distribution('example-robot-data').locate_file('cmeel.prefix'))
+    prefix = Path(
+        importlib.metadata.distribution('example-robot-data').locate_file('cmeel.prefix')
+    )
     return PackageResolver(ament_prefix_path=str(prefix), ros_package_path='')
 
 
@@ -125,7 +131,8 @@ def memory_case(name: str, voxel: float, mode: str, n: int) -> dict:
         script = Path(d) / 'child.py'
         script.write_text(_CHILD)
         env = dict(os.environ, CAGE_ROS_WORKERS='1')
-        out = subprocess.run([sys.executable, str(script), str(Path(__file__).parent), name, str(voxel), mode,
+        out = subprocess.run([sys.executable, str(script), str(Path(__file__).parent), name,
+                              str(voxel), mode,
                               str(n)], capture_output=True, text=True, env=env, timeout=1800)
     if out.returncode != 0:
         raise RuntimeError(out.stderr[-1500:])
@@ -134,7 +141,8 @@ def memory_case(name: str, voxel: float, mode: str, n: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--skip', action='append', default=[], help='leave out cases whose label has this word')
+    ap.add_argument('--skip', action='append', default=[],
+                    help='leave out cases whose label has this word')
     args = ap.parse_args()
 
     def wanted(label):
@@ -153,7 +161,8 @@ def main() -> None:
     t_psyonic = time.perf_counter() - t
     t = time.perf_counter()
     meshes = load_hand(visual_as_collision(
-        (robots() / 'allegro_hand_description' / 'urdf' / 'allegro_right_hand.urdf').read_text()), packages=res_)
+        (robots() / 'allegro_hand_description' / 'urdf' / 'allegro_right_hand.urdf').read_text()),
+                       packages=res_)
     t_meshes = time.perf_counter() - t
     tmp = tempfile.TemporaryDirectory()
     t = time.perf_counter()
@@ -168,17 +177,25 @@ def main() -> None:
     sphere = lambda r: objects.from_name('sphere', [r])  # noqa: E731
     cube = lambda a: objects.from_name('box', [a, a, a])  # noqa: E731
     cases = [
-        ('allegro open, sphere r=10 mm', allegro, allegro.default_positions(), sphere(0.01), [0.04, 0.0, 0.05]),
-        ('allegro open, cube 20 mm', allegro, allegro.default_positions(), cube(0.02), [0.04, 0.0, 0.05]),
-        ('allegro closed, sphere r=12 mm', allegro, closed_allegro(allegro), sphere(0.012), [0.034, -0.021, -0.039]),
-        ('allegro closed, cube 16 mm', allegro, closed_allegro(allegro), cube(0.016), [0.034, -0.021, -0.039]),
-        ('psyonic open, sphere r=5 mm', psyonic, psyonic.default_positions(), sphere(0.005), [-0.1, 0.0, 0.17]),
-        ('allegro meshes open, sphere r=10 mm', meshes, meshes.default_positions(), sphere(0.01), [0.04, 0.0, 0.05]),
-        ('allegro meshes open, cube 20 mm', meshes, meshes.default_positions(), cube(0.02), [0.04, 0.0, 0.05]),
+        ('allegro open, sphere r=10 mm', allegro, allegro.default_positions(), sphere(0.01),
+         [0.04, 0.0, 0.05]),
+        ('allegro open, cube 20 mm', allegro, allegro.default_positions(), cube(0.02),
+         [0.04, 0.0, 0.05]),
+        ('allegro closed, sphere r=12 mm', allegro, closed_allegro(allegro), sphere(0.012),
+         [0.034, -0.021, -0.039]),
+        ('allegro closed, cube 16 mm', allegro, closed_allegro(allegro), cube(0.016),
+         [0.034, -0.021, -0.039]),
+        ('psyonic open, sphere r=5 mm', psyonic, psyonic.default_positions(), sphere(0.005),
+         [-0.1, 0.0, 0.17]),
+        ('allegro meshes open, sphere r=10 mm', meshes, meshes.default_positions(), sphere(0.01),
+         [0.04, 0.0, 0.05]),
+        ('allegro meshes open, cube 20 mm', meshes, meshes.default_positions(), cube(0.02),
+         [0.04, 0.0, 0.05]),
         ('ring, sphere r=4 mm in the tube', ring, {}, sphere(0.004), [0.04, 0.0, 0.0]),
         ('ring, cube 6 mm in the tube', ring, {}, cube(0.006), [0.04, 0.0, 0.0]),
     ]
-    print(f"{'case (certified, 2 mm, 576 orientations)':42s} {'verdict':20s} {'cold s':>8s} {'warm s':>8s}")
+    print(f"{'case (certified, 2 mm, 576 orientations)':42s} {'verdict':20s} {'cold s':>8s} "
+          f"{'warm s':>8s}")
     for label, hand, q, obj, pos in cases:
         if not wanted(label) or hand is None:
             continue
@@ -190,20 +207,26 @@ def main() -> None:
             res = check_cage(g, obj, np.array(pos), IDENTITY, grid=grid, mode='certified')
             times.append(time.perf_counter() - t)
         cert = 'certified' if res.certified else 'not cert.'
-        print(f"{label:42s} {res.verdict.name + ' ' + cert:20s} {times[0]:8.2f} {times[1]:8.2f}", flush=True)
-    print(f'peak RSS of this process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB')
+        print(f"{label:42s} {res.verdict.name + ' ' + cert:20s} {times[0]:8.2f} {times[1]:8.2f}",
+              flush=True)
+    print('peak RSS of this process: '
+          f'{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB')
 
-    print(f"\n{'memory (allegro open, one worker)':42s} {'budget MiB':>10s} {'grew MiB':>9s} {'ratio':>6s} "
+    print(f"\n{'memory (allegro open, one worker)':42s} {'budget MiB':>10s} {'grew MiB':>9s} "
+          f"{'ratio':>6s} "
           f"{'peak MiB':>9s}")
-    for name, voxel, mode, n in [('sphere', 0.002, 'nominal', 576), ('sphere', 0.001, 'nominal', 576),
-                                 ('sphere', 0.001, 'certified', 576), ('box', 0.002, 'nominal', 576),
+    for name, voxel, mode, n in [('sphere', 0.002, 'nominal', 576), ('sphere', 0.001, 'nominal',
+                                                                     576),
+                                 ('sphere', 0.001, 'certified',
+                                  576), ('box', 0.002, 'nominal', 576),
                                  ('box', 0.001, 'nominal', 72), ('box', 0.002, 'certified', 576)]:
         label = f'{name} {voxel * 1000:g} mm {mode} {n}'
         if not wanted(label):
             continue
         m = memory_case(name, voxel, mode, n)
         grew = m['peak'] - m['before']
-        print(f"{label:42s} {m['budget'] / 2**20:10.1f} {grew / 2**20:9.1f} {grew / m['budget']:6.2f} "
+        print(f"{label:42s} {m['budget'] / 2**20:10.1f} {grew / 2**20:9.1f} "
+              f"{grew / m['budget']:6.2f} "
               f"{m['peak'] / 2**20:9.1f}", flush=True)
 
 

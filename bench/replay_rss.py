@@ -81,7 +81,8 @@ class LoopSample:
     def line(self) -> str:
         return (f'loop {self.loop:3d}: rss {self.rss / MIB:7.1f} MiB, workers {self.workers} '
                 f'{self.workers_rss / MIB:7.1f} MiB (peak {self.workers_peak / MIB:6.1f} MiB), '
-                f'played {self.published}, accepted {self.accepted}, computed {self.computations}, '
+                f'played {self.published}, accepted {self.accepted}, computed '
+                f'{self.computations}, '
                 f'objects {self.objects}, {self.seconds:.2f} s')
 
 
@@ -127,7 +128,8 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
     samples: list[LoopSample] = []
     try:
         values = {**NODE_PARAMS, **(params or {})}
-        node = CageNode(name, context=context, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
+        node = CageNode(name, context=context,
+                        parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
                         cli_args=['--ros-args', '-r', f'joint_states:={joint_topic}'])
         player = rclpy.create_node(f'{name}_player', context=context)
         executor = MultiThreadedExecutor(num_threads=node.executor_threads(), context=context)
@@ -147,7 +149,8 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
             s = node.stats()
             sample = LoopSample(k, rss_bytes(), sum(rss_bytes(p) for p in pids), len(pids),
                                 parallel.worker_peak_rss(), stats.total, s.joint_states_accepted,
-                                s.computations + s.cache_hits, time.monotonic() - t0, len(gc.get_objects()))
+                                s.computations + s.cache_hits, time.monotonic() - t0,
+                                len(gc.get_objects()))
             samples.append(sample)
             if on_loop is not None:
                 on_loop(sample)
@@ -173,19 +176,25 @@ def growth(samples: list[LoopSample], start_loop: int = 2) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--loops', type=int, default=50, help='how many times to play the bag (default 50)')
+    parser.add_argument('--loops', type=int, default=50,
+                        help='how many times to play the bag (default 50)')
     parser.add_argument('--rate', type=float, default=20.0,
-                        help='playback speed factor (default 20: a loop of the 10.45 s bag takes 0.5 s)')
-    parser.add_argument('--bag', default=str(DEFAULT_BAG), help='the bag (default: the shipped sqlite3 bag)')
+                        help='playback speed factor (default 20: a loop of the 10.45 s bag takes '
+                             '0.5 s)')
+    parser.add_argument('--bag', default=str(DEFAULT_BAG),
+                        help='the bag (default: the shipped sqlite3 bag)')
     args = parser.parse_args(argv)
     if args.loops < 2:
         parser.error('--loops must be at least 2')
-    print(f'replaying {args.bag} {args.loops} times at {args.rate:g}x into an in-process cage_node '
+    print(f'replaying {args.bag} {args.loops} times at {args.rate:g}x into an in-process '
+          'cage_node '
           f"({', '.join(f'{k}={v}' for k, v in NODE_PARAMS.items())})", flush=True)
-    samples = measure(args.loops, args.rate, args.bag, on_loop=lambda s: print(s.line(), flush=True))
+    samples = measure(args.loops, args.rate, args.bag,
+                      on_loop=lambda s: print(s.line(), flush=True))
     main_growth, workers_growth = growth(samples)
     played = sum(s.published for s in samples[1:])
-    print(f'growth from loop 2 to loop {samples[-1].loop}: this process {main_growth / MIB:+.1f} MiB, '
+    print(f'growth from loop 2 to loop {samples[-1].loop}: this process {main_growth / MIB:+.1f} '
+          'MiB, '
           f'workers {workers_growth / MIB:+.1f} MiB, over {played} messages played '
           f'({main_growth / max(1, played):+.0f} bytes per message); '
           f'worker peak {samples[-1].workers_peak / MIB:.1f} MiB')

@@ -54,20 +54,26 @@ def fmt(t) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--quick', action='store_true', help='skip the baseline and the 36864 grid')
     ap.add_argument('--no-node', action='store_true', help='skip the node latency measurement')
-    ap.add_argument('--no-cold', action='store_true', help='skip the fresh-process (cold start) timing')
-    ap.add_argument('--no-batch', action='store_true', help='skip the batch screening figures (bench/batch.py)')
+    ap.add_argument('--no-cold', action='store_true',
+                    help='skip the fresh-process (cold start) timing')
+    ap.add_argument('--no-batch', action='store_true',
+                    help='skip the batch screening figures (bench/batch.py)')
     ap.add_argument('--no-general', action='store_true',
-                    help='skip the general-shape family against the OMPL peer (bench/ompl_peer.py; '
+                    help='skip the general-shape family against the OMPL peer '
+                         '(bench/ompl_peer.py; '
                          'the whole family takes 20-40 min)')
     ap.add_argument('--general-quick', action='store_true',
-                    help='the general-shape family on its quick subset (bench/ompl_peer.py --quick)')
+                    help='the general-shape family on its quick subset (bench/ompl_peer.py '
+                         '--quick)')
     args = ap.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
-    print(f"cage_ros benchmark — {os.cpu_count()} CPUs, workers={os.environ.get('CAGE_ROS_WORKERS', 'default')}")
+    print(f'cage_ros benchmark — {os.cpu_count()} CPUs, '
+          f"workers={os.environ.get('CAGE_ROS_WORKERS', 'default')}")
     sizes = [576, 4608] + ([] if args.quick else [36864])
     rows = []
     ours_576 = {}
@@ -75,10 +81,13 @@ def main(argv=None) -> int:
         for n in sizes:
             r = run_case(cube=cube, orientations=n, mode='certified', voxel=0.001)
             if 'error' in r:
-                rows.append([f'{cube * 1000:.0f} mm', n, 'error: ' + r['error'], '', '', '', '', ''])
+                rows.append([f'{cube * 1000:.0f} mm', n, 'error: ' + r['error'], '', '', '', '',
+                             ''])
                 continue
-            rows.append([f'{cube * 1000:.0f} mm', n, r['verdict'] + (' (certified)' if r['certified'] else ''),
-                         fmt(r['warm_s']), fmt(r['cold_s']), mib(r['rss_main']), mib(r['rss_workers']),
+            rows.append([f'{cube * 1000:.0f} mm', n,
+                         r['verdict'] + (' (certified)' if r['certified'] else ''),
+                         fmt(r['warm_s']), fmt(r['cold_s']), mib(r['rss_main']),
+                         mib(r['rss_workers']),
                          r['evaluated']])
             if n == 576:
                 ours_576[cube] = r['warm_s']
@@ -90,30 +99,38 @@ def main(argv=None) -> int:
         rows = []
         for cube in (0.020, 0.015):
             b = run_case(cube=cube, orientations=576, mode='baseline', voxel=0.001)
-            ratio = (b['warm_s'] / ours_576[cube]) if 'warm_s' in b and ours_576.get(cube) else None
-            rows.append([f'{cube * 1000:.0f} mm', b.get('verdict', b.get('error')), fmt(b.get('warm_s')),
+            ratio = (
+                (b['warm_s'] / ours_576[cube]) if 'warm_s' in b and ours_576.get(cube) else None
+            )
+            rows.append([f'{cube * 1000:.0f} mm', b.get('verdict', b.get('error')),
+                         fmt(b.get('warm_s')),
                          mib(b.get('rss_main')), fmt(ours_576.get(cube)),
                          f'{ratio:.0f}x' if ratio else '-'])
         table('Baseline (bench/baseline.py: the paper done plainly) vs ours, 576 orientations',
-              ['cube', 'baseline verdict', 'baseline s', 'baseline RSS MiB', 'ours s', 'baseline/ours'], rows)
+              ['cube', 'baseline verdict', 'baseline s', 'baseline RSS MiB', 'ours s',
+               'baseline/ours'], rows)
 
     rows = []
     for voxel in (0.002, 0.001, 0.0005):
         r = run_case(cube=0.020, orientations=576, mode='nominal', voxel=voxel)
-        rows.append([voxel, r.get('voxels', '-'), r.get('verdict', r.get('error')), fmt(r.get('warm_s')),
+        rows.append([voxel, r.get('voxels', '-'), r.get('verdict', r.get('error')),
+                     fmt(r.get('warm_s')),
                      mib(r.get('rss_main'))])
-    table('Scaling with voxels (0.020 m cube, 576 orientations, nominal: every orientation evaluated)',
+    table('Scaling with voxels (0.020 m cube, 576 orientations, nominal: every orientation '
+          'evaluated)',
           ['voxel m', 'voxels in region', 'verdict', 'warm s', 'RSS MiB'], rows)
     rows = []
     for n in [72, 576, 4608] + ([] if args.quick else [36864]):
         r = run_case(cube=0.015, orientations=n, mode='nominal', voxel=0.001)
-        rows.append([n, r.get('evaluated', '-'), r.get('verdict', r.get('error')), fmt(r.get('warm_s')),
+        rows.append([n, r.get('evaluated', '-'), r.get('verdict', r.get('error')),
+                     fmt(r.get('warm_s')),
                      mib(r.get('rss_main'))])
     table('Scaling with orientations (0.015 m cube, 0.001 m, nominal)',
           ['orientations', 'evaluated', 'verdict', 'warm s', 'RSS MiB'], rows)
 
     # near-threshold cubes (bench/proofs.py), in its own process
-    proc = subprocess.run([PY, str(HERE / 'proofs.py')], capture_output=True, text=True, timeout=3600)
+    proc = subprocess.run([PY, str(HERE / 'proofs.py')], capture_output=True, text=True,
+                          timeout=3600)
     print('\n' + (proc.stdout.strip() if proc.returncode == 0 else
                   'proofs.py failed: ' + (proc.stderr.strip().splitlines() or ['?'])[-1]))
     sys.stdout.flush()
@@ -130,7 +147,9 @@ def main(argv=None) -> int:
         subprocess.run([PY, str(HERE / 'batch.py'), *extra], timeout=7200)
 
     if not args.no_general:
-        cmd = [PY, str(HERE / 'ompl_peer.py')] + (['--quick'] if args.general_quick or args.quick else [])
+        cmd = [PY, str(HERE / 'ompl_peer.py')] + (
+            ['--quick'] if args.general_quick or args.quick else []
+        )
         print(f"\n$ {' '.join(cmd[1:])}", flush=True)
         rc = subprocess.run(cmd).returncode
         if rc != 0:

@@ -30,13 +30,15 @@ def node_command(source: str | None = None) -> list[str]:
     folder holding a ``cage_ros`` package, e.g. an older version to compare with)."""
     if source:
         return [sys.executable, '-c', f'import sys; sys.path.insert(0, {source!r}); '
-                'import cage_ros.ros.node as n; assert n.__file__.startswith(sys.path[0]), n.__file__; '
+                'import cage_ros.ros.node as n; assert n.__file__.startswith(sys.path[0]), '
+                'n.__file__; '
                 'sys.exit(n.main())']
     exe = Path(sys.executable).with_name('cage_node')
     return [str(exe) if exe.exists() else 'cage_node']
 
 
-def one_run(sig: int, idle: float, timeout: float = 30.0, source: str | None = None) -> tuple[float, int, str]:
+def one_run(sig: int, idle: float, timeout: float = 30.0,
+            source: str | None = None) -> tuple[float, int, str]:
     cmd = node_command(source)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
@@ -72,7 +74,8 @@ def main() -> int:
     parser.add_argument('--runs', type=int, default=5, help='runs per signal')
     parser.add_argument('--idle', type=float, default=3.0, help='seconds idle before the signal')
     parser.add_argument('--compare', metavar='DIR',
-                        help='also run the node of the cage_ros package in DIR (e.g. `git archive main '
+                        help='also run the node of the cage_ros package in DIR (e.g. `git archive '
+                             'main '
                              'cage_ros | tar -x -C DIR`), alternating with this one')
     args = parser.parse_args()
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -83,7 +86,8 @@ def main() -> int:
             for label, source in sources.items():  # alternating: both see the same load
                 took, code, out = one_run(sig, args.idle, source=source)
                 times[label].append(took)
-                print(f'{sig.name} run {i + 1} ({label}): exited in {took:.3f} s, status {code}', flush=True)
+                print(f'{sig.name} run {i + 1} ({label}): exited in {took:.3f} s, status {code}',
+                      flush=True)
                 if 'Traceback' in out:
                     print(out)
         for label, t in times.items():

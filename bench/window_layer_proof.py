@@ -97,8 +97,10 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9):
             t2 = (e[k] - Pp[..., k]) / u
         par = np.abs(u) < 1e-12
         inside = np.abs(Pp[..., k]) < e[k]
-        s_in = np.maximum(s_in, np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)))
-        s_out = np.minimum(s_out, np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)))
+        s_in = np.maximum(s_in,
+                          np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)))
+        s_out = np.minimum(s_out,
+                           np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)))
     has = s_in < s_out
     # wedge: two chord points near opposite faces of one axis
     fr = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
@@ -204,7 +206,8 @@ def main(argv=None) -> int:
     if C is None:
         print(f'no layer found (layer sizes {sizes[:40]})')
         return 1
-    print(f'{scene.id}: {obj.source}; layer {j} of the ball-free region: {len(C)} voxels of {h * 1000:g} mm')
+    print(f'{scene.id}: {obj.source}; layer {j} of the ball-free region: {len(C)} voxels of '
+          f'{h * 1000:g} mm')
     red = orientations.reduce(orientations.grid(4608), obj.symmetry)
     theta, delta = red.covering_radius, h * math.sqrt(3) / 2
     cells_v = np.repeat(np.arange(len(C)), red.n)
@@ -219,7 +222,8 @@ def main(argv=None) -> int:
             sl = slice(a, a + 20000)
             blk[sl] = blocked_cells(C[cells_v[sl]], rot[sl], beta[sl], delta, P, U, L, e)
         todo = ~blk
-        print(f'level {level}: cells of radius {math.degrees(radius):.2f}°: {len(cells_v)} tested, '
+        print(f'level {level}: cells of radius {math.degrees(radius):.2f}°: {len(cells_v)} '
+              'tested, '
               f'{int(todo.sum())} unproven ({time.perf_counter() - t0:.1f} s)', flush=True)
         if not todo.any():
             print(f'CAGED: every pose with its reference point in layer {j} overlaps the hand '
@@ -233,10 +237,13 @@ def main(argv=None) -> int:
         sub = np.stack(np.meshgrid(offs, offs, offs, indexing='ij'), -1).reshape(-1, 3)
         cells_v = np.repeat(cells_v, len(sub))
         base = np.repeat(base, len(sub), axis=0)
-        om = np.repeat(om, len(sub), axis=0) + np.tile(sub, (len(w), 1)) * np.repeat(w, len(sub))[:, None]
+        om = np.repeat(om, len(sub), axis=0) + np.tile(sub,
+                                                       (len(w),
+                                                        1)) * np.repeat(w, len(sub))[:, None]
         w = np.repeat(w / m, len(sub))
         radius = float(w[0] * math.sqrt(3))
-        keep = np.linalg.norm(om, axis=1) - w * math.sqrt(3) <= theta  # cubes that meet the root ball
+        keep = np.linalg.norm(om,
+                              axis=1) - w * math.sqrt(3) <= theta  # cubes that meet the root ball
         cells_v, base, om, w = cells_v[keep], base[keep], om[keep], w[keep]
     print(f'not proved: {int(todo.sum())} cells unproven ({time.perf_counter() - t0:.1f} s)')
     return 1

@@ -55,7 +55,9 @@ from .engine.result import (
 HandLike = Union[str, os.PathLike, 'Hand']  # noqa: F821 - Hand is imported lazily
 #: a pose: ``(position, orientation)``, 7 numbers ``x y z qx qy qz qw``, 3 numbers (identity
 #: orientation), or a mapping ``{"position": [...], "orientation": [...]}``
-PoseLike = Union[Sequence[float], tuple[Sequence[float], Sequence[float]], Mapping[str, Sequence[float]]]
+PoseLike = Union[
+    Sequence[float], tuple[Sequence[float], Sequence[float]], Mapping[str, Sequence[float]]
+]
 
 #: errors of a query that cannot be answered (reported per query by :meth:`check_many`)
 QUERY_ERRORS: tuple[type[Exception], ...] = (QueryError, ValueError, TypeError)
@@ -107,7 +109,8 @@ class CheckResult:
         return cls(verdict=Verdict(r.verdict), certified=bool(r.certified),
                    free_components=int(r.free_components), caged_volume=float(r.caged_volume),
                    orientation_samples=int(r.orientation_samples), voxel_size=float(r.voxel_size),
-                   escape_path=tuple((np.asarray(p, float), np.asarray(q, float)) for p, q in r.escape_path),
+                   escape_path=tuple((np.asarray(p, float), np.asarray(q, float)) for p,
+                                     q in r.escape_path),
                    compute_time=float(r.compute_time), detail=r.detail,
                    orientations_evaluated=int(r.orientations_evaluated), mode=r.mode)
 
@@ -116,7 +119,8 @@ class CheckResult:
                compute_time: float = 0.0) -> 'CheckResult':
         """The ``UNKNOWN`` answer of a query that cannot be answered, ``reason`` in ``detail``."""
         grid = grid or GridSpec()
-        return cls(Verdict.UNKNOWN, False, 0, 0.0, int(grid.orientations), float(grid.voxel_size), (),
+        return cls(Verdict.UNKNOWN, False, 0, 0.0, int(grid.orientations), float(grid.voxel_size),
+                   (),
                    compute_time, reason, 0, mode, error=True)
 
 
@@ -125,7 +129,8 @@ def as_pose(pose: PoseLike) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(pose, Mapping):
         unknown = set(pose) - {'position', 'orientation'}
         if unknown or 'position' not in pose:
-            raise QueryError(f"a pose mapping has 'position' and optionally 'orientation', got keys {sorted(map(str, pose))}")
+            raise QueryError("a pose mapping has 'position' and optionally 'orientation', got "
+                             f'keys {sorted(map(str, pose))}')
         position, orientation = pose['position'], pose.get('orientation', (0.0, 0.0, 0.0, 1.0))
     elif (isinstance(pose, (tuple, list)) and len(pose) == 2
           and all(isinstance(p, (Sequence, np.ndarray)) for p in pose)):
@@ -137,7 +142,8 @@ def as_pose(pose: PoseLike) -> tuple[np.ndarray, np.ndarray]:
         elif flat.shape == (7,):
             position, orientation = flat[:3], flat[3:]
         else:
-            raise QueryError(f'a pose is (position, orientation), 7 numbers (x y z qx qy qz qw) or 3 '
+            raise QueryError('a pose is (position, orientation), 7 numbers (x y z qx qy qz qw) '
+                             'or 3 '
                              f'numbers, got {len(flat)} numbers')
     x = np.asarray(position, dtype=float).reshape(-1)
     if x.shape != (3,) or not np.all(np.isfinite(x)):
@@ -155,7 +161,8 @@ def _load_hand(hand: HandLike):
             return Hand.load(os.fspath(hand))
         except HandError as exc:
             raise QueryError(f'hand: {exc}') from None
-    raise TypeError(f"hand must be 'paper', a URDF path or a cage_ros.model.hand.Hand, got {type(hand).__name__}")
+    raise TypeError("hand must be 'paper', a URDF path or a cage_ros.model.hand.Hand, got "
+                    f'{type(hand).__name__}')
 
 
 def _load_object(obj, base_dir: Path | None = None):
@@ -170,7 +177,8 @@ def _load_object(obj, base_dir: Path | None = None):
         except SceneError as exc:
             raise QueryError(str(exc)) from None
     raise TypeError('object must be a cage_ros.engine.objects.ObjectShape or a scene-file mapping '
-                    f"such as {{'type': 'box', 'dimensions': [0.02, 0.02, 0.02]}}, got {type(obj).__name__}")
+                    f"such as {{'type': 'box', 'dimensions': [0.02, 0.02, 0.02]}}, got "
+                    f'{type(obj).__name__}')
 
 
 def _grid_spec(grid) -> GridSpec:
@@ -186,7 +194,8 @@ def _grid_spec(grid) -> GridSpec:
             return parse_grid(dict(grid))
         except SceneError as exc:
             raise QueryError(str(exc)) from None
-    raise TypeError(f"grid must be a GridSpec or a scene-file 'grid' mapping, got {type(grid).__name__}")
+    raise TypeError("grid must be a GridSpec or a scene-file 'grid' mapping, got "
+                    f'{type(grid).__name__}')
 
 
 def answer(hand, joints: Mapping[str, float] | None, obj, position, orientation, grid: GridSpec,
@@ -237,16 +246,20 @@ class CageChecker:
     grid or mode.
     """
 
-    def __init__(self, hand: HandLike = 'paper', object: Any = None, *,  # noqa: A002 - the issue's name
+    def __init__(self, hand: HandLike = 'paper', object: Any = None,
+                 *,  # noqa: A002 - the issue's name
                  grid: GridSpec | Mapping | None = None, mode: str = DEFAULT_MODE,
                  time_budget: float = DEFAULT_TIME_BUDGET,
                  memory_budget: int = DEFAULT_MEMORY_BUDGET, workers: int | None = None):
         if object is None:
-            raise QueryError("CageChecker needs an object, e.g. {'type': 'box', 'dimensions': [0.02, 0.02, 0.02]}")
+            raise QueryError("CageChecker needs an object, e.g. {'type': 'box', 'dimensions': "
+                             '[0.02, 0.02, 0.02]}')
         if mode not in MODES:
             raise QueryError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
-        if not (isinstance(time_budget, (int, float)) and math.isfinite(time_budget) and time_budget > 0):
-            raise QueryError(f'time_budget must be a finite number of seconds > 0, got {time_budget!r}')
+        if not (isinstance(time_budget,
+                           (int, float)) and math.isfinite(time_budget) and time_budget > 0):
+            raise QueryError('time_budget must be a finite number of seconds > 0, got '
+                             f'{time_budget!r}')
         self.hand = _load_hand(hand)
         self.object = _load_object(object)
         self.grid = _grid_spec(grid)
@@ -257,14 +270,16 @@ class CageChecker:
         self._token = uuid.uuid4().hex  # names this checker in the worker processes' caches
 
     def __repr__(self) -> str:
-        return (f'CageChecker(hand={self.hand.name!r}, object={self.object.source!r}, grid={self.grid}, '
+        return (f'CageChecker(hand={self.hand.name!r}, object={self.object.source!r}, '
+                f'grid={self.grid}, '
                 f'mode={self.mode!r}, time_budget={self.time_budget})')
 
     @property
     def joint_names(self) -> tuple[str, ...]:
         return self.hand.joint_names
 
-    def check(self, joints: Mapping[str, float] | None = None, pose: PoseLike = (0.0, 0.0, 0.0)) -> CheckResult:
+    def check(self, joints: Mapping[str, float] | None = None,
+              pose: PoseLike = (0.0, 0.0, 0.0)) -> CheckResult:
         """Answer one query: joint positions by name (rad / m; the others keep the hand's
         defaults) and the object's start pose (see :data:`PoseLike`).
 
@@ -275,7 +290,8 @@ class CageChecker:
 
         position, orientation = as_pose(pose)
         try:
-            return answer(self.hand, joints, self.object, position, orientation, self.grid, self.mode,
+            return answer(self.hand, joints, self.object, position, orientation, self.grid,
+                          self.mode,
                           self.time_budget, self.memory_budget)
         except HandError as exc:
             raise QueryError(str(exc)) from None

@@ -53,12 +53,14 @@ def generate_launch_description():
     params_file = LaunchConfiguration('params_file')
     joint_states = LaunchConfiguration('joint_states')
     return LaunchDescription([
-        DeclareLaunchArgument('params_file', default_value=PathJoinSubstitution([share, *PARAMS_FILE]),
+        DeclareLaunchArgument('params_file',
+                              default_value=PathJoinSubstitution([share, *PARAMS_FILE]),
                               description='cage_node parameter file (ROS 2 YAML)'),
         DeclareLaunchArgument('joint_states', default_value='/joint_states',
                               description="the hand's sensor_msgs/JointState topic"),
         DeclareLaunchArgument('rviz', default_value='false',
-                              description="also start RViz with the package's cage.rviz (if rviz2 is installed)"),
+                              description="also start RViz with the package's cage.rviz (if rviz2 "
+                                          'is installed)'),
         # decided before cage_node starts: a failure here cannot leave cage_node behind
         OpaqueFunction(function=_rviz, args=[share]),
         Node(

@@ -132,7 +132,8 @@ def messages(typestore, joint_topic: str = JOINT_STATES_TOPIC, joint_name=None):
     Point, Quaternion = T['geometry_msgs/msg/Point'], T['geometry_msgs/msg/Quaternion']
 
     def header(ns: int, frame: str = ''):
-        return Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame)
+        return Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000),
+                      frame_id=frame)
 
     empty = np.zeros(0, dtype=np.float64)
     for t in tick_times():
@@ -278,7 +279,8 @@ def recording_messages(typestore):
             timestamp=np.uint64(ns // 1000), position=np.zeros(3, dtype=np.float32),
             q=np.array([0, 0, 0, 1], dtype=np.float32))))
         if k % 4 == 0:
-            out.append((ns + 1_000_000, CHATTER_TOPIC, 'std_msgs/msg/String', String(data=f'tick {k}')))
+            out.append((ns + 1_000_000, CHATTER_TOPIC, 'std_msgs/msg/String',
+                        String(data=f'tick {k}')))
     out.sort(key=lambda m: m[0])
     return out
 
@@ -290,7 +292,8 @@ def write_recording(path: Path, storage: str = 'sqlite3', version: int = 5) -> i
 
 def write_renames(path: Path) -> None:
     """Write the rename table of the recording (``q0: finger0_joint1`` per line)."""
-    lines = ["# q names of the servo driver -> the paper hand's URDF joints (cage-ros replay --rename-file)"]
+    lines = ["# q names of the servo driver -> the paper hand's URDF joints (cage-ros replay "
+             '--rename-file)']
     lines += [f'{a}: {b}' for a, b in recording_renames().items()]
     Path(path).write_text('\n'.join(lines) + '\n')
 
@@ -301,17 +304,20 @@ def bag_path(storage: str, out_dir: Path = OUT_DIR) -> Path:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--out', type=Path, default=OUT_DIR, help=f'output folder (default {OUT_DIR})')
+    parser.add_argument('--out', type=Path, default=OUT_DIR,
+                        help=f'output folder (default {OUT_DIR})')
     parser.add_argument('--recording', type=Path, metavar='DIR',
                         help='write only a recording as real ones look, to the new folder DIR')
     parser.add_argument('--storage', choices=STORAGES, default='sqlite3', help='with --recording')
-    parser.add_argument('--version', type=int, choices=(5, 8, 9), default=5, help='with --recording')
+    parser.add_argument('--version', type=int, choices=(5, 8, 9), default=5,
+                        help='with --recording')
     args = parser.parse_args(argv)
     if args.recording is not None:
         if args.recording.exists():
             parser.error(f'{args.recording} exists')
         n = write_recording(args.recording, args.storage, args.version)
-        print(f'wrote {args.recording} ({args.storage}, metadata version {args.version}, {n} messages)')
+        print(f'wrote {args.recording} ({args.storage}, metadata version {args.version}, {n} '
+              'messages)')
         return 0
     args.out.mkdir(parents=True, exist_ok=True)
     for storage in STORAGES:

@@ -151,8 +151,10 @@ def paper_hand_urdf() -> str:
         out.append(f'\n  <!-- finger {k}: at {k * 45} degrees -->\n')
         parent = 'hand_base'
         # joint 1 at the palm vertex, x axis radially outward
-        origin = (f'<origin xyz="{_vec(PALM_RADIUS * math.cos(theta), PALM_RADIUS * math.sin(theta), 0)}"'
-                  f' rpy="{_vec(0, 0, theta)}"/>')
+        origin = (
+            f'<origin xyz="{_vec(PALM_RADIUS * math.cos(theta), PALM_RADIUS * math.sin(theta), 0)}"'
+            f' rpy="{_vec(0, 0, theta)}"/>'
+        )
         for j, length in enumerate(LINK_LENGTHS, start=1):
             link = f'finger{k}_link{j}'
             out.append(f"""  <joint name="finger{k}_joint{j}" type="revolute">
@@ -194,7 +196,8 @@ effort="{_fmt(EFFORT)}" velocity="{_fmt(VELOCITY)}"/>
 def main(argv=None) -> int:
     default_out = Path(__file__).resolve().parent.parent / 'cage_ros' / 'data' / 'hands'
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--out', type=Path, default=default_out, help=f'output folder (default {default_out})')
+    parser.add_argument('--out', type=Path, default=default_out,
+                        help=f'output folder (default {default_out})')
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / URDF_NAME).write_text(paper_hand_urdf())

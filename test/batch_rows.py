@@ -13,16 +13,20 @@ from pathlib import Path
 import numpy as np
 
 JOINTS = [f'finger{f}_joint{j}' for f in range(8) for j in range(1, 5)]
-PAPER = np.array([0.8727 if j == 1 else 0.6981 for f in range(8) for j in range(1, 5)])  # 50/40/40/40 deg
+PAPER = np.array(
+    [0.8727 if j == 1 else 0.6981 for f in range(8) for j in range(1, 5)]
+)  # 50/40/40/40 deg
 GRID = {'voxel_size': 0.002, 'box_size': 0.1, 'orientations': 576}
 
 #: object -> the posture scales (of the paper's posture) screened for it
 OBJECTS = {
     'box20': ({'type': 'box', 'dimensions': [0.02, 0.02, 0.02]},
               list(np.linspace(0.0, 0.7, 20)) + list(np.linspace(0.95, 1.15, 30))),
-    'box15': ({'type': 'box', 'dimensions': [0.015, 0.015, 0.015]}, list(np.linspace(0.0, 0.85, 50))),
+    'box15': ({'type': 'box', 'dimensions': [0.015, 0.015, 0.015]},
+              list(np.linspace(0.0, 0.85, 50))),
     'sphere': ({'type': 'sphere', 'dimensions': [0.009]}, list(np.linspace(0.0, 0.3, 50))),
-    'cylinder': ({'type': 'cylinder', 'dimensions': [0.02, 0.008]}, list(np.linspace(0.0, 0.9, 50))),
+    'cylinder': ({'type': 'cylinder', 'dimensions': [0.02, 0.008]},
+                 list(np.linspace(0.0, 0.9, 50))),
 }
 
 #: the columns two runs must agree on (compute_time and detail may differ: detail can name a
@@ -39,7 +43,8 @@ def write_scene(folder: Path, obj: dict | None = None, grid: dict | None = None)
     path = folder / 'base.yaml'
     obj = obj or OBJECTS['box20'][0]
     grid = grid or GRID
-    path.write_text(f'hand: paper\nobject: {json.dumps(obj)}\npose: {{position: [0.0, 0.0, 0.015]}}\n'
+    path.write_text(f'hand: paper\nobject: {json.dumps(obj)}\npose: {{position: [0.0, 0.0, '
+                    f'0.015]}}\n'
                     f'grid: {json.dumps(grid)}\nmode: certified\n')
     return path
 
@@ -50,7 +55,8 @@ def write_jsonl(path: Path, objects=OBJECTS) -> int:
     with open(path, 'w') as fh:
         for name, (obj, scales) in objects.items():
             for k, s in enumerate(scales):
-                fh.write(json.dumps({'id': f'{name}-{k}', 'hand': 'paper', 'joints': posture(s), 'object': obj,
+                fh.write(json.dumps({'id': f'{name}-{k}', 'hand': 'paper', 'joints': posture(s),
+                                     'object': obj,
                                      'pose': {'position': [0.0, 0.0, 0.015]}, 'grid': GRID,
                                      'mode': 'certified'}) + '\n')
                 n += 1

@@ -49,8 +49,10 @@ if sys.prefix not in _prefixes:
 @pytest.hookimpl(trylast=True)  # after the plugins' own pytest_configure (markers below)
 def pytest_configure(config):
     # lark (used by the rosidl parsers behind the message packages) imports sre_parse.
-    config.addinivalue_line('filterwarnings', "ignore:module 'sre_parse' is deprecated:DeprecationWarning")
-    config.addinivalue_line('filterwarnings', "ignore:module 'sre_constants' is deprecated:DeprecationWarning")
+    config.addinivalue_line('filterwarnings',
+                            "ignore:module 'sre_parse' is deprecated:DeprecationWarning")
+    config.addinivalue_line('filterwarnings',
+                            "ignore:module 'sre_constants' is deprecated:DeprecationWarning")
     # the linter tests (test_flake8.py, test_pep257.py) are marked as in ROS 2 packages; the
     # pytest plugins of ament_lint, ament_flake8 and ament_pep257 register these markers, and
     # the lines below only where a plugin is not loaded (pytest -p no:...)
@@ -70,7 +72,8 @@ def _fuzz_factor() -> int:
     try:
         value = int(raw)
     except ValueError:
-        raise pytest.UsageError(f'CAGE_ROS_FUZZ_FACTOR must be an integer >= 1, got {raw!r}') from None
+        raise pytest.UsageError('CAGE_ROS_FUZZ_FACTOR must be an integer >= 1, got '
+                                f'{raw!r}') from None
     if value < 1:
         raise pytest.UsageError(f'CAGE_ROS_FUZZ_FACTOR must be an integer >= 1, got {raw!r}')
     return value
@@ -89,7 +92,8 @@ FUZZ_DEADLINE = timedelta(seconds=10)
 def fuzz_examples(ci_examples: int) -> int:
     """``max_examples`` for a property that runs ``ci_examples`` examples in the ``ci`` profile:
     scaled as the profile is (``long``: x10) and by :data:`FUZZ_FACTOR`."""
-    scale = PROFILE_EXAMPLES.get(HYPOTHESIS_PROFILE, PROFILE_EXAMPLES['ci']) / PROFILE_EXAMPLES['ci']
+    scale = PROFILE_EXAMPLES.get(HYPOTHESIS_PROFILE,
+                                 PROFILE_EXAMPLES['ci']) / PROFILE_EXAMPLES['ci']
     return max(1, int(ci_examples * scale) * FUZZ_FACTOR)
 
 
@@ -99,12 +103,14 @@ def _register_profiles() -> None:
     except ImportError:  # hypothesis is in requirements.lock; without it only its tests fail
         return
     common = dict(deadline=FUZZ_DEADLINE, suppress_health_check=[HealthCheck.too_slow])
-    settings.register_profile('ci', max_examples=PROFILE_EXAMPLES['ci'] * FUZZ_FACTOR, derandomize=True,
+    settings.register_profile('ci', max_examples=PROFILE_EXAMPLES['ci'] * FUZZ_FACTOR,
+                              derandomize=True,
                               database=None, print_blob=False, **common)
     settings.register_profile('long', max_examples=PROFILE_EXAMPLES['long'] * FUZZ_FACTOR,
                               derandomize=False, print_blob=True, **common)
     if HYPOTHESIS_PROFILE not in PROFILE_EXAMPLES:
-        raise pytest.UsageError(f"HYPOTHESIS_PROFILE must be one of {', '.join(PROFILE_EXAMPLES)}, "
+        raise pytest.UsageError('HYPOTHESIS_PROFILE must be one of '
+                                f"{', '.join(PROFILE_EXAMPLES)}, "
                                 f'got {HYPOTHESIS_PROFILE!r}')
     settings.load_profile(HYPOTHESIS_PROFILE)
 

@@ -47,7 +47,8 @@ def fuzz_settings(examples: int):
     from hypothesis import HealthCheck, settings
 
     return settings(max_examples=examples * FUZZ_FACTOR, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+                    suppress_health_check=[HealthCheck.too_slow,
+                                           HealthCheck.function_scoped_fixture])
 
 
 def diagnostics_values(node) -> dict[str, str]:
@@ -252,7 +253,8 @@ def start_process(cmd: list[str]):
     import subprocess
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env,
                             start_new_session=True)
 
 
@@ -293,8 +295,10 @@ class Cage:
         self.joint_topic = f'/{name}/joint_states_in'
         values = {**FAST_PARAMS, **params}
         self.node = g.add(CageNode(name, context=g.context,
-                                   parameter_overrides=[Parameter(k, value=v) for k, v in values.items()],
-                                   cli_args=['--ros-args', '-r', f'joint_states:={self.joint_topic}']))
+                                   parameter_overrides=[Parameter(k, value=v) for k,
+                                                        v in values.items()],
+                                   cli_args=['--ros-args', '-r',
+                                             f'joint_states:={self.joint_topic}']))
         self.js_pub = helper.create_publisher(JointState, self.joint_topic, reliable())
         self.pose_pub = helper.create_publisher(PoseStamped, f'/{name}/object_pose', reliable())
         self.verdicts = Recorder(helper, CageVerdict, f'/{name}/verdict', LATEST_STATE_QOS)
@@ -312,7 +316,8 @@ class Cage:
         self._stamp += 1_000_000
         return self._stamp
 
-    def publish(self, positions: dict, extra: dict | None = None, stamp_ns: int | None = None) -> int:
+    def publish(self, positions: dict, extra: dict | None = None,
+                stamp_ns: int | None = None) -> int:
         """Publish a joint state; returns its stamp (ns)."""
         stamp = self.next_stamp() if stamp_ns is None else stamp_ns
         self.js_pub.publish(joint_state(positions, stamp, extra))
@@ -338,7 +343,8 @@ class Cage:
         wait_until(future.done, timeout, f'{self.name}/check_cage to answer')
         return future.result()
 
-    def request(self, *, joints: dict | None = None, z: float = 0.015, nominal: bool = True, **fields):
+    def request(self, *, joints: dict | None = None, z: float = 0.015, nominal: bool = True,
+                **fields):
         """A CheckCage request: the object at (0, 0, z), a what-if posture when ``joints``."""
         req = self.Request()
         req.object_pose.pose.position.z = z

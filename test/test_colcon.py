@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 VENV = Path(sys.prefix)
 COLCON = VENV / 'bin' / 'colcon'
 
-pytestmark = pytest.mark.skipif(not COLCON.exists(), reason='colcon is not in this venv (it is in requirements.lock)')
+pytestmark = pytest.mark.skipif(not COLCON.exists(),
+                                reason='colcon is not in this venv (it is in requirements.lock)')
 
 
 def _workspace(tmp_path):
@@ -59,7 +60,8 @@ def test_colcon_finds_msg_defs_only_with_the_second_base_path(tmp_path):
 def test_colcon_build_then_source_install(tmp_path):
     ws = _workspace(tmp_path)
     out = _colcon(ws, 'build', '--base-paths', 'src', 'src/cage_ros/msg_defs',
-                  '--cmake-args', f"-DPython3_EXECUTABLE={VENV / 'bin' / 'python'}", '-DBUILD_TESTING=OFF')
+                  '--cmake-args', f"-DPython3_EXECUTABLE={VENV / 'bin' / 'python'}",
+                  '-DBUILD_TESTING=OFF')
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     assert '2 packages finished' in out.stdout
 

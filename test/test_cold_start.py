@@ -33,8 +33,10 @@ HEAVY = ('trimesh', 'yourdfpy', 'lxml', 'matplotlib', 'rclpy')
 
 def _fresh_python(code: str, tmp_path: Path, **env) -> dict:
     """Run ``code`` in a new interpreter (in an empty folder); it prints one JSON line."""
-    full_env = dict(os.environ, CAGE_ROS_WORKERS='1', CAGE_ROS_CACHE_DIR=str(tmp_path / 'cache'), **env)
-    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=300,
+    full_env = dict(os.environ, CAGE_ROS_WORKERS='1', CAGE_ROS_CACHE_DIR=str(tmp_path / 'cache'),
+                    **env)
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=300,
                           cwd=tmp_path, env=full_env)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -45,7 +47,8 @@ def _fresh_python(code: str, tmp_path: Path, **env) -> dict:
 def test_importing_the_engine_and_cli_loads_no_heavy_module(tmp_path):
     out = _fresh_python(
         'import json, sys\n'
-        'import cage_ros.engine.query, cage_ros.tools.cli, cage_ros.model.scene, cage_ros.model.hand\n'
+        'import cage_ros.engine.query, cage_ros.tools.cli, cage_ros.model.scene, '
+        'cage_ros.model.hand\n'
         f"print(json.dumps([m for m in {HEAVY + ('scipy',)!r} if m in sys.modules]))", tmp_path)
     assert out == []
 
@@ -55,7 +58,8 @@ def test_box_scene_with_the_paper_hand_imports_no_mesh_or_urdf_library(tmp_path)
         'import json, sys\n'
         'from cage_ros.tools.common import run_scene\n'
         f'scene, r = run_scene({str(EXAMPLE_20)!r})\n'
-        f"print(json.dumps({{'verdict': r.verdict.name, 'loaded': [m for m in {HEAVY!r} if m in sys.modules]}}))",
+        f"print(json.dumps({{'verdict': r.verdict.name, 'loaded': [m for m in {HEAVY!r} if m in "
+        f'sys.modules]}}))',
         tmp_path)
     assert out == {'verdict': 'CAGED', 'loaded': []}
 
@@ -73,14 +77,16 @@ def test_a_urdf_hand_still_goes_through_the_urdf_parser(tmp_path):
 # ----------------------------------------------------------------------------- prebuilt hand
 
 def _assert_same_hand(a: Hand, b: Hand) -> None:
-    assert (a.name, a.base_frame, a.joint_names, a.link_names) == (b.name, b.base_frame, b.joint_names,
+    assert (a.name, a.base_frame, a.joint_names, a.link_names) == (b.name, b.base_frame,
+                                                                   b.joint_names,
                                                                     b.link_names)
     assert a.limits() == b.limits() and a.default_positions() == b.default_positions()
     assert a.under_approximation == b.under_approximation and a.urdf_xml == b.urdf_xml
     assert repr(a) == repr(b)
     assert len(a._joints) == len(b._joints)  # noqa: SLF001 - the kinematic tree, field by field
     for ja, jb in zip(a._joints, b._joints):  # noqa: SLF001
-        assert (ja.name, ja.type, ja.parent, ja.child, ja.mimic) == (jb.name, jb.type, jb.parent, jb.child,
+        assert (ja.name, ja.type, ja.parent, ja.child, ja.mimic) == (jb.name, jb.type, jb.parent,
+                                                                     jb.child,
                                                                       jb.mimic)
         assert np.array_equal(ja.origin, jb.origin) and np.array_equal(ja.axis, jb.axis)
     assert a._shapes.keys() == b._shapes.keys()  # noqa: SLF001
@@ -101,7 +107,9 @@ def test_shipped_prebuilt_paper_hand_equals_the_urdf_build():
     """If this fails, the URDF, its mesh or the hand builder changed: run
     scripts/make_paper_hand.py (Hand.paper() meanwhile parses the URDF, so it stays right)."""
     prebuilt = load_prebuilt(PAPER_HAND_PREBUILT, PAPER_HAND_URDF)
-    assert prebuilt is not None, 'the shipped paper_hand.npz is stale: run scripts/make_paper_hand.py'
+    assert prebuilt is not None, (
+        'the shipped paper_hand.npz is stale: run scripts/make_paper_hand.py'
+    )
     _assert_same_hand(prebuilt, Hand.from_urdf(PAPER_HAND_URDF))
     _assert_same_hand(Hand.paper(), Hand.from_urdf(PAPER_HAND_URDF))
 
@@ -225,7 +233,8 @@ def test_user_cache_entry_equals_the_computed_hull_and_is_used(tmp_path, monkeyp
     assert entry.is_file()
 
 
-@pytest.mark.parametrize('damage', ['garbage', 'truncated', 'empty', 'bad_edges', 'negative_cover'])
+@pytest.mark.parametrize('damage',
+                         ['garbage', 'truncated', 'empty', 'bad_edges', 'negative_cover'])
 def test_corrupt_user_cache_entry_is_ignored_and_replaced(tmp_path, monkeypatch, damage):
     q, labels = _user_cache_case(tmp_path, monkeypatch)
     good = o._cached_sphere_hull('t_bad', q, labels)  # noqa: SLF001
@@ -238,7 +247,8 @@ def test_corrupt_user_cache_entry_is_ignored_and_replaced(tmp_path, monkeypatch,
     elif damage == 'empty':
         entry.write_bytes(b'')
     elif damage == 'bad_edges':  # same points and labels, an edge to a label that does not exist
-        o.save_hull_entry(entry, q, o.SphereHull(np.array([[0, 10**6]]), good.covering_angle), labels)
+        o.save_hull_entry(entry, q, o.SphereHull(np.array([[0, 10**6]]), good.covering_angle),
+                          labels)
     else:
         o.save_hull_entry(entry, q, o.SphereHull(good.edges, -1.0), labels)
     again = o._cached_sphere_hull('t_bad', q, labels)  # noqa: SLF001

@@ -26,7 +26,8 @@ def error_classes() -> list[tuple[str, str]]:
         for node in ast.parse(path.read_text()).body:
             if isinstance(node, ast.ClassDef) and node.name not in INTERNAL:
                 bases = {getattr(b, 'id', getattr(b, 'attr', '')) for b in node.bases}
-                if node.name.endswith(('Error', 'NotFound')) or bases & {'Exception', 'ValueError'}:
+                if node.name.endswith(('Error',
+                                       'NotFound')) or bases & {'Exception', 'ValueError'}:
                     out.append((module, node.name))
     return out
 

@@ -24,7 +24,8 @@ LAYERS = {'engine': 0, 'model': 1, 'api': 2, 'monitor': 3, 'ros': 4, 'tools': 5}
 ROOT_RANK = LAYERS['api']
 #: top-level packages a module below ``cage_ros.ros`` must not import
 ROS_MODULES = ('rclpy', 'rosidl_runtime_py', 'rosidl_parser', 'cage_ros_interfaces', 'tf2_ros',
-               'builtin_interfaces', 'rcl_interfaces', 'ament_index_python', 'launch', 'launch_ros')
+               'builtin_interfaces', 'rcl_interfaces', 'ament_index_python', 'launch',
+               'launch_ros')
 
 #: function-level import cycles inside one layer that are still there (each a set of modules);
 #: the test fails on any other cycle, and when one of these is gone (remove it here then)
@@ -111,7 +112,8 @@ def rank(module: str) -> int:
         return LAYERS[parts[1]]
     except KeyError:
         raise AssertionError(f'{module} belongs to no layer: put it into one of '
-                             f'{sorted(LAYERS)} (or add a layer to test/test_layering.py)') from None
+                             f'{sorted(LAYERS)} (or add a layer to '
+                             'test/test_layering.py)') from None
 
 
 def upward_imports(package_dir: Path) -> list[str]:
@@ -120,9 +122,11 @@ def upward_imports(package_dir: Path) -> list[str]:
     for a, b, _eager, line in edges:
         if b in modules:
             if rank(b) > rank(a):
-                bad.append(f'{modules[a].relative_to(package_dir.parent)}:{line}: {a} imports {b} (a layer above)')
+                bad.append(f'{modules[a].relative_to(package_dir.parent)}:{line}: {a} imports {b} '
+                           '(a layer above)')
         elif rank(a) < LAYERS['ros'] and (b in ROS_MODULES or b.endswith('_msgs')):
-            bad.append(f'{modules[a].relative_to(package_dir.parent)}:{line}: {a} imports ROS ({b})')
+            bad.append(f'{modules[a].relative_to(package_dir.parent)}:{line}: {a} imports ROS '
+                       f'({b})')
     return bad
 
 
@@ -218,17 +222,23 @@ def test_an_upward_import_is_found_also_inside_a_function(tmp_path, line):
     root = _package(tmp_path, {'engine/geometry.py': f'def f():\n    {line}\n',
                                'tools/cli.py': '', 'ros/node.py': 'X = 1\n'})
     bad = upward_imports(root)
-    assert len(bad) == 1 and 'cage_ros/engine/geometry.py:2: cage_ros.engine.geometry imports' in bad[0], bad
+    assert (
+        len(bad) == 1
+        and 'cage_ros/engine/geometry.py:2: cage_ros.engine.geometry imports' in bad[0]
+    ), bad
 
 
 def test_a_downward_import_is_fine(tmp_path):
-    root = _package(tmp_path, {'engine/geometry.py': '', 'ros/node.py': 'from ..engine import geometry\n',
-                               'tools/cli.py': 'import rclpy\nfrom ..ros.node import f\n'})
+    root = _package(tmp_path,
+                    {'engine/geometry.py': '', 'ros/node.py': 'from ..engine import geometry\n',
+                     'tools/cli.py': 'import rclpy\nfrom ..ros.node import f\n'})
     assert upward_imports(root) == []
 
 
 def test_a_cycle_is_found(tmp_path):
-    root = _package(tmp_path, {'engine/a.py': 'from . import b\n', 'engine/b.py': 'def f():\n    from .a import g\n',
-                               'engine/c.py': 'from .a import x\n'})
+    root = _package(tmp_path,
+                    {'engine/a.py': 'from . import b\n',
+                     'engine/b.py': 'def f():\n    from .a import g\n',
+                     'engine/c.py': 'from .a import x\n'})
     assert cycles(root, eager_only=True) == []
     assert cycles(root, eager_only=False) == [{'cage_ros.engine.a', 'cage_ros.engine.b'}]

@@ -91,7 +91,9 @@ def within_distance(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, piece: Conve
 
 def _linear(xs, ys, zs, n, h):
     """``n·p − h`` on the lattice (separable)."""
-    return ((n[0] * xs - h)[:, None, None] + (n[1] * ys)[None, :, None]) + (n[2] * zs)[None, None, :]
+    return ((n[0] * xs - h)[:, None, None] + (n[1] * ys)[None, :, None]) + (n[2] * zs)[
+        None, None, :
+    ]
 
 
 def _capsule(xs, ys, zs, a, b, radius):

@@ -122,7 +122,8 @@ def shrunken_polytope(part: ConvexPiece, theta: float, eps: float, group) -> Con
     g = np.asarray(group, dtype=float).reshape(-1, 4)
     if len(g) > 1:  # make K invariant under the symmetry group: intersect its images
         mats = orientations.quat_to_matrix(g)
-        rows = np.concatenate([np.concatenate([rows[:, :3] @ m.T, rows[:, 3:]], axis=1) for m in mats])
+        rows = np.concatenate([np.concatenate([rows[:, :3] @ m.T, rows[:, 3:]],
+                                              axis=1) for m in mats])
         rows = np.unique(np.round(rows, 12), axis=0)
     if np.any(rows[:, 3] >= 0):
         return None
@@ -247,10 +248,16 @@ def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_vox
         centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
         return (True, count * vgrid.voxel_size ** 3, components,
                 f'reference point confined to {count} voxels', centres)
-    return True, count * vgrid.voxel_size ** 3, components, f'reference point confined to {count} voxels'
+    return (
+        True,
+        count * vgrid.voxel_size**3,
+        components,
+        f'reference point confined to {count} voxels',
+    )
 
 
-def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced, start_voxel, q0,
+def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced, start_voxel,
+                   q0,
                    progress=None, deadline: float | None = None):
     """Per-orientation CAGED proof with the shrunken polytope.
 
@@ -429,7 +436,8 @@ class CertifiedCheck:
         return CageResult(verdict, certified, self.count, volume,
                           orientations_evaluated=self.evaluated,
                           compute_time=time.perf_counter() - self.t0, detail=detail,
-                          escape_path=[(np.asarray(p, float), np.asarray(q, float)) for p, q in path],
+                          escape_path=[(np.asarray(p, float), np.asarray(q, float)) for p,
+                                       q in path],
                           **self.fields)
 
     def escaped(self, path, extra: str):
@@ -495,14 +503,16 @@ class CertifiedCheck:
             predicted = self.ball_cost * 8 ** (level - self.ball_timed_level)
             if predicted > self.remaining():
                 self.attempts.append(Attempt('inscribed ball', 1, fine,
-                                             f'skipped: predicted {predicted:.1f} s exceeds the budget left'))
+                                             f'skipped: predicted {predicted:.1f} s exceeds the '
+                                             'budget left'))
                 return False
         t_ball = time.perf_counter()
         grid = ball_grid(hand, self.x0, fine)
         blocked = ball_blocked(hand, obj.inradius, grid) if obj.inradius > 0 else None
         if level == 0:
             self.ball_grid, self.ball_blocked = grid, blocked
-        out = ball_proof(hand, obj, grid, grid.index_of(self.x0), want_voxels=True, blocked=blocked)
+        out = ball_proof(hand, obj, grid, grid.index_of(self.x0), want_voxels=True,
+                         blocked=blocked)
         proved, volume, count, note = out[:4]
         self.ball_cost, self.ball_timed_level = time.perf_counter() - t_ball, level
         if obj.is_sphere and count:
@@ -525,7 +535,8 @@ class CertifiedCheck:
             predicted = self.ball_cost * factor ** 2
             if predicted > self.remaining():
                 self.attempts.append(Attempt('refined inscribed ball', 1, h / factor,
-                                             f'skipped: predicted {predicted:.1f} s exceeds the budget left'))
+                                             f'skipped: predicted {predicted:.1f} s exceeds the '
+                                             'budget left'))
                 return
             out = refined_ball_proof(self.hand, self.obj.inradius, grid, blocked, self.x0, factor,
                                      deadline=self.deadline)
@@ -533,7 +544,8 @@ class CertifiedCheck:
             if out.proved:
                 self.count = out.components
                 res = self.result(Verdict.CAGED, True, out.volume,
-                                  extra=f'inscribed-ball test, voxels near the passages refined to '
+                                  extra='inscribed-ball test, voxels near the passages refined '
+                                        'to '
                                         f'{h / factor:g} m: {out.note}')
                 res.caged_voxels = _on_lattice(out.caged_centres, self.vgrid)
                 raise _Proved(res)
@@ -642,7 +654,8 @@ class CertifiedCheck:
         # planning time without the orientations the search evaluated on the way
         lv.plan_time = time.perf_counter() - t_plan - (store.eval_seconds - eval_start)
         self.attempts.append(Attempt('escape path', red.samples_represented, self.h,
-                                     f'{note} ({store.evaluated} of {red.n} orientations evaluated)'))
+                                     f'{note} ({store.evaluated} of {red.n} orientations '
+                                     'evaluated)'))
         if path is not None:
             self.evaluated += store.evaluated
             self.count = store.partial_graph().component_count()
@@ -661,7 +674,8 @@ class CertifiedCheck:
         red = lv.red
         if nominal_cost > self.remaining():
             self.attempts.append(Attempt('shrunken polytope', red.samples_represented, self.h,
-                                         f'skipped: predicted {nominal_cost:.0f} s exceeds the budget left'))
+                                         f'skipped: predicted {nominal_cost:.0f} s exceeds the '
+                                         'budget left'))
             return 0.0, False
         t_poly = time.perf_counter()
         ok, volume, pcount, pnote, guide = polytope_proof(self.hand, self.obj, self.vgrid, red,
@@ -672,7 +686,8 @@ class CertifiedCheck:
         self.attempts.append(Attempt('shrunken polytope', red.samples_represented, self.h, pnote))
         if ok:
             self.count = pcount
-            res = self.result(Verdict.CAGED, True, volume, extra=f'shrunken-polytope test: {pnote}')
+            res = self.result(Verdict.CAGED, True, volume,
+                              extra=f'shrunken-polytope test: {pnote}')
             res.caged_voxels = guide  # on a proof, the last item holds the region's voxels
             raise _Proved(res)
         if guide is not None and self.remaining() > 0:
@@ -724,7 +739,8 @@ class CertifiedCheck:
         self.ball_level += int(self.ball(self.ball_level))
         if self.remaining() <= 0:
             return False
-        poly_cost, poly_ran = (self.polytope(lv, start_voxel, nominal_cost) if self.obj.kind == 'box'
+        poly_cost, poly_ran = (self.polytope(lv, start_voxel,
+                                             nominal_cost) if self.obj.kind == 'box'
                                else (0.0, False))
         # cost of evaluating one orientation (both passes), for predicting the next level
         self.per_orientation = (nominal_cost + poly_cost) / (red.n * (1 + int(poly_ran)))
@@ -754,7 +770,8 @@ class CertifiedCheck:
         self.ball(0)
         self.refined_ball()
         self.sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
-        if self.obj.is_sphere or (isinstance(self.obj.symmetry, str) and self.obj.symmetry == 'full'):
+        if self.obj.is_sphere or (isinstance(self.obj.symmetry,
+                                             str) and self.obj.symmetry == 'full'):
             return self.orientation_free()
         for i, n in enumerate(s for s in orientations.VALID_SIZES if s >= self.n_orientations):
             if self.remaining() <= 0:

@@ -128,7 +128,8 @@ class PairKernel:
             best = self.clearances_numpy(x, r)
         if len(self.hand.spheres):
             # one pose at a time (hands with spheres are rare; this is the exact code)
-            sph = np.array([_sphere_clearance(self.hand, self.obj, xi, ri) for xi, ri in zip(x, r)])
+            sph = np.array([_sphere_clearance(self.hand, self.obj, xi, ri) for xi,
+                            ri in zip(x, r)])
             best = np.minimum(best, sph + self.hand.under_approximation)
         return best - self.hand.under_approximation
 

@@ -83,8 +83,10 @@ class VoxelGrid:
     def crop(self, lo, hi) -> 'VoxelGrid':
         """The sub-grid on the same voxel lattice that covers ``[lo, hi]`` (clipped to this box)."""
         o, h = np.asarray(self.origin), self.voxel_size
-        a = np.clip(np.floor((np.asarray(lo, float) - o) / h).astype(int), 0, np.asarray(self.shape))
-        b = np.clip(np.ceil((np.asarray(hi, float) - o) / h).astype(int), 0, np.asarray(self.shape))
+        a = np.clip(np.floor((np.asarray(lo, float) - o) / h).astype(int), 0,
+                    np.asarray(self.shape))
+        b = np.clip(np.ceil((np.asarray(hi, float) - o) / h).astype(int), 0,
+                    np.asarray(self.shape))
         b = np.maximum(b, a + 1)
         return VoxelGrid(tuple(float(v) for v in o + a * h), h, tuple(int(v) for v in b - a))
 
@@ -98,7 +100,8 @@ class VoxelGrid:
 
     def index_of(self, point) -> tuple[int, int, int] | None:
         """The voxel holding ``point``, or ``None`` outside the box."""
-        idx = np.floor((np.asarray(point, dtype=float) - self.origin) / self.voxel_size).astype(int)
+        idx = np.floor((np.asarray(point,
+                                   dtype=float) - self.origin) / self.voxel_size).astype(int)
         if np.any(idx < 0) or np.any(idx >= np.asarray(self.shape)):
             return None
         return int(idx[0]), int(idx[1]), int(idx[2])
@@ -167,7 +170,8 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
 def _compiled_intervals():
     from . import geometry
 
-    return None if geometry._compiled is None else getattr(geometry._compiled, 'polytope_intervals', None)
+    return None if geometry._compiled is None else getattr(geometry._compiled,
+                                                           'polytope_intervals', None)
 
 
 def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectShape,
@@ -189,7 +193,8 @@ def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectS
     ends = np.asarray(table.ends, dtype=np.int64) - 6  # the last six rows: the bounding box
     assert len(box) == len(ends) == len(hand.pieces) * n_parts
     _compiled_intervals()(np.ascontiguousarray(table.normals), np.ascontiguousarray(table.offsets),
-                          np.asarray(table.starts, dtype=np.int64), np.ascontiguousarray(ends), box,
+                          np.asarray(table.starts, dtype=np.int64), np.ascontiguousarray(ends),
+                          box,
                           np.asarray(grid.origin, dtype=float), float(grid.voxel_size),
                           np.asarray(grid.shape, dtype=np.int64), float(grow), counts)
 
@@ -213,11 +218,16 @@ def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: Convex
     xs = grid.axis_centres(0)[ia:ib]
     ys = grid.axis_centres(1)[ja:jb]
     # rhs[c, m] = h_m - n_m,x * x_c - n_m,y * y_c ; the constraint is n_m,z * z <= rhs
-    rhs = offsets[None, None, :] - xs[:, None, None] * normals[:, 0] - ys[None, :, None] * normals[:, 1]
+    rhs = (
+        offsets[None, None, :]
+        - xs[:, None, None] * normals[:, 0]
+        - ys[None, :, None] * normals[:, 1]
+    )
     nz = normals[:, 2]
     up, down, flat = nz > _NZ_EPS, nz < -_NZ_EPS, np.abs(nz) <= _NZ_EPS
     zhi = np.min(rhs[..., up] / nz[up], axis=2) if up.any() else np.full(rhs.shape[:2], np.inf)
-    zlo = np.max(rhs[..., down] / nz[down], axis=2) if down.any() else np.full(rhs.shape[:2], -np.inf)
+    zlo = np.max(rhs[..., down] / nz[down],
+                 axis=2) if down.any() else np.full(rhs.shape[:2], -np.inf)
     feasible = np.all(rhs[..., flat] >= 0, axis=2) if flat.any() else np.ones(rhs.shape[:2], bool)
     o, h, n = grid.origin[2], grid.voxel_size, grid.shape[2]
     with np.errstate(invalid='ignore'):
@@ -258,7 +268,8 @@ def _robot_sphere(blocked, centre, radius, part: ConvexPiece, rotation, grid) ->
     """Positions x where the ball (centre, radius) meets ``x + R·part``."""
     c = np.asarray(centre, dtype=float)
     part_rot = part.vertices @ rotation.T
-    sl, pts = box_slices(grid, c - part_rot.max(axis=0) - radius, c - part_rot.min(axis=0) + radius)
+    sl, pts = box_slices(grid, c - part_rot.max(axis=0) - radius,
+                         c - part_rot.min(axis=0) + radius)
     if sl is None:
         return
     local = (c - pts) @ rotation  # R^T (c - x), row-vector form
@@ -330,7 +341,8 @@ def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation)
         box = piece_set(hand).box
         for part in obj.parts:
             pr = part.vertices @ r.T
-            near = np.all((box[:, :3] - pr.max(axis=0) <= x) & (x <= box[:, 3:] - pr.min(axis=0)), axis=1)
+            near = np.all((box[:, :3] - pr.max(axis=0) <= x) & (x <= box[:, 3:] - pr.min(axis=0)),
+                          axis=1)
             for i in np.flatnonzero(near):
                 n, h = minkowski_halfspaces(hand.pieces[i], part, r)
                 if np.all(n @ x <= h):

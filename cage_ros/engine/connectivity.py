@@ -80,7 +80,8 @@ def summarize(blocked: np.ndarray) -> OrientationSlice:
     else:
         index = np.zeros(0, dtype=np.int64)
         label = np.zeros(0, dtype=np.int32)
-    return OrientationSlice(np.packbits(free.ravel()), index.astype(np.int64), label.astype(np.int32),
+    return OrientationSlice(np.packbits(free.ravel()), index.astype(np.int64),
+                            label.astype(np.int32),
                             n_bounded, bool(len(boundary)), int(free.sum()))
 
 

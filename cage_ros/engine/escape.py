@@ -303,10 +303,13 @@ def verify_step(hand: HandGeometry, obj: ObjectShape, pa, pb,
     (xa, qa), (xb, qb) = pa, pb
     xa, xb = np.asarray(xa, float), np.asarray(xb, float)
     moved = bool(np.any(xa != xb))
-    turned = bool(np.any(np.asarray(qa, float) != np.asarray(qb, float))) and rotation_angle(qa, qb) > 0
+    turned = (
+        bool(np.any(np.asarray(qa, float) != np.asarray(qb, float))) and rotation_angle(qa, qb) > 0
+    )
     if moved and turned:
         return 'changes position and orientation at once'
-    if moved and not translation_is_free(hand, obj, xa, xb, quat_to_matrix(normalize(qa)), max_evals):
+    if moved and not translation_is_free(hand, obj, xa, xb, quat_to_matrix(normalize(qa)),
+                                         max_evals):
         return 'translation collides'
     if turned and not rotation_is_free(hand, obj, xa, normalize(qa), normalize(qb), max_evals):
         return 'rotation could not be proved free'
@@ -322,7 +325,11 @@ def verify_path(hand: HandGeometry, obj: ObjectShape, poses, start=None) -> tupl
         return False, 'a path needs at least two poses'
     for k, (x, q) in enumerate(poses):
         x, q = np.asarray(x, float), np.asarray(q, float)
-        if x.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(q))):
+        if (
+            x.shape != (3,)
+            or q.shape != (4,)
+            or not (np.all(np.isfinite(x)) and np.all(np.isfinite(q)))
+        ):
             return False, f'pose {k} is not a finite position and quaternion'
         if abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:
             return False, f'pose {k} has a non-unit quaternion'
@@ -331,7 +338,8 @@ def verify_path(hand: HandGeometry, obj: ObjectShape, poses, start=None) -> tupl
         if np.any(np.asarray(poses[0][0], float) != x0) or rotation_angle(poses[0][1], q0) > 1e-12:
             return False, 'the path does not begin at the start pose'
     x_first, q_first = poses[0]
-    if point_in_collision(hand, obj, np.asarray(x_first, float), quat_to_matrix(normalize(q_first))):
+    if point_in_collision(hand, obj, np.asarray(x_first, float),
+                          quat_to_matrix(normalize(q_first))):
         return False, 'the first pose collides'
     if clearance(hand, obj, x_first, quat_to_matrix(normalize(q_first))) <= CONTACT_TOL:
         return False, 'the first pose touches the hand'
@@ -411,7 +419,8 @@ def local_grid(anchor, h: float, lo, hi) -> tuple[VoxelGrid, tuple[int, int, int
     kmax = np.ceil((hi - anchor) / h - 1e-9).astype(int)
     shape = tuple(int(v) for v in kmax - kmin + 1)
     origin = anchor + (kmin - 0.5) * h
-    return VoxelGrid(tuple(float(v) for v in origin), float(h), shape), tuple(int(v) for v in -kmin)
+    return VoxelGrid(tuple(float(v) for v in origin), float(h),
+                     shape), tuple(int(v) for v in -kmin)
 
 
 def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelGrid,
@@ -429,7 +438,8 @@ def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelG
             piece_set(hand).raster(grid, obj.radius + cap, obj.radius + cap, 0, dist)
             np.minimum(f, dist - obj.radius, out=f)
         for s in hand.spheres:
-            sl, pts = box_slices(grid, s[:3] - s[3] - obj.radius - cap, s[:3] + s[3] + obj.radius + cap)
+            sl, pts = box_slices(grid, s[:3] - s[3] - obj.radius - cap,
+                                 s[:3] + s[3] + obj.radius + cap)
             if sl is None:
                 continue
             d = np.linalg.norm(pts - s[:3], axis=1) - s[3] - obj.radius
@@ -640,7 +650,8 @@ class PlanStats:
     def summary(self) -> str:
         parts = [f"{self.legs} translation leg{'s' if self.legs != 1 else ''}"]
         if self.refined_stretches:
-            parts.append(f"{self.refined_stretches} stretch{'es' if self.refined_stretches != 1 else ''} "
+            parts.append(f'{self.refined_stretches} '
+                         f"stretch{'es' if self.refined_stretches != 1 else ''} "
                          f're-planned on finer voxels '
                          f'(down to {self.finest_voxel * 1000:g} mm)')
         if self.orientation_searches:
@@ -804,7 +815,8 @@ class EscapePlanner:
                 j += 1
             if not translation_is_free(self.hand, self.obj, pts[k], pts[j], rot, margin=margin):
                 for a in range(k, j):
-                    if j - k == 1 or not translation_is_free(self.hand, self.obj, pts[a], pts[a + 1],
+                    if j - k == 1 or not translation_is_free(self.hand, self.obj, pts[a],
+                                                             pts[a + 1],
                                                              rot, margin=margin):
                         bad[a] = True
             k = j
@@ -821,7 +833,8 @@ class EscapePlanner:
             self._check_time()
             best = i + 1
             for cand in sorted({last, i + 32, i + 16, i + 8, i + 4, i + 2}, reverse=True):
-                if i + 1 < cand <= last and translation_is_free(self.hand, self.obj, pts[i], pts[cand],
+                if i + 1 < cand <= last and translation_is_free(self.hand, self.obj, pts[i],
+                                                                pts[cand],
                                                                 rot, margin=margin):
                     best = cand
                     break
@@ -918,7 +931,8 @@ class EscapePlanner:
         pts = self.plan_translation(q, leg, self.h, 0, res)
         if pts is None:
             return None
-        pts = self.shortcut(pts, quat_to_matrix(q), max(min(self.margins, default=0.0), 0.25 * self.h))
+        pts = self.shortcut(pts, quat_to_matrix(q),
+                            max(min(self.margins, default=0.0), 0.25 * self.h))
         poses = []
         if turn:
             poses.append((np.asarray(leg.start, float), q))

@@ -274,13 +274,15 @@ def minkowski_halfspaces(piece: ConvexPiece, part: ConvexPiece, rotation: np.nda
     part_vertices = part.vertices @ r.T
     candidates = [piece.face_normals, part.face_normals @ r.T]
     if len(piece.edge_dirs) and len(part.edge_dirs):
-        cross = np.cross(piece.edge_dirs[:, None, :], (part.edge_dirs @ r.T)[None, :, :]).reshape(-1, 3)
+        cross = np.cross(piece.edge_dirs[:, None, :],
+                         (part.edge_dirs @ r.T)[None, :, :]).reshape(-1, 3)
         norms = np.linalg.norm(cross, axis=1)
         keep = norms > 1e-9
         candidates.append(cross[keep] / norms[keep, None])
     normals = np.concatenate(candidates, axis=0)
     normals = np.concatenate([normals, -normals], axis=0)
-    offsets = np.max(normals @ piece.vertices.T, axis=1) + np.max(-normals @ part_vertices.T, axis=1)
+    offsets = np.max(normals @ piece.vertices.T, axis=1) + np.max(-normals @ part_vertices.T,
+                                                                  axis=1)
     return normals, offsets
 
 
@@ -431,7 +433,8 @@ def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     on_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
     # Ericson tests the regions in the order a, b, ab, c, ac, bc, interior and returns at
     # the first that holds; apply them in reverse so that earlier tests win.
-    closest = np.where(on_bc[..., None], _edge(b, c - b, _tparam(d4 - d3, (d4 - d3) + (d5 - d6))), closest)
+    closest = np.where(on_bc[..., None], _edge(b, c - b, _tparam(d4 - d3, (d4 - d3) + (d5 - d6))),
+                       closest)
     closest = np.where(on_ac[..., None], _edge(a, ac, _tparam(d2, d2 - d6)), closest)
     closest = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, closest)
     closest = np.where(on_ab[..., None], _edge(a, ab, _tparam(d1, d1 - d3)), closest)
@@ -444,7 +447,8 @@ def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, float)
         for t in np.flatnonzero(degenerate.any(axis=0)):
             tri = np.asarray(tris, float)[t]
-            e = np.minimum.reduce([point_segment_distance(pts, tri[i], tri[(i + 1) % 3]) for i in range(3)])
+            e = np.minimum.reduce([point_segment_distance(pts, tri[i],
+                                                          tri[(i + 1) % 3]) for i in range(3)])
             dist[:, t] = np.where(degenerate[:, t], e, dist[:, t])
     return dist
 
@@ -544,7 +548,9 @@ class PieceSet:
         self.kind = kinds
         self.v = np.ascontiguousarray(np.concatenate([p.vertices for p in self.pieces])
                                       if n else np.zeros((0, 3)), dtype=float)
-        self.vs = np.concatenate([[0], np.cumsum([len(p.vertices) for p in self.pieces])]).astype(np.int64)
+        self.vs = np.concatenate([[0], np.cumsum([len(p.vertices) for p in self.pieces])]).astype(
+            np.int64
+        )
         self.t = np.ascontiguousarray(np.concatenate(tris) if tris else np.zeros((0, 9)))
         self.ts = np.asarray(ts, dtype=np.int64)
         self.hn = np.ascontiguousarray(np.concatenate(normals) if normals else np.zeros((0, 3)))
@@ -556,7 +562,8 @@ class PieceSet:
             self.box = np.ascontiguousarray(np.concatenate([lo, hi], axis=1))
         else:
             self.box = np.zeros((0, 6))
-        self._args = (self.kind, self.v, self.vs, self.t, self.ts, self.hn, self.hh, self.hs, self.box)
+        self._args = (self.kind, self.v, self.vs, self.t, self.ts, self.hn, self.hh, self.hs,
+                      self.box)
 
     @property
     def nbytes(self) -> int:

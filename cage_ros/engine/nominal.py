@@ -26,7 +26,8 @@ from .rotations import quat_to_matrix
 
 def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
                  progress=None, grow: float = 0.0,
-                 store: 'SliceStore | None' = None) -> tuple[ComponentGraph, list[OrientationSlice]]:
+                 store: 'SliceStore | '
+                        'None' = None) -> tuple[ComponentGraph, list[OrientationSlice]]:
     """Rasterise and label every representative orientation, then link neighbours.
 
     Free components that touch the boundary of ``vgrid`` count as unbounded, so ``vgrid``
@@ -60,7 +61,9 @@ class SliceStore:
         self.hand, self.obj, self.vgrid, self.reduced, self.grow = hand, obj, vgrid, reduced, grow
         self.slices: list[OrientationSlice | None] = [None] * reduced.n
         self.cache_key = None  # set by slice_store: the evaluation cache's key
-        self.seconds_per_orientation: float | None = None  # wall time of the last batch, per orientation
+        self.seconds_per_orientation: float | None = (
+            None  # wall time of the last batch, per orientation
+        )
         self.eval_seconds = 0.0  # wall time spent evaluating, in all
         self._lock = threading.Lock()
 
@@ -203,7 +206,10 @@ def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_inde
     nodes = {graph.uf.find(graph.node(orientation_index, int(lab)))
              for lab in s.label_at(flats[free])}
     if len(nodes) > 1:
-        return None, 'the start cell is blocked and its free neighbours lie in different components'
+        return (
+            None,
+            'the start cell is blocked and its free neighbours lie in different components',
+        )
     return nodes.pop(), 'start cell blocked at this resolution; placed by its free neighbours'
 
 
@@ -229,7 +235,8 @@ def classify(graph: ComponentGraph, slices, vgrid: VoxelGrid, reduced, start_vox
     detail = (f"nominal: the object's component is bounded ({len(members)} components over "
               f'{len({i for i, _ in members})} orientations, {len(voxels)} voxels)')
     return CageResult(Verdict.CAGED, False, count, volume, orientations_evaluated=evaluated,
-                      detail=(detail + f'; {note}' if note else detail), caged_voxels=centres, **base)
+                      detail=(detail + f'; {note}' if note else detail), caged_voxels=centres,
+                      **base)
 
 
 def sound_box_note(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid) -> str:

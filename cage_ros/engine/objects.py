@@ -30,7 +30,8 @@ from .geometry import ConvexPiece
 
 #: SolidPrimitive type constants (shape_msgs/SolidPrimitive).
 BOX, SPHERE, CYLINDER, CONE, PRISM = 1, 2, 3, 4, 5
-PRIMITIVE_NAMES = {BOX: 'box', SPHERE: 'sphere', CYLINDER: 'cylinder', CONE: 'cone', PRISM: 'prism'}
+PRIMITIVE_NAMES = {BOX: 'box', SPHERE: 'sphere', CYLINDER: 'cylinder', CONE: 'cone',
+                   PRISM: 'prism'}
 
 #: the largest object (m): a dimension, or a mesh's extent along an axis
 MAX_DIMENSION = 10.0
@@ -90,7 +91,8 @@ class ObjectShape:
         """All polytope vertices of the object (object frame), for bounding boxes."""
         if self.is_sphere:
             r = self.radius
-            return np.array([[s * r, t * r, u * r] for s in (-1, 1) for t in (-1, 1) for u in (-1, 1)])
+            return np.array([[s * r, t * r, u * r] for s in (-1,
+                                                             1) for t in (-1, 1) for u in (-1, 1)])
         return np.concatenate([p.vertices for p in self.parts], axis=0)
 
 
@@ -109,12 +111,15 @@ def _positive_dims(kind: str, dims, count: int) -> tuple[float, ...]:
     except (TypeError, ValueError, OverflowError):
         raise ShapeError(f'{kind}: dimensions must be finite numbers, got {_show(dims)}') from None
     if len(values) != count:
-        raise ShapeError(f'{kind}: expected {count} dimension(s), got {len(values)}: {_show(list(values))}')
+        raise ShapeError(f'{kind}: expected {count} dimension(s), got {len(values)}: '
+                         f'{_show(list(values))}')
     for v in values:
         if not math.isfinite(v) or v <= 0.0:
-            raise ShapeError(f'{kind}: dimensions must be finite and > 0 (metres), got {_show(list(values))}')
+            raise ShapeError(f'{kind}: dimensions must be finite and > 0 (metres), got '
+                             f'{_show(list(values))}')
         if v > MAX_DIMENSION:
-            raise ShapeError(f'{kind}: dimension {v} m is larger than {MAX_DIMENSION:g} m; dimensions are '
+            raise ShapeError(f'{kind}: dimension {v} m is larger than {MAX_DIMENSION:g} m; '
+                             'dimensions are '
                              'in metres')
     return values
 
@@ -175,7 +180,8 @@ def from_name(kind: str, dims) -> ObjectShape:
     """An object from a type name (``box|sphere|cylinder|cone``) and its dimensions."""
     by_name = {v: k for k, v in PRIMITIVE_NAMES.items()}
     if kind not in by_name or kind == 'prism':
-        raise ShapeError(f'unknown object type {_show(kind)}; expected box, sphere, cylinder, cone or mesh')
+        raise ShapeError(f'unknown object type {_show(kind)}; expected box, sphere, cylinder, '
+                         'cone or mesh')
     return from_primitive(by_name[kind], dims)
 
 
@@ -244,11 +250,14 @@ class MeshReport:
         degenerate triangles (empty for a clean closed mesh)."""
         out = []
         if not self.closed:
-            out.append(f'the mesh is open ({self.open_edges} edges do not join exactly two triangles): '
-                       'it is taken as a surface without interior (the hand may pass into it where it '
+            out.append(f'the mesh is open ({self.open_edges} edges do not join exactly two '
+                       'triangles): '
+                       'it is taken as a surface without interior (the hand may pass into it '
+                       'where it '
                        'is open; no inscribed ball is used)')
         if self.degenerate:
-            out.append(f'{self.degenerate} of its {self.triangles} triangles have zero area: each is '
+            out.append(f'{self.degenerate} of its {self.triangles} triangles have zero area: each '
+                       'is '
                        'kept as the segment it is (a point is ignored)')
         return tuple(out)
 
@@ -334,14 +343,16 @@ def _checked_triangles(vertices, faces, name: str, scale: float) -> np.ndarray:
         extent = hi - lo
     if not np.all(extent <= MAX_DIMENSION):
         raise ShapeError(f'{name} is {float(np.max(extent)):g} m across (times scale {scale:g}); '
-                         f'objects larger than {MAX_DIMENSION:g} m are refused: mesh units are metres '
+                         f'objects larger than {MAX_DIMENSION:g} m are refused: mesh units are '
+                         'metres '
                          '(a mesh in millimetres needs scale: 0.001)')
     if np.any(extent <= 0):
         raise ShapeError(f'{name} is flat (zero extent along an axis)')
     return tris
 
 
-def from_triangles(triangles: np.ndarray, closed: bool = True, source: str = 'mesh') -> ObjectShape:
+def from_triangles(triangles: np.ndarray, closed: bool = True,
+                   source: str = 'mesh') -> ObjectShape:
     """A mesh object from (T, 3, 3) triangles in its own frame (origin = reference point)."""
     tris = np.asarray(triangles, dtype=float).reshape(-1, 3, 3)
     parts = []
@@ -553,7 +564,9 @@ def _check_dae(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
         raise ShapeError(f'mesh {name}: malformed COLLADA XML: {exc}') from None
     if root is None:
         raise ShapeError(f'mesh {name}: empty COLLADA document')
-    if root.getroottree().docinfo.internalDTD is not None or any(True for _ in root.iter(etree.Entity)):
+    if root.getroottree().docinfo.internalDTD is not None or any(
+        True for _ in root.iter(etree.Entity)
+    ):
         raise ShapeError(f'mesh {name}: XML entity / DTD declarations are not allowed in a mesh')
     claimed = 0
     for el in root.iter():
@@ -594,9 +607,11 @@ def read_mesh(path: str | Path, max_triangles: int | None = None, max_vertices: 
 
     try:
         with np.errstate(all='ignore'):  # overflowing coordinates: refused below, not warned about
-            loaded = trimesh.load_mesh(io.BytesIO(data), file_type=fmt, resolver=None, process=True)
+            loaded = trimesh.load_mesh(io.BytesIO(data), file_type=fmt, resolver=None,
+                                       process=True)
     except Exception as exc:  # noqa: BLE001 - trimesh raises many types for bad files
-        raise ShapeError(f'cannot read mesh {path}: {type(exc).__name__}: {_show(str(exc), 200)}') from None
+        raise ShapeError(f'cannot read mesh {path}: {type(exc).__name__}: '
+                         f'{_show(str(exc), 200)}') from None
     faces = np.asarray(getattr(loaded, 'faces', np.zeros((0, 3))))
     verts = np.asarray(getattr(loaded, 'vertices', np.zeros((0, 3))))
     check_mesh_arrays(verts, faces, f'mesh {path}', tmax, vmax)

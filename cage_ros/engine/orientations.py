@@ -312,8 +312,14 @@ def _load_entry(path: Path, points: np.ndarray, labels: np.ndarray) -> SphereHul
     except Exception:  # noqa: BLE001 - missing, truncated, corrupt (CRC), foreign: recompute
         return None
     n_labels = int(labels.max()) + 1 if len(labels) else 0
-    if (edges.ndim != 2 or edges.shape[1] != 2 or np.any(edges < 0) or np.any(edges >= n_labels)
-            or np.any(edges[:, 0] >= edges[:, 1]) or not (math.isfinite(covering) and covering >= 0)):
+    if (
+        edges.ndim != 2
+        or edges.shape[1] != 2
+        or np.any(edges < 0)
+        or np.any(edges >= n_labels)
+        or np.any(edges[:, 0] >= edges[:, 1])
+        or not (math.isfinite(covering) and covering >= 0)
+    ):
         return None
     return SphereHull(edges, covering)
 
@@ -567,7 +573,8 @@ def _check_group(group: np.ndarray, tol: float = 1e-6) -> np.ndarray:
     return g
 
 
-def canonicalise(q: np.ndarray, group: np.ndarray, tol: float = TIE_TOL) -> tuple[np.ndarray, np.ndarray]:
+def canonicalise(q: np.ndarray, group: np.ndarray,
+                 tol: float = TIE_TOL) -> tuple[np.ndarray, np.ndarray]:
     """Canonical class representative of each orientation under ``q ~ q·s`` (s ∈ group).
 
     The representative is the element of ``{q·s}`` closest to the identity (largest

@@ -146,7 +146,8 @@ def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: flo
             except BrokenProcessPool:
                 shutdown()  # a worker died: finish in this process
                 done = len(out)
-                out.extend(summarize(rasterize(hand, obj, r, grid, grow=grow)) for r in rotations[done:])
+                out.extend(summarize(rasterize(hand, obj, r, grid,
+                                               grow=grow)) for r in rotations[done:])
                 return out
             if progress is not None:
                 progress(len(out), total)

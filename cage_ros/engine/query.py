@@ -190,5 +190,6 @@ def region_of_interest(hand: HandGeometry, obj: ObjectShape, box: VoxelGrid, pos
     return box.crop(lo, hi)
 
 
-__all__ = ['check_cage', 'estimate_memory', 'make_voxel_grid', 'normalize_quaternion', 'plan_query',
+__all__ = ['check_cage', 'estimate_memory', 'make_voxel_grid', 'normalize_quaternion',
+           'plan_query',
            'QueryPlan', 'format_bytes', 'region_of_interest']

@@ -82,7 +82,8 @@ def _lattice_box(origin, step, shape, lo, hi, cell_offset=0.5):
     return a, b
 
 
-def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: float) -> np.ndarray:
+def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray,
+                 radius: float) -> np.ndarray:
     """The coarse voxels to sub-divide (a heuristic, see the module docstring): the free
     *crease* voxels — every corner within ``radius`` of some hand piece, but not all of them
     of the same piece (the coarse test leaves them free although the union of the pieces'
@@ -101,7 +102,8 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: 
         from .geometry import piece_set
 
         ps = piece_set(hand)
-        corner_grid = VoxelGrid(tuple(float(v) for v in o - h / 2), h, tuple(int(v) for v in shape + 1))
+        corner_grid = VoxelGrid(tuple(float(v) for v in o - h / 2), h,
+                                tuple(int(v) for v in shape + 1))
         ps.raster(corner_grid, r, r, 1, in_union)  # its voxel centres are grid's corners
         ps.raster(grid, r + eps, r + eps, 1, near)
     for sph in hand.spheres:
@@ -276,7 +278,11 @@ def may_close(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.nd
         if np.any(b <= a):
             continue
         axes = [o[k] + (np.arange(a[k], b[k]) + 0.5) * h - sph[k] for k in range(3)]
-        d2 = (axes[0] ** 2)[:, None, None] + (axes[1] ** 2)[None, :, None] + (axes[2] ** 2)[None, None, :]
+        d2 = (
+            (axes[0] ** 2)[:, None, None]
+            + (axes[1] ** 2)[None, :, None]
+            + (axes[2] ** 2)[None, None, :]
+        )
         mask[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= d2 <= (sph[3] + radius) ** 2
     mask[tuple(start)] = False
     s = summarize(mask)
@@ -295,7 +301,8 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     if start is None:
         return RefinedBall(False, "the start is outside the ball test's box", m, 0)
     if blocked[start]:
-        return RefinedBall(False, 'start cell blocked (inconsistent: the start pose is free)', m, 0)
+        return RefinedBall(False, 'start cell blocked (inconsistent: the start pose is free)', m,
+                           0)
     if not may_close(hand, radius, grid, blocked, start):
         return RefinedBall(False, 'the passage is wider than the inscribed ball even at the '
                            'finest voxels (voxel centres within the inscribed radius of the '
@@ -339,7 +346,8 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     inside_box[lo_idx[0]:hi_idx[0], lo_idx[1]:hi_idx[1], lo_idx[2]:hi_idx[2]] = True
     cvox = coarse.bounded_index[coarse_root[coarse.bounded_label] == root]
     cvox = cvox[~inside_box.ravel()[cvox]]
-    centres = grid.centre(np.concatenate([cin, np.stack(np.unravel_index(cvox, grid.shape), axis=1)]))
+    centres = grid.centre(np.concatenate([cin,
+                                          np.stack(np.unravel_index(cvox, grid.shape), axis=1)]))
     volume = len(cvox) * h ** 3 + n_fine * hf ** 3
     return RefinedBall(True, f'reference point confined to {n_fine} cells of {hf:g} m and '
                        f'{len(cvox)} of {h:g} m ({count} voxels near passages refined)',

@@ -63,16 +63,19 @@ class GridSpec:
     def validate(self) -> None:
         if not (isinstance(self.voxel_size, (int, float)) and math.isfinite(self.voxel_size)
                 and self.voxel_size > 0):
-            raise QueryError(f'voxel_size must be a finite number > 0 (metres), got {self.voxel_size!r}')
+            raise QueryError('voxel_size must be a finite number > 0 (metres), got '
+                             f'{self.voxel_size!r}')
         if self.box_size is not None and not (math.isfinite(self.box_size) and self.box_size > 0):
-            raise QueryError(f'box_size must be a finite number > 0 (metres), got {self.box_size!r}')
+            raise QueryError('box_size must be a finite number > 0 (metres), got '
+                             f'{self.box_size!r}')
         if self.orientations not in orientations.VALID_SIZES:
             raise QueryError(f'orientations must be one of {list(orientations.VALID_SIZES)}, '
                              f'got {self.orientations!r}')
         if self.box_center is not None:
             c = np.asarray(self.box_center, dtype=float)
             if c.shape != (3,) or not np.all(np.isfinite(c)):
-                raise QueryError(f'box_center must be 3 finite numbers (metres), got {self.box_center!r}')
+                raise QueryError('box_center must be 3 finite numbers (metres), got '
+                                 f'{self.box_center!r}')
 
 
 @dataclass
@@ -106,7 +109,8 @@ class CageResult:
             'orientations_evaluated': int(self.orientations_evaluated),
             'voxel_size': float(self.voxel_size),
             'mode': self.mode,
-            'escape_path': [{'position': [float(v) for v in p], 'orientation': [float(v) for v in q]}
+            'escape_path': [{'position': [float(v) for v in p],
+                             'orientation': [float(v) for v in q]}
                             for p, q in self.escape_path],
             'compute_time': float(self.compute_time),
             'detail': self.detail,

@@ -184,6 +184,7 @@ def slerp_many(qa: np.ndarray, qb: np.ndarray, t: np.ndarray) -> np.ndarray:
     if s < 1e-300:
         return np.broadcast_to(qa, (len(t), 4)).copy()
     half = math.atan2(s, float(rel[3]))
-    steps = np.concatenate([np.outer(np.sin(t * half), rel[:3] / s), np.cos(t * half)[:, None]], axis=1)
+    steps = np.concatenate([np.outer(np.sin(t * half), rel[:3] / s), np.cos(t * half)[:, None]],
+                           axis=1)
     out = quat_multiply(qa[None], steps)
     return out / np.linalg.norm(out, axis=1, keepdims=True)

@@ -121,7 +121,8 @@ class _Tree:
 
     def nearest(self, x, q, rho: float) -> int:
         dot = np.abs(self.qs[:self.n] @ q)
-        d = np.linalg.norm(self.xs[:self.n] - x, axis=1) + rho * 2.0 * np.arccos(np.minimum(dot, 1.0))
+        d = np.linalg.norm(self.xs[:self.n] - x,
+                           axis=1) + rho * 2.0 * np.arccos(np.minimum(dot, 1.0))
         return int(np.argmin(d))
 
     def branch(self, i: int) -> list[int]:
@@ -413,7 +414,10 @@ class EscapeSearch:
         for d in dirs:
             self.stats.exits_tried += 1
             # far enough along d to leave the sphere that holds the hand's box and the object
-            t = float(-(away @ d) + math.sqrt(max((away @ d) ** 2 - away @ away + self.exit_radius ** 2, 0.0)))
+            t = float(
+                -(away @ d)
+                + math.sqrt(max((away @ d) ** 2 - away @ away + self.exit_radius**2, 0.0))
+            )
             end = x + t * d
             if self._clear_of_box(end) and self._translation_free(x, end, q):
                 return end
@@ -556,7 +560,8 @@ class EscapeSearch:
                 exact = self.start_free or not point_in_collision(self.hand, self.obj, self.x0,
                                                                    quat_to_matrix(self.q0))
                 if not exact or \
-                        float(self.kernel.clearances(self.x0[None], self.q0[None])[0]) <= CONTACT_TOL:
+                        float(self.kernel.clearances(self.x0[None],
+                                                     self.q0[None])[0]) <= CONTACT_TOL:
                     return None
                 root = t.add(self.x0, self.q0, -1)
                 self.stats.nodes = t.n

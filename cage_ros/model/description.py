@@ -99,7 +99,8 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
         if not path.is_file():
             raise DescriptionError(f'xacro file not found: {str(path)[:200]!r}')
         if path.stat().st_size > MAX_URDF_BYTES:
-            raise DescriptionError(f'xacro file {str(path)[:200]!r} is larger than {MAX_URDF_BYTES} bytes')
+            raise DescriptionError(f'xacro file {str(path)[:200]!r} is larger than '
+                                   f'{MAX_URDF_BYTES} bytes')
     except (OSError, ValueError) as e:  # ValueError: a NUL byte in the name
         why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
         raise DescriptionError(f'cannot read xacro file {str(path)[:200]!r}: {why}') from None
@@ -107,11 +108,14 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
         import xacro
         from xacro import substitution_args
     except ImportError:
-        raise DescriptionError(f"{path.name}: expanding xacro files needs the 'xacro' Python package "
+        raise DescriptionError(f"{path.name}: expanding xacro files needs the 'xacro' Python "
+                               'package '
                                '(pip install xacro)') from None
     resolver = packages if packages is not None else PackageResolver()
 
-    missing: list[str] = []  # why $(find) failed (xacro's own message repeats it, with class names)
+    missing: list[
+        str
+    ] = []  # why $(find) failed (xacro's own message repeats it, with class names)
 
     def find(name: str) -> str:
         try:
@@ -165,11 +169,13 @@ def load_hand(spec: str | os.PathLike, *, base_dir: str | os.PathLike | None = N
     text = str(spec) if isinstance(spec, (str, os.PathLike)) else spec
     if isinstance(text, str) and text.strip() == 'paper':
         if xacro_args:
-            raise DescriptionError("xacro_args are given but the hand is 'paper', not a xacro file")
+            raise DescriptionError("xacro_args are given but the hand is 'paper', not a xacro "
+                                   'file')
         return Hand.paper()
     if isinstance(text, str) and _is_xml_text(text):
         if xacro_args:
-            raise DescriptionError('xacro_args are given but the hand is URDF text, not a xacro file')
+            raise DescriptionError('xacro_args are given but the hand is URDF text, not a xacro '
+                                   'file')
         hand = Hand.from_urdf(text, base_dir=base_dir, package_dirs=resolver)
         label = 'the URDF text'
     else:
@@ -181,13 +187,16 @@ def load_hand(spec: str | os.PathLike, *, base_dir: str | os.PathLike | None = N
             hand = Hand.from_urdf(urdf, base_dir=path.parent, package_dirs=resolver)
         else:
             if xacro_args:
-                raise DescriptionError(f'xacro_args are given but {path.name} is not a .xacro file')
+                raise DescriptionError(f'xacro_args are given but {path.name} is not a .xacro '
+                                       'file')
             hand = Hand.load(str(path), package_dirs=resolver)
         label = path.name
     geometry = hand.geometry()
     if not geometry.pieces and not len(geometry.spheres):
-        raise DescriptionError(f'{label}: hand {hand.name!r} has no collision geometry (none of its '
-                               f'{len(hand.link_names)} links has a <collision> element); a caging '
+        raise DescriptionError(f'{label}: hand {hand.name!r} has no collision geometry (none of '
+                               'its '
+                               f'{len(hand.link_names)} links has a <collision> element); a '
+                               'caging '
                                "query needs the hand's collision shapes")
     return hand
 
@@ -225,7 +234,8 @@ def scene_hand(spec: str, packages, xacro_args, base_dir: str | os.PathLike | No
     args = {}
     if xacro_args is not None:
         if not isinstance(xacro_args, Mapping):
-            raise DescriptionError(f"'xacro_args' must be a mapping of argument name to value, got "
+            raise DescriptionError("'xacro_args' must be a mapping of argument name to value, "
+                                   'got '
                                    f'{str(xacro_args)[:80]!r}')
         try:
             args = parse_xacro_args(xacro_args)
@@ -261,11 +271,15 @@ def _xacro_item(text: str) -> tuple[str, str]:
 def add_arguments(parser) -> None:
     """``--package NAME=DIR`` and ``--xacro-arg NAME:=VALUE`` (both repeatable) on an argparse
     parser of a subcommand that reads a scene."""
-    parser.add_argument('--package', dest='packages', action='append', type=_package_item, default=[],
-                        metavar='NAME=DIR', help='folder of ROS package NAME, for package://NAME/ and '
+    parser.add_argument('--package', dest='packages', action='append', type=_package_item,
+                        default=[],
+                        metavar='NAME=DIR',
+                        help='folder of ROS package NAME, for package://NAME/ and '
                         '$(find NAME) (repeatable; before the ament index and ROS_PACKAGE_PATH)')
-    parser.add_argument('--xacro-arg', dest='xacro_args', action='append', type=_xacro_item, default=[],
-                        metavar='NAME:=VALUE', help='an argument of a xacro hand (repeatable; over '
+    parser.add_argument('--xacro-arg', dest='xacro_args', action='append', type=_xacro_item,
+                        default=[],
+                        metavar='NAME:=VALUE',
+                        help='an argument of a xacro hand (repeatable; over '
                         "the scene's xacro_args)")
 
 
@@ -302,11 +316,13 @@ def hand_from_parameters(hand: str, robot_description: str = '', packages: str =
     if robot_description.strip():
         which, spec = 'robot_description', robot_description
         if not robot_description.lstrip('\ufeff \t\r\n').startswith('<'):
-            raise DescriptionError("robot_description must be the URDF XML text (it starts with '<')")
+            raise DescriptionError('robot_description must be the URDF XML text (it starts with '
+                                   "'<')")
     else:
         which, spec = 'hand', hand
         if not spec.strip():
-            raise DescriptionError("hand must be 'paper', a URDF or xacro file path or URDF XML text, got ''")
+            raise DescriptionError("hand must be 'paper', a URDF or xacro file path or URDF XML "
+                                   "text, got ''")
     try:
         return load_hand(spec, packages=resolver, xacro_args=args or None)
     except (HandError, DescriptionError) as e:

@@ -310,7 +310,8 @@ class Hand:
         if joint_positions is None:
             return q
         if not isinstance(joint_positions, Mapping):
-            raise HandError(f'joint positions must be a mapping name → value, got {type(joint_positions).__name__}')
+            raise HandError('joint positions must be a mapping name → value, got '
+                            f'{type(joint_positions).__name__}')
         unknown = [n for n in joint_positions if n not in self._actuated_set]
         if unknown:
             mimic = [n for n in unknown if n in self._mimic_names]
@@ -335,7 +336,8 @@ class Hand:
                 continue
             q[n] = x
         if bad:
-            raise HandError(f"hand {self._name!r}: joint positions must be finite numbers: {', '.join(bad)}")
+            raise HandError(f'hand {self._name!r}: joint positions must be finite numbers: '
+                            f"{', '.join(bad)}")
         if check_limits:
             out = [f'{n}={q[n]!r} not in [{lo}, {hi}]' for n, (lo, hi) in self._limits.items()
                    if not (lo - 1e-9 <= q[n] <= hi + 1e-9)]
@@ -499,7 +501,11 @@ def load_prebuilt(path: str | os.PathLike, urdf_path: str | os.PathLike) -> Hand
             if meta.get('key') != _prebuilt_key():
                 return None
             sources = meta['sources']
-            if not sources or sources[0][0] != urdf_path.name or urdf_path.parent != path.resolve().parent:
+            if (
+                not sources
+                or sources[0][0] != urdf_path.name
+                or urdf_path.parent != path.resolve().parent
+            ):
                 return None
             for name, digest in sources:
                 if Path(name).name != name or _sha256(path.parent / name) != digest:
@@ -511,25 +517,31 @@ def load_prebuilt(path: str | os.PathLike, urdf_path: str | os.PathLike) -> Hand
             joints = []
             for k, (name, kind, parent, child, mimic) in enumerate(meta['joints']):
                 joints.append(_Joint(name, kind, parent, child, origins[k].copy(), axes[k].copy(),
-                                     None if mimic is None else (mimic[0], float(mimic[1]), float(mimic[2]))))
+                                     None if mimic is None else (mimic[0], float(mimic[1]),
+                                                                 float(mimic[2]))))
             shapes: dict[str, _LinkShapes] = {}
             iv = inn = ie = ip = isph = 0
             for link, n_pieces, n_spheres in meta['links']:
                 s = _LinkShapes()
                 for nv, nn, ne in counts[ip:ip + n_pieces]:
-                    s.pieces.append(ConvexPiece(verts[iv:iv + nv].copy(), normals[inn:inn + nn].copy(),
+                    s.pieces.append(ConvexPiece(verts[iv:iv + nv].copy(),
+                                                normals[inn:inn + nn].copy(),
                                                 edges[ie:ie + ne].copy()))
                     iv, inn, ie = iv + nv, inn + nn, ie + ne
                 ip += n_pieces
-                s.spheres.extend(tuple(float(c) for c in row) for row in spheres[isph:isph + n_spheres])
+                s.spheres.extend(
+                    tuple(float(c) for c in row) for row in spheres[isph : isph + n_spheres]
+                )
                 isph += n_spheres
                 shapes[link] = s
-            if (ip, iv, inn, ie, isph) != (len(counts), len(verts), len(normals), len(edges), len(spheres)):
+            if (ip, iv, inn, ie, isph) != (len(counts), len(verts), len(normals), len(edges),
+                                           len(spheres)):
                 return None
             xml = urdf_path.read_bytes()
             return Hand(name=meta['name'], base_frame=meta['base_frame'], joints=joints,
                         actuated=list(meta['actuated']),
-                        limits={n: (float(lo), float(hi)) for n, (lo, hi) in meta['limits'].items()},
+                        limits={n: (float(lo), float(hi)) for n,
+                                (lo, hi) in meta['limits'].items()},
                         defaults={n: float(v) for n, v in meta['defaults'].items()}, shapes=shapes,
                         link_order=list(meta['link_order']),
                         under_approximation=float(meta['under_approximation']),
@@ -565,7 +577,8 @@ def _read_source(source) -> tuple[bytes, Path | None]:
     if isinstance(source, (bytes, bytearray)):
         data = bytes(source)
         if len(data) > MAX_URDF_BYTES:
-            raise HandError(f'the URDF text is {len(data)} bytes; at most {MAX_URDF_BYTES} are supported')
+            raise HandError(f'the URDF text is {len(data)} bytes; at most {MAX_URDF_BYTES} are '
+                            'supported')
         return data, None
     if isinstance(source, str) and _is_xml_text(source):
         if len(source) > MAX_URDF_BYTES:
@@ -596,11 +609,13 @@ def _read_source(source) -> tuple[bytes, Path | None]:
             with open(path, 'rb') as fh:
                 data = fh.read(MAX_URDF_BYTES + 1)
         except OSError as e:
-            raise HandError(f'cannot read URDF file {_show(str(path))}: {e.strerror or e}') from None
+            raise HandError(f'cannot read URDF file {_show(str(path))}: '
+                            f'{e.strerror or e}') from None
         if len(data) > MAX_URDF_BYTES:
             raise HandError(f'URDF file {_show(str(path))} is larger than {MAX_URDF_BYTES} bytes')
         return data, path.resolve()
-    raise HandError(f'a URDF source must be a file path or the XML text, got {type(source).__name__}')
+    raise HandError('a URDF source must be a file path or the XML text, got '
+                    f'{type(source).__name__}')
 
 
 def _parse_xml(xml_bytes: bytes, label: str):
@@ -621,11 +636,13 @@ def _parse_xml(xml_bytes: bytes, label: str):
     if docinfo.internalDTD is not None or any(True for _ in root.iter(etree.Entity)):
         raise HandError(f'{label}: XML entity / DTD declarations are not allowed in a URDF')
     if not isinstance(root.tag, str) or etree.QName(root).localname != 'robot':
-        raise HandError(f'{label}: the root element must be <robot>, found <{_show(root.tag, 40)}>')
+        raise HandError(f'{label}: the root element must be <robot>, found '
+                        f'<{_show(root.tag, 40)}>')
     for tag in ('link', 'joint', 'collision'):
         count = sum(1 for _ in root.iter(tag))
         if count > MAX_URDF_ELEMENTS:
-            raise HandError(f'{label}: {count} <{tag}> elements; at most {MAX_URDF_ELEMENTS} are supported')
+            raise HandError(f'{label}: {count} <{tag}> elements; at most {MAX_URDF_ELEMENTS} are '
+                            'supported')
     return root
 
 
@@ -688,7 +705,8 @@ class _MeshRoots:
             if isinstance(e, HandError):
                 raise
             why = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
-            raise HandError(f'{self.label}: mesh {_show(filename)}: cannot use this file name: {why}') from None
+            raise HandError(f'{self.label}: mesh {_show(filename)}: cannot use this file name: '
+                            f'{why}') from None
 
     def _resolve(self, filename: str) -> Path:
         parsed = urlparse(filename)
@@ -708,19 +726,24 @@ class _MeshRoots:
             path = Path(filename).expanduser()
             if not path.is_absolute():
                 if self.base_dir is None:
-                    raise HandError(f'{self.label}: mesh {filename!r} is relative but the URDF was '
+                    raise HandError(f'{self.label}: mesh {filename!r} is relative but the URDF '
+                                    'was '
                                     'given as text; use package://, an absolute path, or base_dir')
                 path = self.base_dir / path
             candidate = path
         else:
-            raise HandError(f'{self.label}: mesh {filename!r}: URL scheme {scheme!r} is not allowed')
+            raise HandError(f'{self.label}: mesh {filename!r}: URL scheme {scheme!r} is not '
+                            'allowed')
         real = Path(os.path.realpath(candidate))
         if not any(_is_within(real, root) for root in self.allowed_roots()):
-            raise HandError(f'{self.label}: mesh {filename!r} resolves to {str(real)!r}, outside the '
-                            f"allowed folders ({', '.join(str(r) for r in self.allowed_roots())}); "
+            raise HandError(f'{self.label}: mesh {filename!r} resolves to {str(real)!r}, outside '
+                            'the '
+                            'allowed folders '
+                            f"({', '.join(str(r) for r in self.allowed_roots())}); "
                             'refusing to read it')
         if not real.exists():
-            raise HandError(f'{self.label}: mesh file not found: {_show(filename)} ({_show(str(real))})')
+            raise HandError(f'{self.label}: mesh file not found: {_show(filename)} '
+                            f'({_show(str(real))})')
         if not real.is_file():
             kind = 'a directory' if real.is_dir() else 'not a regular file'
             raise HandError(f'{self.label}: mesh {_show(filename)} ({_show(str(real))}) is {kind}')
@@ -771,14 +794,17 @@ def _load_mesh_triangles(path: Path, scale, label: str, filename: str,
         msg = str(e)
         if f'at most {limit} are supported' in msg or f'at most {3 * limit} are supported' in msg:
             msg = msg.replace(' (simplify it first)', '') + f' ({_triangle_limit_note()})'
-        raise HandError(f'{label}: {msg}' if path.name in filename else f'{label}: {_show(filename)}: {msg}') from None
+        raise HandError(
+            f'{label}: {msg}' if path.name in filename else f'{label}: {_show(filename)}: {msg}'
+        ) from None
     faces = np.asarray(mesh.faces, dtype=int)
     verts = np.asarray(mesh.vertices, dtype=float)
     if s is not None:
         with np.errstate(over='ignore', invalid='ignore'):
             verts = verts * s
         if not np.all(np.isfinite(verts)):
-            raise HandError(f'{label}: mesh {_show(filename)}: non-finite vertices after scale {s.tolist()}')
+            raise HandError(f'{label}: mesh {_show(filename)}: non-finite vertices after scale '
+                            f'{s.tolist()}')
     _check_lengths(verts, f'{label}: mesh {_show(filename)}: vertex coordinates')
     return verts[faces]
 
@@ -786,7 +812,8 @@ def _load_mesh_triangles(path: Path, scale, label: str, filename: str,
 def _triangle_pieces(tris: np.ndarray) -> list[ConvexPiece]:
     """One flat ConvexPiece per triangle (degenerate ones become segments or points)."""
     out = []
-    e = np.stack([tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 1], tris[:, 0] - tris[:, 2]], axis=1)
+    e = np.stack([tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 1], tris[:, 0] - tris[:, 2]],
+                 axis=1)
     lens = np.linalg.norm(e, axis=2)
     n = np.cross(e[:, 0], -e[:, 2])
     nlen = np.linalg.norm(n, axis=1)
@@ -796,7 +823,8 @@ def _triangle_pieces(tris: np.ndarray) -> list[ConvexPiece]:
             out.append(ConvexPiece.from_points(tris[k]))
             continue
         normal = n[k] / nlen[k]
-        out.append(ConvexPiece(tris[k].copy(), np.array([normal, -normal]), e[k] / lens[k][:, None]))
+        out.append(ConvexPiece(tris[k].copy(), np.array([normal, -normal]),
+                               e[k] / lens[k][:, None]))
     return out
 
 
@@ -817,7 +845,8 @@ def _cylinder_prism(radius: float, length: float) -> np.ndarray:
 
 
 def _collision_shapes(link, label: str, roots: _MeshRoots, solid_convex: bool,
-                      mesh_cache: dict, budget: list[int] | None = None) -> tuple[_LinkShapes, float]:
+                      mesh_cache: dict,
+                      budget: list[int] | None = None) -> tuple[_LinkShapes, float]:
     """A link's primitives in the link frame, and the largest under-approximation (m).
 
     ``budget`` is ``[triangles left]``: mesh triangles that become pieces count against it."""
@@ -852,7 +881,8 @@ def _collision_shapes(link, label: str, roots: _MeshRoots, solid_convex: bool,
             if size.shape != (3,) or not np.all(np.isfinite(size)) or np.any(size < 0):
                 raise HandError(f'{where}: bad box size {g.box.size}')
             _check_lengths(size, f'{where}: box size')
-            corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)],
+            corners = np.array([[sx, sy, sz] for sx in (-1,
+                                                        1) for sy in (-1, 1) for sz in (-1, 1)],
                                dtype=float) * (size / 2)
             shapes.pieces.append(_hull(corners @ r.T + p, where, 'box'))
         elif g.sphere is not None:
@@ -874,7 +904,8 @@ def _collision_shapes(link, label: str, roots: _MeshRoots, solid_convex: bool,
             else:
                 budget[0] -= len(tris)
                 if budget[0] < 0:
-                    raise HandError(f'{where}: mesh {_show(g.mesh.filename)} ({len(tris)} triangles): the '
+                    raise HandError(f'{where}: mesh {_show(g.mesh.filename)} ({len(tris)} '
+                                    'triangles): the '
                                     f"hand's collision meshes have more than {MAX_HAND_TRIANGLES} "
                                     f'triangles in all; {_triangle_limit_note()}')
                 shapes.pieces.extend(_triangle_pieces(tris))
@@ -898,14 +929,17 @@ def _hull(points: np.ndarray, where: str, what: str) -> ConvexPiece:
         return ConvexPiece.from_points(points)
     except Exception as e:  # noqa: BLE001 - scipy's QhullError, numpy's LinAlgError …
         first = str(e).strip().splitlines()[0] if str(e).strip() else ''
-        raise HandError(f'{where}: a {what} that cannot be made a convex piece (degenerate or out of '
-                        f'floating-point range): {type(e).__name__}: {_show(first, 120)}') from None
+        raise HandError(f'{where}: a {what} that cannot be made a convex piece (degenerate or out '
+                        'of '
+                        f'floating-point range): {type(e).__name__}: '
+                        f'{_show(first, 120)}') from None
 
 
 def _is_closed_convex(tris: np.ndarray) -> bool:
     import trimesh
 
-    mesh = trimesh.Trimesh(vertices=tris.reshape(-1, 3), faces=np.arange(len(tris) * 3).reshape(-1, 3))
+    mesh = trimesh.Trimesh(vertices=tris.reshape(-1, 3),
+                           faces=np.arange(len(tris) * 3).reshape(-1, 3))
     mesh.merge_vertices()
     return bool(mesh.is_watertight and mesh.is_convex)
 
@@ -966,7 +1000,8 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
                             f'({parent_of[j.child]!r})')
         parent_of[j.child] = j.name
         origin = _matrix(j.origin)
-        axis = np.asarray(j.axis if j.axis is not None else [1.0, 0.0, 0.0], dtype=float).reshape(-1)
+        axis = np.asarray(j.axis if j.axis is not None else [1.0, 0.0, 0.0],
+                          dtype=float).reshape(-1)
         if (origin.shape != (4, 4) or not np.all(np.isfinite(origin)) or axis.shape != (3,)
                 or not np.all(np.isfinite(axis))):
             raise HandError(f'{where}: non-finite or malformed origin / axis')
@@ -1012,9 +1047,11 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
             path.append(cur)
             target = cur.mimic[0]
             if target not in joints:
-                raise HandError(f'{label}: joint {_show(cur.name)} mimics unknown joint {_show(target)}')
+                raise HandError(f'{label}: joint {_show(cur.name)} mimics unknown joint '
+                                f'{_show(target)}')
             if joints[target].type == 'fixed':
-                raise HandError(f'{label}: joint {_show(cur.name)} mimics fixed joint {_show(target)}')
+                raise HandError(f'{label}: joint {_show(cur.name)} mimics fixed joint '
+                                f'{_show(target)}')
             if target in on_path:
                 cycle = [x.name for x in path[on_path[target]:]] + [target]
                 raise HandError(f"{label}: mimic cycle {_show(' -> '.join(cycle), 300)}")
@@ -1025,8 +1062,10 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
             root, mult, off = base
             base = (root, m * mult, m * off + o)
             if not (abs(base[1]) <= MAX_MIMIC_MULTIPLIER and abs(base[2]) <= MAX_URDF_LENGTH):
-                raise HandError(f'{label}: joint {_show(x.name)}: its mimic chain gives multiplier '
-                                f'{base[1]:g} and offset {base[2]:g}; at most {MAX_MIMIC_MULTIPLIER:g} and '
+                raise HandError(f'{label}: joint {_show(x.name)}: its mimic chain gives '
+                                'multiplier '
+                                f'{base[1]:g} and offset {base[2]:g}; at most '
+                                f'{MAX_MIMIC_MULTIPLIER:g} and '
                                 f'{MAX_URDF_LENGTH:g} are supported')
             resolved[x.name] = base
     for name, mimic in resolved.items():

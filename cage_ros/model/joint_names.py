@@ -65,7 +65,8 @@ def check_name(name, what: str, allow_empty: bool = False) -> str:
     if len(name) > MAX_NAME_CHARS:
         raise JointNameError(f'{what} is longer than {MAX_NAME_CHARS} characters: {_shown(name)}')
     if any(c.isspace() or not c.isprintable() for c in name):
-        raise JointNameError(f'{what} must not contain white space or control characters: {_shown(name)}')
+        raise JointNameError(f'{what} must not contain white space or control characters: '
+                             f'{_shown(name)}')
     return name
 
 
@@ -83,7 +84,8 @@ def split_items(text: str) -> list[str]:
     """``'q0:=a q1:=b'`` or ``'q0:=a, q1:=b'`` → ``['q0:=a', 'q1:=b']`` (a string parameter's
     items: separated by white space or commas, which joint names never contain here)."""
     if not isinstance(text, str):
-        raise JointNameError(f'renames must be a string of FROM:=TO items, got {type(text).__name__}')
+        raise JointNameError('renames must be a string of FROM:=TO items, got '
+                             f'{type(text).__name__}')
     return [item for item in text.replace(',', ' ').split() if item]
 
 
@@ -97,7 +99,8 @@ def parse_rename(item: str) -> tuple[str, str]:
 
 def parse_prefix(item: str) -> tuple[str, str]:
     """``'STRIP:=ADD'`` → ``(strip, add)``: ``'right_hand_:='`` strips, ``':=left_'`` adds."""
-    strip, add = parse_item(item, 'joint prefix', 'STRIP:=ADD (right_hand_:= strips, :=left_ adds)')
+    strip, add = parse_item(item, 'joint prefix',
+                            'STRIP:=ADD (right_hand_:= strips, :=left_ adds)')
     check_name(strip, 'joint prefix to strip (before :=)', allow_empty=True)
     check_name(add, 'joint prefix to add (after :=)', allow_empty=True)
     return strip, add
@@ -226,11 +229,13 @@ def build_map(renames: Iterable[str] = (), rename_file=None, strip_prefix: str =
     for item in renames or ():
         src, dst = parse_rename(item)
         if given.get(src, dst) != dst:
-            raise JointNameError(f'rename: {src!r} is renamed twice, to {given[src]!r} and {dst!r}')
+            raise JointNameError(f'rename: {src!r} is renamed twice, to {given[src]!r} and '
+                                 f'{dst!r}')
         given[src] = dst
     merged.update(given)
     if len(merged) > MAX_RENAMES:
-        raise JointNameError(f'the rename table has {len(merged)} entries, more than {MAX_RENAMES}')
+        raise JointNameError(f'the rename table has {len(merged)} entries, more than '
+                             f'{MAX_RENAMES}')
     check_name(strip_prefix, 'joint prefix to strip', allow_empty=True)
     check_name(add_prefix, 'joint prefix to add', allow_empty=True)
     sources: dict[str, str] = {}
@@ -238,7 +243,8 @@ def build_map(renames: Iterable[str] = (), rename_file=None, strip_prefix: str =
         if dst in sources:
             raise JointNameError(f'rename: {sources[dst]!r} and {src!r} both rename to {dst!r}')
         sources[dst] = src
-    return JointNameMap(tuple((s, d) for s, d in merged.items() if s != d), strip_prefix, add_prefix)
+    return JointNameMap(tuple((s, d) for s, d in merged.items() if s != d), strip_prefix,
+                        add_prefix)
 
 
 # ----------------------------------------------------------------------------- unknown names

@@ -180,7 +180,8 @@ class PackageResolver:
         if name in self.explicit:
             folder = self.explicit[name]
             if not folder.is_dir():
-                raise PackageError(f'package {name!r}: the folder given for it, {_short(str(folder))}, '
+                raise PackageError(f'package {name!r}: the folder given for it, '
+                                   f'{_short(str(folder))}, '
                                    'is not a folder')
             return folder.resolve()
         searched.append('explicit packages: ' + (', '.join(sorted(self.explicit)) or 'none'))
@@ -203,7 +204,8 @@ class PackageResolver:
             if hit is not None:
                 return hit.resolve()
         searched.append('ROS_PACKAGE_PATH: ' + (', '.join(entries) or 'unset'))
-        raise PackageNotFound(f"package {name!r} not found (searched {_short('; '.join(searched), 600)}); "
+        raise PackageNotFound(f'package {name!r} not found (searched '
+                              f"{_short('; '.join(searched), 600)}); "
                               f'give its folder with packages: {{{name}: DIR}} in the scene, '
                               f"--package {name}=DIR or the node's packages parameter")
 
@@ -230,8 +232,11 @@ class PackageResolver:
                     continue  # a package: ROS does not look for packages inside packages
                 try:
                     with os.scandir(folder) as it:
-                        children = sorted(e.path for e in it
-                                          if e.is_dir(follow_symlinks=False) and not e.name.startswith('.'))
+                        children = sorted(
+                            e.path
+                            for e in it
+                            if e.is_dir(follow_symlinks=False) and not e.name.startswith('.')
+                        )
                 except OSError:
                     continue
                 nxt.extend(Path(c) for c in children)

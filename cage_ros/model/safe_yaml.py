@@ -52,7 +52,8 @@ class _NoAliasLoader(yaml.SafeLoader):
         depth = getattr(self, '_cage_depth', 0)
         if depth >= MAX_YAML_DEPTH:
             mark = self.peek_event().start_mark
-            raise _Refused(f'YAML nested deeper than {MAX_YAML_DEPTH} levels (line {mark.line + 1})')
+            raise _Refused(f'YAML nested deeper than {MAX_YAML_DEPTH} levels (line '
+                           f'{mark.line + 1})')
         self._cage_depth = depth + 1
         try:
             return super().compose_node(parent, index)
@@ -81,7 +82,8 @@ def _compose(text: str):
     while stack:
         n, depth = stack.pop()
         if id(n) in seen:
-            raise _Refused(f'YAML aliases are not allowed (the node at line {n.start_mark.line + 1}, '
+            raise _Refused('YAML aliases are not allowed (the node at line '
+                           f'{n.start_mark.line + 1}, '
                              f'column {n.start_mark.column + 1} is used again through an alias)')
         seen.add(id(n))
         if depth > MAX_YAML_DEPTH:
@@ -107,7 +109,9 @@ def _yaml_problem(exc: yaml.YAMLError) -> str:
         if exc.context and exc.problem:
             where = ''
             if exc.context_mark is not None and exc.context_mark is not mark:
-                where = f' (line {exc.context_mark.line + 1}, column {exc.context_mark.column + 1})'
+                where = (
+                    f' (line {exc.context_mark.line + 1}, column {exc.context_mark.column + 1})'
+                )
             parts.append(f'[{exc.context}{where}]')
         text = ' '.join(parts)
     else:
@@ -138,7 +142,8 @@ def load_yaml_text(text: str, what: str = 'YAML', max_bytes: int = MAX_YAML_BYTE
     except RecursionError:
         raise error(f'{what}: YAML nested too deeply') from None
     except (ValueError, TypeError, OverflowError) as exc:  # e.g. a !!timestamp out of range
-        raise error(f'{what} is not valid YAML: {type(exc).__name__}: {_show(str(exc), 120)}') from None
+        raise error(f'{what} is not valid YAML: {type(exc).__name__}: '
+                    f'{_show(str(exc), 120)}') from None
 
 
 def read_yaml_file(path: str | Path, what: str = 'YAML file', max_bytes: int = MAX_YAML_BYTES,

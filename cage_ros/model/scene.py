@@ -40,7 +40,8 @@ from ..engine import objects
 from ..engine.result import DEFAULT_MODE, GridSpec, MODES
 
 MAX_SCENE_BYTES = 1_000_000
-TOP_KEYS = {'hand', 'joints', 'joint_names', 'object', 'pose', 'grid', 'mode', 'packages', 'xacro_args'}
+TOP_KEYS = {'hand', 'joints', 'joint_names', 'object', 'pose', 'grid', 'mode', 'packages',
+            'xacro_args'}
 
 
 class SceneError(YamlError):
@@ -91,7 +92,8 @@ def load_scene(path: str | Path, description=None) -> Scene:
     ``description``: a :class:`cage_ros.model.description.DescriptionOptions` from the command line
     (``--package``, ``--xacro-arg``), which win over the file's ``packages`` / ``xacro_args``."""
     path = Path(path)
-    return parse_scene(read_yaml_file(path), base_dir=path.parent, source=path, description=description)
+    return parse_scene(read_yaml_file(path), base_dir=path.parent, source=path,
+                       description=description)
 
 
 def _hint(value) -> str:
@@ -112,7 +114,8 @@ def _numbers(value, count: int, key: str) -> np.ndarray:
         raise SceneError(f"'{key}' must hold numbers, not booleans")
     bad = next((v for v in value if not isinstance(v, (int, float))), None)
     if bad is not None:
-        raise SceneError(f"'{key}' must be a list of {count} numbers, got {_show(value)}{_hint(bad)}")
+        raise SceneError(f"'{key}' must be a list of {count} numbers, got "
+                         f'{_show(value)}{_hint(bad)}')
     try:
         arr = np.array([float(v) for v in value])
     except OverflowError:
@@ -145,7 +148,9 @@ def _mapping(value, key: str, allowed: set[str]) -> dict:
         raise SceneError(f"'{key}' must be a mapping, got {type(value).__name__}")
     unknown = sorted(_cut(k) for k in value if not isinstance(k, str) or k not in allowed)
     if unknown:
-        shown = ', '.join(unknown[:8]) + (f', … ({len(unknown)} in all)' if len(unknown) > 8 else '')
+        shown = ', '.join(unknown[:8]) + (
+            f', … ({len(unknown)} in all)' if len(unknown) > 8 else ''
+        )
         raise SceneError(f"unknown key(s) in '{key}': {shown} "
                          f"(allowed: {', '.join(sorted(allowed))})")
     return value
@@ -168,12 +173,14 @@ def parse_object(spec, base_dir: Path | None = None, key: str = 'object') -> obj
             scale = _number(spec.get('scale', 1.0), f'{key}.scale')
             return objects.mesh(f, scale=scale)
         if not isinstance(kind, str):
-            raise SceneError(f"'{key}.type' must be box, sphere, cylinder, cone or mesh, got {_show(kind)}")
+            raise SceneError(f"'{key}.type' must be box, sphere, cylinder, cone or mesh, got "
+                             f'{_show(kind)}')
         if 'dimensions' not in spec:
             raise SceneError(f"'{key}.dimensions' is missing")
         dims = spec['dimensions']
         if not isinstance(dims, (list, tuple)):
-            raise SceneError(f"'{key}.dimensions' must be a list of numbers (metres), got {_show(dims)}")
+            raise SceneError(f"'{key}.dimensions' must be a list of numbers (metres), got "
+                             f'{_show(dims)}')
         return objects.from_name(str(kind), dims)
     except objects.ShapeError as exc:
         raise SceneError(f"'{key}': {exc}") from None
@@ -213,7 +220,8 @@ def _mapped_joints(joints_raw: dict, spec, base_dir: Path | None) -> dict:
             file = base_dir / file
     try:
         names = build_map(rename_file=file, table=spec.get('renames') or {},
-                          strip_prefix=spec.get('strip_prefix', ''), add_prefix=spec.get('add_prefix', ''))
+                          strip_prefix=spec.get('strip_prefix', ''),
+                          add_prefix=spec.get('add_prefix', ''))
         keys = [k for k in joints_raw if isinstance(k, str)]
         mapped = dict(zip(keys, names.apply(keys)))
     except JointNameError as exc:
@@ -260,7 +268,9 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
         raise SceneError("a scene must be a YAML mapping with at least 'object' and 'pose'")
     unknown = sorted(_cut(k) for k in data if not isinstance(k, str) or k not in TOP_KEYS)
     if unknown:
-        shown = ', '.join(unknown[:8]) + (f', … ({len(unknown)} in all)' if len(unknown) > 8 else '')
+        shown = ', '.join(unknown[:8]) + (
+            f', … ({len(unknown)} in all)' if len(unknown) > 8 else ''
+        )
         raise SceneError(f"unknown key(s): {shown} (allowed: {', '.join(sorted(TOP_KEYS))})")
     for key in ('object', 'pose'):
         if key not in data:
@@ -271,10 +281,13 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
     hand = load_hand(data.get('hand', 'paper'), base_dir, **hand_options)
     joints_raw = data.get('joints') or {}
     if not isinstance(joints_raw, dict):
-        raise SceneError(f"'joints' must be a mapping of joint name to position, got {_show(joints_raw)}")
+        raise SceneError("'joints' must be a mapping of joint name to position, got "
+                         f'{_show(joints_raw)}')
     joints_raw = _mapped_joints(joints_raw, data.get('joint_names'), base_dir)
     known = set(hand.joint_names)
-    unknown_joints = sorted(_cut(n) for n in joints_raw if not isinstance(n, str) or n not in known)
+    unknown_joints = sorted(
+        _cut(n) for n in joints_raw if not isinstance(n, str) or n not in known
+    )
     if unknown_joints:
         from .joint_names import unknown_names_message
 
@@ -291,7 +304,8 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
     orientation = _numbers(pose.get('orientation', [0.0, 0.0, 0.0, 1.0]), 4, 'pose.orientation')
     norm = float(np.linalg.norm(orientation))
     if abs(norm - 1.0) > 1e-3:
-        raise SceneError(f"'pose.orientation' must be a unit quaternion (x, y, z, w); norm is {norm:.6g}")
+        raise SceneError("'pose.orientation' must be a unit quaternion (x, y, z, w); norm is "
+                         f'{norm:.6g}')
     grid = parse_grid(data.get('grid'))
     mode = data.get('mode', DEFAULT_MODE)
     if not isinstance(mode, str) or mode not in MODES:

@@ -130,7 +130,9 @@ class Stats:
     last_error: str = ''
     last_error_time: float | None = None
     last_failed: bool = False
-    verdict_changes: int = 0  # computed verdicts that differ from the one before (each logged once)
+    verdict_changes: int = (
+        0  # computed verdicts that differ from the one before (each logged once)
+    )
 
     def copy(self) -> 'Stats':
         return Stats(**self.__dict__)
@@ -391,7 +393,8 @@ class CageMonitor:
                 with self._cond:
                     self._stats.joint_states_out_of_limits += 1
             return self._refuse_joint_state(f'joint_states: {exc}')
-        unknown = update.ignored and self._unknown_names.report(update.ignored, cfg.hand.joint_names)
+        unknown = update.ignored and self._unknown_names.report(update.ignored,
+                                                                cfg.hand.joint_names)
         if unknown:
             self.log.warning(f'joint_states: {unknown}; map names with the joint_renames, '
                              'joint_renames_file, joint_strip_prefix, joint_add_prefix parameters')
@@ -401,7 +404,8 @@ class CageMonitor:
                 none_yet = not self._joints
             if none_yet:  # a hint for mismatched names; silent once the hand's joints arrive
                 self.log.warning(
-                    f"joint_states: a message naming {short_list(names, 4)} has none of the hand's "
+                    f'joint_states: a message naming {short_list(names, 4)} has none of the '
+                    "hand's "
                     f'joints ({short_list(cfg.hand.joint_names, 4)}); ignored',
                     throttle_duration_sec=WARN_THROTTLE_S)
             return 'ignored', "none of the hand's joints"
@@ -414,8 +418,10 @@ class CageMonitor:
                          'clamped into them')
         ahead = False
         with self._cond:
-            newest = max((self._joint_stamps[j] for j in update.positions if j in self._joint_stamps),
-                         default=None)
+            newest = max(
+                (self._joint_stamps[j] for j in update.positions if j in self._joint_stamps),
+                default=None,
+            )
             order = stamp_order(stamp_ns, newest)
             if order == 'late':
                 self._stats.joint_states_late += 1
@@ -434,15 +440,19 @@ class CageMonitor:
                 self._mark_dirty()
         if order == 'late':
             return self._refuse_joint_state(
-                f'joint_states: stamp {stamp_ns * 1e-9:.9f} s is {(newest - stamp_ns) * 1e-9:.3f} s older '
-                'than the newest state already applied to these joints: a late (out-of-order) message; '
+                f'joint_states: stamp {stamp_ns * 1e-9:.9f} s is {(newest - stamp_ns) * 1e-9:.3f} '
+                's older '
+                'than the newest state already applied to these joints: a late (out-of-order) '
+                'message; '
                 'dropped, the newer state is kept')
         if order == 'reset':
-            notes.append(f'stamp jumped back by {(newest - stamp_ns) * 1e-9:.3f} s: taken as a clock reset '
+            notes.append(f'stamp jumped back by {(newest - stamp_ns) * 1e-9:.3f} s: taken as a '
+                         'clock reset '
                          '(a bag replayed in a loop, a simulation reset); accepted')
         if ahead:
             notes.append(f"stamp is {(stamp_ns - now_ns) * 1e-9:.3f} s ahead of the node's clock "
-                         "(clocks not synchronised, or use_sim_time differs from the publisher's); accepted")
+                         '(clocks not synchronised, or use_sim_time differs from the '
+                         "publisher's); accepted")
         for note in notes:
             self.log.warning(f'joint_states: {note}', throttle_duration_sec=WARN_THROTTLE_S)
         return 'accepted', '; '.join(notes)
@@ -528,7 +538,9 @@ class CageMonitor:
                     self._monitor_step(snap)
                 except Cancelled:
                     continue
-                except BaseException as exc:  # a bug (any exception, SystemExit too): report, keep serving
+                except (
+                    BaseException
+                ) as exc:  # a bug (any exception, SystemExit too): report, keep serving
                     if self._stopping.is_set():
                         return
                     text = self.internal_error('monitor', exc)
@@ -564,7 +576,8 @@ class CageMonitor:
             return  # the latched "waiting for joint_states" verdict stands
         missing = [j for j in cfg.hand.joint_names if j not in snap.joints]
         if missing and cfg.require_all_joints:
-            detail = (f"waiting for {len(missing)} of the hand's {len(cfg.hand.joint_names)} joints on "
+            detail = (f"waiting for {len(missing)} of the hand's {len(cfg.hand.joint_names)} "
+                      'joints on '
                       f'joint_states: {short_list(missing)}')
             if detail != self._last_unknown_detail:
                 self._last_unknown_detail = detail
@@ -589,7 +602,8 @@ class CageMonitor:
                                                snap.orientation, cfg.grid, cfg.mode,
                                                cfg.time_budget)) is not None:
             quick = False  # the full answer is known: publish it alone
-        result = self._answer_snapshot(snap, joints, cancel, cfg.quick_time_budget if quick else None)
+        result = self._answer_snapshot(snap, joints, cancel,
+                                       cfg.quick_time_budget if quick else None)
         if not quick or result is None or result.verdict.name != 'UNCERTAIN':
             return
         if self._moved_since(cfg, joints, snap):
@@ -648,7 +662,8 @@ class CageMonitor:
         if changed:  # one line per verdict change, not one per message
             self.log.info(
                 f"verdict {result.verdict.name}{' (certified)' if result.certified else ''}: "
-                f'{result.free_components} free components, {result.compute_time:.2f} s — {result.detail}')
+                f'{result.free_components} free components, {result.compute_time:.2f} s — '
+                f'{result.detail}')
         if cfg.publish_markers:
             try:  # markers are a picture of the verdict: a failure here must not replace it
                 self.outputs.markers(result, geometry, snap)
@@ -715,7 +730,9 @@ class CageMonitor:
             'compute_time': _fmt(s.last_compute_time),
             'verdict_latency': _fmt(s.last_latency),
             'last_error': s.last_error,
-            'last_error_age': '' if s.last_error_time is None else f'{now - s.last_error_time:.1f}',
+            'last_error_age': ''
+            if s.last_error_time is None
+            else f'{now - s.last_error_time:.1f}',
             'joints_missing': str(n_missing),
             'joint_states_accepted': str(s.joint_states_accepted),
             'joint_states_refused': str(s.joint_states_refused),
@@ -739,7 +756,8 @@ class CageMonitor:
             'queries_answered': str(s.queries_answered),
             'queries_refused': str(s.queries_refused),
             'queries_in_flight': str(s.queries_in_flight),
-            'grid': f'{cfg.grid.voxel_size:g} m x {cfg.grid.orientations} orientations, {cfg.mode}',
+            'grid': f'{cfg.grid.voxel_size:g} m x {cfg.grid.orientations} orientations, '
+            f'{cfg.mode}',
             'hand': cfg.hand.name,
             'robot_description': description_status,
         }
@@ -791,7 +809,9 @@ class CageMonitor:
             return self._refuse(cfg, 'the node is shutting down')
         except MemoryError:
             return self._refuse(cfg, 'out of memory while answering; use a coarser grid')
-        except ValueError as exc:  # the engine refusing a grid (e.g. fewer than 3 voxels in the box)
+        except (
+            ValueError
+        ) as exc:  # the engine refusing a grid (e.g. fewer than 3 voxels in the box)
             return self._refuse(cfg, exc_text(exc, with_type=False))
         except BaseException as exc:  # a bug (SystemExit too) must not reach the executor
             text = self.internal_error('check_cage', exc)
@@ -855,7 +875,8 @@ class CageMonitor:
                 received = self._received is not None
             if not received:
                 raise Refusal('no joint state received yet on joint_states; send the posture to '
-                              "test in joint_state (a what-if query) or wait for the hand's joint states")
+                              "test in joint_state (a what-if query) or wait for the hand's joint "
+                              'states')
             given: dict = {}
         else:
             given = what_if_joints(req.names, req.positions, req.velocity, req.effort, hand.name,
@@ -866,8 +887,10 @@ class CageMonitor:
         merged = {**latest, **given}
         missing = [j for j in hand.joint_names if j not in merged]
         if missing and cfg.require_all_joints:
-            raise Refusal(f"joint_state: {len(missing)} of the hand's joints are neither in the request "
-                          f'nor received on joint_states: {short_list(missing)} (send them, or set '
+            raise Refusal(f"joint_state: {len(missing)} of the hand's joints are neither in the "
+                          'request '
+                          f'nor received on joint_states: {short_list(missing)} (send them, or '
+                          'set '
                           'require_all_joints to false to use their URDF defaults)')
         joints = full_posture(cfg, merged)
 
@@ -879,7 +902,8 @@ class CageMonitor:
         grid = request_grid(req.orientation_samples, req.voxel_size, cfg.grid, VOXEL_RANGE)
         mode = 'nominal' if req.nominal else 'certified'
         if req.mesh_vertices_without_triangles:
-            notes = (f'object_mesh has {req.mesh_vertices_without_triangles} vertices but no triangles: '
+            notes = (f'object_mesh has {req.mesh_vertices_without_triangles} vertices but no '
+                     'triangles: '
                      'ignored, object used')
         return Query(joints=joints, obj=obj, obj_key=obj_key, position=position,
                      orientation=orientation, grid=grid, mode=mode, stamp=stamp,

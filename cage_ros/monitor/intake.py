@@ -249,8 +249,10 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
     if bad:
         raise IntakeError(f'non-finite position(s) {short_list(bad)}; message dropped')
     if far:
-        raise OutOfLimitsError(f'position(s) far outside the URDF limits (more than the tolerance, '
-                               f'rad or m): {short_list(far)}; not a posture of this hand, message '
+        raise OutOfLimitsError('position(s) far outside the URDF limits (more than the '
+                               'tolerance, '
+                               f'rad or m): {short_list(far)}; not a posture of this hand, '
+                               'message '
                                'dropped')
     return JointUpdate(accepted, tuple(ignored), tuple(clamped))
 
@@ -322,7 +324,8 @@ def pose_in_base(frame: str, position, orientation, base_frame: str, what: str,
     then refused.
     """
     if frame not in ('', base_frame) and transform is None:
-        raise Refusal(f"{what}: header.frame_id is {shown(frame)}, but poses must be in the hand's "
+        raise Refusal(f'{what}: header.frame_id is {shown(frame)}, but poses must be in the '
+                      "hand's "
                       f'base frame {base_frame!r} (or empty): tf2_ros is not installed, so the '
                       'node cannot transform them; transform the pose first')
     position, orientation = check_pose(position, orientation, what)
@@ -362,7 +365,8 @@ def request_grid(orientation_samples: int, voxel_size: float, default: GridSpec,
     """The grid of a service request: 0 means ``default``'s value; raises :class:`Refusal`."""
     n = int(orientation_samples) or default.orientations
     if n not in orientations.VALID_SIZES:
-        raise Refusal(f"orientation_samples must be 0 (the node's default, {default.orientations}) "
+        raise Refusal("orientation_samples must be 0 (the node's default, "
+                      f'{default.orientations}) '
                       f"or one of {', '.join(map(str, orientations.VALID_SIZES))}; got {n}")
     voxel = float(voxel_size)
     lo, hi = voxel_range

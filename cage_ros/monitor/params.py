@@ -55,25 +55,35 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "The hand: 'paper' (the built-in eight-finger hand), a URDF file path, or the URDF "
               'XML text itself (as published on robot_description).'),
     ParamSpec('robot_description', '', _S,
-              'The hand as URDF XML text (what robot_state_publisher publishes); when not empty it is '
-              'used instead of hand. With subscribe_robot_description, each description received on '
-              'the robot_description topic is set here (a bad one is refused, the old hand kept).'),
+              'The hand as URDF XML text (what robot_state_publisher publishes); when not empty '
+              'it is '
+              'used instead of hand. With subscribe_robot_description, each description received '
+              'on '
+              'the robot_description topic is set here (a bad one is refused, the old hand '
+              'kept).'),
     ParamSpec('subscribe_robot_description', False, _B,
-              'Take the hand from the robot_description topic (std_msgs/String, reliable, transient '
-              'local, as robot_state_publisher publishes it); until one arrives, robot_description or '
+              'Take the hand from the robot_description topic (std_msgs/String, reliable, '
+              'transient '
+              'local, as robot_state_publisher publishes it); until one arrives, '
+              'robot_description or '
               'hand is used.', read_only=True),
     ParamSpec('packages', '', _S,
-              'Folders of ROS packages for package://NAME/ meshes and $(find NAME): NAME=DIR items '
-              'separated by spaces or commas; they come before the ament index (AMENT_PREFIX_PATH) and '
+              'Folders of ROS packages for package://NAME/ meshes and $(find NAME): NAME=DIR '
+              'items '
+              'separated by spaces or commas; they come before the ament index '
+              '(AMENT_PREFIX_PATH) and '
               'ROS_PACKAGE_PATH.', constraints='NAME=DIR items'),
     ParamSpec('xacro_args', '', _S,
-              'Arguments of a xacro hand file (.xacro, .urdf.xacro): name:=value items separated by '
+              'Arguments of a xacro hand file (.xacro, .urdf.xacro): name:=value items separated '
+              'by '
               'spaces.', constraints='name:=value items'),
     ParamSpec('base_frame', '', _S,
-              "Frame of the hand's geometry, verdicts and markers, and the only frame accepted for "
+              "Frame of the hand's geometry, verdicts and markers, and the only frame accepted "
+              'for '
               "object poses; empty: the URDF's root link."),
     ParamSpec('object_type', 'box', _S,
-              'The monitored object: box, sphere, cylinder, cone (shape_msgs/SolidPrimitive) or mesh.',
+              'The monitored object: box, sphere, cylinder, cone (shape_msgs/SolidPrimitive) or '
+              'mesh.',
               constraints='one of: ' + ', '.join(OBJECT_TYPES)),
     ParamSpec('object_dimensions', [0.02, 0.02, 0.02], _DA,
               'SolidPrimitive dimensions: box [x, y, z], sphere [radius], cylinder and cone '
@@ -138,15 +148,19 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               'Most memory one computation may need; larger grids are refused, saying how much '
               'they need.', unit='bytes', int_range=(1 << 20, 1 << 40)),
     ParamSpec('time_budget', MONITOR_TIME_BUDGET, _D,
-              "Certified mode: the most time one answer may take (service calls, and the monitor's "
+              'Certified mode: the most time one answer may take (service calls, and the '
+              "monitor's "
               'refinement of an UNCERTAIN quick answer); refinement stops there and the answer is '
               'UNCERTAIN if nothing was proved.', unit='s', float_range=(0.1, 3600.0)),
     ParamSpec('quick_time_budget', MONITOR_QUICK_BUDGET, _D,
-              "Certified mode: time budget of the monitor's first answer for a new state; when that "
-              'answer is UNCERTAIN and no newer state has arrived, the monitor computes again with '
+              "Certified mode: time budget of the monitor's first answer for a new state; when "
+              'that '
+              'answer is UNCERTAIN and no newer state has arrived, the monitor computes again '
+              'with '
               'time_budget and publishes the refined verdict (same stamp). 0 (or >= time_budget): '
               'one answer per state, with time_budget.', unit='s', float_range=(0.0, 3600.0)),
-    ParamSpec('publish_markers', True, _B, 'Publish ~/markers (visualization_msgs/MarkerArray) for RViz.'),
+    ParamSpec('publish_markers', True, _B,
+              'Publish ~/markers (visualization_msgs/MarkerArray) for RViz.'),
     ParamSpec('max_marker_voxels', 20000, _I,
               'Most voxels of the caged region drawn in ~/markers (evenly subsampled beyond).',
               int_range=(0, 1_000_000)),
@@ -155,7 +169,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec('max_concurrent_queries', 2, _I, '~/check_cage computations that run at once.',
               read_only=True, int_range=(1, 16)),
     ParamSpec('max_queued_queries', 8, _I,
-              '~/check_cage calls accepted at once (running or waiting); more are refused as busy.',
+              '~/check_cage calls accepted at once (running or waiting); more are refused as '
+              'busy.',
               read_only=True, int_range=(1, 64)),
 )
 PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
@@ -310,7 +325,8 @@ def build_config(values: dict, previous: NodeConfig | None = None,
     try:
         plan = plan_query(hand.geometry(), obj, position, grid)
     except (ValueError, MemoryError) as exc:
-        raise ConfigError(f'voxel_size/box_size/initial pose: cannot build the position grid: {exc}') from None
+        raise ConfigError('voxel_size/box_size/initial pose: cannot build the position grid: '
+                          f'{exc}') from None
     budget = int(v['memory_budget'])
     if plan.memory > budget:
         shape = 'x'.join(str(k) for k in plan.region.shape)
@@ -329,7 +345,10 @@ def _limit_tolerance(hand: Hand, values: dict) -> dict:
     """Joint → how far (rad, or m for prismatic joints) outside its limits a joint_states
     position is still clamped (the two tolerance parameters)."""
     prismatic = prismatic_joints(hand.urdf_xml, hand.joint_names)
-    rad, metres = float(values['joint_limit_tolerance']), float(values['prismatic_limit_tolerance'])
+    rad, metres = (
+        float(values['joint_limit_tolerance']),
+        float(values['prismatic_limit_tolerance']),
+    )
     return {j: metres if j in prismatic else rad for j in hand.joint_names}
 
 

@@ -76,7 +76,8 @@ def take_mesh_file(values: dict) -> tuple[dict, object | None]:
         raise RequestError(f'give object_mesh or {MESH_FILE_KEY}, not both')
     if not isinstance(path, str) or not path:
         raise RequestError(f'{MESH_FILE_KEY}: expected a file name, got {path!r}')
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not (0 < scale < float('inf')):
+    if isinstance(scale, bool) or not isinstance(scale,
+                                                 (int, float)) or not (0 < scale < float('inf')):
         raise RequestError(f'{MESH_SCALE_KEY}: expected a finite number > 0, got {scale!r}')
     from ..engine.objects import ShapeError, read_mesh_arrays
     from .ros_convert import mesh_to_msg
@@ -92,7 +93,8 @@ def _set_mesh(request, mesh) -> None:
     if mesh is None:
         return
     if 'object_mesh' not in request.get_fields_and_field_types():
-        raise RequestError(f'{MESH_FILE_KEY}: the request ({_type_name(request)}) has no object_mesh field')
+        raise RequestError(f'{MESH_FILE_KEY}: the request ({_type_name(request)}) has no '
+                           'object_mesh field')
     request.object_mesh = mesh
 
 
@@ -105,13 +107,15 @@ def import_type(name: str):
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]
     if len(parts) != 3 or parts[1] not in ('msg', 'srv', 'action') or not all(parts):
-        raise RequestError(f'not an interface type name: {name!r} (expected pkg/srv/Name or pkg/msg/Name)')
+        raise RequestError(f'not an interface type name: {name!r} (expected pkg/srv/Name or '
+                           'pkg/msg/Name)')
     pkg, kind, cls = parts
     try:
         module = importlib.import_module(f'{pkg}.{kind}')
         return getattr(module, cls)
     except (ImportError, AttributeError):
-        raise RequestError(f'unknown interface type {name!r} (is its package built and on the path?)') from None
+        raise RequestError(f'unknown interface type {name!r} (is its package built and on the '
+                           'path?)') from None
 
 
 def _type_name(msg) -> str:
@@ -132,7 +136,8 @@ def parse_yaml(text: str | None):
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise RequestError(f'the request must be a YAML mapping of field names, got {type(data).__name__}: '
+        raise RequestError('the request must be a YAML mapping of field names, got '
+                           f'{type(data).__name__}: '
                            f'{text.strip()[:80]!r}')
     return data
 
@@ -180,7 +185,8 @@ def _convert(ftype: str, value, where: str):
             limit = int(n)
             fixed = ftype.endswith(']')
             if fixed and len(value) != limit:
-                raise RequestError(f'{where}: expected exactly {limit} values ({ftype}), got {len(value)}')
+                raise RequestError(f'{where}: expected exactly {limit} values ({ftype}), got '
+                                   f'{len(value)}')
             if not fixed and len(value) > limit:
                 raise RequestError(f'{where}: at most {limit} values ({ftype}), got {len(value)}')
         if '/' in elem:
@@ -303,7 +309,8 @@ def call_service(service: str, request_text: str | None, srv_type: str | None = 
         executor = SingleThreadedExecutor(context=context)
         executor.add_node(node)
         try:
-            executor.spin_until_future_complete(future, timeout_sec=max(0.0, deadline - time.monotonic()))
+            executor.spin_until_future_complete(future,
+                                                timeout_sec=max(0.0, deadline - time.monotonic()))
         finally:
             executor.shutdown(timeout_sec=1.0)
         if not future.done():
@@ -329,16 +336,20 @@ def add_parser(subparsers) -> None:
     """Register ``cage-ros call`` (called from :func:`cage_ros.tools.cli.build_parser`)."""
     p = subparsers.add_parser(
         'call', help='call a service with a YAML request (like `ros2 service call`)',
-        description='Call a ROS 2 service with a request in YAML flow syntax (like `ros2 service call`) '
+        description='Call a ROS 2 service with a request in YAML flow syntax (like `ros2 service '
+                    'call`) '
                     'and print the response as YAML. Example: cage-ros call /cage_node/check_cage '
                     '\"{object_pose: {pose: {position: {z: 0.015}}}, nominal: true}\"')
     p.add_argument('service', help='the service name, e.g. /cage_node/check_cage')
     p.add_argument('request', nargs='?', default='{}',
-                   help='the request in YAML, e.g. \"{nominal: true}\" (default: {} = all defaults)')
+                   help='the request in YAML, e.g. \"{nominal: true}\" (default: {} = all '
+                        'defaults)')
     p.add_argument('--type', dest='srv_type', default=None,
-                   help=f'the service type (default: as the graph reports it, e.g. {DEFAULT_TYPE})')
+                   help='the service type (default: as the graph reports it, e.g. '
+                        f'{DEFAULT_TYPE})')
     p.add_argument('--timeout', type=float, default=DEFAULT_TIMEOUT,
-                   help=f'seconds to wait for the service and its answer (default {DEFAULT_TIMEOUT:g})')
+                   help='seconds to wait for the service and its answer (default '
+                        f'{DEFAULT_TIMEOUT:g})')
     p.set_defaults(func=cmd_call)
 
 

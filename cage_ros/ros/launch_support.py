@@ -32,6 +32,7 @@ def find_node_executable(package: str, executable: str) -> str | None:
 
 def rviz_missing_message() -> str:
     """The log line of a launch with ``rviz:=true`` on a machine without RViz."""
-    return (f'rviz:=true, but RViz was not found (no executable lib/{RVIZ_PACKAGE}/{RVIZ_EXECUTABLE} '
+    return ('rviz:=true, but RViz was not found (no executable '
+            f'lib/{RVIZ_PACKAGE}/{RVIZ_EXECUTABLE} '
             f"of a package '{RVIZ_PACKAGE}' on AMENT_PREFIX_PATH; on Ubuntu: apt install "
             f'ros-jazzy-rviz2): starting cage_node without RViz')

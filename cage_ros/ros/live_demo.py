@@ -37,7 +37,10 @@ def live_demo_available(bag: Path | str = DEMO_BAG) -> tuple[bool, str]:
         import cage_ros_interfaces.msg  # noqa: F401
         import rclpy  # noqa: F401
     except ImportError as exc:
-        return False, f'ROS 2 is not available ({exc}); run `make setup` and `source scripts/env.sh`'
+        return (
+            False,
+            f'ROS 2 is not available ({exc}); run `make setup` and `source scripts/env.sh`',
+        )
     if not (Path(bag) / 'metadata.yaml').is_file():
         return False, f'the demo bag {bag} is missing; write it with `python scripts/make_bags.py`'
     return True, ''
@@ -118,8 +121,11 @@ def run_live_demo(bag: Path | str = DEMO_BAG, rate: float = 1.0, out=None,
             if previous is None or previous != msg.verdict:
                 state['changes'].append(msg.verdict)
                 first = state['first_stamp']
-                when = f't={(stamp - first) / 1e9:5.2f} s' if first and stamp >= first else 't=  -   '
-                extra = (f'free components {msg.free_components}, computed in {msg.compute_time:.2f} s'
+                when = (
+                    f't={(stamp - first) / 1e9:5.2f} s' if first and stamp >= first else 't=  -   '
+                )
+                extra = (f'free components {msg.free_components}, computed in '
+                         f'{msg.compute_time:.2f} s'
                          if msg.verdict != CageVerdict.UNKNOWN else msg.detail)
                 say(f'  {when}  {verdict_name(msg.verdict):<12} {extra}')
             cond.notify_all()
@@ -142,7 +148,8 @@ def run_live_demo(bag: Path | str = DEMO_BAG, rate: float = 1.0, out=None,
     status = 1
     try:
         with cond:
-            if not cond.wait_for(lambda: state['verdicts'] or proc.poll() is not None, timeout=30.0) \
+            if not cond.wait_for(lambda: state['verdicts'] or proc.poll() is not None,
+                                 timeout=30.0) \
                     or proc.poll() is not None:
                 raise RuntimeError('cage_node did not come up (no verdict within 30 s)')
         replay.play(node, bag, rate=rate, wait_for_subscribers=10.0, on_publish=on_publish)

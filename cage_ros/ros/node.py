@@ -109,7 +109,8 @@ try:  # a full ROS install has tf2_ros; the PyPI wheels do not (poses must then 
 except ImportError:
     tf2_ros = None
 
-__all__ = ['CageNode', 'ConfigError', 'NodeConfig', 'PARAMETERS', 'PARAMETER_NAMES', 'build_config',
+__all__ = ['CageNode', 'ConfigError', 'NodeConfig', 'PARAMETERS', 'PARAMETER_NAMES',
+           'build_config',
            'main', 'make_executor']
 
 NODE_NAME = 'cage_node'
@@ -145,8 +146,10 @@ STOP_JOIN_S = 2.0
 #: GIL switch interval of the node's process (s; Python's default is 0.005)
 GIL_SWITCH_INTERVAL = 0.0005
 
-_PARAMETER_TYPES = {'string': ParameterType.PARAMETER_STRING, 'double': ParameterType.PARAMETER_DOUBLE,
-                    'integer': ParameterType.PARAMETER_INTEGER, 'bool': ParameterType.PARAMETER_BOOL,
+_PARAMETER_TYPES = {'string': ParameterType.PARAMETER_STRING,
+                    'double': ParameterType.PARAMETER_DOUBLE,
+                    'integer': ParameterType.PARAMETER_INTEGER,
+                    'bool': ParameterType.PARAMETER_BOOL,
                     'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY}
 _DIAGNOSTIC_LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
                       'ERROR': DiagnosticStatus.ERROR}
@@ -154,12 +157,17 @@ _DIAGNOSTIC_LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     """The ``ParameterDescriptor`` of one entry of the parameter table."""
-    d = ParameterDescriptor(name=spec.name, type=_PARAMETER_TYPES[spec.type], read_only=spec.read_only,
-                            description=spec.description + (f' [{spec.unit}]' if spec.unit else ''),
-                            additional_constraints=spec.constraints)
+    d = ParameterDescriptor(
+        name=spec.name,
+        type=_PARAMETER_TYPES[spec.type],
+        read_only=spec.read_only,
+        description=spec.description + (f' [{spec.unit}]' if spec.unit else ''),
+        additional_constraints=spec.constraints,
+    )
     if spec.float_range is not None:
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.float_range[0]),
-                                                     to_value=float(spec.float_range[1]), step=0.0)]
+                                                     to_value=float(spec.float_range[1]),
+                                                     step=0.0)]
     if spec.int_range is not None:
         d.integer_range = [IntegerRange(from_value=int(spec.int_range[0]),
                                         to_value=int(spec.int_range[1]), step=1)]
@@ -173,10 +181,12 @@ class _Publisher(Outputs):
         self.node = node
 
     def verdict(self, result, config: NodeConfig, stamp_ns: int) -> None:
-        self.node._publish_verdict(verdict_to_msg(result, config.base_frame, ns_to_stamp(stamp_ns)))
+        self.node._publish_verdict(verdict_to_msg(result, config.base_frame,
+                                                  ns_to_stamp(stamp_ns)))
 
     def unknown(self, detail: str, config: NodeConfig, stamp_ns: int) -> None:
-        self.node._publish_verdict(unknown_verdict(detail, config.base_frame, ns_to_stamp(stamp_ns)))
+        self.node._publish_verdict(unknown_verdict(detail, config.base_frame,
+                                                   ns_to_stamp(stamp_ns)))
 
     def markers(self, result, geometry, snap) -> None:
         cfg = snap.config
@@ -202,7 +212,9 @@ class CageNode(Node):
         for spec in PARAMETERS:
             self.declare_parameter(spec.name, spec.default, descriptor(spec))
         try:
-            config = build_config({name: self.get_parameter(name).value for name in PARAMETER_NAMES})
+            config = build_config(
+                {name: self.get_parameter(name).value for name in PARAMETER_NAMES}
+            )
         except ConfigError as exc:
             self.get_logger().fatal(f'cannot start: {exc}')
             self.destroy_node()
@@ -322,7 +334,8 @@ class CageNode(Node):
                                                 msg.data)])[0]
         self._description_status = '' if result.successful else f'refused: {result.reason}'
         if result.successful:
-            self.get_logger().info(f'robot_description: now monitoring hand {self.config.hand.name!r}')
+            self.get_logger().info('robot_description: now monitoring hand '
+                                   f'{self.config.hand.name!r}')
 
     # ------------------------------------------------------------------ intake
 
@@ -339,7 +352,9 @@ class CageNode(Node):
 
     def take_object_pose(self, msg: PoseStamped) -> tuple[str, str]:
         """Forward one ``~/object_pose`` message (:meth:`CageMonitor.take_object_pose`)."""
-        return self.monitor.take_object_pose(lambda cfg: self._pose_in_base(msg, cfg, '~/object_pose'))
+        return self.monitor.take_object_pose(
+            lambda cfg: self._pose_in_base(msg, cfg, '~/object_pose')
+        )
 
     def _on_object(self, msg: SolidPrimitive) -> None:
         self._guard('~/object callback', self.take_object, msg)
@@ -370,7 +385,8 @@ class CageNode(Node):
         return pose_in_base(msg.header.frame_id, *pose_to_arrays(msg.pose), cfg.base_frame, what,
                             None if self._tf_buffer is None else transform)
 
-    def _transform_to_base(self, msg: PoseStamped, position, orientation, cfg: NodeConfig, what: str):
+    def _transform_to_base(self, msg: PoseStamped, position, orientation, cfg: NodeConfig,
+                           what: str):
         """``(position, orientation)`` given in ``msg.header.frame_id``, in the base frame: the
         tf2 transform at ``header.stamp`` (0: the latest), waited for up to
         ``transform_timeout``."""
@@ -382,12 +398,17 @@ class CageNode(Node):
         timeout = cfg.transform_timeout
         try:
             tf = self._tf_buffer.lookup_transform(
-                cfg.base_frame, frame, RosTime(nanoseconds=stamp_ns, clock_type=self.get_clock().clock_type),
+                cfg.base_frame, frame,
+                RosTime(nanoseconds=stamp_ns, clock_type=self.get_clock().clock_type),
                 Duration(seconds=timeout))
             return apply_transform(*transform_to_arrays(tf.transform), position, orientation)
         except Exception as exc:  # noqa: BLE001 - tf2's TransformException and kin, a bad transform
-            raise Refusal(f'{what}: cannot transform the pose from {shown(frame)} into the base frame '
-                          f'{cfg.base_frame!r} (waited up to {timeout:g} s): {exc_text(exc)}') from None
+            raise Refusal(
+                f'{what}: cannot transform the pose from {shown(frame)} into the base '
+                'frame '
+                f'{cfg.base_frame!r} (waited up to {timeout:g} s): '
+                f'{exc_text(exc)}'
+            ) from None
 
     # ------------------------------------------------------------------ outputs
 
@@ -520,7 +541,8 @@ def _exit_watchdog(status: int, delay: float = EXIT_WATCHDOG_S) -> None:
     def run():
         time.sleep(delay)
         try:
-            sys.stderr.write(f"cage_node: the interpreter's exit did not finish within {delay:g} s "
+            sys.stderr.write(f"cage_node: the interpreter's exit did not finish within {delay:g} "
+                             's '
                              '(an engine worker ended mid-message?); ending the process now\n')
             sys.stdout.flush()
             sys.stderr.flush()

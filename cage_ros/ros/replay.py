@@ -87,9 +87,11 @@ def _bag_dir(path) -> Path:
         raise BagError(f'bag not found: {_one_line(path)}')
     meta = _stat(p / 'metadata.yaml')
     if not stat.S_ISDIR(st.st_mode) or meta is None or not stat.S_ISREG(meta.st_mode):
-        raise BagError(f'{path} is not a rosbag2 bag (a folder with metadata.yaml and .db3/.mcap files)')
+        raise BagError(f'{path} is not a rosbag2 bag (a folder with metadata.yaml and .db3/.mcap '
+                       'files)')
     if meta.st_size > MAX_METADATA_BYTES:
-        raise BagError(f'bag {p}: metadata.yaml is {meta.st_size} bytes; at most {MAX_METADATA_BYTES} '
+        raise BagError(f'bag {p}: metadata.yaml is {meta.st_size} bytes; at most '
+                       f'{MAX_METADATA_BYTES} '
                        'are supported')
     return p
 
@@ -108,11 +110,13 @@ def _check_metadata(bag: Path) -> None:
         raise BagError(f'cannot read bag {bag}: {_one_line(exc)}') from None
     info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
     if not isinstance(info, dict):
-        raise BagError(f"cannot read bag {bag}: metadata.yaml has no 'rosbag2_bagfile_information' "
+        raise BagError(f'cannot read bag {bag}: metadata.yaml has no '
+                       "'rosbag2_bagfile_information' "
                        'mapping')
     files = info.get('relative_file_paths', [])
     if not isinstance(files, list) or not all(isinstance(f, str) and f for f in files):
-        raise BagError(f"cannot read bag {bag}: metadata.yaml: 'relative_file_paths' must be a list "
+        raise BagError(f"cannot read bag {bag}: metadata.yaml: 'relative_file_paths' must be a "
+                       'list '
                        'of file names')
     for name in files:
         st = _stat(bag / name)
@@ -120,7 +124,8 @@ def _check_metadata(bag: Path) -> None:
             raise BagError(f'cannot read bag {bag}: storage file {_one_line(name)!r} listed in '
                            'metadata.yaml is missing')
         if not stat.S_ISREG(st.st_mode):
-            raise BagError(f'cannot read bag {bag}: storage file {_one_line(name)!r} is not a regular file')
+            raise BagError(f'cannot read bag {bag}: storage file {_one_line(name)!r} is not a '
+                           'regular file')
 
 
 def _open_reader(path: Path):
@@ -138,7 +143,8 @@ def _open_reader(path: Path):
             for chunk in getattr(storage, 'chunks', ()):
                 size = int(getattr(chunk, 'uncompressed_size', 0))
                 if size > MAX_CHUNK_BYTES:
-                    raise BagError(f'cannot read bag {path}: an MCAP chunk would decompress to {size} '
+                    raise BagError(f'cannot read bag {path}: an MCAP chunk would decompress to '
+                                   f'{size} '
                                    f'bytes; at most {MAX_CHUNK_BYTES} are supported')
     except BaseException:
         reader.close()
@@ -234,7 +240,8 @@ def _topic_list(items, limit: int = 12) -> str:
     return text or 'none'
 
 
-def plan_bag(path, remaps: dict[str, str] | None = None, joint_states_topic: str | None = None) -> BagPlan:
+def plan_bag(path, remaps: dict[str, str] | None = None,
+             joint_states_topic: str | None = None) -> BagPlan:
     """Choose the bag's topics to play, by their full recorded names.
 
     Played: the JointState topics whose last name is ``joint_states`` — or, when
@@ -262,16 +269,19 @@ def plan_bag(path, remaps: dict[str, str] | None = None, joint_states_topic: str
     joint_topics = sorted(t for t, (m, _) in topics.items() if m == JOINT_STATE)
     for src in remaps:
         if src not in topics:
-            raise BagError(f'--remap {src}:={remaps[src]}: bag {bag} has no topic {src} (its topics: {listed})')
+            raise BagError(f'--remap {src}:={remaps[src]}: bag {bag} has no topic {src} (its '
+                           f'topics: {listed})')
     chosen = None
     if joint_states_topic is not None:
         chosen = _absolute(joint_states_topic)
         if chosen not in topics:
-            raise BagError(f'--joint-states-topic {joint_states_topic}: bag {bag} has no topic {chosen} '
+            raise BagError(f'--joint-states-topic {joint_states_topic}: bag {bag} has no topic '
+                           f'{chosen} '
                            f'(its {JOINT_STATE} topics: {_topic_list(joint_topics)})')
         if topics[chosen][0] != JOINT_STATE:
             raise BagError(f'--joint-states-topic {joint_states_topic}: {chosen} is of type '
-                           f"{topics[chosen][0]}, not {JOINT_STATE} (the bag's {JOINT_STATE} topics: "
+                           f"{topics[chosen][0]}, not {JOINT_STATE} (the bag's {JOINT_STATE} "
+                           'topics: '
                            f'{_topic_list(joint_topics)})')
 
     tracks, skipped = [], []
@@ -296,20 +306,24 @@ def plan_bag(path, remaps: dict[str, str] | None = None, joint_states_topic: str
                                    f'{topic}:=joint_states plays it)'))
         else:
             skipped.append(Skipped(topic, msgtype, count,
-                                   f'not selected (only joint states and object poses are played by '
+                                   'not selected (only joint states and object poses are played '
+                                   'by '
                                    f'default; --remap {topic}:=NAME plays it)'))
     if not any(t.is_joint_states for t in tracks):
         if not joint_topics:
-            raise BagError(f'bag {bag} has no joint_states topic of type {JOINT_STATE} (its topics: {listed})')
+            raise BagError(f'bag {bag} has no joint_states topic of type {JOINT_STATE} (its '
+                           f'topics: {listed})')
         if len(joint_topics) == 1:
             (only,) = joint_topics
             raise BagError(
                 f'bag {bag} has no joint_states topic, but one {JOINT_STATE} topic: {only} '
-                f'({topics[only][1]} messages); play it with --joint-states-topic {only} (published on '
+                f'({topics[only][1]} messages); play it with --joint-states-topic {only} '
+                '(published on '
                 f'joint_states) or --remap {only}:=joint_states')
         raise BagError(
             f'bag {bag} has no joint_states topic, but {len(joint_topics)} {JOINT_STATE} topics: '
-            f"{_topic_list(f'{t} ({topics[t][1]} messages)' for t in joint_topics)}; choose one with "
+            f"{_topic_list(f'{t} ({topics[t][1]} messages)' for t in joint_topics)}; choose one "
+            'with '
             '--joint-states-topic NAME (published on joint_states) or --remap NAME:=joint_states')
     return BagPlan(bag, tuple(tracks), tuple(skipped))
 
@@ -334,7 +348,9 @@ class PlayStats:
     not_published: dict = field(default_factory=dict)  # reason -> count (e.g. a mapping collision)
     loops: int = 0
     wall_time: float = 0.0
-    last_stamp_ns: dict = field(default_factory=dict)  # out_topic -> header stamp (ns) of the last message
+    last_stamp_ns: dict = field(
+        default_factory=dict
+    )  # out_topic -> header stamp (ns) of the last message
     interrupted: bool = False  # ``stop`` was set before the end
     subscriber_found: bool = False  # a joint_states subscriber was there before playing
 
@@ -400,13 +416,16 @@ def play(node, path, rate: float = 1.0, loop: bool = False, remaps: dict[str, st
             try:
                 pub = node.create_publisher(cls, t.out_topic, qos)
             except Exception as exc:  # an invalid topic name (rclpy's InvalidTopicNameException …)
-                raise BagError(f'cannot publish {t.topic} on {t.out_topic!r}: {_one_line(exc)}') from None
+                raise BagError(f'cannot publish {t.topic} on {t.out_topic!r}: '
+                               f'{_one_line(exc)}') from None
             pubs[t.topic] = (pub, cls, t.out_topic, t.is_joint_states and not names.is_identity)
             stats.published.setdefault(t.out_topic, 0)
             stats.played.setdefault(t.topic, 0)
         joint_pubs = [p for t, (p, *_rest) in pubs.items() if plan_track(plan, t).is_joint_states]
         deadline = time.monotonic() + max(0.0, wait_for_subscribers)
-        while not all(p.get_subscription_count() for p in joint_pubs) and time.monotonic() < deadline:
+        while (
+            not all(p.get_subscription_count() for p in joint_pubs) and time.monotonic() < deadline
+        ):
             if stop.wait(0.02):
                 stats.interrupted = True
                 return stats
@@ -414,7 +433,8 @@ def play(node, path, rate: float = 1.0, loop: bool = False, remaps: dict[str, st
         t_start = time.monotonic()
         try:
             while not stop.is_set():
-                _play_once(plan.bag, pubs, rate, stop, stats, deserialize_message, on_publish, names)
+                _play_once(plan.bag, pubs, rate, stop, stats, deserialize_message, on_publish,
+                           names)
                 stats.loops += 1
                 if not loop:
                     break
@@ -471,7 +491,8 @@ def _play_once(bag: Path, pubs: dict, rate: float, stop: threading.Event, stats:
                     msg = deserialize_message(bytes(raw), cls)
                 except Exception as exc:
                     raise BagError(f'bag {bag}: a message on {conn.topic} at t={timestamp} ns '
-                                   f'cannot be decoded as {conn.msgtype}: {_one_line(exc)}') from None
+                                   f'cannot be decoded as {conn.msgtype}: '
+                                   f'{_one_line(exc)}') from None
                 if rename:
                     try:
                         msg.name = names.apply(list(msg.name))
@@ -524,7 +545,9 @@ class NodeIntake:
     baseline: bool = False  # a reading from before the replay was there (else: counts since start)
     last_refusal: str = ''
     warnings: list = field(default_factory=list)  # distinct WARN/ERROR log lines of the node
-    verdicts: list = field(default_factory=list)  # VerdictChange on its ~/verdict during the replay
+    verdicts: list = field(
+        default_factory=list
+    )  # VerdictChange on its ~/verdict during the replay
 
 
 @dataclass(frozen=True)
@@ -562,7 +585,8 @@ class NodeWatch:
         volatile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                               reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE)
-        self._subs = [node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diagnostics, volatile),
+        self._subs = [node.create_subscription(DiagnosticArray, '/diagnostics',
+                                               self._on_diagnostics, volatile),
                       node.create_subscription(Log, '/rosout', self._on_log, volatile)]
         self._verdicts: dict[NodeId, list] = {}
 
@@ -580,22 +604,26 @@ class NodeWatch:
         if target in self._verdicts:
             return False
         changes = self._verdicts[target] = []
-        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+        latched = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
         def on_verdict(msg) -> None:
-            change = VerdictChange(target, stamp_to_ns(msg.header.stamp), verdict_name(msg.verdict),
+            change = VerdictChange(target, stamp_to_ns(msg.header.stamp),
+                                   verdict_name(msg.verdict),
                                    bool(msg.certified), int(msg.free_components), time.monotonic())
             with self._lock:
                 last = changes[-1] if changes else None
-                if last is not None and (last.verdict, last.certified) == (change.verdict, change.certified):
+                if last is not None and (last.verdict,
+                                         last.certified) == (change.verdict, change.certified):
                     return
                 if len(changes) < 10_000:
                     changes.append(change)
             if on_change is not None:
                 on_change(change)
 
-        self._subs.append(self._node.create_subscription(CageVerdict, f'{target.fqn}/verdict', on_verdict, latched))
+        self._subs.append(self._node.create_subscription(CageVerdict, f'{target.fqn}/verdict',
+                                                         on_verdict, latched))
         return True
 
     def verdict_changes(self, target: NodeId, after: float = -math.inf) -> list:
@@ -636,7 +664,8 @@ class NodeWatch:
             got = [r for r in self._readings.get(name, ()) if r[0] > after]
             return got[-1] if got else None
 
-    def wait_reading(self, name: str, after: float, timeout: float, stop: threading.Event | None = None,
+    def wait_reading(self, name: str, after: float, timeout: float,
+                     stop: threading.Event | None = None,
                      until=None):
         """Wait up to ``timeout`` s for a reading of ``name`` after ``after`` (and, if given,
         for which ``until(values)`` holds); the newest such reading, or the newest after
@@ -744,20 +773,29 @@ def restore_object_pose(node, target: NodeId, timeout: float = 3.0) -> PoseResto
     get = node.create_client(GetParameters, f'{target.fqn}/get_parameters')
     put = node.create_client(SetParametersAtomically, f'{target.fqn}/set_parameters_atomically')
     try:
-        if not (get.wait_for_service(timeout_sec=timeout) and put.wait_for_service(timeout_sec=timeout)):
-            return PoseRestore(target, False, f'its parameter services did not answer within {timeout:g} s')
+        if not (
+            get.wait_for_service(timeout_sec=timeout) and put.wait_for_service(timeout_sec=timeout)
+        ):
+            return PoseRestore(target, False,
+                               f'its parameter services did not answer within {timeout:g} s')
         got = _call(get, GetParameters.Request(names=list(POSE_PARAMETERS)), timeout)
         if got is None:
-            return PoseRestore(target, False, f'get_parameters did not answer within {timeout:g} s')
-        if len(got.values) != 2 or any(v.type != ParameterType.PARAMETER_DOUBLE_ARRAY for v in got.values):
+            return PoseRestore(target, False,
+                               f'get_parameters did not answer within {timeout:g} s')
+        if len(got.values) != 2 or any(
+            v.type != ParameterType.PARAMETER_DOUBLE_ARRAY for v in got.values
+        ):
             return None
         position, orientation = (list(v.double_array_value) for v in got.values)
         request = SetParametersAtomically.Request(parameters=[
-            Parameter(POSE_PARAMETERS[0], Parameter.Type.DOUBLE_ARRAY, position).to_parameter_msg(),
-            Parameter(POSE_PARAMETERS[1], Parameter.Type.DOUBLE_ARRAY, orientation).to_parameter_msg()])
+            Parameter(POSE_PARAMETERS[0], Parameter.Type.DOUBLE_ARRAY,
+                      position).to_parameter_msg(),
+            Parameter(POSE_PARAMETERS[1], Parameter.Type.DOUBLE_ARRAY,
+                      orientation).to_parameter_msg()])
         res = _call(put, request, timeout)
         if res is None:
-            return PoseRestore(target, False, f'set_parameters_atomically did not answer within {timeout:g} s')
+            return PoseRestore(target, False,
+                               f'set_parameters_atomically did not answer within {timeout:g} s')
         if not res.result.successful:
             return PoseRestore(target, False, f'the node refused: {_one_line(res.result.reason)}')
         fmt = lambda xs: '[' + ', '.join(f'{x:g}' for x in xs) + ']'  # noqa: E731
@@ -785,10 +823,12 @@ class ReplayReport:
     started: float = math.inf  # time.monotonic() when the playback began
 
 
-def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[str, str] | None = None,
+def replay(node, path, *, rate: float = 1.0, loop: bool = False,
+           remaps: dict[str, str] | None = None,
            joint_states_topic: str | None = None, names: JointNameMap | None = None,
            wait_for_subscribers: float = 5.0, stop: threading.Event | None = None,
-           hurry: threading.Event | None = None, report_wait: float = 3.0, restore_pose: bool = True,
+           hurry: threading.Event | None = None, report_wait: float = 3.0,
+           restore_pose: bool = True,
            on_publish=None, plan: BagPlan | None = None, on_verdict=None) -> ReplayReport:
     """:func:`play` the bag, then report what the receiving nodes did with it and put their
     object pose back (what ``cage-ros replay`` runs; ``node`` must be spun by an executor).
@@ -837,8 +877,12 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
                 on_publish(topic, msg)
 
         def follow(target):
-            watch.watch_verdicts(target, None if on_verdict is None else
-                                 lambda change: on_verdict(change, first_stamp[0] if first_stamp else None))
+            watch.watch_verdicts(
+                target,
+                None
+                if on_verdict is None
+                else lambda change: on_verdict(change, first_stamp[0] if first_stamp else None),
+            )
 
         for target in targets:
             follow(target)
@@ -848,7 +892,8 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
             before[target] = got
         t_play = report.started = time.monotonic()
         try:
-            play(node, plan.bag, rate=rate, loop=loop, wait_for_subscribers=max(0.0, deadline - t_play),
+            play(node, plan.bag, rate=rate, loop=loop,
+                 wait_for_subscribers=max(0.0, deadline - t_play),
                  stop=stop, on_publish=published, names=names, stats=stats, plan=plan)
         except BagError as exc:
             report.error = str(exc)
@@ -863,7 +908,8 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False, remaps: dict[st
             base = before.get(target)
             base_values = base[1] if base is not None else None
             got = watch.wait_reading(
-                target.name, max(t_end, base[0] if base else t_play), 0.0 if hurry.is_set() else report_wait,
+                target.name, max(t_end, base[0] if base else t_play),
+                0.0 if hurry.is_set() else report_wait,
                 stop=hurry, until=lambda v, b=base_values: _taken(v, b) >= played)
             if got is None:
                 got = watch.reading(target.name)
@@ -898,13 +944,21 @@ def format_report(report: ReplayReport) -> list[str]:
     """The end-of-replay report as lines (what ``cage-ros replay`` prints on stderr)."""
     stats, plan = report.stats, report.plan
     lines = []
-    state = 'interrupted' if stats.interrupted else ('stopped by an error' if report.error else 'done')
-    lines.append(f'replay of {plan.bag.name} {state}: {stats.total} messages in {stats.wall_time:.2f} s'
+    state = (
+        'interrupted' if stats.interrupted else ('stopped by an error' if report.error else 'done')
+    )
+    lines.append(f'replay of {plan.bag.name} {state}: {stats.total} messages in '
+                 f'{stats.wall_time:.2f} s'
                  + (f', {stats.loops} loops' if stats.loops > 1 else ''))
     for t in plan.tracks:
         arrow = f' -> {t.out_topic}' if t.out_topic != t.topic else ''
-        mapped = f' (names: {report.names.describe()})' if t.is_joint_states and not report.names.is_identity else ''
-        lines.append(f'  played  {t.topic}{arrow}: {stats.played.get(t.topic, 0)} of {t.count} messages{mapped}')
+        mapped = (
+            f' (names: {report.names.describe()})'
+            if t.is_joint_states and not report.names.is_identity
+            else ''
+        )
+        lines.append(f'  played  {t.topic}{arrow}: {stats.played.get(t.topic, 0)} of {t.count} '
+                     f'messages{mapped}')
     for reason, n in stats.not_published.items():
         lines.append(f'  not published: {n} message(s): {reason}')
     for s in plan.skipped:
@@ -918,18 +972,27 @@ def format_report(report: ReplayReport) -> list[str]:
             lines.append(f'{who}: no /diagnostics reading (its intake counts are unknown)')
         else:
             since = '' if intake.baseline else ' (its counters: no reading from before the replay)'
-            js = ', '.join(f"{k[len('joint_states_'):]} {v}" for k, v in c.items() if k.startswith('joint_states_'))
+            js = ', '.join(f"{k[len('joint_states_'):]} {v}" for k,
+                           v in c.items() if k.startswith('joint_states_'))
             poses = ', '.join(f"{k[len('object_poses_'):]} {v}" for k, v in c.items()
                               if k.startswith('object_poses_'))
-            lines.append(f'{who} took joint states: {js}' + (f'; object poses: {poses}' if poses else '') + since)
-            played = sum(n for topic, n in stats.played.items() if plan_track(plan, topic).is_joint_states)
+            lines.append(
+                f'{who} took joint states: {js}'
+                + (f'; object poses: {poses}' if poses else '')
+                + since
+            )
+            played = sum(n for topic,
+                         n in stats.played.items() if plan_track(plan, topic).is_joint_states)
             taken = sum(c.get(f'joint_states_{k}', 0) for k in ('accepted', 'refused', 'ignored'))
             if intake.baseline and taken < played:
-                lines.append(f'    {played - taken} of the {played} joint states played were not counted by the '
+                lines.append(f'    {played - taken} of the {played} joint states played were not '
+                             'counted by the '
                              'node (dropped by its best-effort queue, or not delivered)')
         if intake.verdicts:
-            shown = ' -> '.join(c.verdict + (' (before the replay)' if c.received <= report.started else '')
-                                for c in intake.verdicts[-20:])
+            shown = ' -> '.join(
+                c.verdict + (' (before the replay)' if c.received <= report.started else '')
+                for c in intake.verdicts[-20:]
+            )
             more = f'… ({len(intake.verdicts)} in all) ' if len(intake.verdicts) > 20 else ''
             lines.append(f'    its verdicts: {more}{shown}')
         if intake.last_refusal:
@@ -941,7 +1004,8 @@ def format_report(report: ReplayReport) -> list[str]:
         if r.ok:
             lines.append(f'  object pose of {r.node.fqn} put back to its parameters: {r.detail}')
         else:
-            lines.append(f'  object pose of {r.node.fqn} NOT put back: {r.detail} (set its object_position '
+            lines.append(f'  object pose of {r.node.fqn} NOT put back: {r.detail} (set its '
+                         'object_position '
                          'parameter to put it back)')
     return lines
 
@@ -959,28 +1023,36 @@ def add_parser(subparsers) -> None:
     p.add_argument('--rate', type=float, default=1.0, help='playback speed factor (default 1.0)')
     p.add_argument('--loop', action='store_true', help='play again and again until interrupted')
     p.add_argument('--remap', action='append', default=[], metavar='/RECORDED:=NAME',
-                   help='play the recorded topic /RECORDED and publish it on NAME, as ros2 bag play '
+                   help='play the recorded topic /RECORDED and publish it on NAME, as ros2 bag '
+                        'play '
                         '--remaps does (repeatable); e.g. /servo/out/state:=joint_states')
     p.add_argument('--joint-states-topic', metavar='/RECORDED',
-                   help='the recorded sensor_msgs/msg/JointState topic to play as the joint states, '
-                        'published on joint_states (or where --remap says); other JointState topics '
+                   help='the recorded sensor_msgs/msg/JointState topic to play as the joint '
+                        'states, '
+                        'published on joint_states (or where --remap says); other JointState '
+                        'topics '
                         'are then skipped')
     p.add_argument('--rename', action='append', default=[], metavar='FROM:=TO',
-                   help="rename a recorded joint name to the hand's (repeatable), e.g. q0:=finger0_joint1")
+                   help="rename a recorded joint name to the hand's (repeatable), e.g. "
+                        'q0:=finger0_joint1')
     p.add_argument('--rename-file', metavar='FILE.yaml',
                    help="a YAML file of renames, one 'recorded_name: hand_joint_name' per line "
                         '(--rename items override its entries)')
     p.add_argument('--joint-prefix', metavar='STRIP:=ADD',
-                   help='replace the prefix STRIP of recorded joint names by ADD: right_hand_:= strips '
-                        'right_hand_, :=left_ adds left_ (names in the rename table are left alone)')
+                   help='replace the prefix STRIP of recorded joint names by ADD: right_hand_:= '
+                        'strips '
+                        'right_hand_, :=left_ adds left_ (names in the rename table are left '
+                        'alone)')
     p.add_argument('--wait-for-subscriber', type=float, default=5.0, metavar='S',
                    help='wait up to S seconds for a joint_states subscriber first (default 5)')
     p.add_argument('--report-wait', type=float, default=3.0, metavar='S',
                    help="wait up to S seconds after the end for the nodes' /diagnostics, for the "
                         'report (default 3; 0: report what has arrived)')
     p.add_argument('--keep-object-pose', action='store_true',
-                   help="leave the receiving node's object where the bag's last object_pose put it "
-                        '(default: put it back to its object_position/object_orientation parameters)')
+                   help="leave the receiving node's object where the bag's last object_pose put "
+                        'it '
+                        '(default: put it back to its object_position/object_orientation '
+                        'parameters)')
     p.add_argument('--quiet', action='store_true', help='no report, no verdict lines')
     p.set_defaults(func=cmd_replay)
 
@@ -1004,7 +1076,8 @@ def cmd_replay(args) -> int:
         for opt in ('wait_for_subscriber', 'report_wait'):
             value = getattr(args, opt)
             if not (math.isfinite(value) and value >= 0):
-                raise BagError(f"--{opt.replace('_', '-')} must be a finite number >= 0, got {value}")
+                raise BagError(f"--{opt.replace('_', '-')} must be a finite number >= 0, got "
+                               f'{value}')
         try:
             names = names_from_args(args)
         except JointNameError as exc:
@@ -1026,7 +1099,8 @@ def cmd_replay(args) -> int:
     node = rclpy.create_node('cage_replay', context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    spinner = threading.Thread(target=spin_executor, args=(executor, context), name='cage_replay_executor',
+    spinner = threading.Thread(target=spin_executor, args=(executor, context),
+                               name='cage_replay_executor',
                                daemon=True)
     spinner.start()
     if not args.quiet:
@@ -1090,7 +1164,8 @@ def cmd_replay(args) -> int:
             print(line, file=sys.stderr)
         stats = report.stats
         counts = ', '.join(f'{topic}: {n}' for topic, n in stats.published.items())
-        print(f'played {stats.total} messages ({counts}) in {stats.wall_time:.2f} s', file=sys.stderr)
+        print(f'played {stats.total} messages ({counts}) in {stats.wall_time:.2f} s',
+              file=sys.stderr)
     if report.error:
         print(f'cage-ros replay: error: {report.error}', file=sys.stderr)
         return 2

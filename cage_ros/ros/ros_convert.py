@@ -95,10 +95,12 @@ def mesh_from_msg(mesh, what: str = 'object_mesh') -> tuple[ObjectShape, MeshRep
     if n_tri == 0:
         raise ShapeError(f'{what} has no triangles')
     if n_tri > MAX_MESH_TRIANGLES:
-        raise ShapeError(f'{what} has {n_tri} triangles; at most {MAX_MESH_TRIANGLES} are supported '
+        raise ShapeError(f'{what} has {n_tri} triangles; at most {MAX_MESH_TRIANGLES} are '
+                         'supported '
                          '(simplify it first)')
     if n_vert > MAX_MESH_VERTICES:
-        raise ShapeError(f'{what} has {n_vert} vertices; at most {MAX_MESH_VERTICES} are supported '
+        raise ShapeError(f'{what} has {n_vert} vertices; at most {MAX_MESH_VERTICES} are '
+                         'supported '
                          '(simplify it first)')
     vertices, faces = mesh_to_arrays(mesh)
     obj, report = from_indexed_mesh(vertices, faces, source=what)
@@ -111,7 +113,8 @@ def mesh_from_msg(mesh, what: str = 'object_mesh') -> tuple[ObjectShape, MeshRep
 def mesh_to_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     """``shape_msgs/Mesh`` → ``(vertices (V, 3) float, triangles (T, 3) int64)``, unchecked."""
     vertices = np.array([(p.x, p.y, p.z) for p in mesh.vertices], dtype=float).reshape(-1, 3)
-    faces = np.array([tuple(t.vertex_indices) for t in mesh.triangles], dtype=np.int64).reshape(-1, 3)
+    faces = np.array([tuple(t.vertex_indices) for t in mesh.triangles],
+                     dtype=np.int64).reshape(-1, 3)
     return vertices, faces
 
 
@@ -228,7 +231,8 @@ def _colour(rgba) -> ColorRGBA:
 
 
 def _points(xyz: np.ndarray) -> list[Point]:
-    return [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in np.asarray(xyz, float).reshape(-1, 3)]
+    return [Point(x=float(x), y=float(y),
+                  z=float(z)) for x, y, z in np.asarray(xyz, float).reshape(-1, 3)]
 
 
 def convex_triangles(vertices: np.ndarray) -> np.ndarray:
@@ -371,7 +375,8 @@ def escape_path_outlines(obj: ObjectShape, path, count: int = PATH_OUTLINES) -> 
     out = []
     for k in picks:
         position, quaternion = path[k]
-        out.append(edges @ quat_to_matrix(np.asarray(quaternion, float)).T + np.asarray(position, float))
+        out.append(edges @ quat_to_matrix(np.asarray(quaternion,
+                                                     float)).T + np.asarray(position, float))
     return np.concatenate(out)
 
 

@@ -69,11 +69,13 @@ def publish_posture(positions: dict[str, float], topic: str = DEFAULT_JOINT_STAT
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(f'cage_ros_pose_{os.getpid()}', context=context)
     try:
-        pub = node.create_publisher(JointState, topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        pub = node.create_publisher(JointState, topic,
+                                    QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         deadline = time.monotonic() + wait
         while pub.get_subscription_count() == 0:
             if time.monotonic() > deadline:
-                raise TopicError(f'no subscriber on {topic} within {wait:g} s (is cage_node running, '
+                raise TopicError(f'no subscriber on {topic} within {wait:g} s (is cage_node '
+                                 'running, '
                                  'in the same ROS_DOMAIN_ID?)')
             time.sleep(0.05)
         log(f'publishing {len(positions)} joint positions on {topic} '
@@ -95,7 +97,8 @@ def publish_posture(positions: dict[str, float], topic: str = DEFAULT_JOINT_STAT
         rclpy.try_shutdown(context=context)
 
 
-def wait_verdicts(topic: str = DEFAULT_VERDICT, count: int = 1, timeout: float = 10.0, on_message=None):
+def wait_verdicts(topic: str = DEFAULT_VERDICT, count: int = 1, timeout: float = 10.0,
+                  on_message=None):
     """Receive ``count`` messages (0: until interrupted) of ``topic`` (a CageVerdict) with the
     node's latest-state QoS; calls ``on_message(msg)`` for each.  Raises :class:`TopicError`
     when none arrives within ``timeout`` s."""
@@ -124,7 +127,8 @@ def wait_verdicts(topic: str = DEFAULT_VERDICT, count: int = 1, timeout: float =
         deadline = time.monotonic() + timeout
         while count == 0 or len(got) < count:
             if not got and time.monotonic() > deadline:
-                raise TopicError(f'no verdict on {topic} within {timeout:g} s (is cage_node running, '
+                raise TopicError(f'no verdict on {topic} within {timeout:g} s (is cage_node '
+                                 'running, '
                                  'in the same ROS_DOMAIN_ID?)')
             executor.spin_once(timeout_sec=0.1)
         return got
@@ -140,7 +144,8 @@ def verdict_yaml(msg) -> str:
     from .ros_convert import verdict_name
 
     text = message_to_yaml(msg)
-    return text.replace(f'\nverdict: {msg.verdict}\n', f'\nverdict: {msg.verdict}  # {verdict_name(msg.verdict)}\n', 1)
+    return text.replace(f'\nverdict: {msg.verdict}\n',
+                        f'\nverdict: {msg.verdict}  # {verdict_name(msg.verdict)}\n', 1)
 
 
 # ----------------------------------------------------------------------------- the commands
@@ -151,26 +156,33 @@ def add_parsers(subparsers) -> None:
     p = subparsers.add_parser(
         'pose', help='publish a posture of the paper hand on joint_states',
         description='Publish a ready sensor_msgs/JointState of the paper hand (all 32 joints) on '
-                    "joint_states, reliable, stamped now. paper-closed: the paper's 50/40/40/40 deg "
+                    "joint_states, reliable, stamped now. paper-closed: the paper's 50/40/40/40 "
+                    'deg '
                     '(cages the 0.020 m cube); paper-half: half of it; paper-open: all 0.')
     p.add_argument('name', choices=list(POSTURES), help='the posture')
     p.add_argument('--topic', default=DEFAULT_JOINT_STATES, help=f'default {DEFAULT_JOINT_STATES}')
     p.add_argument('--rate', type=float, default=10.0, help='messages per second (default 10)')
     p.add_argument('--duration', type=float, default=1.0,
-                   help='seconds to publish (default 1; 0: until Ctrl-C, like joint_state_publisher)')
-    p.add_argument('--wait', type=float, default=10.0, help='seconds to wait for a subscriber (default 10)')
+                   help='seconds to publish (default 1; 0: until Ctrl-C, like '
+                        'joint_state_publisher)')
+    p.add_argument('--wait', type=float, default=10.0,
+                   help='seconds to wait for a subscriber (default 10)')
     p.add_argument('--yaml', action='store_true',
                    help='print the message as YAML for `ros2 topic pub` instead of publishing it')
     p.set_defaults(func=cmd_pose)
     p = subparsers.add_parser(
         'verdict', help="print cage_node's latest verdict (reliable, transient local)",
-        description='Print the latest CageVerdict as YAML. The node publishes it reliable + transient '
-                    'local (depth 1), and this subscribes the same way, so the latched verdict arrives at '
+        description='Print the latest CageVerdict as YAML. The node publishes it reliable + '
+                    'transient '
+                    'local (depth 1), and this subscribes the same way, so the latched verdict '
+                    'arrives at '
                     'once (with ros2: ros2 topic echo --once --qos-durability transient_local '
                     '--qos-reliability reliable /cage_node/verdict).')
     p.add_argument('topic', nargs='?', default=DEFAULT_VERDICT, help=f'default {DEFAULT_VERDICT}')
-    p.add_argument('--follow', action='store_true', help='keep printing each new verdict until Ctrl-C')
-    p.add_argument('--timeout', type=float, default=10.0, help='seconds to wait for a verdict (default 10)')
+    p.add_argument('--follow', action='store_true',
+                   help='keep printing each new verdict until Ctrl-C')
+    p.add_argument('--timeout', type=float, default=10.0,
+                   help='seconds to wait for a verdict (default 10)')
     p.set_defaults(func=cmd_verdict)
 
 
@@ -181,7 +193,8 @@ def cmd_pose(args) -> int:
     if args.yaml:
         print(joint_state_yaml(positions))
         return 0
-    for flag, value, ok in (('--rate', args.rate, args.rate > 0), ('--duration', args.duration, args.duration >= 0),
+    for flag, value, ok in (('--rate', args.rate, args.rate > 0),
+                            ('--duration', args.duration, args.duration >= 0),
                             ('--wait', args.wait, args.wait >= 0)):
         if not (math.isfinite(value) and ok):
             print(f'cage-ros pose: error: {flag} must be a finite number '
@@ -205,7 +218,8 @@ def cmd_verdict(args) -> int:
     from .replay import ensure_local_dds
 
     if not (math.isfinite(args.timeout) and args.timeout > 0):
-        print(f'cage-ros verdict: error: --timeout must be a finite number > 0, got {args.timeout}',
+        print('cage-ros verdict: error: --timeout must be a finite number > 0, got '
+              f'{args.timeout}',
               file=sys.stderr)
         return 2
     ensure_local_dds()

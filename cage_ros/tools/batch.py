@@ -61,8 +61,10 @@ def _schema():
     import pyarrow as pa
 
     return pa.schema([
-        ('id', pa.string()), ('row', pa.int64()), ('verdict', pa.string()), ('certified', pa.bool_()),
-        ('free_components', pa.int64()), ('caged_volume', pa.float64()), ('compute_time', pa.float64()),
+        ('id', pa.string()), ('row', pa.int64()), ('verdict', pa.string()),
+        ('certified', pa.bool_()),
+        ('free_components', pa.int64()), ('caged_volume', pa.float64()),
+        ('compute_time', pa.float64()),
         ('orientations_evaluated', pa.int64()), ('escape_path_length', pa.float64()),
         ('escape_path_poses', pa.int64()), ('detail', pa.string()),
     ])
@@ -119,12 +121,14 @@ class BatchRecord:
     @classmethod
     def of(cls, row: BatchRow, r: CheckResult) -> 'BatchRecord':
         return cls(row.id, row.row, r.verdict.name, r.certified, r.free_components, r.caged_volume,
-                   r.compute_time, r.orientations_evaluated, r.escape_path_length, len(r.escape_path),
+                   r.compute_time, r.orientations_evaluated, r.escape_path_length,
+                   len(r.escape_path),
                    r.detail)
 
     @classmethod
     def failed(cls, row: BatchRow, reason: str, seconds: float = 0.0) -> 'BatchRecord':
-        return cls(row.id, row.row, 'UNKNOWN', False, 0, 0.0, seconds, 0, 0.0, 0, _one_line(reason))
+        return cls(row.id, row.row, 'UNKNOWN', False, 0, 0.0, seconds, 0, 0.0, 0,
+                   _one_line(reason))
 
 
 def _one_line(text, limit: int = 1000) -> str:
@@ -164,7 +168,8 @@ def scene_of(job: BatchJob, row: BatchRow) -> dict:
         data['mode'] = job.mode
     if job.orientations is not None:
         grid = data.get('grid') or {}
-        data['grid'] = {**grid, 'orientations': job.orientations} if isinstance(grid, dict) else grid
+        data['grid'] = {**grid,
+                        'orientations': job.orientations} if isinstance(grid, dict) else grid
     return data
 
 
@@ -285,7 +290,8 @@ def table_columns(path: Path, fmt: str) -> list[str]:
         try:
             return list(pq.ParquetFile(path).schema_arrow.names)
         except Exception as exc:  # noqa: BLE001 - pyarrow's errors for a file that is not Parquet
-            raise BatchError(f'{path}: not a readable Parquet file: {_one_line(exc, 200)}') from None
+            raise BatchError(f'{path}: not a readable Parquet file: '
+                             f'{_one_line(exc, 200)}') from None
     try:
         with open(path, newline='', encoding='utf-8') as fh:
             header = next(csv.reader(fh), None)
@@ -301,14 +307,18 @@ def check_columns(path: Path, names: list[str], joint_names: Iterable[str]) -> N
     known = set(joint_names) | {'id'} | set(POSITION_COLUMNS) | set(ORIENTATION_COLUMNS)
     unknown = [c for c in names if c not in known]
     if unknown:
-        shown = ', '.join(unknown[:8]) + (f', … ({len(unknown)} in all)' if len(unknown) > 8 else '')
+        shown = ', '.join(unknown[:8]) + (
+            f', … ({len(unknown)} in all)' if len(unknown) > 8 else ''
+        )
         raise BatchError(f"{path.name}: unknown column(s) {shown}: a column is 'id', one of "
-                         f"{' '.join(POSITION_COLUMNS + ORIENTATION_COLUMNS)} or a joint of the hand")
+                         f"{' '.join(POSITION_COLUMNS + ORIENTATION_COLUMNS)} or a joint of the "
+                         'hand')
     if len(set(names)) != len(names):
         raise BatchError(f'{path.name}: a column name appears twice')
 
 
-def _table_rows(path: Path, fmt: str, base: dict, joint_names: Iterable[str]) -> Iterator[BatchRow]:
+def _table_rows(path: Path, fmt: str, base: dict,
+                joint_names: Iterable[str]) -> Iterator[BatchRow]:
     """The rows of a CSV / Parquet query table as :class:`BatchRow` (streamed; the columns
     were checked by :func:`check_columns`)."""
     import pyarrow as pa
@@ -326,7 +336,8 @@ def _table_rows(path: Path, fmt: str, base: dict, joint_names: Iterable[str]) ->
         except StopIteration:
             return
         except (pa.ArrowException, OSError) as exc:
-            raise BatchError(f'{path.name}: cannot read the rows after row {n}: {_one_line(exc, 300)}') from None
+            raise BatchError(f'{path.name}: cannot read the rows after row {n}: '
+                             f'{_one_line(exc, 300)}') from None
         names = batch.schema.names
         cols = {name: batch.column(name).to_pylist() for name in names}
         ids = cols.pop('id', None)
@@ -352,7 +363,8 @@ def _table_rows(path: Path, fmt: str, base: dict, joint_names: Iterable[str]) ->
                     if v is not None:
                         orientation[i] = v
                 yield BatchRow(rid, n, {'joints': joints,
-                                        'pose': {'position': position, 'orientation': orientation}})
+                                        'pose': {'position': position,
+                                                 'orientation': orientation}})
             except ValueError as exc:
                 yield BatchRow(rid, n, error=str(exc))
             n += 1
@@ -373,7 +385,8 @@ def _jsonl_rows(path: Path) -> Iterator[BatchRow]:
                 yield BatchRow(rid, n, error=f'line {n + 1} is not JSON: {exc}')
                 continue
             if not isinstance(data, dict):
-                yield BatchRow(rid, n, error=f'line {n + 1} is not a JSON object (a scene mapping)')
+                yield BatchRow(rid, n,
+                               error=f'line {n + 1} is not a JSON object (a scene mapping)')
                 continue
             if 'id' in data:
                 rid = str(data.pop('id'))
@@ -389,7 +402,8 @@ def _absolute_paths(data: dict, base_dir: Path) -> dict:
     if isinstance(hand, str) and hand != 'paper' and not Path(hand).is_absolute():
         data['hand'] = str(base_dir / hand)
     obj = data.get('object')
-    if isinstance(obj, dict) and isinstance(obj.get('file'), str) and not Path(obj['file']).is_absolute():
+    if isinstance(obj, dict) and isinstance(obj.get('file'),
+                                            str) and not Path(obj['file']).is_absolute():
         data['object'] = {**obj, 'file': str(base_dir / obj['file'])}
     names = data.get('joint_names')
     if (isinstance(names, dict) and isinstance(names.get('renames_file'), str)
@@ -397,8 +411,10 @@ def _absolute_paths(data: dict, base_dir: Path) -> dict:
         data['joint_names'] = {**names, 'renames_file': str(base_dir / names['renames_file'])}
     packages = data.get('packages')
     if isinstance(packages, dict):
-        data['packages'] = {k: str(base_dir / v) if isinstance(v, str) and not Path(v).is_absolute() else v
-                            for k, v in packages.items()}
+        data['packages'] = {
+            k: str(base_dir / v) if isinstance(v, str) and not Path(v).is_absolute() else v
+            for k, v in packages.items()
+        }
     return data
 
 
@@ -441,7 +457,8 @@ class ResultWriter:
         self.written = 0
         self._writer = None
         if self.path.exists() and not resume:
-            raise BatchError(f'output {self.path} exists: pass --resume to continue it, or remove it')
+            raise BatchError(f'output {self.path} exists: pass --resume to continue it, or remove '
+                             'it')
         if not self.path.parent.is_dir():
             raise BatchError(f'output folder {self.path.parent} does not exist')
         self._open()
@@ -608,7 +625,8 @@ class DaskRunner:
         try:
             self.client = Client(address, timeout=timeout, set_as_default=False)
         except (OSError, TimeoutError) as exc:
-            raise BatchError(f'cannot reach the Dask scheduler at {address}: {_one_line(exc, 200)}') from None
+            raise BatchError(f'cannot reach the Dask scheduler at {address}: '
+                             f'{_one_line(exc, 200)}') from None
         self.address = address
 
     def describe(self) -> str:
@@ -625,16 +643,21 @@ class DaskRunner:
         it = iter(chunks)
         try:
             while True:
-                window = max(4, 3 * sum(self.client.nthreads().values()))  # workers may come and go
+                window = max(4,
+                             3 * sum(self.client.nthreads().values()))  # workers may come and go
                 for chunk in islice(it, max(0, window - len(pending))):
-                    pending.append((chunk, self.client.submit(check_rows_in_worker, job, chunk, pure=False)))
+                    pending.append((chunk,
+                                    self.client.submit(check_rows_in_worker, job, chunk,
+                                                       pure=False)))
                 if not pending:
                     return
                 chunk, future = pending.popleft()
                 try:
                     yield future.result()
                 except KilledWorker as exc:
-                    yield [BatchRecord.failed(r, f"the cluster lost this row's worker too often: {exc}")
+                    yield [BatchRecord.failed(r,
+                                              "the cluster lost this row's worker too often: "
+                                              f'{exc}')
                            for r in chunk]
                 finally:
                     future.release()
@@ -667,7 +690,8 @@ class BatchSummary:
     def line(self) -> str:
         counts = ', '.join(f'{k} {v}' for k, v in sorted(self.counts.items()))
         kept = f' ({self.kept} kept from the earlier run)' if self.kept else ''
-        return (f'{self.checked} rows checked in {self.seconds:.1f} s ({self.rate:.1f} rows/s){kept}: '
+        return (f'{self.checked} rows checked in {self.seconds:.1f} s ({self.rate:.1f} '
+                f'rows/s){kept}: '
                 f"{counts or 'nothing to do'} -> {self.output}")
 
 
@@ -686,7 +710,8 @@ def load_job(queries: Path, scene: Path | None, time_budget: float, mode: str | 
         base = _absolute_paths(s.raw, s.source.parent.resolve())
         hand = s.hand
     elif fmt != 'jsonl':
-        raise BatchError('a CSV or Parquet query table needs --scene BASE.yaml (hand, object, grid, mode)')
+        raise BatchError('a CSV or Parquet query table needs --scene BASE.yaml (hand, object, '
+                         'grid, mode)')
     if not (math.isfinite(time_budget) and time_budget > 0):
         raise BatchError(f'--time-budget must be a number of seconds > 0, got {time_budget}')
     if mode is not None and mode not in ('nominal', 'certified'):
@@ -695,12 +720,15 @@ def load_job(queries: Path, scene: Path | None, time_budget: float, mode: str | 
         from ..engine.orientations import VALID_SIZES
 
         if orientations not in VALID_SIZES:
-            raise SceneError(f'--orientations must be one of {list(VALID_SIZES)}, got {orientations}')
+            raise SceneError(f'--orientations must be one of {list(VALID_SIZES)}, got '
+                             f'{orientations}')
     if fmt == 'jsonl':
-        job = BatchJob(base, str(queries.resolve().parent), time_budget, memory_budget, mode, orientations)
+        job = BatchJob(base, str(queries.resolve().parent), time_budget, memory_budget, mode,
+                       orientations)
         rows = _jsonl_rows(queries)
     else:
-        job = BatchJob(base, str(scene.resolve().parent), time_budget, memory_budget, mode, orientations)
+        job = BatchJob(base, str(scene.resolve().parent), time_budget, memory_budget, mode,
+                       orientations)
         check_columns(queries, table_columns(queries, fmt), hand.joint_names)
         rows = _table_rows(queries, fmt, base, hand.joint_names)
     return job, rows
@@ -721,7 +749,8 @@ def run_batch(queries: str | Path, output: str | Path, *, scene: str | Path | No
     """
     queries, output = Path(queries), Path(output)
     t0 = time.perf_counter()
-    job, rows = load_job(queries, None if scene is None else Path(scene), time_budget, mode, orientations)
+    job, rows = load_job(queries, None if scene is None else Path(scene), time_budget, mode,
+                         orientations)
     fmt = output_format(output, output_format_name)
     if output.resolve() == queries.resolve():
         raise BatchError('the output must not be the query table')
@@ -739,7 +768,9 @@ def run_batch(queries: str | Path, output: str | Path, *, scene: str | Path | No
         old_term = signal.signal(signal.SIGTERM, _term)
     try:
         runner = DaskRunner(cluster) if cluster else LocalRunner(workers)
-        for records in runner.map(job, chunked((r for r in rows if r.id not in writer.done), max(1, int(chunk_size)))):
+        for records in runner.map(job,
+                                  chunked((r for r in rows if r.id not in writer.done),
+                                          max(1, int(chunk_size)))):
             writer.write(records)
             for r in records:
                 counts[r.verdict] = counts.get(r.verdict, 0) + 1
@@ -757,26 +788,40 @@ def run_batch(queries: str | Path, output: str | Path, *, scene: str | Path | No
                 runner.close(interrupted)
             if old_term is not None:
                 signal.signal(signal.SIGTERM, old_term)
-    return BatchSummary(output, bar.done, writer.kept, counts, time.perf_counter() - t0, interrupted)
+    return BatchSummary(output, bar.done, writer.kept, counts, time.perf_counter() - t0,
+                        interrupted)
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser('batch', help='check a table of queries (CSV, Parquet, JSON Lines) against a base scene',
+    p = sub.add_parser('batch',
+                       help='check a table of queries (CSV, Parquet, JSON Lines) against a base '
+                            'scene',
                        description='Check every row of a query table against a base scene; '
-                                   'writes one output row per input row (see the README: Batch screening).')
-    p.add_argument('queries', help='query table: .csv or .parquet (joint columns, x y z qx qy qz qw, id), '
-                                   'or .jsonl (one scene mapping per line)')
-    p.add_argument('--scene', help='base scene YAML (hand, object, pose, grid, mode); required for CSV/Parquet')
+                                   'writes one output row per input row (see the README: Batch '
+                                   'screening).')
+    p.add_argument('queries',
+                   help='query table: .csv or .parquet (joint columns, x y z qx qy qz qw, id), '
+                        'or .jsonl (one scene mapping per line)')
+    p.add_argument('--scene',
+                   help='base scene YAML (hand, object, pose, grid, mode); required for '
+                        'CSV/Parquet')
     p.add_argument('-o', '--output', help='output table (default: QUERIES with .cage.parquet)')
-    p.add_argument('--format', choices=('parquet', 'csv'), help='output format (default: from -o, else parquet)')
-    p.add_argument('--resume', action='store_true', help='keep the rows already in the output, check the rest')
-    p.add_argument('--cluster', metavar='ADDRESS', help='a Dask scheduler, e.g. tcp://head:8786 (default: this machine)')
-    p.add_argument('--workers', type=int, help='local worker processes (default: CAGE_ROS_WORKERS or the CPUs, at most 4)')
+    p.add_argument('--format', choices=('parquet', 'csv'),
+                   help='output format (default: from -o, else parquet)')
+    p.add_argument('--resume', action='store_true',
+                   help='keep the rows already in the output, check the rest')
+    p.add_argument('--cluster', metavar='ADDRESS',
+                   help='a Dask scheduler, e.g. tcp://head:8786 (default: this machine)')
+    p.add_argument('--workers', type=int,
+                   help='local worker processes (default: CAGE_ROS_WORKERS or the CPUs, at most '
+                        '4)')
     p.add_argument('--chunk-size', type=int, default=4, help='rows per task (default 4)')
     p.add_argument('--time-budget', type=float, default=DEFAULT_BATCH_TIME_BUDGET,
-                   help=f'seconds one certified row may take (default {DEFAULT_BATCH_TIME_BUDGET})')
+                   help='seconds one certified row may take (default '
+                        f'{DEFAULT_BATCH_TIME_BUDGET})')
     p.add_argument('--mode', choices=('nominal', 'certified'), help="override the scenes' mode")
-    p.add_argument('--orientations', type=int, help='override grid.orientations (72, 576, 4608, 36864)')
+    p.add_argument('--orientations', type=int,
+                   help='override grid.orientations (72, 576, 4608, 36864)')
     p.add_argument('--progress', action=argparse_bool(), default=None,
                    help='progress on stderr (default: when stderr is a terminal)')
     p.set_defaults(func=cmd_batch)

@@ -31,12 +31,15 @@ def format_result(result, scene=None) -> str:
     cert = 'certified' if result.certified else 'not certified'
     lines = [f'verdict: {result.verdict.name} ({cert}, {result.mode} mode)']
     if scene is not None:
-        lines.append(f'object: {scene.obj.source} at {[round(float(v), 6) for v in scene.position]} m')
+        lines.append(f'object: {scene.obj.source} at '
+                     f'{[round(float(v), 6) for v in scene.position]} m')
     lines.append(f'free components: {result.free_components}')
     if result.caged_volume:
         lines.append(f'caged volume: {result.caged_volume:.3e} m^3')
-    lines.append(f'orientations: {result.orientation_samples} samples, {result.orientations_evaluated} '
-                 f'evaluated (covering radius {result.covering_radius * 57.29577951308232:.2f} deg)')
+    lines.append(f'orientations: {result.orientation_samples} samples, '
+                 f'{result.orientations_evaluated} '
+                 f'evaluated (covering radius {result.covering_radius * 57.29577951308232:.2f} '
+                 'deg)')
     lines.append(f'voxels: {result.voxel_size:g} m in a {result.box_size:g} m box')
     if result.escape_path:
         lines.append(f'escape path: {len(result.escape_path)} poses')
@@ -49,9 +52,11 @@ def format_result(result, scene=None) -> str:
 def cmd_check(args) -> int:
     from ..model.description import options_from_args
 
-    progress = Progress(f'checking {Path(args.scene).name}', enabled=None if not args.quiet else False)
+    progress = Progress(f'checking {Path(args.scene).name}',
+                        enabled=None if not args.quiet else False)
     try:
-        scene, result = run_scene(args.scene, args.mode, args.orientations, progress, options_from_args(args))
+        scene, result = run_scene(args.scene, args.mode, args.orientations, progress,
+                                  options_from_args(args))
     finally:
         progress.close()
     if args.json:
@@ -90,15 +95,19 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest='command', required=True)
     p = sub.add_parser('check', help='answer the caging query in a scene file')
     p.add_argument('scene', help='scene YAML file (see README: scene file schema)')
-    p.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
+    p.add_argument('--json', action='store_true',
+                   help='print one JSON object instead of a summary')
     p.add_argument('--mode', choices=('nominal', 'certified'), help="override the scene's mode")
-    p.add_argument('--orientations', type=int, help='override grid.orientations (72, 576, 4608, 36864)')
+    p.add_argument('--orientations', type=int,
+                   help='override grid.orientations (72, 576, 4608, 36864)')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     from ..model.description import add_arguments
 
     add_arguments(p)  # --package NAME=DIR, --xacro-arg NAME:=VALUE
     p.set_defaults(func=cmd_check)
-    p = sub.add_parser('demo', help="run the paper's two cubes (and the live node demo when ROS is present)")
+    p = sub.add_parser('demo',
+                       help="run the paper's two cubes (and the live node demo when ROS is "
+                            'present)')
     p.set_defaults(func=cmd_demo)
     # --- ROS subcommands (issue 4): `call` (cage_ros/ros/call_cli.py), `replay` (cage_ros/ros/replay.py) ---
     from ..ros import call_cli, replay
@@ -151,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SceneError, QueryError, HandError, ShapeError, BagError, BatchError, DescriptionError) as exc:
+    except (SceneError, QueryError, HandError, ShapeError, BagError, BatchError,
+            DescriptionError) as exc:
         print(f'cage-ros {args.command}: error: {one_line(exc)}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:

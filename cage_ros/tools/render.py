@@ -30,7 +30,8 @@ OBJECT_COLOUR = '#d62728'
 CAGED_COLOUR = '#2ca02c'
 PATH_COLOUR = '#ff7f0e'
 #: the viewpoints of the overview picture: (title, kind, axes) — kind '3d' or a 2-D projection
-VIEWS = (('perspective', '3d', None), ('top view (x-y)', '2d', (0, 1)), ('side view (x-z)', '2d', (0, 2)))
+VIEWS = (('perspective', '3d', None), ('top view (x-y)', '2d', (0, 1)),
+         ('side view (x-z)', '2d', (0, 2)))
 
 
 class RenderError(CageError, ValueError):
@@ -154,13 +155,16 @@ def _draw_spheres(ax, spheres, dims) -> None:
         c, rad = sph[:3] * MM, sph[3] * MM
         if dims is None:
             u, v = np.mgrid[0:2 * np.pi:12j, 0:np.pi:7j]
-            ax.plot_wireframe(c[0] + rad * np.cos(u) * np.sin(v), c[1] + rad * np.sin(u) * np.sin(v),
+            ax.plot_wireframe(c[0] + rad * np.cos(u) * np.sin(v),
+                              c[1] + rad * np.sin(u) * np.sin(v),
                               c[2] + rad * np.cos(v), color=HAND_COLOUR, linewidth=0.4)
         else:
-            ax.add_patch(mpatches.Circle((c[dims[0]], c[dims[1]]), rad, fill=False, color=HAND_COLOUR))
+            ax.add_patch(mpatches.Circle((c[dims[0]], c[dims[1]]), rad, fill=False,
+                                         color=HAND_COLOUR))
 
 
-def render_scene(scene, result, out: str | Path, *, dpi: int = 110, max_points: int = 20000) -> Path:
+def render_scene(scene, result, out: str | Path, *, dpi: int = 110,
+                 max_points: int = 20000) -> Path:
     """Write the overview PNG of ``(scene, result)`` (from :func:`cage_ros.tools.common.run_scene`)."""
     import matplotlib
 
@@ -170,7 +174,8 @@ def render_scene(scene, result, out: str | Path, *, dpi: int = 110, max_points: 
     hand = scene.geometry()
     lines, solids = hand_segments(hand)
     obj_edges = object_edges(scene.obj, scene.position, scene.orientation)
-    caged = None if result.caged_voxels is None else np.asarray(result.caged_voxels, float).reshape(-1, 3)
+    caged = None if result.caged_voxels is None else np.asarray(result.caged_voxels,
+                                                                float).reshape(-1, 3)
     if caged is not None and len(caged) > max_points:  # evenly subsampled, like the markers
         caged = caged[np.linspace(0, len(caged) - 1, max_points).astype(int)]
     path = list(result.escape_path or [])
@@ -204,9 +209,11 @@ def render_scene(scene, result, out: str | Path, *, dpi: int = 110, max_points: 
             c = caged * MM
             if dims is None:
                 ax.scatter(c[:, 0], c[:, 1], c[:, 2], s=2, color=CAGED_COLOUR, alpha=0.15,
-                           depthshade=False, label=f'caged region ({len(result.caged_voxels)} voxels)')
+                           depthshade=False,
+                           label=f'caged region ({len(result.caged_voxels)} voxels)')
             else:
-                ax.scatter(c[:, dims[0]], c[:, dims[1]], s=9, color=CAGED_COLOUR, alpha=0.06, marker='s',
+                ax.scatter(c[:, dims[0]], c[:, dims[1]], s=9, color=CAGED_COLOUR, alpha=0.06,
+                           marker='s',
                            linewidths=0, label=f'caged region ({len(result.caged_voxels)} voxels)')
         _draw_edges(ax, obj_edges, dims, color=OBJECT_COLOUR, linewidth=1.6, label='object')
         for g in ghosts:
@@ -214,10 +221,12 @@ def render_scene(scene, result, out: str | Path, *, dpi: int = 110, max_points: 
         if len(path_points):
             p = path_points * MM
             if dims is None:
-                ax.plot(p[:, 0], p[:, 1], p[:, 2], '-o', color=PATH_COLOUR, markersize=3, linewidth=2,
+                ax.plot(p[:, 0], p[:, 1], p[:, 2], '-o', color=PATH_COLOUR, markersize=3,
+                        linewidth=2,
                         label=f'escape path ({len(path)} poses)')
             else:
-                ax.plot(p[:, dims[0]], p[:, dims[1]], '-o', color=PATH_COLOUR, markersize=3, linewidth=2,
+                ax.plot(p[:, dims[0]], p[:, dims[1]], '-o', color=PATH_COLOUR, markersize=3,
+                        linewidth=2,
                         label=f'escape path ({len(path)} poses)')
         names = 'xyz'
         if dims is None:
@@ -306,7 +315,8 @@ def slice_labels(scene, z: float):
     start_label = None if start is None else int(labels[start])
     start_escapes = False
     if start_label:
-        faces = (labels[0], labels[-1], labels[:, 0], labels[:, -1], labels[:, :, 0], labels[:, :, -1])
+        faces = (labels[0], labels[-1], labels[:, 0], labels[:, -1], labels[:, :, 0],
+                 labels[:, :, -1])
         start_escapes = any(bool(np.any(f == start_label)) for f in faces)
     return grid, blocked[:, :, k], labels[:, :, k], k, start_label, start_escapes
 
@@ -339,7 +349,8 @@ def render_slice(scene, result, z: float, out: str | Path, *, dpi: int = 110) ->
     _draw_edges(ax, lines, (0, 1), color='black', linewidth=0.8, alpha=0.5)
     _draw_edges(ax, object_edges(scene.obj, scene.position, scene.orientation), (0, 1),
                 color=OBJECT_COLOUR, linewidth=1.0, linestyle='--')
-    ax.plot(scene.position[0] * MM, scene.position[1] * MM, '*', color='white', markeredgecolor='black',
+    ax.plot(scene.position[0] * MM, scene.position[1] * MM, '*', color='white',
+            markeredgecolor='black',
             markersize=14, label='start position')
     zc = grid.axis_centres(2)[k]
     if start_label is None:
@@ -387,7 +398,8 @@ def cmd_render(args) -> int:
     out = Path(args.output)
     if not out.parent.is_dir():
         raise SceneError(f'output directory does not exist: {out.parent}')
-    progress = Progress(f'checking {Path(args.scene).name}', enabled=None if not args.quiet else False)
+    progress = Progress(f'checking {Path(args.scene).name}',
+                        enabled=None if not args.quiet else False)
     try:
         scene, result = run_scene(args.scene, args.mode, args.orientations, progress,
                                   options_from_args(args))
@@ -407,12 +419,16 @@ def cmd_render(args) -> int:
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register ``cage-ros render`` on the subparsers ``sub`` of :func:`cage_ros.tools.cli.build_parser`."""
-    p = sub.add_parser('render', help='draw the hand, the object, the caged region and the escape path to a PNG')
+    p = sub.add_parser('render',
+                       help='draw the hand, the object, the caged region and the escape path to a '
+                            'PNG')
     p.add_argument('scene', help='scene YAML file (see README: scene file schema)')
     p.add_argument('-o', '--output', required=True, help='the PNG to write')
     p.add_argument('--mode', choices=('nominal', 'certified'), help="override the scene's mode")
-    p.add_argument('--orientations', type=int, help='override grid.orientations (72, 576, 4608, 36864)')
-    p.add_argument('--slice', metavar='z=Z', help='instead: a 2-D cut at height Z (metres) through the start '
+    p.add_argument('--orientations', type=int,
+                   help='override grid.orientations (72, 576, 4608, 36864)')
+    p.add_argument('--slice', metavar='z=Z',
+                   help='instead: a 2-D cut at height Z (metres) through the start '
                    "orientation's C-space slice, free components coloured by component")
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     from ..model.description import add_arguments

@@ -63,12 +63,14 @@ def scene_for(obj, angles=(50.0, 40.0, 40.0, 40.0)):
 def test_oracle_hand_matches_the_engine(paper):
     scene = paper_hand_scene()
     engine = np.array([np.sort(p.vertices, axis=0).ravel() for p in paper.pieces if p.is_segment])
-    mine = np.array([np.sort(np.stack([a, b]), axis=0).ravel() for a, b in zip(scene.seg_a, scene.seg_b)])
+    mine = np.array([np.sort(np.stack([a, b]), axis=0).ravel() for a,
+                     b in zip(scene.seg_a, scene.seg_b)])
     assert len(engine) == len(mine) == 32
     assert np.allclose(np.sort(engine, axis=0), np.sort(mine, axis=0), atol=1e-12)
     palm = [p for p in paper.pieces if not p.is_segment]
     assert len(palm) == 1
-    assert np.allclose(np.sort(palm[0].vertices, axis=0), np.sort(scene.prisms[0][0], axis=0), atol=1e-9)
+    assert np.allclose(np.sort(palm[0].vertices, axis=0), np.sort(scene.prisms[0][0], axis=0),
+                       atol=1e-9)
     assert GAP == pytest.approx(0.0166188, abs=1e-6)
 
 
@@ -177,7 +179,11 @@ def test_random_postures_certified_verdicts_hold_up(angles, jitter, kind, dims, 
     seen on a loaded machine, where the time-limited proof steps take other routes."""
     hand = Hand.paper()
     per_finger = np.asarray(angles)[None, :] + np.asarray(jitter).reshape(8, 4)
-    joints = {f'finger{f}_joint{j + 1}': math.radians(per_finger[f, j]) for f in range(8) for j in range(4)}
+    joints = {
+        f'finger{f}_joint{j + 1}': math.radians(per_finger[f, j])
+        for f in range(8)
+        for j in range(4)
+    }
     geometry = hand.geometry(joints)
     obj = objects.box(dims) if kind == 'box' else objects.sphere([dims[0] / 2])
     position = np.array([0.0, 0.0, z])
@@ -186,7 +192,8 @@ def test_random_postures_certified_verdicts_hold_up(angles, jitter, kind, dims, 
     if r.verdict == Verdict.IN_COLLISION:
         return
     fine = _nominal(geometry, obj, position, GridSpec(voxel_size=0.001, orientations=576))
-    print(f'{kind} {np.round(dims, 4)} z={z:.3f}: certified {r.verdict.name}, fine nominal {fine.verdict.name}')
+    print(f'{kind} {np.round(dims, 4)} z={z:.3f}: certified {r.verdict.name}, fine nominal '
+          f'{fine.verdict.name}')
     if r.verdict == Verdict.ESCAPES:
         assert r.certified
         assert_path_checked(r, scene_for(obj, per_finger), start=(position, ID))
@@ -212,11 +219,14 @@ def test_ball_test_blocks_only_fully_covered_voxels(paper):
         xy = p[:2]
         edges = np.stack([octagon, np.roll(octagon, -1, axis=0)], axis=1)
         e = edges[:, 1] - edges[:, 0]
-        inside = np.all(e[:, 0] * (xy[1] - edges[:, 0, 1]) - e[:, 1] * (xy[0] - edges[:, 0, 0]) >= 0)
+        inside = np.all(
+            e[:, 0] * (xy[1] - edges[:, 0, 1]) - e[:, 1] * (xy[0] - edges[:, 0, 0]) >= 0
+        )
         if inside:
             dxy = 0.0
         else:
-            t = np.clip(np.einsum('ij,ij->i', xy - edges[:, 0], e) / np.einsum('ij,ij->i', e, e), 0, 1)
+            t = np.clip(np.einsum('ij,ij->i', xy - edges[:, 0], e) / np.einsum('ij,ij->i', e, e),
+                        0, 1)
             dxy = float(np.min(np.linalg.norm(xy - (edges[:, 0] + t[:, None] * e), axis=1)))
         dz = max(abs(float(p[2])) - 0.001, 0.0)
         return math.hypot(dxy, dz)
@@ -236,7 +246,8 @@ def test_ball_test_blocks_only_fully_covered_voxels(paper):
     palm = scene.prisms[0][0]
     for v in sample:
         lo = np.asarray(grid.origin) + v * grid.voxel_size
-        pts = np.concatenate([lo + corners * grid.voxel_size, lo + rng.random((4, 3)) * grid.voxel_size,
+        pts = np.concatenate([lo + corners * grid.voxel_size,
+                              lo + rng.random((4, 3)) * grid.voxel_size,
                               [lo + 0.5 * grid.voxel_size]])
         for p in pts:
             d = float(_dist_to_segments(p, scene.seg_a, scene.seg_b).min())
@@ -282,7 +293,8 @@ def test_polytope_proof_stops_at_its_deadline(paper):
     clear_cache()
     obj = objects.box([0.02, 0.02, 0.02])
     red = orientations.reduce(orientations.grid(576), obj.symmetry)
-    vgrid = make_voxel_grid(paper, obj, GridSpec(voxel_size=0.002, box_size=None, orientations=576))
+    vgrid = make_voxel_grid(paper, obj,
+                            GridSpec(voxel_size=0.002, box_size=None, orientations=576))
     start = vgrid.index_of(START)
     ok, _, _, note, guide = polytope_proof(paper, obj, vgrid, red, start, ID,
                                            deadline=time.perf_counter() - 1.0)

@@ -76,7 +76,8 @@ def test_point_triangle_distance_matches_dense_sampling():
 
 def test_point_piece_distance_box():
     box = ConvexPiece.from_points([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
-    d = point_piece_distance(np.array([[0.5, 0.5, 0.5], [2, 0.5, 0.5], [2, 2, 2], [0.5, -0.25, 0.5]]), box)
+    d = point_piece_distance(np.array([[0.5, 0.5, 0.5], [2, 0.5, 0.5], [2, 2, 2],
+                                       [0.5, -0.25, 0.5]]), box)
     assert d == pytest.approx([0.0, 1.0, np.sqrt(3), 0.25])
 
 

@@ -76,7 +76,8 @@ def test_translation_through_a_segment_is_rejected():
     # touching counts as a collision
     assert not translation_is_free(hand, cube, [-0.02, 0, 0.005], [0.02, 0, 0.005], r)
     # a margin demands clearance
-    assert not translation_is_free(hand, cube, [-0.02, 0, 0.006], [0.02, 0, 0.006], r, margin=0.0015)
+    assert not translation_is_free(hand, cube, [-0.02, 0, 0.006], [0.02, 0, 0.006], r,
+                                   margin=0.0015)
 
 
 def test_rotation_with_free_ends_but_a_colliding_middle_is_rejected():

@@ -195,7 +195,9 @@ def test_no_straight_exit_where_the_cube_is_caged(paper):
 
 @pytest.mark.parametrize('angles', [(25.0, 20.0, 20.0, 20.0), (40.0, 30.0, 30.0, 30.0)])
 def test_straight_exits_pass_the_independent_oracle(angles):
-    joints = {f'finger{f}_joint{j + 1}': math.radians(angles[j]) for f in range(8) for j in range(4)}
+    joints = {
+        f'finger{f}_joint{j + 1}': math.radians(angles[j]) for f in range(8) for j in range(4)
+    }
     hand = Hand.paper().geometry(joints)
     cube = objects.box([0.012] * 3)
     path = EscapePlanner(hand, cube, START, ID, 0.001, 0.0, math.inf).straight_exit()

@@ -35,7 +35,8 @@ from escape_oracle import check_path, paper_hand_scene  # noqa: E402
 import general_family as gf  # noqa: E402
 
 slow = pytest.mark.skipif(not os.environ.get('CAGE_ROS_SLOW_TESTS'),
-                          reason='set CAGE_ROS_SLOW_TESTS=1 for the OMPL attack on certified CAGED scenes')
+                          reason='set CAGE_ROS_SLOW_TESTS=1 for the OMPL attack on certified '
+                                 'CAGED scenes')
 
 #: box scenes of the family whose certified ESCAPES paths are re-checked in `make test`
 #: (the engine's budget per scene is ESCAPE_BUDGET; a scene that ends UNCERTAIN is skipped,
@@ -172,7 +173,8 @@ def test_peer_collision_check_agrees_with_the_exact_test(family):
             v = rng.normal(size=3)
             q = quat_multiply(q0, exp_rotation(v / np.linalg.norm(v) * rng.uniform(0, 0.6)))
             poses.append((x, q, agree(sat, hand, obj, x, q)))
-            if k >= (10 if mesh else 30) and min(sum(p[2] for p in poses), sum(not p[2] for p in poses)) >= 3:
+            if k >= (10 if mesh else 30) and min(sum(p[2] for p in poses),
+                                                 sum(not p[2] for p in poses)) >= 3:
                 break
         free = [p for p in poses if p[2]]
         hit = [p for p in poses if not p[2]]
@@ -205,7 +207,9 @@ def test_certified_escape_paths_pass_the_independent_dense_check(family):
         ok, why = oracle_ok(s, r.escape_path)
         assert ok, f"{sid}: the engine's certified path fails the dense check: {why}"
         checked.append(sid)
-    assert len(checked) >= MIN_PATHS, f'only {checked} gave an ESCAPES path within {ESCAPE_BUDGET} s'
+    assert len(checked) >= MIN_PATHS, (
+        f'only {checked} gave an ESCAPES path within {ESCAPE_BUDGET} s'
+    )
     print(f'\ncertified ESCAPES paths that passed the dense check: {checked}')
 
 
@@ -216,7 +220,8 @@ def test_a_peer_path_passes_verify_path_and_the_dense_check(family):
     runs = ompl_peer.peer_runs([s.id], ['RRT'], [1], budget=20.0, keep_paths=True)
     assert runs[0].verified, runs[0].why
     path = [(np.array(x), np.array(q)) for x, q in runs[0].path]
-    assert verify_path(s.hand_geometry(), s.object(), path, start=(np.array(s.position), np.array(s.orientation)))[0]
+    assert verify_path(s.hand_geometry(), s.object(), path,
+                       start=(np.array(s.position), np.array(s.orientation)))[0]
     ok, why = oracle_ok(s, path)
     assert ok, why
 
@@ -232,7 +237,9 @@ def test_certified_caged_scenes_survive_the_peer_attack(family):
         r = check_cage(s.hand_geometry(), s.object(), s.position, s.orientation,
                        grid=GridSpec(voxel_size=0.001, orientations=4608), mode='certified')
         if r.verdict.name == 'CAGED':
-            assert s.expected != 'escapes', f'{s.id}: certified CAGED but known to escape ({s.basis})'
+            assert s.expected != 'escapes', (
+                f'{s.id}: certified CAGED but known to escape ({s.basis})'
+            )
             caged.append(s.id)
         if r.verdict.name == 'ESCAPES':
             assert s.expected != 'caged', f'{s.id}: certified ESCAPES but known caged ({s.basis})'
@@ -241,4 +248,5 @@ def test_certified_caged_scenes_survive_the_peer_attack(family):
     runs = ompl_peer.peer_runs(caged, ['RRT', 'KPIECE1'], [1, 2], budget=budget, keep_paths=True)
     false = [(r.scene, r.planner, r.seed) for r in runs if r.verified]
     assert not false, f'false CAGED certificates: the peer found verified escapes for {false}'
-    print(f'\n{len(caged)} certified CAGED scenes survived {len(runs)} peer runs of {budget:g} s: {caged}')
+    print(f'\n{len(caged)} certified CAGED scenes survived {len(runs)} peer runs of {budget:g} s: '
+          f'{caged}')

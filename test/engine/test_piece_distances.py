@@ -29,13 +29,17 @@ def random_pieces(rng, n=6):
     for _ in range(n):
         c = rng.normal(size=3) * 0.03
         out.append(ConvexPiece.from_points(c + rng.normal(size=(8, 3)) * 0.01))             # solid
-        out.append(ConvexPiece.from_points(c + rng.normal(size=(3, 3)) * 0.01))             # triangle
+        out.append(ConvexPiece.from_points(c + rng.normal(size=(3,
+                                                                3)) * 0.01))             # triangle
         plane = rng.normal(size=(2, 3))
-        out.append(ConvexPiece.from_points(c + rng.normal(size=(6, 2)) @ plane * 0.01))     # polygon
-        out.append(ConvexPiece.segment(c, c + rng.normal(size=3) * 0.02))                   # segment
+        out.append(ConvexPiece.from_points(c + rng.normal(size=(6,
+                                                                2)) @ plane * 0.01))     # polygon
+        out.append(ConvexPiece.segment(c,
+                                       c + rng.normal(size=3) * 0.02))                   # segment
     out.append(ConvexPiece.from_points([[0.01, 0.0, 0.0]]))                                 # point
     a = np.array([0.0, 0.02, 0.0])
-    out.append(ConvexPiece(np.array([a, a + [0.01, 0, 0], a + [0.02, 0, 0]]),               # zero area
+    out.append(ConvexPiece(np.array([a, a + [0.01, 0, 0],
+                                     a + [0.02, 0, 0]]),               # zero area
                            np.array([[0, 0, 1.0], [0, 0, -1.0]]), np.array([[1.0, 0, 0]])))
     return out
 

@@ -70,7 +70,8 @@ def test_sphere_on_both_sides_of_the_passing_size(paper, radius, expected):
 def test_open_hand_lets_everything_escape(open_hand):
     for obj in (objects.box([0.020] * 3), objects.sphere([0.010]), objects.cylinder([0.02, 0.006]),
                 objects.box([0.03, 0.01, 0.005])):
-        assert nominal(open_hand, obj, position=[0.0, 0.0, 0.02]).verdict == Verdict.ESCAPES, obj.source
+        assert nominal(open_hand, obj,
+                       position=[0.0, 0.0, 0.02]).verdict == Verdict.ESCAPES, obj.source
 
 
 def test_too_large_object_is_in_collision(paper):
@@ -108,7 +109,8 @@ def test_moving_hand_and_object_together_changes_nothing(paper):
 def test_symmetry_reduction_matches_the_unreduced_answer(paper):
     """The cube's 24-fold reduction gives the same verdict as treating it as asymmetric."""
     cube = objects.box([0.020] * 3)
-    plain = objects.ObjectShape('box', cube.dimensions, cube.parts, cube.circumradius, cube.inradius,
+    plain = objects.ObjectShape('box', cube.dimensions, cube.parts, cube.circumradius,
+                                cube.inradius,
                                 np.array([[0.0, 0.0, 0.0, 1.0]]), 'cube without symmetry')
     a = nominal(paper, cube, grid=GridSpec(orientations=72, voxel_size=0.002))
     b = nominal(paper, plain, grid=GridSpec(orientations=72, voxel_size=0.002))
@@ -137,10 +139,13 @@ def test_refusals(paper):
 
 def test_memory_estimate_grows_with_the_grid(paper):
     cube = objects.box([0.02] * 3)
-    small = estimate_memory(make_voxel_grid(paper, cube, GridSpec(voxel_size=0.002)), 20) - BASE_MEMORY
-    large = estimate_memory(make_voxel_grid(paper, cube, GridSpec(voxel_size=0.001)), 20) - BASE_MEMORY
+    small = estimate_memory(make_voxel_grid(paper, cube, GridSpec(voxel_size=0.002)),
+                            20) - BASE_MEMORY
+    large = estimate_memory(make_voxel_grid(paper, cube, GridSpec(voxel_size=0.001)),
+                            20) - BASE_MEMORY
     assert 7 < large / small < 9  # 8x the voxels
-    more = estimate_memory(make_voxel_grid(paper, cube, GridSpec(voxel_size=0.001)), 200) - BASE_MEMORY
+    more = estimate_memory(make_voxel_grid(paper, cube, GridSpec(voxel_size=0.001)),
+                           200) - BASE_MEMORY
     assert more > large
 
 

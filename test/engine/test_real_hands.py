@@ -27,7 +27,8 @@ def resolver():
     try:
         dist = importlib.metadata.distribution('example-robot-data')
     except importlib.metadata.PackageNotFoundError:
-        pytest.fail('example-robot-data is not installed: it is a test dependency (requirements.in); '
+        pytest.fail('example-robot-data is not installed: it is a test dependency '
+                    '(requirements.in); '
                     'run `make setup`')
     prefix = Path(dist.locate_file('cmeel.prefix'))
     return PackageResolver(ament_prefix_path=str(prefix), ros_package_path='')
@@ -52,7 +53,8 @@ def test_the_wheel_is_an_ament_prefix(resolver, robots):
 
 @pytest.fixture(scope='module')
 def allegro(resolver, robots):
-    return load_hand(robots / 'allegro_hand_description' / 'urdf' / 'allegro_right_hand.urdf', packages=resolver)
+    return load_hand(robots / 'allegro_hand_description' / 'urdf' / 'allegro_right_hand.urdf',
+                     packages=resolver)
 
 
 def test_allegro_loads(allegro):
@@ -73,7 +75,8 @@ def test_allegro_colliding_pose(allegro):
     g = allegro.geometry(allegro.default_positions())
     palm_centre = g.pieces[0].vertices.mean(axis=0)
     assert g.piece_links[0] == 'palm_link'
-    res = check_cage(g, objects.from_name('sphere', [0.01]), palm_centre, IDENTITY, grid=GRID, mode='certified')
+    res = check_cage(g, objects.from_name('sphere', [0.01]), palm_centre, IDENTITY, grid=GRID,
+                     mode='certified')
     assert res.verdict == Verdict.IN_COLLISION
 
 
@@ -103,24 +106,29 @@ def psyonic(psyonic_text, resolver):
 
 
 def test_psyonic_loads_meshes_and_mimic(psyonic):
-    assert psyonic.joint_names == ('Right_index_q1', 'Right_middle_q1', 'Right_ring_q1', 'Right_pinky_q1',
-                                   'Right_thumb_q1', 'Right_thumb_q2')  # the q2 finger joints are mimic
+    assert psyonic.joint_names == ('Right_index_q1', 'Right_middle_q1', 'Right_ring_q1',
+                                   'Right_pinky_q1',
+                                   'Right_thumb_q1',
+                                   'Right_thumb_q2')  # the q2 finger joints are mimic
     g = psyonic.geometry()
     assert len(g.pieces) > 10_000  # OBJ meshes, one piece per triangle
-    assert {'RightPsyonicAbilityBaseLink', 'Right_index_L2', 'Right_thumb_L2'} <= set(g.piece_links)
+    assert {'RightPsyonicAbilityBaseLink', 'Right_index_L2',
+            'Right_thumb_L2'} <= set(g.piece_links)
     # Right_index_q2 = 1.05851325 * Right_index_q1 + 0.72349796 (about z)
     for q1 in (0.0, 0.8):
         poses = psyonic.link_poses({'Right_index_q1': q1})
         rel = np.linalg.inv(poses['Right_index_L1']) @ poses['Right_index_L2']
         rz = np.arctan2(rel[1, 0], rel[0, 0])
-        assert rz == pytest.approx(1.05851325 * q1 + 0.72349796 + 0.084474, abs=1e-9)  # + origin yaw
+        assert rz == pytest.approx(1.05851325 * q1 + 0.72349796 + 0.084474,
+                                   abs=1e-9)  # + origin yaw
     with pytest.raises(HandError, match='mimic joint'):
         psyonic.geometry({'Right_index_q2': 0.1})
 
 
 def test_psyonic_open_hand_escapes_certified(psyonic):
     g = psyonic.geometry()  # defaults: fingers straight
-    res = check_cage(g, objects.from_name('sphere', [0.005]), np.array([-0.1, 0.0, 0.17]), IDENTITY,
+    res = check_cage(g, objects.from_name('sphere', [0.005]), np.array([-0.1, 0.0, 0.17]),
+                     IDENTITY,
                      grid=GRID, mode='certified')
     assert res.verdict == Verdict.ESCAPES and res.certified, res.detail
 
@@ -128,7 +136,8 @@ def test_psyonic_open_hand_escapes_certified(psyonic):
 def test_psyonic_colliding_pose(psyonic):
     g = psyonic.geometry()
     on_palm = g.pieces[0].vertices.mean(axis=0)  # the centroid of a palm mesh triangle
-    res = check_cage(g, objects.from_name('sphere', [0.005]), on_palm, IDENTITY, grid=GRID, mode='certified')
+    res = check_cage(g, objects.from_name('sphere', [0.005]), on_palm, IDENTITY, grid=GRID,
+                     mode='certified')
     assert res.verdict == Verdict.IN_COLLISION
 
 
@@ -166,7 +175,8 @@ if __name__ == "__main__":
     ('sphere', 0.001, 'nominal', 576), ('sphere', 0.001, 'certified', 576),
     ('box', 0.001, 'nominal', 72),  # the fingertip spheres against a box: 0.8 GiB before
 ])
-def test_allegro_queries_stay_within_the_memory_budget(resolver, robots, tmp_path, name, voxel, mode,
+def test_allegro_queries_stay_within_the_memory_budget(resolver, robots, tmp_path, name, voxel,
+                                                       mode,
                                                        n_orientations):
     """Issue 14: a sphere in nominal mode at 1 mm used 9.2 GiB against an estimate of
     179.5 MiB (a distance over every voxel of a piece's box at once).  Each query runs in a
@@ -205,8 +215,10 @@ def ring_hand(tmp_path_factory):
                                   minor_sections=60)
     assert len(ring.faces) == 24_000 and ring.is_watertight and not ring.is_convex
     ring.export(d / 'ring.stl')
-    (d / 'ring.urdf').write_text('<robot name="ring"><link name="base"><collision><geometry>'
-                                 '<mesh filename="ring.stl"/></geometry></collision></link></robot>')
+    (d / 'ring.urdf').write_text(
+        '<robot name="ring"><link name="base"><collision><geometry>'
+        '<mesh filename="ring.stl"/></geometry></collision></link></robot>'
+    )
     return Hand.from_urdf(d / 'ring.urdf')
 
 
@@ -219,10 +231,12 @@ def test_a_24000_triangle_mesh_loads_exactly(ring_hand):
 def test_a_24000_triangle_hand_gives_certified_answers(ring_hand):
     g = ring_hand.geometry()
     # through the hole along the axis: out
-    res = check_cage(g, objects.from_name('sphere', [0.005]), np.zeros(3), IDENTITY, grid=GRID, mode='certified')
+    res = check_cage(g, objects.from_name('sphere', [0.005]), np.zeros(3), IDENTITY, grid=GRID,
+                     mode='certified')
     assert res.verdict == Verdict.ESCAPES and res.certified, res.detail
     # inside the tube (the triangles are the tube's wall): enclosed
-    res = check_cage(g, objects.from_name('sphere', [0.004]), np.array([0.04, 0.0, 0.0]), IDENTITY, grid=GRID,
+    res = check_cage(g, objects.from_name('sphere', [0.004]), np.array([0.04, 0.0, 0.0]), IDENTITY,
+                     grid=GRID,
                      mode='certified')
     assert res.verdict == Verdict.CAGED and res.certified, res.detail
     # an independent look at the certificate: the tube's wall is the torus surface, so every
@@ -284,10 +298,13 @@ def test_closed_allegro_never_gives_a_false_certificate(allegro, kind):
 
     g = allegro.geometry(_closed_allegro_joints())
     x0 = np.array([0.034, -0.021, -0.039])  # in front of the palm, under the curled fingers
-    obj = objects.from_name('sphere', [0.012]) if kind == 'sphere' else objects.from_name('box', [0.016] * 3)
+    obj = objects.from_name('sphere',
+                            [0.012]) if kind == 'sphere' else objects.from_name('box', [0.016] * 3)
     res = check_cage(g, obj, x0, IDENTITY, grid=GRID, mode='certified')
     assert res.verdict in (Verdict.CAGED, Verdict.ESCAPES, Verdict.UNCERTAIN), res.detail
-    palm = g.pieces[0].vertices.mean(axis=0)  # a point segment inside the palm box (the oracle needs one)
+    palm = g.pieces[0].vertices.mean(
+        axis=0
+    )  # a point segment inside the palm box (the oracle needs one)
     scene = Scene([(palm, palm + 1e-6)], [p.vertices for p in g.pieces],
                   radius=obj.radius if obj.is_sphere else None,
                   half=None if obj.is_sphere else np.asarray(obj.dimensions) / 2)
@@ -311,4 +328,5 @@ def test_closed_allegro_never_gives_a_false_certificate(allegro, kind):
             d = d / np.linalg.norm(d)
             path = [(x0, IDENTITY), (x0 + d * (np.linalg.norm(hi - lo) + 0.05), IDENTITY)]
             ok, _ = check_path(scene, path, start=(x0, IDENTITY), spacing=1e-4)
-            assert not (ok and _spheres_clear(g, obj, path, 1e-4)), f'CAGED, but it leaves along {d}'
+            assert not (ok and _spheres_clear(g, obj, path,
+                                              1e-4)), f'CAGED, but it leaves along {d}'

@@ -83,7 +83,10 @@ def test_refined_blocked_cells_really_collide(paper):
         for p in low + corners * hf:  # corners within the radius of a limb (oracle's distances)
             d = float(_dist_to_segments(p, scene.seg_a, scene.seg_b).min())
             if d > cube.inradius:  # or of the palm (octagon x [-1, 1] mm, below the limbs)
-                assert abs(p[2]) - 0.001 <= cube.inradius and math.hypot(p[0], p[1]) <= 0.014 + cube.inradius
+                assert (
+                    abs(p[2]) - 0.001 <= cube.inradius
+                    and math.hypot(p[0], p[1]) <= 0.014 + cube.inradius
+                )
             else:
                 assert d <= cube.inradius + 1e-9
 
@@ -155,7 +158,8 @@ def test_wire_cube_cage_holds_a_ball_just_larger_than_its_faces(offset, caged):
     blocked = ball_blocked(hand, radius, grid)
     coarse = summarize(blocked)
     start = grid.index_of(x0)
-    assert coarse.label_at(np.array([np.ravel_multi_index(start, grid.shape)]))[0] < 0  # coarse: open
+    assert coarse.label_at(np.array([np.ravel_multi_index(start,
+                                                          grid.shape)]))[0] < 0  # coarse: open
     out = refined_ball_proof(hand, radius, grid, blocked, x0, 4)
     assert out.proved == caged, out.note
     if caged:
@@ -179,9 +183,11 @@ def test_translation_by_whole_voxels_keeps_the_answer(paper):
     cube = objects.box([GAP + 0.0003] * 3)
     a_grid = ball_grid(paper, START, h)
     b_grid = VoxelGrid(tuple(np.asarray(a_grid.origin) + shift), h, a_grid.shape)
-    a = refined_ball_proof(paper, cube.inradius, a_grid, ball_blocked(paper, cube.inradius, a_grid),
+    a = refined_ball_proof(paper, cube.inradius, a_grid,
+                           ball_blocked(paper, cube.inradius, a_grid),
                            START, 4)
-    b = refined_ball_proof(moved, cube.inradius, b_grid, ball_blocked(moved, cube.inradius, b_grid),
+    b = refined_ball_proof(moved, cube.inradius, b_grid,
+                           ball_blocked(moved, cube.inradius, b_grid),
                            START + shift, 4)
     assert a.proved and b.proved
     assert a.patch_voxels == b.patch_voxels
@@ -190,7 +196,8 @@ def test_translation_by_whole_voxels_keeps_the_answer(paper):
 
 def test_certified_mode_proves_the_near_threshold_cube(paper):
     cube = objects.box([GAP + 0.0003] * 3)
-    r = check_cage(paper, cube, START, [0, 0, 0, 1], grid=GridSpec(voxel_size=0.001, orientations=4608),
+    r = check_cage(paper, cube, START, [0, 0, 0, 1],
+                   grid=GridSpec(voxel_size=0.001, orientations=4608),
                    mode='certified', time_budget=60.0)
     assert r.verdict == Verdict.CAGED and r.certified, r.detail
     assert 'refined' in r.detail

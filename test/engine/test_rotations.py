@@ -50,7 +50,8 @@ def test_the_two_old_formulas_and_the_kept_one_agree():
 def test_the_scalar_hot_path_computes_the_same():
     a, b, _ = _pairs(300, seed=6)
     kept = r.rotation_angle(a, b)
-    assert all(_angle(x, y) == pytest.approx(k, rel=1e-12, abs=1e-15) for x, y, k in zip(a, b, kept))
+    assert all(_angle(x, y) == pytest.approx(k, rel=1e-12, abs=1e-15) for x, y,
+               k in zip(a, b, kept))
 
 
 def test_rotation_angle_of_single_quaternions_is_a_scalar():
@@ -65,7 +66,8 @@ def test_matrices_and_quaternions_round_trip():
     m = r.quat_to_matrix(q)
     assert np.allclose(m, Rotation.from_quat(q).as_matrix(), atol=1e-14)
     assert np.allclose(r.matrix_to_quat(m), r.canonical_sign(q), atol=1e-12)
-    assert np.allclose(r.quat_to_matrix(r.quat_multiply(q, r.quat_conjugate(q))), np.eye(3), atol=1e-14)
+    assert np.allclose(r.quat_to_matrix(r.quat_multiply(q, r.quat_conjugate(q))), np.eye(3),
+                       atol=1e-14)
 
 
 def test_rotvec_quat_is_the_axis_angle_rotation_and_the_identity_at_zero():

@@ -89,7 +89,8 @@ def test_kernel_equals_the_one_pose_bound(name, scale):
     hand, obj = scaled_hand(scale), OBJECTS[name]
     xs, qs = random_poses(150, seed=int(scale * 100))
     rots = np.array([quat_to_matrix(q) for q in qs])
-    ref = np.array([_clearance(hand, obj, x, r) for x, r in zip(xs, rots)]) - hand.under_approximation
+    ref = np.array([_clearance(hand, obj, x, r) for x,
+                    r in zip(xs, rots)]) - hand.under_approximation
     k = kernels.kernel(hand, obj)
     assert np.allclose(k.clearances(xs, rots), ref, rtol=0, atol=1e-14)
     assert np.allclose(k.clearances(xs, qs), ref, rtol=0, atol=1e-14)  # quaternions
@@ -111,7 +112,8 @@ def test_kernel_bounds_the_one_pose_code_for_a_mesh_object():
     # kernel's half-space bound is never above it, and equal wherever the spheres do not help
     assert np.all(got <= ref + 1e-14)
     assert np.mean(np.abs(got - ref) <= 1e-14) > 0.5
-    assert np.allclose(kernels.kernel(hand, obj).clearances_numpy(xs, rots), got, rtol=0, atol=1e-14)
+    assert np.allclose(kernels.kernel(hand, obj).clearances_numpy(xs, rots), got, rtol=0,
+                       atol=1e-14)
     assert np.all((got <= 0) == (ref <= 0))  # the same overlap test
 
 
@@ -156,13 +158,16 @@ def test_batched_bisection_proves_what_the_sequential_one_proves():
         qb = perturb(qa, v)
         reach = reach_radius(obj) * rotation_angle(qa, qb) * (1 + 1e-9) + 1e-15
         batched = kernels.motion_is_free(
-            lambda ts: k.clearances(np.repeat(x[None], len(ts), 0), rotations.slerp_many(qa, qb, ts)), reach)
-        sequential = _bisect(lambda t: _clearance(hand, obj, x, quat_to_matrix(slerp(qa, qb, t))), reach)
+            lambda ts: k.clearances(np.repeat(x[None], len(ts), 0),
+                                    rotations.slerp_many(qa, qb, ts)), reach)
+        sequential = _bisect(lambda t: _clearance(hand, obj, x, quat_to_matrix(slerp(qa, qb, t))),
+                             reach)
         agree += batched == sequential
         if batched:
             free += 1
             for spacing in (2e-5, 2e-6, 2e-7):  # a grazing motion needs fine samples
-                ok, why = check_path(scene, [(x, qa), (x, qb)], spacing=spacing, require_exit=False)
+                ok, why = check_path(scene, [(x, qa), (x, qb)], spacing=spacing,
+                                     require_exit=False)
                 if ok:
                     break
             assert ok, why
@@ -244,7 +249,8 @@ def test_certified_mode_finds_the_turning_escape_quickly():
     hand, obj = scaled_hand(0.91), OBJECTS['plate']
     x0 = np.array([0.001, -0.001, 0.015])
     q0 = _start(hand, obj, x0, 5)
-    res = check_cage(hand, obj, x0, q0, GridSpec(0.001, 0.1, 4608), mode='certified', time_budget=20)
+    res = check_cage(hand, obj, x0, q0, GridSpec(0.001, 0.1, 4608), mode='certified',
+                     time_budget=20)
     assert res.verdict == Verdict.ESCAPES and res.certified, res.detail
     assert 'sampling-based search' in res.detail and 'straight escape' in res.detail
     ok, why = verify_path(hand, obj, res.escape_path, start=(x0, q0))

@@ -25,7 +25,8 @@ def _same_directions(a, b):
 
 
 def _box(e):
-    return np.array([[x, y, z] for x in (-e[0], e[0]) for y in (-e[1], e[1]) for z in (-e[2], e[2])])
+    return np.array([[x, y, z] for x in (-e[0], e[0]) for y in (-e[1],
+                                                                e[1]) for z in (-e[2], e[2])])
 
 
 @pytest.mark.parametrize('seed', range(20))
@@ -61,7 +62,8 @@ def test_ring_2d_matches_qhull(seed):
     uv = rng.normal(size=(int(rng.integers(3, 40)), 2))
     if seed % 3 == 0:  # points on the edges of a square too
         t = rng.uniform(size=(6, 1))
-        uv = np.concatenate([uv, [[2, 2]] * 1, [[2, -2], [-2, -2], [-2, 2]], t * [[4, 0]] + [[-2, 2]]])
+        uv = np.concatenate([uv, [[2, 2]] * 1, [[2, -2], [-2, -2], [-2, 2]],
+                             t * [[4, 0]] + [[-2, 2]]])
     ring = hull_ring_2d(uv)
     ref = ConvexHull(uv).vertices
     assert sorted(ring.tolist()) == sorted(ref.tolist())

@@ -65,7 +65,8 @@ def _seed_meshes() -> dict[str, bytes]:
 
     mesh = trimesh.Trimesh(TETRA, TETRA_FACES)
     seeds = {}
-    for name, file_type in (('stl', 'stl'), ('stl_ascii', 'stl_ascii'), ('obj', 'obj'), ('ply', 'ply'),
+    for name, file_type in (('stl', 'stl'), ('stl_ascii', 'stl_ascii'), ('obj', 'obj'),
+                            ('ply', 'ply'),
                             ('off', 'off'), ('dae', 'dae')):
         data = mesh.export(file_type=file_type)
         seeds[name] = data.encode() if isinstance(data, str) else data
@@ -83,7 +84,9 @@ def workspace():
     for name, data in seeds.items():
         ext = name.split('_')[0]
         (inside / 'meshes' / f'{name}.{ext}').write_bytes(data)
-    (inside / 'meshes' / 'billion.stl').write_bytes(b'\0' * 80 + struct.pack('<I', 10**9) + b'\0' * 50)
+    (inside / 'meshes' / 'billion.stl').write_bytes(
+        b'\0' * 80 + struct.pack('<I', 10**9) + b'\0' * 50
+    )
     (inside / 'meshes' / 'empty.obj').write_bytes(b'')
     (root / 'outside.stl').write_bytes(seeds['stl'])
     (inside / 'hand.urdf').write_text("<robot name='h'><link name='a'/></robot>")
@@ -183,16 +186,21 @@ NUMBER_TEXT = st.one_of(
     st.floats(-1.0, 1.0).map(repr),
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
     st.integers(-10**30, 10**30).map(str),
-    st.sampled_from(['', ' ', 'x', '1e400', '-1e400', 'nan', 'inf', '0x10', '1,5', '--1', '1e-400']),
+    st.sampled_from(['', ' ', 'x', '1e400', '-1e400', 'nan', 'inf', '0x10', '1,5', '--1',
+                     '1e-400']),
 )
-VEC_TEXT = st.one_of(st.lists(st.floats(-1.0, 1.0).map(repr), min_size=3, max_size=3).map(' '.join),
+VEC_TEXT = st.one_of(st.lists(st.floats(-1.0, 1.0).map(repr), min_size=3,
+                              max_size=3).map(' '.join),
                      st.lists(NUMBER_TEXT, min_size=0, max_size=4).map(' '.join))
 #: few names, so that links and joints collide, form cycles and refer to each other
 NAME = st.sampled_from(['a', 'b', 'c', 'd', '', 'a b', '<&>'])
 MESH_NAMES = st.sampled_from([
-    'meshes/stl.stl', 'meshes/stl_ascii.stl', 'meshes/obj.obj', 'meshes/ply.ply', 'meshes/ply_ascii.ply',
-    'meshes/off.off', 'meshes/dae.dae', 'meshes/billion.stl', 'meshes/empty.obj', 'meshes/missing.stl',
-    '../outside.stl', '/etc/passwd', 'file:///etc/hostname', 'package://cage_ros/data/hands/paper_palm.stl',
+    'meshes/stl.stl', 'meshes/stl_ascii.stl', 'meshes/obj.obj', 'meshes/ply.ply',
+    'meshes/ply_ascii.ply',
+    'meshes/off.off', 'meshes/dae.dae', 'meshes/billion.stl', 'meshes/empty.obj',
+    'meshes/missing.stl',
+    '../outside.stl', '/etc/passwd', 'file:///etc/hostname',
+    'package://cage_ros/data/hands/paper_palm.stl',
     'package://cage_ros/../../../etc/passwd', 'package://other/x.stl', 'http://example.com/x.stl',
     'meshes/%00.stl', 'meshes', '', 'meshes/' + 'x' * 300 + '.stl', 'hand.urdf',
 ])
@@ -212,7 +220,9 @@ def geometry_xml(draw) -> str:
     if kind == 'box':
         inner = f'<box{attrs(size=draw(maybe(VEC_TEXT)))}/>'
     elif kind == 'cylinder':
-        inner = f'<cylinder{attrs(radius=draw(maybe(NUMBER_TEXT)), length=draw(maybe(NUMBER_TEXT)))}/>'
+        inner = (
+            f'<cylinder{attrs(radius=draw(maybe(NUMBER_TEXT)), length=draw(maybe(NUMBER_TEXT)))}/>'
+        )
     elif kind == 'sphere':
         inner = f'<sphere{attrs(radius=draw(maybe(NUMBER_TEXT)))}/>'
     elif kind == 'mesh':
@@ -235,13 +245,18 @@ def origin_xml(draw) -> str:
 def link_xml(draw) -> str:
     collisions = ''.join(f'<collision>{draw(origin_xml())}{draw(geometry_xml())}</collision>'
                          for _ in range(draw(st.integers(0, 3))))
-    visual = "<visual><geometry><mesh filename='/etc/shadow'/></geometry></visual>" if draw(st.booleans()) else ''
+    visual = (
+        "<visual><geometry><mesh filename='/etc/shadow'/></geometry></visual>"
+        if draw(st.booleans())
+        else ''
+    )
     return f'<link{attrs(name=draw(maybe(NAME)))}>{collisions}{visual}</link>'
 
 
 @st.composite
 def joint_xml(draw) -> str:
-    jtype = draw(st.sampled_from(['revolute', 'continuous', 'prismatic', 'fixed', 'floating', 'planar', 'hinge']))
+    jtype = draw(st.sampled_from(['revolute', 'continuous', 'prismatic', 'fixed', 'floating',
+                                  'planar', 'hinge']))
     parts = [draw(origin_xml())]
     if draw(st.booleans()):
         parts.append(f'<parent{attrs(link=draw(maybe(NAME)))}/>')
@@ -250,10 +265,14 @@ def joint_xml(draw) -> str:
     if draw(st.booleans()):
         parts.append(f'<axis{attrs(xyz=draw(maybe(VEC_TEXT)))}/>')
     if draw(st.booleans()):
-        parts.append(f'<limit{attrs(lower=draw(maybe(NUMBER_TEXT)), upper=draw(maybe(NUMBER_TEXT)))}'
-                     " effort='1' velocity='1'/>")
+        parts.append(
+            f'<limit{attrs(lower=draw(maybe(NUMBER_TEXT)), upper=draw(maybe(NUMBER_TEXT)))}'
+            " effort='1' velocity='1'/>"
+        )
     if draw(st.integers(0, 3)) == 0:
-        parts.append(f'<mimic{attrs(joint=draw(maybe(NAME)), multiplier=draw(maybe(NUMBER_TEXT)), offset=draw(maybe(NUMBER_TEXT)))}/>')
+        parts.append(
+            f'<mimic{attrs(joint=draw(maybe(NAME)), multiplier=draw(maybe(NUMBER_TEXT)), offset=draw(maybe(NUMBER_TEXT)))}/>'
+        )
     return f"<joint{attrs(name=draw(maybe(NAME)), type=jtype)}>{''.join(parts)}</joint>"
 
 
@@ -287,19 +306,28 @@ def valid_urdf(draw) -> str:
     parts = []
     for i in range(n):
         geom = draw(st.sampled_from(['box', 'cylinder', 'sphere', 'mesh']))
-        g = {'box': f"<box size='{draw(st.lists(st.floats(0, 0.1).map(repr), min_size=3, max_size=3).map(' '.join))}'/>",
-             'cylinder': f"<cylinder radius='{draw(st.floats(0, 0.05))!r}' length='{draw(st.floats(0, 0.1))!r}'/>",
-             'sphere': f"<sphere radius='{draw(st.floats(0, 0.05))!r}'/>",
-             'mesh': f'<mesh{attrs(filename=draw(MESH_NAMES))}/>'}[geom]
+        g = {
+            'box': f"<box size='{draw(st.lists(st.floats(0, 0.1).map(repr), min_size=3, max_size=3).map(' '.join))}'/>",
+            'cylinder': f"<cylinder radius='{draw(st.floats(0, 0.05))!r}' "
+            f"length='{draw(st.floats(0, 0.1))!r}'/>",
+            'sphere': f"<sphere radius='{draw(st.floats(0, 0.05))!r}'/>",
+            'mesh': f'<mesh{attrs(filename=draw(MESH_NAMES))}/>',
+        }[geom]
         parts.append(f"<link name='l{i}'><collision><origin xyz='{draw(vec)}' rpy='{draw(vec)}'/>"
                      f'<geometry>{g}</geometry></collision></link>')
         if i:
             jtype = draw(st.sampled_from(['revolute', 'continuous', 'prismatic', 'fixed']))
             lo, hi = sorted(draw(st.lists(st.floats(-3, 3), min_size=2, max_size=2)))
-            mimic = f"<mimic joint='j{i - 1}' multiplier='{draw(small)}'/>" if i > 1 and draw(st.booleans()) else ''
-            parts.append(f"<joint name='j{i}' type='{jtype}'><parent link='l{i - 1}'/><child link='l{i}'/>"
+            mimic = (
+                f"<mimic joint='j{i - 1}' multiplier='{draw(small)}'/>"
+                if i > 1 and draw(st.booleans())
+                else ''
+            )
+            parts.append(f"<joint name='j{i}' type='{jtype}'><parent link='l{i - 1}'/><child "
+                         f"link='l{i}'/>"
                          f"<origin xyz='{draw(vec)}'/><axis xyz='{draw(vec)}'/>"
-                         f"<limit lower='{lo!r}' upper='{hi!r}' effort='1' velocity='1'/>{mimic}</joint>")
+                         f"<limit lower='{lo!r}' upper='{hi!r}' effort='1' "
+                         f"velocity='1'/>{mimic}</joint>")
     return f"<robot name='v'>{''.join(parts)}</robot>"
 
 
@@ -309,7 +337,8 @@ def mutated(draw, seed: bytes, max_ops: int = 4) -> bytes:
     32-bit count overwritten, a decimal number replaced by a huge or negative one."""
     data = bytearray(seed)
     for _ in range(draw(st.integers(1, max_ops))):
-        op = draw(st.sampled_from(['truncate', 'flip', 'insert', 'delete', 'int32', 'number', 'overwrite']))
+        op = draw(st.sampled_from(['truncate', 'flip', 'insert', 'delete', 'int32', 'number',
+                                   'overwrite']))
         pos = draw(st.integers(0, max(0, len(data) - 1)))
         if op == 'truncate':
             del data[pos:]
@@ -326,7 +355,8 @@ def mutated(draw, seed: bytes, max_ops: int = 4) -> bytes:
             matches = list(re.finditer(rb'\d+', bytes(data)))
             if matches:
                 m = draw(st.sampled_from(matches))
-                big = draw(st.sampled_from([b'0', b'-1', b'1000000000', b'99999999999999999999', b'1e308', b'nan']))
+                big = draw(st.sampled_from([b'0', b'-1', b'1000000000', b'99999999999999999999',
+                                            b'1e308', b'nan']))
                 data[m.start():m.end()] = big
         elif op == 'overwrite':
             junk = draw(st.binary(min_size=1, max_size=16))
@@ -350,7 +380,8 @@ def test_fuzz_mesh_mutations(workspace, data):
     path.write_bytes(blob)
     load_mesh(path)
     urdf = workspace['inside'] / 'fuzz.urdf'
-    urdf.write_text(f"<robot name='m'><link name='a'><collision><geometry><mesh filename='{path.name}'/>"
+    urdf.write_text("<robot name='m'><link name='a'><collision><geometry><mesh "
+                    f"filename='{path.name}'/>"
                     '</geometry></collision></link></robot>')
     load_hand(urdf)
 
@@ -384,7 +415,8 @@ _SMALL_URDF = (b"<?xml version='1.0'?><robot name='s'><link name='base'><collisi
                b"<joint name='j' type='revolute'><parent link='base'/><child link='tip'/>"
                b"<origin xyz='0 0 0.1' rpy='0 0 0'/><axis xyz='0 0 1'/>"
                b"<limit lower='-1' upper='1' effort='1' velocity='1'/></joint>"
-               b"<link name='tip'><collision><geometry><cylinder radius='0' length='0.05'/></geometry>"
+               b"<link name='tip'><collision><geometry><cylinder radius='0' "
+               b"length='0.05'/></geometry>"
                b"</collision></link><ros2_control name='s' type='system'><joint name='j'>"
                b"<state_interface name='position'><param name='initial_value'>0.5</param>"
                b'</state_interface></joint></ros2_control></robot>')
@@ -400,10 +432,12 @@ def test_fuzz_urdf_mutations(workspace, data):
 @given(data=st.data())
 def test_fuzz_paper_urdf_mutations(data):
     """The shipped paper hand (32 joints, a mesh palm) with bytes edited."""
-    load_hand(data.draw(mutated(PAPER_HAND_URDF.read_bytes(), max_ops=2)), base_dir=PAPER_HAND_URDF.parent)
+    load_hand(data.draw(mutated(PAPER_HAND_URDF.read_bytes(), max_ops=2)),
+              base_dir=PAPER_HAND_URDF.parent)
 
 
-@given(blob=st.one_of(st.binary(max_size=1024), st.text(max_size=512).map(lambda t: '<robot>' + t)))
+@given(blob=st.one_of(st.binary(max_size=1024),
+                      st.text(max_size=512).map(lambda t: '<robot>' + t)))
 def test_fuzz_urdf_raw(blob):
     """Arbitrary bytes, and arbitrary text inside <robot>: HandError (or, rarely, a Hand)."""
     load_hand(blob)
@@ -411,17 +445,25 @@ def test_fuzz_urdf_raw(blob):
 
 # ----------------------------------------------------------------------------- scene files
 
-SCENE_STRINGS = st.sampled_from(['paper', 'box', 'sphere', 'cylinder', 'cone', 'mesh', 'prism', 'nominal',
-                                 'certified', 'auto', 'hand.urdf', 'meshes/obj.obj', 'meshes/billion.stl',
-                                 'meshes/empty.obj', '../outside.stl', '/dev/zero', 'meshes', '', '1e-3'])
+SCENE_STRINGS = st.sampled_from(['paper', 'box', 'sphere', 'cylinder', 'cone', 'mesh', 'prism',
+                                 'nominal',
+                                 'certified', 'auto', 'hand.urdf', 'meshes/obj.obj',
+                                 'meshes/billion.stl',
+                                 'meshes/empty.obj', '../outside.stl', '/dev/zero', 'meshes', '',
+                                 '1e-3'])
 SCALARS = st.one_of(
     st.none(), st.booleans(), st.integers(-10, 10), st.integers(-10**400, 10**400),
-    st.floats(-1.0, 1.0), st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(VALID_SIZES),
+    st.floats(-1.0, 1.0), st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from(VALID_SIZES),
     SCENE_STRINGS, st.text(max_size=8),
 )
-VALUES = st.recursive(SCALARS, lambda inner: st.one_of(st.lists(inner, max_size=5),
-                                                       st.dictionaries(st.text(max_size=6), inner, max_size=4)),
-                      max_leaves=12)
+VALUES = st.recursive(
+    SCALARS,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=5), st.dictionaries(st.text(max_size=6), inner, max_size=4)
+    ),
+    max_leaves=12,
+)
 NUMBERS3 = st.lists(st.one_of(st.floats(-0.05, 0.05), SCALARS), min_size=0, max_size=5)
 
 
@@ -430,15 +472,18 @@ def scene_data(draw) -> dict:
     """A scene mapping: the schema's keys (and some others), each with plausible or hostile values."""
     obj = {}
     if draw(st.booleans()):
-        obj['type'] = draw(st.one_of(st.sampled_from(['box', 'sphere', 'cylinder', 'cone', 'mesh']), SCALARS))
+        obj['type'] = draw(st.one_of(st.sampled_from(['box', 'sphere', 'cylinder', 'cone',
+                                                      'mesh']), SCALARS))
     if draw(st.booleans()):
-        obj['dimensions'] = draw(st.one_of(st.lists(st.floats(0.001, 0.05), min_size=1, max_size=3), NUMBERS3, VALUES))
+        obj['dimensions'] = draw(st.one_of(st.lists(st.floats(0.001, 0.05), min_size=1,
+                                                    max_size=3), NUMBERS3, VALUES))
     if draw(st.integers(0, 2)) == 0:
         obj['file'] = draw(st.one_of(SCENE_STRINGS, SCALARS))
     if draw(st.integers(0, 3)) == 0:
         obj['scale'] = draw(st.one_of(st.floats(0.1, 2.0), SCALARS))
     data = {'object': obj if draw(st.integers(0, 5)) else draw(VALUES)}
-    pose = {'position': draw(st.one_of(st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3), NUMBERS3))}
+    pose = {'position': draw(st.one_of(st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3),
+                                       NUMBERS3))}
     if draw(st.booleans()):
         pose['orientation'] = draw(st.one_of(st.just([0.0, 0.0, 0.0, 1.0]), NUMBERS3))
     data['pose'] = pose if draw(st.integers(0, 5)) else draw(VALUES)
@@ -481,7 +526,8 @@ def plausible_scene(draw) -> dict:
     count = {'box': 3, 'sphere': 1, 'cylinder': 2, 'cone': 2, 'mesh': 0}[kind]
     obj = {'type': kind}
     if kind == 'mesh':
-        obj['file'] = draw(st.sampled_from(['meshes/obj.obj', 'meshes/stl.stl', 'meshes/stl_ascii.stl',
+        obj['file'] = draw(st.sampled_from(['meshes/obj.obj', 'meshes/stl.stl',
+                                            'meshes/stl_ascii.stl',
                                             'meshes/ply.ply', 'meshes/off.off', 'meshes/dae.dae',
                                             'meshes/billion.stl', '../outside.stl']))
         if draw(st.booleans()):
@@ -491,7 +537,8 @@ def plausible_scene(draw) -> dict:
     data = {'object': obj,
             'pose': {'position': odd(st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3))}}
     if draw(st.booleans()):
-        q = draw(st.lists(st.floats(-1, 1), min_size=4, max_size=4).filter(lambda v: sum(x * x for x in v) > 0.01))
+        q = draw(st.lists(st.floats(-1, 1), min_size=4,
+                          max_size=4).filter(lambda v: sum(x * x for x in v) > 0.01))
         n = math.sqrt(sum(x * x for x in q))
         data['pose']['orientation'] = odd(st.just([x / n for x in q]))
     if draw(st.booleans()):
@@ -500,13 +547,15 @@ def plausible_scene(draw) -> dict:
         if draw(st.booleans()):
             data['grid']['box_size'] = odd(st.one_of(st.floats(0.05, 0.2), st.just('auto')))
     if draw(st.booleans()):
-        names = draw(st.lists(st.sampled_from(['finger0_joint1', 'finger3_joint2', 'finger7_joint4']),
+        names = draw(st.lists(st.sampled_from(['finger0_joint1', 'finger3_joint2',
+                                               'finger7_joint4']),
                               max_size=3, unique=True))
         data['joints'] = {name: odd(st.floats(-1.5, 1.5)) for name in names}
     if draw(st.booleans()):
         data['mode'] = odd(st.sampled_from(['nominal', 'certified']))
     if draw(st.integers(0, 7)) == 0:
-        data['hand'] = draw(st.sampled_from(['paper', 'hand.urdf', 'meshes/obj.obj', 'nothing.urdf']))
+        data['hand'] = draw(st.sampled_from(['paper', 'hand.urdf', 'meshes/obj.obj',
+                                             'nothing.urdf']))
     return data
 
 
@@ -516,12 +565,18 @@ def test_fuzz_scene_mostly_valid(workspace, data):
     load_scene_text(yaml.safe_dump(data), workspace['inside'])
 
 
-YAML_TOKENS = st.sampled_from(['object:', 'pose:', 'grid:', 'joints:', 'hand:', 'mode:', 'type:', 'box',
-                               'mesh', 'file:', 'dimensions:', 'position:', '[', ']', '{', '}', ',', '-',
-                               '&a', '*a', '<<:', '!!python/object:os.system', '!!binary', '!!set', '?',
-                               "'", '"', '|', '>', '#', '---', '...', '%YAML 1.1', '\n', '\n  ', '  ', ' ',
-                               '\t', '0.02', '1e400', '.nan', '.inf', '-0', '0x1f', '1_000', '2001-12-14',
-                               '~', 'null', 'yes', 'paper', 'meshes/obj.obj', '\x00', '\ufeff', '\u2028'])
+YAML_TOKENS = st.sampled_from(['object:', 'pose:', 'grid:', 'joints:', 'hand:', 'mode:', 'type:',
+                               'box',
+                               'mesh', 'file:', 'dimensions:', 'position:', '[', ']', '{', '}',
+                               ',', '-',
+                               '&a', '*a', '<<:', '!!python/object:os.system', '!!binary', '!!set',
+                               '?',
+                               "'", '"', '|', '>', '#', '---', '...', '%YAML 1.1', '\n', '\n  ',
+                               '  ', ' ',
+                               '\t', '0.02', '1e400', '.nan', '.inf', '-0', '0x1f', '1_000',
+                               '2001-12-14',
+                               '~', 'null', 'yes', 'paper', 'meshes/obj.obj', '\x00', '\ufeff',
+                               '\u2028'])
 
 
 @given(tokens=st.lists(YAML_TOKENS, max_size=40))

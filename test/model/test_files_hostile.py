@@ -54,7 +54,12 @@ _opened: list[str] | None = None
 
 
 def _audit(event, args):
-    if _opened is not None and event == 'open' and args and isinstance(args[0], (str, bytes, os.PathLike)):
+    if (
+        _opened is not None
+        and event == 'open'
+        and args
+        and isinstance(args[0], (str, bytes, os.PathLike))
+    ):
         _opened.append(os.fsdecode(args[0]))
 
 
@@ -102,24 +107,32 @@ def refused(error, fn, *args, match: str | tuple = (), **kwargs) -> str:
 
 def urdf_with_mesh(folder: Path, filename: str, extra: str = '') -> Path:
     path = folder / 'robot.urdf'
-    path.write_text(f'<robot name="r"><link name="a"><collision><geometry><mesh filename="{filename}" {extra}/>'
+    path.write_text('<robot name="r"><link name="a"><collision><geometry><mesh '
+                    f'filename="{filename}" {extra}/>'
                     '</geometry></collision></link></robot>')
     return path
 
 
-def binary_stl(triangles: np.ndarray, header: bytes = b'binary', count: int | None = None) -> bytes:
+def binary_stl(triangles: np.ndarray, header: bytes = b'binary',
+               count: int | None = None) -> bytes:
     tris = np.asarray(triangles, dtype='<f4').reshape(-1, 3, 3)
     rec = np.zeros(len(tris), dtype=[('n', '<f4', 3), ('v', '<f4', (3, 3)), ('a', '<u2')])
     rec['v'] = tris
-    return header.ljust(80, b' ')[:80] + struct.pack('<I', len(tris) if count is None else count) + rec.tobytes()
+    return (
+        header.ljust(80, b' ')[:80]
+        + struct.pack('<I', len(tris) if count is None else count)
+        + rec.tobytes()
+    )
 
 
 TETRA = np.array([[[0, 0, 0], [0, 0.01, 0], [0.01, 0, 0]], [[0, 0, 0], [0.01, 0, 0], [0, 0, 0.01]],
-                  [[0, 0, 0], [0, 0, 0.01], [0, 0.01, 0]], [[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]]])
+                  [[0, 0, 0], [0, 0, 0.01], [0, 0.01, 0]],
+                  [[0.01, 0, 0], [0, 0.01, 0], [0, 0, 0.01]]])
 
 
 def ascii_stl(triangles) -> str:
-    body = ''.join('facet normal 0 0 0\n outer loop\n' + ''.join(f'  vertex {x} {y} {z}\n' for x, y, z in t)
+    body = ''.join('facet normal 0 0 0\n outer loop\n' + ''.join(f'  vertex {x} {y} {z}\n' for x,
+                                                                 y, z in t)
                    + ' endloop\nendfacet\n' for t in np.asarray(triangles).reshape(-1, 3, 3))
     return f'solid t\n{body}endsolid t\n'
 
@@ -128,27 +141,39 @@ def ascii_stl(triangles) -> str:
 HOSTILE_MESHES = {
     'billion.stl': (binary_stl(TETRA[:1], count=BILLION), 'claims 1000000000 triangles'),
     # a binary STL whose 80-byte header starts with "solid", as some CAD exports write it
-    'billion_solid.stl': (binary_stl(TETRA[:1], header=b'solid binary', count=BILLION), 'claims 1000000000'),
+    'billion_solid.stl': (binary_stl(TETRA[:1], header=b'solid binary', count=BILLION),
+                          'claims 1000000000'),
     'short_header.stl': (binary_stl(TETRA, count=5), 'claims 5 triangles'),
-    'ascii_many.stl': (ascii_stl(np.zeros((MAX_MESH_TRIANGLES + 1, 3, 3))), f'{MAX_MESH_TRIANGLES + 1} triangles'),
-    'nan.stl': (ascii_stl(np.full((4, 3, 3), np.nan)), 'nan.stl'),  # trimesh drops NaN: no triangles
+    'ascii_many.stl': (ascii_stl(np.zeros((MAX_MESH_TRIANGLES + 1, 3, 3))),
+                       f'{MAX_MESH_TRIANGLES + 1} triangles'),
+    'nan.stl': (ascii_stl(np.full((4, 3, 3), np.nan)),
+                'nan.stl'),  # trimesh drops NaN: no triangles
     'huge.obj': (TETRA_OBJ.replace('v 0.01 0 0', 'v 1e307 0 0'), 'huge.obj'),
     'tiny.stl': (b'\x00' * 20, 'not an STL file'),
     'many_faces.obj': ('v 0 0 0\nv 1 0 0\nv 0 1 0\n' + 'f 1 2 3\n' * (MAX_MESH_TRIANGLES + 1),
                        f'{MAX_MESH_TRIANGLES + 1} faces'),
-    'billion_ascii.ply': ('ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n'
-                          'property float z\nelement face 1000000000\nproperty list uchar int vertex_indices\n'
+    'billion_ascii.ply': ('ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty '
+                          'float y\n'
+                          'property float z\nelement face 1000000000\nproperty list uchar int '
+                          'vertex_indices\n'
                           'end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n', 'claims 1000000000 face'),
-    'billion_binary.ply': (b'ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\nproperty float x\n'
-                           b'property float y\nproperty float z\nend_header\n' + b'\0' * 36, 'claims 1000000000 vertex'),
-    'no_end_header.ply': (b'ply\nformat ascii 1.0\nelement vertex 3\n' + b'0 0 0\n' * 20000, 'end_header'),
-    'bad_count.ply': ('ply\nformat ascii 1.0\nelement vertex lots\nend_header\n', 'malformed PLY element count'),
-    'billion.off': ('OFF\n1000000000 1000000000 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n', 'claims 1000000000'),
-    'billion.dae': ('<?xml version="1.0"?><COLLADA xmlns="http://www.collada.org/2005/11/COLLADASchema" '
+    'billion_binary.ply': (b'ply\nformat binary_little_endian 1.0\nelement vertex '
+                           b'1000000000\nproperty float x\n'
+                           b'property float y\nproperty float z\nend_header\n' + b'\0' * 36,
+                           'claims 1000000000 vertex'),
+    'no_end_header.ply': (b'ply\nformat ascii 1.0\nelement vertex 3\n' + b'0 0 0\n' * 20000,
+                          'end_header'),
+    'bad_count.ply': ('ply\nformat ascii 1.0\nelement vertex lots\nend_header\n',
+                      'malformed PLY element count'),
+    'billion.off': ('OFF\n1000000000 1000000000 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n',
+                    'claims 1000000000'),
+    'billion.dae': ('<?xml version="1.0"?><COLLADA '
+                    'xmlns="http://www.collada.org/2005/11/COLLADASchema" '
                     'version="1.4.1"><library_geometries><geometry id="g"><mesh>'
                     '<triangles count="1000000000"><p>0 1 2</p></triangles></mesh></geometry>'
                     '</library_geometries></COLLADA>', 'claims 1000000000'),
-    'entities.dae': ('<?xml version="1.0"?><!DOCTYPE c [<!ENTITY a "aaaaaaaaaa"><!ENTITY b "&a;&a;&a;&a;&a;">'
+    'entities.dae': ('<?xml version="1.0"?><!DOCTYPE c [<!ENTITY a "aaaaaaaaaa"><!ENTITY b '
+                     '"&a;&a;&a;&a;&a;">'
                      ']><COLLADA>&b;</COLLADA>', 'DTD'),
     'scene.glb': (b'glTF' + b'\0' * 100, 'not supported'),
     'archive.zip': (b'PK\x03\x04' + b'\0' * 100, 'not supported'),
@@ -159,16 +184,29 @@ HOSTILE_MESHES = {
 #: a hand's collision meshes have no per-file limit of MAX_MESH_TRIANGLES, only the hand's
 #: memory-based MAX_HAND_TRIANGLES in all (issue 14): the files over the object limit are
 #: replaced by files over the hand's
-HOSTILE_HAND_MESHES = {k: v for k, v in HOSTILE_MESHES.items() if k not in ('ascii_many.stl', 'many_faces.obj')}
-HOSTILE_HAND_MESHES.update({
-    'hand_many_faces.obj': ('v 0 0 0\nv 1 0 0\nv 0 1 0\n' + 'f 1 2 3\n' * (hand_module.MAX_HAND_TRIANGLES + 1),
-                            (f'{hand_module.MAX_HAND_TRIANGLES + 1} faces', 'collision meshes may have',
-                             'bytes each')),
-    # a well-formed binary STL (its size matches its header) with one triangle too many
-    'hand_many.stl': (binary_stl(np.zeros((hand_module.MAX_HAND_TRIANGLES + 1, 3, 3))),
-                      (f'claims {hand_module.MAX_HAND_TRIANGLES + 1} triangles',
-                       f'{hand_module.MAX_HAND_TRIANGLES} triangles in all')),
-})
+HOSTILE_HAND_MESHES = {k: v for k,
+                       v in HOSTILE_MESHES.items() if k not in ('ascii_many.stl',
+                                                                'many_faces.obj')}
+HOSTILE_HAND_MESHES.update(
+    {
+        'hand_many_faces.obj': (
+            'v 0 0 0\nv 1 0 0\nv 0 1 0\n' + 'f 1 2 3\n' * (hand_module.MAX_HAND_TRIANGLES + 1),
+            (
+                f'{hand_module.MAX_HAND_TRIANGLES + 1} faces',
+                'collision meshes may have',
+                'bytes each',
+            ),
+        ),
+        # a well-formed binary STL (its size matches its header) with one triangle too many
+        'hand_many.stl': (
+            binary_stl(np.zeros((hand_module.MAX_HAND_TRIANGLES + 1, 3, 3))),
+            (
+                f'claims {hand_module.MAX_HAND_TRIANGLES + 1} triangles',
+                f'{hand_module.MAX_HAND_TRIANGLES} triangles in all',
+            ),
+        ),
+    }
+)
 
 
 @pytest.fixture()
@@ -192,7 +230,8 @@ def test_hostile_mesh_object_is_refused(mesh_dir, name):
 def test_hostile_mesh_in_a_urdf_is_refused(mesh_dir, name):
     path = urdf_with_mesh(mesh_dir, name)
     words = HOSTILE_HAND_MESHES[name][1]
-    refused(HandError, Hand.from_urdf, path, match=(str(path), "link 'a'", *((words,) if isinstance(words, str) else words)))
+    refused(HandError, Hand.from_urdf, path,
+            match=(str(path), "link 'a'", *((words,) if isinstance(words, str) else words)))
 
 
 def test_mesh_files_that_are_not_regular_files(tmp_path):
@@ -221,7 +260,8 @@ def test_a_mesh_file_opens_no_other_file(tmp_path):
         shape = objects.mesh(tmp_path / 'part.obj')
         hand = Hand.from_urdf(urdf)
     assert shape.kind == 'mesh' and len(hand.geometry().pieces) == 1
-    assert {Path(p).name for p in opened if str(tmp_path) in p} == {'part.obj', 'robot.urdf'}, opened
+    assert {Path(p).name for p in opened if str(tmp_path) in p} == {'part.obj',
+                                                                    'robot.urdf'}, opened
 
 
 def test_urdf_mesh_names_that_cannot_be_files(tmp_path):
@@ -246,12 +286,14 @@ def test_hand_triangle_budget(tmp_path, monkeypatch):
     monkeypatch.setattr(hand_module, 'MAX_HAND_TRIANGLES', 10)
     (tmp_path / 't.obj').write_text(TETRA_OBJ)  # a closed convex mesh: one solid piece
     (tmp_path / 'open.obj').write_text(TETRA_OBJ.rsplit('f', 1)[0])  # 3 triangles, not closed
-    links = ''.join(f'<link name="l{i}"><collision><geometry><mesh filename="open.obj"/></geometry>'
+    links = ''.join(f'<link name="l{i}"><collision><geometry><mesh '
+                    'filename="open.obj"/></geometry>'
                     f'</collision></link><joint name="j{i}" type="fixed"><parent link="base"/>'
                     f'<child link="l{i}"/></joint>' for i in range(4))
     (tmp_path / 'r.urdf').write_text(f'<robot name="r"><link name="base"/>{links}</robot>')
     refused(HandError, Hand.from_urdf, tmp_path / 'r.urdf', match='more than 10 triangles')
-    (tmp_path / 'r.urdf').write_text(f'<robot name="r"><link name="base"/>{links.replace("open.obj", "t.obj")}</robot>')
+    (tmp_path / 'r.urdf').write_text('<robot name="r"><link '
+                                     f'name="base"/>{links.replace("open.obj", "t.obj")}</robot>')
     assert len(Hand.from_urdf(tmp_path / 'r.urdf').geometry().pieces) == 4
 
 
@@ -279,8 +321,10 @@ def _chain(n: int, mimic: bool = False) -> str:
     joints = ''.join(
         f"<joint name='j{i}' type='revolute'><parent link='l{i}'/><child link='l{i + 1}'/>"
         f"<axis xyz='0 0 1'/><limit lower='-1' upper='1'/>"
-        + (f"<mimic joint='j{i - 1}' multiplier='1' offset='0.001'/>" if mimic and i else '') + '</joint>'
-        for i in range(n - 1))
+        + (f"<mimic joint='j{i - 1}' multiplier='1' offset='0.001'/>" if mimic and i else '')
+        + '</joint>'
+        for i in range(n - 1)
+    )
     return f"<robot name='r'>{links}{joints}</robot>"
 
 
@@ -290,26 +334,35 @@ def _chain(n: int, mimic: bool = False) -> str:
     (b'\x00\x01\x02 binary', 'malformed XML'),
     ("\ufeff<robot name='r'/>", 'no <link>'),  # a byte-order mark first: still URDF text
     ("<robot name='r'>" + '<a>' * 100000 + '</a>' * 100000 + '</robot>', 'malformed XML'),
-    ('<?xml version="1.0"?><!DOCTYPE robot [<!ENTITY a "aaaaaaaaaa"><!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;">'
+    ('<?xml version="1.0"?><!DOCTYPE robot [<!ENTITY a "aaaaaaaaaa"><!ENTITY b '
+     '"&a;&a;&a;&a;&a;&a;&a;&a;">'
      '<!ENTITY c "&b;&b;&b;&b;&b;&b;&b;&b;"><!ENTITY d "&c;&c;&c;&c;&c;&c;&c;&c;">]>'
      "<robot name='&d;'><link name='a'/></robot>", 'entity'),
     ("<robot name='r'>" + "<link name='a'/>" * (MAX_URDF_ELEMENTS + 1) + '</robot>', 'at most'),
-    ("<robot name='r'><link name='a'><collision><geometry><box size='1 2'/></geometry></collision></link></robot>",
+    ("<robot name='r'><link name='a'><collision><geometry><box size='1 "
+     "2'/></geometry></collision></link></robot>",
      'box'),
-    ("<robot name='r'><link name='a'><collision><origin xyz='nan 0 0'/><geometry><sphere radius='1'/>"
+    ("<robot name='r'><link name='a'><collision><origin xyz='nan 0 0'/><geometry><sphere "
+     "radius='1'/>"
      '</geometry></collision></link></robot>', 'non-finite'),
-    ("<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent link='a'/>"
-     "<child link='b'/><axis xyz='0 0 1'/><limit lower='0' upper='1'/><mimic joint='j'/></joint></robot>",
+    ("<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='revolute'><parent "
+     "link='a'/>"
+     "<child link='b'/><axis xyz='0 0 1'/><limit lower='0' upper='1'/><mimic "
+     "joint='j'/></joint></robot>",
      'mimic cycle'),
-    ("<robot name='r'><link name='a'/><link name='b'/><link name='c'/><joint name='j' type='revolute'>"
+    ("<robot name='r'><link name='a'/><link name='b'/><link name='c'/><joint name='j' "
+     "type='revolute'>"
      "<parent link='a'/><child link='b'/><axis xyz='0 0 1'/><limit lower='0' upper='1'/></joint>"
      "<joint name='k' type='revolute'><parent link='b'/><child link='c'/><axis xyz='0 0 1'/>"
      "<limit lower='0' upper='1'/><mimic joint='j' multiplier='1e300'/></joint>"
      "<joint name='m' type='revolute'><parent link='c'/><child link='a'/><axis xyz='0 0 1'/>"
-     "<limit lower='0' upper='1'/><mimic joint='k' multiplier='1e300'/></joint></robot>", 'mimic chain gives'),
-    ("<robot name='r'><link name='a'><collision><geometry><cylinder radius='0' length='1.7e308'/></geometry>"
+     "<limit lower='0' upper='1'/><mimic joint='k' multiplier='1e300'/></joint></robot>",
+     'mimic chain gives'),
+    ("<robot name='r'><link name='a'><collision><geometry><cylinder radius='0' "
+     "length='1.7e308'/></geometry>"
      '</collision></link></robot>', 'larger than 1000 m'),
-    ("<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='prismatic'><parent link='a'/>"
+    ("<robot name='r'><link name='a'/><link name='b'/><joint name='j' type='prismatic'><parent "
+     "link='a'/>"
      "<child link='b'/><axis xyz='1 0 0'/><limit lower='-1e300' upper='1e300'/></joint></robot>",
      'larger than 1000 m'),
     ("<robot name='r'>" + ''.join(f"<link name='l{i}'/>" for i in range(3000)) + '</robot>',
@@ -321,7 +374,8 @@ def test_hostile_urdf_text_is_refused(text, words):
 
 
 def test_oversized_urdf_text_is_refused():
-    refused(HandError, Hand.from_urdf, '<robot>' + ' ' * MAX_URDF_BYTES + '</robot>', match='at most')
+    refused(HandError, Hand.from_urdf, '<robot>' + ' ' * MAX_URDF_BYTES + '</robot>',
+            match='at most')
 
 
 def test_long_mimic_chain_loads_promptly():
@@ -350,21 +404,29 @@ def test_long_chain_loads_promptly():
 HOSTILE_SCENES = {
     'flow_nesting.yaml': ('a: ' + '[' * 100000 + ']' * 100000, 'nesting'),
     'map_nesting.yaml': ('a: ' + '{a: ' * 2000 + '1' + '}' * 2000, 'nesting'),
-    'block_nesting.yaml': (''.join(' ' * i + 'a:\n' for i in range(200)) + ' ' * 200 + 'b\n', 'nested deeper'),
-    'alias_bomb.yaml': ('a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n'
-                        'c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b]\nd: &d [*c, *c, *c, *c, *c, *c, *c, *c, *c]\n'
-                        'object: {type: *d}\npose: {position: [0, 0, 0]}\n', 'aliases are not allowed'),
+    'block_nesting.yaml': (''.join(' ' * i + 'a:\n' for i in range(200)) + ' ' * 200 + 'b\n',
+                           'nested deeper'),
+    'alias_bomb.yaml': ('a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, '
+                        '*a, *a]\n'
+                        'c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b]\nd: &d [*c, *c, *c, *c, *c, '
+                        '*c, *c, *c, *c]\n'
+                        'object: {type: *d}\npose: {position: [0, 0, 0]}\n',
+                        'aliases are not allowed'),
     'merge_alias.yaml': ('base: &b {type: box}\nobject: {<<: *b, dimensions: [0.02, 0.02, 0.02]}\n'
                          'pose: {position: [0, 0, 0.015]}\n', 'aliases are not allowed'),
-    'python_tag.yaml': (SCENE + 'mode: !!python/object/apply:os.system [echo hi]\n', 'constructor'),
-    'huge_int.yaml': (SCENE + 'joints: {finger0_joint1: 1' + '0' * 400 + '}\n', 'joints.finger0_joint1'),
+    'python_tag.yaml': (SCENE + 'mode: !!python/object/apply:os.system [echo hi]\n',
+                        'constructor'),
+    'huge_int.yaml': (SCENE + 'joints: {finger0_joint1: 1' + '0' * 400 + '}\n',
+                      'joints.finger0_joint1'),
     'huge_int_dims.yaml': ('object: {type: box, dimensions: [1' + '0' * 400 + ', 1, 1]}\n'
                            'pose: {position: [0, 0, 0.015]}\n', 'object'),
     'long_hand_path.yaml': (SCENE + 'hand: ' + 'h' * 5000 + '.urdf\n', "'hand'"),
     'nul_hand_path.yaml': (SCENE + 'hand: "a\\0b.urdf"\n', "'hand'"),
-    'long_mesh_path.yaml': ('object: {type: mesh, file: ' + 'm' * 5000 + '.stl}\npose: {position: [0, 0, 0]}\n',
+    'long_mesh_path.yaml': ('object: {type: mesh, file: ' + 'm' * 5000 + '.stl}\npose: {position: '
+                                                                         '[0, 0, 0]}\n',
                             'object'),
-    'mesh_fifo.yaml': ('object: {type: mesh, file: fifo.stl}\npose: {position: [0, 0, 0]}\n', 'not a regular file'),
+    'mesh_fifo.yaml': ('object: {type: mesh, file: fifo.stl}\npose: {position: [0, 0, 0]}\n',
+                       'not a regular file'),
     'mesh_billion.yaml': ('object: {type: mesh, file: billion.stl}\npose: {position: [0, 0, 0]}\n',
                           'claims 1000000000'),
     'hand_billion_mesh.yaml': (SCENE + 'hand: billion.urdf\n', 'claims 1000000000'),
@@ -404,7 +466,8 @@ def test_hostile_scene_is_refused(scene_dir, name, capsys):
 
 
 def test_scene_files_that_are_not_regular_files(scene_dir, capsys):
-    for name, words in (('fifo.yaml', 'not a regular file'), ('huge.yaml', f'larger than {MAX_SCENE_BYTES}'),
+    for name, words in (('fifo.yaml', 'not a regular file'),
+                        ('huge.yaml', f'larger than {MAX_SCENE_BYTES}'),
                         ('absent.yaml', 'not found'), ('.', 'not a regular file')):
         refused(SceneError, load_scene, scene_dir / name, match=words)
         assert main(['check', str(scene_dir / name), '--quiet']) == 2
@@ -416,7 +479,8 @@ def test_scene_files_that_are_not_regular_files(scene_dir, capsys):
 def test_the_command_line_prints_one_line_and_no_traceback(scene_dir):
     """As a user runs it: a process, its exit status and its stderr."""
     for name in ('alias_bomb.yaml', 'mesh_billion.yaml', 'flow_nesting.yaml', 'fifo.yaml'):
-        done = subprocess.run([sys.executable, '-m', 'cage_ros.tools.cli', 'check', str(scene_dir / name)],
+        done = subprocess.run([sys.executable, '-m', 'cage_ros.tools.cli', 'check',
+                               str(scene_dir / name)],
                               capture_output=True, text=True, timeout=120)
         assert done.returncode == 2, (name, done.stderr)
         assert 'Traceback' not in done.stderr and done.stderr.count('\n') == 1, (name, done.stderr)
@@ -433,7 +497,9 @@ def test_an_internal_error_is_one_line_too(monkeypatch, capsys):
     monkeypatch.delenv('CAGE_ROS_DEBUG', raising=False)
     assert main(['check', 'whatever.yaml', '--quiet']) == 1
     err = capsys.readouterr().err
-    assert err.count('\n') == 1 and 'internal error: RuntimeError: something unexpected' in err, err
+    assert err.count('\n') == 1 and 'internal error: RuntimeError: something unexpected' in err, (
+        err
+    )
 
 
 # ----------------------------------------------------------------------------- bags
@@ -483,8 +549,10 @@ def _damaged_bags(tmp_path: Path) -> dict[str, tuple[Path, str]]:
         _edit_metadata(bag, 'type: sensor_msgs/msg/JointState', 'type: std_msgs/msg/String')
         out[bag.name] = (bag, 'no joint_states topic of type sensor_msgs/msg/JointState')
         bag = _copy_bag(tmp_path, storage, f'{storage}_alias_bomb')
-        _edit_metadata(bag, '  custom_data:\n', '  custom_data:\n    a: &a [x, x, x, x, x, x, x, x]\n'
-                       '    b: &b [*a, *a, *a, *a, *a, *a, *a, *a]\n    c: &c [*b, *b, *b, *b, *b, *b, *b, *b]\n')
+        _edit_metadata(bag, '  custom_data:\n',
+                       '  custom_data:\n    a: &a [x, x, x, x, x, x, x, x]\n'
+                       '    b: &b [*a, *a, *a, *a, *a, *a, *a, *a]\n    c: &c [*b, *b, *b, *b, '
+                       '*b, *b, *b, *b]\n')
         out[bag.name] = (bag, 'aliases are not allowed')
         bag = _copy_bag(tmp_path, storage, f'{storage}_bad_yaml')
         (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: {version: [9\n')
@@ -510,7 +578,8 @@ def test_damaged_bags_are_refused(tmp_path, capsys):
 
 def test_bag_chunks_that_would_decompress_too_far_are_refused(monkeypatch):
     monkeypatch.setattr(replay, 'MAX_CHUNK_BYTES', 1000)
-    refused(replay.BagError, replay.inspect_bag, BAGS / 'paper_close_open_mcap', match='MCAP chunk')
+    refused(replay.BagError, replay.inspect_bag, BAGS / 'paper_close_open_mcap',
+            match='MCAP chunk')
     assert replay.inspect_bag(BAGS / 'paper_close_open_sqlite3')  # sqlite3 has no chunks
 
 
@@ -555,7 +624,8 @@ def test_yaml_guards_hold_with_and_without_libyaml(monkeypatch, libyaml):
                  'python_tag.yaml', 'multi_document.yaml'):
         text = HOSTILE_SCENES[name][0]
         message = refused(SceneError, load_yaml_text, text)
-        assert any(w in message for w in ('alias', 'nest', 'constructor', 'single document')), message
+        assert any(w in message for w in ('alias', 'nest', 'constructor',
+                                          'single document')), message
     assert load_yaml_text(SCENE) == {'object': {'type': 'box', 'dimensions': [0.02, 0.02, 0.02]},
                                      'pose': {'position': [0, 0, 0.015]}}
     assert load_yaml_text('') is None

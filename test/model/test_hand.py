@@ -188,7 +188,8 @@ def test_partial_dict_keeps_defaults(paper):
         for j in range(4):
             same = np.allclose(a[j], b[j], atol=1e-15)
             assert same == (k != 5 or j < 2), (k, j)
-    assert paper.positions({'finger5_joint3': 0.1}) == {**paper.default_positions(), 'finger5_joint3': 0.1}
+    assert paper.positions({'finger5_joint3': 0.1}) == {**paper.default_positions(),
+                                                        'finger5_joint3': 0.1}
 
 
 def test_unknown_joint_names_are_all_named(paper):
@@ -340,7 +341,8 @@ def test_custom_joints_limits_defaults(custom_file):
     h = Hand.from_urdf(custom_file)
     assert h.base_frame == 'base'
     assert h.joint_names == ('slide', 'hinge', 'spin')  # fixed and mimic joints excluded
-    assert h.limits() == {'slide': (-0.1, 0.2), 'hinge': (-3.0, 3.0), 'spin': (-math.inf, math.inf)}
+    assert h.limits() == {'slide': (-0.1, 0.2), 'hinge': (-3.0, 3.0),
+                          'spin': (-math.inf, math.inf)}
     assert h.default_positions() == {'slide': 0.0, 'hinge': 0.0, 'spin': 0.0}
     with pytest.raises(HandError, match='mimic'):
         h.geometry({'follow': 0.1})
@@ -419,8 +421,10 @@ def test_mesh_outside_allowed_folders_is_refused(tmp_path):
     inside.mkdir()
     (tmp_path / 'outside.obj').write_text(TETRA_OBJ)
     template = '<robot name="r"><link name="a"><collision><geometry><mesh filename="{}"/></geometry></collision></link></robot>'
-    for name in ('../outside.obj', str(tmp_path / 'outside.obj'), f"file://{tmp_path / 'outside.obj'}",
-                 '/etc/passwd', 'package://other_pkg/meshes/x.stl', 'package://cage_ros/../../../etc/passwd',
+    for name in ('../outside.obj', str(tmp_path / 'outside.obj'),
+                 f"file://{tmp_path / 'outside.obj'}",
+                 '/etc/passwd', 'package://other_pkg/meshes/x.stl',
+                 'package://cage_ros/../../../etc/passwd',
                  'http://example.com/x.stl'):
         path = inside / 'r.urdf'
         path.write_text(template.format(name))
@@ -436,7 +440,8 @@ def test_mesh_outside_allowed_folders_is_refused(tmp_path):
     (inside / 'ok.obj').write_text(TETRA_OBJ)
     for name in ('ok.obj', f"file://{inside / 'ok.obj'}"):
         (inside / 'r.urdf').write_text(template.format(name))
-        assert len(Hand.from_urdf(inside / 'r.urdf', convex_mesh_as_solid=False).geometry().pieces) == 4
+        assert len(Hand.from_urdf(inside / 'r.urdf',
+                                  convex_mesh_as_solid=False).geometry().pieces) == 4
     # as text: relative names need base_dir; another package needs package_dirs
     with pytest.raises(HandError, match='ok.obj'):
         Hand.from_urdf(template.format('ok.obj'))
@@ -446,8 +451,10 @@ def test_mesh_outside_allowed_folders_is_refused(tmp_path):
 
 
 def test_missing_mesh_is_named(tmp_path):
-    (tmp_path / 'r.urdf').write_text('<robot name="r"><link name="a"><collision><geometry>'
-                                     '<mesh filename="nope.stl"/></geometry></collision></link></robot>')
+    (tmp_path / 'r.urdf').write_text(
+        '<robot name="r"><link name="a"><collision><geometry>'
+        '<mesh filename="nope.stl"/></geometry></collision></link></robot>'
+    )
     with pytest.raises(HandError, match='nope.stl'):
         Hand.from_urdf(tmp_path / 'r.urdf')
 
@@ -527,17 +534,20 @@ def test_fk_agrees_with_yourdfpy_scene_graph(custom_file, paper):
     for path, hand in ((custom_file, Hand.from_urdf(custom_file)), (PAPER_HAND_URDF, paper)):
         ref = yourdfpy.URDF.load(str(path), build_scene_graph=True, load_meshes=False)
         for _ in range(3):
-            q = {n: float(rng.uniform(max(lo, -1.5), min(hi, 1.5))) for n, (lo, hi) in hand.limits().items()}
+            q = {n: float(rng.uniform(max(lo, -1.5), min(hi, 1.5))) for n,
+                 (lo, hi) in hand.limits().items()}
             ref.update_cfg(q)
             poses = hand.link_poses(q)
             for link in hand.link_names:
-                assert poses[link] == pytest.approx(ref.get_transform(link, hand.base_frame), abs=1e-12), link
+                assert poses[link] == pytest.approx(ref.get_transform(link, hand.base_frame),
+                                                    abs=1e-12), link
 
 
 def test_chained_mimic():
     def pj(name, mimic=''):
         return (f"<joint name='{name}' type='prismatic'><parent link='a'/><child link='{name}_l'/>"
-                f"<axis xyz='1 0 0'/><limit lower='-9' upper='9' effort='1' velocity='1'/>{mimic}</joint>"
+                "<axis xyz='1 0 0'/><limit lower='-9' upper='9' effort='1' "
+                f"velocity='1'/>{mimic}</joint>"
                 f"<link name='{name}_l'/>")
     text = ("<robot name='r'><link name='a'/>" + pj('j1')
             + pj('j2', "<mimic joint='j1' multiplier='2' offset='0.1'/>")

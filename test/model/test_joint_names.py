@@ -69,7 +69,8 @@ def test_prefix_items_and_string_parameters():
 
 def test_two_names_that_become_one_are_refused_when_applied():
     m = build_map(['q0:=finger0_joint1'])
-    with pytest.raises(JointNameError, match="'q0' and 'finger0_joint1' both become 'finger0_joint1'"):
+    with pytest.raises(JointNameError,
+                       match="'q0' and 'finger0_joint1' both become 'finger0_joint1'"):
         m.apply(['q0', 'finger0_joint1'])
     # a message that already names a joint twice is left for the intake to refuse, as before
     assert m.apply(['a', 'a']) == ['a', 'a']
@@ -123,11 +124,13 @@ def test_scene_files_map_joint_names(tmp_path):
     data, parse = _scene({'q0': 0.5}, {'renames': {'q0': 'finger0_joint1'}})
     assert parse(data).joints == {'finger0_joint1': 0.5}
     data, parse = _scene({'finger0_joint_1': 0.5})
-    with pytest.raises(SceneError, match=r'unknown joint\(s\) .*finger0_joint_1 \(closest: finger0_joint1'):
+    with pytest.raises(SceneError,
+                       match=r'unknown joint\(s\) .*finger0_joint_1 \(closest: finger0_joint1'):
         parse(data)
     data, parse = _scene({'q0': 0.5}, {'renamez': {}})
     with pytest.raises(SceneError, match="unknown key.*'joint_names'.*renamez"):
         parse(data)
     data, parse = _scene({'q0': 0.5, 'q1': 0.1}, {'renames': {'q0': 'j', 'q1': 'j'}})
-    with pytest.raises(SceneError, match="'joint_names': rename: 'q0' and 'q1' both rename to 'j'"):
+    with pytest.raises(SceneError,
+                       match="'joint_names': rename: 'q0' and 'q1' both rename to 'j'"):
         parse(data)

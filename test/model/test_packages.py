@@ -20,7 +20,8 @@ URDF = ('<robot name="r"><link name="a"><collision><geometry><mesh filename="{}"
 def package(folder, name, mesh=True):
     """A ROS package folder: package.xml naming ``name`` and meshes/m.obj."""
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / 'package.xml').write_text(f"<package format='3'>\n  <name>{name}</name>\n</package>\n")
+    (folder / 'package.xml').write_text("<package format='3'>\n  "
+                                        f'<name>{name}</name>\n</package>\n')
     if mesh:
         (folder / 'meshes').mkdir(exist_ok=True)
         (folder / 'meshes' / 'm.obj').write_text(TETRA_OBJ)
@@ -58,7 +59,8 @@ def test_ros_package_path_is_crawled(tmp_path):
     ws = tmp_path / 'ws'
     deep = package(ws / 'src' / 'group' / 'hand_description', 'hand_description')
     package(ws / 'src' / 'other', 'other')
-    inner = package(ws / 'src' / 'other' / 'inside', 'inside')  # packages are not searched inside packages
+    inner = package(ws / 'src' / 'other' / 'inside',
+                    'inside')  # packages are not searched inside packages
     r = resolver(ros_package_path=os.pathsep.join([str(tmp_path / 'missing'), str(ws)]))
     assert r.find('hand_description') == deep.resolve()
     assert r.find('other') == (ws / 'src' / 'other').resolve()
@@ -72,7 +74,8 @@ def test_explicit_folders_come_first_and_are_relative_to_base_dir(tmp_path):
     prefix = tmp_path / 'prefix'
     package(prefix / 'share' / 'p', 'p')
     mine = package(tmp_path / 'scene' / 'mine', 'p')
-    r = resolver(explicit={'p': 'mine'}, base_dir=tmp_path / 'scene', ament_prefix_path=str(prefix))
+    r = resolver(explicit={'p': 'mine'}, base_dir=tmp_path / 'scene',
+                 ament_prefix_path=str(prefix))
     assert r.find('p') == mine.resolve()
     over = package(tmp_path / 'cli', 'p')
     assert r.with_explicit({'p': str(over)}).find('p') == over.resolve()
@@ -87,10 +90,12 @@ def test_not_found_names_every_place_searched(tmp_path):
         r.find('sr_description')
     msg = str(e.value)
     assert '\n' not in msg
-    for part in ('sr_description', 'explicit packages: a', f"{tmp_path / 'pre'}/share/sr_description",
+    for part in ('sr_description', 'explicit packages: a',
+                 f"{tmp_path / 'pre'}/share/sr_description",
                  f"ROS_PACKAGE_PATH: {tmp_path / 'rpp'}", '--package sr_description=DIR'):
         assert part in msg, part
-    assert 'AMENT_PREFIX_PATH: unset' in str(pytest.raises(PackageNotFound, resolver().find, 'x').value)
+    assert 'AMENT_PREFIX_PATH: unset' in str(pytest.raises(PackageNotFound, resolver().find,
+                                                           'x').value)
 
 
 def test_cage_ros_is_this_package():
@@ -153,4 +158,5 @@ def test_device_file_is_refused(tmp_path):
     pkg = package(tmp_path / 'p', 'p', mesh=False)
     (pkg / 'dev.stl').symlink_to('/dev/zero')
     with pytest.raises(HandError):
-        Hand.from_urdf(URDF.format('package://p/dev.stl'), package_dirs=resolver(explicit={'p': str(pkg)}))
+        Hand.from_urdf(URDF.format('package://p/dev.stl'),
+                       package_dirs=resolver(explicit={'p': str(pkg)}))

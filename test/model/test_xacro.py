@@ -28,12 +28,14 @@ def resolver(**explicit):
 
 
 def run_cli(*args, timeout=300):
-    return subprocess.run([sys.executable, '-m', 'cage_ros.tools.cli', *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, '-m', 'cage_ros.tools.cli', *map(str, args)],
+                          capture_output=True,
                           text=True, timeout=timeout)
 
 
 def test_expand_with_arguments_find_and_include():
-    text = expand_xacro(XACRO, {'prefix': 'r_', 'finger_length': '0.03'}, resolver(xacro_test_hand=str(PKG)))
+    text = expand_xacro(XACRO, {'prefix': 'r_', 'finger_length': '0.03'},
+                        resolver(xacro_test_hand=str(PKG)))
     robot = text[text.index('<robot'):]  # (the comments above it quote the source)
     assert 'r_finger3_joint2' in robot and '$(' not in robot and '${' not in robot
     hand = load_hand(XACRO, packages=resolver(xacro_test_hand=str(PKG)),
@@ -47,9 +49,11 @@ def test_expand_with_arguments_find_and_include():
     # the mimic joint follows its leader: q2 = 0.5 * q1 + 0.1
     poses = hand.link_poses({'r_finger0_joint1': 0.6})
     rel = np.linalg.inv(poses['r_finger0_link1']) @ poses['r_finger0_link2']
-    assert np.arctan2(rel[0, 2], rel[0, 0]) == pytest.approx(-(0.5 * 0.6 + 0.1), abs=1e-9)  # axis -y
+    assert np.arctan2(rel[0, 2], rel[0, 0]) == pytest.approx(-(0.5 * 0.6 + 0.1),
+                                                             abs=1e-9)  # axis -y
     # another argument value changes the hand
-    short = load_hand(XACRO, packages=resolver(xacro_test_hand=str(PKG)), xacro_args={'finger_length': '0.01'})
+    short = load_hand(XACRO, packages=resolver(xacro_test_hand=str(PKG)),
+                      xacro_args={'finger_length': '0.01'})
     assert short.joint_names[0] == 'finger0_joint1'
     assert short.geometry({j: 0.0 for j in short.joint_names}).bounds()[1][0] < hi[0]
 
@@ -59,16 +63,22 @@ def test_find_uses_the_ament_prefix_path(tmp_path):
     share = prefix / 'share'
     share.mkdir(parents=True)
     (share / 'xacro_test_hand').symlink_to(PKG, target_is_directory=True)
-    hand = load_hand(XACRO, packages=PackageResolver(ament_prefix_path=str(prefix), ros_package_path=''))
+    hand = load_hand(XACRO,
+                     packages=PackageResolver(ament_prefix_path=str(prefix), ros_package_path=''))
     assert len(hand.joint_names) == 4
 
 
 def test_xacro_errors_are_one_line():
     with pytest.raises(DescriptionError) as e:
         load_hand(XACRO, packages=resolver())  # $(find xacro_test_hand) fails
-    assert 'xacro_test_hand' in str(e.value) and 'searched' in str(e.value) and '\n' not in str(e.value)
+    assert (
+        'xacro_test_hand' in str(e.value)
+        and 'searched' in str(e.value)
+        and '\n' not in str(e.value)
+    )
     with pytest.raises(DescriptionError, match='no collision geometry'):
-        load_hand(XACRO, packages=resolver(xacro_test_hand=str(PKG)), xacro_args={'with_collision': 'false'})
+        load_hand(XACRO, packages=resolver(xacro_test_hand=str(PKG)),
+                  xacro_args={'with_collision': 'false'})
     with pytest.raises(DescriptionError, match='not a .xacro file'):
         load_hand(PKG / 'package.xml', xacro_args={'a': '1'})
     with pytest.raises(DescriptionError, match='must be name:=value'):
@@ -82,8 +92,10 @@ def test_node_parameters_name_the_parameter():
     assert hand.name == 'paper_hand'
     hand = hand_from_parameters(str(XACRO), '', f'xacro_test_hand={PKG}', 'prefix:=l_')
     assert hand.base_frame == 'l_palm'
-    for args, start in ((('paper', '', 'bad', ''), 'packages:'), (('paper', '', '', 'x'), 'xacro_args:'),
-                        ((str(XACRO), '', '', ''), 'hand:'), (('paper', 'not xml', '', ''), 'robot_description')):
+    for args, start in ((('paper', '', 'bad', ''), 'packages:'),
+                        (('paper', '', '', 'x'), 'xacro_args:'),
+                        ((str(XACRO), '', '', ''), 'hand:'),
+                        (('paper', 'not xml', '', ''), 'robot_description')):
         with pytest.raises(DescriptionError) as e:
             hand_from_parameters(*args)
         assert str(e.value).startswith(start), (args, str(e.value))
@@ -92,7 +104,8 @@ def test_node_parameters_name_the_parameter():
 def write_scene(tmp_path, extra=''):
     scene = tmp_path / 'scene.yaml'
     scene.write_text(f'hand: {XACRO}\n{extra}'
-                     'joints: {finger0_joint1: 0.0, finger1_joint1: 0.0, finger2_joint1: 0.0, finger3_joint1: 0.0}\n'
+                     'joints: {finger0_joint1: 0.0, finger1_joint1: 0.0, finger2_joint1: 0.0, '
+                     'finger3_joint1: 0.0}\n'
                      'object: {type: sphere, dimensions: [0.005]}\n'
                      'pose: {position: [0.0, 0.0, 0.01]}\n'
                      'grid: {voxel_size: 0.002, orientations: 576}\nmode: certified\n')
@@ -101,7 +114,8 @@ def write_scene(tmp_path, extra=''):
 
 def test_cli_check_with_package_and_xacro_arg(tmp_path):
     scene = write_scene(tmp_path, 'xacro_args: {finger_length: 0.02}\n')
-    proc = run_cli('check', scene, '--json', '--package', f'xacro_test_hand={PKG}', '--xacro-arg', 'finger_length:=0.025')
+    proc = run_cli('check', scene, '--json', '--package', f'xacro_test_hand={PKG}', '--xacro-arg',
+                   'finger_length:=0.025')
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out['verdict'] == 'ESCAPES' and out['certified']  # a flat hand holds nothing
@@ -113,7 +127,8 @@ def test_cli_check_with_package_and_xacro_arg(tmp_path):
 
 @pytest.mark.parametrize('extra,args,message', [
     ('', [], "package 'xacro_test_hand' not found"),
-    ('', ['--package', f'xacro_test_hand={PKG}', '--xacro-arg', 'with_collision:=false'], 'no collision geometry'),
+    ('', ['--package', f'xacro_test_hand={PKG}', '--xacro-arg', 'with_collision:=false'],
+     'no collision geometry'),
     ('packages: [a]\n', [], "'packages' must be a mapping"),
     ('xacro_args: 3\n', [], "'xacro_args' must be a mapping"),
 ])
@@ -137,13 +152,16 @@ def test_batch_base_scene_with_packages(tmp_path):
     rows_dir.mkdir()
     (scene_dir / 'pkgs').mkdir()
     (scene_dir / 'pkgs' / 'xacro_test_hand').symlink_to(PKG, target_is_directory=True)
-    scene = write_scene(scene_dir, 'packages: {xacro_test_hand: pkgs/xacro_test_hand}\nxacro_args: {prefix: r_}\n')
+    scene = write_scene(scene_dir,
+                        'packages: {xacro_test_hand: pkgs/xacro_test_hand}\nxacro_args: {prefix: '
+                        'r_}\n')
     scene.write_text(scene.read_text().replace('finger', 'r_finger'))
     rows = rows_dir / 'q.jsonl'
     rows.write_text('{"id": "a", "pose": {"position": [0.0, 0.0, 0.01]}}\n'
                     '{"id": "b", "pose": {"position": [0.0, 0.0, 0.0]}}\n')
     out = tmp_path / 'out.csv'
-    proc = run_cli('batch', rows, '--scene', scene, '-o', out, '--workers', '1', '--mode', 'certified')
+    proc = run_cli('batch', rows, '--scene', scene, '-o', out, '--workers', '1', '--mode',
+                   'certified')
     assert proc.returncode == 0, proc.stderr
     text = out.read_text()
     assert 'ESCAPES' in text and 'IN_COLLISION' in text, text  # b: the sphere's centre in the palm

@@ -14,7 +14,8 @@ import pytest
 def test_joint_update_rules():
     limits = {j: (-1.6, 1.6) for j in ('a', 'b')}
     up = joint_update(['a', 'arm', 'b'], [0.1, float('nan'), 0.2], limits)
-    assert up.positions == {'a': 0.1, 'b': 0.2} and up.ignored == ('arm',)  # NaN of another robot: ignored
+    assert up.positions == {'a': 0.1,
+                            'b': 0.2} and up.ignored == ('arm',)  # NaN of another robot: ignored
     up = joint_update(['a'], [2.0], limits)
     assert up.positions == {'a': 1.6} and up.clamped == ('a',)
     with pytest.raises(IntakeError, match='2 joint names but 1 positions'):
@@ -39,8 +40,9 @@ def test_joint_update_clamps_noise_and_refuses_readings_far_outside_the_limits()
                                  (['hinge', 'slide'], [-1.06, 0.01], 'hinge=-1.06'),
                                  (['slide'], [0.026], 'slide=0.026'),
                                  (['slide', 'hinge'], [-0.0051, 0.0], 'slide=-0.0051')):
-        with pytest.raises(OutOfLimitsError, match=rf'far outside the URDF limits.*{re.escape(shown)}.*'
-                                                   'message dropped'):
+        with pytest.raises(OutOfLimitsError,
+                           match=rf'far outside the URDF limits.*{re.escape(shown)}.*'
+                                 'message dropped'):
             joint_update(names, values, limits, tolerance=tol)
     # without tolerances (the plain function's default) every finite reading is clamped
     assert joint_update(['hinge'], [1e300], limits).positions == {'hinge': 1.0}
@@ -71,7 +73,8 @@ def test_prismatic_joints_are_read_from_the_urdf():
 
 def test_limit_tolerances_come_from_the_parameters():
     values = {p.name: p.default for p in PARAMETERS}
-    values.update(hand=SLIDE_HINGE_URDF, joint_limit_tolerance=0.1, prismatic_limit_tolerance=0.002,
+    values.update(hand=SLIDE_HINGE_URDF, joint_limit_tolerance=0.1,
+                  prismatic_limit_tolerance=0.002,
                   voxel_size=0.004, object_position=[0.0, 0.0, 0.02])
     cfg = build_config(values)
     assert cfg.limit_tolerance == {'slide': 0.002, 'hinge': 0.1}

@@ -103,7 +103,8 @@ def test_partial_messages_merge_and_unknown_joints_are_ignored(monitor):
     s = monitor.stats()
     assert (s.joint_states_accepted, s.joint_states_ignored, s.joint_states_refused) == (2, 1, 0)
     assert monitor.latest_stamp_ns() == 11 * S
-    assert any('arm_joint' in text for _lvl, text in monitor.log.lines), 'an unknown name is reported'
+    assert any('arm_joint' in text for _lvl,
+               text in monitor.log.lines), 'an unknown name is reported'
 
 
 def test_a_refused_message_changes_nothing(monitor):
@@ -154,12 +155,14 @@ def test_stamp_rules_late_reset_future_and_zero(monitor, clock):
     assert feed(monitor, {j0: 0.6}, 0) == ('accepted', '')
     assert monitor.latest_stamp_ns() == 300 * S
     s = monitor.stats()
-    assert (s.joint_states_late, s.stamp_resets, s.stamps_in_future, s.joint_states_accepted) == (1, 1, 1, 5)
+    assert (s.joint_states_late, s.stamp_resets, s.stamps_in_future,
+            s.joint_states_accepted) == (1, 1, 1, 5)
     assert monitor.joint_positions() == {j0: 0.6, j1: 0.3}
 
 
 def test_joint_names_are_mapped_before_the_rules(clock):
-    m = CageMonitor(config(joint_renames='q0:=' + JOINTS[0]), Recorder(), clock_ns=lambda: clock['ns'])
+    m = CageMonitor(config(joint_renames='q0:=' + JOINTS[0]), Recorder(),
+                    clock_ns=lambda: clock['ns'])
     assert m.take_joint_state(['q0'], [0.25], stamp=Stamp(1, 0))[0] == 'accepted'
     assert m.joint_positions() == {JOINTS[0]: 0.25}
 
@@ -178,9 +181,14 @@ def test_object_pose_and_object(monitor):
         raise ShapeError('a sphere needs 1 dimension, got 2')
 
     outcome, reason = monitor.take_object(bad, '~/object')
-    assert outcome == 'refused' and reason.startswith('~/object: a sphere needs') and 'is kept' in reason
+    assert (
+        outcome == 'refused'
+        and reason.startswith('~/object: a sphere needs')
+        and 'is kept' in reason
+    )
     sphere = objects.from_name('sphere', (0.01,))
-    outcome, _ = monitor.take_object(lambda: (sphere, ('primitive', 'sphere', (0.01,)), ''), '~/object')
+    outcome, _ = monitor.take_object(lambda: (sphere, ('primitive', 'sphere', (0.01,)), ''),
+                                     '~/object')
     assert outcome == 'accepted' and monitor.config.obj is sphere
     assert monitor.config.obj_key == ('topic', 'primitive', 'sphere', (0.01,))
     s = monitor.stats()
@@ -192,7 +200,8 @@ def test_parameter_changes_are_validated_and_keep_the_joints_of_the_same_hand(mo
     version = monitor.config.version
     assert 'voxel_size' in monitor.change_parameters({'voxel_size': -1.0})
     assert monitor.config.version == version
-    assert monitor.change_parameters({'joint_tolerance': 0.01, 'object_position': [0.0, 0.0, 0.02]}) is None
+    assert monitor.change_parameters({'joint_tolerance': 0.01,
+                                      'object_position': [0.0, 0.0, 0.02]}) is None
     cfg = monitor.config
     assert cfg.version == version + 1 and cfg.joint_tolerance == 0.01
     assert monitor.joint_positions() == CLOSED
@@ -215,7 +224,8 @@ def test_node_config_is_typed():
 
 def _request(**kw):
     """A request at the configured object pose, in nominal mode (the monitor's fixture mode)."""
-    return Request(np.array([0.0, 0.0, 0.015]), np.array([0.0, 0.0, 0.0, 1.0]), **{'nominal': True, **kw})
+    return Request(np.array([0.0, 0.0, 0.015]), np.array([0.0, 0.0, 0.0, 1.0]),
+                   **{'nominal': True, **kw})
 
 
 def test_service_requests_are_validated_in_the_monitor(monitor):
@@ -225,7 +235,9 @@ def test_service_requests_are_validated_in_the_monitor(monitor):
     assert not answer.success and "unknown joint name(s) 'nope'" in answer.message
     j = JOINTS[0]
     answer = monitor.answer(lambda cfg: _request(names=[j], positions=[5.0]))
-    assert not answer.success and 'outside the joint limits' in answer.message  # refused, not clamped
+    assert (
+        not answer.success and 'outside the joint limits' in answer.message
+    )  # refused, not clamped
     answer = monitor.answer(lambda cfg: _request(names=[j], positions=[0.1]))
     assert not answer.success and 'neither in the request nor received' in answer.message
     feed(monitor, CLOSED, 10)
@@ -264,7 +276,8 @@ def test_busy_when_max_queued_queries_are_in_flight(monitor):
         release.wait(10)
         return _request()
 
-    threads = [threading.Thread(target=monitor.answer, args=(slow,)) for _ in range(monitor.config.max_queued_queries)]
+    threads = [threading.Thread(target=monitor.answer,
+                                args=(slow,)) for _ in range(monitor.config.max_queued_queries)]
     for t in threads:
         t.start()
     inside.wait(10)
@@ -287,7 +300,8 @@ class StandIn:
         self.calls: list[float] = []
         self.hold = hold or {}  # time budget -> an Event the computation waits for
 
-    def __call__(self, geometry, obj, position, orientation, *, grid, mode, progress, memory_budget,
+    def __call__(self, geometry, obj, position, orientation, *, grid, mode, progress,
+                 memory_budget,
                  time_budget):
         self.calls.append(time_budget)
         hold = self.hold.get(time_budget)
@@ -295,7 +309,8 @@ class StandIn:
             while not hold.wait(0.01):
                 progress(0, 1)
         verdict = self.by_budget[time_budget]
-        return CageResult(verdict=verdict, certified=verdict != Verdict.UNCERTAIN, free_components=1,
+        return CageResult(verdict=verdict, certified=verdict != Verdict.UNCERTAIN,
+                          free_components=1,
                           caged_volume=0.0, orientation_samples=576, orientations_evaluated=1,
                           voxel_size=0.002, mode=mode, detail=f'budget {time_budget:g}')
 
@@ -318,7 +333,8 @@ def test_a_state_within_the_tolerances_is_not_computed_again(clock, monkeypatch)
         feed(m, {JOINTS[0]: CLOSED[JOINTS[0]] + 0.05}, 12)  # beyond it
         m.outputs.wait(lambda items: len([i for i in items if i[0] == 'verdict']) == 2)
         time.sleep(0.2)  # the worker has nothing left to do
-        assert engine.calls == [0.1, 0.1] and m.stats().computations == 2 and m.stats().refinements == 0
+        assert engine.calls == [0.1,
+                                0.1] and m.stats().computations == 2 and m.stats().refinements == 0
         assert [i[3] for i in m.outputs.verdicts()] == [10 * S, 12 * S]
     finally:
         m.stop()
@@ -404,10 +420,13 @@ def test_waiting_for_every_joint(monitor):
     feed(monitor, {JOINTS[0]: 0.1}, 10)
     items = monitor.outputs.wait(lambda items: items)
     assert items[0][:2] == ('unknown', 'UNKNOWN')
-    assert items[0][2].startswith(f"waiting for {len(JOINTS) - 1} of the hand's {len(JOINTS)} joints")
+    assert items[0][2].startswith(f"waiting for {len(JOINTS) - 1} of the hand's {len(JOINTS)} "
+                                  'joints')
     level, message, values = monitor.diagnostics()
     assert (level, message) == ('WARN', f'waiting for {len(JOINTS) - 1} joints')
-    assert values['joints_missing'] == str(len(JOINTS) - 1) and values['joint_states_accepted'] == '1'
+    assert (
+        values['joints_missing'] == str(len(JOINTS) - 1) and values['joint_states_accepted'] == '1'
+    )
 
 
 def test_markers_failing_keep_the_verdict(clock, monkeypatch):
@@ -425,7 +444,10 @@ def test_markers_failing_keep_the_verdict(clock, monkeypatch):
         while m.stats().markers_failed != 1:
             assert time.monotonic() < deadline
             time.sleep(0.01)
-        assert m.stats().last_verdict == 'CAGED' and 'markers: internal error: ValueError' in m.stats().last_error
+        assert (
+            m.stats().last_verdict == 'CAGED'
+            and 'markers: internal error: ValueError' in m.stats().last_error
+        )
     finally:
         m.stop()
         m.join(5)

@@ -28,7 +28,8 @@ from cage_ros.ros.call_cli import (  # noqa: E402
 from cage_ros_interfaces.srv import CheckCage  # noqa: E402
 
 #: the README's example request (a what-if posture would list all 32 joints)
-EXAMPLE = ('{object_pose: {header: {frame_id: hand_base}, pose: {position: {x: 0.0, y: 0.0, z: 0.015}, '
+EXAMPLE = ('{object_pose: {header: {frame_id: hand_base}, pose: {position: {x: 0.0, y: 0.0, z: '
+           '0.015}, '
            'orientation: {w: 1.0}}}, object: {type: 1, dimensions: [0.02, 0.02, 0.02]}, '
            'orientation_samples: 576, voxel_size: 0.002, nominal: true}')
 
@@ -43,7 +44,8 @@ def test_flow_yaml_fills_nested_fields():
     assert r.object_pose.pose.position.z == 0.015 and r.object_pose.pose.orientation.w == 1.0
     assert r.object.type == 1 and list(r.object.dimensions) == [0.02, 0.02, 0.02]
     assert r.orientation_samples == 576 and r.voxel_size == 0.002 and r.nominal is True
-    r = request('{joint_state: {header: {stamp: {sec: 3, nanosec: 4}}, name: [finger0_joint1, finger0_joint2], '
+    r = request('{joint_state: {header: {stamp: {sec: 3, nanosec: 4}}, name: [finger0_joint1, '
+                'finger0_joint2], '
                 'position: [0.1, 2]}}')
     assert list(r.joint_state.name) == ['finger0_joint1', 'finger0_joint2']
     assert list(r.joint_state.position) == [0.1, 2.0]
@@ -108,7 +110,8 @@ def _flow(positions: dict) -> str:
 
 def run_call(*args, timeout=60):
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    return subprocess.run([sys.executable, '-m', 'cage_ros.tools.cli', 'call', *args], capture_output=True,
+    return subprocess.run([sys.executable, '-m', 'cage_ros.tools.cli', 'call', *args],
+                          capture_output=True,
                           text=True, timeout=timeout, env=env)
 
 
@@ -118,7 +121,8 @@ def test_call_command_against_a_node():
         c = Cage(g, helper, 'cage_call')
         try:
             # a refusal first (no joint state yet): exit 3, the message in the YAML
-            done = run_call('/cage_call/check_cage', '{nominal: true, object_pose: {pose: {position: {z: 0.015}}}}')
+            done = run_call('/cage_call/check_cage',
+                            '{nominal: true, object_pose: {pose: {position: {z: 0.015}}}}')
             assert done.returncode == 3, done.stderr
             out = yaml.safe_load(done.stdout)
             assert out['success'] is False and 'no joint state received yet' in out['message']
@@ -126,7 +130,8 @@ def test_call_command_against_a_node():
             what_if = ('{object_pose: {pose: {position: {z: 0.015}}}, nominal: true, '
                        f'joint_state: {_flow(OPEN)}}}')
             t0 = time.monotonic()
-            done = run_call('/cage_call/check_cage', what_if, '--type', 'cage_ros_interfaces/srv/CheckCage')
+            done = run_call('/cage_call/check_cage', what_if, '--type',
+                            'cage_ros_interfaces/srv/CheckCage')
             took = time.monotonic() - t0
             assert done.returncode == 0, done.stderr
             out = yaml.safe_load(done.stdout)
@@ -154,13 +159,15 @@ def test_call_sends_a_mesh_file(tmp_path):
         try:
             done = run_call('/cage_call_mesh/check_cage',
                             f'{{object_mesh_file: {path}, object_mesh_scale: 0.001, '
-                            f'object_pose: {{pose: {{position: {{z: 0.015}}}}}}, joint_state: {_flow(CLOSED)}}}')
+                            f'object_pose: {{pose: {{position: {{z: 0.015}}}}}}, joint_state: '
+                            f'{_flow(CLOSED)}}}')
             assert done.returncode == 0, done.stderr
             out = yaml.safe_load(done.stdout)
             assert out['success'] is True and out['message'] == ''
             assert out['verdict']['verdict'] == 1 and out['verdict']['certified'] is True
             # a file that cannot be read is a bad request (exit 2), before touching the graph
-            done = run_call('/cage_call_mesh/check_cage', f"{{object_mesh_file: {tmp_path / 'no.stl'}}}")
+            done = run_call('/cage_call_mesh/check_cage',
+                            f"{{object_mesh_file: {tmp_path / 'no.stl'}}}")
             assert done.returncode == 2 and 'object_mesh_file: mesh file not found' in done.stderr
         finally:
             c.close()
@@ -168,7 +175,8 @@ def test_call_sends_a_mesh_file(tmp_path):
 
 def test_call_errors():
     # a bad request is refused before touching the graph
-    done = run_call('/nowhere/check_cage', '{nominl: true}', '--type', 'cage_ros_interfaces/srv/CheckCage')
+    done = run_call('/nowhere/check_cage', '{nominl: true}', '--type',
+                    'cage_ros_interfaces/srv/CheckCage')
     assert done.returncode == 2 and "has no field 'nominl'" in done.stderr, done.stderr
     # no such service: exit 4 after the timeout
     t0 = time.monotonic()

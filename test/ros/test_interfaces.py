@@ -163,7 +163,12 @@ def test_every_field_and_constant_is_commented():
 
     spec = parse_message_file('cage_ros_interfaces', str(MSG_DEFS / 'msg' / 'CageVerdict.msg'))
     srv = parse_service_file('cage_ros_interfaces', str(MSG_DEFS / 'srv' / 'CheckCage.srv'))
-    items = list(spec.constants) + list(spec.fields) + list(srv.request.fields) + list(srv.response.fields)
+    items = (
+        list(spec.constants)
+        + list(spec.fields)
+        + list(srv.request.fields)
+        + list(srv.response.fields)
+    )
     missing = [item.name for item in items if not item.annotations.get('comment')]
     assert missing == []
 

@@ -41,7 +41,9 @@ def test_parameter_file_names_only_node_parameters(path):
     params = load_params(path)
     unknown = set(params) - set(PARAMETER_NAMES)
     assert not unknown, f'{path.name}: not parameters of cage_node: {sorted(unknown)}'
-    assert set(params) == set(PARAMETER_NAMES), 'every parameter listed, so the file documents them all'
+    assert set(params) == set(PARAMETER_NAMES), (
+        'every parameter listed, so the file documents them all'
+    )
 
 
 def _node_values(node, names):
@@ -77,7 +79,8 @@ def test_parameter_file_loads_into_the_node(path):
         assert cfg.mode == params['mode']
 
         overrides = [Parameter(k, value=v) for k, v in params.items()]
-        node2 = g.add(CageNode('cage_node_overrides', context=g.context, parameter_overrides=overrides))
+        node2 = g.add(CageNode('cage_node_overrides', context=g.context,
+                               parameter_overrides=overrides))
         got2 = _node_values(node2, params)
         for name, value in params.items():
             assert _same(got2[name], value), name
@@ -89,7 +92,9 @@ def _launch_tree():
 
 
 def _string_constants(tree):
-    return [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)]
+    return [
+        n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
+    ]
 
 
 def test_launch_file_parses_and_starts_cage_node():
@@ -98,7 +103,11 @@ def test_launch_file_parses_and_starts_cage_node():
     assert 'generate_launch_description' in funcs
     imported = {a.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names}
     assert {'LaunchDescription', 'Node', 'FindPackageShare'} <= imported
-    nodes = [c for c in ast.walk(tree) if isinstance(c, ast.Call) and getattr(c.func, 'id', '') == 'Node']
+    nodes = [
+        c
+        for c in ast.walk(tree)
+        if isinstance(c, ast.Call) and getattr(c.func, 'id', '') == 'Node'
+    ]
     kwargs = [{k.arg: k.value for k in c.keywords} for c in nodes]
     cage = [k for k in kwargs if isinstance(k.get('executable'), ast.Constant)
             and k['executable'].value == 'cage_node']
@@ -150,7 +159,10 @@ def test_rviz_config_shows_the_markers_in_the_hand_frame():
     topic = markers[0]['Topic']
     assert topic['Value'] == '/cage_node/markers'
     # the node publishes markers as latest state (transient local): RViz must ask the same
-    assert topic['Durability Policy'] == 'Transient Local' and topic['Reliability Policy'] == 'Reliable'
+    assert (
+        topic['Durability Policy'] == 'Transient Local'
+        and topic['Reliability Policy'] == 'Reliable'
+    )
     assert set(markers[0]['Namespaces']) == {'hand', 'object', 'caged_region', 'escape_path'}
 
 
@@ -173,7 +185,8 @@ def test_the_set_up_venv_registers_the_package_with_files_where_ros2launch_looks
     linked = [str(p) for p in share.rglob('*') if p.is_symlink()]
     assert not linked, f'links in {share} (os.walk does not follow linked folders): {linked}'
     for sub, name in [('launch', LAUNCH.name), ('config', 'paper_hand.yaml'),
-                      ('config', 'paper_cube_15mm.yaml'), ('rviz', 'cage.rviz'), ('.', 'package.xml')]:
+                      ('config', 'paper_cube_15mm.yaml'), ('rviz',
+                                                           'cage.rviz'), ('.', 'package.xml')]:
         installed = share / sub / name
         assert installed.is_file() and not installed.is_symlink(), f'{installed} is not a file'
         assert installed.read_bytes() == (ROOT / sub / name).read_bytes(), \
@@ -240,9 +253,11 @@ def _fake_launch_modules():
                            ('DeclareLaunchArgument', 'LogInfo', 'OpaqueFunction', 'Shutdown')},
         'launch.conditions': {'evaluate_condition_expression': evaluate_condition_expression},
         'launch.substitutions': {'LaunchConfiguration': _LaunchConfiguration,
-                                 'PathJoinSubstitution': type('PathJoinSubstitution', (_Recorded,), {})},
+                                 'PathJoinSubstitution': type('PathJoinSubstitution', (_Recorded,),
+                                                              {})},
         'launch_ros.actions': {'Node': type('Node', (_Recorded,), {})},
-        'launch_ros.substitutions': {'FindPackageShare': type('FindPackageShare', (_Recorded,), {})},
+        'launch_ros.substitutions': {'FindPackageShare': type('FindPackageShare', (_Recorded,),
+                                                              {})},
         'launch_ros': {},
     }
     modules = {}
@@ -254,9 +269,11 @@ def _fake_launch_modules():
 
 
 @pytest.mark.parametrize('rviz_arg, with_rviz, expect', [
-    ('false', True, 'no rviz'), ('true', True, 'rviz'), ('True', False, 'log line'), ('1', False, 'log line'),
+    ('false', True, 'no rviz'), ('true', True, 'rviz'), ('True', False, 'log line'),
+    ('1', False, 'log line'),
 ])
-def test_launch_file_starts_rviz_only_when_it_can_be_found(tmp_path, monkeypatch, rviz_arg, with_rviz, expect):
+def test_launch_file_starts_rviz_only_when_it_can_be_found(tmp_path, monkeypatch, rviz_arg,
+                                                           with_rviz, expect):
     """Issue 15, item 6: `rviz:=true` without rviz2 used to abort the launch and leave
     cage_node running.  Now RViz is decided before cage_node starts, a missing rviz2 is one
     log line, and either process exiting shuts the launch down."""

@@ -67,17 +67,23 @@ def test_markers_of_every_kind():
     hand = Hand.paper().geometry()
     path = [(np.array([0.0, 0.0, 0.015]), np.array([0.0, 0.0, 0.0, 1.0])),
             (np.array([0.0, 0.0, 0.08]), np.array([0.0, 0.0, 0.0, 1.0]))]
-    escapes = CageResult(Verdict.ESCAPES, True, 1, 0.0, 480, 20, 0.002, 'certified', escape_path=path)
+    escapes = CageResult(Verdict.ESCAPES, True, 1, 0.0, 480, 20, 0.002, 'certified',
+                         escape_path=path)
     mesh = objects.mesh(ROOT / 'cage_ros' / 'data' / 'hands' / 'paper_palm.stl')
-    for obj, kind in ((mesh, Marker.TRIANGLE_LIST), (objects.from_primitive(4, [0.02, 0.01]), Marker.TRIANGLE_LIST),
+    for obj, kind in ((mesh, Marker.TRIANGLE_LIST),
+                      (objects.from_primitive(4, [0.02, 0.01]), Marker.TRIANGLE_LIST),
                       (objects.from_primitive(3, [0.02, 0.01]), Marker.CYLINDER),
                       (objects.from_primitive(2, [0.01]), Marker.SPHERE)):
         arr = build_markers(hand, obj, [0, 0, 0.015], [0, 0, 0, 1], escapes, 'hand_base', Time())
         types = {m.ns: m for m in arr.markers if m.action == Marker.ADD}
         assert types['object'].type == kind
-        line = next(m for m in arr.markers if m.ns == 'escape_path' and m.type == Marker.LINE_STRIP)
+        line = next(
+            m for m in arr.markers if m.ns == 'escape_path' and m.type == Marker.LINE_STRIP
+        )
         assert [p.z for p in line.points] == [0.015, 0.08]
-        outline = next(m for m in arr.markers if m.ns == 'escape_path' and m.type == Marker.LINE_LIST)
+        outline = next(
+            m for m in arr.markers if m.ns == 'escape_path' and m.type == Marker.LINE_LIST
+        )
         assert len(outline.points) % 2 == 0 and len(outline.points) >= 4
         # the outline is drawn at the path's poses: at the start and at the end
         zs = np.array([p.z for p in outline.points])
@@ -85,9 +91,12 @@ def test_markers_of_every_kind():
         assert 'caged_region' not in types
     caged = CageResult(Verdict.CAGED, False, 2, 1e-6, 480, 20, 0.001, 'nominal',
                        caged_voxels=np.random.default_rng(0).random((5000, 3)) * 0.01)
-    arr = build_markers(hand, mesh, [0, 0, 0.015], [0, 0, 0, 1], caged, 'hand_base', Time(), max_voxels=1000)
+    arr = build_markers(hand, mesh, [0, 0, 0.015], [0, 0, 0, 1], caged, 'hand_base', Time(),
+                        max_voxels=1000)
     region = next(m for m in arr.markers if m.ns == 'caged_region')
-    assert region.type == Marker.CUBE_LIST and len(region.points) == 1000 and region.scale.x == 0.001
+    assert (
+        region.type == Marker.CUBE_LIST and len(region.points) == 1000 and region.scale.x == 0.001
+    )
     assert not any(m.ns == 'escape_path' for m in arr.markers)
 
 
@@ -113,7 +122,8 @@ def test_parameters_are_documented():
 
 def test_intake_merges_partial_messages_and_ignores_unknown_joints(cage):
     first, second = PAPER_JOINTS[:16], PAPER_JOINTS[16:]
-    s1 = cage.publish({j: CLOSED[j] for j in first}, extra={'arm_shoulder': 0.3, 'arm_elbow': -1.0})
+    s1 = cage.publish({j: CLOSED[j] for j in first},
+                      extra={'arm_shoulder': 0.3, 'arm_elbow': -1.0})
     v = cage.verdict_for(s1)
     assert v.verdict == UNKNOWN and "waiting for 16 of the hand's 32 joints" in v.detail, v.detail
     merged = cage.node.joint_positions()
@@ -137,13 +147,16 @@ def test_intake_refuses_nan_and_mismatched_lengths(closed_cage):
     refused0 = c.node.stats().joint_states_refused
     bad = {**OPEN, PAPER_JOINTS[5]: float('nan')}
     c.publish(bad)
-    c.wait_stats(lambda s: s.joint_states_refused == refused0 + 1, 5, 'the NaN message to be refused')
+    c.wait_stats(lambda s: s.joint_states_refused == refused0 + 1, 5,
+                 'the NaN message to be refused')
     c.publish({**OPEN, PAPER_JOINTS[0]: float('inf')})
-    c.wait_stats(lambda s: s.joint_states_refused == refused0 + 2, 5, 'the inf message to be refused')
+    c.wait_stats(lambda s: s.joint_states_refused == refused0 + 2, 5,
+                 'the inf message to be refused')
     msg = joint_state(OPEN, c.next_stamp())
     msg.position = list(msg.position)[:-1]  # 32 names, 31 positions
     c.publish_raw(msg)
-    c.wait_stats(lambda s: s.joint_states_refused == refused0 + 3, 5, 'the short message to be dropped')
+    c.wait_stats(lambda s: s.joint_states_refused == refused0 + 3, 5,
+                 'the short message to be dropped')
     assert c.node.joint_positions() == before, 'a refused message must not change the state'
     # the node still works: the open posture is taken and computed
     v = c.verdict_for(c.publish(OPEN))
@@ -166,10 +179,13 @@ def test_small_motions_below_tolerance_do_not_recompute(make_cage):
     n0 = c.node.stats().computations
     accepted = c.node.stats().joint_states_accepted
     c.publish({j: q + 0.005 for j, q in CLOSED.items()})  # below the tolerance
-    c.wait_stats(lambda s: s.joint_states_accepted == accepted + 1, 5, 'the small motion to be accepted')
+    c.wait_stats(lambda s: s.joint_states_accepted == accepted + 1, 5,
+                 'the small motion to be accepted')
     s_big = c.publish({j: q + 0.02 for j, q in CLOSED.items()})  # above it
     v = c.verdict_for(s_big)
-    assert c.node.stats().computations == n0 + 1, 'only the motion beyond the tolerance is computed'
+    assert c.node.stats().computations == n0 + 1, (
+        'only the motion beyond the tolerance is computed'
+    )
     assert v.verdict == CAGED
 
 
@@ -187,7 +203,8 @@ def test_monitor_in_certified_mode_publishes_proofs(make_cage):
     assert v.verdict == ESCAPES and v.certified, v.detail
     assert len(v.escape_path.poses) >= 2 and v.escape_path.header.frame_id == 'hand_base'
     first = v.escape_path.poses[0].position
-    assert (first.x, first.y, first.z) == pytest.approx((0.0, 0.0, 0.015)), 'the path starts at the object'
+    assert (first.x, first.y,
+            first.z) == pytest.approx((0.0, 0.0, 0.015)), 'the path starts at the object'
 
 
 def test_quick_uncertain_answer_is_refined_when_the_state_holds(make_cage):
@@ -252,7 +269,9 @@ def test_outputs_verdict_components_markers_diagnostics(closed_cage, helper):
     # opening: ESCAPES, one component, no caged region any more
     v = c.verdict_for(c.publish(OPEN))
     assert v.verdict == ESCAPES and v.free_components == 1 and v.caged_volume == 0
-    assert v.orientation_samples > 0 and v.voxel_size == pytest.approx(0.002) and v.compute_time > 0
+    assert (
+        v.orientation_samples > 0 and v.voxel_size == pytest.approx(0.002) and v.compute_time > 0
+    )
     c.components.wait_for(lambda ms: ms and ms[-1].data == 1, 5, 'free_components 1')
     last = c.markers.wait_for(
         lambda ms: ms and not any(m.ns == 'caged_region' for m in ms[-1].markers) and ms[-1], 5,
@@ -299,12 +318,14 @@ def test_object_pose_moves_the_object_and_bad_poses_are_refused(closed_cage):
     zero_q = PoseStamped()
     zero_q.pose.orientation.w = 0.0
     c.pose_pub.publish(zero_q)
-    c.wait_stats(lambda s: s.object_poses_refused == refused + 3, 5, 'three bad poses to be refused')
+    c.wait_stats(lambda s: s.object_poses_refused == refused + 3, 5,
+                 'three bad poses to be refused')
     back = PoseStamped()
     back.pose.position.z = 0.015
     back.pose.orientation.w = 1.0
     c.pose_pub.publish(back)
-    c.verdicts.wait_for(lambda ms: ms[-1].verdict == CAGED, 10, 'CAGED again with the object back inside')
+    c.verdicts.wait_for(lambda ms: ms[-1].verdict == CAGED, 10,
+                        'CAGED again with the object back inside')
 
 
 # ---------------------------------------------------------------------------- the service
@@ -316,7 +337,9 @@ def test_service_latest_state_and_what_if(closed_cage):
     r = c.call(c.request())
     assert r.success and r.message == '', r.message
     assert r.verdict.verdict == CAGED and r.verdict.free_components == 2
-    assert stamp_to_ns(r.verdict.header.stamp) == stamp and r.verdict.header.frame_id == 'hand_base'
+    assert (
+        stamp_to_ns(r.verdict.header.stamp) == stamp and r.verdict.header.frame_id == 'hand_base'
+    )
     r = c.call(c.request(joints=OPEN))
     assert r.success and r.verdict.verdict == ESCAPES, r.message
     # a what-if posture does not change the monitored state
@@ -372,25 +395,41 @@ def _refusals():
 
     j0 = PAPER_JOINTS[0]
     return {
-        'nan_joint': (lambda c: with_joints(c, [j0], [math.nan]), r'joint_state: positions must be finite.*finger0_joint1=nan'),
-        'unknown_joint': (lambda c: with_joints(c, ['thumb_joint', j0], [0.1, 0.2]), r"unknown joint name\(s\) 'thumb_joint'"),
-        'mismatched_lengths': (lambda c: with_joints(c, [j0, PAPER_JOINTS[1]], [0.1]), r'2 names but 1 positions'),
-        'positions_without_names': (lambda c: with_joints(c, [], [0.1]), r'1 positions but no names'),
-        'outside_limits': (lambda c: with_joints(c, [j0], [3.0]), r'outside the joint limits.*finger0_joint1=3'),
-        'non_unit_quaternion': (lambda c: with_pose(c, q=(0.0, 0.0, 0.0, 2.0)), r'not unit length \(norm 2\)'),
-        'zero_quaternion': (lambda c: with_pose(c, q=(0.0, 0.0, 0.0, 0.0)), r'not unit length \(norm 0\)'),
-        'nan_quaternion': (lambda c: with_pose(c, q=(math.nan, 0.0, 0.0, 1.0)), r'orientation must be 4 finite numbers'),
+        'nan_joint': (lambda c: with_joints(c, [j0], [math.nan]),
+                      r'joint_state: positions must be finite.*finger0_joint1=nan'),
+        'unknown_joint': (lambda c: with_joints(c, ['thumb_joint', j0], [0.1, 0.2]),
+                          r"unknown joint name\(s\) 'thumb_joint'"),
+        'mismatched_lengths': (lambda c: with_joints(c, [j0, PAPER_JOINTS[1]], [0.1]),
+                               r'2 names but 1 positions'),
+        'positions_without_names': (lambda c: with_joints(c, [], [0.1]),
+                                    r'1 positions but no names'),
+        'outside_limits': (lambda c: with_joints(c, [j0], [3.0]),
+                           r'outside the joint limits.*finger0_joint1=3'),
+        'non_unit_quaternion': (lambda c: with_pose(c, q=(0.0, 0.0, 0.0, 2.0)),
+                                r'not unit length \(norm 2\)'),
+        'zero_quaternion': (lambda c: with_pose(c, q=(0.0, 0.0, 0.0, 0.0)),
+                            r'not unit length \(norm 0\)'),
+        'nan_quaternion': (lambda c: with_pose(c, q=(math.nan, 0.0, 0.0, 1.0)),
+                           r'orientation must be 4 finite numbers'),
         'nan_position': (lambda c: with_pose(c, x=math.nan), r'position must be 3 finite numbers'),
-        'wrong_frame': (lambda c: with_pose(c, frame='world'), r"frame_id is 'world'.*base frame 'hand_base'"),
+        'wrong_frame': (lambda c: with_pose(c, frame='world'),
+                        r"frame_id is 'world'.*base frame 'hand_base'"),
         'outside_box': (lambda c: with_pose(c, x=1.0), r'outside the position box'),
-        'memory': (lambda c: req(c, voxel_size=0.0001), r'needs about [\d.]+ GiB.*more than the budget'),
-        'orientations': (lambda c: req(c, orientation_samples=100), r'orientation_samples must be 0 .* 72, 576, 4608, 36864; got 100'),
-        'negative_voxel': (lambda c: req(c, voxel_size=-0.001), r'voxel_size must be 0 .* got -0.001'),
+        'memory': (lambda c: req(c, voxel_size=0.0001),
+                   r'needs about [\d.]+ GiB.*more than the budget'),
+        'orientations': (lambda c: req(c, orientation_samples=100),
+                         r'orientation_samples must be 0 .* 72, 576, 4608, 36864; got 100'),
+        'negative_voxel': (lambda c: req(c, voxel_size=-0.001),
+                           r'voxel_size must be 0 .* got -0.001'),
         'nan_voxel': (lambda c: req(c, voxel_size=math.nan), r'voxel_size must be 0'),
-        'prism': (lambda c: with_object(c, 5, [0.01]), r'object: unsupported SolidPrimitive type 5'),
-        'unknown_type': (lambda c: with_object(c, 42, [0.01]), r'unsupported SolidPrimitive type 42'),
-        'negative_dims': (lambda c: with_object(c, 1, [0.02, -0.02, 0.02]), r'box: dimensions must be finite and > 0'),
-        'wrong_dim_count': (lambda c: with_object(c, 2, [0.01, 0.02]), r'sphere: expected 1 dimension'),
+        'prism': (lambda c: with_object(c, 5, [0.01]),
+                  r'object: unsupported SolidPrimitive type 5'),
+        'unknown_type': (lambda c: with_object(c, 42, [0.01]),
+                         r'unsupported SolidPrimitive type 42'),
+        'negative_dims': (lambda c: with_object(c, 1, [0.02, -0.02, 0.02]),
+                          r'box: dimensions must be finite and > 0'),
+        'wrong_dim_count': (lambda c: with_object(c, 2, [0.01, 0.02]),
+                            r'sphere: expected 1 dimension'),
     }
 
 
@@ -422,10 +461,15 @@ def test_service_concurrent_clients(closed_cage, helper):
             assert cl.wait_for_service(timeout_sec=5)
         postures = [OPEN, CLOSED, HALF, OPEN]
         futures = [cl.call_async(c.request(joints=p)) for cl, p in zip(clients, postures)]
-        wait_until(lambda: all(f.done() for f in futures), 60, 'all four concurrent calls to be answered')
+        wait_until(lambda: all(f.done() for f in futures), 60,
+                   'all four concurrent calls to be answered')
         verdicts = [f.result().verdict.verdict for f in futures]
         assert all(f.result().success for f in futures)
-        assert verdicts[0] == verdicts[3] == ESCAPES and verdicts[1] == CAGED and verdicts[2] == ESCAPES
+        assert (
+            verdicts[0] == verdicts[3] == ESCAPES
+            and verdicts[1] == CAGED
+            and verdicts[2] == ESCAPES
+        )
     finally:
         for cl in clients:
             helper.destroy_client(cl)
@@ -447,7 +491,8 @@ def test_service_refuses_when_busy(make_cage):
 @pytest.mark.parametrize('name, value, reason', [
     ('voxel_size', -1.0, r'voxel_size'),
     ('voxel_size', 1e-4, r'needs about .* more than memory_budget'),
-    ('orientation_samples', 100, r'orientation_samples must be one of 72, 576, 4608, 36864, got 100'),
+    ('orientation_samples', 100,
+     r'orientation_samples must be one of 72, 576, 4608, 36864, got 100'),
     ('hand', 'no_such_hand', r"hand: no built-in hand or URDF file named 'no_such_hand'"),
     ('hand', "<robot name='x'><link", r'hand: '),
     ('object_type', 'torus', r'object_type must be one of'),
@@ -488,7 +533,8 @@ def test_verdict_latency_is_measured_from_the_input_that_caused_it(closed_cage):
         elapsed = time.monotonic() - t0
         d = diagnostics_values(c.node)
         assert float(d['state_age']) >= 1.5
-        assert 0 <= float(d['verdict_latency']) <= elapsed, (d['verdict_latency'], elapsed, d['state_age'])
+        assert 0 <= float(d['verdict_latency']) <= elapsed, (d['verdict_latency'], elapsed,
+                                                             d['state_age'])
 
     exchange(lambda: c.node.set_parameters([Parameter('voxel_size', value=0.003)]),
              lambda: c.verdicts.wait_for(lambda ms: ms[-1].voxel_size == pytest.approx(0.003), 10,
@@ -499,7 +545,8 @@ def test_verdict_latency_is_measured_from_the_input_that_caused_it(closed_cage):
     pose.pose.position.z = 0.06  # above the fingertips
     pose.pose.orientation.w = 1.0
     exchange(lambda: c.pose_pub.publish(pose),
-             lambda: c.verdicts.wait_for(lambda ms: ms[-1].verdict == ESCAPES, 10, 'ESCAPES above the hand'))
+             lambda: c.verdicts.wait_for(lambda ms: ms[-1].verdict == ESCAPES, 10,
+                                         'ESCAPES above the hand'))
 
 
 def test_good_parameter_change_recomputes(closed_cage):
@@ -509,6 +556,7 @@ def test_good_parameter_change_recomputes(closed_cage):
     v = c.verdicts.wait_for(lambda ms: ms[-1].voxel_size == pytest.approx(0.003) and ms[-1], 10,
                             'a verdict at the new voxel size')
     assert v.verdict == CAGED
-    result = c.node.set_parameters([Parameter('object_dimensions', value=[0.003, 0.003, 0.003])])[0]
+    result = c.node.set_parameters([Parameter('object_dimensions',
+                                              value=[0.003, 0.003, 0.003])])[0]
     assert result.successful, result.reason
     c.verdicts.wait_for(lambda ms: ms[-1].verdict == ESCAPES, 10, 'ESCAPES for a 3 mm cube')

@@ -80,7 +80,9 @@ def test_flood_verdict_follows_newest_state_without_backlog(cage):
     assert computed <= (t_end - t0 + latency) / max(compute * 0.5, 0.05) + 3, (
         f'{computed} computations for {accepted} states in {t_end - t0:.1f} s: a backlog')
     assert computed < n / 20, f'{computed} computations for {n} states sent: a backlog'
-    assert latency < 2 * compute + 3.0, f"the newest state's verdict came {latency:.2f} s after the flood"
+    assert latency < 2 * compute + 3.0, (
+        f"the newest state's verdict came {latency:.2f} s after the flood"
+    )
     # intake was never blocked by a computation: the accepted count rose steadily
     steps = [b - a for a, b in zip(accepted_during, accepted_during[1:])]
     assert min(steps) > 0, f'intake stalled during the flood: accepted counts {accepted_during}'
@@ -89,5 +91,6 @@ def test_flood_verdict_follows_newest_state_without_backlog(cage):
     # once idle, nothing more is computed (the worker does not replay stale states)
     time.sleep(0.5)  # a quiet period: nothing may happen in it
     assert c.node.stats().computations == stats.computations
-    print(f'\nflood: {n} joint states at {sent_rate:.0f} Hz, {accepted} accepted, {computed} computed, '
+    print(f'\nflood: {n} joint states at {sent_rate:.0f} Hz, {accepted} accepted, {computed} '
+          'computed, '
           f'final verdict {latency:.2f} s after the last message (compute {compute:.2f} s)')

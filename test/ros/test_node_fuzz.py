@@ -67,9 +67,11 @@ def fresh_node(g, **params):
 # ============================================================================ strategies
 
 #: text as ROS strings carry it (no NUL, no lone surrogates: neither survives serialisation)
-ros_text = st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'), max_size=12)
+ros_text = st.text(st.characters(blacklist_categories=('Cs',), blacklist_characters='\x00'),
+                   max_size=12)
 joint_names = st.one_of(st.sampled_from(PAPER_JOINTS), st.sampled_from(PAPER_JOINTS),
-                        st.sampled_from(['', 'arm_joint1', 'finger0_joint1 ', 'FINGER0_JOINT1', 'finger9_joint1']),
+                        st.sampled_from(['', 'arm_joint1', 'finger0_joint1 ', 'FINGER0_JOINT1',
+                                         'finger9_joint1']),
                         ros_text)
 EDGE_FLOATS = [math.nan, math.inf, -math.inf, 1e308, -1e308, 5e-324, -0.0, math.pi / 2,
                math.nextafter(math.pi / 2, 4.0), -math.pi / 2 - 1e-9]
@@ -93,7 +95,8 @@ def stamps(draw) -> Time:
 def _js_fault(draw, msg: JointState) -> None:
     """Set one part of a joint_states message to an edge or bad value."""
     n = len(msg.name)
-    kind = draw(st.sampled_from(['name', 'name', 'position', 'position', 'length', 'velocity', 'effort',
+    kind = draw(st.sampled_from(['name', 'name', 'position', 'position', 'length', 'velocity',
+                                 'effort',
                                  'empty', 'stamp', 'stamp']))
     if kind == 'name' and n:
         names = list(msg.name)
@@ -121,14 +124,16 @@ def joint_state_sequences(draw, max_len: int = 25) -> list[JointState]:
     out = []
     for _ in range(draw(st.integers(1, max_len))):
         names = draw(st.lists(st.sampled_from(PAPER_JOINTS), min_size=0, max_size=32, unique=True))
-        names += draw(st.lists(st.sampled_from(['arm_joint1', 'arm_joint2', 'wrist']), max_size=3, unique=True))
+        names += draw(st.lists(st.sampled_from(['arm_joint1', 'arm_joint2', 'wrist']), max_size=3,
+                               unique=True))
         names = draw(st.permutations(names))
         msg = JointState()
         msg.name = names
         msg.position = [draw(st.floats(-2.0, 2.0)) for _ in names]
         k = draw(st.sampled_from([0, 0, len(names)]))
         msg.velocity, msg.effort = [0.0] * k, [0.0] * draw(st.sampled_from([0, k]))
-        t += draw(st.sampled_from([1_000_000, 1_000_000, 0, -500_000_000, -3_000_000_000, 20_000_000]))
+        t += draw(st.sampled_from([1_000_000, 1_000_000, 0, -500_000_000, -3_000_000_000,
+                                   20_000_000]))
         t = max(t, 0)
         msg.header.stamp = Time(sec=t // 10**9, nanosec=t % 10**9)
         for fault in range(draw(st.sampled_from([0, 0, 0, 1, 2]))):
@@ -169,8 +174,11 @@ class IntakeModel:
         hand = {k: float(v) for k, v in zip(names, pos) if k in LIMITS}
         if any(not math.isfinite(v) for v in hand.values()):
             reasons.append(r'non-finite position')
-        if any(math.isfinite(v) and not LIMITS[k][0] - LIMIT_TOLERANCE <= v <= LIMITS[k][1] + LIMIT_TOLERANCE
-               for k, v in hand.items()):
+        if any(
+            math.isfinite(v)
+            and not LIMITS[k][0] - LIMIT_TOLERANCE <= v <= LIMITS[k][1] + LIMIT_TOLERANCE
+            for k, v in hand.items()
+        ):
             reasons.append(r'far outside the URDF limits')
         sec, nsec = msg.header.stamp.sec, msg.header.stamp.nanosec
         if sec < 0 or nsec >= 1_000_000_000:
@@ -210,11 +218,14 @@ def test_fuzz_joint_states(intake_node, msgs):
         expected, patterns = model.apply(msg, now)
         outcome, reason = node.take_joint_state(msg)
         _count(f'joint_states ({outcome})')
-        note(f'{list(msg.name)[:6]} {list(msg.position)[:6]} v{len(msg.velocity)} e{len(msg.effort)} '
+        note(f'{list(msg.name)[:6]} {list(msg.position)[:6]} v{len(msg.velocity)} '
+             f'e{len(msg.effort)} '
              f'stamp {msg.header.stamp.sec}.{msg.header.stamp.nanosec}: {outcome} {reason!r}')
         assert outcome == expected, f'expected {expected} ({patterns}), got {outcome}: {reason}'
         if outcome == 'refused':
-            assert any(re.search(p, reason) for p in patterns), f'reason {reason!r} is none of {patterns}'
+            assert any(re.search(p, reason) for p in patterns), (
+                f'reason {reason!r} is none of {patterns}'
+            )
             assert len(reason) < 1000, 'a refusal must not quote the whole input'
         assert node.joint_positions() == model.joints
     assert node.stats().internal_errors == errors0
@@ -250,7 +261,8 @@ def test_fuzz_huge_joint_states(intake_node, n, hand_first, dup):
 
 # ============================================================================ object poses
 
-frames = st.one_of(st.sampled_from(['', BASE, BASE, '', 'world', '/hand_base', 'hand_base ']), ros_text)
+frames = st.one_of(st.sampled_from(['', BASE, BASE, '', 'world', '/hand_base', 'hand_base ']),
+                   ros_text)
 coords = st.one_of(st.floats(-0.1, 0.1), st.floats(-0.1, 0.1), st.sampled_from(EDGE_FLOATS),
                    st.floats(allow_nan=True, allow_infinity=True))
 
@@ -297,7 +309,8 @@ def pose_reasons(frame, position, q) -> list[str]:
 def object_poses(draw):
     """(frame, position, quaternion): a good pose (inside the box or not), or one with a fault."""
     frame = draw(st.sampled_from(['', BASE]))
-    position = draw(st.tuples(st.floats(-0.08, 0.08), st.floats(-0.08, 0.08), st.floats(-0.05, 0.1)))
+    position = draw(st.tuples(st.floats(-0.08, 0.08), st.floats(-0.08, 0.08),
+                              st.floats(-0.05, 0.1)))
     q = draw(quaternions().filter(lambda q: abs(math.sqrt(sum(v * v for v in q)) - 1) < 1e-6))
     fault = draw(st.sampled_from([None, None, 'frame', 'position', 'orientation']))
     if fault == 'frame':
@@ -319,10 +332,16 @@ def test_fuzz_object_poses(intake_node, pose):
     _count(f'object poses ({outcome})')
     reasons = pose_reasons(frame, position, q)
     if reasons:
-        assert outcome == 'refused' and any(re.search(p, reason) for p in reasons), (outcome, reason, reasons)
+        assert outcome == 'refused' and any(re.search(p, reason) for p in reasons), (
+            outcome,
+            reason,
+            reasons,
+        )
         assert len(reason) < 1000
         after = node.object_pose()
-        assert (after[0] == before[0]).all() and (after[1] == before[1]).all(), 'a refused pose changed the state'
+        assert (after[0] == before[0]).all() and (after[1] == before[1]).all(), (
+            'a refused pose changed the state'
+        )
     else:
         assert outcome == 'accepted', reason
         p, o = node.object_pose()
@@ -341,7 +360,8 @@ def _what_if(draw, names=None) -> JointState:
     js = JointState()
     js.name = list(PAPER_JOINTS) if names is None else names
     js.position = [draw(st.floats(*LIMITS[n])) if n in LIMITS else 0.0 for n in js.name]
-    js.header.stamp = Time(sec=draw(st.integers(0, 100)), nanosec=draw(st.integers(0, 999_999_999)))
+    js.header.stamp = Time(sec=draw(st.integers(0, 100)),
+                           nanosec=draw(st.integers(0, 999_999_999)))
     return js
 
 
@@ -385,7 +405,8 @@ def _fault_object(draw, req):
     count = draw(st.one_of(st.just(SOLID_DIMS.get(kind, 1)), st.integers(0, 3)))
     req.object.type = kind
     req.object.dimensions = draw(st.lists(
-        st.one_of(st.floats(0.004, 0.03), st.sampled_from([0.0, -0.01, math.nan, math.inf, 11.0, 10.0, 1e-300])),
+        st.one_of(st.floats(0.004, 0.03),
+                  st.sampled_from([0.0, -0.01, math.nan, math.inf, 11.0, 10.0, 1e-300])),
         min_size=count, max_size=count))
 
 
@@ -395,7 +416,8 @@ def _fault_orientations(draw, req):
 
 
 def _fault_voxel(draw, req):
-    req.voxel_size = draw(st.one_of(st.sampled_from(SERVICE_VOXELS), st.floats(allow_nan=True, allow_infinity=True)))
+    req.voxel_size = draw(st.one_of(st.sampled_from(SERVICE_VOXELS),
+                                    st.floats(allow_nan=True, allow_infinity=True)))
 
 
 FAULTS = [_fault_pose, _fault_joints, _fault_object, _fault_orientations, _fault_voxel]
@@ -408,15 +430,20 @@ def requests(draw) -> CheckCage.Request:
     req.object_pose.header.frame_id = draw(st.sampled_from(['', BASE]))
     p = req.object_pose.pose.position
     p.x, p.y, p.z = draw(st.one_of(st.just((0.0, 0.0, 0.015)),
-                                   st.tuples(st.floats(-0.03, 0.03), st.floats(-0.03, 0.03), st.floats(0.0, 0.05))))
+                                   st.tuples(st.floats(-0.03, 0.03), st.floats(-0.03, 0.03),
+                                             st.floats(0.0, 0.05))))
     o = req.object_pose.pose.orientation
-    o.x, o.y, o.z, o.w = draw(quaternions().filter(lambda q: abs(math.sqrt(sum(v * v for v in q)) - 1) < 1e-6))
+    o.x, o.y, o.z, o.w = draw(
+        quaternions().filter(lambda q: abs(math.sqrt(sum(v * v for v in q)) - 1) < 1e-6)
+    )
     what_if = draw(st.sampled_from(['latest', 'latest', 'all', 'some']))
     if what_if == 'all':
         req.joint_state = _what_if(draw)
     elif what_if == 'some':
-        req.joint_state = _what_if(draw, draw(st.lists(st.sampled_from(PAPER_JOINTS), min_size=1, max_size=6,
-                                                       unique=True)))
+        req.joint_state = _what_if(draw,
+                                   draw(st.lists(st.sampled_from(PAPER_JOINTS), min_size=1,
+                                                 max_size=6,
+                                                 unique=True)))
     if draw(st.booleans()):
         req.object.type = kind = draw(st.sampled_from([1, 2, 3, 4]))
         req.object.dimensions = draw(st.lists(st.floats(0.004, 0.03), min_size=SOLID_DIMS[kind],
@@ -476,7 +503,8 @@ def request_reasons(req: CheckCage.Request) -> list[str]:
 
 
 #: refusals that only the engine can decide (they depend on the geometry and the grid)
-ENGINE_REASONS = (r'outside the position box', r'needs about [\d.]+ [KMGTP]?i?B .*more than the budget',
+ENGINE_REASONS = (r'outside the position box',
+                  r'needs about [\d.]+ [KMGTP]?i?B .*more than the budget',
                   r'holds fewer than 3 voxels')
 
 
@@ -486,10 +514,15 @@ def check_response(req, r, monitored_before, node) -> str:
     if r.success:
         assert not reasons, f'answered a request that must be refused ({reasons})'
         assert r.message == '' and r.verdict.verdict in (CageVerdict.CAGED, CageVerdict.ESCAPES,
-                                                         CageVerdict.UNCERTAIN, CageVerdict.IN_COLLISION)
+                                                         CageVerdict.UNCERTAIN,
+                                                         CageVerdict.IN_COLLISION)
         outcome = 'answered'
     else:
-        assert r.verdict.verdict == CageVerdict.UNKNOWN and r.message and r.verdict.detail == r.message
+        assert (
+            r.verdict.verdict == CageVerdict.UNKNOWN
+            and r.message
+            and r.verdict.detail == r.message
+        )
         assert 'internal error' not in r.message, r.message
         assert len(r.message) < 1000, 'a refusal must not quote the whole request'
         allowed = reasons or list(ENGINE_REASONS)
@@ -541,18 +574,25 @@ def test_service_still_answers_after_the_fuzz(service_cage):
 
 SPECS = {p.name: p for p in PARAMETERS}
 any_value = st.one_of(
-    st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**63, 2**63 - 1), st.booleans(), ros_text,
+    st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**63, 2**63 - 1), st.booleans(),
+    ros_text,
     st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=1, max_size=5))
 TYPED = {
-    'double': st.one_of(st.sampled_from([0.0, -1.0, 1e-6, 1e-5, 0.002, 0.003, 0.5, 1.0, 20.0, 1e300]
+    'double': st.one_of(st.sampled_from([0.0, -1.0, 1e-6, 1e-5, 0.002, 0.003, 0.5, 1.0, 20.0,
+                                         1e300]
                                         + EDGE_FLOATS), st.floats(0.0, 2.0)),
-    'integer': st.one_of(st.sampled_from([0, 1, -1, 72, 576, 4608, 100, 2**20, 2**40, 2**40 + 1, 2**63 - 1]),
+    'integer': st.one_of(st.sampled_from([0, 1, -1, 72, 576, 4608, 100, 2**20, 2**40, 2**40 + 1,
+                                          2**63 - 1]),
                          st.integers(-10, 10**6)),
-    'string': st.one_of(ros_text, st.sampled_from(['paper', '', ' ', 'box', 'sphere', 'cylinder', 'cone', 'mesh',
-                                                   'torus', 'nominal', 'certified', '<robot', "<robot name='x'/>",
-                                                   '/', '.', 'hand base', 'hand_base', 'tab\there'])),
+    'string': st.one_of(ros_text,
+                        st.sampled_from(['paper', '', ' ', 'box', 'sphere', 'cylinder', 'cone',
+                                         'mesh',
+                                         'torus', 'nominal', 'certified', '<robot',
+                                         "<robot name='x'/>",
+                                         '/', '.', 'hand base', 'hand_base', 'tab\there'])),
     'bool': st.booleans(),
-    'double_array': st.lists(st.one_of(st.floats(-0.05, 0.05), st.floats(0.001, 0.05), st.sampled_from(EDGE_FLOATS)),
+    'double_array': st.lists(st.one_of(st.floats(-0.05, 0.05), st.floats(0.001, 0.05),
+                                       st.sampled_from(EDGE_FLOATS)),
                              min_size=1, max_size=5),
 }
 
@@ -599,7 +639,9 @@ def test_fuzz_parameters(param_node, changes):
 def _same(a, b) -> bool:
     if isinstance(a, (list, tuple)) or hasattr(a, 'tolist') or type(a).__name__ == 'array':
         return list(a) == list(b)
-    return a == b or (isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b))
+    return a == b or (
+        isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    )
 
 
 def test_parameters_after_the_fuzz_still_work(g, param_node):

@@ -40,14 +40,17 @@ def test_a_rename_file_maps_driver_names_onto_the_hand(make_cage, rename_file):
 
 
 def test_rename_items_and_prefixes_at_the_intake(make_cage):
-    c = make_cage(joint_renames='q0:=finger0_joint1, q1:=finger0_joint2', joint_strip_prefix='right_hand_')
+    c = make_cage(joint_renames='q0:=finger0_joint1, q1:=finger0_joint2',
+                  joint_strip_prefix='right_hand_')
     msg = joint_state({'q0': 0.1, 'q1': 0.2, 'right_hand_finger1_joint1': 0.3, 'arm_joint': 1.0})
     assert c.node.take_joint_state(msg)[0] == 'accepted'
     assert c.node.joint_positions() == pytest.approx(
         {'finger0_joint1': 0.1, 'finger0_joint2': 0.2, 'finger1_joint1': 0.3})
     # a name the table produces, also in the message under its own name: refused, state kept
     outcome, reason = c.node.take_joint_state(joint_state({'q0': 0.5, 'finger0_joint1': 0.6}))
-    assert outcome == 'refused' and "'q0' and 'finger0_joint1' both become 'finger0_joint1'" in reason
+    assert (
+        outcome == 'refused' and "'q0' and 'finger0_joint1' both become 'finger0_joint1'" in reason
+    )
     assert c.node.joint_positions()['finger0_joint1'] == pytest.approx(0.1)
     # set at run time: a prefix added to every name
     assert c.node.set_parameters([Parameter('joint_renames', value=''),
@@ -67,16 +70,30 @@ def test_unknown_names_are_reported_once_with_the_closest_joints(make_cage, help
             lambda ms: [m for m in ms if m.name == c.name and 'not of the hand' in m.msg], 10,
             'the unknown-names warning')
         assert len(said) == 1 and said[0].level == Log.WARN
-        assert 'finger0_joint_2 (closest: finger0_joint2' in said[0].msg and 'joint_renames' in said[0].msg
+        assert (
+            'finger0_joint_2 (closest: finger0_joint2' in said[0].msg
+            and 'joint_renames' in said[0].msg
+        )
         # the mapping changed: the names are reported again (once)
         assert c.node.set_parameters([Parameter('joint_add_prefix', value='')])[0].successful
         c.node.take_joint_state(joint_state({'finger0_joint_2': 0.2}))
-        logs.wait_for(lambda ms: len([m for m in ms if m.name == c.name and 'not of the hand' in m.msg]) == 1, 1,
-                      'no second report for an unchanged mapping')
-        assert c.node.set_parameters([Parameter('joint_renames', value='q1:=finger0_joint2')])[0].successful
+        logs.wait_for(
+            lambda ms: (
+                len([m for m in ms if m.name == c.name and 'not of the hand' in m.msg]) == 1
+            ),
+            1,
+            'no second report for an unchanged mapping',
+        )
+        assert c.node.set_parameters([Parameter('joint_renames',
+                                                value='q1:=finger0_joint2')])[0].successful
         c.node.take_joint_state(joint_state({'finger0_joint_2': 0.2}))
-        logs.wait_for(lambda ms: len([m for m in ms if m.name == c.name and 'not of the hand' in m.msg]) == 2, 10,
-                      'the report after the mapping changed')
+        logs.wait_for(
+            lambda ms: (
+                len([m for m in ms if m.name == c.name and 'not of the hand' in m.msg]) == 2
+            ),
+            10,
+            'the report after the mapping changed',
+        )
     finally:
         helper.destroy_subscription(logs.sub)
 

@@ -78,8 +78,10 @@ class Caller(threading.Thread):
                 if r.success:
                     self.outcomes.append(('answered', latency, ''))
                     if latest and stamp_to_ns(r.verdict.header.stamp) < newest_before:
-                        self.stale.append(f'answer for stamp {stamp_to_ns(r.verdict.header.stamp)} older '
-                                          f'than the newest state {newest_before} accepted before the call')
+                        self.stale.append('answer for stamp '
+                                          f'{stamp_to_ns(r.verdict.header.stamp)} older '
+                                          f'than the newest state {newest_before} accepted before '
+                                          'the call')
                 elif r.message.startswith('busy'):
                     self.outcomes.append(('busy', latency, r.message))
                     time.sleep(0.005)  # a client that is told "busy" tries again soon
@@ -128,7 +130,8 @@ def test_flood_and_concurrent_clients(cage):
     errors = [f'{cl.name}: {cl.error}' for cl in callers if cl.error]
     assert not errors, errors
     outcomes = [o for cl in callers for o in cl.outcomes]
-    kinds = {k: sum(1 for o in outcomes if o[0] == k) for k in ('answered', 'busy', 'refused', 'timeout')}
+    kinds = {k: sum(1 for o in outcomes if o[0] == k) for k in ('answered', 'busy', 'refused',
+                                                                'timeout')}
     assert kinds['timeout'] == 0, f'calls not answered within {CALL_TIMEOUT_S} s: {kinds}'
     assert kinds['refused'] == 0, [o for o in outcomes if o[0] == 'refused'][:3]
     assert kinds['answered'] >= CLIENTS, f'too few calls answered: {kinds}'
@@ -148,7 +151,10 @@ def test_flood_and_concurrent_clients(cage):
     assert late <= 10, f'{late} states were still taken in after the flood: a queue'
     assert stats.internal_errors == 0
     worst = max(o[1] for o in outcomes)
-    print(f'\nload: {n} joint states at {sent_rate:.0f} Hz ({stats.joint_states_accepted - n0.joint_states_accepted} '
-          f"accepted), {CLIENTS} clients: {kinds['answered']} calls answered, {kinds['busy']} refused as busy, "
-          f'slowest {worst:.2f} s; {computed} monitor computations; final verdict {latency:.2f} s after '
+    print(f'\nload: {n} joint states at {sent_rate:.0f} Hz '
+          f'({stats.joint_states_accepted - n0.joint_states_accepted} '
+          f"accepted), {CLIENTS} clients: {kinds['answered']} calls answered, {kinds['busy']} "
+          'refused as busy, '
+          f'slowest {worst:.2f} s; {computed} monitor computations; final verdict {latency:.2f} s '
+          'after '
           f'the flood')

@@ -71,7 +71,8 @@ def test_mesh_what_if_agrees_with_the_box(make_cage):
         if want == ESCAPES:
             assert len(as_mesh.verdict.escape_path.poses) >= 2  # the proof, checked by the engine
     # object_mesh wins over object when it has triangles
-    both = c.call(c.request(joints=CLOSED, object=BIG_SPHERE, object_mesh=cube_mesh(), nominal=False))
+    both = c.call(c.request(joints=CLOSED, object=BIG_SPHERE, object_mesh=cube_mesh(),
+                            nominal=False))
     assert both.success and both.verdict.verdict == CAGED, both.verdict.detail
     # vertices without triangles: object is used, and the reply says so
     empty = cube_mesh()
@@ -87,7 +88,10 @@ def test_open_mesh_is_answered_and_said(make_cage):
     shell.triangles = shell.triangles[:-2]
     res = c.call(c.request(joints=OPEN, object_mesh=shell, nominal=False))
     assert res.success and res.verdict.verdict == ESCAPES, res.message
-    assert res.message.startswith('object_mesh: the mesh is open') and 'without interior' in res.message
+    assert (
+        res.message.startswith('object_mesh: the mesh is open')
+        and 'without interior' in res.message
+    )
 
 
 def test_bad_mesh_requests_are_refused(make_cage):
@@ -96,7 +100,8 @@ def test_bad_mesh_requests_are_refused(make_cage):
     nan.vertices[2] = Point(x=float('nan'))
     bad_index = cube_mesh()
     bad_index.triangles[5].vertex_indices[1] = 99
-    flat = mesh_to_msg(np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0]], float), np.array([[0, 1, 2]]))
+    flat = mesh_to_msg(np.array([[0, 0, 0], [0.01, 0, 0], [0, 0.01, 0]], float),
+                       np.array([[0, 1, 2]]))
     for mesh, words in ((nan, 'object_mesh has non-finite vertices'),
                         (bad_index, 'refers to vertex 99, which does not exist (8 vertices)'),
                         (flat, 'object_mesh is flat')):
@@ -131,7 +136,8 @@ def test_mesh_on_the_topic_replaces_the_monitored_object(make_cage, helper):
         assert c.verdict_for(c.publish(CLOSED)).verdict == IN_COLLISION
         mesh_pub.publish(cube_mesh())
         c.wait_stats(lambda s: s.objects_accepted == 1, 30, 'the mesh to be accepted')
-        v = c.verdicts.wait_for(lambda ms: ms[-1].verdict == CAGED and ms[-1], 60, 'CAGED for the mesh')
+        v = c.verdicts.wait_for(lambda ms: ms[-1].verdict == CAGED and ms[-1], 60,
+                                'CAGED for the mesh')
         assert v.certified
         assert c.node.config.obj.kind == 'mesh' and diagnostics_values(c.node)['object'] == \
             'mesh from ~/object_mesh (12 triangles, closed)'
@@ -139,12 +145,15 @@ def test_mesh_on_the_topic_replaces_the_monitored_object(make_cage, helper):
         assert c.node.config.obj.kind == 'mesh'
         prim_pub.publish(BIG_SPHERE)
         c.wait_stats(lambda s: s.objects_accepted == 2, 30, 'the sphere to be accepted')
-        c.verdicts.wait_for(lambda ms: ms[-1].verdict == IN_COLLISION, 60, 'IN_COLLISION for the sphere')
+        c.verdicts.wait_for(lambda ms: ms[-1].verdict == IN_COLLISION, 60,
+                            'IN_COLLISION for the sphere')
         assert c.node.config.obj.kind == 'sphere' and c.node.config.obj_key[0] == 'topic'
         assert c.node.set_parameters_atomically([Parameter('object_type', value='box'),
-                                                 Parameter('object_dimensions', value=[0.02, 0.02, 0.02])]).successful
+                                                 Parameter('object_dimensions',
+                                                           value=[0.02, 0.02, 0.02])]).successful
         assert c.node.config.obj.kind == 'box' and c.node.config.obj_key[0] == 'primitive'
-        c.verdicts.wait_for(lambda ms: ms[-1].verdict == CAGED, 60, "CAGED for the parameters' cube")
+        c.verdicts.wait_for(lambda ms: ms[-1].verdict == CAGED, 60,
+                            "CAGED for the parameters' cube")
     finally:
         helper.destroy_publisher(prim_pub)
         helper.destroy_publisher(mesh_pub)
@@ -198,7 +207,8 @@ def test_bad_objects_on_the_topics_are_refused_and_the_state_kept(make_cage, hel
         assert c.node.set_parameters([Parameter('memory_budget', value=72 << 20)])[0].successful
         before = c.node.config
         mesh_pub.publish(cube_mesh(0.8))
-        c.wait_stats(lambda s: s.objects_refused == len(cases) + 1, 30, "the too-large grid's refusal")
+        c.wait_stats(lambda s: s.objects_refused == len(cases) + 1, 30,
+                     "the too-large grid's refusal")
         assert 'more than memory_budget' in diagnostics_values(c.node)['last_refusal']
         assert c.node.config is before and c.node.stats().objects_accepted == 0
         assert c.node.stats().internal_errors == 0
@@ -273,11 +283,15 @@ def test_pose_in_another_frame_is_transformed_with_the_buffer(g):
         assert 'waited up to 0.25 s' in reason and 'does not exist' in reason
         assert np.allclose(node.object_pose()[0], [0.0, 0.001, 0.015])
         res = node.answer(_request(node, 'nowhere', z=0.0))
-        assert not res.success and "object_pose: cannot transform the pose from 'nowhere'" in res.message
+        assert (
+            not res.success
+            and "object_pose: cannot transform the pose from 'nowhere'" in res.message
+        )
         # the base frame (or none) needs no lookup
         n = len(buffer.calls)
         assert node.take_object_pose(_pose('hand_base', z=0.015))[0] == 'accepted'
-        assert node.take_object_pose(_pose('', z=0.015))[0] == 'accepted' and len(buffer.calls) == n
+        assert node.take_object_pose(_pose('',
+                                           z=0.015))[0] == 'accepted' and len(buffer.calls) == n
     finally:
         g.executor.remove_node(node)
         g.nodes.remove(node)
@@ -295,7 +309,8 @@ def _request(node, frame: str, z: float):
     return req
 
 
-@pytest.mark.skipif(node_module.tf2_ros is not None, reason='tf2_ros is installed: poses are transformed')
+@pytest.mark.skipif(node_module.tf2_ros is not None,
+                    reason='tf2_ros is installed: poses are transformed')
 def test_other_frames_are_refused_without_tf2(make_cage):
     """These wheels have no tf2_ros: a pose in another frame is refused, saying so."""
     c = make_cage()

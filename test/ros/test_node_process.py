@@ -42,7 +42,8 @@ def start_node(*params: str) -> subprocess.Popen:
     return start_process(node_command(*params))
 
 
-def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 10.0) -> tuple[int, str, float]:
+def stop(proc: subprocess.Popen, sig=signal.SIGINT,
+         timeout: float = 10.0) -> tuple[int, str, float]:
     t0 = time.monotonic()
     proc.send_signal(sig)
     try:
@@ -62,7 +63,8 @@ def test_node_process_over_dds():
             verdicts.wait_for(lambda ms: ms, 30, "the node's latched first verdict (is it up?)")
             assert verdicts.messages[0].verdict == CageVerdict.UNKNOWN
             pub = h.create_publisher(JointState, '/joint_states', reliable())
-            wait_until(lambda: pub.get_subscription_count() >= 1, 10, 'cage_node to subscribe to /joint_states')
+            wait_until(lambda: pub.get_subscription_count() >= 1, 10,
+                       'cage_node to subscribe to /joint_states')
             # joint_states is best effort: a message sent while the match is still settling
             # may be dropped, so the (identical) state is sent again until it is answered
             state = joint_state(CLOSED, 7_000_000_000)

@@ -90,18 +90,23 @@ def _msg(positions=None, names=None, values=None, velocity=0, effort=0, sec=None
 J0 = PAPER_JOINTS[0]
 BAD_JOINT_STATES = {
     'nan': (lambda: _msg({**OPEN, J0: math.nan}), r'non-finite position\(s\) finger0_joint1=nan'),
-    'inf': (lambda: _msg({**OPEN, PAPER_JOINTS[7]: -math.inf}), r'non-finite .*finger1_joint4=-inf'),
+    'inf': (lambda: _msg({**OPEN, PAPER_JOINTS[7]: -math.inf}),
+            r'non-finite .*finger1_joint4=-inf'),
     'short_position': (lambda: _msg(OPEN, values=[0.0] * 31), r'32 joint names but 31 positions'),
     'velocity_length': (lambda: _msg(OPEN, velocity=3), r'32 joint names but 3 velocity values'),
     'effort_length': (lambda: _msg(OPEN, effort=33), r'32 joint names but 33 effort values'),
     'no_names': (lambda: _msg({}), r'no joint names \(0 positions\)'),
     'positions_only': (lambda: _msg({}, values=[0.1, 0.2]), r'no joint names \(2 positions\)'),
-    'empty_name': (lambda: _msg(OPEN, names=list(PAPER_JOINTS[:31]) + ['']), r'joint name #31 is empty'),
-    'duplicate': (lambda: _msg(OPEN, names=list(PAPER_JOINTS[:31]) + [J0]), r"duplicate joint name\(s\) 'finger0_joint1'"),
+    'empty_name': (lambda: _msg(OPEN, names=list(PAPER_JOINTS[:31]) + ['']),
+                   r'joint name #31 is empty'),
+    'duplicate': (lambda: _msg(OPEN, names=list(PAPER_JOINTS[:31]) + [J0]),
+                  r"duplicate joint name\(s\) 'finger0_joint1'"),
     'huge': (lambda: _msg(names=[f'j{i}' for i in range(100_000)], values=[0.0] * 100_000),
              rf'100000 joint names \(more than {MAX_JOINT_NAMES}\)'),
-    'negative_stamp': (lambda: _msg(OPEN, sec=-5), r'header.stamp \(sec=-5, nanosec=0\) is not a valid time'),
-    'bad_nanosec': (lambda: _msg(OPEN, sec=3, nanosec=1_000_000_000), r'nanosec=1000000000\) is not a valid time'),
+    'negative_stamp': (lambda: _msg(OPEN, sec=-5),
+                       r'header.stamp \(sec=-5, nanosec=0\) is not a valid time'),
+    'bad_nanosec': (lambda: _msg(OPEN, sec=3, nanosec=1_000_000_000),
+                    r'nanosec=1000000000\) is not a valid time'),
 }
 
 
@@ -116,7 +121,8 @@ def test_bad_joint_states_over_the_topic_are_refused_and_the_state_kept(closed_c
         refused = c.node.stats().joint_states_refused
         t0 = time.monotonic()
         c.publish_raw(make())
-        c.wait_stats(lambda s: s.joint_states_refused == refused + 1, 10, f'the {name} message to be refused')
+        c.wait_stats(lambda s: s.joint_states_refused == refused + 1, 10,
+                     f'the {name} message to be refused')
         reason = diagnostics_values(c.node)['last_refusal']
         if not re.search(pattern, reason) or len(reason) > 1000:
             failures.append(f'{name}: {reason[:300]!r}')
@@ -143,7 +149,9 @@ def test_other_robots_joints_are_ignored_and_limits_clamped(make_cage):
     v = c.verdict_for(c.publish(over))
     assert v.verdict in (CAGED, ESCAPES, CageVerdict.UNCERTAIN), v.detail
     got = c.node.joint_positions()
-    assert got[J0] == pytest.approx(math.pi / 2) and got[PAPER_JOINTS[1]] == pytest.approx(-math.pi / 2)
+    assert got[J0] == pytest.approx(math.pi / 2) and got[PAPER_JOINTS[1]] == pytest.approx(
+        -math.pi / 2
+    )
     assert c.node.stats().joint_states_clamped == 1
     assert diagnostics_values(c.node)['joint_states_clamped'] == '1'
 
@@ -158,11 +166,14 @@ def test_readings_far_outside_the_limits_are_refused_not_clamped(closed_cage):
     n_verdicts = len(c.verdicts.snapshot())
     for k, bad in enumerate(({**OPEN, J0: 1e300}, {**OPEN, PAPER_JOINTS[5]: -math.pi / 2 - 0.06})):
         c.publish(bad)
-        c.wait_stats(lambda s, k=k: s.joint_states_out_of_limits == k + 1, 10, f'bad reading {k} refused')
+        c.wait_stats(lambda s, k=k: s.joint_states_out_of_limits == k + 1, 10,
+                     f'bad reading {k} refused')
         d = diagnostics_values(c.node)
         assert d['joint_states_out_of_limits'] == str(k + 1)
         assert d['joint_states_refused'] == str(k + 1)
-        assert re.search(r'far outside the URDF limits .*(finger0_joint1=1e\+300|finger1_joint2=-1.6308)', d['last_refusal']), \
+        assert re.search(r'far outside the URDF limits '
+                         r'.*(finger0_joint1=1e\+300|finger1_joint2=-1.6308)',
+                         d['last_refusal']), \
             d['last_refusal']
     assert c.node.joint_positions() == before, 'a refused message changed the state'
     time.sleep(0.3)
@@ -231,7 +242,9 @@ def test_zero_stamp_means_now_and_the_verdict_carries_the_newest_stamp(make_cage
     c = make_cage()
     c.publish(CLOSED, stamp_ns=0)
     v = c.verdicts.wait_for(lambda ms: [m for m in ms if m.verdict == CAGED], 30, 'CAGED')[-1]
-    assert abs(stamp_to_ns(v.header.stamp) * 1e-9 - time.time()) < 30, 'a zero stamp is the receive time'
+    assert abs(stamp_to_ns(v.header.stamp) * 1e-9 - time.time()) < 30, (
+        'a zero stamp is the receive time'
+    )
     # a late message is not computed and does not move the verdict's stamp back
     newest = c.node.latest_stamp_ns()
     c.publish(OPEN, stamp_ns=newest - S // 10)
@@ -248,7 +261,8 @@ def test_huge_message_does_not_stall_the_node(closed_cage):
     refused = c.node.stats().joint_states_refused
     t0 = time.monotonic()
     c.publish_raw(big)
-    c.wait_stats(lambda s: s.joint_states_refused == refused + 1, 20, 'the huge message to be refused')
+    c.wait_stats(lambda s: s.joint_states_refused == refused + 1, 20,
+                 'the huge message to be refused')
     t_refused = time.monotonic() - t0
     v = c.verdict_for(c.publish(OPEN), timeout=20)
     assert v.verdict == ESCAPES
@@ -265,8 +279,10 @@ def test_object_pose_edges(closed_cage):
     c = closed_cage
     good = c.node.object_pose()
     cases = {
-        'long_frame': ('x' * 100_000, (0, 0, 0.015), (0, 0, 0, 1), r"frame_id is 'xxxx.*…' \(100000 characters\)"),
-        'huge_position': ('', (1e308, 0, 0), (0, 0, 0, 1), None),  # finite: accepted, then outside the box
+        'long_frame': ('x' * 100_000, (0, 0, 0.015), (0, 0, 0, 1),
+                       r"frame_id is 'xxxx.*…' \(100000 characters\)"),
+        'huge_position': ('', (1e308, 0, 0), (0, 0, 0, 1),
+                          None),  # finite: accepted, then outside the box
         'inf_position': ('', (math.inf, 0, 0), (0, 0, 0, 1), r'position must be 3 finite numbers'),
         'zero_quaternion': ('', (0, 0, 0.015), (0, 0, 0, 0), r'not unit length \(norm 0\)'),
         'long_quaternion': ('', (0, 0, 0.015), (0, 0, 0, 1.01), r'not unit length \(norm 1.01\)'),
@@ -282,9 +298,11 @@ def test_object_pose_edges(closed_cage):
         if pattern is None:
             assert out == 'accepted', (name, why)
         else:
-            assert out == 'refused' and re.search(pattern, why) and len(why) < 1000, (name, why[:300])
+            assert out == 'refused' and re.search(pattern,
+                                                  why) and len(why) < 1000, (name, why[:300])
     # the accepted far-away pose: an UNKNOWN verdict that says why, and the node carries on
-    v = c.verdicts.wait_for(lambda ms: ms[-1].verdict == UNKNOWN and ms[-1], 20, 'UNKNOWN for the far pose')
+    v = c.verdicts.wait_for(lambda ms: ms[-1].verdict == UNKNOWN and ms[-1], 20,
+                            'UNKNOWN for the far pose')
     assert 'outside the position box' in v.detail
     back = PoseStamped()
     back.pose.position.z = float(good[0][2])
@@ -326,8 +344,10 @@ def _what_if(c, names, values, velocity=0):
 
 SERVICE_EDGES = {
     # (request, pattern of the refusal; None: answered)
-    'zero_dimension': (lambda c: _obj(c, 1, [0.02, 0.0, 0.02]), r'box: dimensions must be finite and > 0'),
-    'negative_radius': (lambda c: _obj(c, 2, [-0.01]), r'sphere: dimensions must be finite and > 0'),
+    'zero_dimension': (lambda c: _obj(c, 1, [0.02, 0.0, 0.02]),
+                       r'box: dimensions must be finite and > 0'),
+    'negative_radius': (lambda c: _obj(c, 2, [-0.01]),
+                        r'sphere: dimensions must be finite and > 0'),
     'nan_height': (lambda c: _obj(c, 3, [math.nan, 0.01]), r'cylinder: dimensions must be finite'),
     'no_dimensions': (lambda c: _obj(c, 4, []), r'cone: expected 2 dimension\(s\), got 0'),
     'eleven_metres': (lambda c: _obj(c, 1, [11, 0.02, 0.02]), r'larger than 10 m'),
@@ -335,27 +355,38 @@ SERVICE_EDGES = {
     'type_255': (lambda c: _obj(c, 255, [0.01]), r'unsupported SolidPrimitive type 255'),
     'tiny_sphere': (lambda c: _obj(c, 2, [1e-300]), None),  # a point: it escapes
     'zero_quaternion': (lambda c: _pose(c, q=(0.0, 0.0, 0.0, 0.0)), r'not unit length \(norm 0\)'),
-    'half_quaternion': (lambda c: _pose(c, q=(0.0, 0.0, 0.0, 0.5)), r'not unit length \(norm 0.5\)'),
-    'almost_unit': (lambda c: _pose(c, q=(0.0, 0.0, 0.0, 1.0005)), None),  # within 1e-3: normalised
-    'outside_box': (lambda c: _pose(c, p=(0.0, 0.0, 0.5)), r'object position \[0.0, 0.0, 0.5\] m is outside the position box'),
+    'half_quaternion': (lambda c: _pose(c, q=(0.0, 0.0, 0.0, 0.5)),
+                        r'not unit length \(norm 0.5\)'),
+    'almost_unit': (lambda c: _pose(c, q=(0.0, 0.0, 0.0, 1.0005)),
+                    None),  # within 1e-3: normalised
+    'outside_box': (lambda c: _pose(c, p=(0.0, 0.0, 0.5)),
+                    r'object position \[0.0, 0.0, 0.5\] m is outside the position box'),
     'far_outside_box': (lambda c: _pose(c, p=(1e300, 0.0, 0.0)), r'outside the position box'),
-    'long_frame': (lambda c: _pose(c, frame='f' * 10_000), r"frame_id is 'ffff.*…' \(10000 characters\)"),
-    'orientations_1': (lambda c: _req(c, orientation_samples=1), r'orientation_samples must be 0 .*; got 1$'),
+    'long_frame': (lambda c: _pose(c, frame='f' * 10_000),
+                   r"frame_id is 'ffff.*…' \(10000 characters\)"),
+    'orientations_1': (lambda c: _req(c, orientation_samples=1),
+                       r'orientation_samples must be 0 .*; got 1$'),
     'orientations_73': (lambda c: _req(c, orientation_samples=73), r'got 73$'),
     'orientations_max': (lambda c: _req(c, orientation_samples=2**32 - 1), r'got 4294967295$'),
     'orientations_72': (lambda c: _req(c, orientation_samples=72), None),
-    'voxel_denormal': (lambda c: _req(c, voxel_size=5e-324), r'voxel_size must be 0 .* from 1e-05 to 1 in metres; got 5e-324'),
-    'voxel_1e-300': (lambda c: _req(c, voxel_size=1e-300), r'from 1e-05 to 1 in metres; got 1e-300'),
+    'voxel_denormal': (lambda c: _req(c, voxel_size=5e-324),
+                       r'voxel_size must be 0 .* from 1e-05 to 1 in metres; got 5e-324'),
+    'voxel_1e-300': (lambda c: _req(c, voxel_size=1e-300),
+                     r'from 1e-05 to 1 in metres; got 1e-300'),
     'voxel_inf': (lambda c: _req(c, voxel_size=math.inf), r'got inf'),
     'voxel_huge': (lambda c: _req(c, voxel_size=1e300), r'got 1e\+300'),
-    'voxel_memory': (lambda c: _req(c, voxel_size=1e-5), r'this grid needs about 6.8 TiB \(\d+x\d+x\d+ voxels x 20 orientations\), '
-                                                         r'more than the budget of 4.0 GiB'),
-    'voxel_coarse': (lambda c: _req(c, voxel_size=0.5), r'box_size 0.1 m holds fewer than 3 voxels of 0.5 m'),
-    'what_if_velocity': (lambda c: _what_if(c, [J0], [0.1], velocity=2), r'1 joint names but 2 velocity values'),
+    'voxel_memory': (lambda c: _req(c, voxel_size=1e-5),
+                     r'this grid needs about 6.8 TiB \(\d+x\d+x\d+ voxels x 20 orientations\), '
+                     r'more than the budget of 4.0 GiB'),
+    'voxel_coarse': (lambda c: _req(c, voxel_size=0.5),
+                     r'box_size 0.1 m holds fewer than 3 voxels of 0.5 m'),
+    'what_if_velocity': (lambda c: _what_if(c, [J0], [0.1], velocity=2),
+                         r'1 joint names but 2 velocity values'),
     'what_if_empty_name': (lambda c: _what_if(c, [J0, ''], [0.1, 0.1]), r'joint name #1 is empty'),
     'what_if_huge': (lambda c: _what_if(c, [f'j{i}' for i in range(20_000)], [0.0] * 20_000),
                      rf'20000 joint names \(more than {MAX_JOINT_NAMES}\)'),
-    'what_if_many_unknown': (lambda c: _what_if(c, [f'j{i}' for i in range(5000)] + ['j1'], [0.0] * 5001),
+    'what_if_many_unknown': (lambda c: _what_if(c, [f'j{i}' for i in range(5000)] + ['j1'],
+                                                [0.0] * 5001),
                              r"duplicate joint name\(s\) 'j1'"),
     'what_if_unknown_list': (lambda c: _what_if(c, [f'j{i}' for i in range(5000)], [0.0] * 5000),
                              r"unknown joint name\(s\) 'j0', 'j1', .*… \(5000 in all\)"),
@@ -387,7 +418,8 @@ def test_service_edge_values(closed_cage):
 @pytest.mark.parametrize('name, value, reason', [
     ('voxel_size', math.nan, r'out of range'),
     ('box_size', 0.004, r'box_size 0.004 m holds fewer than 3 voxels of 0.002 m'),
-    ('base_frame', 'hand\x01base', r'base_frame must not contain white space or control characters'),
+    ('base_frame', 'hand\x01base',
+     r'base_frame must not contain white space or control characters'),
     ('memory_budget', 2**50, r'out of range'),
     ('time_budget', 0.0, r'out of range'),
     ('object_dimensions', [0.02, math.inf, 0.02], r'dimensions must be finite and > 0'),
@@ -459,7 +491,8 @@ def test_service_survives_any_exception(closed_cage, faulty):
     for error in (RuntimeError('boom'), IndexError('list index out of range'), SystemExit(1)):
         faulty.error = error
         r = c.call(c.request(joints=OPEN))
-        assert not r.success and r.message.startswith(f'internal error: {type(error).__name__}'), r.message
+        assert not r.success and r.message.startswith('internal error: '
+                                                      f'{type(error).__name__}'), r.message
         assert r.verdict.verdict == UNKNOWN
     faulty.error = None
     r = c.call(c.request(joints=OPEN))
@@ -649,12 +682,14 @@ def test_signal_mid_computation_ends_the_process_within_a_second(sig):
                 out, _ = proc.communicate(timeout=30)
             except subprocess.TimeoutExpired:
                 out = kill_process_group(proc)
-                raise AssertionError(f'cage_node did not exit within 30 s of {sig!r}:\n{out[-3000:]}') from None
+                raise AssertionError('cage_node did not exit within 30 s of '
+                                     f'{sig!r}:\n{out[-3000:]}') from None
             took = time.monotonic() - t0
             if call.done():  # the answer, if the node still sent one, says why
                 r = call.result()
                 assert not r.success and 'shutting down' in r.message, r.message
-        print(f'\n{signal.Signals(sig).name} mid-computation: cage_node exited {took:.3f} s after the signal')
+        print(f'\n{signal.Signals(sig).name} mid-computation: cage_node exited {took:.3f} s after '
+              'the signal')
         assert proc.returncode == 0, f'exit status {proc.returncode}:\n{out[-3000:]}'
         assert 'Traceback' not in out and 'Exception' not in out, out[-3000:]
         assert took < 1.0, f'cage_node took {took:.2f} s to exit after {sig!r}'

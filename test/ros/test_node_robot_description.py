@@ -31,7 +31,8 @@ PKG = Path(__file__).resolve().parents[1] / 'data' / 'xacro_test_hand'
 
 
 def description(prefix: str) -> str:
-    resolver = PackageResolver({'xacro_test_hand': str(PKG)}, ament_prefix_path='', ros_package_path='')
+    resolver = PackageResolver({'xacro_test_hand': str(PKG)}, ament_prefix_path='',
+                               ros_package_path='')
     return expand_xacro(PKG / 'urdf' / 'hand.urdf.xacro', {'prefix': prefix}, resolver)
 
 
@@ -40,8 +41,10 @@ def test_robot_description_topic(g, helper):
     topic, joints_topic = f'/{name}/robot_description', f'/{name}/joint_states_in'
     pub = helper.create_publisher(String, topic, ROBOT_DESCRIPTION_QOS)
     pub.publish(String(data=description('r_')))  # before the node exists: transient local keeps it
-    params = {**FAST_PARAMS, 'subscribe_robot_description': True, 'packages': f'xacro_test_hand={PKG}',
-              'object_type': 'sphere', 'object_dimensions': [0.004], 'object_position': [0.0, 0.0, 0.01]}
+    params = {**FAST_PARAMS, 'subscribe_robot_description': True,
+              'packages': f'xacro_test_hand={PKG}',
+              'object_type': 'sphere', 'object_dimensions': [0.004],
+              'object_position': [0.0, 0.0, 0.01]}
     node = g.add(CageNode(name, context=g.context,
                           parameter_overrides=[Parameter(k, value=v) for k, v in params.items()],
                           cli_args=['--ros-args', '-r', f'robot_description:={topic}',
@@ -56,9 +59,11 @@ def test_robot_description_topic(g, helper):
                    'the latched description')
         assert node.config.hand.joint_names == tuple(f'r_finger{i}_joint1' for i in range(4))
         # joint_states must carry the description's names: the paper's are ignored, r_* accepted
-        wait_until(lambda: js_pub.get_subscription_count() >= 1, 10, 'the node to subscribe to joint_states')
+        wait_until(lambda: js_pub.get_subscription_count() >= 1, 10,
+                   'the node to subscribe to joint_states')
         js_pub.publish(joint_state({f'finger{i}_joint1': 0.0 for i in range(4)}, 2_000_000_000))
-        wait_until(lambda: node.stats().joint_states_ignored >= 1, 30, "the paper's names to be ignored")
+        wait_until(lambda: node.stats().joint_states_ignored >= 1, 30,
+                   "the paper's names to be ignored")
         js_pub.publish(joint_state({f'r_finger{i}_joint1': 0.0 for i in range(4)}, 3_000_000_000))
         wait_until(lambda: node.stats().joint_states_accepted >= 1, 30, 'the r_ joint state')
         assert set(node.joint_positions()) == {f'r_finger{i}_joint1' for i in range(4)}
@@ -67,8 +72,10 @@ def test_robot_description_topic(g, helper):
 
         # a bad description: refused with the reason on /diagnostics, the old hand kept
         before = node.config.hand
-        pub.publish(String(data='<robot name="broken"><link name="a"/></robot>'))  # no collision geometry
-        wait_until(lambda: diagnostics_values(node)['robot_description'].startswith('refused:'), 30,
+        pub.publish(String(data='<robot name="broken"><link '
+                                'name="a"/></robot>'))  # no collision geometry
+        wait_until(lambda: diagnostics_values(node)['robot_description'].startswith('refused:'),
+                   30,
                    'the refusal on /diagnostics')
         reason = diagnostics_values(node)['robot_description']
         assert 'no collision geometry' in reason and 'broken' in reason, reason
@@ -83,7 +90,8 @@ def test_robot_description_topic(g, helper):
         # a new good description re-builds the hand; joints of the old one are dropped
         pub.publish(String(data=description('l_')))
         wait_until(lambda: node.config.hand.joint_names[0] == 'l_finger0_joint1'
-                   and diagnostics_values(node)['robot_description'] == '', 30, 'the l_ hand, the refusal cleared')
+                   and diagnostics_values(node)['robot_description'] == '', 30,
+                   'the l_ hand, the refusal cleared')
         assert node.joint_positions() == {}
         assert node.stats().internal_errors == 0
     finally:

@@ -87,8 +87,10 @@ def test_open_and_degenerate_meshes_are_taken_and_said():
 
 @pytest.mark.parametrize('change, words', [
     (lambda v, f: (v, f[:0]), 'has no triangles'),
-    (lambda v, f: (np.where(np.arange(len(v))[:, None] == 3, np.nan, v), f), 'non-finite vertices'),
-    (lambda v, f: (np.where(np.arange(len(v))[:, None] == 3, np.inf, v), f), 'non-finite vertices'),
+    (lambda v, f: (np.where(np.arange(len(v))[:, None] == 3, np.nan, v), f),
+     'non-finite vertices'),
+    (lambda v, f: (np.where(np.arange(len(v))[:, None] == 3, np.inf, v), f),
+     'non-finite vertices'),
     (lambda v, f: (v, np.where(f == 7, 8, f)), 'refers to vertex 8, which does not exist'),
     (lambda v, f: (v * 1000, f), 'larger than 10 m are refused'),
     (lambda v, f: (v * [1, 1, 0], f), 'flat'),
@@ -108,7 +110,8 @@ def test_size_limits_are_checked_before_converting():
     tri = MeshTriangle(vertex_indices=[0, 1, 2])
     many.triangles = [tri] * (MAX_MESH_TRIANGLES + 1)
     many.vertices = [Point(), Point(x=1.0), Point(y=1.0)]
-    with pytest.raises(ShapeError, match=f'{MAX_MESH_TRIANGLES + 1} triangles; at most {MAX_MESH_TRIANGLES}'):
+    with pytest.raises(ShapeError,
+                       match=f'{MAX_MESH_TRIANGLES + 1} triangles; at most {MAX_MESH_TRIANGLES}'):
         mesh_from_msg(many)
     wide = Mesh()
     wide.triangles = [tri]
@@ -161,7 +164,8 @@ def test_apply_transform_matches_homogeneous_matrices():
         assert np.linalg.norm(q2) == pytest.approx(1.0)
     # a quarter turn about z carries x onto y
     p, q = apply_transform([0, 0, 0.01], _quat([0, 0, 1], math.pi / 2), [0.02, 0, 0], [0, 0, 0, 1])
-    assert np.allclose(p, [0, 0.02, 0.01]) and np.allclose(np.abs(q), np.abs(_quat([0, 0, 1], math.pi / 2)))
+    assert np.allclose(p, [0, 0.02, 0.01]) and np.allclose(np.abs(q),
+                                                           np.abs(_quat([0, 0, 1], math.pi / 2)))
 
 
 def test_bad_transforms_are_refused():
@@ -180,19 +184,23 @@ def test_call_object_mesh_file(tmp_path):
 
     path = tmp_path / 'cube_mm.stl'
     trimesh.creation.box(extents=(20.0, 20.0, 20.0)).export(path)
-    values, mesh = take_mesh_file(parse_yaml(f'{{object_mesh_file: {path}, object_mesh_scale: 0.001, '
+    values, mesh = take_mesh_file(parse_yaml(f'{{object_mesh_file: {path}, object_mesh_scale: '
+                                             '0.001, '
                                              'nominal: true}'))
     assert values == {'nominal': True} and len(mesh.triangles) == 12
     obj, report, _ = mesh_from_msg(mesh)
     assert report.closed and obj.inradius == pytest.approx(0.01)
     # the YAML form of the same field works too (the generic filler)
     req = fill_message(CheckCage.Request(), parse_yaml(
-        '{object_mesh: {vertices: [{x: 0.0}, {x: 0.01}, {y: 0.01}], triangles: [{vertex_indices: [0, 1, 2]}]}}'))
+        '{object_mesh: {vertices: [{x: 0.0}, {x: 0.01}, {y: 0.01}], triangles: [{vertex_indices: '
+        '[0, 1, 2]}]}}'))
     assert len(req.object_mesh.triangles) == 1 and req.object_mesh.vertices[1].x == 0.01
     for text, words in [
-        (f"{{object_mesh_file: {tmp_path / 'missing.stl'}}}", 'object_mesh_file: mesh file not found'),
+        (f"{{object_mesh_file: {tmp_path / 'missing.stl'}}}",
+         'object_mesh_file: mesh file not found'),
         (f'{{object_mesh_file: {tmp_path}/x.glb}}', 'not supported'),
-        (f'{{object_mesh_file: {path}, object_mesh_scale: 0}}', 'object_mesh_scale: expected a finite'),
+        (f'{{object_mesh_file: {path}, object_mesh_scale: 0}}',
+         'object_mesh_scale: expected a finite'),
         (f'{{object_mesh_file: {path}, object_mesh: {{}}}}', 'not both'),
         ('{object_mesh_scale: 0.001}', 'without object_mesh_file'),
         ('{object_mesh_file: [1]}', 'expected a file name'),

@@ -62,7 +62,10 @@ def test_bags_match_their_generator(tmp_path):
 
     assert make_bags.main(['--out', str(tmp_path)]) == 0
     for storage in make_bags.STORAGES:
-        with Reader(bag(storage)) as stored, Reader(make_bags.bag_path(storage, tmp_path)) as fresh:
+        with (
+            Reader(bag(storage)) as stored,
+            Reader(make_bags.bag_path(storage, tmp_path)) as fresh,
+        ):
             meta = yaml.safe_load((bag(storage) / 'metadata.yaml').read_text())
             assert meta['rosbag2_bagfile_information']['storage_identifier'] == storage
             assert meta['rosbag2_bagfile_information']['version'] == 9
@@ -84,8 +87,11 @@ def _story_verdicts(c, play):
 
     result = play(on_publish)
     final_start = make_bags.BASE_TIME_NS + int(make_bags.TIMELINE[-1].start * 1e9)
-    c.verdicts.wait_for(lambda ms: any(final_start <= stamp_to_ns(m.header.stamp) < END_NS for m in ms),
-                        30, "a verdict for the bag's final phase")
+    c.verdicts.wait_for(
+        lambda ms: any(final_start <= stamp_to_ns(m.header.stamp) < END_NS for m in ms),
+        30,
+        "a verdict for the bag's final phase",
+    )
     pairs = [(m, t) for m, t in zip(c.verdicts.snapshot(), list(c.verdicts.times))
              if make_bags.BASE_TIME_NS <= stamp_to_ns(m.header.stamp) < END_NS]
     return pairs, published, result
@@ -140,7 +146,8 @@ def test_replay_command_line_plays_into_a_node():
         helper = g.helper('replay_cli_test')
         c = Cage(g, helper, 'cage_node')
         try:
-            cmd = [sys.executable, '-m', 'cage_ros.tools.cli', 'replay', str(bag('mcap')), '--rate', '4',
+            cmd = [sys.executable, '-m', 'cage_ros.tools.cli', 'replay', str(bag('mcap')),
+                   '--rate', '4',
                    '--remap', f'/joint_states:={c.joint_topic}']
             env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
             done = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
@@ -149,7 +156,8 @@ def test_replay_command_line_plays_into_a_node():
             final_start = make_bags.BASE_TIME_NS + int(make_bags.TIMELINE[-1].start * 1e9)
             # verdicts for the bag's last phase (not the node's own "waiting" verdict, stamped now)
             last = c.verdicts.wait_for(
-                lambda ms: [m for m in ms if final_start <= stamp_to_ns(m.header.stamp) < END_NS], 30,
+                lambda ms: [m for m in ms if final_start <= stamp_to_ns(m.header.stamp) < END_NS],
+                30,
                 "the verdict for the bag's final (open) posture")[-1]
             assert last.verdict == ESCAPES and last.free_components == 1
             assert c.node.stats().object_poses_accepted > 0
@@ -174,8 +182,11 @@ def test_replay_errors_are_clear(tmp_path, capsys):
     ts = get_typestore(Stores.ROS2_JAZZY)
     chatter = tmp_path / 'chatter'
     String = ts.types['std_msgs/msg/String']
-    _write_bag(chatter, '/chatter', 'std_msgs/msg/String', [ts.serialize_cdr(String(data='hi'), 'std_msgs/msg/String')])
-    with pytest.raises(replay.BagError, match=r'no joint_states topic .*its topics: /chatter \(std_msgs/msg/String\)'):
+    _write_bag(chatter, '/chatter', 'std_msgs/msg/String',
+               [ts.serialize_cdr(String(data='hi'), 'std_msgs/msg/String')])
+    with pytest.raises(replay.BagError,
+                       match=r'no joint_states topic .*its topics: /chatter '
+                             r'\(std_msgs/msg/String\)'):
         replay.inspect_bag(chatter)
     with pytest.raises(replay.BagError, match='bag not found'):
         replay.inspect_bag(tmp_path / 'nothing_here')
@@ -210,22 +221,27 @@ def test_replay_errors_are_clear(tmp_path, capsys):
 def test_replay_joint_name_options(capsys):
     from cage_ros.tools.cli import build_parser
 
-    args = build_parser().parse_args(['replay', 'x', '--rename', 'q0:=a', '--joint-prefix', 'right_:=left_'])
+    args = build_parser().parse_args(['replay', 'x', '--rename', 'q0:=a', '--joint-prefix',
+                                      'right_:=left_'])
     assert replay.names_from_args(args).apply(['q0', 'right_j', 'k']) == ['a', 'left_j', 'k']
     for option, words in ((['--rename', 'q0'], "rename must be FROM:=TO, got 'q0'"),
                           (['--joint-prefix', 'right_'], 'joint prefix must be STRIP:=ADD'),
                           (['--rename-file', '/nonexistent/names.yaml'], 'rename file not found')):
         assert cli_main(['replay', str(bag('mcap')), *option]) == 2
         err = capsys.readouterr().err
-        assert err.startswith('cage-ros replay: error: ') and words in err and err.count('\n') == 1, err
+        assert (
+            err.startswith('cage-ros replay: error: ') and words in err and err.count('\n') == 1
+        ), err
 
 
 def test_replay_refuses_undecodable_messages(tmp_path):
     bad = tmp_path / 'garbage'
-    _write_bag(bad, '/joint_states', 'sensor_msgs/msg/JointState', [b'\x00\x01\x00\x00' + b'\xff' * 40])
+    _write_bag(bad, '/joint_states', 'sensor_msgs/msg/JointState',
+               [b'\x00\x01\x00\x00' + b'\xff' * 40])
     with graph() as g:
         node = g.helper('replay_garbage')
-        with pytest.raises(replay.BagError, match=r'cannot be decoded as sensor_msgs/msg/JointState'):
+        with pytest.raises(replay.BagError,
+                           match=r'cannot be decoded as sensor_msgs/msg/JointState'):
             replay.play(node, bad, wait_for_subscribers=0.0)
 
 
@@ -254,7 +270,8 @@ def test_stored_recording_and_rename_file_match_their_generator(tmp_path):
     fresh = _recording(tmp_path, 'sqlite3', 5)
     with Reader(stored) as a, Reader(fresh) as b:
         assert [(c.topic, t, bytes(d)) for c, t, d in a.messages()] == \
-            [(c.topic, t, bytes(d)) for c, t, d in b.messages()], 'regenerate with scripts/make_bags.py'
+            [(c.topic, t, bytes(d)) for c, t,
+             d in b.messages()], 'regenerate with scripts/make_bags.py'
     assert (make_bags.OUT_DIR / make_bags.RECORDING_RENAMES_FILE).read_text() == \
         _renames_file(tmp_path).read_text()
 
@@ -270,16 +287,20 @@ def test_recordings_are_written_as_ros_writes_them(tmp_path, storage, version):
     topics = {t['topic_metadata']['name']: t for t in info['topics_with_message_count']}
     assert topics[REC]['topic_metadata']['type'] == 'sensor_msgs/msg/JointState'
     assert topics[REC]['message_count'] == 106
-    assert isinstance(topics[REC]['topic_metadata']['offered_qos_profiles'], list if version >= 9 else str)
+    assert isinstance(topics[REC]['topic_metadata']['offered_qos_profiles'],
+                      list if version >= 9 else str)
     if version == 5:  # as Humble writes it: no custom_data, ros_distro, type hashes
         assert not {'custom_data', 'ros_distro'} & info.keys()
         assert all('type_description_hash' not in t['topic_metadata'] for t in topics.values())
         if storage == 'sqlite3':
             db = sqlite3.connect(path / info['relative_file_paths'][0])
             try:
-                tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+                tables = {r[0] for r in db.execute('SELECT name FROM sqlite_master WHERE '
+                                                   "type='table'")}
                 columns = {r[1] for r in db.execute('PRAGMA table_info(topics)')}
-                assert 'message_definitions' not in tables and 'type_description_hash' not in columns
+                assert (
+                    'message_definitions' not in tables and 'type_description_hash' not in columns
+                )
                 assert db.execute('SELECT schema_version FROM schema').fetchone()[0] == 3
             finally:
                 db.close()
@@ -288,7 +309,8 @@ def test_recordings_are_written_as_ros_writes_them(tmp_path, storage, version):
 def test_a_recording_is_chosen_by_full_topic_names_and_nothing_is_guessed(tmp_path):
     path = _recording(tmp_path, 'mcap', 9)
     with pytest.raises(replay.BagError, match=(
-            r'has no joint_states topic, but one sensor_msgs/msg/JointState topic: /servo/out/state '
+            r'has no joint_states topic, but one sensor_msgs/msg/JointState topic: '
+            r'/servo/out/state '
             r'\(106 messages\); play it with --joint-states-topic /servo/out/state \(published on '
             r'joint_states\) or --remap /servo/out/state:=joint_states')):
         replay.plan_bag(path)
@@ -296,19 +318,32 @@ def test_a_recording_is_chosen_by_full_topic_names_and_nothing_is_guessed(tmp_pa
     assert [(t.topic, t.out_topic) for t in plan.tracks] == \
         [('/cage_node/object_pose', '/cage_node/object_pose'), (REC, 'joint_states')]
     skipped = {s.topic: s.reason for s in plan.skipped}
-    assert skipped[make_bags.ODOMETRY_TOPIC] == "type not decodable here (no Python message package 'px4_msgs')"
+    assert (
+        skipped[make_bags.ODOMETRY_TOPIC]
+        == "type not decodable here (no Python message package 'px4_msgs')"
+    )
     assert skipped['/chatter'].startswith('not selected')
     # --joint-states-topic: published on joint_states; without the leading slash too
     plan = replay.plan_bag(path, joint_states_topic='servo/out/state')
-    assert [(t.topic, t.out_topic) for t in plan.tracks if t.is_joint_states] == [(REC, 'joint_states')]
-    with pytest.raises(replay.BagError, match=r'--joint-states-topic /chatter: /chatter is of type std_msgs/msg/String'):
+    assert [(t.topic,
+             t.out_topic) for t in plan.tracks if t.is_joint_states] == [(REC, 'joint_states')]
+    with pytest.raises(replay.BagError,
+                       match=r'--joint-states-topic /chatter: /chatter is of type '
+                             r'std_msgs/msg/String'):
         replay.plan_bag(path, joint_states_topic='/chatter')
-    with pytest.raises(replay.BagError, match=r'--joint-states-topic /nope: .* has no topic /nope .*: /servo/out/state\)'):
+    with pytest.raises(replay.BagError,
+                       match=r'--joint-states-topic /nope: .* has no topic /nope .*: '
+                             r'/servo/out/state\)'):
         replay.plan_bag(path, joint_states_topic='/nope')
-    with pytest.raises(replay.BagError, match=r'--remap /servo/state:=joint_states: .* has no topic /servo/state'):
+    with pytest.raises(replay.BagError,
+                       match=r'--remap /servo/state:=joint_states: .* has no topic /servo/state'):
         replay.plan_bag(path, replay.parse_remaps(['/servo/state:=joint_states']))
-    with pytest.raises(replay.BagError, match=r'topic /fmu/out/vehicle_odometry is selected but its type not decodable'):
-        replay.plan_bag(path, replay.parse_remaps([f'{REC}:=joint_states', f'{make_bags.ODOMETRY_TOPIC}:=odom']))
+    with pytest.raises(replay.BagError,
+                       match=r'topic /fmu/out/vehicle_odometry is selected but its type not '
+                             r'decodable'):
+        replay.plan_bag(path,
+                        replay.parse_remaps([f'{REC}:=joint_states',
+                                             f'{make_bags.ODOMETRY_TOPIC}:=odom']))
 
 
 def test_two_joint_state_topics_are_named_not_guessed(tmp_path):
@@ -320,8 +355,10 @@ def test_two_joint_state_topics_are_named_not_guessed(tmp_path):
     with Writer(path, version=9) as w:
         for topic in ('/left/state', '/right/state'):
             w.add_connection(topic, 'sensor_msgs/msg/JointState', typestore=ts)
-    with pytest.raises(replay.BagError, match=r'but 2 sensor_msgs/msg/JointState topics: /left/state \(0 messages\), '
-                                              r'/right/state \(0 messages\); choose one with --joint-states-topic'):
+    with pytest.raises(replay.BagError,
+                       match=r'but 2 sensor_msgs/msg/JointState topics: /left/state \(0 '
+                             r'messages\), '
+                             r'/right/state \(0 messages\); choose one with --joint-states-topic'):
         replay.plan_bag(path)
 
 
@@ -354,9 +391,13 @@ def test_replayed_recording_gives_the_verdict_sequence(tmp_path, storage, versio
     assert not report.error and not report.stats.interrupted
     assert report.stats.played == {REC: 106, '/cage_node/object_pose': 105}
     lines = replay.format_report(report)
-    assert _report_line(lines, f'played  {REC} -> {c.joint_topic}: 106 of 106 messages (names: renames q0:=finger0_joint1')
-    assert _report_line(lines, 'skipped /fmu/out/vehicle_odometry (px4_msgs/msg/VehicleOdometry, 21 messages): '
-                               'type not decodable here')
+    assert _report_line(lines,
+                        f'played  {REC} -> {c.joint_topic}: 106 of 106 messages (names: renames '
+                        'q0:=finger0_joint1')
+    assert _report_line(lines,
+                        'skipped /fmu/out/vehicle_odometry (px4_msgs/msg/VehicleOdometry, 21 '
+                        'messages): '
+                        'type not decodable here')
     assert _report_line(lines, 'skipped /chatter (std_msgs/msg/String, 6 messages): not selected')
     (intake,) = report.intake
     assert intake.node.fqn == '/cage_node' and intake.baseline
@@ -372,15 +413,21 @@ def _check_intake(counts: dict, lines: list[str]) -> None:
     late one (the last message, so never pushed out of the node's best-effort queue) refused,
     the others accepted — but for any the queue dropped, which the report counts too."""
     accepted, refused = counts['joint_states_accepted'], counts['joint_states_refused']
-    assert refused == counts['joint_states_late'] == 1 and counts['joint_states_ignored'] == 0, lines
+    assert refused == counts['joint_states_late'] == 1 and counts['joint_states_ignored'] == 0, (
+        lines
+    )
     # joint_states is best effort: how many the node's queue drops depends on how busy the
     # process is (in the full suite, earlier tests' computations may still run); the report's
     # accounting below is the contract, the floor only says the node took in most of them
     assert 60 <= accepted <= 105, lines
-    line = _report_line(lines, f'node /cage_node took joint states: accepted {accepted}, refused 1, late 1, ignored 0')
+    line = _report_line(lines,
+                        f'node /cage_node took joint states: accepted {accepted}, refused 1, late '
+                        '1, ignored 0')
     assert 'object poses: accepted' in line
     if accepted < 105:
-        assert _report_line(lines, f'{105 - accepted} of the 106 joint states played were not counted by the node')
+        assert _report_line(lines,
+                            f'{105 - accepted} of the 106 joint states played were not counted by '
+                            'the node')
 
 
 def test_replay_command_line_with_a_recording():
@@ -411,7 +458,8 @@ def test_replay_command_line_with_a_recording():
                                        'object_position [0, 0, 0.015] m')
             final_start = make_bags.BASE_TIME_NS + int(make_bags.TIMELINE[-1].start * 1e9)
             last = c.verdicts.wait_for(
-                lambda ms: [m for m in ms if final_start <= stamp_to_ns(m.header.stamp) < END_NS], 30,
+                lambda ms: [m for m in ms if final_start <= stamp_to_ns(m.header.stamp) < END_NS],
+                30,
                 "the verdict for the recording's final (open) posture")[-1]
             assert last.verdict == ESCAPES and last.free_components == 1
         finally:
@@ -431,7 +479,9 @@ def test_unmapped_names_are_reported_by_the_node_and_in_the_report(tmp_path):
         finally:
             c.close()
     (intake,) = report.intake
-    assert intake.counts['joint_states_accepted'] == 0 and intake.counts['joint_states_ignored'] > 0
+    assert (
+        intake.counts['joint_states_accepted'] == 0 and intake.counts['joint_states_ignored'] > 0
+    )
     said = [w for w in intake.warnings if 'joint name(s) not of the hand' in w]
     assert len(said) == 1, intake.warnings
     assert said[0].count('q0 (closest:') == 1 and 'joint_renames' in said[0]
@@ -454,9 +504,11 @@ def test_an_interrupted_replay_puts_the_object_back(signame):
             # when it is started from a terminal
             proc = subprocess.Popen(cmd + ['--remap', f'/joint_states:={c.joint_topic}'], env=env,
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                    preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                                    preexec_fn=lambda: signal.signal(signal.SIGINT,
+                                                                     signal.SIG_DFL))
             try:
-                wait_until(lambda: c.node.object_pose()[0][2] == pytest.approx(make_bags.ABOVE_Z), 30,
+                wait_until(lambda: c.node.object_pose()[0][2] == pytest.approx(make_bags.ABOVE_Z),
+                           30,
                            "the bag's lifted cube to reach the node")
                 proc.send_signal(getattr(signal, signame))
                 _out, err = proc.communicate(timeout=30)
@@ -484,7 +536,8 @@ def test_setting_object_position_puts_the_object_back():
             pose = PoseStamped()
             pose.pose.position.z, pose.pose.orientation.w = 0.06, 1.0
             c.pose_pub.publish(pose)
-            wait_until(lambda: c.node.object_pose()[0][2] == pytest.approx(0.06), 10, 'the pose to arrive')
+            wait_until(lambda: c.node.object_pose()[0][2] == pytest.approx(0.06), 10,
+                       'the pose to arrive')
             value = c.node.get_parameter('object_position').value
             assert c.node.set_parameters([Parameter('object_position', value=value)])[0].successful
             assert list(c.node.object_pose()[0]) == pytest.approx([0.0, 0.0, 0.015])

@@ -66,13 +66,17 @@ def test_memory_is_bounded_over_a_replay_loop():
     samples = _measure(LOOPS)
     assert all(s.published == 210 for s in samples), _report(samples)
     second, last = samples[1], samples[-1]
-    assert last.accepted - second.accepted > 20 * (LOOPS - 2), 'the node took too few joint states:\n' + _report(samples)
+    assert last.accepted - second.accepted > 20 * (LOOPS - 2), (
+        'the node took too few joint states:\n' + _report(samples)
+    )
     rss_growth, workers_growth = replay_rss.growth(samples)
     assert rss_growth < RSS_GROWTH_BOUND, _report(samples)
     assert workers_growth < RSS_GROWTH_BOUND, _report(samples)
     assert last.objects - second.objects < OBJECT_GROWTH_BOUND, _report(samples)
-    print(f'\nloop 2 -> {LOOPS}: rss {rss_growth / MIB:+.1f} MiB, workers {workers_growth / MIB:+.1f} MiB, '
-          f'objects {last.objects - second.objects:+d}, {last.accepted - second.accepted} joint states accepted')
+    print(f'\nloop 2 -> {LOOPS}: rss {rss_growth / MIB:+.1f} MiB, workers '
+          f'{workers_growth / MIB:+.1f} MiB, '
+          f'objects {last.objects - second.objects:+d}, {last.accepted - second.accepted} joint '
+          'states accepted')
 
 
 def test_the_check_sees_a_per_message_leak():

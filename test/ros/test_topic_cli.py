@@ -31,7 +31,9 @@ def run_cli(*args, timeout=60):
 def test_postures_are_the_paper_hands():
     assert posture('paper-closed') == CLOSED and posture('paper-open') == OPEN
     half = posture('paper-half')
-    assert list(half) == list(PAPER_JOINTS) and all(half[j] == pytest.approx(CLOSED[j] / 2) for j in half)
+    assert list(half) == list(PAPER_JOINTS) and all(
+        half[j] == pytest.approx(CLOSED[j] / 2) for j in half
+    )
     with pytest.raises(ValueError, match="unknown posture 'fist'; the postures are: paper-closed"):
         posture('fist')
     assert set(POSTURES) == {'paper-closed', 'paper-half', 'paper-open'}
@@ -57,11 +59,14 @@ def test_pose_and_verdict_against_a_node():
             first = yaml.safe_load(done.stdout.split('---')[0])
             assert first['verdict'] == 0 and first['detail'] == 'waiting for joint_states'
             assert '# UNKNOWN' in done.stdout
-            for name, expected, label in (('paper-closed', 1, 'CAGED'), ('paper-open', 2, 'ESCAPES')):
+            for name, expected, label in (('paper-closed', 1, 'CAGED'),
+                                          ('paper-open', 2, 'ESCAPES')):
                 n = c.node.stats().computations
                 done = run_cli('pose', name, '--topic', c.joint_topic)
                 assert done.returncode == 0, done.stderr
-                assert f'published {name} (32 joints) on {c.joint_topic}: 10 messages' in done.stdout
+                assert (
+                    f'published {name} (32 joints) on {c.joint_topic}: 10 messages' in done.stdout
+                )
                 c.wait_stats(lambda s, n=n: s.computations > n, 30, f'the verdict for {name}')
                 assert c.node.joint_positions() == posture(name)
                 done = run_cli('verdict', '/cage_topic_cli/verdict')
@@ -74,10 +79,14 @@ def test_pose_and_verdict_against_a_node():
 
 def test_pose_and_verdict_errors():
     done = run_cli('pose', 'paper-closed', '--topic', '/nobody_listens', '--wait', '0.5')
-    assert done.returncode == 4 and 'no subscriber on /nobody_listens within 0.5 s' in done.stderr, done.stderr
+    assert (
+        done.returncode == 4 and 'no subscriber on /nobody_listens within 0.5 s' in done.stderr
+    ), done.stderr
     done = run_cli('pose', 'paper-closed', '--rate', '0')
     assert done.returncode == 2 and '--rate must be a finite number > 0, got 0.0' in done.stderr
     done = run_cli('verdict', '/nobody/verdict', '--timeout', '0.5')
-    assert done.returncode == 4 and 'no verdict on /nobody/verdict within 0.5 s' in done.stderr, done.stderr
+    assert done.returncode == 4 and 'no verdict on /nobody/verdict within 0.5 s' in done.stderr, (
+        done.stderr
+    )
     done = run_cli('pose', 'fist')
     assert done.returncode == 2 and "invalid choice: 'fist'" in done.stderr

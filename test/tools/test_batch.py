@@ -29,9 +29,11 @@ CUBE = OBJECTS['box20'][0]
 
 
 def test_import_cage_ros_is_cheap():
-    code = ("import sys, cage_ros; heavy = [m for m in ('numpy', 'cage_ros.api', 'pyarrow') if m in sys.modules];"
+    code = ("import sys, cage_ros; heavy = [m for m in ('numpy', 'cage_ros.api', 'pyarrow') if m "
+            'in sys.modules];'
             "print(heavy); from cage_ros import CageChecker; print('cage_ros.api' in sys.modules)")
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True).stdout.split()
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True).stdout.split()
     assert out == ['[]', 'True']
 
 
@@ -44,7 +46,9 @@ def test_check_closed_and_open(checker):
     closed = checker.check(posture(1.0), ([0.0, 0.0, 0.015], [0.0, 0.0, 0.0, 1.0]))
     assert isinstance(closed, CheckResult)
     assert closed.verdict == Verdict.CAGED and closed.certified and closed.free_components >= 2
-    assert closed.caged_volume > 0 and closed.escape_path == () and closed.escape_path_length == 0.0
+    assert (
+        closed.caged_volume > 0 and closed.escape_path == () and closed.escape_path_length == 0.0
+    )
     assert closed.voxel_size == pytest.approx(0.002) and 0 < closed.orientation_samples <= 576
     opened = checker.check(posture(0.3), [0.0, 0.0, 0.015, 0.0, 0.0, 0.0, 1.0])
     assert opened.verdict == Verdict.ESCAPES and opened.certified and len(opened.escape_path) >= 2
@@ -71,17 +75,20 @@ def test_check_many_matches_check_and_reports_bad_queries(checker):
     scales = [0.0, 0.5, 1.0, 1.1, 0.2, 0.95]
     queries = [Query(posture(s), (0.0, 0.0, 0.015)) for s in scales]
     queries.insert(3, Query({'finger0_joint1': float('nan')}, (0.0, 0.0, 0.015)))
-    many = list(CageChecker('paper', CUBE, grid=GRID, time_budget=20.0, workers=2).check_many(iter(queries)))
+    many = list(CageChecker('paper', CUBE, grid=GRID, time_budget=20.0,
+                            workers=2).check_many(iter(queries)))
     assert len(many) == len(queries)
     bad = many.pop(3)
     assert bad.error and bad.verdict == Verdict.UNKNOWN and 'finite' in bad.detail
     for s, r in zip(scales, many):
         one = checker.check(posture(s), (0.0, 0.0, 0.015))
         assert (r.verdict, r.certified, r.free_components, r.caged_volume, len(r.escape_path)) == \
-            (one.verdict, one.certified, one.free_components, one.caged_volume, len(one.escape_path))
+            (one.verdict, one.certified, one.free_components, one.caged_volume,
+             len(one.escape_path))
         assert r.verdict == (Verdict.CAGED if s >= 0.95 else Verdict.ESCAPES)
     with pytest.raises(QueryError):
-        list(checker.check_many([({'finger0_joint1': float('nan')}, (0.0, 0.0, 0.015))], errors='raise'))
+        list(checker.check_many([({'finger0_joint1': float('nan')}, (0.0, 0.0, 0.015))],
+                                errors='raise'))
 
 
 def _write_csv(path: Path, rows: list[list], header: list[str]) -> None:
@@ -94,7 +101,8 @@ def _write_csv(path: Path, rows: list[list], header: list[str]) -> None:
 def test_batch_csv_and_parquet_with_bad_rows(tmp_path):
     scene = write_scene(tmp_path)
     header = ['id', *JOINTS, 'x', 'y', 'z', 'qx', 'qy', 'qz', 'qw']
-    good = [[f'q{i}', *posture(s).values(), 0.0, 0.0, 0.015, 0, 0, 0, 1] for i, s in enumerate((1.0, 0.4))]
+    good = [[f'q{i}', *posture(s).values(), 0.0, 0.0, 0.015, 0, 0, 0, 1] for i,
+            s in enumerate((1.0, 0.4))]
     rows = [good[0],
             ['not-a-number', 'abc', *list(posture(1.0).values())[1:], 0.0, 0.0, 0.015, 0, 0, 0, 1],
             ['non-unit', *posture(1.0).values(), 0.0, 0.0, 0.015, 0, 0, 0, 3],
@@ -111,17 +119,24 @@ def test_batch_csv_and_parquet_with_bad_rows(tmp_path):
     assert got['q0']['verdict'] == 'CAGED' and got['q0']['certified']
     assert got['q1']['verdict'] == got['base-pose']['verdict'] == 'ESCAPES'
     assert got['q1']['escape_path_length'] > 0 and got['q1']['escape_path_poses'] >= 2
-    assert got['not-a-number']['verdict'] == 'UNKNOWN' and 'finger0_joint1' in got['not-a-number']['detail']
+    assert (
+        got['not-a-number']['verdict'] == 'UNKNOWN'
+        and 'finger0_joint1' in got['not-a-number']['detail']
+    )
     assert 'unit quaternion' in got['non-unit']['detail']
     assert 'outside the position box' in got['outside']['detail']
     assert [r['row'] for r in t.to_pylist()] == list(range(6))
 
     # the same rows as Parquet (typed columns, nulls for the empty cells), output Parquet
-    table = pa.table({c: [r[k] if r[k] != '' else None for r in rows[:1] + rows[4:]] for k, c in enumerate(header)})
+    table = pa.table({c: [r[k] if r[k] != '' else None for r in rows[:1] + rows[4:]] for k,
+                      c in enumerate(header)})
     table = table.set_column(0, 'id', table.column('id').cast(pa.string()))
-    pq.write_table(table.cast(pa.schema([('id', pa.string())] + [(c, pa.float64()) for c in header[1:]])),
-                   tmp_path / 'q.parquet')
-    s = run_batch(tmp_path / 'q.parquet', tmp_path / 'out.parquet', scene=scene, workers=1, progress=False)
+    pq.write_table(
+        table.cast(pa.schema([('id', pa.string())] + [(c, pa.float64()) for c in header[1:]])),
+        tmp_path / 'q.parquet',
+    )
+    s = run_batch(tmp_path / 'q.parquet', tmp_path / 'out.parquet', scene=scene, workers=1,
+                  progress=False)
     t2 = pq.read_table(tmp_path / 'out.parquet')
     assert t2.column('verdict').to_pylist() == ['CAGED', 'ESCAPES', 'ESCAPES']
     assert t2.schema.field('free_components').type == pa.int64()
@@ -140,7 +155,8 @@ def test_batch_refuses_bad_tables(tmp_path):
     with pytest.raises(BatchError, match='exists: pass --resume'):
         run_batch(tmp_path / 'ok.csv', tmp_path / 'exists.parquet', scene=scene, progress=False)
     with pytest.raises(BatchError, match='cannot read the existing output'):
-        run_batch(tmp_path / 'ok.csv', tmp_path / 'exists.parquet', scene=scene, resume=True, progress=False)
+        run_batch(tmp_path / 'ok.csv', tmp_path / 'exists.parquet', scene=scene, resume=True,
+                  progress=False)
     assert (tmp_path / 'exists.parquet').read_bytes() == b'x'  # a failed resume loses nothing
     assert cli_main(['batch', str(tmp_path / 'typo.csv'), '--scene', str(scene)]) == 2
 
@@ -160,13 +176,19 @@ def test_jsonl_interrupt_and_resume(tmp_path):
         if done >= 12:
             raise KeyboardInterrupt
 
-    first = run_batch(tmp_path / 'q.jsonl', out, workers=2, chunk_size=2, progress=False, on_chunk=stop)
+    first = run_batch(tmp_path / 'q.jsonl', out, workers=2, chunk_size=2, progress=False,
+                      on_chunk=stop)
     assert first.interrupted and 12 <= first.checked < n
     part = pq.read_table(out)  # a complete, readable Parquet file
     assert part.num_rows == first.checked
     assert part.column('row').to_pylist() == list(range(first.checked))  # written in input order
-    second = run_batch(tmp_path / 'q.jsonl', out, workers=2, chunk_size=2, resume=True, progress=False)
-    assert not second.interrupted and second.kept == first.checked and second.checked == n - first.checked
+    second = run_batch(tmp_path / 'q.jsonl', out, workers=2, chunk_size=2, resume=True,
+                       progress=False)
+    assert (
+        not second.interrupted
+        and second.kept == first.checked
+        and second.checked == n - first.checked
+    )
     full = pq.read_table(out)
     ids = full.column('id').to_pylist()
     assert len(ids) == len(set(ids)) == n
@@ -186,7 +208,8 @@ def test_cli_sigint_leaves_readable_output(tmp_path):
     objects = {'box20': (CUBE, [1.0, 0.3] * 40)}
     write_jsonl(tmp_path / 'q.jsonl', objects)
     out = tmp_path / 'out.csv'
-    cmd = [sys.executable, '-m', 'cage_ros.tools.cli', 'batch', str(tmp_path / 'q.jsonl'), '-o', str(out),
+    cmd = [sys.executable, '-m', 'cage_ros.tools.cli', 'batch', str(tmp_path / 'q.jsonl'), '-o',
+           str(out),
            '--progress', '--chunk-size', '1']
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, 'CAGE_ROS_WORKERS': '2'}, start_new_session=True)
@@ -196,7 +219,9 @@ def test_cli_sigint_leaves_readable_output(tmp_path):
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None:
-            if any(line.startswith('checked ') and not line.startswith('checked 0/') for line in lines):
+            if any(
+                line.startswith('checked ') and not line.startswith('checked 0/') for line in lines
+            ):
                 break
             time.sleep(0.2)
         os.killpg(proc.pid, signal.SIGINT)  # the whole group, as a terminal's Ctrl-C
@@ -219,9 +244,11 @@ def test_local_pool_survives_a_killed_worker(tmp_path):
     yet answered are sent again, and every row is in the table exactly once."""
     from cage_ros.engine import parallel
 
-    objects = {k: (obj, scales[::4]) for k, (obj, scales) in OBJECTS.items() if k in ('box20', 'cylinder')}
+    objects = {k: (obj, scales[::4]) for k,
+               (obj, scales) in OBJECTS.items() if k in ('box20', 'cylinder')}
     n = write_jsonl(tmp_path / 'q.jsonl', objects)
-    serial = run_batch(tmp_path / 'q.jsonl', tmp_path / 'serial.parquet', workers=1, time_budget=20.0,
+    serial = run_batch(tmp_path / 'q.jsonl', tmp_path / 'serial.parquet', workers=1,
+                       time_budget=20.0,
                        progress=False)
     killed = []
 
@@ -231,7 +258,8 @@ def test_local_pool_survives_a_killed_worker(tmp_path):
             os.kill(pids[0], signal.SIGKILL)
             killed.append(pids[0])
 
-    s = run_batch(tmp_path / 'q.jsonl', tmp_path / 'pool.parquet', workers=2, chunk_size=2, time_budget=20.0,
+    s = run_batch(tmp_path / 'q.jsonl', tmp_path / 'pool.parquet', workers=2, chunk_size=2,
+                  time_budget=20.0,
                   progress=False, on_chunk=kill_one)
     assert killed and s.checked == serial.checked == n and not s.interrupted
     table = read_table(tmp_path / 'pool.parquet')

@@ -32,7 +32,8 @@ def queries(tmp_path_factory):
     folder = tmp_path_factory.mktemp('cluster_batch')
     n = write_jsonl(folder / 'q.jsonl')
     assert n >= 200
-    serial = run_batch(folder / 'q.jsonl', folder / 'serial.parquet', workers=1, time_budget=20.0, progress=False)
+    serial = run_batch(folder / 'q.jsonl', folder / 'serial.parquet', workers=1, time_budget=20.0,
+                       progress=False)
     assert serial.checked == n and not serial.interrupted
     return folder, n, table_rows(read_table(folder / 'serial.parquet'))
 

@@ -110,7 +110,8 @@ def test_bad_slice_exits_2(tmp_path, capsys, spec):
 
 def test_bad_scene_exits_2(tmp_path, capsys):
     bad = tmp_path / 'bad.yaml'
-    bad.write_text('object: {type: box, dimensions: [0.02, 0.02]}\npose: {position: [0, 0, 0.015]}\n')
+    bad.write_text('object: {type: box, dimensions: [0.02, 0.02]}\npose: {position: [0, 0, '
+                   '0.015]}\n')
     out = tmp_path / 'bad.png'
     assert main(['render', str(bad), '-o', str(out)]) == 2
     assert 'object' in capsys.readouterr().err
@@ -138,12 +139,15 @@ def test_importing_cli_does_not_pick_a_backend():
 
     code = ('import sys, cage_ros.tools.cli; cage_ros.tools.cli.build_parser(); '
             "print('matplotlib.pyplot' in sys.modules)")
-    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == 'False'
 
 
-@pytest.mark.parametrize('kind,dims', [('sphere', [0.01]), ('cylinder', [0.02, 0.008]), ('cone', [0.02, 0.008])])
+@pytest.mark.parametrize('kind,dims',
+                         [('sphere', [0.01]), ('cylinder', [0.02, 0.008]),
+                          ('cone', [0.02, 0.008])])
 def test_other_primitives_render(tmp_path, kind, dims):
     """Round objects draw too (coarse nominal grid: fast)."""
     scene = tmp_path / f'{kind}.yaml'

@@ -15,7 +15,8 @@ CUBE15 = EXAMPLES / 'paper_cube_15mm.yaml'
 
 
 def run_cli(*args, timeout=300):
-    return subprocess.run([sys.executable, '-m', 'cage_ros.tools.cli', *map(str, args)], capture_output=True,
+    return subprocess.run([sys.executable, '-m', 'cage_ros.tools.cli', *map(str, args)],
+                          capture_output=True,
                           text=True, timeout=timeout)
 
 
@@ -55,9 +56,11 @@ def write(tmp_path, text, name='scene.yaml'):
     ('object: {type: box, dimensions: [0.02, 0.02, 0.02]}\n', 'pose'),
     ('pose: {position: [0, 0, 0.015]}\n', 'object'),
     ('object: {type: box, dimensions: [0.02, 0.02]}\npose: {position: [0, 0, 0.015]}\n', 'object'),
-    ('object: {type: box, dimensions: [0.02, 0.02, -1]}\npose: {position: [0, 0, 0.015]}\n', 'object'),
+    ('object: {type: box, dimensions: [0.02, 0.02, -1]}\npose: {position: [0, 0, 0.015]}\n',
+     'object'),
     ('object: {type: prism, dimensions: [1]}\npose: {position: [0, 0, 0.015]}\n', 'object'),
-    ('object: {type: box, dimensions: [0.02, 0.02, 0.02]}\npose: {position: [0, 0]}\n', 'pose.position'),
+    ('object: {type: box, dimensions: [0.02, 0.02, 0.02]}\npose: {position: [0, 0]}\n',
+     'pose.position'),
     ('object: {type: box, dimensions: [0.02, 0.02, 0.02]}\npose: {position: [0, 0, 0.015], '
      'orientation: [0, 0, 0, 2]}\n', 'pose.orientation'),
     ('object: {type: box, dimensions: [0.02, 0.02, 0.02]}\npose: {position: [0, 0, 0.015]}\n'
@@ -75,7 +78,8 @@ def write(tmp_path, text, name='scene.yaml'):
     ('object: {type: box, dimensions: [0.02, 0.02, 0.02]}\npose: {position: [0, 0, 0.015]}\n'
      'hand: missing.urdf\n', 'hand'),
     ('object: {type: mesh, file: nothing.stl}\npose: {position: [0, 0, 0.015]}\n', 'object'),
-    ('colour: red\nobject: {type: box, dimensions: [0.02, 0.02, 0.02]}\npose: {position: [0, 0, 0]}\n',
+    ('colour: red\nobject: {type: box, dimensions: [0.02, 0.02, 0.02]}\npose: {position: [0, 0, '
+     '0]}\n',
      'colour'),
     ('- just\n- a list\n', 'mapping'),
     ('object: {type: box, dimensions: [0.02, 0.02, 0.02]\n', 'YAML'),
@@ -120,7 +124,8 @@ def test_paths_are_relative_to_the_scene_file(tmp_path):
 
 
 def test_joints_override_defaults():
-    data = {'object': {'type': 'sphere', 'dimensions': [0.005]}, 'pose': {'position': [0, 0, 0.015]},
+    data = {'object': {'type': 'sphere', 'dimensions': [0.005]},
+            'pose': {'position': [0, 0, 0.015]},
             'joints': {'finger0_joint1': 0.0}}
     s = parse_scene(data)
     default, moved = s.hand.geometry(), s.geometry()
@@ -139,7 +144,8 @@ def test_help_exits_zero():
 def test_the_engine_imports_no_ros():
     """The core is plain numpy/scipy: importing it (and running a check) loads no rclpy."""
     code = ('import sys\n'
-            'from cage_ros.engine import certify, cobstacle, connectivity, escape, geometry, nominal, '
+            'from cage_ros.engine import certify, cobstacle, connectivity, escape, geometry, '
+            'nominal, '
             'objects, orientations, parallel, query, result\n'
             'from cage_ros.model import hand, scene\n'
             'from cage_ros.tools import cli\n'
@@ -148,5 +154,6 @@ def test_the_engine_imports_no_ros():
             "bad = sorted(m for m in sys.modules if m.split('.')[0] in "
             "('rclpy', 'rosidl_runtime_py', 'cage_ros_interfaces', 'sensor_msgs'))\n"
             'assert not bad, bad\n')
-    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=300)
+    proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=300)
     assert proc.returncode == 0, proc.stderr + proc.stdout
