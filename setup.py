@@ -1,4 +1,5 @@
-"""Python packaging of cage_ros (ament_python).
+"""
+Python packaging of cage_ros (ament_python).
 
 Built by colcon on a ROS 2 install (``setup.py develop``/``install``: executables go to
 ``<prefix>/lib/cage_ros``, see setup.cfg) and by ``pip install -e .`` in the project's venv
@@ -25,7 +26,8 @@ def package_data_files(package, subdir):
 
 
 def share_tree(subdir):
-    """data_files entries that install ``<subdir>/**`` into ``share/cage_ros/<subdir>``.
+    """
+    data_files entries that install ``<subdir>/**`` into ``share/cage_ros/<subdir>``.
 
     A missing directory gives no entries, so launch/, config/ and rviz/ can come later.
     """

@@ -1,4 +1,5 @@
-"""A straightforward implementation of the paper's method, for comparison only.
+"""
+A straightforward implementation of the paper's method, for comparison only.
 
 What the paper describes, done directly: the hand as representative points (its joints,
 points along each limb at voxel spacing, and points over the palm plate), each rounded to
@@ -23,8 +24,12 @@ from scipy import ndimage, signal
 
 
 def robot_points(hand_geometry, spacing: float) -> np.ndarray:
-    """Representative points: limb segments sampled every ``spacing`` m (joints included),
-    the palm plate sampled on its mid-plane at ``spacing`` (thinner than any object here)."""
+    """
+    Representative points.
+
+    Limb segments sampled every ``spacing`` m (joints included), the palm plate sampled on its
+    mid-plane at ``spacing`` (thinner than any object here).
+    """
     pts = []
     for piece in hand_geometry.pieces:
         v = piece.vertices
@@ -64,8 +69,12 @@ class _UnionFind:
 
 def baseline_check(hand_geometry, half_extents, position, orientation, quaternions, edges,
                    voxel_size=0.001, box_size=0.1):
-    """The paper's method done plainly.  Returns ``(verdict, seconds)`` ('CAGED' | 'ESCAPES' |
-    'UNCERTAIN' when the start voxel is blocked)."""
+    """
+    Return the paper's method done plainly.
+
+    Returns ``(verdict, seconds)`` ('CAGED' | 'ESCAPES' | 'UNCERTAIN' when the start voxel is
+    blocked).
+    """
     from cage_ros.engine.rotations import quat_to_matrix
 
     t0 = time.perf_counter()

@@ -1,4 +1,5 @@
-"""Batch screening figures (issue 13): rows/s, cluster scaling, worker memory, driver memory.
+"""
+Batch screening figures (issue 13): rows/s, cluster scaling, worker memory, driver memory.
 
     .venv/bin/python bench/batch.py            # everything (about 10 minutes here)
     .venv/bin/python bench/batch.py --rows 100 --big-rows 20000   # shorter
@@ -52,7 +53,7 @@ def write_scene(folder: Path, voxel: float = 0.001, orientations: int = 4608) ->
 
 
 def write_queries(path: Path, n: int, seed: int = 0, z: float = 0.015) -> Path:
-    """A Parquet query table of ``n`` paper-cube postures (streamed out in row groups)."""
+    """Return a Parquet query table of ``n`` paper-cube postures (streamed out in row groups)."""
     import numpy as np
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -115,7 +116,11 @@ def _rss_self() -> int:
 # ----------------------------------------------------------------- the parts (own processes)
 
 def _tables(rows: int, workers: int) -> tuple[Path, Path, Path, Path]:
-    """A folder, the 1 mm / 4608 scene, a warm-up table (4 rows a worker) and the main table."""
+    """
+    Return a folder, the 1 mm / 4608 scene.
+
+    A warm-up table (4 rows a worker) and the main table.
+    """
     folder = Path(tempfile.mkdtemp(prefix='cage_batch_'))
     return (folder, write_scene(folder),
             write_queries(folder / 'warm.parquet', 4 * workers, seed=1),

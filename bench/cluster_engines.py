@@ -1,4 +1,5 @@
-"""Dask distributed vs Ray for ``cage-ros batch --cluster``: the measurement behind the choice.
+"""
+Dask distributed vs Ray for ``cage-ros batch --cluster``: the measurement behind the choice.
 
     .venv/bin/python bench/cluster_engines.py            # Dask (installed), Ray if importable
     PYTHONPATH=/path/to/ray/site-packages .venv/bin/python bench/cluster_engines.py

@@ -1,4 +1,5 @@
-"""Cold start: what a fresh ``cage-ros check`` process costs (issue 12, item 6).
+"""
+Cold start: what a fresh ``cage-ros check`` process costs (issue 12, item 6).
 
     .venv/bin/python bench/cold_start.py            # 7 repeats
     .venv/bin/python bench/cold_start.py --repeats 15
@@ -58,9 +59,13 @@ _NEUTRAL_CWD = None
 
 
 def _env() -> dict:
-    """The children's environment: as the caller's, but with byte-code caching on (an
-    installed package has its ``.pyc`` files; ``PYTHONDONTWRITEBYTECODE`` in a developer's
-    shell would make every fresh process compile every module, ≈ 0.15 s here)."""
+    """
+    Return the children's environment.
+
+    As the caller's, but with byte-code caching on (an installed package has its ``.pyc`` files;
+    ``PYTHONDONTWRITEBYTECODE`` in a developer's shell would make every fresh process compile every
+    module, ≈ 0.15 s here).
+    """
     env = dict(os.environ)
     env.pop('PYTHONDONTWRITEBYTECODE', None)
     return env
@@ -124,7 +129,7 @@ def phases(scene: str) -> dict:
 
 
 def baseline_commands(rev: str, folder: Path) -> dict[str, list[str]]:
-    """The two checks as the code of git revision ``rev`` runs them (extracted into
+    """Return the two checks as the code of git revision ``rev`` runs them (extracted into
     ``folder``, run from there with this venv), and as this tree runs them, both through
     ``python -m cage_ros.tools.cli`` so that the two differ only in the code."""
     import io

@@ -1,5 +1,8 @@
-"""The general-shape benchmark family of issue 12: plates, rods, bricks, a cylinder, meshes
-and near-critical cubes in the paper hand with perturbed joints.
+"""
+The general-shape benchmark family of issue 12.
+
+Plates, rods, bricks, a cylinder, meshes and near-critical cubes in the paper hand with perturbed
+joints.
 
     .venv/bin/python bench/general_family.py           # list the scenes (id, object, hand, label)
 
@@ -69,7 +72,10 @@ LABELS = ('escapes', 'caged', 'unknown')
 
 @dataclass(frozen=True)
 class Scene:
-    """One benchmark query.  Units: metres, radians; quaternion (x, y, z, w).
+    """
+    One benchmark query.
+
+    Units: metres, radians; quaternion (x, y, z, w).
 
     kind : ``plate | rod | brick | cylinder | bracket | ring | cube | brick-oc``.
     shape : ``('box', (x, y, z))``, ``('cylinder', (h, r))`` or ``('mesh', name, params)``.
@@ -145,7 +151,7 @@ def _object(shape):
 
 def _extrude(polygon_xy: np.ndarray, triangles_xy: list[tuple[int, int, int]],
              thickness: float) -> np.ndarray:
-    """A prism over a simple polygon (counter-clockwise ``polygon_xy``, triangulated by
+    """Return a prism over a simple polygon (counter-clockwise ``polygon_xy``, triangulated by
     ``triangles_xy``), ``thickness`` along z, centred on z = 0: (T, 3, 3) triangles."""
     t = thickness / 2
     top = np.column_stack([polygon_xy, np.full(len(polygon_xy), t)])
@@ -163,14 +169,19 @@ def _extrude(polygon_xy: np.ndarray, triangles_xy: list[tuple[int, int, int]],
 
 
 def mesh_triangles(name: str, params: tuple) -> np.ndarray:
-    """The closed mesh ``name`` (see :func:`_raw_triangles`), centred on its bounding box."""
+    """
+    Return the closed mesh ``name`` (see :func:`_raw_triangles`).
+
+    Centred on its bounding box.
+    """
     tris = _raw_triangles(name, params)
     pts = tris.reshape(-1, 3)
     return tris - (pts.min(axis=0) + pts.max(axis=0)) / 2
 
 
 def _raw_triangles(name: str, params: tuple) -> np.ndarray:
-    """Closed triangle meshes made in code, centred on their bounding box (metres).
+    """
+    Closed triangle meshes made in code, centred on their bounding box (metres).
 
     * ``bracket`` ``(leg_a, leg_b, width, thickness)``: an L-shaped angle bracket — two
       legs of ``leg_a`` and ``leg_b`` (outer lengths) and ``thickness``, ``width`` deep;
@@ -206,10 +217,13 @@ def _raw_triangles(name: str, params: tuple) -> np.ndarray:
 
 
 def solid_pieces(shape) -> list[np.ndarray]:
-    """Vertex sets (object frame, m) of convex pieces whose union is exactly the object's
-    solid — the same solid as :func:`mesh_triangles` bounds, centred the same way.  Used by
-    the OMPL peer's collision check (bench/ompl_peer.py); boxes and cylinders are one
-    piece (the engine's own polytope: ``ObjectShape.parts``)."""
+    """
+    Vertex sets (object frame, m) of convex pieces whose union is exactly the object's solid.
+
+    The same solid as :func:`mesh_triangles` bounds, centred the same way. Used by the OMPL peer's
+    collision check (bench/ompl_peer.py); boxes and cylinders are one piece (the engine's own
+    polytope: ``ObjectShape.parts``).
+    """
     if shape[0] != 'mesh':
         return [p.vertices for p in _object(shape).parts]
     name, params = shape[1], shape[2]
@@ -278,8 +292,11 @@ def slab_window(angles_a, angles_b, thickness: float, samples: int = 2000) -> tu
 
 
 def widest_gap(angles: np.ndarray) -> float:
-    """The largest distance between two neighbouring fingers at the same radius (m):
-    ``max over neighbouring pairs of 2·min(ρ_a, ρ_b)·sin 22.5°`` at their widest radii."""
+    """
+    Return the largest distance between two neighbouring fingers at the same radius (m).
+
+    ``max over neighbouring pairs of 2·min(ρ_a, ρ_b)·sin 22.5°`` at their widest radii.
+    """
     best = 0.0
     for f in range(8):
         ra = finger_polyline(angles[f])[:, 0].max()
@@ -326,7 +343,7 @@ def _joints_fingers(rng) -> tuple[tuple[tuple[str, float], ...], str]:
 
 def _place(rng, joints, shape, centre_z: float, spread: float, random_orientation=True,
            tries: int = 400):
-    """A collision-free start near ``(0, 0, centre_z)`` (exact test), or None."""
+    """Return a collision-free start near ``(0, 0, centre_z)`` (exact test), or None."""
     from cage_ros.engine.cobstacle import point_in_collision
     from cage_ros.engine.rotations import quat_to_matrix
 
@@ -371,7 +388,7 @@ ORIENTATION_CAGED = (
 
 
 def family(seed: int = SEED) -> list[Scene]:
-    """The benchmark family (≥ 40 collision-free scenes), a pure function of ``seed``."""
+    """Return the benchmark family (≥ 40 collision-free scenes), a pure function of ``seed``."""
     rng = np.random.default_rng(seed)
     scenes: list[Scene] = []
     counts: dict[str, int] = {}

@@ -1,5 +1,7 @@
-"""The paper's 0.020 m cube as a box and as a 12-triangle mesh (shape_msgs/Mesh-like input):
-verdicts and times of the engine, certified and nominal, closed and open hand.
+"""
+The paper's 0.020 m cube as a box and as a 12-triangle mesh (shape_msgs/Mesh-like input).
+
+Verdicts and times of the engine, certified and nominal, closed and open hand.
 
     .venv/bin/python bench/mesh_object.py [--nominal-576]
 

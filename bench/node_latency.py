@@ -1,4 +1,5 @@
-"""Node latency: joint_states at 100 Hz from a hand that closes and opens, into cage_node.
+"""
+Node latency: joint_states at 100 Hz from a hand that closes and opens, into cage_node.
 
 Starts ``cage_node`` as its own process (paper hand, 0.020 m cube, 0.001 m voxels, 4608
 orientations, certified mode), publishes the paper hand's posture scaled from open to

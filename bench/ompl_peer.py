@@ -1,5 +1,8 @@
-"""The OMPL peer of issue 12: how fast does a sampling-based motion planner find an escape
-on the general-shape family (bench/general_family.py), next to our certified verdicts.
+"""
+The OMPL peer of issue 12.
+
+How fast does a sampling-based motion planner find an escape on the general-shape family
+(bench/general_family.py), next to our certified verdicts.
 
     .venv/bin/python bench/ompl_peer.py                      # the whole family (long)
     .venv/bin/python bench/ompl_peer.py --quick              # a subset, short budgets
@@ -130,7 +133,7 @@ class SolidSAT:
         self.clearance(np.zeros(3), np.eye(3))  # compile (or load from numba's cache) now
 
     def clearance(self, x: np.ndarray, r: np.ndarray) -> float:
-        """A lower bound on the distance (m); > 0 iff the object misses the hand."""
+        """Return a lower bound on the distance (m); > 0 iff the object misses the hand."""
         return float(_sat_clearance(np.asarray(x, float), np.ascontiguousarray(r, dtype=float),
                                     self.seg_a, self.seg_b, self.seg_d, *self.hand_polys,
                                     *self.parts,
@@ -206,11 +209,14 @@ def _segment_gap(a, b, v, ax):
 @_njit
 def _sat_clearance(x, r, seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo, pv, pvo, pn, pno, pe, peo,
                    stop):
-    """max-over-axes separation, minimised over (hand piece, object piece) pairs; returns
-    early once it is <= ``stop``.  Object piece vertices/normals/edges are in the object
-    frame and are moved by ``x + r·v``.  Separating axes: segment × piece: the piece's face
-    normals and crosses of its edges with the segment; polytope × piece: both face normals
-    and all edge crosses (unit axes: each gap is a distance lower bound)."""
+    """
+    max-over-axes separation, minimised over (hand piece, object piece) pairs.
+
+    Returns early once it is <= ``stop``. Object piece vertices/normals/edges are in the object
+    frame and are moved by ``x + r·v``.  Separating axes: segment × piece: the piece's face normals
+    and crosses of its edges with the segment; polytope × piece: both face normals and all edge
+    crosses (unit axes: each gap is a distance lower bound).
+    """
     best = np.inf
     zero = np.zeros(3)
     for j in range(len(pvo) - 1):
@@ -260,9 +266,12 @@ def _dedupe(dirs: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 
 @dataclass
 class PeerRun:
-    """One planner run on one scene.  ``seconds``: time to the verified escape (the budget
-    if none); ``found``: OMPL returned an exact solution; ``verified``: its path passed
-    ``verify_path``."""
+    """
+    One planner run on one scene.
+
+    ``seconds``: time to the verified escape (the budget if none); ``found``: OMPL returned an
+    exact solution; ``verified``: its path passed ``verify_path``.
+    """
 
     scene: str
     planner: str
@@ -277,8 +286,11 @@ class PeerRun:
 
 
 class _Motion:
-    """Continuous checks of the project's motions (rotation, then translation), compiled:
-    :func:`_edge_free`."""
+    """
+    Continuous checks of the project's motions (rotation, then translation), compiled.
+
+    :func:`_edge_free`.
+    """
 
     def __init__(self, sat: SolidSAT):
         from cage_ros.engine.rotations import quat_to_matrix
@@ -333,8 +345,12 @@ def _slerp_setup(qa, qb):
 
 @_njit
 def _pose_at(x1, q1, axis, half, x2, rot, t):
-    """The motion's pose at ``t``: rotation (x1 fixed, q1 turned about ``axis`` by
-    ``2·half·t``) or translation (q1 fixed, x1 → x2); ``(position, matrix)``."""
+    """
+    Return the motion's pose at ``t``.
+
+    Rotation (x1 fixed, q1 turned about ``axis`` by ``2·half·t``) or translation (q1 fixed, x1 →
+    x2); ``(position, matrix)``.
+    """
     if rot:
         step = np.array([axis[0] * np.sin(t * half), axis[1] * np.sin(t * half),
                          axis[2] * np.sin(t * half), np.cos(t * half)])
@@ -344,10 +360,13 @@ def _pose_at(x1, q1, axis, half, x2, rot, t):
 
 @_njit
 def _advance(x1, q1, axis, half, x2, rot, reach, under, geo, tol):
-    """Is the motion (see :func:`_pose_at`) free?  ``reach``: the largest displacement of
-    an object point over it.  First a quick refusal (the end, then samples every
-    :data:`PRECHECK_STEP` of displacement), then the proof by conservative advancement:
-    from t with clearance c, every pose before ``t + c/reach`` is free."""
+    """
+    Is the motion (see :func:`_pose_at`) free?  ``reach``.
+
+    The largest displacement of an object point over it. First a quick refusal (the end, then
+    samples every :data:`PRECHECK_STEP` of displacement), then the proof by conservative
+    advancement: from t with clearance c, every pose before ``t + c/reach`` is free.
+    """
     seg_a, seg_b, seg_d, hv, hvo, hn, hno, he, heo, pv, pvo, pn, pno, pe, peo = geo
     n_pre = max(1, int(np.ceil(reach / PRECHECK_STEP)))
     for k in range(n_pre):
@@ -386,8 +405,12 @@ def _edge_free(x1, q1, x2, q2, radius, under, seg_a, seg_b, seg_d, hv, hvo, hn, 
 
 
 def to_project_path(states: list[tuple[np.ndarray, np.ndarray]], start) -> list:
-    """OMPL states → the project's poses: per edge a rotation (at the edge's first position)
-    then a translation (at the edge's second orientation); the first pose is ``start``."""
+    """
+    OMPL states → the project's poses.
+
+    Per edge a rotation (at the edge's first position) then a translation (at the edge's second
+    orientation); the first pose is ``start``.
+    """
     from cage_ros.engine.rotations import rotation_angle
 
     x0, q0 = np.array(start[0], float), np.array(start[1], float)
@@ -598,8 +621,11 @@ def our_runs(scene_ids, budget: float | None, orientations: int = 4608, voxel: f
 
 
 def ball_escapes(scene, budget: float = 5.0) -> str:
-    """Certified verdict for the object's inscribed ball (radius = smallest half-edge) at the
-    start: the evidence that the ball alone would not be caged."""
+    """
+    Certified verdict for the object's inscribed ball (radius = smallest half-edge) at the start.
+
+    The evidence that the ball alone would not be caged.
+    """
     from cage_ros.engine import objects
     from cage_ros.engine.query import check_cage
     from cage_ros.engine.result import GridSpec

@@ -1,7 +1,9 @@
-"""Near-threshold cubes in the paper hand: certified verdict and time per scene (issue 12,
-item 5).  The paper hand's widest gap, between two neighbouring vertical second links, is
-GAP = 2·(14 + 12·cos 50°)·sin 22.5° mm ≈ 16.62 mm: a cube with a larger edge is caged (each
-of its widths is at least its edge), a smaller one slips through face-on.
+"""
+Near-threshold cubes in the paper hand: certified verdict and time per scene (issue 12, item 5).
+
+The paper hand's widest gap, between two neighbouring vertical second links, is GAP = 2·(14 +
+12·cos 50°)·sin 22.5° mm ≈ 16.62 mm: a cube with a larger edge is caged (each of its widths is at
+least its edge), a smaller one slips through face-on.
 
     .venv/bin/python bench/proofs.py            # cubes GAP ± 0.3 / 0.5 mm, 1 mm, 4608
     .venv/bin/python bench/proofs.py --budget 20

@@ -1,7 +1,9 @@
-"""Real hands from the example-robot-data wheel (issue 14): certified answers on 2 mm voxels and
-576 orientations, each query run twice in this process ("warm" = the second run, the
-evaluation cache cleared), the peak resident memory, and the memory of each mode against
-its budget.
+"""
+Real hands from the example-robot-data wheel (issue 14).
+
+Certified answers on 2 mm voxels and 576 orientations, each query run twice in this process ("warm"
+= the second run, the evaluation cache cleared), the peak resident memory, and the memory of each
+mode against its budget.
 
     .venv/bin/python bench/real_hands.py [--skip WORD ...]
 

@@ -1,4 +1,5 @@
-"""Memory over a long replay: the shipped bag played again and again into an in-process cage_node.
+"""
+Memory over a long replay: the shipped bag played again and again into an in-process cage_node.
 
     .venv/bin/python bench/replay_rss.py [--loops 50] [--rate 20] [--bag test/data/bags/paper_close_open_sqlite3]
 
@@ -56,7 +57,11 @@ def rss_bytes(pid: int | str = 'self') -> int:
 
 
 def worker_pids() -> list[int]:
-    """PIDs of the engine's worker processes (cage_ros.engine.parallel's pool), if it is running."""
+    """
+    PIDs of the engine's worker processes (cage_ros.engine.parallel's pool).
+
+    If it is running.
+    """
     from cage_ros.engine import parallel
 
     with parallel._pool_lock:  # noqa: SLF001 - read-only look at the pool's processes
@@ -105,7 +110,8 @@ def _settle(node, timeout: float = 20.0, quiet: float = 0.3) -> None:
 
 def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, on_loop=None,
             on_publish=None, params: dict | None = None) -> list[LoopSample]:
-    """Replay ``bag`` ``loops`` times into an in-process CageNode; one sample after each loop.
+    """
+    Replay ``bag`` ``loops`` times into an in-process CageNode; one sample after each loop.
 
     ``on_loop(sample)`` is called after each loop (e.g. to print it); ``on_publish`` is passed
     to :func:`cage_ros.ros.replay.play` (the test injects a leak through it, to check the check).
@@ -168,7 +174,11 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
 
 
 def growth(samples: list[LoopSample], start_loop: int = 2) -> tuple[int, int]:
-    """(growth of this process's RSS, growth of the workers' RSS) from ``start_loop`` to the last, bytes."""
+    """
+    (growth of this process's RSS, growth of the workers' RSS) from ``start_loop`` to the last.
+
+    Bytes.
+    """
     first = samples[start_loop - 1]
     last = samples[-1]
     return last.rss - first.rss, last.workers_rss - first.workers_rss

@@ -1,4 +1,5 @@
-"""cage_ros benchmark: prints the figures of issue 6 (and issue 12's cold start) as tables.
+"""
+cage_ros benchmark: prints the figures of issue 6 (and issue 12's cold start) as tables.
 
     make bench                     # everything (the baseline takes several minutes)
     .venv/bin/python bench/run.py --quick      # skip the baseline and 36864

@@ -1,4 +1,5 @@
-"""How long an idle ``cage_node`` takes to exit after SIGINT / SIGTERM (issue 15).
+"""
+How long an idle ``cage_node`` takes to exit after SIGINT / SIGTERM (issue 15).
 
 Starts the console script ``cage_node`` (paper hand, defaults) as its own process, waits for
 its start-up log line and then ``--idle`` seconds more (the engine's worker processes are
@@ -26,8 +27,11 @@ import time
 
 
 def node_command(source: str | None = None) -> list[str]:
-    """The console script ``cage_node``, or the node of another source tree (``source``: a
-    folder holding a ``cage_ros`` package, e.g. an older version to compare with)."""
+    """
+    Return the console script ``cage_node``, or the node of another source tree.
+
+    (``source``: a folder holding a ``cage_ros`` package, e.g. an older version to compare with).
+    """
     if source:
         return [sys.executable, '-c', f'import sys; sys.path.insert(0, {source!r}); '
                 'import cage_ros.ros.node as n; assert n.__file__.startswith(sys.path[0]), '

@@ -1,5 +1,7 @@
-"""A prototype of a sound orientation-dependent CAGED proof (issue 12, item 4): the
-"window layer".  Research code, not used by the engine (numpy; minutes, not the 2 s target).
+"""
+A prototype of a sound orientation-dependent CAGED proof (issue 12, item 4): the "window layer".
+
+Research code, not used by the engine (numpy; minutes, not the 2 s target).
 
     .venv/bin/python bench/window_layer_proof.py                      # brick-oc-1, 0.5 mm
     .venv/bin/python bench/window_layer_proof.py --scene brick-oc-2 --voxel 0.0005 --splits 4,2,2
@@ -58,8 +60,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def hand_segments(hand):
-    """(P, U, L): start points, unit directions and lengths of the hand's segments (the
-    segment pieces, and the edges of the polytope pieces, which lie in them)."""
+    """
+    (P, U, L).
+
+    Start points, unit directions and lengths of the hand's segments (the segment pieces, and the
+    edges of the polytope pieces, which lie in them).
+    """
     from cage_ros.engine.ball_distance import _piece_description
 
     P, Q = [], []
@@ -79,8 +85,12 @@ def hand_segments(hand):
 
 
 def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9):
-    """For cells (voxel centre ``C[k]``, nominal rotation ``R[k]``, ``beta[k]``), True where a
-    test proves that every pose of the cell overlaps a hand segment; box half extents ``e``."""
+    """
+    For cells (voxel centre ``C[k]``, nominal rotation ``R[k]``, ``beta[k]``).
+
+    True where a test proves that every pose of the cell overlaps a hand segment; box half extents
+    ``e``.
+    """
     K = len(C)
     Pp = np.einsum('kmj,kji->kmi', P[None] - C[:, None], R)  # R^T (p - c)
     Up = np.einsum('mj,kji->kmi', U, R)

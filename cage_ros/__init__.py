@@ -1,4 +1,5 @@
-"""cage_ros: decide whether a robot hand cages an object (6-D C-space discretisation).
+"""
+cage_ros: decide whether a robot hand cages an object (6-D C-space discretisation).
 
 Layers, each importing only the ones above it in this list (test/test_layering.py checks it):
 

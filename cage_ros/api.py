@@ -1,4 +1,5 @@
-"""The public Python API: load a hand once, check many (posture, object pose) queries.
+"""
+The public Python API: load a hand once, check many (posture, object pose) queries.
 
 ::
 
@@ -65,8 +66,12 @@ QUERY_ERRORS: tuple[type[Exception], ...] = (QueryError, ValueError, TypeError)
 
 @dataclass(frozen=True)
 class Query:
-    """One query of :meth:`CageChecker.check_many`: joint positions by name (the others keep
-    the hand's defaults) and the object's start pose (metres; quaternion x, y, z, w)."""
+    """
+    One query of :meth:`CageChecker.check_many`.
+
+    Joint positions by name (the others keep the hand's defaults) and the object's start pose
+    (metres; quaternion x, y, z, w).
+    """
 
     joints: Mapping[str, float] = field(default_factory=dict)
     position: Sequence[float] = (0.0, 0.0, 0.0)
@@ -75,7 +80,8 @@ class Query:
 
 @dataclass(frozen=True)
 class CheckResult:
-    """The answer to one query: the fields of ``CageVerdict`` (units m, m³, s).
+    """
+    The answer to one query: the fields of ``CageVerdict`` (units m, m³, s).
 
     ``verdict`` is a :class:`cage_ros.engine.result.Verdict`; ``escape_path`` a tuple of
     ``(position (3,), orientation (4,) x y z w)`` poses, empty unless the verdict is a
@@ -117,7 +123,11 @@ class CheckResult:
     @classmethod
     def failed(cls, reason: str, grid: GridSpec | None = None, mode: str = DEFAULT_MODE,
                compute_time: float = 0.0) -> 'CheckResult':
-        """The ``UNKNOWN`` answer of a query that cannot be answered, ``reason`` in ``detail``."""
+        """
+        Return the ``UNKNOWN`` answer of a query that cannot be answered.
+
+        ``reason`` in ``detail``.
+        """
         grid = grid or GridSpec()
         return cls(Verdict.UNKNOWN, False, 0, 0.0, int(grid.orientations), float(grid.voxel_size),
                    (),
@@ -200,9 +210,12 @@ def _grid_spec(grid) -> GridSpec:
 
 def answer(hand, joints: Mapping[str, float] | None, obj, position, orientation, grid: GridSpec,
            mode: str, time_budget: float, memory_budget: int) -> CheckResult:
-    """One query through the engine: the hand's geometry at ``joints``, then
-    :func:`cage_ros.engine.query.check_cage` (``hand`` a :class:`cage_ros.model.hand.Hand`).  The one
-    place where the API, ``cage-ros batch`` and the cluster workers call the engine.
+    """
+    One query through the engine.
+
+    The hand's geometry at ``joints``, then :func:`cage_ros.engine.query.check_cage` (``hand`` a
+    :class:`cage_ros.model.hand.Hand`). The one place where the API, ``cage-ros batch`` and the
+    cluster workers call the engine.
 
     The grid's orientation classes are loaded first (once per process; several seconds for
     4608 orientations on a loaded machine), outside the query's time: otherwise the first
@@ -227,7 +240,8 @@ def prepare_grid(grid: GridSpec, obj) -> None:
 
 
 class CageChecker:
-    """A hand, an object, a grid and a mode, loaded once, to check many queries.
+    """
+    A hand, an object, a grid and a mode, loaded once, to check many queries.
 
     Parameters
     ----------
@@ -244,6 +258,7 @@ class CageChecker:
 
     Raises :class:`cage_ros.engine.result.QueryError` (a ``ValueError``) for a bad hand, object,
     grid or mode.
+
     """
 
     def __init__(self, hand: HandLike = 'paper', object: Any = None,
@@ -280,8 +295,11 @@ class CageChecker:
 
     def check(self, joints: Mapping[str, float] | None = None,
               pose: PoseLike = (0.0, 0.0, 0.0)) -> CheckResult:
-        """Answer one query: joint positions by name (rad / m; the others keep the hand's
-        defaults) and the object's start pose (see :data:`PoseLike`).
+        """
+        Answer one query.
+
+        Joint positions by name (rad / m; the others keep the hand's defaults) and the object's
+        start pose (see :data:`PoseLike`).
 
         Raises :class:`QueryError` / ``ValueError`` for a query that cannot be answered
         (unknown joint, non-unit quaternion, a position outside the box, …).
@@ -304,7 +322,8 @@ class CageChecker:
 
     def check_many(self, queries: Iterable[Query | tuple], *, errors: str = 'report',
                    chunk_size: int = 4) -> Iterator[CheckResult]:
-        """Answer many queries, in order, on the engine's worker processes.
+        """
+        Answer many queries, in order, on the engine's worker processes.
 
         ``queries``: :class:`Query` objects or ``(joints, pose)`` pairs; read lazily (a
         generator is fine), at most a few chunks ahead of the answers.  ``errors``:
@@ -360,8 +379,12 @@ _WORKER_CHECKERS: dict[str, CageChecker] = {}
 
 
 def worker_setup() -> None:
-    """Prepare this process to check whole queries: the engine runs here in one process
-    (the worker is one of many already) and Ctrl-C is left to the driver."""
+    """
+    Prepare this process to check whole queries.
+
+    The engine runs here in one process (the worker is one of many already) and Ctrl-C is left to
+    the driver.
+    """
     import signal
     import threading
 
@@ -387,7 +410,8 @@ def _check_chunk(spec: tuple, queries: list) -> list[CheckResult]:
 
 def map_in_pool(fn, spec, chunks: Iterable[list], workers: int, window: int | None = None,
                 on_lost=None) -> Iterator[list]:
-    """``fn(spec, chunk)`` for each chunk on the engine's worker pool, results in order.
+    """
+    ``fn(spec, chunk)`` for each chunk on the engine's worker pool, results in order.
 
     At most ``window`` chunks (default ``4 * workers``) are in flight, so ``chunks`` is read
     lazily.  A worker that dies (the pool breaks) costs a restart of the pool and a resubmit

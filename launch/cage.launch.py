@@ -1,4 +1,5 @@
-"""Start the caging monitor ``cage_node`` with the paper hand's parameters (issues 8, 15).
+"""
+Start the caging monitor ``cage_node`` with the paper hand's parameters (issues 8, 15).
 
     ros2 launch cage_ros cage.launch.py                       # config/paper_hand.yaml
     ros2 launch cage_ros cage.launch.py rviz:=true            # and RViz with rviz/cage.rviz

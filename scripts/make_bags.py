@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
-"""Write the rosbag2 bags of the paper's hand closing and opening around the 0.020 m cube.
+"""
+Write the rosbag2 bags of the paper's hand closing and opening around the 0.020 m cube.
 
     .venv/bin/python scripts/make_bags.py            # -> test/data/bags/paper_close_open_{sqlite3,mcap}/
     .venv/bin/python scripts/make_bags.py --out DIR
@@ -61,7 +62,8 @@ ABOVE_Z = 0.060    # above the fingertips (which meet near z = 0.038 m)
 
 @dataclass(frozen=True)
 class Phase:
-    """``[start, end)`` seconds from the first message; the hand's scale and the cube's height.
+    """
+    ``[start, end)`` seconds from the first message; the hand's scale and the cube's height.
 
     ``hold``: posture and pose stay constant through the phase (the replay test expects a
     verdict for each hold); otherwise the scale goes linearly from ``scale[0]`` to ``scale[1]``.
@@ -91,7 +93,7 @@ DURATION = TIMELINE[-1].end
 
 
 def phase_at(t: float) -> Phase:
-    """The phase holding ``t`` seconds from the start."""
+    """Return the phase holding ``t`` seconds from the start."""
     for phase in TIMELINE:
         if phase.start <= t < phase.end:
             return phase
@@ -99,7 +101,7 @@ def phase_at(t: float) -> Phase:
 
 
 def phase_of_stamp(stamp_ns: int) -> Phase:
-    """The phase of a joint state by its header stamp (nanoseconds)."""
+    """Return the phase of a joint state by its header stamp (nanoseconds)."""
     return phase_at((stamp_ns - BASE_TIME_NS) / 1e9)
 
 
@@ -116,9 +118,11 @@ def hand_scale(t: float) -> float:
 
 
 def messages(typestore, joint_topic: str = JOINT_STATES_TOPIC, joint_name=None):
-    """``(timestamp_ns, topic, msgtype, message)`` in time order (rosbags message objects).
+    """
+    ``(timestamp_ns, topic, msgtype, message)`` in time order (rosbags message objects).
 
-    ``joint_name``: the recorded name of each of the hand's joints (default: the URDF's)."""
+    ``joint_name``: the recorded name of each of the hand's joints (default: the URDF's).
+    """
     from cage_ros.model.hand import Hand
 
     hand = Hand.paper()
@@ -150,7 +154,11 @@ def messages(typestore, joint_topic: str = JOINT_STATES_TOPIC, joint_name=None):
 
 
 def _qos(depth: int = 10):
-    """The QoS that joint_state_publisher offers: reliable, volatile, keep last ``depth``."""
+    """
+    Return the QoS that joint_state_publisher offers.
+
+    Reliable, volatile, keep last ``depth``.
+    """
     from rosbags.interfaces import (
         Qos,
         QosDurability,
@@ -168,11 +176,13 @@ def _qos(depth: int = 10):
 
 
 def write_bag(path: Path, storage: str, version: int = 9, stream=None) -> int:
-    """Write the bag to the new directory ``path``; returns the number of messages.
+    """
+    Write the bag to the new directory ``path``; returns the number of messages.
 
     ``stream``: ``(timestamp_ns, topic, msgtype, message)`` to write (default
     :func:`messages`), given a typestore; ``version`` 5 is written as 8 and then rewritten
-    (:func:`downgrade_to_v5`; rosbags writes versions 8 and 9)."""
+    (:func:`downgrade_to_v5`; rosbags writes versions 8 and 9).
+    """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import get_typestore, Stores
 
@@ -201,10 +211,14 @@ def write_bag(path: Path, storage: str, version: int = 9, stream=None) -> int:
 
 
 def downgrade_to_v5(path: Path, storage: str) -> None:
-    """Rewrite a version-8 bag as ROS 2 Humble writes version 5: ``metadata.yaml`` without
-    ``custom_data``, ``ros_distro`` and the topics' ``type_description_hash``; for sqlite3 also
-    the database as Humble's plugin makes it (schema 3: no ``message_definitions`` table, no
-    ``type_description_hash`` column, the metadata row at version 5)."""
+    """
+    Rewrite a version-8 bag as ROS 2 Humble writes version 5.
+
+    ``metadata.yaml`` without ``custom_data``, ``ros_distro`` and the topics'
+    ``type_description_hash``; for sqlite3 also the database as Humble's plugin makes it (schema 3:
+    no ``message_definitions`` table, no ``type_description_hash`` column, the metadata row at
+    version 5).
+    """
     import sqlite3
 
     import yaml
@@ -248,7 +262,7 @@ LATE_AT, LATE_STAMP = 10.45, 9.9
 
 
 def recording_name(joint: str) -> str:
-    """The driver's name of a paper-hand joint: ``finger{f}_joint{j}`` → ``q{4f+j-1}``."""
+    """Return the driver's name of a paper-hand joint: ``finger{f}_joint{j}`` → ``q{4f+j-1}``."""
     f, j = joint.removeprefix('finger').split('_joint')
     return f'q{4 * int(f) + int(j) - 1}'
 
@@ -261,7 +275,7 @@ def recording_renames() -> dict[str, str]:
 
 
 def recording_messages(typestore):
-    """The story as a driver would record it (see the module docstring), in time order."""
+    """Return the story as a driver would record it (see the module docstring), in time order."""
     from rosbags.typesys import get_types_from_msg
 
     typestore.register(get_types_from_msg(ODOMETRY_MSG, ODOMETRY_TYPE))

@@ -1,4 +1,5 @@
-"""Query tables for the batch tests: paper-hand postures from open to closed, several objects.
+"""
+Query tables for the batch tests: paper-hand postures from open to closed, several objects.
 
 The scales avoid the few postures near each object's caging threshold (those take the whole
 time budget and may end UNCERTAIN or not depending on the machine's load), so every row's
@@ -64,7 +65,7 @@ def write_jsonl(path: Path, objects=OBJECTS) -> int:
 
 
 def table_rows(table) -> list[tuple]:
-    """The compared columns of an output table, row by row, ordered by input row."""
+    """Return the compared columns of an output table, row by row, ordered by input row."""
     cols = {c: table.column(c).to_pylist() for c in COMPARED}
     rows = [tuple(cols[c][i] for c in COMPARED) for i in range(table.num_rows)]
     return sorted(rows, key=lambda r: r[1])

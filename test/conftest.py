@@ -1,4 +1,5 @@
-"""Test-wide safety settings, applied when pytest imports this file (before any test).
+"""
+Test-wide safety settings, applied when pytest imports this file (before any test).
 
 `make test` already runs with scripts/env.sh and a private ROS_DOMAIN_ID; these lines make
 plain `pytest` (or `.venv/bin/python -m pytest`) just as safe: DDS discovery stays on this
@@ -90,8 +91,11 @@ FUZZ_DEADLINE = timedelta(seconds=10)
 
 
 def fuzz_examples(ci_examples: int) -> int:
-    """``max_examples`` for a property that runs ``ci_examples`` examples in the ``ci`` profile:
-    scaled as the profile is (``long``: x10) and by :data:`FUZZ_FACTOR`."""
+    """
+    ``max_examples`` for a property that runs ``ci_examples`` examples in the ``ci`` profile.
+
+    Scaled as the profile is (``long``: x10) and by :data:`FUZZ_FACTOR`.
+    """
     scale = PROFILE_EXAMPLES.get(HYPOTHESIS_PROFILE,
                                  PROFILE_EXAMPLES['ci']) / PROFILE_EXAMPLES['ci']
     return max(1, int(ci_examples * scale) * FUZZ_FACTOR)

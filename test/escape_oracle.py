@@ -1,4 +1,5 @@
-"""An independent, finer check of escape paths (for tests; shares no code with the engine).
+"""
+An independent, finer check of escape paths (for tests; shares no code with the engine).
 
 Scene: a hand made of line segments and convex solid prisms (given by vertices), and a
 box-shaped or spherical object.  A path is a list of poses (position, quaternion x, y, z,
@@ -142,8 +143,12 @@ def _dist_to_segments(x, a, b):
 
 def check_path(scene: Scene, path, start=None, spacing: float = 2e-5,
                require_exit: bool = True) -> tuple[bool, str]:
-    """Dense, inflated check of a whole path; ``(ok, why)``.  ``require_exit``: the last pose
-    must have the object's bounding sphere clear of the hand's bounding box."""
+    """
+    Dense, inflated check of a whole path; ``(ok, why)``.
+
+    ``require_exit``: the last pose must have the object's bounding sphere clear of the hand's
+    bounding box.
+    """
     if len(path) < 2:
         return False, 'fewer than two poses'
     if start is not None:
@@ -185,7 +190,8 @@ def check_path(scene: Scene, path, start=None, spacing: float = 2e-5,
 def paper_hand_scene(angles_deg=(50.0, 40.0, 40.0, 40.0), palm_thickness=0.002,
                      half=None, radius=None, links=(0.012, 0.018, 0.012, 0.012),
                      palm_radius=0.014) -> Scene:
-    """The paper's hand built from its description (docs/MISSION.md), not from the engine.
+    """
+    Return the paper's hand built from its description (docs/MISSION.md), not from the engine.
 
     ``angles_deg``: the four joint angles of every finger, or an (8, 4) array per finger.
     """

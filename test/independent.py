@@ -1,4 +1,5 @@
-"""Collision tests written independently of the engine, for checking it in tests.
+"""
+Collision tests written independently of the engine, for checking it in tests.
 
 * :func:`convex_overlap` — do two convex hulls (vertex sets) intersect?  A linear
   programme (scipy.optimize.linprog): find convex weights with equal combinations.
@@ -13,7 +14,7 @@ from scipy.optimize import linprog
 
 
 def convex_overlap(va: np.ndarray, vb: np.ndarray) -> bool:
-    """True when conv(va) and conv(vb) share a point (touching counts)."""
+    """Return True when conv(va) and conv(vb) share a point (touching counts)."""
     va, vb = np.asarray(va, float), np.asarray(vb, float)
     na, nb = len(va), len(vb)
     # variables: lambda (na), mu (nb) >= 0; sum lambda = 1, sum mu = 1; va^T l - vb^T m = 0

@@ -1,6 +1,8 @@
-"""Test harness for the ROS tests: an rclpy context spinning in a background thread,
-recorders that wait for conditions (bounded, with clear failure messages), and helpers
-that build joint states of the paper hand.
+"""
+Test harness for the ROS tests.
+
+An rclpy context spinning in a background thread, recorders that wait for conditions (bounded, with
+clear failure messages), and helpers that build joint states of the paper hand.
 
 Each :class:`Graph` has its own ``rclpy.Context``, so tests do not share state; conftest.py
 keeps DDS on localhost and in a private domain.
@@ -42,8 +44,11 @@ FUZZ_FACTOR = max(1, int(os.environ.get('CAGE_ROS_FUZZ_FACTOR', '1')))
 
 
 def fuzz_settings(examples: int):
-    """hypothesis ``settings`` for a fuzz test of ``examples`` inputs (times :data:`FUZZ_FACTOR`);
-    other settings come from the loaded profile."""
+    """
+    hypothesis ``settings`` for a fuzz test of ``examples`` inputs (times :data:`FUZZ_FACTOR`).
+
+    Other settings come from the loaded profile.
+    """
     from hypothesis import HealthCheck, settings
 
     return settings(max_examples=examples * FUZZ_FACTOR, deadline=None,
@@ -52,14 +57,15 @@ def fuzz_settings(examples: int):
 
 
 def diagnostics_values(node) -> dict[str, str]:
-    """The key/values of ``node``'s /diagnostics status, as it would publish it now."""
+    """Return the key/values of ``node``'s /diagnostics status, as it would publish it now."""
     (status,) = node.diagnostics().status
     return {kv.key: kv.value for kv in status.values}
 
 
 @pytest.fixture(autouse=True)
 def watchdog():
-    """Turn a hang into a stack dump and an exit instead of a CI job that never ends.
+    """
+    Turn a hang into a stack dump and an exit instead of a CI job that never ends.
 
     (Every wait in these tests is bounded; this guards against a deadlock in the layers
     below.)  Test modules use it with ``from node_harness import watchdog``.  Under pytest's
@@ -82,7 +88,11 @@ def watchdog():
 
 
 def wait_until(predicate, timeout: float, what: str, poll: float = 0.01):
-    """Poll ``predicate`` until it returns a truthy value; fail with ``what`` after ``timeout`` s."""
+    """
+    Poll ``predicate`` until it returns a truthy value.
+
+    Fail with ``what`` after ``timeout`` s..
+    """
     deadline = time.monotonic() + timeout
     while True:
         value = predicate()
@@ -197,14 +207,17 @@ def g():
 
 @pytest.fixture(scope='module')
 def helper(g, request):
-    """The test module's own node, for publishers, subscribers and clients."""
+    """Return the test module's own node, for publishers, subscribers and clients."""
     return g.helper(f'{request.module.__name__}_helper')
 
 
 @pytest.fixture
 def make_cage(g, helper):
-    """``make_cage(**params)``: a fresh :class:`Cage` (a node name of its own), closed after
-    the test."""
+    """
+    ``make_cage(**params)``.
+
+    A fresh :class:`Cage` (a node name of its own), closed after the test.
+    """
     made = []
 
     def make(**params) -> 'Cage':
@@ -218,7 +231,11 @@ def make_cage(g, helper):
 
 
 def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):
-    """A sensor_msgs/JointState with ``positions`` (and ``extra`` joints of another robot)."""
+    """
+    Return a sensor_msgs/JointState with ``positions``.
+
+    (and ``extra`` joints of another robot).
+    """
     from cage_ros.ros.ros_convert import ns_to_stamp
     from sensor_msgs.msg import JointState
 
@@ -232,7 +249,7 @@ def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):
 
 
 def node_command(*params: str) -> list[str]:
-    """The command line of ``cage_node`` (the console script, as ``ros2 run`` starts it) with
+    """Return the command line of ``cage_node`` (the console script, as ``ros2 run`` starts it) with
     ``-p`` parameters."""
     from pathlib import Path
     import shutil
@@ -247,9 +264,13 @@ def node_command(*params: str) -> list[str]:
 
 
 def start_process(cmd: list[str]):
-    """A child process with this process's environment, DDS on localhost; stdout and stderr
-    together as text.  It leads a process group of its own, so :func:`kill_process_group`
-    also ends what it started (the engine's worker processes hold its stdout open)."""
+    """
+    Return a child process with this process's environment, DDS on localhost.
+
+    Stdout and stderr together as text. It leads a process group of its own, so
+    :func:`kill_process_group` also ends what it started (the engine's worker processes hold its
+    stdout open).
+    """
     import subprocess
 
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -279,8 +300,12 @@ def reliable(depth: int = 10) -> QoSProfile:
 
 
 class Cage:
-    """A ``CageNode`` in ``g`` with its own joint_states topic, and the helper's ends of its
-    topics and service (all discovered before the constructor returns)."""
+    """
+    A ``CageNode`` in ``g`` with its own joint_states topic.
+
+    And the helper's ends of its topics and service (all discovered before the constructor
+    returns).
+    """
 
     def __init__(self, g: Graph, helper, name: str, **params):
         from cage_ros.ros.node import CageNode, LATEST_STATE_QOS
@@ -345,7 +370,11 @@ class Cage:
 
     def request(self, *, joints: dict | None = None, z: float = 0.015, nominal: bool = True,
                 **fields):
-        """A CheckCage request: the object at (0, 0, z), a what-if posture when ``joints``."""
+        """
+        Return a CheckCage request.
+
+        The object at (0, 0, z), a what-if posture when ``joints``.
+        """
         req = self.Request()
         req.object_pose.pose.position.z = z
         req.nominal = nominal

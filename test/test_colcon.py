@@ -1,4 +1,5 @@
-"""The ROS-native path of README.md: colcon finds both packages and builds them.
+"""
+The ROS-native path of README.md: colcon finds both packages and builds them.
 
 colcon's crawl stops at the first folder that is a package, so msg_defs/ (inside the
 cage_ros package folder) is found only through a second base path. These tests run the

@@ -1,6 +1,9 @@
-"""Cold start (issue 12, item 6): heavy modules stay unloaded unless needed, the prebuilt
-paper hand and the cached orientation hulls are exactly what building them gives, and a
-stale or damaged cache file is ignored (recomputed), never trusted.
+"""
+Cold start (issue 12, item 6).
+
+Heavy modules stay unloaded unless needed, the prebuilt paper hand and the cached orientation hulls
+are exactly what building them gives, and a stale or damaged cache file is ignored (recomputed),
+never trusted.
 
 The speed itself is measured by ``bench/cold_start.py``, not here (no timed tests).
 """
@@ -104,8 +107,11 @@ def _assert_same_hand(a: Hand, b: Hand) -> None:
 
 
 def test_shipped_prebuilt_paper_hand_equals_the_urdf_build():
-    """If this fails, the URDF, its mesh or the hand builder changed: run
-    scripts/make_paper_hand.py (Hand.paper() meanwhile parses the URDF, so it stays right)."""
+    """
+    If this fails, the URDF, its mesh or the hand builder changed.
+
+    Run scripts/make_paper_hand.py (Hand.paper() meanwhile parses the URDF, so it stays right).
+    """
     prebuilt = load_prebuilt(PAPER_HAND_PREBUILT, PAPER_HAND_URDF)
     assert prebuilt is not None, (
         'the shipped paper_hand.npz is stale: run scripts/make_paper_hand.py'

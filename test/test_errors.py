@@ -1,5 +1,9 @@
-"""One base for the user-facing errors (issue 16): ``except cage_ros.CageError`` catches
-every error class the package defines, and each keeps its name and its old base."""
+"""
+One base for the user-facing errors (issue 16).
+
+``except cage_ros.CageError`` catches every error class the package defines, and each keeps its
+name and its old base.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""flake8 with the ament settings on the whole package, as ROS 2 ament_python packages run it.
+"""
+flake8 with the ament settings on the whole package, as ROS 2 ament_python packages run it.
 
 The test of ``ros2 pkg create --build-type ament_python`` (Jazzy): ``ament_flake8`` with its
 own configuration (ament_flake8/configuration/ament_flake8.ini: the plugins' codes it ignores,

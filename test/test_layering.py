@@ -1,4 +1,5 @@
-"""The package layout is layered and free of import cycles (read from the source with ast).
+"""
+The package layout is layered and free of import cycles (read from the source with ast).
 
 Layers, lowest first: ``cage_ros.engine`` < ``cage_ros.model`` < ``cage_ros.api`` (and the
 package's ``__init__``) < ``cage_ros.monitor`` < ``cage_ros.ros`` < ``cage_ros.tools``.  A
@@ -33,8 +34,11 @@ KNOWN_LAZY_CYCLES: list[set[str]] = []
 
 
 def module_files(package_dir: Path) -> dict[str, Path]:
-    """``{module name: file}`` of every Python module of the package, plus its C extensions
-    (``name.c`` built into module ``name``, see setup.py)."""
+    """
+    ``{module name: file}`` of every Python module of the package, plus its C extensions.
+
+    (``name.c`` built into module ``name``, see setup.py).
+    """
     out = {}
     for path in sorted(package_dir.rglob('*')):
         if path.suffix not in ('.py', '.c') or 'data' in path.relative_to(package_dir).parts:
@@ -47,8 +51,11 @@ def module_files(package_dir: Path) -> dict[str, Path]:
 
 
 def _imports(path: Path, name: str, modules: dict) -> list[tuple[str, bool, int]]:
-    """``(imported module, runs at import time, line)`` of every import in one module: the
-    cage_ros modules it names, and any other top-level package as its bare name."""
+    """
+    ``(imported module, runs at import time, line)`` of every import in one module.
+
+    The cage_ros modules it names, and any other top-level package as its bare name.
+    """
     if path.suffix != '.py':
         return []
     tree = ast.parse(path.read_text(), str(path))
@@ -93,8 +100,12 @@ def _imports(path: Path, name: str, modules: dict) -> list[tuple[str, bool, int]
 
 
 def import_graph(package_dir: Path):
-    """``(modules, edges)``: edges ``(importer, imported, eager, line)`` between modules of
-    the package, and ``(importer, top-level package, eager, line)`` for other imports."""
+    """
+    ``(modules, edges)``.
+
+    Edges ``(importer, imported, eager, line)`` between modules of the package, and ``(importer,
+    top-level package, eager, line)`` for other imports.
+    """
     modules = module_files(package_dir)
     edges = []
     for name, path in modules.items():
@@ -131,7 +142,7 @@ def upward_imports(package_dir: Path) -> list[str]:
 
 
 def cycles(package_dir: Path, eager_only: bool) -> list[set[str]]:
-    """The strongly connected components (more than one module) of the import graph."""
+    """Return the strongly connected components (more than one module) of the import graph."""
     modules, edges = import_graph(package_dir)
     graph = {m: set() for m in modules}
     for a, b, eager, _line in edges:
@@ -194,8 +205,12 @@ def test_no_cycle_but_the_known_function_level_ones():
 
 
 def test_the_checker_and_the_cli_cycles_are_gone():
-    """Issue 16: certify imported the result types from checker, which imported certify;
-    render imported cli's progress bar and run_scene, and cli imported render."""
+    """
+    Issue 16.
+
+    Certify imported the result types from checker, which imported certify; render imported cli's
+    progress bar and run_scene, and cli imported render.
+    """
     _modules, edges = import_graph(PACKAGE_DIR)
     pairs = {(a, b) for a, b, _e, _l in edges}
     assert ('cage_ros.engine.certify', 'cage_ros.engine.query') not in pairs

@@ -1,4 +1,5 @@
-"""The docstring conventions (pydocstyle) on the whole package, as ROS 2 packages check them.
+"""
+The docstring conventions (pydocstyle) on the whole package, as ROS 2 packages check them.
 
 The test of ``ros2 pkg create --build-type ament_python`` (Jazzy): ``ament_pep257`` with its
 default ``ament`` convention (pydocstyle's checks less D100-D107, D203, D212 and D404; so a

@@ -1,4 +1,5 @@
-"""The caging engine: geometry, C-obstacles, connectivity, escape paths and proofs.
+"""
+The caging engine: geometry, C-obstacles, connectivity, escape paths and proofs.
 
 Plain numpy/scipy (and the C kernel ``_kernels.c``); it never imports rclpy, nor any other
 part of cage_ros (:mod:`cage_ros.model`, :mod:`cage_ros.ros`, :mod:`cage_ros.tools`).

@@ -1,4 +1,5 @@
-"""Which points of a lattice lie within a distance of a convex piece: ``piece ⊕ ball``, exactly.
+"""
+Which points of a lattice lie within a distance of a convex piece: ``piece ⊕ ball``, exactly.
 
 :func:`within_distance` decides ``d(p, piece) <= r`` for a whole lattice ``xs × ys × zs``
 at once, up to rounding: the piece's half-spaces, its facet slabs and its edge capsules,
@@ -17,9 +18,11 @@ from .geometry import ConvexPiece, facet_normals, hull_ring_2d
 
 
 def _piece_description(piece: ConvexPiece):
-    """``(normals, offsets, facet normals, edges)`` of a convex piece with three or more
-    vertices: half-spaces whose intersection is exactly the piece, the normals of its facets
-    (a flat polygon: its two sides) and its edges as vertex pairs (E, 2, 3).
+    """
+    ``(normals, offsets, facet normals, edges)`` of a convex piece with three or more vertices.
+
+    Half-spaces whose intersection is exactly the piece, the normals of its facets (a flat polygon:
+    its two sides) and its edges as vertex pairs (E, 2, 3).
 
     Computed from the vertices alone (convex hulls), not from the piece's stored normals,
     so that the exactness the ball test relies on does not depend on how the piece was

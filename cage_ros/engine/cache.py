@@ -1,4 +1,5 @@
-"""One small cache for the engine's in-process caches: bounded, thread-safe, keyed safely.
+"""
+One small cache for the engine's in-process caches: bounded, thread-safe, keyed safely.
 
 :class:`Cache` is a least-recently-used map bounded by a number of entries and/or by the
 bytes its entries declare; every method takes a lock, so the executor's threads, the
@@ -17,8 +18,11 @@ import threading
 
 
 class identity:  # noqa: N801 - used like a function: identity(hand, obj)
-    """A key part equal to another only for the very same objects (``is``); it keeps them
-    alive, so an ``id()`` in its hash always belongs to them."""
+    """
+    A key part equal to another only for the very same objects (``is``).
+
+    It keeps them alive, so an ``id()`` in its hash always belongs to them.
+    """
 
     __slots__ = ('objects', '_hash')
 
@@ -53,7 +57,7 @@ class Cache:
         self._lock = threading.Lock()
 
     def get(self, key, default=None):
-        """The value under ``key`` (now the most recent), or ``default``."""
+        """Return the value under ``key`` (now the most recent), or ``default``."""
         with self._lock:
             item = self._items.get(key)
             if item is None:
@@ -94,7 +98,7 @@ class Cache:
 
     @property
     def nbytes(self) -> int:
-        """The declared bytes of the entries kept."""
+        """Return the declared bytes of the entries kept."""
         with self._lock:
             return self._bytes
 

@@ -1,4 +1,5 @@
-"""Certified verdicts (see ``docs/method.md`` and the README's "Certified verdicts").
+"""
+Certified verdicts (see ``docs/method.md`` and the README's "Certified verdicts").
 
 * **CAGED is proved** with an over-approximation of free space: a cell (voxel of edge
   ``h``, orientation cell of covering radius ``θ``) is marked blocked only when *every*
@@ -101,7 +102,8 @@ def voxel_error(voxel_size: float) -> float:
 
 
 def shrunken_polytope(part: ConvexPiece, theta: float, eps: float, group) -> ConvexPiece | None:
-    """A convex polytope inside ``K(θ, ε)`` for the convex part (see module docstring).
+    """
+    Return a convex polytope inside ``K(θ, ε)`` for the convex part (see module docstring).
 
     Every point ``a`` of the result satisfies ``S·a + e ∈ part`` for every rotation ``S`` by
     at most ``theta`` (rad) and every ``|e| <= eps`` (metres).  ``None`` when nothing is left.
@@ -138,7 +140,8 @@ def shrunken_polytope(part: ConvexPiece, theta: float, eps: float, group) -> Con
 
 
 def _cap_cover(n: np.ndarray, theta: float, sides: int = RING_SIDES) -> np.ndarray:
-    """Vectors whose convex hull contains every unit vector within ``theta`` of ``n``.
+    """
+    Vectors whose convex hull contains every unit vector within ``theta`` of ``n``.
 
     The cap lies in the prism (regular polygon circumscribing the circle of radius
     ``sin θ``) × (heights ``cos θ`` … 1) along ``n``; its 2·sides corners are returned.
@@ -163,7 +166,8 @@ _BALL_ROUNDING = 1e-9
 
 
 def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarray:
-    """Voxels every point of which lies within ``radius`` of one hand piece or sphere.
+    """
+    Voxels every point of which lies within ``radius`` of one hand piece or sphere.
 
     A voxel (a closed cube) lies in the convex set ``{x : d(x, P) <= radius}`` of a convex
     piece ``P`` iff its eight corners do, so the corners are tested.  Pieces
@@ -208,9 +212,13 @@ def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarr
 
 
 def ball_grid(hand: HandGeometry, x0, h: float) -> VoxelGrid:
-    """A box for the inscribed-ball test: the hand's bounding box (and the start) plus two
-    voxels.  Any box is sound for CAGED (a component that does not touch its boundary is
-    enclosed); this one holds every pocket inside the hand."""
+    """
+    Return a box for the inscribed-ball test.
+
+    The hand's bounding box (and the start) plus two voxels. Any box is sound for CAGED (a
+    component that does not touch its boundary is enclosed); this one holds every pocket inside the
+    hand.
+    """
     lo, hi = hand.bounds()
     x0 = np.asarray(x0, float)
     lo = np.minimum(lo, x0) - 2 * h
@@ -221,7 +229,8 @@ def ball_grid(hand: HandGeometry, x0, h: float) -> VoxelGrid:
 
 def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_voxel,
                want_voxels: bool = False, blocked: np.ndarray | None = None):
-    """Orientation-free CAGED proof by the inscribed ball.
+    """
+    Orientation-free CAGED proof by the inscribed ball.
 
     A voxel is blocked when every position in it puts a hand point within the object's
     inscribed radius of the reference point (:func:`ball_blocked`), whatever the
@@ -259,7 +268,8 @@ def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_vox
 def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced, start_voxel,
                    q0,
                    progress=None, deadline: float | None = None):
-    """Per-orientation CAGED proof with the shrunken polytope.
+    """
+    Per-orientation CAGED proof with the shrunken polytope.
 
     Returns ``(proved, volume, free_components, note, extra)`` (components of the linked
     over-approximated free space).  ``extra``: on a proof the centres (K, 3) of the
@@ -308,8 +318,11 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
 
 
 def _start_label(slices, vgrid: VoxelGrid, oi: int, start_voxel):
-    """Label of the start cell in slice ``oi`` (a free neighbour's when its centre is blocked);
-    ``None`` when it cannot be placed.  -1 means the unbounded free space."""
+    """
+    Label of the start cell in slice ``oi`` (a free neighbour's when its centre is blocked).
+
+    ``None`` when it cannot be placed. -1 means the unbounded free space.
+    """
     s = slices[oi]
     for v in [tuple(start_voxel)] + _neighbours(vgrid, start_voxel):
         flat = np.array([np.ravel_multi_index(v, vgrid.shape)])
@@ -332,7 +345,8 @@ def _neighbours(vgrid: VoxelGrid, voxel):
 def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGrid,
                     n_orientations: int, base: dict, t0: float, progress=None,
                     time_budget: float = DEFAULT_TIME_BUDGET) -> CageResult:
-    """Prove CAGED or ESCAPES, refining until one proof holds or the budget is spent.
+    """
+    Prove CAGED or ESCAPES, refining until one proof holds or the budget is spent.
 
     Attempts, in order (each one is recorded in the result's ``detail``):
 
@@ -392,10 +406,13 @@ class _Level:
 
 
 class CertifiedCheck:
-    """One certified query (:func:`certified_check`): the attempts made so far, the deadline,
-    the ball test's levels and cost, the counts for the result, and one method per proof
-    step.  :meth:`run` tries them in the documented order; a step that proves something
-    raises :class:`_Proved` with the result."""
+    """
+    One certified query (:func:`certified_check`).
+
+    The attempts made so far, the deadline, the ball test's levels and cost, the counts for the
+    result, and one method per proof step. :meth:`run` tries them in the documented order; a step
+    that proves something raises :class:`_Proved` with the result.
+    """
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGrid,
                  n_orientations: int, base: dict, t0: float, progress=None,
@@ -462,8 +479,12 @@ class CertifiedCheck:
         return None, note + (f' ({stats})' if stats else '')
 
     def chain_planner(self, red, oi, slices, label, ensure=None, until=None):
-        """A :meth:`plan` job: an escape path along a chain of free cells of ``slices``
-        (planning stops at ``until``, default the query's deadline)."""
+        """
+        Return a :meth:`plan` job.
+
+        An escape path along a chain of free cells of ``slices`` (planning stops at ``until``,
+        default the query's deadline).
+        """
         def run():
             pl = self.planner(red.covering_radius, until=until)
             path, note = pl.plan_chain(slices, red, self.vgrid, oi, label, ensure=ensure)
@@ -473,8 +494,11 @@ class CertifiedCheck:
     # ------------------------------------------------------------------ proof steps
 
     def straight(self) -> None:
-        """The cheapest escape: one straight translation out of the hand at the start
-        orientation."""
+        """
+        The cheapest escape.
+
+        One straight translation out of the hand at the start orientation.
+        """
         path, note = self.plan(lambda: (self.planner(0.0).straight_exit(),
                                         'no straight translation out is free', ''))
         if path is not None:
@@ -497,7 +521,7 @@ class CertifiedCheck:
             self.escaped(path, note)
 
     def ball(self, level: int) -> bool:
-        """The ball test at voxel h/2^level; False when skipped (predicted not to fit)."""
+        """Return the ball test at voxel h/2^level; False when skipped (predicted not to fit)."""
         hand, obj, fine = self.hand, self.obj, self.h / 2 ** level
         if self.ball_cost is not None:
             predicted = self.ball_cost * 8 ** (level - self.ball_timed_level)
@@ -573,8 +597,11 @@ class CertifiedCheck:
         self.direct(red.covering_radius, red.samples_represented)
 
     def orientation_free(self) -> CageResult:
-        """Spheres and fully symmetric objects: escape paths on finer local voxels,
-        alternating with the ball test at finer voxels."""
+        """
+        Spheres and fully symmetric objects.
+
+        Escape paths on finer local voxels, alternating with the ball test at finer voxels.
+        """
         for k in range(1, 5):
             if self.remaining() <= 0:
                 break
@@ -595,8 +622,12 @@ class CertifiedCheck:
     # ------------------------------------------------------------------ orientation levels
 
     def _level(self, n: int) -> _Level:
-        """Set up the orientation level of ``n`` samples: its grid, and whether its
-        evaluation is predicted to fit (timing one orientation on the first level)."""
+        """
+        Set up the orientation level of ``n`` samples.
+
+        Its grid, and whether its evaluation is predicted to fit (timing one orientation on the
+        first level).
+        """
         obj, hand, vgrid = self.obj, self.hand, self.vgrid
         t_reduce = time.perf_counter()
         red = orientations.reduce(orientations.grid(n), obj.symmetry)
@@ -626,8 +657,11 @@ class CertifiedCheck:
         return _Level(red, store, oi, predicted, label, fits, until, level_start)
 
     def chain_escape(self, lv: _Level, start_voxel) -> None:
-        """An escape path along the chain of the level's cell graph, evaluating orientations
-        lazily until ``lv.until``."""
+        """
+        An escape path along the chain of the level's cell graph.
+
+        Evaluating orientations lazily until ``lv.until``.
+        """
         store, red, oi, until = lv.store, lv.red, lv.oi, lv.until
 
         def past_until():
@@ -669,8 +703,11 @@ class CertifiedCheck:
             self.ball_level += 1
 
     def polytope(self, lv: _Level, start_voxel, nominal_cost: float) -> tuple[float, bool]:
-        """The shrunken-polytope CAGED test (boxes), and an escape path along its
-        over-approximated chain; ``(cost, ran)``."""
+        """
+        Return the shrunken-polytope CAGED test (boxes).
+
+        And an escape path along its over-approximated chain; ``(cost, ran)``.
+        """
         red = lv.red
         if nominal_cost > self.remaining():
             self.attempts.append(Attempt('shrunken polytope', red.samples_represented, self.h,
@@ -752,7 +789,7 @@ class CertifiedCheck:
     # ------------------------------------------------------------------ the order
 
     def run(self) -> CageResult:
-        """The proof steps in the documented order (:func:`certified_check`)."""
+        """Return the proof steps in the documented order (:func:`certified_check`)."""
         try:
             return self._steps()
         except _Proved as proved:
@@ -785,8 +822,11 @@ class CertifiedCheck:
 
 
 def _on_lattice(centres: np.ndarray, vgrid: VoxelGrid) -> np.ndarray:
-    """Centres of the voxels of ``vgrid``'s lattice that hold any of ``centres`` (for drawing
-    a region found on a finer grid with the query's voxel size)."""
+    """
+    Centres of the voxels of ``vgrid``'s lattice that hold any of ``centres``.
+
+    (for drawing a region found on a finer grid with the query's voxel size).
+    """
     o, h = np.asarray(vgrid.origin), vgrid.voxel_size
     idx = np.unique(np.floor((np.asarray(centres) - o) / h).astype(np.int64), axis=0)
     return o + (idx + 0.5) * h

@@ -1,4 +1,5 @@
-"""Clearance lower bounds for many object poses at once (no ROS here).
+"""
+Clearance lower bounds for many object poses at once (no ROS here).
 
 :class:`PairKernel` evaluates, for a batch of poses ``(x_k, R_k)``, the same clearance
 lower bound as :func:`cage_ros.engine.escape.clearance` computes one pose at a time for convex
@@ -69,8 +70,11 @@ def _sign_unique(dirs: np.ndarray, tol: float = 1e-12) -> np.ndarray:
 
 
 def _group(pieces) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Pieces grouped by their vertex, facet (up to sign) and edge counts:
-    ``(V (G, nv, 3), F (G, nf, 3), E (G, ne, 3))`` stacked arrays."""
+    """
+    Pieces grouped by their vertex, facet (up to sign) and edge counts.
+
+    ``(V (G, nv, 3), F (G, nf, 3), E (G, ne, 3))`` stacked arrays.
+    """
     groups: dict[tuple, list] = {}
     for p in pieces:
         f = _sign_unique(p.face_normals)
@@ -98,7 +102,8 @@ def _flatten(polys) -> tuple:
 
 
 class PairKernel:
-    """Batched clearance lower bounds between ``hand`` and ``obj`` (polytope objects).
+    """
+    Batched clearance lower bounds between ``hand`` and ``obj`` (polytope objects).
 
     Build it once per (hand geometry, object); :func:`kernel` caches them.
     """
@@ -134,8 +139,11 @@ class PairKernel:
         return best - self.hand.under_approximation
 
     def clearances_numpy(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """The polytope part of :meth:`clearances` in numpy (the reference; no spheres, no
-        ``under_approximation``)."""
+        """
+        Return the polytope part of :meth:`clearances` in numpy.
+
+        (the reference; no spheres, no ``under_approximation``).
+        """
         best = np.full(len(x), np.inf)
         for pg in self.piece_groups:
             for wg in self.part_groups:
@@ -228,7 +236,7 @@ _PAIR_TABLES = Cache(max_items=_PAIR_TABLE_CACHE_SIZE, max_bytes=_PAIR_TABLE_CAC
 
 
 def pair_table(hand: HandGeometry, obj: ObjectShape, rotation) -> PairTable:
-    """The :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
+    """Return the :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
     (cached by rotation: a leg, its shortcuts and its checks share one)."""
     r = np.ascontiguousarray(rotation, dtype=float)
     key = (identity(hand, obj), r.tobytes())
@@ -257,7 +265,7 @@ _KERNELS = Cache(max_items=16)
 
 
 def kernel(hand: HandGeometry, obj: ObjectShape) -> PairKernel:
-    """The :class:`PairKernel` of ``hand`` and ``obj`` (a few are kept)."""
+    """Return the :class:`PairKernel` of ``hand`` and ``obj`` (a few are kept)."""
     hit = _KERNELS.get(identity(hand, obj))
     if hit is not None:
         return hit
@@ -270,7 +278,8 @@ def kernel(hand: HandGeometry, obj: ObjectShape) -> PairKernel:
 
 def motion_is_free(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS,
                    first: int = 9) -> bool:
-    """True when a motion with parameter ``t ∈ [0, 1]`` is proved collision-free.
+    """
+    Return True when a motion with parameter ``t ∈ [0, 1]`` is proved collision-free.
 
     ``clear_at(ts)`` returns clearance lower bounds at the parameters ``ts`` (an array);
     ``reach`` bounds how far any object point moves per unit of ``t``.  An interval

@@ -1,4 +1,5 @@
-"""Rasterising the C-obstacle of one object orientation into a voxel grid.
+"""
+Rasterising the C-obstacle of one object orientation into a voxel grid.
 
 For a fixed orientation ``R`` the C-obstacle (the reference-point positions at which the
 object overlaps the hand) is the union over robot pieces ``P`` and object parts ``O_k`` of
@@ -42,7 +43,8 @@ _NZ_EPS = 1e-12
 
 @dataclass(frozen=True)
 class VoxelGrid:
-    """A cubic box of cubic voxels in the hand's base frame.
+    """
+    A cubic box of cubic voxels in the hand's base frame.
 
     Voxel ``(i, j, k)`` has its centre at ``origin + (i + 0.5, j + 0.5, k + 0.5) * voxel_size``
     (metres); arrays over the grid are indexed ``[i, j, k]`` = ``[x, y, z]``.
@@ -54,7 +56,11 @@ class VoxelGrid:
 
     @staticmethod
     def cube(center, box_size: float, voxel_size: float) -> 'VoxelGrid':
-        """A cube of edge ``box_size`` centred on ``center``, ``round(box/voxel)`` voxels a side."""
+        """
+        Return a cube of edge ``box_size`` centred on ``center``.
+
+        ``round(box/voxel)`` voxels a side.
+        """
         if not (math.isfinite(voxel_size) and voxel_size > 0):
             raise ValueError(f'voxel_size must be finite and > 0 (metres), got {voxel_size}')
         if not (math.isfinite(box_size) and box_size > 0):
@@ -77,11 +83,15 @@ class VoxelGrid:
 
     @property
     def upper(self) -> np.ndarray:
-        """The box's corner opposite ``origin`` (metres)."""
+        """Return the box's corner opposite ``origin`` (metres)."""
         return np.asarray(self.origin) + np.asarray(self.shape) * self.voxel_size
 
     def crop(self, lo, hi) -> 'VoxelGrid':
-        """The sub-grid on the same voxel lattice that covers ``[lo, hi]`` (clipped to this box)."""
+        """
+        Return the sub-grid on the same voxel lattice that covers ``[lo, hi]``.
+
+        (clipped to this box).
+        """
         o, h = np.asarray(self.origin), self.voxel_size
         a = np.clip(np.floor((np.asarray(lo, float) - o) / h).astype(int), 0,
                     np.asarray(self.shape))
@@ -99,7 +109,7 @@ class VoxelGrid:
         return np.asarray(self.origin) + (idx + 0.5) * self.voxel_size
 
     def index_of(self, point) -> tuple[int, int, int] | None:
-        """The voxel holding ``point``, or ``None`` outside the box."""
+        """Return the voxel holding ``point``, or ``None`` outside the box."""
         idx = np.floor((np.asarray(point,
                                    dtype=float) - self.origin) / self.voxel_size).astype(int)
         if np.any(idx < 0) or np.any(idx >= np.asarray(self.shape)):
@@ -125,7 +135,10 @@ PAIR_TABLE_MAX_PARTS = 4
 
 def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: VoxelGrid,
               grow: float = 0.0) -> np.ndarray:
-    """The C-obstacle of ``obj`` at orientation ``rotation`` as a boolean grid (True = blocked).
+    """
+    Return the C-obstacle of ``obj`` at orientation ``rotation`` as a boolean grid.
+
+    (True = blocked).
 
     A voxel is blocked when its centre lies in the C-obstacle grown by ``grow`` metres
     (``grow = 0``: the paper's cell-centre test).
@@ -202,9 +215,12 @@ def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectS
 def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: ConvexPiece,
                             rotation: np.ndarray, grid: VoxelGrid, grow: float,
                             halfspaces=None) -> None:
-    """Add the z intervals of the C-obstacle ``piece ⊕ (−R·part)`` (grown by ``grow``) to
-    ``counts``; ``halfspaces``: its ``(normals, offsets)`` if already computed (rows with
-    an infinite offset constrain nothing)."""
+    """
+    Add the z intervals of the C-obstacle ``piece ⊕ (−R·part)`` (grown by ``grow``) to ``counts``.
+
+    ``halfspaces``: its ``(normals, offsets)`` if already computed (rows with an infinite offset
+    constrain nothing).
+    """
     normals, offsets = (minkowski_halfspaces(piece, part, rotation) if halfspaces is None
                         else halfspaces)
     offsets = offsets + grow
@@ -245,8 +261,11 @@ def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: Convex
 
 
 def box_slices(grid: VoxelGrid, lo, hi):
-    """Index slices and centres (N, 3) of the voxels of ``grid`` whose centres lie in
-    ``[lo, hi]``; ``(None, None)`` when there are none."""
+    """
+    Index slices and centres (N, 3) of the voxels of ``grid`` whose centres lie in ``[lo, hi]``.
+
+    ``(None, None)`` when there are none.
+    """
     ranges = [grid.index_range(lo[a], hi[a], a) for a in range(3)]
     if any(a >= b for a, b in ranges):
         return None, None
@@ -279,7 +298,8 @@ def _robot_sphere(blocked, centre, radius, part: ConvexPiece, rotation, grid) ->
 
 
 def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid) -> None:
-    """Positions x at which the robot ``point`` lies inside the closed mesh ``x + R·tris``.
+    """
+    Positions x at which the robot ``point`` lies inside the closed mesh ``x + R·tris``.
 
     That set is the mesh reflected, rotated and moved: ``point − R·solid``; it is filled
     column by column by ray parity.

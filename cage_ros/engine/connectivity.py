@@ -1,4 +1,5 @@
-"""Free-space components per orientation, and their linking across orientations.
+"""
+Free-space components per orientation, and their linking across orientations.
 
 Per orientation the free voxels are labelled into 26-connected components (cc3d).  A
 component that touches the box boundary reaches "infinity"; all of those are one node,
@@ -22,7 +23,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class OrientationSlice:
-    """The free space of one orientation, summarised.
+    """
+    The free space of one orientation, summarised.
 
     Attributes
     ----------
@@ -32,6 +34,7 @@ class OrientationSlice:
     n_bounded : number of bounded components.
     has_unbounded : whether some free voxel touches the box boundary.
     free_count : number of free voxels.
+
     """
 
     free_bits: np.ndarray
@@ -113,7 +116,8 @@ class UnionFind:
 
 
 class ComponentGraph:
-    """Nodes ``(orientation, bounded component)`` plus one ``infinity`` node, and their links.
+    """
+    Nodes ``(orientation, bounded component)`` plus one ``infinity`` node, and their links.
 
     ``slices[i]`` is the :class:`OrientationSlice` of orientation ``i`` (``None`` when it was
     not evaluated; such orientations take part in no link).

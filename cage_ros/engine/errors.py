@@ -1,4 +1,5 @@
-"""The one base of cage_ros's user-facing errors: ``except CageError`` catches them all.
+"""
+The one base of cage_ros's user-facing errors: ``except CageError`` catches them all.
 
 Every error that cage_ros raises for bad input or a refused request — a hand, a shape, a
 query, a scene, a bag, a parameter, … — is a :class:`CageError` (as every tf2 lookup
@@ -13,8 +14,12 @@ class CageError(Exception):
 
 
 def one_line(message) -> str:
-    """``message`` on one line: its lines stripped and joined by spaces, blank ones dropped
-    (wrapped library messages, multi-line reasons)."""
+    """
+    ``message`` on one line.
+
+    Its lines stripped and joined by spaces, blank ones dropped (wrapped library messages,
+    multi-line reasons).
+    """
     lines = [line.strip() for line in str(message).splitlines()]
     return ' '.join(line for line in lines if line)
 

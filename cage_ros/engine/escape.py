@@ -1,4 +1,5 @@
-"""Escape paths: checking a motion against the exact geometry, and finding one.
+"""
+Escape paths: checking a motion against the exact geometry, and finding one.
 
 A path is a list of poses ``(position (3,), quaternion (x, y, z, w))``.  Consecutive poses
 differ either in position only (a straight translation at fixed orientation) or in
@@ -91,7 +92,8 @@ _AXES = np.concatenate([np.eye(3), -np.eye(3)])
 # ======================================================================================
 
 def pair_halfspaces(piece, part, rotation):
-    """Supporting half-spaces ``n·x <= h`` (unit ``n``) of the C-obstacle ``piece ⊕ (−R·part)``.
+    """
+    Supporting half-spaces ``n·x <= h`` (unit ``n``) of the C-obstacle ``piece ⊕ (−R·part)``.
 
     :func:`~cage_ros.engine.geometry.minkowski_halfspaces` plus the six coordinate directions
     (exact support values), so that the set is never empty and always bounded.
@@ -119,7 +121,8 @@ def _part_spheres(obj: ObjectShape):
 
 
 def clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float:
-    """A lower bound on the distance between the object at this pose and the hand (metres).
+    """
+    Return a lower bound on the distance between the object at this pose and the hand (metres).
 
     Zero or negative means the two may touch or overlap.  The hand's
     ``under_approximation`` (true geometry beyond its pieces) is subtracted.
@@ -132,18 +135,23 @@ def clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float
 
 
 def _kernel_bound(obj: ObjectShape) -> bool:
-    """Is :func:`clearance` computed by the compiled kernel?  For every polytope object.  For
-    objects of a few convex parts it is the same bound as :func:`_clearance`; for a mesh the
-    one-pose code also takes each part's bounding sphere (a second lower bound, tighter far
-    from the hand), which the kernel leaves out: its bound is never higher, so a motion it
-    proves is proved by the one-pose bound too (it may need more, much cheaper, bisection
-    steps)."""
+    """
+    Is :func:`clearance` computed by the compiled kernel?  For every polytope object.
+
+    For objects of a few convex parts it is the same bound as :func:`_clearance`; for a mesh the
+    one-pose code also takes each part's bounding sphere (a second lower bound, tighter far from
+    the hand), which the kernel leaves out: its bound is never higher, so a motion it proves is
+    proved by the one-pose bound too (it may need more, much cheaper, bisection steps).
+    """
     return not obj.is_sphere
 
 
 def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float:
-    """The one-pose reference of :func:`clearance` (before ``under_approximation``); for
-    polytope objects :class:`cage_ros.engine.clearance.PairKernel` computes the same bound."""
+    """
+    Return the one-pose reference of :func:`clearance` (before ``under_approximation``).
+
+    For polytope objects :class:`cage_ros.engine.clearance.PairKernel` computes the same bound.
+    """
     x = np.asarray(position, dtype=float)
     r = np.asarray(rotation, dtype=float)
     best = math.inf
@@ -180,7 +188,8 @@ def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> floa
 
 def _segment_hits_polytope(xa: np.ndarray, xb: np.ndarray, n: np.ndarray, h: np.ndarray,
                            margin: float = 0.0) -> bool:
-    """Does the segment [xa, xb] meet {x : n·x <= h + margin + CONTACT_TOL}?  (Cyrus–Beck.)
+    """
+    Does the segment [xa, xb] meet {x : n·x <= h + margin + CONTACT_TOL}?  (Cyrus–Beck.).
 
     Conservative: a parallel constraint is treated as satisfied unless the segment lies
     clearly outside it, and the tolerance only grows the polytope.
@@ -228,8 +237,11 @@ def normalize(q) -> np.ndarray:
 
 
 def reach_radius(obj: ObjectShape) -> float:
-    """Largest distance (m) from the reference point to a point of the object's parts,
-    computed from the parts themselves (not trusting ``obj.circumradius`` alone)."""
+    """
+    Largest distance (m) from the reference point to a point of the object's parts.
+
+    Computed from the parts themselves (not trusting ``obj.circumradius`` alone).
+    """
     hit = _REACH_RADIUS.get(identity(obj))
     if hit is not None:
         return hit
@@ -264,7 +276,8 @@ def rotation_is_free(hand: HandGeometry, obj: ObjectShape, x, qa, qb,
 
 
 def _bisect(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS) -> bool:
-    """True when a motion with parameter ``t ∈ [0, 1]`` is proved collision-free.
+    """
+    Return True when a motion with parameter ``t ∈ [0, 1]`` is proved collision-free.
 
     ``clear_at(t)`` is a clearance lower bound at ``t``; ``reach`` bounds how far any object
     point moves per unit of ``t`` (see the module docstring).  An interval ``[a, b]`` is
@@ -317,7 +330,8 @@ def verify_step(hand: HandGeometry, obj: ObjectShape, pa, pb,
 
 
 def verify_path(hand: HandGeometry, obj: ObjectShape, poses, start=None) -> tuple[bool, str]:
-    """Check a path as a continuous motion; returns ``(ok, why_not)``.
+    """
+    Check a path as a continuous motion; returns ``(ok, why_not)``.
 
     ``start``: optional ``(position, quaternion)`` the path must begin with.
     """
@@ -372,7 +386,7 @@ def perturb(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def nearest_member(reduced, rep: int, q_current) -> np.ndarray:
-    """The orientation of class ``rep`` nearest to ``q_current`` (same hemisphere)."""
+    """Return the orientation of class ``rep`` nearest to ``q_current`` (same hemisphere)."""
     q = normalize(q_current)
     if reduced.symmetry == 'full':
         return q.copy()
@@ -406,7 +420,8 @@ def _shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 # ======================================================================================
 
 def local_grid(anchor, h: float, lo, hi) -> tuple[VoxelGrid, tuple[int, int, int]]:
-    """A grid of voxel ``h`` covering ``[lo, hi]`` whose voxel centres include ``anchor``.
+    """
+    Return a grid of voxel ``h`` covering ``[lo, hi]`` whose voxel centres include ``anchor``.
 
     Returns the grid and the index of the voxel centred on ``anchor``.  Grids built with
     the same anchor and voxel sizes ``h / 2^k`` are nested: every centre of the coarser
@@ -425,7 +440,7 @@ def local_grid(anchor, h: float, lo, hi) -> tuple[VoxelGrid, tuple[int, int, int
 
 def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelGrid,
                     cap: float, check=None) -> np.ndarray:
-    """The clearance lower bound (metres, as :func:`clearance` without the hand's
+    """Return the clearance lower bound (metres, as :func:`clearance` without the hand's
     ``under_approximation``) at every voxel centre of ``grid`` for the object at
     ``rotation``, capped at ``cap``.  Negative inside the C-obstacle.  A planning aid.
     """
@@ -484,7 +499,7 @@ def _connected(mask: np.ndarray, start: int, goal: np.ndarray) -> bool:
 
 def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = True,
                 roomy: float | None = None, check=None):
-    """The largest ``τ`` such that ``start`` and some ``goal`` voxel are 26-connected through
+    """Return the largest ``τ`` such that ``start`` and some ``goal`` voxel are 26-connected through
     voxels with ``field >= τ``, and a voxel path through them: the shortest, or with
     ``roomy`` (metres) the cheapest when steps near the obstacles cost more.  ``None``
     without a goal.  ``check()`` runs at every step of the searches (it may raise: a
@@ -518,8 +533,11 @@ def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = T
 
 
 def _free_neighbours(nodes: np.ndarray, shape, flat_free: np.ndarray):
-    """The free 26-neighbours ``nbf`` of flat voxel indices ``nodes`` in a grid of ``shape``,
-    with the node ``src`` each one was reached from (both flat, one entry per pair)."""
+    """
+    Return the free 26-neighbours ``nbf`` of flat voxel indices ``nodes`` in a grid of ``shape``.
+
+    With the node ``src`` each one was reached from (both flat, one entry per pair).
+    """
     coords = np.stack(np.unravel_index(nodes, shape), axis=1)
     nb = coords[:, None, :] + _OFFSETS26[None]
     ok = np.all((nb >= 0) & (nb < np.asarray(shape)), axis=2)
@@ -530,8 +548,11 @@ def _free_neighbours(nodes: np.ndarray, shape, flat_free: np.ndarray):
 
 
 def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray, check=None):
-    """Cheapest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel,
-    entering voxel ``v`` costing ``cost[v]`` (small positive integers; Dial's buckets)."""
+    """
+    Cheapest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel.
+
+    Entering voxel ``v`` costing ``cost[v]`` (small positive integers; Dial's buckets).
+    """
     shape = free.shape
     flat_free, flat_goal, flat_cost = free.ravel(), goal.ravel(), cost.ravel()
     s = int(np.ravel_multi_index(start, shape))
@@ -570,7 +591,7 @@ def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray, ch
 
 
 def _trace_back(parent: np.ndarray, node: int, shape) -> list[tuple[int, int, int]]:
-    """The voxel path from the search's root (its own parent) to ``node``."""
+    """Return the voxel path from the search's root (its own parent) to ``node``."""
     path = [node]
     while parent[node] != node:
         node = int(parent[node])
@@ -580,8 +601,11 @@ def _trace_back(parent: np.ndarray, node: int, shape) -> list[tuple[int, int, in
 
 def bfs_voxels(free: np.ndarray, start: tuple[int, int, int], goal: np.ndarray | None = None,
                check=None):
-    """Shortest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel
-    (default: any voxel on the box boundary).  Returns a list of index triples or None."""
+    """
+    Shortest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel.
+
+    (default: any voxel on the box boundary). Returns a list of index triples or None.
+    """
     shape = free.shape
     if goal is None:
         goal = np.zeros(shape, dtype=bool)
@@ -667,7 +691,8 @@ class PlanTimeout(Exception):
 
 
 class EscapePlanner:
-    """Turns a chain of cells into a checked escape path (see the module docstring).
+    """
+    Turns a chain of cells into a checked escape path (see the module docstring).
 
     Parameters
     ----------
@@ -677,6 +702,7 @@ class EscapePlanner:
     covering_radius : of the orientation grid (rad); bounds local orientation searches.
     deadline : ``time.perf_counter()`` value after which planning gives up.
     max_refine : how many halvings of the voxel size local re-planning may use.
+
     """
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, h: float,
@@ -744,7 +770,7 @@ class EscapePlanner:
         return res[0], grid, f, start, goal, res[1]
 
     def plan_translation(self, q, leg: Leg, h: float, depth: int = 0, pre=None):
-        """A checked polyline of positions at orientation ``q`` from ``leg.start`` to its goal,
+        """Return a checked polyline of positions at orientation ``q`` from ``leg.start`` to its goal,
         or ``None``.  Failing stretches are re-planned on grids of ``h/2`` (recursively)."""
         rot = quat_to_matrix(q)
         if pre is None:
@@ -887,7 +913,8 @@ class EscapePlanner:
     # ---------------------------------------------------------------- one leg
 
     def run_leg(self, q_prev, q_nominal, leg: Leg, optimise: bool):
-        """Rotate ``q_prev → q`` at the leg's start, then translate to the goal.
+        """
+        Rotate ``q_prev → q`` at the leg's start, then translate to the goal.
 
         Returns ``(q, poses after the start)`` or ``None``.  ``q`` is ``q_nominal`` or, when
         the leg's bottleneck clearance is small there, an orientation near it with a wider
@@ -919,8 +946,11 @@ class EscapePlanner:
         return self._try_orientation(q_prev, q_nominal, leg, pre) if search_first else None
 
     def _try_orientation(self, q_prev, q, leg: Leg, res):
-        """The leg at orientation ``q`` (its :meth:`leg_bottleneck` is ``res``), rotating
-        there from ``q_prev`` at the leg's start: ``(q, poses)`` or ``None``."""
+        """
+        Return the leg at orientation ``q`` (its :meth:`leg_bottleneck` is ``res``).
+
+        Rotating there from ``q_prev`` at the leg's start: ``(q, poses)`` or ``None``.
+        """
         if res[5] is None:
             return None
         turn = rotation_angle(q_prev, q) > 0
@@ -945,7 +975,11 @@ class EscapePlanner:
         return 0.6 * self.h
 
     def _narrow_part(self, pre, leg: Leg, h: float) -> Leg:
-        """The stretch of a leg's widest path around its bottleneck, between roomy points."""
+        """
+        Return the stretch of a leg's widest path around its bottleneck.
+
+        Between roomy points.
+        """
         tau, grid, f, start, goal, vox = pre
         if vox is None or len(vox) < 3:
             return leg
@@ -965,11 +999,11 @@ class EscapePlanner:
     # ---------------------------------------------------------------- the chain
 
     def snap(self, p) -> np.ndarray:
-        """The point of the start pose's lattice (spacing ``h``) nearest to ``p``."""
+        """Return the point of the start pose's lattice (spacing ``h``) nearest to ``p``."""
         return self.x0 + np.round((np.asarray(p, float) - self.x0) / self.h) * self.h
 
     def straight_exit(self):
-        """A straight translation at the start orientation from the start to outside the
+        """Return a straight translation at the start orientation from the start to outside the
         hand's bounding box (one of the 26 lattice directions, those pointing away from the
         hand's centre first), checked exactly: ``[(x0, q0), (x1, q0)]`` or ``None``."""
         rot = quat_to_matrix(self.q0)
@@ -1010,9 +1044,11 @@ class EscapePlanner:
 
     def plan_chain(self, slices, reduced, vgrid: VoxelGrid, start_orientation: int,
                    start_label: int, n_witnesses: int = 3, ensure=None):
-        """A checked escape path along the nominal chain of cells, or ``(None, why)``.
+        """
+        Return a checked escape path along the nominal chain of cells, or ``(None, why)``.
 
-        ``slices`` may be a lazy store (see :func:`node_chain` for ``ensure``)."""
+        ``slices`` may be a lazy store (see :func:`node_chain` for ``ensure``).
+        """
         trivial = self.trivial_exit()
         if trivial is not None:
             return trivial, ''
@@ -1097,8 +1133,12 @@ class EscapePlanner:
 
 
 def _planning_proxy(obj: ObjectShape) -> ObjectShape:
-    """The object for clearance fields: itself, or for many parts (a mesh) its convex hull
-    (which contains it: planning around the hull is cautious; checks use the real parts)."""
+    """
+    Return the object for clearance fields.
+
+    Itself, or for many parts (a mesh) its convex hull (which contains it: planning around the hull
+    is cautious; checks use the real parts).
+    """
     if obj.is_sphere or len(obj.parts) <= 4:
         return obj
     from .geometry import ConvexPiece
@@ -1146,7 +1186,8 @@ def _top_witnesses(inter: np.ndarray, vgrid: VoxelGrid, k: int, spread: float):
 
 
 def node_chain(slices, adjacency, start_orientation: int, start_label: int, ensure=None):
-    """Breadth-first search over (orientation, bounded label) nodes to infinity.
+    """
+    Breadth-first search over (orientation, bounded label) nodes to infinity.
 
     Returns the hops ``[(orientation, label, witness_flat_voxel), …]`` after the start; the
     last hop has label -1 (an unbounded component of that orientation).  ``[]`` when the

@@ -1,4 +1,5 @@
-"""Convex pieces and the Minkowski-sum half-space test that the C-obstacle is built from.
+"""
+Convex pieces and the Minkowski-sum half-space test that the C-obstacle is built from.
 
 Conventions
 -----------
@@ -33,7 +34,7 @@ _EPS = 1e-12
 
 
 def _unique_directions(dirs: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """Unit directions with duplicates removed, ``d`` and ``-d`` counted as one."""
+    """Return unit directions with duplicates removed, ``d`` and ``-d`` counted as one."""
     dirs = np.asarray(dirs, dtype=float).reshape(-1, 3)
     if len(dirs) == 0:
         return np.zeros((0, 3))
@@ -52,7 +53,8 @@ def _unique_directions(dirs: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ConvexPiece:
-    """A convex polytope (possibly degenerate: a point, a segment, a flat polygon).
+    """
+    A convex polytope (possibly degenerate: a point, a segment, a flat polygon).
 
     Attributes
     ----------
@@ -60,6 +62,7 @@ class ConvexPiece:
     face_normals : (F, 3) unit outward normals of the facets.  A flat polygon has its two
         normals ``±n``; a segment or a point has none.
     edge_dirs : (E, 3) unit edge directions, each listed once (sign is irrelevant).
+
     """
 
     vertices: np.ndarray
@@ -68,7 +71,8 @@ class ConvexPiece:
 
     @staticmethod
     def from_points(points: np.ndarray, tol: float = 1e-10) -> 'ConvexPiece':
-        """The convex hull of ``points`` (N, 3), with its facet normals and edge directions.
+        """
+        Return the convex hull of ``points`` (N, 3), with its facet normals and edge directions.
 
         Handles the degenerate cases: one point, collinear points (a segment) and coplanar
         points (a flat convex polygon).
@@ -130,7 +134,7 @@ SMALL_HULL_POINTS = 48
 
 
 def facet_normals(points: np.ndarray) -> np.ndarray:
-    """Unit outward normals (F, 3) of the facets of the convex hull of ``points`` (N, 3),
+    """Return unit outward normals (F, 3) of the facets of the convex hull of ``points`` (N, 3),
     each facet once; the points must span 3-D.
 
     Small sets (:data:`SMALL_HULL_POINTS`) are done by brute force — every plane through
@@ -156,8 +160,11 @@ def facet_normals(points: np.ndarray) -> np.ndarray:
 
 
 def hull_ring_2d(uv: np.ndarray) -> np.ndarray:
-    """Indices of the convex hull's vertices of the 2-D points ``uv`` (N, 2), counter-clockwise
-    (Andrew's monotone chain; collinear points on an edge are dropped)."""
+    """
+    Indices of the convex hull's vertices of the 2-D points ``uv`` (N, 2), counter-clockwise.
+
+    (Andrew's monotone chain; collinear points on an edge are dropped).
+    """
     uv = np.asarray(uv, dtype=float)
     order = sorted(range(len(uv)), key=lambda a: (uv[a, 0], uv[a, 1]))
     if len(order) < 3:
@@ -211,7 +218,8 @@ def _true_edges(pts: np.ndarray, hull, tol: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class HandGeometry:
-    """The hand's collision geometry at one joint configuration, in the hand's base frame.
+    """
+    The hand's collision geometry at one joint configuration, in the hand's base frame.
 
     Attributes
     ----------
@@ -222,6 +230,7 @@ class HandGeometry:
     under_approximation : how far (metres) the true geometry may reach beyond the pieces
         (e.g. a cylinder represented by its inscribed prism); checks of escape paths
         demand this much extra clearance.
+
     """
 
     pieces: tuple[ConvexPiece, ...] = ()
@@ -256,7 +265,8 @@ class HandGeometry:
 # --------------------------------------------------------------------------------------
 
 def minkowski_halfspaces(piece: ConvexPiece, part: ConvexPiece, rotation: np.ndarray):
-    """Half-spaces ``n·x <= h`` whose intersection is the C-obstacle ``piece ⊕ (−R·part)``.
+    """
+    Half-spaces ``n·x <= h`` whose intersection is the C-obstacle ``piece ⊕ (−R·part)``.
 
     Parameters
     ----------
@@ -269,6 +279,7 @@ def minkowski_halfspaces(piece: ConvexPiece, part: ConvexPiece, rotation: np.nda
     normals : (N, 3) unit normals; offsets : (N,) support values ``h`` (metres).
     The object's reference point ``x`` puts the part in contact or overlap with the piece
     iff ``normals @ x <= offsets`` holds row by row.
+
     """
     r = np.asarray(rotation, dtype=float)
     part_vertices = part.vertices @ r.T
@@ -291,13 +302,14 @@ _AXES = np.concatenate([np.eye(3), -np.eye(3)])
 
 
 class PairTable:
-    """The half-spaces of every (piece, part) C-obstacle of a hand and an object at one
-    rotation, stacked (:func:`pair_halfspace_table`): rows ``starts[k]:ends[k]`` belong to
-    pair ``k`` (piece-major: pair ``k`` is piece ``k // n_parts``, part ``k % n_parts``).
-    Each pair's rows are those of :func:`minkowski_halfspaces`, then the six axis
-    directions (exact support values: the polytope's bounding box).  Rows that
-    :func:`minkowski_halfspaces` drops (a degenerate edge cross product) have offset
-    ``+inf``: they constrain nothing.
+    """
+    The half-spaces of every (piece, part) C-obstacle of a hand and an object at one rotation.
+
+    Stacked (:func:`pair_halfspace_table`): rows ``starts[k]:ends[k]`` belong to pair ``k``
+    (piece-major: pair ``k`` is piece ``k // n_parts``, part ``k % n_parts``). Each pair's rows are
+    those of :func:`minkowski_halfspaces`, then the six axis directions (exact support values: the
+    polytope's bounding box).  Rows that :func:`minkowski_halfspaces` drops (a degenerate edge
+    cross product) have offset ``+inf``: they constrain nothing.
     """
 
     __slots__ = ('normals', 'offsets', 'starts', 'ends', 'n_parts')
@@ -334,7 +346,8 @@ class PairTable:
 
 
 def pair_halfspace_table(pieces, parts, rotation) -> PairTable:
-    """The :class:`PairTable` of robot ``pieces`` and object ``parts`` at ``rotation``.
+    """
+    Return the :class:`PairTable` of robot ``pieces`` and object ``parts`` at ``rotation``.
 
     Pieces with the same numbers of vertices, facets and edges (the segments of a hand's
     limbs, say) are computed together, as :func:`minkowski_halfspaces` would one by one.
@@ -400,7 +413,8 @@ def point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> 
 
 
 def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    """Distance from each point (P, 3) to each triangle (T, 3, 3): a (P, T) array.
+    """
+    Distance from each point (P, 3) to each triangle (T, 3, 3): a (P, T) array.
 
     Closest-point computation of Ericson, *Real-Time Collision Detection*, §5.1.5,
     vectorised; exact up to rounding.
@@ -475,9 +489,12 @@ def point_piece_distance(points: np.ndarray, piece: ConvexPiece) -> np.ndarray:
 
 
 def piece_triangles(piece: ConvexPiece) -> np.ndarray:
-    """A triangulation (T, 3, 3) of the boundary of a flat or solid convex piece, each
-    triangle wound counter-clockwise seen from outside (small solids without qhull: a fan
-    over each facet of :func:`facet_normals`)."""
+    """
+    Return a triangulation (T, 3, 3) of the boundary of a flat or solid convex piece.
+
+    Each triangle wound counter-clockwise seen from outside (small solids without qhull: a fan over
+    each facet of :func:`facet_normals`).
+    """
     v = piece.vertices
     if len(piece.face_normals) == 2 and np.allclose(piece.face_normals[0], -piece.face_normals[1]):
         # flat convex polygon, vertices in hull order: a fan
@@ -504,7 +521,8 @@ def piece_triangles(piece: ConvexPiece) -> np.ndarray:
 # ---------------------------------------------------------------------- sphere objects
 
 class PieceSet:
-    """The hand's convex pieces laid out for point-to-hand distances (sphere objects).
+    """
+    The hand's convex pieces laid out for point-to-hand distances (sphere objects).
 
     :meth:`distances` is ``min over pieces of`` :func:`point_piece_distance`
     for many points: the same closest-point formulas on the same triangles (the pieces'
@@ -570,8 +588,11 @@ class PieceSet:
         return int(sum(a.nbytes for a in self._args))
 
     def distances(self, points) -> np.ndarray:
-        """Distance (metres) from each of ``points`` (N, 3) to the nearest piece (``inf``
-        without pieces)."""
+        """
+        Distance (metres) from each of ``points`` (N, 3) to the nearest piece.
+
+        (``inf`` without pieces).
+        """
         pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
         out = np.empty(len(pts))
         if _compiled is not None:
@@ -643,10 +664,13 @@ class PieceSet:
 
 
 def _lattice_distance(axes, piece) -> np.ndarray:
-    """Distances from the lattice ``axes[0] × axes[1] × axes[2]`` to ``piece``, computed
-    :data:`_POINT_PAIRS` (point, triangle) pairs at a time: the closest-point temporaries
-    stay near 40 MiB whatever the lattice (issue 14: one call over a whole box at 1 mm
-    voxels took gigabytes)."""
+    """
+    Distances from the lattice ``axes[0] × axes[1] × axes[2]`` to ``piece``.
+
+    Computed :data:`_POINT_PAIRS` (point, triangle) pairs at a time: the closest-point temporaries
+    stay near 40 MiB whatever the lattice (issue 14: one call over a whole box at 1 mm voxels took
+    gigabytes).
+    """
     xs, ys, zs = axes
     shape = (len(xs), len(ys), len(zs))
     total = shape[0] * shape[1] * shape[2]
@@ -672,7 +696,7 @@ _PIECE_SETS_LOCK = threading.Lock()
 
 
 def piece_set(hand: HandGeometry) -> PieceSet:
-    """The :class:`PieceSet` of ``hand``'s pieces (a few are kept, by identity)."""
+    """Return the :class:`PieceSet` of ``hand``'s pieces (a few are kept, by identity)."""
     key = id(hand)
     with _PIECE_SETS_LOCK:
         hit = _PIECE_SETS.get(key)

@@ -1,4 +1,5 @@
-"""The nominal evaluation of a query's C-space (no ROS here).
+"""
+The nominal evaluation of a query's C-space (no ROS here).
 
 Each representative orientation is rasterised and labelled (:func:`evaluate_all`, lazily
 through the cached :class:`SliceStore` of :func:`slice_store`, which certified mode also
@@ -28,7 +29,8 @@ def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced
                  progress=None, grow: float = 0.0,
                  store: 'SliceStore | '
                         'None' = None) -> tuple[ComponentGraph, list[OrientationSlice]]:
-    """Rasterise and label every representative orientation, then link neighbours.
+    """
+    Rasterise and label every representative orientation, then link neighbours.
 
     Free components that touch the boundary of ``vgrid`` count as unbounded, so ``vgrid``
     may be a :func:`region_of_interest` of the user's box.  ``store``: the lazy store of
@@ -49,8 +51,10 @@ def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced
 
 
 class SliceStore:
-    """The orientation slices of one (hand, object, region, orientation grid), evaluated
-    lazily: only the orientations a search asks for (:meth:`ensure`), in parallel batches.
+    """
+    The orientation slices of one (hand, object, region, orientation grid), evaluated lazily.
+
+    Only the orientations a search asks for (:meth:`ensure`), in parallel batches.
 
     ``store[i]`` is slice ``i`` (evaluated on demand); :meth:`complete` evaluates the rest.
     Thread-safe; kept in the evaluation cache, so a later query reuses what is done.
@@ -89,8 +93,10 @@ class SliceStore:
     BATCH = 32
 
     def ensure(self, indices, progress=None, check=None, batch_size=None) -> None:
-        """Evaluate the orientations ``indices`` that are not evaluated yet (in parallel
-        batches; what a batch computed is kept even if a later one fails).
+        """
+        Evaluate the orientations ``indices`` that are not evaluated yet.
+
+        (in parallel batches; what a batch computed is kept even if a later one fails).
 
         ``progress(done, total)`` counts evaluated orientations of the whole grid;
         ``check()`` runs before each batch and may raise to stop (a deadline);
@@ -140,7 +146,7 @@ class SliceStore:
         return list(self.slices)
 
     def partial_graph(self) -> ComponentGraph:
-        """The component graph of the orientations evaluated so far."""
+        """Return the component graph of the orientations evaluated so far."""
         slices = list(self.slices)
         done = np.array([s is not None for s in slices])
         edges = np.asarray(self.reduced.edges, dtype=np.int64).reshape(-1, 2)
@@ -149,7 +155,7 @@ class SliceStore:
 
 def slice_store(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
                 grow: float = 0.0) -> SliceStore:
-    """The (cached) :class:`SliceStore` of this hand, object, region and grid."""
+    """Return the (cached) :class:`SliceStore` of this hand, object, region and grid."""
     key = (_fingerprint(hand, obj), vgrid, identity(reduced), float(grow))
     hit = _EVALUATIONS.get(key)
     if hit is not None and hit[0] is reduced:
@@ -171,7 +177,7 @@ def clear_cache() -> None:
 
 
 def _fingerprint(hand: HandGeometry, obj: ObjectShape) -> str:
-    """A digest of the geometry that determines the C-obstacle."""
+    """Return a digest of the geometry that determines the C-obstacle."""
     h = hashlib.sha1()
     for piece in hand.pieces:
         h.update(np.ascontiguousarray(piece.vertices).tobytes())
@@ -185,7 +191,8 @@ def _fingerprint(hand: HandGeometry, obj: ObjectShape) -> str:
 
 def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_index: int,
                voxel: tuple[int, int, int]) -> tuple[int | None, str]:
-    """The graph node of the start cell.
+    """
+    Return the graph node of the start cell.
 
     When the start cell's centre is blocked (the object is free but the voxel centre is
     not), the free 26-neighbours decide if they all lie in one component; otherwise the
@@ -215,7 +222,7 @@ def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_inde
 
 def classify(graph: ComponentGraph, slices, vgrid: VoxelGrid, reduced, start_voxel, q,
              base: dict) -> CageResult:
-    """The nominal verdict from a linked component graph."""
+    """Return the nominal verdict from a linked component graph."""
     oi = int(reduced.nearest(q[None])[0])
     node, note = start_node(graph, slices, vgrid, oi, start_voxel)
     count = graph.component_count()

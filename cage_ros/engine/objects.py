@@ -1,4 +1,5 @@
-"""Object shapes: the ``shape_msgs/SolidPrimitive`` solids and triangle meshes.
+"""
+Object shapes: the ``shape_msgs/SolidPrimitive`` solids and triangle meshes.
 
 Every shape lives in its own frame with its reference point at the origin; the engine
 moves that reference point through the position grid.  Dimensions follow
@@ -48,13 +49,17 @@ MESH_FORMATS = ('stl', 'obj', 'ply', 'off', 'dae')
 
 
 class ShapeError(OneLineError, ValueError):
-    """An object description that cannot be used (bad type, dimensions or file); the message
-    is one line (line breaks of wrapped library messages are joined)."""
+    """
+    An object description that cannot be used (bad type, dimensions or file).
+
+    The message is one line (line breaks of wrapped library messages are joined).
+    """
 
 
 @dataclass(frozen=True)
 class ObjectShape:
-    """A rigid object in its own frame (metres).
+    """
+    A rigid object in its own frame (metres).
 
     Attributes
     ----------
@@ -71,6 +76,7 @@ class ObjectShape:
         :func:`cage_ros.engine.orientations.reduce`: a (G, 4) array of quaternions (x, y, z, w)
         of a finite group, or ``'axial'``, ``'axial_flip'``, ``'full'``.
     source : human-readable description (``'box 0.020 x 0.020 x 0.020 m'``, a file name).
+
     """
 
     kind: str
@@ -167,7 +173,7 @@ def cone(dims) -> ObjectShape:
 
 
 def from_primitive(type_id: int, dims) -> ObjectShape:
-    """An object from a ``shape_msgs/SolidPrimitive`` type constant and its dimensions."""
+    """Return an object from a ``shape_msgs/SolidPrimitive`` type constant and its dimensions."""
     makers = {BOX: box, SPHERE: sphere, CYLINDER: cylinder, CONE: cone}
     if isinstance(type_id, bool) or type_id not in makers:
         name = PRIMITIVE_NAMES.get(type_id, 'unknown')
@@ -177,7 +183,7 @@ def from_primitive(type_id: int, dims) -> ObjectShape:
 
 
 def from_name(kind: str, dims) -> ObjectShape:
-    """An object from a type name (``box|sphere|cylinder|cone``) and its dimensions."""
+    """Return an object from a type name (``box|sphere|cylinder|cone``) and its dimensions."""
     by_name = {v: k for k, v in PRIMITIVE_NAMES.items()}
     if kind not in by_name or kind == 'prism':
         raise ShapeError(f'unknown object type {_show(kind)}; expected box, sphere, cylinder, '
@@ -186,13 +192,16 @@ def from_name(kind: str, dims) -> ObjectShape:
 
 
 def mesh(path: str | Path, scale: float = 1.0) -> ObjectShape:
-    """A closed triangle mesh read from ``path`` (see :func:`read_mesh`), in metres times ``scale``,
-    its reference point at the centre of its bounding box.
+    """
+    Return a closed triangle mesh read from ``path`` (see :func:`read_mesh`).
+
+    In metres times ``scale``, its reference point at the centre of its bounding box.
 
     Raises
     ------
     ShapeError : see :func:`read_mesh`; also a scale that is not finite and > 0, non-finite
         or flat geometry.
+
     """
     path = Path(path)
     try:
@@ -208,13 +217,16 @@ def mesh(path: str | Path, scale: float = 1.0) -> ObjectShape:
 
 
 def read_mesh_arrays(path: str | Path, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, bool]:
-    """``(vertices (V, 3) m, triangles (T, 3) int, closed)`` of a mesh file (:func:`read_mesh`),
-    times ``scale`` and re-centred on the centre of its bounding box — the object :func:`mesh`
+    """
+    ``(vertices (V, 3) m, triangles (T, 3) int, closed)`` of a mesh file (:func:`read_mesh`).
+
+    Times ``scale`` and re-centred on the centre of its bounding box — the object :func:`mesh`
     makes, as arrays (``cage-ros call`` sends them as a ``shape_msgs/Mesh``).
 
     Raises
     ------
     ShapeError : see :func:`read_mesh`; non-finite (after scaling), oversized or flat geometry.
+
     """
     path = Path(path)
     loaded = read_mesh(path)
@@ -227,7 +239,8 @@ def read_mesh_arrays(path: str | Path, scale: float = 1.0) -> tuple[np.ndarray, 
 
 @dataclass(frozen=True)
 class MeshReport:
-    """What :func:`from_indexed_mesh` found in a mesh it accepted (for the caller's reply).
+    """
+    What :func:`from_indexed_mesh` found in a mesh it accepted (for the caller's reply).
 
     triangles : triangles in the mesh.
     degenerate : triangles of zero area (a repeated vertex, or three collinear vertices);
@@ -246,8 +259,12 @@ class MeshReport:
         return self.open_edges == 0
 
     def notes(self) -> tuple[str, ...]:
-        """One-line remarks for a reply: what the engine does with an open mesh, with
-        degenerate triangles (empty for a clean closed mesh)."""
+        """
+        One-line remarks for a reply.
+
+        What the engine does with an open mesh, with degenerate triangles (empty for a clean closed
+        mesh).
+        """
         out = []
         if not self.closed:
             out.append(f'the mesh is open ({self.open_edges} edges do not join exactly two '
@@ -263,8 +280,10 @@ class MeshReport:
 
 
 def from_indexed_mesh(vertices, faces, source: str = 'mesh') -> tuple[ObjectShape, MeshReport]:
-    """A mesh object from vertices (V, 3) in metres and triangles (T, 3) of vertex indices,
-    in the object's own frame: the origin is the reference point (no re-centring).
+    """
+    Return a mesh object from vertices (V, 3) in metres and triangles (T, 3) of vertex indices.
+
+    In the object's own frame: the origin is the reference point (no re-centring).
 
     The checks of a mesh file (:func:`read_mesh`, :func:`mesh`): 1 to
     :data:`MAX_MESH_TRIANGLES` triangles, at most :data:`MAX_MESH_VERTICES` vertices, indices
@@ -275,6 +294,7 @@ def from_indexed_mesh(vertices, faces, source: str = 'mesh') -> tuple[ObjectShap
     Raises
     ------
     ShapeError : naming ``source`` and saying why.
+
     """
     import trimesh
 
@@ -300,11 +320,15 @@ def from_indexed_mesh(vertices, faces, source: str = 'mesh') -> tuple[ObjectShap
 
 def check_mesh_arrays(verts: np.ndarray, faces: np.ndarray, name: str,
                       max_triangles: int | None = None, max_vertices: int | None = None) -> None:
-    """The structure of an indexed triangle mesh: raises :class:`ShapeError` (naming ``name``)
-    unless ``faces`` is (T, 3) integers with 1 <= T <= :data:`MAX_MESH_TRIANGLES`, ``verts``
-    (V, 3) with V <= :data:`MAX_MESH_VERTICES`, every index names a vertex and every vertex is
-    finite.  ``max_triangles`` / ``max_vertices``: other limits (a hand's collision meshes
-    have a memory-based one, :data:`cage_ros.model.hand.MAX_HAND_TRIANGLES`)."""
+    """
+    The structure of an indexed triangle mesh.
+
+    Raises :class:`ShapeError` (naming ``name``) unless ``faces`` is (T, 3) integers with 1 <= T <=
+    :data:`MAX_MESH_TRIANGLES`, ``verts`` (V, 3) with V <= :data:`MAX_MESH_VERTICES`, every index
+    names a vertex and every vertex is finite. ``max_triangles`` / ``max_vertices``: other limits
+    (a hand's collision meshes have a memory-based one,
+    :data:`cage_ros.model.hand.MAX_HAND_TRIANGLES`).
+    """
     tmax = MAX_MESH_TRIANGLES if max_triangles is None else int(max_triangles)
     vmax = MAX_MESH_VERTICES if max_vertices is None else int(max_vertices)
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
@@ -353,7 +377,11 @@ def _checked_triangles(vertices, faces, name: str, scale: float) -> np.ndarray:
 
 def from_triangles(triangles: np.ndarray, closed: bool = True,
                    source: str = 'mesh') -> ObjectShape:
-    """A mesh object from (T, 3, 3) triangles in its own frame (origin = reference point)."""
+    """
+    Return a mesh object from (T, 3, 3) triangles in its own frame.
+
+    (origin = reference point).
+    """
     tris = np.asarray(triangles, dtype=float).reshape(-1, 3, 3)
     parts = []
     for t in tris:
@@ -383,7 +411,8 @@ def _mesh_inradius(tris: np.ndarray) -> float:
 
 
 def point_in_mesh(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    """Inside test for a closed mesh by ray parity along +z (vectorised over points).
+    """
+    Inside test for a closed mesh by ray parity along +z (vectorised over points).
 
     A ray that grazes an edge or vertex is rare for generic points; the ray is tilted
     by a fixed irrational direction to avoid axis-aligned degeneracies.
@@ -418,8 +447,11 @@ def point_in_mesh(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
 
 
 def _regular_file_size(path: Path, what: str = 'mesh file') -> int:
-    """Size (bytes) of ``path`` if it is a regular file; ShapeError otherwise (no hang on a
-    FIFO or a device, no exception for an impossible name)."""
+    """
+    Size (bytes) of ``path`` if it is a regular file.
+
+    ShapeError otherwise (no hang on a FIFO or a device, no exception for an impossible name).
+    """
     import stat
 
     try:
@@ -437,8 +469,11 @@ def _regular_file_size(path: Path, what: str = 'mesh file') -> int:
 
 
 def read_mesh_bytes(path: str | Path) -> tuple[bytes, str]:
-    """``(bytes, format)`` of a mesh file, refused before reading if it is not a regular file,
-    empty, larger than :data:`MAX_MESH_BYTES` or not of a format in :data:`MESH_FORMATS`."""
+    """
+    ``(bytes, format)`` of a mesh file, refused before reading if it is not a regular file, empty.
+
+    Larger than :data:`MAX_MESH_BYTES` or not of a format in :data:`MESH_FORMATS`.
+    """
     path = Path(path)
     fmt = path.suffix.lower().lstrip('.')
     if fmt not in MESH_FORMATS:
@@ -550,8 +585,12 @@ def _check_off(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
 
 def _check_dae(data: bytes, name: str, tmax: int = MAX_MESH_TRIANGLES,
                vmax: int = MAX_MESH_VERTICES) -> None:
-    """COLLADA is XML: parse it strictly first (no DTD or entities, no network), and add up
-    the triangle counts its primitives claim."""
+    """
+    COLLADA is XML.
+
+    Parse it strictly first (no DTD or entities, no network), and add up the triangle counts its
+    primitives claim.
+    """
     import re
 
     from lxml import etree
@@ -583,7 +622,8 @@ _HEADER_CHECKS = {'stl': _check_stl, 'obj': _check_obj, 'ply': _check_ply, 'off'
 
 
 def read_mesh(path: str | Path, max_triangles: int | None = None, max_vertices: int | None = None):
-    """A triangle mesh file as a ``trimesh.Trimesh``, read safely.
+    """
+    Return a triangle mesh file as a ``trimesh.Trimesh``, read safely.
 
     The file must be a regular file of a format in :data:`MESH_FORMATS` (by extension),
     at most :data:`MAX_MESH_BYTES`; the counts its header claims (binary STL triangle count,
@@ -595,6 +635,7 @@ def read_mesh(path: str | Path, max_triangles: int | None = None, max_vertices: 
     Raises
     ------
     ShapeError : saying which file and why.
+
     """
     import io
 

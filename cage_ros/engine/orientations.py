@@ -1,4 +1,5 @@
-"""Uniform orientation grids on SO(3), their Delaunay neighbour graphs and symmetry reduction.
+"""
+Uniform orientation grids on SO(3), their Delaunay neighbour graphs and symmetry reduction.
 
 Conventions
 -----------
@@ -103,7 +104,8 @@ def _identity_quat() -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 
 def healpix_centres(nside: int) -> np.ndarray:
-    """Unit vectors ``(12·nside², 3)`` of the HEALPix pixel centres, ring scheme order.
+    """
+    Return unit vectors ``(12·nside², 3)`` of the HEALPix pixel centres, ring scheme order.
 
     Górski et al. (2005): rings ``i = 1 .. 4·nside − 1`` from the north pole.  Polar caps
     (``i < nside``): ``4i`` pixels at ``z = 1 − i²/(3 nside²)``, ``φ = π/(2i)·(j − ½)``;
@@ -136,7 +138,8 @@ def healpix_centres(nside: int) -> np.ndarray:
 
 
 def shortest_arc_quat(d: np.ndarray) -> np.ndarray:
-    """``q_min(d)`` ``(..., 4)``: the shortest rotation taking ``[0, 0, 1]`` to unit ``d``.
+    """
+    ``q_min(d)`` ``(..., 4)``: the shortest rotation taking ``[0, 0, 1]`` to unit ``d``.
 
     Its axis ``z × d`` lies in the xy plane.  Undefined for ``d = −z``.
     """
@@ -149,7 +152,8 @@ def shortest_arc_quat(d: np.ndarray) -> np.ndarray:
 
 
 class HopfGrid(NamedTuple):
-    """Raw samples of :func:`hopf_grid`.
+    """
+    Raw samples of :func:`hopf_grid`.
 
     quaternions : (N, 4) unit quaternions (x, y, z, w), canonical sign.
     base_index : (N,) index into ``base_points`` (``R(q) @ z == base_points[base_index]``).
@@ -172,7 +176,8 @@ def _level(n: int) -> int:
 
 
 def hopf_grid(n: int) -> HopfGrid:
-    """The Hopf-fibration grid with ``n = 72·8^k`` samples (k = 0..3, see :data:`VALID_SIZES`).
+    """
+    Return the Hopf-fibration grid with ``n = 72·8^k`` samples (k = 0..3, see :data:`VALID_SIZES`).
 
     Base: HEALPix with ``nside = 2^k`` (``12·4^k`` points ``d`` on S²).  Fibre: ``6·2^k``
     spins ``ψ_j = (j + ½)·2π/(6·2^k)`` about the object z axis.  Sample
@@ -196,7 +201,8 @@ def hopf_grid(n: int) -> HopfGrid:
 # ---------------------------------------------------------------------------------------
 
 class SphereHull(NamedTuple):
-    """Result of :func:`sphere_hull_graph`.
+    """
+    Result of :func:`sphere_hull_graph`.
 
     edges : (E, 2) int, pairs ``i < j`` of *labels* adjacent in the spherical Delaunay
         triangulation (hull edges), unique, no self-loops.
@@ -210,7 +216,8 @@ class SphereHull(NamedTuple):
 
 def sphere_hull_graph(points: np.ndarray, labels: np.ndarray | None = None,
                       margin: float = 1e-9, cospherical_tol: float = 1e-9) -> SphereHull:
-    """Delaunay graph and covering angle of unit vectors ``points`` (P, D) on S^(D−1).
+    """
+    Delaunay graph and covering angle of unit vectors ``points`` (P, D) on S^(D−1).
 
     The convex hull of points on a sphere is their spherical Delaunay triangulation; each
     facet's unit outward normal ``c`` is the circumcentre of its cell (a Voronoi vertex).
@@ -281,7 +288,7 @@ def _cospherical_pairs(pts: np.ndarray, centres: np.ndarray, facet_cos: np.ndarr
 
 
 def _label_edges(pairs: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """Unique sorted label pairs ``(i < j)`` of point pairs, self-loops removed."""
+    """Return unique sorted label pairs ``(i < j)`` of point pairs, self-loops removed."""
     lp = np.sort(labels[pairs], axis=1)
     lp = lp[lp[:, 0] != lp[:, 1]]
     return np.unique(lp, axis=0).astype(np.int64)
@@ -297,7 +304,7 @@ def _cache_dir() -> Path:
 
 
 def _load_entry(path: Path, points: np.ndarray, labels: np.ndarray) -> SphereHull | None:
-    """The hull stored in ``path`` if it was computed for exactly these points and labels
+    """Return the hull stored in ``path`` if it was computed for exactly these points and labels
     (points within 1e-12, labels equal) and is well formed; else None (never an error)."""
     try:
         with np.load(path, allow_pickle=False) as f:
@@ -325,8 +332,12 @@ def _load_entry(path: Path, points: np.ndarray, labels: np.ndarray) -> SphereHul
 
 
 def save_hull_entry(path: Path, points: np.ndarray, hull: SphereHull, labels: np.ndarray) -> None:
-    """Write a hull cache entry atomically: the points and labels it belongs to, its edges
-    and covering angle (a reader sees the old file, the new one or none, never a part)."""
+    """
+    Write a hull cache entry atomically.
+
+    The points and labels it belongs to, its edges and covering angle (a reader sees the old file,
+    the new one or none, never a part).
+    """
     import tempfile
 
     path = Path(path)
@@ -347,7 +358,7 @@ def save_hull_entry(path: Path, points: np.ndarray, hull: SphereHull, labels: np
 
 
 def hull_cache_digest(points: np.ndarray, labels: np.ndarray) -> str:
-    """The hash that names the user-cache entry of a hull of ``points`` with ``labels``."""
+    """Return the hash that names the user-cache entry of a hull of ``points`` with ``labels``."""
     h = hashlib.sha1(np.ascontiguousarray(points, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(labels, dtype=np.int64).tobytes())
     return h.hexdigest()[:16]
@@ -390,7 +401,8 @@ def _cached_sphere_hull(name: str, points: np.ndarray, labels: np.ndarray) -> Sp
 # ---------------------------------------------------------------------------------------
 
 class _AntipodalIndex:
-    """Nearest of a set of unit quaternions under ``q ≡ −q`` (max ``|dot|``).
+    """
+    Nearest of a set of unit quaternions under ``q ≡ −q`` (max ``|dot|``).
 
     A KD-tree on ``{±q}``: for unit vectors the Euclidean nearest is the max dot product.
     """
@@ -449,7 +461,8 @@ class _GraphMixin:
 
 @dataclass(frozen=True, eq=False)
 class OrientationGrid(_GraphMixin):
-    """A Hopf orientation grid with its Delaunay neighbour graph (build with :func:`grid`).
+    """
+    A Hopf orientation grid with its Delaunay neighbour graph (build with :func:`grid`).
 
     Attributes
     ----------
@@ -461,6 +474,7 @@ class OrientationGrid(_GraphMixin):
     Lazily computed (from the 4-D convex hull of ``{±q}``, cached):
     ``edges`` (E, 2) int, ``i < j``; ``covering_radius`` (rad, rotation angle);
     ``rotation_matrices`` (N, 3, 3).
+
     """
 
     quaternions: np.ndarray
@@ -471,7 +485,7 @@ class OrientationGrid(_GraphMixin):
 
     @property
     def n(self) -> int:
-        """Number of samples N."""
+        """Return number of samples N."""
         return len(self.quaternions)
 
     def __repr__(self) -> str:
@@ -504,7 +518,7 @@ class OrientationGrid(_GraphMixin):
 
 @functools.lru_cache(maxsize=None)
 def grid(n: int) -> OrientationGrid:
-    """The cached :class:`OrientationGrid` of the Hopf grid with ``n`` samples."""
+    """Return the cached :class:`OrientationGrid` of the Hopf grid with ``n`` samples."""
     return OrientationGrid(*hopf_grid(n))
 
 
@@ -513,12 +527,12 @@ def grid(n: int) -> OrientationGrid:
 # ---------------------------------------------------------------------------------------
 
 def identity_group() -> np.ndarray:
-    """The trivial group: ``[[0, 0, 0, 1]]``."""
+    """Return the trivial group: ``[[0, 0, 0, 1]]``."""
     return _identity_quat()[None, :]
 
 
 def _proper_signed_permutations() -> np.ndarray:
-    """The 24 rotation matrices that permute the coordinate axes up to sign (det +1)."""
+    """Return the 24 rotation matrices that permute the coordinate axes up to sign (det +1)."""
     import itertools
 
     mats = []
@@ -575,7 +589,8 @@ def _check_group(group: np.ndarray, tol: float = 1e-6) -> np.ndarray:
 
 def canonicalise(q: np.ndarray, group: np.ndarray,
                  tol: float = TIE_TOL) -> tuple[np.ndarray, np.ndarray]:
-    """Canonical class representative of each orientation under ``q ~ q·s`` (s ∈ group).
+    """
+    Canonical class representative of each orientation under ``q ~ q·s`` (s ∈ group).
 
     The representative is the element of ``{q·s}`` closest to the identity (largest
     ``|w|``); ties within ``tol`` are broken by the largest x, then y, then z of the
@@ -605,7 +620,8 @@ def canonicalise(q: np.ndarray, group: np.ndarray,
 
 @dataclass(frozen=True, eq=False)
 class ReducedGrid(_GraphMixin):
-    """Orientation classes of a symmetric object (build with :func:`reduce`).
+    """
+    Orientation classes of a symmetric object (build with :func:`reduce`).
 
     Attributes
     ----------
@@ -621,6 +637,7 @@ class ReducedGrid(_GraphMixin):
     members : (M·|G|, 4) for 'finite': the effective sample set P, ``P[i·G + g] =
         quaternions[i]·group[g]``; for the axial kinds the source grid samples.
     member_rep : (len(members),) representative of each member.
+
     """
 
     quaternions: np.ndarray
@@ -636,7 +653,7 @@ class ReducedGrid(_GraphMixin):
 
     @property
     def n(self) -> int:
-        """Number of representatives M."""
+        """Return number of representatives M."""
         return len(self.quaternions)
 
     def __repr__(self) -> str:
@@ -654,7 +671,8 @@ class ReducedGrid(_GraphMixin):
         return None
 
     def nearest(self, q: np.ndarray) -> np.ndarray:
-        """Representative index of the class nearest to each orientation ``(4,)``/``(M, 4)``.
+        """
+        Representative index of the class nearest to each orientation ``(4,)``/``(M, 4)``.
 
         Finite group: canonicalise ``q`` over the group, take the nearest member of P,
         return its representative (so ``nearest(q·s) == nearest(q)`` for every s).  Axial:
@@ -676,8 +694,12 @@ class ReducedGrid(_GraphMixin):
         return out[0] if single else out
 
     def class_members(self, i: int) -> np.ndarray:
-        """Quaternions (K, 4) of the sample-set members of class ``i`` (finite: the |G|
-        images ``q_i·s``; axial: the source-grid samples on the fibre(s); full: all)."""
+        """
+        Quaternions (K, 4) of the sample-set members of class ``i``.
+
+        (finite: the |G| images ``q_i·s``; axial: the source-grid samples on the fibre(s); full:
+        all).
+        """
         return self.members[self.member_rep == i]
 
 
@@ -693,7 +715,8 @@ _REDUCE_CACHE = Cache()
 
 
 def reduce(source: OrientationGrid, symmetry) -> ReducedGrid:
-    """Reduce ``source`` by an object symmetry (cached per grid and symmetry).
+    """
+    Reduce ``source`` by an object symmetry (cached per grid and symmetry).
 
     ``symmetry`` is one of:
 
@@ -738,7 +761,8 @@ def reduced_cache_name(n: int, group: np.ndarray) -> str:
 
 def finite_class_members(quaternions: np.ndarray, group: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Representatives and effective sample set of a grid under a finite group.
+    """
+    Representatives and effective sample set of a grid under a finite group.
 
     Returns ``(reps (M, 4), members (M·G, 4), member_rep (M·G,))``: ``reps`` are the samples
     that are their own canonical representative, ``members[i·G + g] = reps[i]·group[g]``
@@ -764,9 +788,12 @@ def _reduce_finite(source: OrientationGrid, group: np.ndarray) -> ReducedGrid:
 
 
 def _axis_representatives(dirs: np.ndarray, flip: bool, tol: float = TIE_TOL) -> np.ndarray:
-    """For 'axial_flip': True for the direction of each antipodal pair that represents it:
-    the first of its z, y, x components with ``|c| > tol`` is positive.  All True without
-    flip."""
+    """
+    For 'axial_flip'.
+
+    True for the direction of each antipodal pair that represents it: the first of its z, y, x
+    components with ``|c| > tol`` is positive. All True without flip.
+    """
     if not flip:
         return np.ones(len(dirs), dtype=bool)
     comps = dirs[:, [2, 1, 0]]

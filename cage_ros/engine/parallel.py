@@ -1,4 +1,5 @@
-"""Evaluating many orientations on both cores.
+"""
+Evaluating many orientations on both cores.
 
 Each orientation's C-obstacle is rasterised and labelled independently, so the work
 splits into chunks of orientations handed to worker processes.  The pool is started with
@@ -73,7 +74,7 @@ def pool_started() -> bool:
 
 
 def get_pool(workers: int | None = None) -> ProcessPoolExecutor:
-    """The engine's worker pool (started on first use with ``workers`` processes, default
+    """Return the engine's worker pool (started on first use with ``workers`` processes, default
     :func:`worker_count`, and kept); :mod:`cage_ros.api` sends whole queries to it."""
     return _get_pool(worker_count() if workers is None else workers)
 
@@ -110,7 +111,8 @@ def _chunk(args) -> list[OrientationSlice]:
 
 def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: float = 0.0,
                     progress=None, workers: int | None = None) -> list[OrientationSlice]:
-    """:func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order.
+    """
+    :func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order.
 
     On the worker pool when there are at least :data:`MIN_PARALLEL` rotations and the pool
     is started, or its start pays (:data:`COLD_POOL_MIN` rotations now or evaluated in this

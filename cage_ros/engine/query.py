@@ -1,4 +1,5 @@
-"""The caging check that ties the engine together (no ROS here).
+"""
+The caging check that ties the engine together (no ROS here).
 
 ``check_cage(hand, obj, position, orientation)`` discretises the object's C-space
 (position voxels × an orientation grid reduced by the object's symmetry), rasterises the
@@ -55,7 +56,7 @@ def normalize_quaternion(q, what: str = 'orientation') -> np.ndarray:
 
 
 def make_voxel_grid(hand: HandGeometry, obj: ObjectShape, spec: GridSpec) -> VoxelGrid:
-    """The position grid of a query: the spec's box, or the smallest sound box."""
+    """Return the position grid of a query: the spec's box, or the smallest sound box."""
     lo, hi = hand.bounds()
     if spec.box_size is None:
         margin = obj.circumradius + spec.voxel_size
@@ -67,7 +68,11 @@ def make_voxel_grid(hand: HandGeometry, obj: ObjectShape, spec: GridSpec) -> Vox
 
 
 def estimate_memory(grid: VoxelGrid, n_orientations: int) -> int:
-    """Bytes a query needs: working arrays of one orientation plus a bit-packed mask per orientation."""
+    """
+    Bytes a query needs.
+
+    Working arrays of one orientation plus a bit-packed mask per orientation.
+    """
     n = grid.size
     working = n * (1 + 4 + 4 + 4 + 1) + grid.shape[0] * grid.shape[1] * 4
     return int(working + n_orientations * (n // 8 + 64) + BASE_MEMORY)
@@ -83,8 +88,11 @@ def format_bytes(n: float) -> str:
 
 @dataclass(frozen=True)
 class QueryPlan:
-    """What a query will compute: its box, the labelled region, the orientation classes,
-    and the memory it needs (bytes)."""
+    """
+    What a query will compute.
+
+    Its box, the labelled region, the orientation classes, and the memory it needs (bytes).
+    """
 
     box: VoxelGrid
     region: VoxelGrid
@@ -100,7 +108,8 @@ class QueryPlan:
 
 
 def plan_query(hand: HandGeometry, obj: ObjectShape, position, grid: GridSpec) -> QueryPlan:
-    """Validate the discretisation of a query and size it, without computing it.
+    """
+    Validate the discretisation of a query and size it, without computing it.
 
     Raises :class:`QueryError` for a bad grid or a position outside the box.
     """
@@ -123,7 +132,8 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
                progress: Callable[[int, int], None] | None = None,
                memory_budget: int = DEFAULT_MEMORY_BUDGET,
                time_budget: float = DEFAULT_TIME_BUDGET) -> CageResult:
-    """Decide whether ``hand`` cages ``obj`` at ``position`` (metres) / ``orientation`` (x, y, z, w).
+    """
+    Decide whether ``hand`` cages ``obj`` at ``position`` (metres) / ``orientation`` (x, y, z, w).
 
     Parameters
     ----------
@@ -136,6 +146,7 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
     memory_budget : refuse (``QueryError``) a query whose estimate exceeds this many bytes.
     time_budget : certified mode refines the orientation grid while the predicted cost
         fits in this many seconds.
+
     """
     t0 = time.perf_counter()
     if mode not in MODES:
@@ -172,7 +183,8 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
 
 def region_of_interest(hand: HandGeometry, obj: ObjectShape, box: VoxelGrid, position,
                        margin: float | None = None) -> VoxelGrid:
-    """The part of ``box`` where anything can happen.
+    """
+    Return the part of ``box`` where anything can happen.
 
     Outside the hand's bounding box grown by the object's circumradius the object touches
     nothing, and that outer shell is connected and reaches the box boundary.  Labelling

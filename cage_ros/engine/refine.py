@@ -1,4 +1,5 @@
-"""Local refinement for certified CAGED proofs (see ``docs/method.md``, section 6).
+"""
+Local refinement for certified CAGED proofs (see ``docs/method.md``, section 6).
 
 An *over-approximation of free space* (a cell is marked blocked only when every
 configuration in it overlaps the hand), so a bounded component is a proof.
@@ -84,11 +85,14 @@ def _lattice_box(origin, step, shape, lo, hi, cell_offset=0.5):
 
 def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray,
                  radius: float) -> np.ndarray:
-    """The coarse voxels to sub-divide (a heuristic, see the module docstring): the free
-    *crease* voxels — every corner within ``radius`` of some hand piece, but not all of them
-    of the same piece (the coarse test leaves them free although the union of the pieces'
-    balls covers their corners; finer cells can each fall inside one ball) — and the free
-    voxels around them whose centre is within ``radius + h·√3/2`` of the hand."""
+    """
+    Return the coarse voxels to sub-divide (a heuristic, see the module docstring).
+
+    The free *crease* voxels — every corner within ``radius`` of some hand piece, but not all of
+    them of the same piece (the coarse test leaves them free although the union of the pieces'
+    balls covers their corners; finer cells can each fall inside one ball) — and the free voxels
+    around them whose centre is within ``radius + h·√3/2`` of the hand.
+    """
     from scipy.ndimage import binary_dilation
 
     h = grid.voxel_size
@@ -133,13 +137,15 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray,
 
 
 def within_piece(points: np.ndarray, piece, radius: float) -> np.ndarray:
-    """``d(p, piece) <= radius`` for each point (P, 3), exact up to rounding.
+    """
+    ``d(p, piece) <= radius`` for each point (P, 3), exact up to rounding.
 
     Solids: a point violating no facet (unit normals, from the vertices' hull) is inside; one
     whose largest violation exceeds ``radius`` is farther (the distance is at least every
     violation); one whose projection ``q`` on its most violated facet's plane lies in the
     piece is within that violation (``q`` is a point of the piece); the rest get the exact
-    distance to the boundary triangles."""
+    distance to the boundary triangles.
+    """
     pts = np.asarray(points, float).reshape(-1, 3)
     if len(piece.vertices) <= 2 or len(piece.face_normals) <= 2:
         return point_piece_distance(pts, piece) <= radius
@@ -161,14 +167,17 @@ def within_piece(points: np.ndarray, piece, radius: float) -> np.ndarray:
 
 def fine_ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid, patch: np.ndarray,
                       factor: int, lo_idx, hi_idx) -> np.ndarray:
-    """The fine cells (edge ``h/m``) of the coarse box ``grid[lo_idx:hi_idx]``: blocked where
-    all eight corners of the fine cell lie within ``radius`` of one hand piece or sphere,
-    tested only inside ``patch`` voxels (False elsewhere).  Shape ``(hi − lo)·m``.
+    """
+    Return the fine cells (edge ``h/m``) of the coarse box ``grid[lo_idx:hi_idx]``.
+
+    Blocked where all eight corners of the fine cell lie within ``radius`` of one hand piece or
+    sphere, tested only inside ``patch`` voxels (False elsewhere). Shape ``(hi − lo)·m``.
 
     Corners are the fine lattice points, tested exactly per piece
     (:func:`cage_ros.engine.ball_distance.within_distance`) on the part of the lattice that a piece can
     reach; a sub-voxel is blocked when its corners are all in one piece's set (that set is
-    convex, so the whole sub-voxel is in it)."""
+    convex, so the whole sub-voxel is in it).
+    """
     m = int(factor)
     r = radius - _ROUNDING
     lo_idx, hi_idx = np.asarray(lo_idx), np.asarray(hi_idx)
@@ -221,8 +230,10 @@ def fine_ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid, patch:
 
 def mixed_components(blocked: np.ndarray, patch: np.ndarray, factor: int, fine_blocked,
                      lo_idx, hi_idx):
-    """Components of the mixed tiling: coarse cells outside ``patch``, ``factor³`` fine cells
-    inside it (see the module docstring).
+    """
+    Components of the mixed tiling.
+
+    Coarse cells outside ``patch``, ``factor³`` fine cells inside it (see the module docstring).
 
     Inside the coarse box ``[lo_idx, hi_idx)`` (which holds the patch and a ring of one
     coarse voxel around it) everything is labelled on the fine lattice: patch voxels by
@@ -262,9 +273,12 @@ def mixed_components(blocked: np.ndarray, patch: np.ndarray, factor: int, fine_b
 
 def may_close(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.ndarray,
               start) -> bool:
-    """Whether refinement can plausibly close the leak (a heuristic gate, never a proof):
-    also marking every voxel whose *centre* is within ``radius`` of the hand (what the ball
-    test tends to as the voxels shrink) must enclose the start."""
+    """
+    Whether refinement can plausibly close the leak (a heuristic gate, never a proof).
+
+    Also marking every voxel whose *centre* is within ``radius`` of the hand (what the ball test
+    tends to as the voxels shrink) must enclose the start.
+    """
     h = grid.voxel_size
     o = np.asarray(grid.origin)
     shape = np.asarray(grid.shape)

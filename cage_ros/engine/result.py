@@ -1,4 +1,5 @@
-"""The answer of a caging query and its inputs' types (no ROS here).
+"""
+The answer of a caging query and its inputs' types (no ROS here).
 
 :class:`Verdict`, :class:`CageResult`, :class:`GridSpec`, :class:`QueryError` and the
 defaults (modes, time and memory budgets) that both the nominal evaluation
@@ -45,7 +46,8 @@ class QueryError(CageError, ValueError):
 
 @dataclass(frozen=True)
 class GridSpec:
-    """How the C-space is discretised.
+    """
+    How the C-space is discretised.
 
     voxel_size : voxel edge (metres).
     box_size : edge of the cubic position box (metres); ``None`` = the smallest sound box

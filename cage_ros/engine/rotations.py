@@ -1,4 +1,5 @@
-"""Quaternions and rotations: the one module of them (everything in ``(x, y, z, w)`` order).
+"""
+Quaternions and rotations: the one module of them (everything in ``(x, y, z, w)`` order).
 
 Conventions: unit quaternions in ROS order ``(x, y, z, w)``, float64, Hamilton product;
 ``q`` and ``-q`` are the same rotation.  Functions over ``(..., 4)`` arrays broadcast.
@@ -49,7 +50,7 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(..., 4)`` (x, y, z, w, canonical sign) of rotation matrices ``(..., 3, 3)``.
+    """Return unit quaternions ``(..., 4)`` (x, y, z, w, canonical sign) of rotation matrices ``(..., 3, 3)``.
 
     Shepperd's method: use the largest of the four squared components, so the result is
     accurate for every rotation.
@@ -82,8 +83,12 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
 
 
 def canonical_sign(q: np.ndarray, tol: float = TIE_TOL) -> np.ndarray:
-    """``±q`` with the canonical sign: ``w > 0``; if ``|w| <= tol`` the first of x, y, z
-    with ``|c| > tol`` is positive.  Works on ``(..., 4)``; returns a new array."""
+    """
+    ``±q`` with the canonical sign.
+
+    ``w > 0``; if ``|w| <= tol`` the first of x, y, z with ``|c| > tol`` is positive. Works on
+    ``(..., 4)``; returns a new array.
+    """
     q = np.array(q, dtype=float)
     comps = q[..., [3, 0, 1, 2]]
     big = np.abs(comps) > tol
@@ -94,7 +99,11 @@ def canonical_sign(q: np.ndarray, tol: float = TIE_TOL) -> np.ndarray:
 
 
 def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Quaternions ``(..., 4)`` of rotations by ``angle`` (rad) about unit ``axis`` (broadcasts)."""
+    """
+    Quaternions ``(..., 4)`` of rotations by ``angle`` (rad) about unit ``axis``.
+
+    (broadcasts).
+    """
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     half = 0.5 * np.asarray(angle, dtype=float)[..., None]
@@ -102,8 +111,11 @@ def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 
 def rotvec_quat(v: np.ndarray) -> np.ndarray:
-    """Quaternions ``(..., 4)`` of rotation vectors ``v`` (..., 3) (axis × angle, rad); the
-    identity where ``|v|`` is below 1e-12."""
+    """
+    Quaternions ``(..., 4)`` of rotation vectors ``v`` (..., 3) (axis × angle, rad).
+
+    The identity where ``|v|`` is below 1e-12.
+    """
     v = np.asarray(v, dtype=float)
     a = np.linalg.norm(v, axis=-1, keepdims=True)
     q = np.concatenate([v / np.maximum(a, 1e-12) * np.sin(a / 2), np.cos(a / 2)], axis=-1)
@@ -167,8 +179,11 @@ def slerp(qa, qb, t: float) -> np.ndarray:
 
 
 def slerp_many(qa: np.ndarray, qb: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """``slerp(qa, qb, t_i)`` for each ``t_i`` (the shortest arc), as :func:`slerp` (in C when
-    the kernel is built)."""
+    """
+    ``slerp(qa, qb, t_i)`` for each ``t_i`` (the shortest arc), as :func:`slerp`.
+
+    (in C when the kernel is built).
+    """
     qa, qb = np.ascontiguousarray(qa, float), np.ascontiguousarray(qb, float)
     t = np.ascontiguousarray(t, dtype=float).reshape(-1)
     if _compiled is not None:

@@ -1,4 +1,5 @@
-"""A sampling-based escape search in the object's 6-D configuration space (no ROS here).
+"""
+A sampling-based escape search in the object's 6-D configuration space (no ROS here).
 
 :class:`EscapeSearch` grows a rapidly-exploring random tree (RRT, LaValle 1998) of object
 poses from the start pose.  Its edges are exactly the motions that
@@ -135,9 +136,12 @@ class _Tree:
 
 
 def _angle(qa, qb) -> float:
-    """Rotation angle (rad) between unit quaternions (x, y, z, w), robust near zero: the
-    formula of :func:`cage_ros.engine.rotations.rotation_angle` in scalar arithmetic (this
-    is on the hot path)."""
+    """
+    Rotation angle (rad) between unit quaternions (x, y, z, w), robust near zero.
+
+    The formula of :func:`cage_ros.engine.rotations.rotation_angle` in scalar arithmetic (this is
+    on the hot path).
+    """
     ax, ay, az, aw = (float(v) for v in qa)
     bx, by, bz, bw = (float(v) for v in qb)
     # the vector part of conj(a)·b
@@ -160,9 +164,12 @@ def _fibonacci_directions(n: int) -> np.ndarray:
 
 
 def hand_cloud(hand: HandGeometry, spacing: float, limit: int = 4000) -> np.ndarray:
-    """Points (N, 3) on the hand's pieces and spheres at about ``spacing`` metres: vertices
-    and points along edges (a cheap stand-in for the hand in :func:`hand_windows`; it is
-    guidance only, never part of a proof)."""
+    """
+    Points (N, 3) on the hand's pieces and spheres at about ``spacing`` metres.
+
+    Vertices and points along edges (a cheap stand-in for the hand in :func:`hand_windows`; it is
+    guidance only, never part of a proof).
+    """
     pts = []
     for piece in hand.pieces:
         v = piece.vertices
@@ -200,9 +207,12 @@ def _cloud_distance(points: np.ndarray, cloud: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Window:
-    """A way out between the hand's pieces, seen from ``origin``: the ray ``origin + t·d``
-    passes the hand with the most room at ``point`` (``room``: distance to the hand cloud
-    there, metres); ``narrow`` (⊥ d) points across the window's narrow way."""
+    """
+    A way out between the hand's pieces, seen from ``origin``.
+
+    The ray ``origin + t·d`` passes the hand with the most room at ``point`` (``room``: distance to
+    the hand cloud there, metres); ``narrow`` (⊥ d) points across the window's narrow way.
+    """
 
     origin: np.ndarray
     direction: np.ndarray
@@ -213,11 +223,14 @@ class Window:
 
 def hand_windows(hand: HandGeometry, origins, reach: float, count: int = WINDOW_COUNT,
                  directions: int = 96, spacing: float | None = None) -> list[Window]:
-    """The widest straight ways out of the hand from ``origins``: for rays in many
-    directions, the narrowest room along the ray (distance from the ray's points to the hand
-    cloud) until it leaves the hand's box grown by ``reach``; the ``count`` rays with the
-    most room, at least :data:`WINDOW_SEPARATION` apart, each refined by a few local
-    perturbations.  Guidance for the search only (approximate distances)."""
+    """
+    Return the widest straight ways out of the hand from ``origins``.
+
+    For rays in many directions, the narrowest room along the ray (distance from the ray's points
+    to the hand cloud) until it leaves the hand's box grown by ``reach``; the ``count`` rays with
+    the most room, at least :data:`WINDOW_SEPARATION` apart, each refined by a few local
+    perturbations. Guidance for the search only (approximate distances).
+    """
     lo, hi = hand.bounds()
     size = float(np.linalg.norm(hi - lo))
     spacing = spacing or max(size / 36.0, 1e-4)
@@ -229,8 +242,11 @@ def hand_windows(hand: HandGeometry, origins, reach: float, count: int = WINDOW_
     samples = np.linspace(0.0, 1.0, 20)
 
     def bottleneck(o, dirs):
-        """(room, point) of each ray from ``o``: the smallest distance along the part of the
-        ray inside the sphere around the hand."""
+        """
+        (room, point) of each ray from ``o``.
+
+        The smallest distance along the part of the ray inside the sphere around the hand.
+        """
         oc = o - centre
         b = dirs @ oc
         t_end = -b + np.sqrt(np.maximum(b * b - oc @ oc + out_r * out_r, 0.0))
@@ -295,9 +311,13 @@ def window_orientations(obj: ObjectShape, window: Window) -> list[np.ndarray]:
 
 
 class EscapeSearch:
-    """A random tree of checked motions from ``(x0, q0)`` to outside the hand, grown with
-    RRT-Connect's greedy extension (see the module docstring).  ``deadline`` is a ``time.perf_counter()`` value; ``seed`` fixes the
-    samples.  Polytope objects only (a sphere's escape needs no rotation)."""
+    """
+    A random tree of checked motions from ``(x0, q0)`` to outside the hand.
+
+    Grown with RRT-Connect's greedy extension (see the module docstring). ``deadline`` is a
+    ``time.perf_counter()`` value; ``seed`` fixes the samples.  Polytope objects only (a sphere's
+    escape needs no rotation).
+    """
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, deadline: float,
                  seed: int = 0, max_nodes: int = 20_000, start_free: bool = False):
@@ -352,7 +372,7 @@ class EscapeSearch:
         return not self.kernel.segment_hits(xa, xb, q, self.hand.under_approximation + CONTACT_TOL)
 
     def _edge(self, xa, qa, xb, qb) -> int | None:
-        """The kind of a free motion ``(xa, qa) → (xb, qb)`` (rotation in place at ``xa``
+        """Return the kind of a free motion ``(xa, qa) → (xb, qb)`` (rotation in place at ``xa``
         then translation, or translation then rotation at ``xb``), or ``None``."""
         if self._rotation_free(xa, qa, qb) and self._translation_free(xa, xb, qb):
             return ROTATE_FIRST
@@ -364,9 +384,12 @@ class EscapeSearch:
     # ------------------------------------------------------------------ growing
 
     def _extend(self, i: int, x, q, way_out=None) -> None:
-        """Steps from node ``i`` toward ``(x, q)`` while they are free, trying an exit from
-        each new pose (along ``way_out`` first, when given); sets ``self._found`` when one
-        is free."""
+        """
+        Steps from node ``i`` toward ``(x, q)`` while they are free.
+
+        Trying an exit from each new pose (along ``way_out`` first, when given); sets
+        ``self._found`` when one is free.
+        """
         t = self.tree
         while t.n < self._limit and time.perf_counter() < self.deadline:
             xa, qa = t.xs[i], t.qs[i]
@@ -397,7 +420,7 @@ class EscapeSearch:
         return math.sqrt(float(gap @ gap)) > self.rho + self.hand.under_approximation + CONTACT_TOL
 
     def _exit(self, x, q, way_out=None):
-        """A free straight translation from ``x`` (orientation ``q``) to a pose clear of the
+        """Return a free straight translation from ``x`` (orientation ``q``) to a pose clear of the
         hand, or ``None``; ``way_out`` (a unit vector) first, then the direction away from
         the hand's centre and random ones in its half-space."""
         away = x - self.centre
@@ -426,8 +449,12 @@ class EscapeSearch:
     # ------------------------------------------------------------------ the search
 
     def _sample(self):
-        """A target ``(x, q, way_out)``: near the tree, at a window pose (approached from
-        inside along its way out, which is then tried first for the exit), or uniform."""
+        """
+        Return a target ``(x, q, way_out)``.
+
+        Near the tree, at a window pose (approached from inside along its way out, which is then
+        tried first for the exit), or uniform.
+        """
         self.stats.samples += 1
         t = self.tree
         u = self.rng.random()
@@ -460,8 +487,11 @@ class EscapeSearch:
                              for q in window_orientations(self.obj, w)]
 
     def _window_pose(self, k: int):
-        """Window candidate ``k`` as ``(x, q, way out)``, retracted the first time; ``None``
-        (and dropped) when it has no room."""
+        """
+        Window candidate ``k`` as ``(x, q, way out)``, retracted the first time.
+
+        ``None`` (and dropped) when it has no room.
+        """
         cand = self.window_poses[k]
         if not cand[3]:
             x, q, d, room = self._retract(cand[0], cand[1], cand[2])
@@ -473,10 +503,13 @@ class EscapeSearch:
         return cand[0], cand[1], cand[2]
 
     def _retract(self, x, q, d, rounds: int = 5, batch: int = 32):
-        """Hill-climb of the room in a window: the smallest clearance along the line
-        ``x + t·d`` (t from −0.5 ρ to 1.5 ρ) at orientation ``q``; random moves of ``x``
-        (up to 0.1 ρ), ``q`` (8°) and ``d`` (4°), halved each round, keeping the best.
-        Returns ``(x, q, d, room)``."""
+        """
+        Hill-climb of the room in a window.
+
+        The smallest clearance along the line ``x + t·d`` (t from −0.5 ρ to 1.5 ρ) at orientation
+        ``q``; random moves of ``x`` (up to 0.1 ρ), ``q`` (8°) and ``d`` (4°), halved each round,
+        keeping the best. Returns ``(x, q, d, room)``.
+        """
         ts = np.linspace(-0.5, 1.5, 9) * self.rho
 
         def room(xs, qs, ds):
@@ -504,10 +537,13 @@ class EscapeSearch:
         return best_x, best_q, best_d, best_c
 
     def _shortcut(self, chain: list[int]) -> list[tuple[int, int]]:
-        """``(node, kind of the motion from the previous one)`` along ``chain``, with greedy
-        shortcuts: from each node the farthest later node (of a few tried, halving the
-        distance) that a free direct motion reaches.  Spends at most the search's own time
-        so far, and never passes the deadline."""
+        """
+        ``(node, kind of the motion from the previous one)`` along ``chain``.
+
+        With greedy shortcuts: from each node the farthest later node (of a few tried, halving the
+        distance) that a free direct motion reaches. Spends at most the search's own time so far,
+        and never passes the deadline.
+        """
         t = self.tree
         stop = min(self.deadline, time.perf_counter() + max(self.stats.seconds, 0.005))
         out = [(chain[0], ROTATE_FIRST)]
@@ -540,9 +576,11 @@ class EscapeSearch:
         return poses
 
     def run(self, deadline: float | None = None, nodes: int | None = None):
-        """A path (list of ``(position, quaternion)``) out of the hand, or ``None`` when the
-        deadline (default: the one given at construction), the tree's size ``nodes`` or
-        the node limit comes first.
+        """
+        Return a path (list of ``(position, quaternion)``) out of the hand.
+
+        Or ``None`` when the deadline (default: the one given at construction), the tree's size
+        ``nodes`` or the node limit comes first.
 
         A search may be run again with a later deadline or more nodes: it goes on growing
         the same tree.  Stopped by ``nodes`` (not by the deadline), a search does the same

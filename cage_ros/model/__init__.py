@@ -1,4 +1,5 @@
-"""The inputs of a query, ROS-free: hands, ROS packages, robot descriptions, scene files.
+"""
+The inputs of a query, ROS-free: hands, ROS packages, robot descriptions, scene files.
 
 :mod:`~cage_ros.model.hand` (URDF to :class:`~cage_ros.engine.geometry.HandGeometry`),
 :mod:`~cage_ros.model.packages` (``package://`` lookup without ROS),

@@ -1,4 +1,5 @@
-"""Robot descriptions as users have them: URDF files, xacro files with arguments, URDF text.
+"""
+Robot descriptions as users have them: URDF files, xacro files with arguments, URDF text.
 
 :func:`load_hand` is the one place the scene files, the command line and the node turn a
 hand specification into a :class:`cage_ros.model.hand.Hand`:
@@ -46,7 +47,7 @@ class DescriptionError(OneLineError, ValueError):
 
 
 def is_xacro(path: str | os.PathLike) -> bool:
-    """True for ``*.xacro`` file names (``hand.urdf.xacro``, ``hand.xacro``)."""
+    """Return True for ``*.xacro`` file names (``hand.urdf.xacro``, ``hand.xacro``)."""
     return str(path).lower().endswith('.xacro')
 
 
@@ -84,13 +85,16 @@ def parse_xacro_args(items: str | Iterable[str] | Mapping[str, object]) -> dict[
 
 def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
                  packages: PackageResolver | None = None) -> str:
-    """The URDF text of a xacro file, expanded with ``args``; ``$(find NAME)`` through
-    ``packages`` (default: a resolver of the environment).
+    """
+    Return the URDF text of a xacro file, expanded with ``args``.
+
+    ``$(find NAME)`` through ``packages`` (default: a resolver of the environment).
 
     Raises
     ------
     DescriptionError : the file is missing, xacro is not installed, or xacro refuses the file
         (its message, one line).
+
     """
     from .hand import MAX_URDF_BYTES
 
@@ -151,7 +155,10 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
 def load_hand(spec: str | os.PathLike, *, base_dir: str | os.PathLike | None = None,
               packages: PackageResolver | None = None,
               xacro_args: Mapping[str, str] | None = None):
-    """A :class:`cage_ros.model.hand.Hand` from ``paper``, URDF text, a URDF file or a xacro file.
+    """
+    Return a :class:`cage_ros.model.hand.Hand` from ``paper``, URDF text.
+
+    A URDF file or a xacro file.
 
     ``base_dir``: relative file names are taken against it (a scene file's folder).
     ``packages``: where ``package://`` and ``$(find)`` point (default: the environment).
@@ -162,6 +169,7 @@ def load_hand(spec: str | os.PathLike, *, base_dir: str | os.PathLike | None = N
     cage_ros.model.hand.HandError : the URDF or a mesh is refused.
     DescriptionError : a xacro problem, xacro arguments for a non-xacro hand, a hand without
         collision geometry.
+
     """
     from .hand import _is_xml_text, Hand
 
@@ -206,8 +214,12 @@ def load_hand(spec: str | os.PathLike, *, base_dir: str | os.PathLike | None = N
 
 @dataclass(frozen=True)
 class DescriptionOptions:
-    """Where packages are and the xacro arguments, as given on the command line (they win over
-    a scene file's ``packages`` and ``xacro_args``).  Relative folders: from the current one."""
+    """
+    Where packages are and the xacro arguments, as given on the command line.
+
+    (they win over a scene file's ``packages`` and ``xacro_args``). Relative folders: from the
+    current one.
+    """
 
     packages: dict[str, str] = field(default_factory=dict)
     xacro_args: dict[str, str] = field(default_factory=dict)
@@ -215,10 +227,14 @@ class DescriptionOptions:
 
 def scene_hand(spec: str, packages, xacro_args, base_dir: str | os.PathLike | None,
                options: DescriptionOptions | None = None):
-    """The hand of a scene file: its ``hand``, ``packages`` (``{NAME: DIR}``, relative to the
-    scene's folder) and ``xacro_args`` (``{name: value}``), with ``options`` on top.
+    """
+    Return the hand of a scene file.
 
-    Raises HandError (the hand itself) or DescriptionError naming the scene key."""
+    Its ``hand``, ``packages`` (``{NAME: DIR}``, relative to the scene's folder) and ``xacro_args``
+    (``{name: value}``), with ``options`` on top.
+
+    Raises HandError (the hand itself) or DescriptionError naming the scene key.
+    """
     options = options or DescriptionOptions()
     if packages is None:
         packages = {}
@@ -284,7 +300,7 @@ def add_arguments(parser) -> None:
 
 
 def options_from_args(args) -> DescriptionOptions:
-    """The :class:`DescriptionOptions` of parsed :func:`add_arguments` arguments."""
+    """Return the :class:`DescriptionOptions` of parsed :func:`add_arguments` arguments."""
     packages: dict[str, str] = {}
     for name, folder in getattr(args, 'packages', None) or []:
         if name in packages:
@@ -298,11 +314,14 @@ def options_from_args(args) -> DescriptionOptions:
 
 def hand_from_parameters(hand: str, robot_description: str = '', packages: str = '',
                          xacro_args: str = ''):
-    """The node's hand from its parameters: ``robot_description`` (URDF text) when it is not
-    empty, else ``hand``; ``packages`` holds ``NAME=DIR`` items, ``xacro_args``
-    ``name:=value`` items (both separated by white space).
+    """
+    Return the node's hand from its parameters.
 
-    Raises DescriptionError (or HandError) whose message starts with the parameter's name."""
+    ``robot_description`` (URDF text) when it is not empty, else ``hand``; ``packages`` holds
+    ``NAME=DIR`` items, ``xacro_args`` ``name:=value`` items (both separated by white space).
+
+    Raises DescriptionError (or HandError) whose message starts with the parameter's name.
+    """
     from .hand import HandError
 
     try:
@@ -333,11 +352,14 @@ def hand_from_parameters(hand: str, robot_description: str = '', packages: str =
 
 
 def subtree(urdf_text: str, root_link: str, name: str | None = None) -> str:
-    """The URDF text of the links at and below ``root_link`` and the joints between them (the
-    hand of a whole robot's description, e.g. a humanoid's wrist link).  The XML is parsed as
+    """
+    Return the URDF text of the links at and below ``root_link`` and the joints between them.
+
+    (the hand of a whole robot's description, e.g. a humanoid's wrist link). The XML is parsed as
     safely as :mod:`cage_ros.model.hand` parses a URDF.
 
-    Raises DescriptionError when ``root_link`` is not a link of the description."""
+    Raises DescriptionError when ``root_link`` is not a link of the description.
+    """
     from lxml import etree
 
     from .hand import _parse_xml, HandError

@@ -1,4 +1,5 @@
-"""Robot hands from URDF: forward kinematics and collision geometry as obstacle primitives.
+"""
+Robot hands from URDF: forward kinematics and collision geometry as obstacle primitives.
 
 A :class:`Hand` is loaded once from a URDF (a file, or the XML text itself as published
 on ``robot_description``); :meth:`Hand.geometry` then turns a joint configuration into
@@ -123,8 +124,11 @@ _BUILTIN = {'paper': PAPER_HAND_URDF}
 
 
 class HandError(OneLineError, ValueError):
-    """A hand cannot be loaded, or a joint query is invalid.  The message says why, on one
-    line (line breaks of wrapped library messages are joined)."""
+    """
+    A hand cannot be loaded, or a joint query is invalid.
+
+    The message says why, on one line (line breaks of wrapped library messages are joined).
+    """
 
 
 # --------------------------------------------------------------------------- model
@@ -167,7 +171,8 @@ def _rotation_about(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 class Hand:
-    """A hand described by a URDF: joints, limits, defaults and collision geometry.
+    """
+    A hand described by a URDF: joints, limits, defaults and collision geometry.
 
     Create with :meth:`from_urdf`, :meth:`paper` or :meth:`load`.  Instances do not
     change after loading and can be shared.
@@ -199,7 +204,8 @@ class Hand:
     def from_urdf(source: str | os.PathLike | bytes, *, base_dir: str | os.PathLike | None = None,
                   package_dirs: Mapping[str, str | os.PathLike] | None = None,
                   convex_mesh_as_solid: bool = True) -> 'Hand':
-        """Load a hand from a URDF file path or from the URDF XML text itself.
+        """
+        Load a hand from a URDF file path or from the URDF XML text itself.
 
         Parameters
         ----------
@@ -219,6 +225,7 @@ class Hand:
         ------
         HandError : unreadable or malformed URDF, unsupported joint type, a mesh outside
             the allowed folders, etc.
+
         """
         xml_bytes, urdf_path = _read_source(source)
         label = str(urdf_path) if urdf_path is not None else '<URDF text>'
@@ -231,12 +238,13 @@ class Hand:
 
     @staticmethod
     def paper() -> 'Hand':
-        """The paper's eight-finger hand (docs/MISSION.md), shipped with the package."""
+        """Return the paper's eight-finger hand (docs/MISSION.md), shipped with the package."""
         return _paper_hand()
 
     @staticmethod
     def load(spec: str | os.PathLike | bytes, **kwargs) -> 'Hand':
-        """A built-in hand by name (``paper``), a URDF file path, or URDF XML text.
+        """
+        Return a built-in hand by name (``paper``), a URDF file path, or URDF XML text.
 
         Keyword arguments are passed to :meth:`from_urdf`.
         """
@@ -254,12 +262,12 @@ class Hand:
 
     @property
     def name(self) -> str:
-        """The URDF robot name."""
+        """Return the URDF robot name."""
         return self._name
 
     @property
     def base_frame(self) -> str:
-        """The URDF root link: the frame of every geometry this hand returns."""
+        """Return the URDF root link: the frame of every geometry this hand returns."""
         return self._base_frame
 
     @property
@@ -274,7 +282,11 @@ class Hand:
 
     @property
     def urdf_xml(self) -> str:
-        """The URDF text this hand was loaded from (e.g. to publish as robot_description)."""
+        """
+        Return the URDF text this hand was loaded from.
+
+        (e.g. to publish as robot_description).
+        """
         return self._urdf_xml
 
     @property
@@ -284,7 +296,7 @@ class Hand:
         return self._under_approximation
 
     def default_positions(self) -> dict[str, float]:
-        """Default position of each actuated joint (rad or m), a new dict."""
+        """Return default position of each actuated joint (rad or m), a new dict."""
         return dict(self._defaults)
 
     def limits(self) -> dict[str, tuple[float, float]]:
@@ -299,12 +311,14 @@ class Hand:
 
     def positions(self, joint_positions: Mapping[str, float] | None = None, *,
                   check_limits: bool = False) -> dict[str, float]:
-        """The full configuration: the defaults overridden by ``joint_positions``.
+        """
+        Return the full configuration: the defaults overridden by ``joint_positions``.
 
         Raises
         ------
         HandError : unknown or mimic joint names (all named), values that are not finite
             numbers, or (with ``check_limits``) values outside the joint limits.
+
         """
         q = dict(self._defaults)
         if joint_positions is None:
@@ -347,7 +361,8 @@ class Hand:
 
     def link_poses(self, joint_positions: Mapping[str, float] | None = None, *,
                    check_limits: bool = False) -> dict[str, np.ndarray]:
-        """Forward kinematics: each link's pose ``T_base_link`` (4×4, metres) in the base frame.
+        """
+        Forward kinematics: each link's pose ``T_base_link`` (4×4, metres) in the base frame.
 
         ``joint_positions`` maps actuated joint names to values; joints not given keep
         their default.  See :meth:`positions` for the errors.
@@ -380,7 +395,8 @@ class Hand:
 
     def geometry(self, joint_positions: Mapping[str, float] | None = None, *,
                  check_limits: bool = False) -> HandGeometry:
-        """The hand's collision geometry at a configuration, in the base frame (metres).
+        """
+        Return the hand's collision geometry at a configuration, in the base frame (metres).
 
         ``joint_positions`` maps actuated joint names to values (rad, or m for prismatic
         joints); joints not given keep their default; ``None`` means all defaults.
@@ -391,6 +407,7 @@ class Hand:
         ------
         HandError : unknown joint names (all named), non-finite values, or (with
             ``check_limits``) values outside the joint limits.
+
         """
         poses = self.link_poses(joint_positions, check_limits=check_limits)
         pieces: list[ConvexPiece] = []
@@ -440,7 +457,7 @@ def _sha256(path: Path) -> str:
 
 
 def _prebuilt_key() -> dict:
-    """What the building code depends on besides the source files."""
+    """Return what the building code depends on besides the source files."""
     return {'format': PREBUILT_FORMAT, 'cylinder_sides': CYLINDER_SIDES}
 
 
@@ -489,7 +506,7 @@ def save_prebuilt(hand: Hand, path: str | os.PathLike, sources: list[str | os.Pa
 
 
 def load_prebuilt(path: str | os.PathLike, urdf_path: str | os.PathLike) -> Hand | None:
-    """The Hand stored in the prebuilt file ``path`` if it was built from ``urdf_path`` as it
+    """Return the Hand stored in the prebuilt file ``path`` if it was built from ``urdf_path`` as it
     is now (and from the same meshes, format and builder settings); else None.  A missing,
     damaged or stale file gives None, never an error."""
     import json
@@ -567,8 +584,11 @@ def _names(names, limit: int = 8) -> str:
 
 
 def _is_xml_text(text: str) -> bool:
-    """A string is URDF text (not a file name) when it starts with '<' (after white space and
-    a byte-order mark)."""
+    """
+    Return a string is URDF text (not a file name) when it starts with '<'.
+
+    (after white space and a byte-order mark).
+    """
     return text.lstrip('\ufeff \t\r\n').startswith('<')
 
 
@@ -668,9 +688,12 @@ def _parse_with_yourdfpy(root_el, label: str):
 
 
 class _MeshRoots:
-    """Resolves collision mesh filenames, allowing only trusted folders: the URDF's folder
-    (and the package that holds it), and the folders of the packages it names, found by a
-    :class:`cage_ros.model.packages.PackageResolver`."""
+    """
+    Resolves collision mesh filenames, allowing only trusted folders.
+
+    The URDF's folder (and the package that holds it), and the folders of the packages it names,
+    found by a :class:`cage_ros.model.packages.PackageResolver`.
+    """
 
     def __init__(self, label: str, base_dir, package_dirs, urdf_path: Path | None = None):
         from .packages import enclosing_package, PackageError, PackageResolver
@@ -696,7 +719,7 @@ class _MeshRoots:
         return roots
 
     def resolve(self, filename: str) -> Path:
-        """The real path of a mesh, or HandError if it is not inside an allowed folder."""
+        """Return the real path of a mesh, or HandError if it is not inside an allowed folder."""
         if not filename:
             raise HandError(f'{self.label}: a <mesh> has no filename')
         try:
@@ -758,7 +781,7 @@ def _is_within(path: Path, root: Path) -> bool:
 
 
 def _mesh_scale(scale, label: str, filename: str) -> np.ndarray | None:
-    """The ``scale`` of a <mesh> as 3 finite factors (one number applies to all axes)."""
+    """Return the ``scale`` of a <mesh> as 3 finite factors (one number applies to all axes)."""
     if scale is None:
         return None
     try:
@@ -780,10 +803,12 @@ def _triangle_limit_note() -> str:
 
 def _load_mesh_triangles(path: Path, scale, label: str, filename: str,
                          max_triangles: int | None = None) -> np.ndarray:
-    """(T, 3, 3) triangle vertices of a mesh file in its own frame, scaled (metres).
+    """
+    (T, 3, 3) triangle vertices of a mesh file in its own frame, scaled (metres).
 
     ``max_triangles``: the hand's triangles left (default :data:`MAX_HAND_TRIANGLES`); a file
-    claiming more is refused before it is parsed."""
+    claiming more is refused before it is parsed.
+    """
     from ..engine.objects import read_mesh, ShapeError
 
     s = _mesh_scale(scale, label, filename)
@@ -847,9 +872,11 @@ def _cylinder_prism(radius: float, length: float) -> np.ndarray:
 def _collision_shapes(link, label: str, roots: _MeshRoots, solid_convex: bool,
                       mesh_cache: dict,
                       budget: list[int] | None = None) -> tuple[_LinkShapes, float]:
-    """A link's primitives in the link frame, and the largest under-approximation (m).
+    """
+    Return a link's primitives in the link frame, and the largest under-approximation (m).
 
-    ``budget`` is ``[triangles left]``: mesh triangles that become pieces count against it."""
+    ``budget`` is ``[triangles left]``: mesh triangles that become pieces count against it.
+    """
     budget = [MAX_HAND_TRIANGLES] if budget is None else budget
     shapes = _LinkShapes()
     worst = 0.0
@@ -923,8 +950,12 @@ def _check_lengths(values, what: str) -> None:
 
 
 def _hull(points: np.ndarray, where: str, what: str) -> ConvexPiece:
-    """``ConvexPiece.from_points``, with Qhull's failures (a shape too thin or too large for
-    its floating-point precision) refused as HandError."""
+    """
+    ``ConvexPiece.from_points``.
+
+    With Qhull's failures (a shape too thin or too large for its floating-point precision) refused
+    as HandError.
+    """
     try:
         return ConvexPiece.from_points(points)
     except Exception as e:  # noqa: BLE001 - scipy's QhullError, numpy's LinAlgError …

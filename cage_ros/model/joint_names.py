@@ -1,4 +1,5 @@
-"""Joint-name mapping: the names a recording or a driver uses → the hand's URDF joint names.
+"""
+Joint-name mapping: the names a recording or a driver uses → the hand's URDF joint names.
 
 A :class:`JointNameMap` has two parts, applied to each name once:
 
@@ -56,8 +57,12 @@ def _shown(text, limit: int = 60) -> str:
 
 
 def check_name(name, what: str, allow_empty: bool = False) -> str:
-    """``name`` if it can be a joint name (or a prefix): a string without white space or
-    control characters, at most :data:`MAX_NAME_CHARS` long; else :class:`JointNameError`."""
+    """
+    ``name`` if it can be a joint name (or a prefix).
+
+    A string without white space or control characters, at most :data:`MAX_NAME_CHARS` long; else
+    :class:`JointNameError`.
+    """
     if not isinstance(name, str):
         raise JointNameError(f'{what} must be a string, got {type(name).__name__} {_shown(name)}')
     if not name and not allow_empty:
@@ -81,8 +86,12 @@ def parse_item(item: str, what: str = 'rename', form: str = 'FROM:=TO') -> tuple
 
 
 def split_items(text: str) -> list[str]:
-    """``'q0:=a q1:=b'`` or ``'q0:=a, q1:=b'`` → ``['q0:=a', 'q1:=b']`` (a string parameter's
-    items: separated by white space or commas, which joint names never contain here)."""
+    """
+    ``'q0:=a q1:=b'`` or ``'q0:=a, q1:=b'`` → ``['q0:=a', 'q1:=b']``.
+
+    (a string parameter's items: separated by white space or commas, which joint names never
+    contain here).
+    """
     if not isinstance(text, str):
         raise JointNameError('renames must be a string of FROM:=TO items, got '
                              f'{type(text).__name__}')
@@ -107,8 +116,11 @@ def parse_prefix(item: str) -> tuple[str, str]:
 
 
 def rename_table(data, what: str = 'rename table') -> dict[str, str]:
-    """A rename table from parsed YAML: a mapping ``FROM: TO`` of strings (or ``None``/``{}``
-    for none)."""
+    """
+    Return a rename table from parsed YAML.
+
+    A mapping ``FROM: TO`` of strings (or ``None``/``{}`` for none).
+    """
     if data is None:
         return {}
     if not isinstance(data, Mapping):
@@ -125,17 +137,21 @@ def rename_table(data, what: str = 'rename table') -> dict[str, str]:
 
 
 def load_rename_file(path) -> dict[str, str]:
-    """Read a YAML rename file (``q0: finger0_joint1`` per line); :class:`JointNameError` if
-    it is missing, not a regular file, larger than :data:`MAX_RENAME_FILE_BYTES` or not such a
-    mapping.  Read as scene files are (:func:`cage_ros.model.safe_yaml.read_yaml_file`: no
-    aliases, no tags)."""
+    """
+    Read a YAML rename file (``q0: finger0_joint1`` per line).
+
+    :class:`JointNameError` if it is missing, not a regular file, larger than
+    :data:`MAX_RENAME_FILE_BYTES` or not such a mapping. Read as scene files are
+    (:func:`cage_ros.model.safe_yaml.read_yaml_file`: no aliases, no tags).
+    """
     data = read_yaml_file(path, 'rename file', MAX_RENAME_FILE_BYTES, error=JointNameError)
     return rename_table(data, f'rename file {Path(path).name}')
 
 
 @dataclass(frozen=True)
 class JointNameMap:
-    """Recorded names → the hand's names (see the module docstring); immutable and hashable.
+    """
+    Recorded names → the hand's names (see the module docstring); immutable and hashable.
 
     ``renames`` holds ``(from, to)`` pairs (in the order given); build one with :func:`build_map`.
     """
@@ -150,7 +166,7 @@ class JointNameMap:
 
     @property
     def is_identity(self) -> bool:
-        """True when every name maps to itself."""
+        """Return True when every name maps to itself."""
         return not self._table and self.strip_prefix == self.add_prefix
 
     def map_name(self, name: str) -> str:
@@ -165,14 +181,17 @@ class JointNameMap:
         return self.add_prefix + name if self.add_prefix else name
 
     def apply(self, names: Sequence[str]) -> list[str]:
-        """``names`` mapped, in order.  The identity map returns ``names`` itself (as given:
-        any sequence).
+        """
+        ``names`` mapped, in order.
+
+        The identity map returns ``names`` itself (as given: any sequence).
 
         Raises
         ------
         JointNameError : two different names became the same name (``q0 and finger0_joint1
             both become 'finger0_joint1'``); a message that names a joint twice already is
             left for the caller to refuse.
+
         """
         if self.is_identity:
             return names
@@ -187,7 +206,7 @@ class JointNameMap:
         return out
 
     def describe(self) -> str:
-        """A short human description (``'3 renames, prefix 'right_' -> ''``)."""
+        """Return a short human description (``'3 renames, prefix 'right_' -> ''``)."""
         if self.is_identity:
             return 'no joint-name mapping'
         parts = []
@@ -206,7 +225,8 @@ IDENTITY = JointNameMap()
 
 def build_map(renames: Iterable[str] = (), rename_file=None, strip_prefix: str = '',
               add_prefix: str = '', table: Mapping[str, str] | None = None) -> JointNameMap:
-    """The one place a :class:`JointNameMap` is validated and built.
+    """
+    Return the one place a :class:`JointNameMap` is validated and built.
 
     Parameters
     ----------
@@ -219,6 +239,7 @@ def build_map(renames: Iterable[str] = (), rename_file=None, strip_prefix: str =
     ------
     JointNameError : a malformed item, a bad name, a file that cannot be read, the same source
         given twice with different targets in ``renames``, or two sources with the same target.
+
     """
     merged: dict[str, str] = {}
     if rename_file:
@@ -256,8 +277,12 @@ def closest_names(name: str, known: Sequence[str], n: int = 3) -> list[str]:
 
 
 def unknown_names_message(unknown: Sequence[str], known: Sequence[str], limit: int = 6) -> str:
-    """``'q0 (closest: none), finger0_joint_1 (closest: finger0_joint1)'`` for the first
-    ``limit`` of ``unknown`` (and how many more)."""
+    """
+    ``'q0 (closest: none).
+
+    Finger0_joint_1 (closest: finger0_joint1)'`` for the first ``limit`` of ``unknown`` (and how
+    many more).
+    """
     parts = []
     for name in list(unknown)[:limit]:
         near = closest_names(name, known)
@@ -267,7 +292,8 @@ def unknown_names_message(unknown: Sequence[str], known: Sequence[str], limit: i
 
 
 class UnknownNames:
-    """Remembers which unknown names were reported, so that each is reported once.
+    """
+    Remembers which unknown names were reported, so that each is reported once.
 
     Not thread-safe: call it from one thread (the node's intake group) or under a lock.
     """
@@ -277,8 +303,12 @@ class UnknownNames:
         self._limit = limit
 
     def new(self, names: Iterable[str]) -> list[str]:
-        """The names not reported before (now remembered); none once :data:`MAX_REPORTED`
-        names have been seen (a stream of ever-new names must not grow memory)."""
+        """
+        Return the names not reported before (now remembered).
+
+        None once :data:`MAX_REPORTED` names have been seen (a stream of ever-new names must not
+        grow memory).
+        """
         fresh = []
         for name in names:
             if len(self._seen) >= self._limit:
@@ -289,8 +319,11 @@ class UnknownNames:
         return fresh
 
     def report(self, names: Iterable[str], known: Sequence[str]) -> str | None:
-        """A one-line report of the names not reported before, with the closest of ``known``
-        for each, or ``None`` when there is nothing new."""
+        """
+        Return a one-line report of the names not reported before.
+
+        With the closest of ``known`` for each, or ``None`` when there is nothing new.
+        """
         fresh = self.new(names)
         if not fresh:
             return None

@@ -1,4 +1,5 @@
-"""Where a ROS package is: ``package://NAME/...`` and ``$(find NAME)`` as ROS resolves them.
+"""
+Where a ROS package is: ``package://NAME/...`` and ``$(find NAME)`` as ROS resolves them.
 
 A :class:`PackageResolver` finds the folder of a package ``NAME``, looking in this order:
 
@@ -67,11 +68,15 @@ def _check_name(name: str) -> str:
 
 
 def parse_package_items(items: str | Iterable[str]) -> dict[str, str]:
-    """``{NAME: DIR}`` from ``NAME=DIR`` items (a list, or one string of items separated by
-    white space or commas, as the node's ``packages`` parameter holds them).
+    """
+    ``{NAME: DIR}`` from ``NAME=DIR`` items.
+
+    (a list, or one string of items separated by white space or commas, as the node's ``packages``
+    parameter holds them).
 
     Raises PackageError for an item without ``=``, a bad name, an empty folder or a name
-    given twice."""
+    given twice.
+    """
     if isinstance(items, str):
         items = [i for i in re.split(r'[\s,]+', items) if i]
     out: dict[str, str] = {}
@@ -88,7 +93,7 @@ def parse_package_items(items: str | Iterable[str]) -> dict[str, str]:
 
 
 def _package_xml_name(folder: Path) -> str | None:
-    """The ``<name>`` in ``folder/package.xml`` (None when absent or unreadable)."""
+    """Return the ``<name>`` in ``folder/package.xml`` (None when absent or unreadable)."""
     path = folder / 'package.xml'
     try:
         if not path.is_file() or path.stat().st_size > _MAX_PACKAGE_XML:
@@ -101,7 +106,7 @@ def _package_xml_name(folder: Path) -> str | None:
 
 
 def enclosing_package(path: str | os.PathLike, max_levels: int = 8) -> Path | None:
-    """The nearest folder at or above ``path``'s folder holding a ``package.xml`` (at most
+    """Return the nearest folder at or above ``path``'s folder holding a ``package.xml`` (at most
     ``max_levels`` up), or None: a URDF inside a package may use ``../meshes/...``."""
     folder = Path(path).resolve()
     if not folder.is_dir():
@@ -117,7 +122,8 @@ def enclosing_package(path: str | os.PathLike, max_levels: int = 8) -> Path | No
 
 @dataclass
 class PackageResolver:
-    """Finds package folders (see the module docstring for the order).
+    """
+    Finds package folders (see the module docstring for the order).
 
     ``explicit``: ``{NAME: DIR}`` given by the user (relative folders are taken against
     ``base_dir``, e.g. the scene file's folder).  ``ament_prefix_path`` / ``ros_package_path``
@@ -146,7 +152,11 @@ class PackageResolver:
 
     def with_explicit(self, more: Mapping[str, str | os.PathLike],
                       base_dir: str | os.PathLike | None = None) -> 'PackageResolver':
-        """A new resolver with ``more`` explicit folders added (they win over this one's)."""
+        """
+        Return a new resolver with ``more`` explicit folders added.
+
+        (they win over this one's).
+        """
         explicit = dict(self.explicit)
         for name, folder in more.items():
             p = Path(folder).expanduser()
@@ -156,17 +166,19 @@ class PackageResolver:
         return PackageResolver(explicit, None, self.ament_prefix_path, self.ros_package_path)
 
     def key(self) -> tuple:
-        """A hashable summary (to tell whether two resolvers would answer alike)."""
+        """Return a hashable summary (to tell whether two resolvers would answer alike)."""
         return (tuple(sorted((k, str(v)) for k, v in self.explicit.items())),
                 self.ament_prefix_path, self.ros_package_path)
 
     def find(self, name: str) -> Path:
-        """The real path of package ``name``'s folder.
+        """
+        Return the real path of package ``name``'s folder.
 
         Raises
         ------
         PackageNotFound : listing the places searched.
         PackageError : ``name`` is not a package name, or an explicit folder is missing.
+
         """
         _check_name(name)
         if name in self._cache:

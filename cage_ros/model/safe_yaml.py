@@ -1,4 +1,5 @@
-"""Small YAML files read safely: scene files, rename files, bag metadata, service requests.
+"""
+Small YAML files read safely: scene files, rename files, bag metadata, service requests.
 
 A file is read only if it is a regular file of at most ``max_bytes``, UTF-8; YAML
 anchors/aliases ("billion laughs"), tags that are not plain YAML data and nesting deeper
@@ -41,8 +42,11 @@ def _show(value, limit: int = 80) -> str:
 
 
 class _NoAliasLoader(yaml.SafeLoader):
-    """SafeLoader that refuses anchors/aliases (no 'billion laughs') and deep nesting
-    (the pure-Python composer is recursive)."""
+    """
+    SafeLoader that refuses anchors/aliases (no 'billion laughs') and deep nesting.
+
+    (the pure-Python composer is recursive).
+    """
 
     def compose_node(self, parent, index):
         if self.check_event(yaml.AliasEvent):
@@ -62,7 +66,8 @@ class _NoAliasLoader(yaml.SafeLoader):
 
 
 def _compose(text: str):
-    """The YAML node tree of ``text`` (one document, or None if empty).
+    """
+    Return the YAML node tree of ``text`` (one document, or None if empty).
 
     With libyaml (PyYAML's C extension) the text is composed in C (several times faster;
     libyaml refuses nesting beyond 1000 levels itself) and the tree is then checked here for
@@ -99,7 +104,7 @@ def _compose(text: str):
 
 
 def _yaml_problem(exc: yaml.YAMLError) -> str:
-    """A PyYAML error as one line: where, what, and in which construct."""
+    """Return a PyYAML error as one line: where, what, and in which construct."""
     if isinstance(exc, yaml.MarkedYAMLError):
         parts = []
         mark = exc.problem_mark or exc.context_mark
@@ -121,11 +126,13 @@ def _yaml_problem(exc: yaml.YAMLError) -> str:
 
 def load_yaml_text(text: str, what: str = 'YAML', max_bytes: int = MAX_YAML_BYTES,
                    error: type = None):
-    """Parse YAML safely: no aliases, no Python objects, nesting at most MAX_YAML_DEPTH.
+    """
+    Parse YAML safely: no aliases, no Python objects, nesting at most MAX_YAML_DEPTH.
 
     Raises
     ------
     error (default :class:`YamlError`) : one line saying what is wrong and where.
+
     """
     error = YamlError if error is None else error
     if len(text) > max_bytes:

@@ -1,4 +1,5 @@
-"""Scene files: one YAML document describing one caging query.
+"""
+Scene files: one YAML document describing one caging query.
 
 Schema (every key but ``object`` and ``pose`` optional; paths relative to the file)::
 
@@ -45,8 +46,12 @@ TOP_KEYS = {'hand', 'joints', 'joint_names', 'object', 'pose', 'grid', 'mode', '
 
 
 class SceneError(YamlError):
-    """A scene file that cannot be used; the message names the key, on one line (a
-    :class:`~cage_ros.model.safe_yaml.YamlError`, so also a ``CageError`` and a ``ValueError``)."""
+    """
+    A scene file that cannot be used.
+
+    The message names the key, on one line (a :class:`~cage_ros.model.safe_yaml.YamlError`, so also
+    a ``CageError`` and a ``ValueError``).
+    """
 
 
 def load_yaml_text(text: str, what: str = 'scene', max_bytes: int = MAX_SCENE_BYTES):
@@ -87,10 +92,12 @@ def read_yaml_file(path: str | Path, what: str = 'scene file', max_bytes: int = 
 
 
 def load_scene(path: str | Path, description=None) -> Scene:
-    """Read and check a scene file (see the module docstring); raises :class:`SceneError`.
+    """
+    Read and check a scene file (see the module docstring); raises :class:`SceneError`.
 
     ``description``: a :class:`cage_ros.model.description.DescriptionOptions` from the command line
-    (``--package``, ``--xacro-arg``), which win over the file's ``packages`` / ``xacro_args``."""
+    (``--package``, ``--xacro-arg``), which win over the file's ``packages`` / ``xacro_args``.
+    """
     path = Path(path)
     return parse_scene(read_yaml_file(path), base_dir=path.parent, source=path,
                        description=description)
@@ -231,10 +238,13 @@ def _mapped_joints(joints_raw: dict, spec, base_dir: Path | None) -> dict:
 
 def load_hand_spec(hand_spec, base_dir: Path | None = None, packages=None, xacro_args=None,
                    description=None):
-    """The :class:`cage_ros.model.hand.Hand` a scene's ``hand`` value names: ``paper``, a URDF or a
-    xacro file (relative to ``base_dir``), with the scene's ``packages`` and ``xacro_args`` and
-    the command line's ``description`` options (:func:`cage_ros.model.description.scene_hand`);
-    raises :class:`SceneError`."""
+    """
+    Return the :class:`cage_ros.model.hand.Hand` a scene's ``hand`` value names.
+
+    ``paper``, a URDF or a xacro file (relative to ``base_dir``), with the scene's ``packages`` and
+    ``xacro_args`` and the command line's ``description`` options
+    (:func:`cage_ros.model.description.scene_hand`); raises :class:`SceneError`.
+    """
     from .description import DescriptionError, scene_hand
     from .hand import HandError
 
@@ -256,7 +266,8 @@ def load_hand_spec(hand_spec, base_dir: Path | None = None, packages=None, xacro
 
 def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
                 load_hand=load_hand_spec, description=None) -> Scene:
-    """Check a scene mapping (see the module docstring) and build it; raises :class:`SceneError`.
+    """
+    Check a scene mapping (see the module docstring) and build it; raises :class:`SceneError`.
 
     ``load_hand(hand_value, base_dir, **options)`` builds the hand (default
     :func:`load_hand_spec`; a batch passes a cached one, so that many scenes share one hand);

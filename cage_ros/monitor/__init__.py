@@ -1,4 +1,5 @@
-"""The live monitor without ROS: what ``cage_node`` knows and decides, testable without rclpy.
+"""
+The live monitor without ROS: what ``cage_node`` knows and decides, testable without rclpy.
 
 :mod:`~cage_ros.monitor.intake` (the rules for joint states, stamps, poses and service
 requests — stated there once), :mod:`~cage_ros.monitor.params` (the parameter table and the

@@ -1,4 +1,5 @@
-"""The live caging monitor without ROS: state, scheduling, cache and statistics.
+"""
+The live caging monitor without ROS: state, scheduling, cache and statistics.
 
 :class:`CageMonitor` holds everything ``cage_node`` knows and decides — the merged joint
 state with its per-joint stamps, the object's pose, the configuration, the counters — and
@@ -75,7 +76,8 @@ MAX_ERROR_CHARS = 300
 
 
 class Cancelled(BaseException):
-    """Raised from the engine's progress callback to abandon a computation.
+    """
+    Raised from the engine's progress callback to abandon a computation.
 
     A ``BaseException`` (like ``KeyboardInterrupt``) so that the engine's own
     ``except Exception`` fallbacks do not swallow it and carry on.
@@ -139,7 +141,8 @@ class Stats:
 
 
 class Outputs:
-    """Where the monitor's results go; the node publishes them, tests record them.
+    """
+    Where the monitor's results go; the node publishes them, tests record them.
 
     ``verdict`` gets a computed result, ``unknown`` an UNKNOWN verdict's detail, ``markers``
     the picture of a result (only with ``publish_markers``; an exception from it is counted
@@ -157,9 +160,13 @@ class Outputs:
 
 
 class Log:
-    """The monitor's logger: the methods of an rclpy logger it uses (``info``, ``warning``,
-    ``error`` with ``throttle_duration_sec``).  This default keeps ``(level, text)`` pairs in
-    :attr:`lines` (the last 1000) and does not throttle."""
+    """
+    The monitor's logger.
+
+    The methods of an rclpy logger it uses (``info``, ``warning``, ``error`` with
+    ``throttle_duration_sec``). This default keeps ``(level, text)`` pairs in :attr:`lines` (the
+    last 1000) and does not throttle.
+    """
 
     def __init__(self):
         self.lines: list[tuple[str, str]] = []
@@ -180,7 +187,8 @@ class Log:
 
 @dataclass(frozen=True)
 class Request:
-    """A ``~/check_cage`` request in plain terms (the node converts the message).
+    """
+    A ``~/check_cage`` request in plain terms (the node converts the message).
 
     ``position`` / ``orientation``: the object's pose in the base frame, checked
     (:func:`~cage_ros.monitor.intake.pose_in_base`).  ``names``, ``positions``, ``velocity``, ``effort``: the request's
@@ -233,7 +241,8 @@ class Answer:
 
 
 class CageMonitor:
-    """The live caging monitor's state and worker (see the module docstring).
+    """
+    The live caging monitor's state and worker (see the module docstring).
 
     ``clock_ns``: the node's clock (ns; ROS time, maybe simulated) — a zero stamp means
     its "now".  ``outputs`` and ``log``: see :class:`Outputs` and :class:`Log`.  The worker
@@ -276,7 +285,7 @@ class CageMonitor:
         return self._stopping.is_set()
 
     def joint_positions(self) -> dict[str, float]:
-        """The merged joint positions received so far (hand joints only), a copy."""
+        """Return the merged joint positions received so far (hand joints only), a copy."""
         with self._cond:
             return dict(self._joints)
 
@@ -286,7 +295,7 @@ class CageMonitor:
             return self._stats.copy()
 
     def object_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        """The monitored object's ``(position, orientation)`` in the base frame, copies."""
+        """Return the monitored object's ``(position, orientation)`` in the base frame, copies."""
         with self._cond:
             return self._position.copy(), self._orientation.copy()
 
@@ -326,8 +335,12 @@ class CageMonitor:
             worker.join(timeout=timeout)
 
     def _mark_dirty(self) -> None:
-        """An input changed (under ``_cond``): the worker computes again; the verdict's latency
-        is measured from the newest input it answers, not from the last joint state."""
+        """
+        An input changed (under ``_cond``).
+
+        The worker computes again; the verdict's latency is measured from the newest input it
+        answers, not from the last joint state.
+        """
         self._dirty_flag = True
         self._changed_at = time.monotonic()
         self._cond.notify_all()
@@ -353,8 +366,11 @@ class CageMonitor:
             self._mark_dirty()
 
     def change_parameters(self, changed: dict) -> str | None:
-        """Build the configuration with ``changed`` parameter values and use it; returns
-        ``None``, or why the change is refused (nothing is changed then)."""
+        """
+        Build the configuration with ``changed`` parameter values and use it.
+
+        Returns ``None``, or why the change is refused (nothing is changed then).
+        """
         values = dict(self._config.values)
         values.update(changed)
         try:
@@ -374,7 +390,8 @@ class CageMonitor:
     def take_joint_state(self, names: Sequence[str], positions: Sequence[float],
                          velocity: Sequence[float] = (), effort: Sequence[float] = (),
                          stamp=None) -> tuple[str, str]:
-        """Apply one joint state (the rules: :mod:`cage_ros.monitor.intake`).
+        """
+        Apply one joint state (the rules: :mod:`cage_ros.monitor.intake`).
 
         ``stamp``: the message's ``header.stamp`` (anything with ``sec`` and ``nanosec``;
         ``None`` is a zero stamp).  Returns ``(outcome, reason)``: outcome ``'accepted'``,
@@ -465,9 +482,13 @@ class CageMonitor:
         return 'refused', reason
 
     def take_object_pose(self, pose: Callable[[NodeConfig], tuple]) -> tuple[str, str]:
-        """Move the monitored object to ``pose(config)`` — ``(position, orientation)`` in the
-        base frame, checked by :func:`~cage_ros.monitor.intake.pose_in_base`, which raises
-        :class:`Refusal`.  Returns ``(outcome, reason)`` as :meth:`take_joint_state` does."""
+        """
+        Move the monitored object to ``pose(config)``.
+
+        ``(position, orientation)`` in the base frame, checked by
+        :func:`~cage_ros.monitor.intake.pose_in_base`, which raises :class:`Refusal`. Returns
+        ``(outcome, reason)`` as :meth:`take_joint_state` does.
+        """
         cfg = self._config
         try:
             position, orientation = pose(cfg)
@@ -484,10 +505,14 @@ class CageMonitor:
         return 'accepted', ''
 
     def take_object(self, make_object: Callable[[], tuple], topic: str) -> tuple[str, str]:
-        """Make ``make_object()`` — ``(ObjectShape, key, note)``, converted from ``topic``'s
-        message; it may raise ``ShapeError`` — the monitored object.  Returns ``(outcome,
-        reason)`` as :meth:`take_joint_state` does.  A refused object changes nothing (the old
-        one stays); the reason goes to the log and to ``last_refusal``."""
+        """
+        Make ``make_object()``.
+
+        ``(ObjectShape, key, note)``, converted from ``topic``'s message; it may raise
+        ``ShapeError`` — the monitored object. Returns ``(outcome, reason)`` as
+        :meth:`take_joint_state` does.  A refused object changes nothing (the old one stays); the
+        reason goes to the log and to ``last_refusal``.
+        """
         cfg = self._config
         note = ''
         try:
@@ -634,8 +659,12 @@ class CageMonitor:
                 > cfg.pose_tolerance)
 
     def _answer_snapshot(self, snap: Snapshot, joints: dict, cancel, time_budget):
-        """Compute and hand out the verdict of ``snap`` (and its markers): the result, or
-        ``None`` when the computation failed (an UNKNOWN verdict is handed out then)."""
+        """
+        Compute and hand out the verdict of ``snap`` (and its markers).
+
+        The result, or ``None`` when the computation failed (an UNKNOWN verdict is handed out
+        then).
+        """
         cfg = snap.config
         try:
             result, geometry = self.evaluate(cfg, joints, cfg.obj, cfg.obj_key, snap.position,
@@ -687,9 +716,11 @@ class CageMonitor:
 
     def evaluate(self, cfg: NodeConfig, joints: dict, obj, obj_key, position, orientation,
                  grid: GridSpec, mode: str, progress, time_budget: float | None = None):
-        """``(CageResult, HandGeometry)`` of one query; identical inputs come from the cache.
+        """
+        ``(CageResult, HandGeometry)`` of one query; identical inputs come from the cache.
 
-        ``time_budget``: certified mode's budget (default the ``time_budget`` parameter)."""
+        ``time_budget``: certified mode's budget (default the ``time_budget`` parameter).
+        """
         budget = float(cfg.time_budget if time_budget is None else time_budget)
         key = cache_key(cfg, joints, obj_key, position, orientation, grid, mode, budget)
         hit = self._cache.get(key)
@@ -707,9 +738,12 @@ class CageMonitor:
     # ------------------------------------------------------------------ diagnostics
 
     def diagnostics(self, description_status: str = '') -> tuple[str, str, dict[str, str]]:
-        """``(level, message, values)`` of ``/diagnostics`` at this moment: level ``'OK'``,
-        ``'WARN'`` or ``'ERROR'``; ``description_status``: '' or why the last
-        robot_description was refused (the node's)."""
+        """
+        ``(level, message, values)`` of ``/diagnostics`` at this moment.
+
+        Level ``'OK'``, ``'WARN'`` or ``'ERROR'``; ``description_status``: '' or why the last
+        robot_description was refused (the node's).
+        """
         cfg = self._config
         with self._cond:
             s = self._stats.copy()
@@ -768,7 +802,8 @@ class CageMonitor:
     # ------------------------------------------------------------------ the service
 
     def answer(self, prepare: Callable[[NodeConfig], Request]) -> Answer:
-        """Answer one ``~/check_cage`` request in this thread (computing in a daemon thread).
+        """
+        Answer one ``~/check_cage`` request in this thread (computing in a daemon thread).
 
         ``prepare(config)`` converts the request (it may raise :class:`Refusal`, e.g. for a
         pose it cannot transform).  Every refusal — busy, invalid, the engine's, shutting
@@ -835,10 +870,13 @@ class CageMonitor:
             raise Cancelled()
 
     def _in_daemon_thread(self, fn):
-        """``fn()`` computed in a daemon thread; this (executor) thread waits for it, but gives
-        up with :class:`Cancelled` as soon as the monitor stops, so that neither the executor
-        nor the interpreter's exit waits for a computation (``fn`` stops at its next progress
-        step)."""
+        """
+        ``fn()`` computed in a daemon thread.
+
+        This (executor) thread waits for it, but gives up with :class:`Cancelled` as soon as the
+        monitor stops, so that neither the executor nor the interpreter's exit waits for a
+        computation (``fn`` stops at its next progress step).
+        """
         box: dict = {}
 
         def run():
@@ -861,8 +899,11 @@ class CageMonitor:
         return box['value']
 
     def prepare_query(self, req: Request, cfg: NodeConfig) -> Query:
-        """Validate a request and resolve its defaults (the rules:
-        :mod:`cage_ros.monitor.intake`); raises :class:`Refusal`."""
+        """
+        Validate a request and resolve its defaults (the rules: :mod:`cage_ros.monitor.intake`).
+
+        Raises :class:`Refusal`.
+        """
         position, orientation = req.position, req.orientation
         hand = cfg.hand
         stamp, stamp_ns = None, 0

@@ -1,4 +1,5 @@
-"""What the live monitor accepts, and why it refuses the rest: the one statement of the rules.
+"""
+What the live monitor accepts, and why it refuses the rest: the one statement of the rules.
 
 Plain functions over names, numbers and stamp-like objects (anything with ``sec`` and
 ``nanosec``); nothing here imports ROS.  :class:`cage_ros.monitor.core.CageMonitor` applies
@@ -110,7 +111,8 @@ class OutOfLimitsError(IntakeError):
 
 
 def check_stamp(stamp, what: str = 'header.stamp') -> int:
-    """A message stamp as integer nanoseconds; raises :class:`IntakeError` for an invalid time.
+    """
+    Return a message stamp as integer nanoseconds; raises :class:`IntakeError` for an invalid time.
 
     ``builtin_interfaces/Time`` allows a negative ``sec`` and a ``nanosec`` of 10**9 or more;
     neither is a time ROS can represent (``rclpy.time.Time`` refuses both).
@@ -124,7 +126,8 @@ def check_stamp(stamp, what: str = 'header.stamp') -> int:
 
 def stamp_order(stamp_ns: int, newest_ns: int | None,
                 window_ns: int = STAMP_REORDER_WINDOW_NS) -> str:
-    """How a stamp relates to the newest stamp already applied to the same joints.
+    """
+    How a stamp relates to the newest stamp already applied to the same joints.
 
     ``'new'``: not older (equal stamps count as new: some publishers never update them);
     ``'late'``: older by at most ``window_ns`` — an out-of-order message, to be refused;
@@ -142,8 +145,12 @@ def shown(text, limit: int = MAX_SHOWN_CHARS) -> str:
 
 
 def short_list(items, limit: int = 6) -> str:
-    """``'a, b, c, … (40 in all)'``: at most ``limit`` items of ``items`` (strings as they are,
-    each cut to :data:`MAX_SHOWN_CHARS`)."""
+    """
+    ``'a, b, c, … (40 in all)'``.
+
+    At most ``limit`` items of ``items`` (strings as they are, each cut to
+    :data:`MAX_SHOWN_CHARS`).
+    """
     items = list(items)
     cut = [s if len(s) <= MAX_SHOWN_CHARS else s[:MAX_SHOWN_CHARS] + '…'
            for s in (str(i) for i in items[:limit])]
@@ -152,7 +159,8 @@ def short_list(items, limit: int = 6) -> str:
 
 @dataclass(frozen=True)
 class JointUpdate:
-    """What one joint_states message says about the hand.
+    """
+    What one joint_states message says about the hand.
 
     positions : the hand's joints named in the message → position (rad or m), clamped.
     ignored : names in the message that the hand does not have.
@@ -168,9 +176,12 @@ class JointUpdate:
 def check_joint_arrays(names: Sequence[str], positions: Sequence[float],
                        velocity: Sequence[float] = (), effort: Sequence[float] = (),
                        what: str = '') -> None:
-    """The structure of a ``sensor_msgs/JointState``: raises :class:`IntakeError` unless there
-    are 1 to :data:`MAX_JOINT_NAMES` distinct, non-empty names, as many positions, and
-    ``velocity`` / ``effort`` are empty or as long as ``name``.  Costs O(len(names)).
+    """
+    The structure of a ``sensor_msgs/JointState``.
+
+    Raises :class:`IntakeError` unless there are 1 to :data:`MAX_JOINT_NAMES` distinct, non-empty
+    names, as many positions, and ``velocity`` / ``effort`` are empty or as long as ``name``. Costs
+    O(len(names)).
     """
     pre = f'{what}: ' if what else ''
     n_names, n_pos = len(names), len(positions)
@@ -200,7 +211,10 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
                  limits: Mapping[str, tuple[float, float]],
                  velocity: Sequence[float] = (), effort: Sequence[float] = (),
                  tolerance: Mapping[str, float] | None = None) -> JointUpdate:
-    """The hand's part of a ``sensor_msgs/JointState`` (see the module docstring for the rules).
+    """
+    Return the hand's part of a ``sensor_msgs/JointState``.
+
+    (see the module docstring for the rules).
 
     Parameters
     ----------
@@ -217,6 +231,7 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
     IntakeError : see :func:`check_joint_arrays`; a non-finite position of one of the hand's
         joints; :class:`OutOfLimitsError` for a position beyond its limits by more than its
         tolerance.  The message ends with "message dropped".
+
     """
     try:
         check_joint_arrays(names, positions, velocity, effort)
@@ -258,7 +273,7 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
 
 
 def prismatic_joints(urdf_xml: str, joint_names: Sequence[str]) -> frozenset[str]:
-    """The names among ``joint_names`` of the URDF's prismatic joints (their positions are
+    """Return the names among ``joint_names`` of the URDF's prismatic joints (their positions are
     metres, the others' radians), from the URDF text a :class:`cage_ros.model.hand.Hand` was
     loaded from (``Hand.urdf_xml``: already checked, no DTD or entities).  Empty when the
     text cannot be read."""
@@ -274,14 +289,19 @@ def prismatic_joints(urdf_xml: str, joint_names: Sequence[str]) -> frozenset[str
 
 
 def max_joint_change(a: Mapping[str, float], b: Mapping[str, float]) -> float:
-    """Largest ``|a[j] - b[j]|`` over the joints of either mapping (``inf`` if one lacks a joint)."""
+    """
+    Largest ``|a[j] - b[j]|`` over the joints of either mapping.
+
+    (``inf`` if one lacks a joint).
+    """
     if a.keys() != b.keys():
         return math.inf
     return max((abs(a[k] - b[k]) for k in a), default=0.0)
 
 
 def pose_change(obj: ObjectShape, p0, q0, p1, q1) -> float:
-    """Bound (m) on how far any point of ``obj`` moves between two poses.
+    """
+    Bound (m) on how far any point of ``obj`` moves between two poses.
 
     ``|Δposition| + circumradius · Δangle``
     (:func:`cage_ros.engine.rotations.rotation_angle` between the quaternions).
@@ -302,8 +322,12 @@ class Stamp(NamedTuple):
 
 
 def check_pose(position, orientation, what: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(position (3,), unit quaternion (4,))`` of a pose; raises :class:`Refusal` unless the
-    position is finite and the quaternion of unit length (within 1e-3; normalised here)."""
+    """
+    ``(position (3,), unit quaternion (4,))`` of a pose.
+
+    Raises :class:`Refusal` unless the position is finite and the quaternion of unit length (within
+    1e-3; normalised here).
+    """
     position = np.asarray(position, dtype=float)
     if not np.all(np.isfinite(position)):
         raise Refusal(f'{what}: position must be 3 finite numbers (m), got {position.tolist()}')
@@ -316,7 +340,7 @@ def check_pose(position, orientation, what: str) -> tuple[np.ndarray, np.ndarray
 
 def pose_in_base(frame: str, position, orientation, base_frame: str, what: str,
                  transform: Callable | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """A pose given in ``frame`` as ``(position (3,), unit quaternion (4,))`` in ``base_frame``
+    """Return a pose given in ``frame`` as ``(position (3,), unit quaternion (4,))`` in ``base_frame``
     (see the module docstring); raises :class:`Refusal`.
 
     ``transform(position, orientation)``: the pose in the base frame (the node's tf2 lookup;
@@ -337,7 +361,11 @@ def pose_in_base(frame: str, position, orientation, base_frame: str, what: str,
 def what_if_joints(names: Sequence[str], positions: Sequence[float], velocity: Sequence[float],
                    effort: Sequence[float], hand_name: str, joint_names: Sequence[str],
                    limits: Mapping[str, tuple[float, float]]) -> dict[str, float]:
-    """The posture of a what-if request (see the module docstring); raises :class:`Refusal`."""
+    """
+    Return the posture of a what-if request (see the module docstring).
+
+    Raises :class:`Refusal`.
+    """
     if len(names) != len(positions):
         raise Refusal(f'joint_state has {len(names)} names but {len(positions)} positions')
     try:
@@ -362,7 +390,11 @@ def what_if_joints(names: Sequence[str], positions: Sequence[float], velocity: S
 
 def request_grid(orientation_samples: int, voxel_size: float, default: GridSpec,
                  voxel_range: tuple[float, float]) -> GridSpec:
-    """The grid of a service request: 0 means ``default``'s value; raises :class:`Refusal`."""
+    """
+    Return the grid of a service request.
+
+    0 means ``default``'s value; raises :class:`Refusal`.
+    """
     n = int(orientation_samples) or default.orientations
     if n not in orientations.VALID_SIZES:
         raise Refusal("orientation_samples must be 0 (the node's default, "

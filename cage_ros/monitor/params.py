@@ -1,4 +1,5 @@
-"""The node's parameters and the configuration built from them (ROS-free).
+"""
+The node's parameters and the configuration built from them (ROS-free).
 
 :data:`PARAMETERS` is the declarative table (name, default, type, description, unit,
 range) that the node declares (:mod:`cage_ros.ros.node` turns each entry into a
@@ -186,9 +187,12 @@ class ConfigError(CageError, ValueError):
 
 @dataclass(frozen=True)
 class NodeConfig:
-    """Everything the monitor computes with, built from the parameters by :func:`build_config`
-    (immutable).  ``values`` holds the raw parameter values (to rebuild from); the typed
-    fields below are what the code reads."""
+    """
+    Everything the monitor computes with, built from the parameters by :func:`build_config`.
+
+    (immutable). ``values`` holds the raw parameter values (to rebuild from); the typed fields
+    below are what the code reads.
+    """
 
     values: dict
     hand: Hand
@@ -237,7 +241,8 @@ def _finite_list(values, count: int, name: str, unit: str) -> np.ndarray:
 
 def build_config(values: dict, previous: NodeConfig | None = None,
                  object_override: tuple | None = None) -> NodeConfig:
-    """A :class:`NodeConfig` from parameter values; reuses the hand and object of ``previous``.
+    """
+    Return a :class:`NodeConfig` from parameter values; reuses the hand and object of ``previous``.
 
     ``object_override``: ``(ObjectShape, key)`` of an object from a topic, used instead of the
     object parameters (the grid must still fit the memory budget with it).  An object from a
@@ -246,6 +251,7 @@ def build_config(values: dict, previous: NodeConfig | None = None,
     Raises
     ------
     ConfigError : naming the parameter and saying why (nothing is changed).
+
     """
     v = dict(values)
     if previous is not None and all(previous.values[k] == v[k] for k in HAND_PARAMETERS):

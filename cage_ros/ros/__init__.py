@@ -1,4 +1,5 @@
-"""The ROS 2 shell: the node, message conversions, bag replay and the ROS commands.
+"""
+The ROS 2 shell: the node, message conversions, bag replay and the ROS commands.
 
 :mod:`~cage_ros.ros.node` (``cage_node``), :mod:`~cage_ros.ros.ros_convert`,
 :mod:`~cage_ros.ros.replay`, :mod:`~cage_ros.ros.call_cli`, :mod:`~cage_ros.ros.topic_cli`,

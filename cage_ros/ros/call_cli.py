@@ -1,4 +1,5 @@
-"""``cage-ros call SERVICE [YAML]``: call a ROS 2 service with a request written in YAML.
+"""
+``cage-ros call SERVICE [YAML]``: call a ROS 2 service with a request written in YAML.
 
 The request is written as ``ros2 service call`` takes it: YAML (flow syntax on one line, or
 block syntax), field names of the request, nested messages as nested mappings, arrays as
@@ -58,8 +59,10 @@ MESH_SCALE_KEY = 'object_mesh_scale'
 
 
 def take_mesh_file(values: dict) -> tuple[dict, object | None]:
-    """``values`` without the keys :data:`MESH_FILE_KEY` / :data:`MESH_SCALE_KEY`, and the
-    ``shape_msgs/Mesh`` of the file they name (``None`` without one).
+    """
+    ``values`` without the keys :data:`MESH_FILE_KEY` / :data:`MESH_SCALE_KEY`.
+
+    And the ``shape_msgs/Mesh`` of the file they name (``None`` without one).
 
     The file is read as the node reads its ``object_mesh`` parameter
     (:func:`cage_ros.engine.objects.read_mesh_arrays`: scaled to metres, re-centred on its bounding
@@ -143,11 +146,13 @@ def parse_yaml(text: str | None):
 
 
 def fill_message(msg, values: dict, path: str = ''):
-    """Set the fields of ``msg`` from the mapping ``values`` (recursively); returns ``msg``.
+    """
+    Set the fields of ``msg`` from the mapping ``values`` (recursively); returns ``msg``.
 
     Raises
     ------
     RequestError : an unknown field, or a value of the wrong kind — naming the field's path.
+
     """
     if not isinstance(values, dict):
         raise RequestError(f"{path or 'the request'}: expected a mapping of field names "
@@ -223,7 +228,7 @@ def _scalar(ftype: str, value, where: str):
 
 
 def message_to_data(msg):
-    """A message as plain Python data (dicts in field order, lists, numbers, strings)."""
+    """Return a message as plain Python data (dicts in field order, lists, numbers, strings)."""
     if hasattr(msg, 'get_fields_and_field_types'):
         return {k: message_to_data(getattr(msg, k)) for k in msg.get_fields_and_field_types()}
     if isinstance(msg, (list, tuple)):
@@ -255,7 +260,7 @@ class CallError(CageError):
 
 
 def discover_service_type(node, service: str, timeout: float) -> str:
-    """The type of ``service`` as the graph reports it; waits up to ``timeout`` s."""
+    """Return the type of ``service`` as the graph reports it; waits up to ``timeout`` s."""
     deadline = time.monotonic() + timeout
     while True:
         for name, types in node.get_service_names_and_types():
@@ -269,7 +274,8 @@ def discover_service_type(node, service: str, timeout: float) -> str:
 
 def call_service(service: str, request_text: str | None, srv_type: str | None = None,
                  timeout: float = DEFAULT_TIMEOUT, context=None, log=None):
-    """Call ``service`` with the YAML request; returns the response message.
+    """
+    Call ``service`` with the YAML request; returns the response message.
 
     ``context`` is an initialised ``rclpy.Context`` (a private one is made and shut
     down if omitted).  Raises :class:`RequestError` or :class:`CallError`.

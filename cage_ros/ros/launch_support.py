@@ -1,4 +1,5 @@
-"""What ``launch/cage.launch.py`` decides before it starts anything (no rclpy, no launch).
+"""
+What ``launch/cage.launch.py`` decides before it starts anything (no rclpy, no launch).
 
 The launch file starts RViz only when ``rviz2`` can be found the way ``launch_ros`` finds a
 node's executable (``<prefix of package rviz2>/lib/rviz2/rviz2``, executable), so that a
@@ -17,9 +18,12 @@ RVIZ_EXECUTABLE = 'rviz2'
 
 
 def find_node_executable(package: str, executable: str) -> str | None:
-    """The path that ``launch_ros`` would start for ``Node(package=..., executable=...)``:
-    ``<prefix>/lib/<package>/<executable>`` in the ament index (``AMENT_PREFIX_PATH``),
-    when it is an executable file; else ``None`` (package or executable missing)."""
+    """
+    Return the path that ``launch_ros`` would start for ``Node(package=..., executable=...)``.
+
+    ``<prefix>/lib/<package>/<executable>`` in the ament index (``AMENT_PREFIX_PATH``), when it is
+    an executable file; else ``None`` (package or executable missing).
+    """
     from ament_index_python.packages import PackageNotFoundError, get_package_prefix
 
     try:
@@ -31,7 +35,7 @@ def find_node_executable(package: str, executable: str) -> str | None:
 
 
 def rviz_missing_message() -> str:
-    """The log line of a launch with ``rviz:=true`` on a machine without RViz."""
+    """Return the log line of a launch with ``rviz:=true`` on a machine without RViz."""
     return ('rviz:=true, but RViz was not found (no executable '
             f'lib/{RVIZ_PACKAGE}/{RVIZ_EXECUTABLE} '
             f"of a package '{RVIZ_PACKAGE}' on AMENT_PREFIX_PATH; on Ubuntu: apt install "

@@ -1,4 +1,5 @@
-"""The live part of ``make demo``: ``cage_node`` beside a recorded hand.
+"""
+The live part of ``make demo``: ``cage_node`` beside a recorded hand.
 
 :func:`run_live_demo` starts ``cage_node`` as its own process (the paper's hand, the
 0.020 m cube at (0, 0, 0.015) m), replays the demo bag into it (the hand closing around
@@ -67,7 +68,11 @@ def _stop_process(proc: subprocess.Popen, timeout: float = 10.0) -> int:
 
 def run_live_demo(bag: Path | str = DEMO_BAG, rate: float = 1.0, out=None,
                   node_params: dict | None = None, timeout: float = 60.0) -> int:
-    """Run the live demo; returns 0 when the verdict turned from ESCAPES to CAGED as the hand closed."""
+    """
+    Run the live demo.
+
+    Returns 0 when the verdict turned from ESCAPES to CAGED as the hand closed.
+    """
     from .ros_convert import stamp_to_ns, verdict_name
 
     out = out or sys.stdout

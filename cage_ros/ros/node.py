@@ -1,4 +1,5 @@
-"""``cage_node``: the live caging monitor and the ``~/check_cage`` service.
+"""
+``cage_node``: the live caging monitor and the ``~/check_cage`` service.
 
 A thin ROS shell: it declares the parameters, subscribes, serves and publishes, and forwards
 everything else into the ROS-free :class:`cage_ros.monitor.core.CageMonitor` (as tf2_ros's
@@ -156,7 +157,7 @@ _DIAGNOSTIC_LEVELS = {'OK': DiagnosticStatus.OK, 'WARN': DiagnosticStatus.WARN,
 
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
-    """The ``ParameterDescriptor`` of one entry of the parameter table."""
+    """Return the ``ParameterDescriptor`` of one entry of the parameter table."""
     d = ParameterDescriptor(
         name=spec.name,
         type=_PARAMETER_TYPES[spec.type],
@@ -197,14 +198,21 @@ class _Publisher(Outputs):
 
 
 class CageNode(Node):
-    """The live caging monitor's ROS shell (see the module docstring); ``self.monitor`` is
-    the :class:`~cage_ros.monitor.core.CageMonitor` it forwards to."""
+    """
+    The live caging monitor's ROS shell (see the module docstring).
+
+    ``self.monitor`` is the :class:`~cage_ros.monitor.core.CageMonitor` it forwards to.
+    """
 
     def __init__(self, node_name: str = NODE_NAME, tf_buffer=None, **kwargs):
-        """``tf_buffer``: what transforms poses in other frames — anything with tf2_ros
+        """
+        ``tf_buffer``.
+
+        What transforms poses in other frames — anything with tf2_ros
         ``Buffer.lookup_transform(target_frame, source_frame, time, timeout)``; default: a
-        ``tf2_ros.Buffer`` filled by a ``TransformListener`` when tf2_ros is installed, else
-        none (poses in other frames are refused)."""
+        ``tf2_ros.Buffer`` filled by a ``TransformListener`` when tf2_ros is installed, else none
+        (poses in other frames are refused).
+        """
         super().__init__(node_name, **kwargs)
         # The computation runs in a thread of this process; a short GIL switch interval lets
         # the executor's threads take joint states in between its Python steps.
@@ -273,7 +281,7 @@ class CageNode(Node):
         return self.monitor.config.max_queued_queries + 3
 
     def joint_positions(self) -> dict[str, float]:
-        """The merged joint positions received so far (hand joints only), a copy."""
+        """Return the merged joint positions received so far (hand joints only), a copy."""
         return self.monitor.joint_positions()
 
     def stats(self) -> Stats:
@@ -281,7 +289,7 @@ class CageNode(Node):
         return self.monitor.stats()
 
     def object_pose(self):
-        """The monitored object's ``(position, orientation)`` in the base frame, copies."""
+        """Return the monitored object's ``(position, orientation)`` in the base frame, copies."""
         return self.monitor.object_pose()
 
     def latest_stamp_ns(self) -> int:
@@ -289,10 +297,12 @@ class CageNode(Node):
         return self.monitor.latest_stamp_ns()
 
     def stop(self) -> None:
-        """Abandon running computations and stop the monitor worker (idempotent, any thread).
+        """
+        Abandon running computations and stop the monitor worker (idempotent, any thread).
 
         Waiting service calls are answered "the node is shutting down" at once; a running
-        computation ends at its next progress step (it runs in a daemon thread)."""
+        computation ends at its next progress step (it runs in a daemon thread).
+        """
         monitor = getattr(self, 'monitor', None)
         if monitor is not None:
             monitor.stop()
@@ -306,7 +316,11 @@ class CageNode(Node):
         return super().destroy_node()
 
     def _guard(self, where: str, fn, *args) -> None:
-        """``fn(*args)``; an exception (a bug) is counted and logged, never reaches the executor."""
+        """
+        ``fn(*args)``.
+
+        An exception (a bug) is counted and logged, never reaches the executor.
+        """
         try:
             fn(*args)
         except Exception as exc:
@@ -323,8 +337,11 @@ class CageNode(Node):
         return SetParametersResult(successful=reason is None, reason=reason or '')
 
     def _on_robot_description(self, msg: String) -> None:
-        """A new description on the robot_description topic becomes the robot_description
-        parameter (validated like any change: a bad one is refused and the old hand kept)."""
+        """
+        A new description on the robot_description topic becomes the robot_description parameter.
+
+        (validated like any change: a bad one is refused and the old hand kept).
+        """
         self._guard('robot_description callback', self._take_robot_description, msg)
 
     def _take_robot_description(self, msg: String) -> None:
@@ -377,7 +394,7 @@ class CageNode(Node):
         return self.monitor.take_object(convert_primitive, '~/object')
 
     def _pose_in_base(self, msg: PoseStamped, cfg: NodeConfig, what: str):
-        """The pose of ``msg`` in the base frame (:func:`cage_ros.monitor.intake.pose_in_base`,
+        """Return the pose of ``msg`` in the base frame (:func:`cage_ros.monitor.intake.pose_in_base`,
         transformed with tf2 from another frame); raises :class:`Refusal`."""
         def transform(position, orientation):
             return self._transform_to_base(msg, position, orientation, cfg, what)
@@ -387,9 +404,12 @@ class CageNode(Node):
 
     def _transform_to_base(self, msg: PoseStamped, position, orientation, cfg: NodeConfig,
                            what: str):
-        """``(position, orientation)`` given in ``msg.header.frame_id``, in the base frame: the
-        tf2 transform at ``header.stamp`` (0: the latest), waited for up to
-        ``transform_timeout``."""
+        """
+        ``(position, orientation)`` given in ``msg.header.frame_id``, in the base frame.
+
+        The tf2 transform at ``header.stamp`` (0: the latest), waited for up to
+        ``transform_timeout``.
+        """
         frame = msg.header.frame_id
         try:
             stamp_ns = check_stamp(msg.header.stamp, f'{what}: header.stamp')
@@ -429,7 +449,7 @@ class CageNode(Node):
         self._guard('diagnostics', lambda: self._publish(self._diag_pub, self.diagnostics()))
 
     def diagnostics(self) -> DiagnosticArray:
-        """The ``/diagnostics`` message of this moment (see the README)."""
+        """Return the ``/diagnostics`` message of this moment (see the README)."""
         level, message, values = self.monitor.diagnostics(self._description_status)
         status = DiagnosticStatus(name=f'{self.get_name()}: caging monitor',
                                   hardware_id=self.config.hand.name,
@@ -458,7 +478,7 @@ class CageNode(Node):
         return response
 
     def _request(self, req: CheckCage.Request, cfg: NodeConfig) -> Request:
-        """A :class:`~cage_ros.monitor.core.Request` from the message (the pose transformed
+        """Return a :class:`~cage_ros.monitor.core.Request` from the message (the pose transformed
         into the base frame first); raises :class:`Refusal`."""
         position, orientation = self._pose_in_base(req.object_pose, cfg, 'object_pose')
         js = req.joint_state
@@ -490,7 +510,11 @@ class CageNode(Node):
 
 
 def make_executor(node: CageNode) -> MultiThreadedExecutor:
-    """A ``MultiThreadedExecutor`` with enough threads for ``node`` (see :meth:`executor_threads`)."""
+    """
+    Return a ``MultiThreadedExecutor`` with enough threads for ``node``.
+
+    (see :meth:`executor_threads`).
+    """
     executor = MultiThreadedExecutor(num_threads=node.executor_threads(), context=node.context)
     executor.add_node(node)
     return executor
@@ -507,12 +531,16 @@ EXIT_WATCHDOG_S = 0.5
 
 
 def stop_engine_workers(grace: float = WORKER_GRACE_S) -> int:
-    """End the engine's worker processes: each may finish its running chunk within ``grace``
-    seconds, then it is terminated.  Returns how many had to be terminated.
+    """
+    End the engine's worker processes.
+
+    Each may finish its running chunk within ``grace`` seconds, then it is terminated. Returns how
+    many had to be terminated.
 
     (``parallel.shutdown`` alone cancels the queued chunks but the interpreter's exit waits
     for the running ones — seconds on a fine grid.)  Only for the end of the process:
-    computations still using the pool fail or fall back to this process."""
+    computations still using the pool fail or fall back to this process.
+    """
     from multiprocessing.connection import wait
 
     # Abandoned computations that lose their pool finish in this process; this keeps them
@@ -532,12 +560,14 @@ def stop_engine_workers(grace: float = WORKER_GRACE_S) -> int:
 
 
 def _exit_watchdog(status: int, delay: float = EXIT_WATCHDOG_S) -> None:
-    """End the process with ``status`` if the interpreter's exit still runs ``delay`` s from now.
+    """
+    End the process with ``status`` if the interpreter's exit still runs ``delay`` s from now.
 
     The exit joins the worker pool's manager thread, which can block for good when a worker
     was terminated while it was sending a result (a partial message in the pipe); everything
     that matters (ROS, the workers) has been shut down by then.  A daemon thread: when the
-    exit goes well, it simply ends with the process."""
+    exit goes well, it simply ends with the process.
+    """
     def run():
         time.sleep(delay)
         try:
@@ -553,12 +583,14 @@ def _exit_watchdog(status: int, delay: float = EXIT_WATCHDOG_S) -> None:
 
 
 def _exit_now(status: int) -> None:
-    """Run the ``atexit`` handlers, flush, and end the process with ``status`` at once.
+    """
+    Run the ``atexit`` handlers, flush, and end the process with ``status`` at once.
 
     For the end of :func:`main` after an engine worker was terminated mid-chunk: the
     interpreter's own exit would then wait for the worker pool's manager thread, which can
     block for good (a partial message in the pipe), until :func:`_exit_watchdog` ends it
-    half a second later.  ROS and the workers are shut down by then; nothing else waits."""
+    half a second later.  ROS and the workers are shut down by then; nothing else waits.
+    """
     import atexit
 
     try:
@@ -573,9 +605,12 @@ def _exit_now(status: int) -> None:
 
 
 def _leave_graph() -> None:
-    """Destroy the default context now (after ``rclpy.try_shutdown``): its DDS participant
-    leaves the graph at once, so that peers drop the node without waiting for it to time out,
-    and nothing of ROS is left for the interpreter's exit (see :func:`main`)."""
+    """
+    Destroy the default context now (after ``rclpy.try_shutdown``).
+
+    Its DDS participant leaves the graph at once, so that peers drop the node without waiting for
+    it to time out, and nothing of ROS is left for the interpreter's exit (see :func:`main`).
+    """
     try:
         rclpy.get_default_context().destroy()
     except Exception:  # noqa: BLE001 - never initialised, or already gone: nothing to leave

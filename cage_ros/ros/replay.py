@@ -1,4 +1,5 @@
-"""``cage-ros replay BAG``: play a rosbag2 recording's joint states (and object poses) into the graph.
+"""
+``cage-ros replay BAG``: play a rosbag2 recording's joint states (and object poses) into the graph.
 
 The bag is read with the pure-Python ``rosbags`` library (sqlite3 ``.db3`` and MCAP storage,
 metadata versions 1 to 9) and the chosen topics are published with their recorded timing
@@ -97,8 +98,12 @@ def _bag_dir(path) -> Path:
 
 
 def _check_metadata(bag: Path) -> None:
-    """Refuse what would make ``rosbags`` misbehave before it reads anything: an unparsable or
-    alias-laden metadata.yaml, and storage files that are missing or not regular files."""
+    """
+    Refuse what would make ``rosbags`` misbehave before it reads anything.
+
+    An unparsable or alias-laden metadata.yaml, and storage files that are missing or not regular
+    files.
+    """
     from ..model.safe_yaml import load_yaml_text, YamlError
 
     try:
@@ -157,8 +162,12 @@ def _open_reader(path: Path):
 
 
 def parse_remaps(remaps) -> dict[str, str]:
-    """``['/a:=/b', …]`` → ``{'/a': '/b'}`` (the ``ros2 bag play --remaps`` convention; the
-    recorded name may be written without its leading slash)."""
+    """
+    ``['/a:=/b', …]`` → ``{'/a': '/b'}``.
+
+    (the ``ros2 bag play --remaps`` convention; the recorded name may be written without its
+    leading slash).
+    """
     out = {}
     for item in remaps or ():
         src, sep, dst = str(item).partition(':=')
@@ -173,13 +182,16 @@ def parse_remaps(remaps) -> dict[str, str]:
 
 
 def _absolute(name: str) -> str:
-    """A recorded topic name as rosbag2 stores it: absolute, no trailing slash."""
+    """Return a recorded topic name as rosbag2 stores it: absolute, no trailing slash."""
     return '/' + str(name).strip().strip('/')
 
 
 def undecodable_reason(msgtype: str) -> str:
-    """Why messages of ``msgtype`` cannot be decoded here ('' when they can): the Python
-    message package must be importable (``px4_msgs`` is not, in this venv)."""
+    """
+    Why messages of ``msgtype`` cannot be decoded here ('' when they can).
+
+    The Python message package must be importable (``px4_msgs`` is not, in this venv).
+    """
     import importlib
 
     parts = str(msgtype).split('/')
@@ -242,7 +254,8 @@ def _topic_list(items, limit: int = 12) -> str:
 
 def plan_bag(path, remaps: dict[str, str] | None = None,
              joint_states_topic: str | None = None) -> BagPlan:
-    """Choose the bag's topics to play, by their full recorded names.
+    """
+    Choose the bag's topics to play, by their full recorded names.
 
     Played: the JointState topics whose last name is ``joint_states`` — or, when
     ``joint_states_topic`` is given, that one topic alone, published on ``joint_states``
@@ -257,6 +270,7 @@ def plan_bag(path, remaps: dict[str, str] | None = None,
         does not have (or one of the wrong type, or undecodable); no JointState topic is
         selected — then the message names the bag's JointState topics and the options that
         play one (never guessed silently).
+
     """
     bag = _bag_dir(path)
     remaps = {_absolute(k): v for k, v in (remaps or {}).items()}
@@ -330,7 +344,7 @@ def plan_bag(path, remaps: dict[str, str] | None = None,
 
 def inspect_bag(path, remaps: dict[str, str] | None = None,
                 joint_states_topic: str | None = None) -> list[Track]:
-    """The bag's played topics (:func:`plan_bag`'s ``tracks``); raises :class:`BagError`."""
+    """Return the bag's played topics (:func:`plan_bag`'s ``tracks``); raises :class:`BagError`."""
     return list(plan_bag(path, remaps, joint_states_topic).tracks)
 
 
@@ -377,7 +391,8 @@ def play(node, path, rate: float = 1.0, loop: bool = False, remaps: dict[str, st
          on_publish=None, qos_depth: int = 10, joint_states_topic: str | None = None,
          names: JointNameMap | None = None, stats: PlayStats | None = None,
          plan: BagPlan | None = None) -> PlayStats:
-    """Publish the bag's chosen messages from ``node`` with the recorded timing.
+    """
+    Publish the bag's chosen messages from ``node`` with the recorded timing.
 
     Parameters
     ----------
@@ -398,6 +413,7 @@ def play(node, path, rate: float = 1.0, loop: bool = False, remaps: dict[str, st
     Raises
     ------
     BagError : no joint_states topic, a damaged bag or message.
+
     """
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.serialization import deserialize_message
@@ -569,9 +585,13 @@ class VerdictChange:
 
 
 class NodeWatch:
-    """The replay's view of the nodes it plays into: their ``/diagnostics`` counters (the
-    status named ``'<node name>: …'`` with ``joint_states_accepted``…) and their warnings on
-    ``/rosout``.  Needs ``node`` to be spun by an executor."""
+    """
+    The replay's view of the nodes it plays into.
+
+    Their ``/diagnostics`` counters (the status named ``'<node name>: …'`` with
+    ``joint_states_accepted``…) and their warnings on ``/rosout``. Needs ``node`` to be spun by an
+    executor.
+    """
 
     def __init__(self, node):
         from diagnostic_msgs.msg import DiagnosticArray
@@ -591,9 +611,12 @@ class NodeWatch:
         self._verdicts: dict[NodeId, list] = {}
 
     def watch_verdicts(self, target: NodeId, on_change=None) -> bool:
-        """Follow ``target``'s ``~/verdict`` (cage_ros_interfaces/msg/CageVerdict), keeping each
-        change; ``on_change(VerdictChange)`` is called for each (in the executor's thread).
-        False when the interface package is not there or the node is already followed."""
+        """
+        Follow ``target``'s ``~/verdict`` (cage_ros_interfaces/msg/CageVerdict).
+
+        Keeping each change; ``on_change(VerdictChange)`` is called for each (in the executor's
+        thread). False when the interface package is not there or the node is already followed.
+        """
         try:
             from cage_ros_interfaces.msg import CageVerdict
             from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -659,7 +682,11 @@ class NodeWatch:
                 kept.append(text)
 
     def reading(self, name: str, after: float = -math.inf):
-        """The newest ``(time, values)`` of node ``name`` received after ``after``, or None."""
+        """
+        Return the newest ``(time, values)`` of node ``name`` received after ``after``.
+
+        Or None.
+        """
         with self._lock:
             got = [r for r in self._readings.get(name, ()) if r[0] > after]
             return got[-1] if got else None
@@ -694,8 +721,11 @@ _UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 
 
 def subscribers(node, topic: str) -> list[NodeId]:
-    """The other nodes subscribed to ``topic`` (resolved as ``node`` would publish it), those
-    whose names are known yet (a subscription is often discovered before its node's name)."""
+    """
+    Return the other nodes subscribed to ``topic`` (resolved as ``node`` would publish it).
+
+    Those whose names are known yet (a subscription is often discovered before its node's name).
+    """
     resolved = node.resolve_topic_name(topic)
     me = NodeId(node.get_namespace(), node.get_name())
     out = []
@@ -714,8 +744,11 @@ def _int(text) -> int | None:
 
 
 def intake_delta(before: dict | None, after: dict) -> dict[str, int]:
-    """Changes of the intake counters between two /diagnostics readings (``before`` None:
-    the counters of ``after`` as they are)."""
+    """
+    Changes of the intake counters between two /diagnostics readings.
+
+    (``before`` None: the counters of ``after`` as they are).
+    """
     out = {}
     for key, value in after.items():
         if not key.startswith(_COUNTER_PREFIXES) and key != 'stamp_resets':
@@ -941,7 +974,7 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False,
 
 
 def format_report(report: ReplayReport) -> list[str]:
-    """The end-of-replay report as lines (what ``cage-ros replay`` prints on stderr)."""
+    """Return the end-of-replay report as lines (what ``cage-ros replay`` prints on stderr)."""
     stats, plan = report.stats, report.plan
     lines = []
     state = (
@@ -1063,7 +1096,7 @@ def ensure_local_dds() -> None:
 
 
 def names_from_args(args) -> JointNameMap:
-    """The joint-name mapping of ``--rename``, ``--rename-file`` and ``--joint-prefix``."""
+    """Return the joint-name mapping of ``--rename``, ``--rename-file`` and ``--joint-prefix``."""
     strip, add = parse_prefix(args.joint_prefix) if args.joint_prefix else ('', '')
     return build_map(args.rename, args.rename_file, strip, add)
 
@@ -1173,8 +1206,11 @@ def cmd_replay(args) -> int:
 
 
 def spin_executor(executor, context) -> None:
-    """Spin ``executor`` until ``context`` shuts down (a thread's target): spin_once in a
-    loop, so that a transient error at shutdown does not end it early."""
+    """
+    Spin ``executor`` until ``context`` shuts down (a thread's target).
+
+    Spin_once in a loop, so that a transient error at shutdown does not end it early.
+    """
     from rclpy.executors import ExternalShutdownException
 
     while context.ok():

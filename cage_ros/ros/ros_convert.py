@@ -1,4 +1,5 @@
-"""Messages ↔ engine types: the edge between ROS and the (ROS-free) caging engine.
+"""
+Messages ↔ engine types: the edge between ROS and the (ROS-free) caging engine.
 
 Everything here is a plain function over message objects and numpy arrays; nothing
 imports rclpy, so it is tested without a ROS graph.  The node (:mod:`cage_ros.ros.node`)
@@ -83,7 +84,8 @@ def object_from_msg(primitive) -> ObjectShape:
 
 
 def mesh_from_msg(mesh, what: str = 'object_mesh') -> tuple[ObjectShape, MeshReport, tuple]:
-    """``shape_msgs/Mesh`` → ``(ObjectShape, MeshReport, key)``, with the checks of a mesh file.
+    """
+    ``shape_msgs/Mesh`` → ``(ObjectShape, MeshReport, key)``, with the checks of a mesh file.
 
     The vertices (m) are in the object's own frame: its origin is the reference point that
     an object pose places (as a ``moveit_msgs/CollisionObject`` mesh is placed by its pose;
@@ -131,8 +133,12 @@ def mesh_to_msg(vertices, faces):
 
 
 def mesh_notes(report: MeshReport, what: str = 'object_mesh') -> str:
-    """The reply's remark on an accepted mesh: what the engine does with an open mesh and
-    with degenerate triangles; '' for a clean closed mesh."""
+    """
+    Return the reply's remark on an accepted mesh.
+
+    What the engine does with an open mesh and with degenerate triangles; '' for a clean closed
+    mesh.
+    """
     return '; '.join(f'{what}: {note}' for note in report.notes())
 
 
@@ -146,9 +152,12 @@ def transform_to_arrays(transform) -> tuple[np.ndarray, np.ndarray]:
 
 
 def apply_transform(translation, rotation, position, orientation) -> tuple[np.ndarray, np.ndarray]:
-    """A pose in frame S expressed in frame T, given the transform T←S (tf2's
-    ``lookup_transform(T, S, …)``: ``translation`` (3,) m and unit ``rotation`` (x, y, z, w)):
-    ``p_T = R·p_S + t``, ``q_T = r·q_S`` (renormalised)."""
+    """
+    Return a pose in frame S expressed in frame T..
+
+    Given the transform T←S (tf2's ``lookup_transform(T, S, …)``: ``translation`` (3,) m and unit
+    ``rotation`` (x, y, z, w)): ``p_T = R·p_S + t``, ``q_T = r·q_S`` (renormalised).
+    """
     r = np.asarray(rotation, float)
     norm = float(np.linalg.norm(r))
     if not (np.all(np.isfinite(r)) and abs(norm - 1.0) <= 1e-3):
@@ -166,7 +175,7 @@ def apply_transform(translation, rotation, position, orientation) -> tuple[np.nd
 
 
 def verdict_to_msg(result: CageResult, frame_id: str, stamp: Time) -> CageVerdict:
-    """A :class:`CageResult` as ``cage_ros_interfaces/CageVerdict``."""
+    """Return a :class:`CageResult` as ``cage_ros_interfaces/CageVerdict``."""
     msg = CageVerdict()
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp
@@ -183,7 +192,7 @@ def verdict_to_msg(result: CageResult, frame_id: str, stamp: Time) -> CageVerdic
 
 
 def unknown_verdict(detail: str, frame_id: str, stamp: Time | None = None) -> CageVerdict:
-    """An ``UNKNOWN`` verdict that says why there is no answer."""
+    """Return an ``UNKNOWN`` verdict that says why there is no answer."""
     msg = CageVerdict()
     msg.header.frame_id = frame_id
     if stamp is not None:
@@ -194,7 +203,7 @@ def unknown_verdict(detail: str, frame_id: str, stamp: Time | None = None) -> Ca
 
 
 def escape_path_msg(path, frame_id: str, stamp: Time) -> PoseArray:
-    """A list of ``(position (3,), quaternion (4,))`` as ``geometry_msgs/PoseArray``."""
+    """Return a list of ``(position (3,), quaternion (4,))`` as ``geometry_msgs/PoseArray``."""
     out = PoseArray()
     out.header.frame_id = frame_id
     out.header.stamp = stamp
@@ -236,7 +245,8 @@ def _points(xyz: np.ndarray) -> list[Point]:
 
 
 def convex_triangles(vertices: np.ndarray) -> np.ndarray:
-    """Triangles (T, 3, 3) of the convex hull of ``vertices`` (V, 3); flat hulls are fanned.
+    """
+    Triangles (T, 3, 3) of the convex hull of ``vertices`` (V, 3); flat hulls are fanned.
 
     Points and segments give no triangles.
     """
@@ -274,7 +284,8 @@ def _marker(ns: str, mid: int, mtype: int, frame_id: str, stamp: Time, rgba) -> 
 def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
                   result: CageResult | None, frame_id: str, stamp: Time,
                   max_voxels: int = DEFAULT_MAX_MARKER_VOXELS) -> MarkerArray:
-    """RViz markers of one answer, all in ``frame_id`` (the hand's base frame).
+    """
+    RViz markers of one answer, all in ``frame_id`` (the hand's base frame).
 
     The array starts with a ``DELETEALL`` so that markers of an earlier answer (an escape
     path, a caged region) disappear.  Namespaces: ``hand`` (segments as a LINE_LIST,
@@ -338,8 +349,11 @@ PATH_OUTLINES = 5
 
 
 def object_edges(obj: ObjectShape) -> np.ndarray:
-    """Line-segment end points (2K, 3) of the object's outline in its own frame: the edges of
-    its polytope parts (three great circles for a sphere)."""
+    """
+    Line-segment end points (2K, 3) of the object's outline in its own frame.
+
+    The edges of its polytope parts (three great circles for a sphere).
+    """
     from scipy.spatial import ConvexHull
 
     if obj.is_sphere:
@@ -367,7 +381,7 @@ def object_edges(obj: ObjectShape) -> np.ndarray:
 
 
 def escape_path_outlines(obj: ObjectShape, path, count: int = PATH_OUTLINES) -> np.ndarray:
-    """The object's outline (LINE_LIST points) at ``count`` poses spread along ``path``."""
+    """Return the object's outline (LINE_LIST points) at ``count`` poses spread along ``path``."""
     edges = object_edges(obj)
     if not len(edges) or len(path) < 2:
         return np.zeros((0, 3))
@@ -382,7 +396,11 @@ def escape_path_outlines(obj: ObjectShape, path, count: int = PATH_OUTLINES) -> 
 
 def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | None,
                   frame_id: str, stamp: Time) -> Marker:
-    """The object at its pose, coloured by the verdict (green caged, red escapes, yellow otherwise)."""
+    """
+    Return the object at its pose, coloured by the verdict.
+
+    (green caged, red escapes, yellow otherwise).
+    """
     rgba = _UNDECIDED if result is None else _VERDICT_COLOURS.get(result.verdict, _UNDECIDED)
     pose = arrays_to_pose(position, quaternion)
     primitive = {'box': Marker.CUBE, 'sphere': Marker.SPHERE, 'cylinder': Marker.CYLINDER}

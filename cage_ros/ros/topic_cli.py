@@ -1,4 +1,5 @@
-"""``cage-ros pose NAME`` and ``cage-ros verdict``: the two topics a new user needs first.
+"""
+``cage-ros pose NAME`` and ``cage-ros verdict``: the two topics a new user needs first.
 
 * ``cage-ros pose paper-closed`` publishes a ready ``sensor_msgs/JointState`` of the paper
   hand (all 32 joints) on ``joint_states`` — what ``joint_state_publisher`` or a robot
@@ -34,7 +35,7 @@ class TopicError(CageError):
 
 
 def posture(name: str) -> dict[str, float]:
-    """The joint positions (rad) of a named posture (:data:`POSTURES`), in URDF order."""
+    """Return the joint positions (rad) of a named posture (:data:`POSTURES`), in URDF order."""
     from ..model.hand import Hand
 
     if name not in POSTURES:
@@ -45,7 +46,7 @@ def posture(name: str) -> dict[str, float]:
 
 
 def joint_state_yaml(positions: dict[str, float]) -> str:
-    """The JointState as one line of YAML flow syntax (``ros2 topic pub``'s argument)."""
+    """Return the JointState as one line of YAML flow syntax (``ros2 topic pub``'s argument)."""
     names = ', '.join(positions)
     values = ', '.join(repr(float(v)) for v in positions.values())
     return f'{{name: [{names}], position: [{values}]}}'
@@ -139,7 +140,7 @@ def wait_verdicts(topic: str = DEFAULT_VERDICT, count: int = 1, timeout: float =
 
 
 def verdict_yaml(msg) -> str:
-    """A CageVerdict as YAML, with the verdict's name beside its number."""
+    """Return a CageVerdict as YAML, with the verdict's name beside its number."""
     from .call_cli import message_to_yaml
     from .ros_convert import verdict_name
 
@@ -152,7 +153,11 @@ def verdict_yaml(msg) -> str:
 
 
 def add_parsers(subparsers) -> None:
-    """Register ``cage-ros pose`` and ``cage-ros verdict`` (from :func:`cage_ros.tools.cli.build_parser`)."""
+    """
+    Register ``cage-ros pose`` and ``cage-ros verdict``.
+
+    (from :func:`cage_ros.tools.cli.build_parser`).
+    """
     p = subparsers.add_parser(
         'pose', help='publish a posture of the paper hand on joint_states',
         description='Publish a ready sensor_msgs/JointState of the paper hand (all 32 joints) on '

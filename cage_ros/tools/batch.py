@@ -1,4 +1,5 @@
-"""``cage-ros batch``: screen a table of queries against one base scene.
+"""
+``cage-ros batch``: screen a table of queries against one base scene.
 
 Input: a base scene (the scene YAML of ``cage-ros check``) and a query table:
 
@@ -79,9 +80,12 @@ COLUMNS = ('id', 'row', 'verdict', 'certified', 'free_components', 'caged_volume
 
 @dataclass(frozen=True)
 class BatchJob:
-    """What every worker needs besides its rows: the base scene mapping (paths absolute),
-    the folder the rows' relative paths are relative to, and the per-row budgets and
-    overrides."""
+    """
+    What every worker needs besides its rows.
+
+    The base scene mapping (paths absolute), the folder the rows' relative paths are relative to,
+    and the per-row budgets and overrides.
+    """
 
     base: dict
     base_dir: str | None
@@ -93,8 +97,11 @@ class BatchJob:
 
 @dataclass(frozen=True)
 class BatchRow:
-    """One input row: its id, its 0-based number, and the scene keys it sets (or the error
-    that made it unreadable)."""
+    """
+    One input row.
+
+    Its id, its 0-based number, and the scene keys it sets (or the error that made it unreadable).
+    """
 
     id: str
     row: int
@@ -161,8 +168,12 @@ def _cached_hand(spec, base_dir: Path | None, **options):
 
 
 def scene_of(job: BatchJob, row: BatchRow) -> dict:
-    """The scene mapping of a row: the base scene's keys, replaced by the row's, then the
-    job's ``mode`` / ``orientations`` overrides."""
+    """
+    Return the scene mapping of a row.
+
+    The base scene's keys, replaced by the row's, then the job's ``mode`` / ``orientations``
+    overrides.
+    """
     data = {**job.base, **row.scene}
     if job.mode is not None:
         data['mode'] = job.mode
@@ -174,7 +185,8 @@ def scene_of(job: BatchJob, row: BatchRow) -> dict:
 
 
 def check_rows(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
-    """Check a chunk of rows (in a worker process, a cluster worker or the driver).
+    """
+    Check a chunk of rows (in a worker process, a cluster worker or the driver).
 
     Each row is parsed as a scene (:func:`cage_ros.model.scene.parse_scene`, with the hand built
     once per process) and answered by :func:`cage_ros.api.answer`.  A row that cannot be
@@ -207,8 +219,11 @@ def check_rows(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
 
 
 def check_rows_in_worker(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
-    """:func:`check_rows` in a worker process of the pool or of a cluster: the engine runs
-    in that one process (:func:`cage_ros.api.worker_setup`)."""
+    """
+    :func:`check_rows` in a worker process of the pool or of a cluster.
+
+    The engine runs in that one process (:func:`cage_ros.api.worker_setup`).
+    """
     worker_setup()
     return check_rows(job, rows)
 
@@ -264,7 +279,7 @@ def _parquet_batches(path: Path):
 
 
 def _number(value, column: str) -> float | None:
-    """A cell as a float (None for an empty cell); raises ValueError naming the column."""
+    """Return a cell as a float (None for an empty cell); raises ValueError naming the column."""
     if value is None:
         return None
     if isinstance(value, bool):
@@ -281,7 +296,7 @@ def _number(value, column: str) -> float | None:
 
 
 def table_columns(path: Path, fmt: str) -> list[str]:
-    """The column names of a CSV / Parquet query table (its header / schema)."""
+    """Return the column names of a CSV / Parquet query table (its header / schema)."""
     import csv
 
     if fmt == 'parquet':
@@ -319,8 +334,11 @@ def check_columns(path: Path, names: list[str], joint_names: Iterable[str]) -> N
 
 def _table_rows(path: Path, fmt: str, base: dict,
                 joint_names: Iterable[str]) -> Iterator[BatchRow]:
-    """The rows of a CSV / Parquet query table as :class:`BatchRow` (streamed; the columns
-    were checked by :func:`check_columns`)."""
+    """
+    Yield the rows of a CSV / Parquet query table as :class:`BatchRow`.
+
+    (streamed; the columns were checked by :func:`check_columns`).
+    """
     import pyarrow as pa
 
     batches = _csv_batches(path) if fmt == 'csv' else _parquet_batches(path)
@@ -394,9 +412,12 @@ def _jsonl_rows(path: Path) -> Iterator[BatchRow]:
 
 
 def _absolute_paths(data: dict, base_dir: Path) -> dict:
-    """The scene mapping with its ``hand`` URDF, mesh ``file``, ``joint_names.renames_file``
-    and ``packages`` folders made absolute (the rows' relative paths are relative to another
-    folder)."""
+    """
+    Return the scene mapping with its ``hand`` URDF, mesh ``file``.
+
+    ``joint_names.renames_file`` and ``packages`` folders made absolute (the rows' relative paths
+    are relative to another folder).
+    """
     data = dict(data)
     hand = data.get('hand')
     if isinstance(hand, str) and hand != 'paper' and not Path(hand).is_absolute():
@@ -427,7 +448,7 @@ def output_format(path: Path, fmt: str | None) -> str:
 
 
 def read_table(path: str | Path):
-    """An output table (Parquet or CSV) as a ``pyarrow.Table`` with :func:`_schema`'s types."""
+    """Return an output table (Parquet or CSV) as a ``pyarrow.Table`` with :func:`_schema`'s types."""
     import pyarrow.csv as pacsv
     import pyarrow.parquet as pq
 
@@ -441,9 +462,12 @@ def read_table(path: str | Path):
 
 
 class ResultWriter:
-    """Writes :class:`BatchRecord` rows to ``OUT.partial``; :meth:`close` finishes the file
-    and renames it to ``OUT``.  With ``resume``, an existing ``OUT``'s rows are copied first
-    (row group by row group) and their ids are :attr:`done`."""
+    """
+    Writes :class:`BatchRecord` rows to ``OUT.partial``.
+
+    :meth:`close` finishes the file and renames it to ``OUT``. With ``resume``, an existing
+    ``OUT``'s rows are copied first (row group by row group) and their ids are :attr:`done`.
+    """
 
     def __init__(self, path: Path, fmt: str, resume: bool, rows_per_group: int = ROWS_PER_GROUP):
         self.path = Path(path)
@@ -537,8 +561,11 @@ class ResultWriter:
 # ----------------------------------------------------------------- progress
 
 class Progress:
-    """``checked N/T rows  R rows/s  ETA …`` on stderr: redrawn in place on a terminal,
-    else a line every ``interval`` seconds."""
+    """
+    ``checked N/T rows  R rows/s  ETA …`` on stderr.
+
+    Redrawn in place on a terminal, else a line every ``interval`` seconds.
+    """
 
     def __init__(self, total: int | None, enabled: bool, stream=None, interval: float = 5.0):
         self.total = total
@@ -584,8 +611,12 @@ class Progress:
 # ----------------------------------------------------------------- runners
 
 class LocalRunner:
-    """Chunks of rows on this machine: in this process (``workers == 1``) or on the engine's
-    worker pool (:func:`cage_ros.api.map_in_pool`)."""
+    """
+    Chunks of rows on this machine.
+
+    In this process (``workers == 1``) or on the engine's worker pool
+    (:func:`cage_ros.api.map_in_pool`).
+    """
 
     def __init__(self, workers: int | None = None):
         from ..engine import parallel
@@ -612,10 +643,13 @@ class LocalRunner:
 
 
 class DaskRunner:
-    """Chunks of rows on a Dask cluster (``tcp://scheduler:8786``): each chunk is one task,
-    run by :func:`check_rows` on a worker (which builds the hand once and keeps it); the
-    scheduler re-runs the tasks of a worker that dies.  Results come back in input order,
-    at most ``window`` chunks in flight."""
+    """
+    Chunks of rows on a Dask cluster (``tcp://scheduler:8786``).
+
+    Each chunk is one task, run by :func:`check_rows` on a worker (which builds the hand once and
+    keeps it); the scheduler re-runs the tasks of a worker that dies. Results come back in input
+    order, at most ``window`` chunks in flight.
+    """
 
     def __init__(self, address: str, timeout: float = 30.0):
         try:
@@ -673,8 +707,12 @@ class DaskRunner:
 
 @dataclass
 class BatchSummary:
-    """What a run did: rows checked now, rows kept from an earlier run, verdict counts,
-    seconds, and whether it was interrupted."""
+    """
+    What a run did.
+
+    Rows checked now, rows kept from an earlier run, verdict counts, seconds, and whether it was
+    interrupted.
+    """
 
     output: Path
     checked: int
@@ -697,7 +735,7 @@ class BatchSummary:
 
 def load_job(queries: Path, scene: Path | None, time_budget: float, mode: str | None,
              orientations: int | None, memory_budget: int = DEFAULT_MEMORY_BUDGET):
-    """The :class:`BatchJob` and the input rows of a batch (validated before any check)."""
+    """Return the :class:`BatchJob` and the input rows of a batch (validated before any check)."""
     from ..model.scene import load_scene, SceneError
 
     fmt = table_format(queries)
@@ -740,7 +778,8 @@ def run_batch(queries: str | Path, output: str | Path, *, scene: str | Path | No
               time_budget: float = DEFAULT_BATCH_TIME_BUDGET, mode: str | None = None,
               orientations: int | None = None, progress: bool | None = None,
               on_chunk: Callable[[int], None] | None = None) -> BatchSummary:
-    """Run a batch (see the module docstring); returns its :class:`BatchSummary`.
+    """
+    Run a batch (see the module docstring); returns its :class:`BatchSummary`.
 
     ``on_chunk(rows_done)`` is called after each chunk is written (tests use it).  Raises
     :class:`BatchError` / ``SceneError`` before anything is checked for bad input; on

@@ -1,4 +1,5 @@
-"""The ``cage-ros`` command line.
+"""
+The ``cage-ros`` command line.
 
 Subcommands:
 
@@ -27,7 +28,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / 'data' / 'examples'
 
 
 def format_result(result, scene=None) -> str:
-    """A short human summary of a :class:`cage_ros.engine.result.CageResult`."""
+    """Return a short human summary of a :class:`cage_ros.engine.result.CageResult`."""
     cert = 'certified' if result.certified else 'not certified'
     lines = [f'verdict: {result.verdict.name} ({cert}, {result.mode} mode)']
     if scene is not None:
@@ -134,14 +135,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def one_line(text, limit: int = 1000) -> str:
-    """An error message on one line (library messages may span several), at most ``limit``
-    characters."""
+    """
+    Return an error message on one line (library messages may span several).
+
+    At most ``limit`` characters.
+    """
     line = ' '.join(str(text).split())
     return line if len(line) <= limit else line[:limit - 3] + '...'
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run ``cage-ros``; returns the exit status.
+    """
+    Run ``cage-ros``; returns the exit status.
 
     Every failure is one line on stderr, never a traceback: 2 for bad input (a scene, URDF,
     mesh, bag or query that is refused, with the reason), 1 for an internal error (set

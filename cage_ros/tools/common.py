@@ -1,5 +1,7 @@
-"""What the ``cage-ros`` commands share (:mod:`cage_ros.tools.cli`, :mod:`cage_ros.tools.render`):
-a progress bar and "load a scene file and answer it".  Imports nothing heavy at module level.
+"""
+What the ``cage-ros`` commands share (:mod:`cage_ros.tools.cli`, :mod:`cage_ros.tools.render`).
+
+A progress bar and "load a scene file and answer it". Imports nothing heavy at module level.
 """
 
 from __future__ import annotations
@@ -33,8 +35,12 @@ class Progress:
 
 def run_scene(path: str | Path, mode: str | None = None, orientations: int | None = None,
               progress=None, description=None):
-    """Load a scene file and answer it; returns ``(scene, result)``.  ``description``: the
-    ``--package`` / ``--xacro-arg`` options (:class:`cage_ros.model.description.DescriptionOptions`)."""
+    """
+    Load a scene file and answer it; returns ``(scene, result)``.
+
+    ``description``: the ``--package`` / ``--xacro-arg`` options
+    (:class:`cage_ros.model.description.DescriptionOptions`).
+    """
     from dataclasses import replace
 
     from ..engine.query import check_cage

@@ -1,4 +1,5 @@
-"""Pictures of a caging query: ``cage-ros render SCENE.yaml -o OUT.png`` (issue 8).
+"""
+Pictures of a caging query: ``cage-ros render SCENE.yaml -o OUT.png`` (issue 8).
 
 Two pictures, both headless (matplotlib's Agg backend, selected inside the functions so that
 importing this module or :mod:`cage_ros.tools.cli` never touches a display):
@@ -84,7 +85,7 @@ def _hull_edges(vertices: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def object_edges(obj, position, quaternion) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The object's wireframe (pairs of points, metres, hand base frame) at a pose."""
+    """Return the object's wireframe (pairs of points, metres, hand base frame) at a pose."""
     from ..engine.rotations import quat_to_matrix
 
     r = quat_to_matrix(np.asarray(quaternion, dtype=float))
@@ -165,7 +166,11 @@ def _draw_spheres(ax, spheres, dims) -> None:
 
 def render_scene(scene, result, out: str | Path, *, dpi: int = 110,
                  max_points: int = 20000) -> Path:
-    """Write the overview PNG of ``(scene, result)`` (from :func:`cage_ros.tools.common.run_scene`)."""
+    """
+    Write the overview PNG of ``(scene, result)``.
+
+    (from :func:`cage_ros.tools.common.run_scene`).
+    """
     import matplotlib
 
     matplotlib.use('Agg')
@@ -283,7 +288,8 @@ def parse_slice(spec: str) -> float:
 
 
 def slice_labels(scene, z: float):
-    """``(grid, blocked2d, labels2d, k, start_label, start_escapes)`` at height z.
+    """
+    ``(grid, blocked2d, labels2d, k, start_label, start_escapes)`` at height z..
 
     The start orientation's C-space slice is rasterised on the scene's position grid;
     ``labels2d`` holds 6-connected labels of its 3-D free space (0 = blocked), cut at the

@@ -1,6 +1,8 @@
-"""Certified verdicts on the paper's hand: the paper's cases within the default budget, a
-sweep of cube sizes, spheres on both sides of the analytic passing size, and random
-postures against a much finer nominal computation.
+"""
+Certified verdicts on the paper's hand.
+
+The paper's cases within the default budget, a sweep of cube sizes, spheres on both sides of the
+analytic passing size, and random postures against a much finer nominal computation.
 
 Every escape path the engine returns is re-checked by the independent dense checker of
 escape_oracle.py (its own hand model built from docs/MISSION.md, Liang–Barsky and
@@ -168,15 +170,19 @@ def _nominal(hand, obj, position, grid):
        st.lists(st.floats(0.008, 0.022), min_size=3, max_size=3),
        st.floats(0.012, 0.020), st.sampled_from([72, 576]))
 def test_random_postures_certified_verdicts_hold_up(angles, jitter, kind, dims, z, n_orient):
-    """Random postures and objects: a certified ESCAPES path passes the independent dense
-    checker (the truth for an escape); a certified CAGED is not contradicted by a finer
-    nominal check (no escape found at 1 mm / 576 orientations).
+    """
+    Random postures and objects.
+
+    A certified ESCAPES path passes the independent dense checker (the truth for an escape); a
+    certified CAGED is not contradicted by a finer nominal check (no escape found at 1 mm / 576
+    orientations).
 
     A certified ESCAPES is *not* required to agree with the nominal verdict: nominal mode is
     the paper's cell-centre test, not a proof, and a checked escape through a passage
     narrower than its cells (a voxel, a 28° orientation cell at 576) may be closed there.
     Such a pair (certified ESCAPES with a path the oracle accepts, fine nominal CAGED) was
-    seen on a loaded machine, where the time-limited proof steps take other routes."""
+    seen on a loaded machine, where the time-limited proof steps take other routes.
+    """
     hand = Hand.paper()
     per_finger = np.asarray(angles)[None, :] + np.asarray(jitter).reshape(8, 4)
     joints = {
@@ -205,8 +211,11 @@ def test_random_postures_certified_verdicts_hold_up(angles, jitter, kind, dims, 
 # ------------------------------------------------------------------ the CAGED tests' cells
 
 def test_ball_test_blocks_only_fully_covered_voxels(paper):
-    """Every point of a voxel the ball test blocks is within the radius of the hand
-    (checked with the oracle's own distances at the corners, the centre and random points)."""
+    """
+    Every point of a voxel the ball test blocks is within the radius of the hand.
+
+    (checked with the oracle's own distances at the corners, the centre and random points).
+    """
     from cage_ros.engine.certify import ball_blocked, ball_grid
     from escape_oracle import _dist_to_segments, point_polytope_distance
 

@@ -1,4 +1,5 @@
-"""The C-obstacle: convex pieces, the Minkowski half-space test and the rasteriser.
+"""
+The C-obstacle: convex pieces, the Minkowski half-space test and the rasteriser.
 
 Every membership the engine computes is compared with a collision test written
 independently (test/independent.py: a linear programme on convex hulls, Liang–Barsky

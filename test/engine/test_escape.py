@@ -1,4 +1,5 @@
-"""The escape-path checker (cage_ros.engine.escape.verify_path) and planner primitives.
+"""
+The escape-path checker (cage_ros.engine.escape.verify_path) and planner primitives.
 
 The checker is what an ESCAPES certificate rests on, so it is tested against hand-made
 motions whose answer is known, and against the independent dense checker of
@@ -54,7 +55,7 @@ def one_segment(a, b, under=0.0):
 
 
 def oracle_ok(scene, path, start=None, require_exit=True):
-    """The oracle at decreasing sample spacing (a near-contact path needs a fine one)."""
+    """Return the oracle at decreasing sample spacing (a near-contact path needs a fine one)."""
     why = ''
     for spacing in (2e-5, 2e-6, 2e-7):
         ok, why = check_path(scene, path, start=start, spacing=spacing, require_exit=require_exit)

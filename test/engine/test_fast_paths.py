@@ -1,4 +1,5 @@
-"""The engine's fast paths give the same answers as the slow ones they replace.
+"""
+The engine's fast paths give the same answers as the slow ones they replace.
 
 * :class:`cage_ros.engine.geometry.PairTable` (all (piece, part) half-spaces of one rotation,
   stacked and computed group-wise) against :func:`cage_ros.engine.escape.pair_halfspaces` pair
@@ -212,8 +213,11 @@ def test_straight_exits_pass_the_independent_oracle(angles):
 
 @pytest.mark.parametrize('n', [576, 4608])
 def test_certified_escape_of_the_15mm_cube_evaluates_part_of_the_grid(paper, n, monkeypatch):
-    """The lazy chain search (the sampling-based search, which usually finds this escape
-    first, is given no time here)."""
+    """
+    The lazy chain search.
+
+    (the sampling-based search, which usually finds this escape first, is given no time here).
+    """
     from cage_ros.engine import certify
 
     monkeypatch.setattr(certify, 'SAMPLING_PROBE_SHARE', 0.0)

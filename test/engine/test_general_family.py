@@ -52,7 +52,7 @@ def family():
 
 
 def oracle_scene(scene):
-    """The independent oracle's scene: its own paper hand at this scene's joint angles."""
+    """Return the independent oracle's scene: its own paper hand at this scene's joint angles."""
     angles = np.degrees(gf.finger_angles(scene.joints))
     return paper_hand_scene(angles_deg=angles, half=np.asarray(scene.shape[1], float) / 2)
 
@@ -142,8 +142,12 @@ def test_mesh_decomposition_is_the_mesh_solid():
 # ------------------------------------------------------------------------ the peer's check
 
 def test_peer_collision_check_agrees_with_the_exact_test(family):
-    """Poses around each start (shifted by a few mm, turned up to 0.6 rad), and poses
-    within 1e-6 m of contact on both sides (bisection between a free and a colliding one)."""
+    """
+    Poses around each start (shifted by a few mm, turned up to 0.6 rad).
+
+    And poses within 1e-6 m of contact on both sides (bisection between a free and a colliding
+    one).
+    """
     ompl_peer = pytest.importorskip('ompl_peer')
     from cage_ros.engine.escape import exp_rotation
     from cage_ros.engine.rotations import quat_multiply

@@ -1,4 +1,5 @@
-"""Tests of cage_ros.engine.orientations: Hopf grids, neighbour graphs, covering radii, symmetry.
+"""
+Tests of cage_ros.engine.orientations: Hopf grids, neighbour graphs, covering radii, symmetry.
 
 Fast (≈ 20 s on 2 cores).  The full recomputation of the 36864-sample hulls (≈ 20 s more)
 runs only with CAGE_ROS_SLOW_TESTS=1; the default run checks the shipped 36864 data.
@@ -41,9 +42,12 @@ def _sampled_covering(quats: np.ndarray, m: int = 20000, seed: int = 0) -> float
 
 def _climbed_covering(quats: np.ndarray, m: int = 20000, top: int = 200, iters: int = 150,
                       seed: int = 0) -> float:
-    """A lower estimate of the covering radius that does not use the hull: from the ``top``
-    worst of m random orientations, a (1+1) evolution strategy climbs the distance to the
-    nearest sample up to a local maximum (a Voronoi vertex)."""
+    """
+    Return a lower estimate of the covering radius that does not use the hull.
+
+    From the ``top`` worst of m random orientations, a (1+1) evolution strategy climbs the distance
+    to the nearest sample up to a local maximum (a Voronoi vertex).
+    """
     rng = np.random.default_rng(seed)
     tree = cKDTree(np.concatenate([quats, -quats]))
     x = o.random_quaternions(m, seed)
@@ -218,8 +222,12 @@ def test_neighbour_graph(n):
 
 
 def test_graph_is_the_voronoi_touching_graph():
-    """Edges = pairs of samples that share a Voronoi vertex: for every edge there is a
-    facet centre equidistant (to 1e-9) from both, and all sites there are linked."""
+    """
+    Edges = pairs of samples that share a Voronoi vertex.
+
+    For every edge there is a facet centre equidistant (to 1e-9) from both, and all sites there are
+    linked.
+    """
     g = o.grid(576)
     n = g.n
     from scipy.spatial import ConvexHull
@@ -259,8 +267,11 @@ def test_grid_cached_and_matrices():
 
 
 def test_random_sample_is_much_worse():
-    """A random sample of 576 orientations covers SO(3) much worse than the Hopf grid
-    (SOUNDNESS.md: ≈ 41° against 27.9°)."""
+    """
+    A random sample of 576 orientations covers SO(3) much worse than the Hopf grid.
+
+    (SOUNDNESS.md: ≈ 41° against 27.9°).
+    """
     hopf = o.grid(576).covering_radius
     for seed in range(3):
         q = o.random_quaternions(576, seed)

@@ -1,9 +1,11 @@
-"""Point-to-hand distances for sphere objects (cage_ros.engine.geometry.PieceSet, issue 14): the
-compiled kernel and its numpy fallback against the per-piece reference code they replace
-(geometry.point_piece_distance piece by piece), on random pieces of every kind and random
-points.  The clearance of a sphere, its collision test, its C-obstacle raster, the
-planner's clearance field and the inscribed-ball raster are each compared with the
-reference loop they used to be."""
+"""
+Point-to-hand distances for sphere objects (cage_ros.engine.geometry.PieceSet, issue 14).
+
+The compiled kernel and its numpy fallback against the per-piece reference code they replace
+(geometry.point_piece_distance piece by piece), on random pieces of every kind and random points.
+The clearance of a sphere, its collision test, its C-obstacle raster, the planner's clearance field
+and the inscribed-ball raster are each compared with the reference loop they used to be.
+"""
 
 from cage_ros.engine import clearance, geometry, objects
 from cage_ros.engine.ball_distance import within_distance
@@ -148,8 +150,12 @@ def test_ball_raster_matches_the_corner_test_it_replaced(backend):
 
 @pytest.mark.parametrize('seed', range(2))
 def test_polytope_collision_test_matches_the_pair_loop(seed):
-    """point_in_collision for polytope objects: the exact pair test only for the pieces whose
-    C-obstacle's bounding box holds x; compared with the loop over every pair it replaced."""
+    """
+    point_in_collision for polytope objects.
+
+    The exact pair test only for the pieces whose C-obstacle's bounding box holds x; compared with
+    the loop over every pair it replaced.
+    """
     rng = np.random.default_rng(seed)
     hand = HandGeometry(tuple(random_pieces(rng, 5)))
     box = objects.from_name('box', [0.02, 0.01, 0.015])
@@ -176,8 +182,12 @@ def test_piece_set_is_cached_by_hand():
 
 @pytest.mark.parametrize('kind, dims', [('box', [0.02, 0.01, 0.015]), ('cylinder', [0.01, 0.02])])
 def test_polytope_raster_compiled_matches_the_numpy_one(kind, dims, monkeypatch):
-    """cobstacle.rasterize of a polytope object: the compiled column intervals
-    (_kernels.polytope_intervals) and the numpy code per pair give the same voxels."""
+    """
+    cobstacle.rasterize of a polytope object.
+
+    The compiled column intervals (_kernels.polytope_intervals) and the numpy code per pair give
+    the same voxels.
+    """
     rng = np.random.default_rng(7)
     hand = HandGeometry(tuple(random_pieces(rng, 8)), np.array([[0, 0, 0.05, 0.01]]))
     grid = VoxelGrid.cube([0, 0, 0], 0.15, 0.003)

@@ -1,5 +1,8 @@
-"""The caging check in the paper's nominal mode: the paper's cases, analytic cases,
-invariances and refusals.  (Certified mode: test_certify.py.)"""
+"""
+The caging check in the paper's nominal mode.
+
+The paper's cases, analytic cases, invariances and refusals. (Certified mode: test_certify.py.)
+"""
 
 import math
 
@@ -205,8 +208,11 @@ def test_parallel_evaluation_equals_serial(paper):
 
 
 def test_pose_only_change_reuses_the_evaluation(paper):
-    """A second query that differs only in the start pose is answered from the cached
-    C-obstacle, with the same verdict as a fresh computation."""
+    """
+    A second query that differs only in the start pose is answered from the cached C-obstacle.
+
+    With the same verdict as a fresh computation.
+    """
     from cage_ros.engine.nominal import clear_cache
 
     cube = objects.box([0.020] * 3)

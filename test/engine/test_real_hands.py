@@ -1,7 +1,10 @@
-"""Real hand descriptions from the example-robot-data wheel (a test dependency in
-requirements.in): Allegro (URDF, primitives) and the Psyonic Ability hand of alex_description
-(OBJ collision meshes through package://example-robot-data/..., <mimic> joints), found through
-the ament index of the wheel's prefix, as ROS would find them."""
+"""
+Real hand descriptions from the example-robot-data wheel (a test dependency in requirements.in).
+
+Allegro (URDF, primitives) and the Psyonic Ability hand of alex_description (OBJ collision meshes
+through package://example-robot-data/..., <mimic> joints), found through the ament index of the
+wheel's prefix, as ROS would find them.
+"""
 
 import importlib.metadata
 from pathlib import Path
@@ -23,7 +26,7 @@ IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 
 @pytest.fixture(scope='module')
 def resolver():
-    """The wheel's cmeel.prefix as the only ament prefix (it has an ament index)."""
+    """Return the wheel's cmeel.prefix as the only ament prefix (it has an ament index)."""
     try:
         dist = importlib.metadata.distribution('example-robot-data')
     except importlib.metadata.PackageNotFoundError:
@@ -178,11 +181,15 @@ if __name__ == "__main__":
 def test_allegro_queries_stay_within_the_memory_budget(resolver, robots, tmp_path, name, voxel,
                                                        mode,
                                                        n_orientations):
-    """Issue 14: a sphere in nominal mode at 1 mm used 9.2 GiB against an estimate of
-    179.5 MiB (a distance over every voxel of a piece's box at once).  Each query runs in a
-    child process (one worker: the evaluation runs in it) with ``memory_budget`` set to the
-    query's own estimate; what the query adds to the resident memory stays within 20 % of
-    it.  bench/real_hands.py prints the figures of every mode."""
+    """
+    Issue 14.
+
+    A sphere in nominal mode at 1 mm used 9.2 GiB against an estimate of 179.5 MiB (a distance over
+    every voxel of a piece's box at once). Each query runs in a child process (one worker: the
+    evaluation runs in it) with ``memory_budget`` set to the query's own estimate; what the query
+    adds to the resident memory stays within 20 % of it.  bench/real_hands.py prints the figures of
+    every mode.
+    """
     import json
     import os
     import subprocess
@@ -206,8 +213,12 @@ def test_allegro_queries_stay_within_the_memory_budget(resolver, robots, tmp_pat
 
 @pytest.fixture(scope='module')
 def ring_hand(tmp_path_factory):
-    """A hand whose one link is a closed, non-convex mesh of 24 000 triangles (a torus: major
-    radius 40 mm, tube radius 12 mm), more than the 20 000 a mesh file could have before."""
+    """
+    Return a hand whose one link is a closed.
+
+    Non-convex mesh of 24 000 triangles (a torus: major radius 40 mm, tube radius 12 mm), more than
+    the 20 000 a mesh file could have before.
+    """
     import trimesh
 
     d = tmp_path_factory.mktemp('ring')
@@ -261,8 +272,12 @@ def _closed_allegro_joints():
 
 
 def _spheres_clear(g, obj, path, spacing):
-    """The hand's fingertip spheres along a path, sampled densely with the oracle's inflation
-    (escape_oracle ignores hand spheres): True when no sample comes within reach of one."""
+    """
+    Return the hand's fingertip spheres along a path.
+
+    Sampled densely with the oracle's inflation (escape_oracle ignores hand spheres): True when no
+    sample comes within reach of one.
+    """
     from scipy.spatial.transform import Rotation
 
     half = None if obj.is_sphere else np.asarray(obj.dimensions) / 2
@@ -289,11 +304,14 @@ def _spheres_clear(g, obj, path, spacing):
 
 @pytest.mark.parametrize('kind', ['sphere', 'cube'])
 def test_closed_allegro_never_gives_a_false_certificate(allegro, kind):
-    """Issue 14, item 7: a closed Allegro posture around a sphere or a cube.  Whatever the
-    verdict, it is checked by code that shares nothing with the engine: an ESCAPES path by
-    the dense inflated oracle (test/escape_oracle.py, the hand's boxes as prisms) and a dense
-    test of the fingertip spheres; a CAGED verdict against straight escapes in 26 + 64
-    directions checked the same way (one passing would refute it)."""
+    """
+    Issue 14, item 7: a closed Allegro posture around a sphere or a cube.
+
+    Whatever the verdict, it is checked by code that shares nothing with the engine: an ESCAPES
+    path by the dense inflated oracle (test/escape_oracle.py, the hand's boxes as prisms) and a
+    dense test of the fingertip spheres; a CAGED verdict against straight escapes in 26 + 64
+    directions checked the same way (one passing would refute it).
+    """
     from escape_oracle import check_path, Scene
 
     g = allegro.geometry(_closed_allegro_joints())

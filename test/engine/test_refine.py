@@ -1,4 +1,5 @@
-"""Local refinement for CAGED proofs (cage_ros.engine.refine): the refined inscribed-ball test.
+"""
+Local refinement for CAGED proofs (cage_ros.engine.refine): the refined inscribed-ball test.
 
 * the fine cells it blocks really collide: dense random configurations inside them (any
   orientation) overlap the hand by the exact ``cobstacle.point_in_collision``, and the
@@ -49,8 +50,12 @@ def _patch_box(patch, shape):
 
 
 def test_refined_blocked_cells_really_collide(paper):
-    """Brute force: configurations sampled densely inside fine cells the test blocks (random
-    positions in the cell, random orientations) all overlap the hand (exact test)."""
+    """
+    Brute force.
+
+    Configurations sampled densely inside fine cells the test blocks (random positions in the cell,
+    random orientations) all overlap the hand (exact test).
+    """
     from escape_oracle import _dist_to_segments, paper_hand_scene
 
     cube = objects.box([0.0169] * 3)
@@ -104,9 +109,12 @@ def test_within_piece_matches_exact_distances(paper):
 
 @pytest.mark.parametrize('seed', range(6))
 def test_mixed_linking_equals_a_full_fine_labelling(seed):
-    """Random coarse masks, patches and fine masks: the start's cell is enclosed by the mixed
-    linking iff it is enclosed in the whole box labelled at the fine voxels (coarse cells
-    up-sampled)."""
+    """
+    Random coarse masks, patches and fine masks.
+
+    The start's cell is enclosed by the mixed linking iff it is enclosed in the whole box labelled
+    at the fine voxels (coarse cells up-sampled).
+    """
     rng = np.random.default_rng(seed)
     shape = (9, 8, 7)
     m = 2 + seed % 3

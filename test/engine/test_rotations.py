@@ -1,4 +1,5 @@
-"""cage_ros.engine.rotations, the one module of quaternions and rotations.
+"""
+cage_ros.engine.rotations, the one module of quaternions and rotations.
 
 The two rotation-angle formulas the engine had (``2·atan2(|v|, |w|)`` of ``q1⁻¹·q2`` in
 escape.py, ``4·atan2(|a − b|, |a + b|)`` in orientations.py) agree, and both with the
@@ -18,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 
 def _four_atan2(a, b):
-    """The formula orientations.rotation_angle used (kept here as an oracle)."""
+    """Return the formula orientations.rotation_angle used (kept here as an oracle)."""
     a = a / np.linalg.norm(a, axis=-1, keepdims=True)
     b = b / np.linalg.norm(b, axis=-1, keepdims=True)
     b = b * np.where(np.sum(a * b, axis=-1) < 0, -1.0, 1.0)[..., None]

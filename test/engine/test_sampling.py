@@ -1,4 +1,5 @@
-"""The batched/compiled clearance kernels and the sampling-based escape search.
+"""
+The batched/compiled clearance kernels and the sampling-based escape search.
 
 * The kernels (cage_ros.engine.clearance: compiled, and its numpy reference) compute the same
   clearance bound as the one-pose code of cage_ros.engine.escape, and the same translation test
@@ -37,7 +38,7 @@ def scaled_hand(scale: float):
 
 
 def l_bracket() -> objects.ObjectShape:
-    """An L-shaped bracket 24 x 18 x 4 mm (the L polygon extruded) as a closed triangle mesh."""
+    """Return an L-shaped bracket 24 x 18 x 4 mm (the L polygon extruded) as a closed triangle mesh."""
     ring = np.array([[0, 0], [24, 0], [24, 6], [6, 6], [6, 18], [0, 18]], float) * 1e-3
     ring -= ring.mean(axis=0)
     bottom = np.c_[ring, np.full(6, -0.002)]
@@ -54,8 +55,12 @@ def l_bracket() -> objects.ObjectShape:
 
 
 def oracle_accepts(scene, path, start) -> tuple[bool, str]:
-    """The independent dense check, step by step, each step at the coarsest spacing that
-    accepts it (2e-5, 2e-6, 2e-7 m: a grazing step needs fine samples), and the exit."""
+    """
+    Return the independent dense check, step by step.
+
+    Each step at the coarsest spacing that accepts it (2e-5, 2e-6, 2e-7 m: a grazing step needs
+    fine samples), and the exit.
+    """
     for k in range(len(path) - 1):
         for spacing in (2e-5, 2e-6, 2e-7):
             ok, why = check_path(scene, path[k:k + 2], start=start if k == 0 else None,
@@ -244,8 +249,12 @@ def test_search_refuses_spheres_and_a_colliding_start():
 
 
 def test_certified_mode_finds_the_turning_escape_quickly():
-    """A plate in a slightly opened paper hand: no straight exit, the inscribed ball escapes;
-    certified mode answers ESCAPES through the search, and its path passes the oracle."""
+    """
+    A plate in a slightly opened paper hand.
+
+    No straight exit, the inscribed ball escapes; certified mode answers ESCAPES through the
+    search, and its path passes the oracle.
+    """
     hand, obj = scaled_hand(0.91), OBJECTS['plate']
     x0 = np.array([0.001, -0.001, 0.015])
     q0 = _start(hand, obj, x0, 5)
@@ -263,10 +272,13 @@ def test_certified_mode_finds_the_turning_escape_quickly():
 # ------------------------------------------------------------------ the hand's windows
 
 def test_windows_of_the_paper_hand_are_its_eight_gaps():
-    """Seen from the cage's centre, the paper hand's widest ways out are the eight gaps
-    between neighbouring fingers: one window per gap, its direction in the gap's sector
-    (azimuth 22.5° + k·45°, within 6°), the narrow way across the gap (nearly ⊥ the
-    bisector plane) and ⊥ the way out."""
+    """
+    Seen from the cage's centre.
+
+    The paper hand's widest ways out are the eight gaps between neighbouring fingers: one window
+    per gap, its direction in the gap's sector (azimuth 22.5° + k·45°, within 6°), the narrow way
+    across the gap (nearly ⊥ the bisector plane) and ⊥ the way out.
+    """
     hand = scaled_hand(1.0)
     lo, hi = hand.bounds()
     windows = hand_windows(hand, [(lo + hi) / 2], 0.012)
@@ -300,9 +312,12 @@ def test_window_orientations_turn_the_thin_side_across_the_gap():
 
 @pytest.mark.parametrize('edge', [0.0160, 0.0164])
 def test_search_finds_the_face_on_escape_of_near_critical_cubes(edge):
-    """Cubes just under the paper hand's widest gap (16.619 mm) escape only face-on through
-    a gap, turned to within a fraction of a degree: the window poses find it, and the path
-    passes the exact check and the independent dense oracle.  (Node-count bound, not time.)"""
+    """
+    Cubes just under the paper hand's widest gap (16.619 mm) escape only face-on through a gap.
+
+    Turned to within a fraction of a degree: the window poses find it, and the path passes the
+    exact check and the independent dense oracle. (Node-count bound, not time.)
+    """
     hand, obj = scaled_hand(1.0), objects.box((edge,) * 3)
     x0, q0 = np.array([0.0002, -0.0003, 0.0181]), np.array([0.0, 0.0, 0.0, 1.0])
     assert not point_in_collision(hand, obj, x0, quat_to_matrix(q0))
@@ -318,8 +333,11 @@ def test_search_finds_the_face_on_escape_of_near_critical_cubes(edge):
 
 
 def test_windows_do_not_open_the_caged_cube():
-    """The 17 mm cube cannot pass any gap: window poses have no room (none is kept) and the
-    search finds no path."""
+    """
+    The 17 mm cube cannot pass any gap.
+
+    Window poses have no room (none is kept) and the search finds no path.
+    """
     hand, obj = scaled_hand(1.0), objects.box((0.017,) * 3)
     x0, q0 = np.array([0.0, 0.0, 0.0181]), np.array([0.0, 0.0, 0.0, 1.0])
     search = EscapeSearch(hand, obj, x0, q0, time.perf_counter() + 60.0, seed=0, max_nodes=800)

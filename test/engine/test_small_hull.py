@@ -88,8 +88,12 @@ def test_piece_description_is_the_exact_piece():
 
 @pytest.mark.parametrize('seed', range(6))
 def test_piece_triangles_cover_the_hull_surface(seed):
-    """The qhull-free triangulation of a small solid: the same surface area and enclosed
-    volume as qhull's hull, every triangle on a facet plane, wound outward."""
+    """
+    The qhull-free triangulation of a small solid.
+
+    The same surface area and enclosed volume as qhull's hull, every triangle on a facet plane,
+    wound outward.
+    """
     from cage_ros.engine.geometry import piece_triangles
 
     rng = np.random.default_rng(200 + seed)

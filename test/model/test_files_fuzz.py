@@ -1,4 +1,5 @@
-"""Fuzzing the file readers with hypothesis: scene files, URDF text and mesh bytes.
+"""
+Fuzzing the file readers with hypothesis: scene files, URDF text and mesh bytes.
 
 The property, for every reader: any input either loads into a valid object or raises the
 package's own error (SceneError, HandError, ShapeError) — never another exception, never a
@@ -60,7 +61,11 @@ TETRA_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
 
 
 def _seed_meshes() -> dict[str, bytes]:
-    """A small closed mesh in every supported format (the seeds that mutations start from)."""
+    """
+    Return a small closed mesh in every supported format.
+
+    (the seeds that mutations start from).
+    """
     import trimesh
 
     mesh = trimesh.Trimesh(TETRA, TETRA_FACES)
@@ -76,7 +81,7 @@ def _seed_meshes() -> dict[str, bytes]:
 
 @pytest.fixture(scope='module')
 def workspace():
-    """A folder with a URDF's neighbours: valid and hostile meshes, and a file outside it."""
+    """Yield a folder with a URDF's neighbours: valid and hostile meshes, and a file outside it."""
     root = Path(tempfile.mkdtemp(prefix='cage_fuzz_'))
     inside = root / 'robot'
     (inside / 'meshes').mkdir(parents=True)
@@ -138,7 +143,7 @@ def check_scene(scene: Scene) -> None:
 
 
 def _why(exc: Exception) -> str:
-    """The kind of a refusal, for hypothesis's statistics (--hypothesis-show-statistics)."""
+    """Return the kind of a refusal, for hypothesis's statistics (--hypothesis-show-statistics)."""
     text = re.sub(r"'[^']*'|\"[^\"]*\"|/\S*|<URDF text>|\d+(\.\d+)?(e[-+]?\d+)?", '_', str(exc))
     return ' '.join(text.split()[:6])
 
@@ -287,7 +292,7 @@ def ros2_control_xml(draw) -> str:
 
 @st.composite
 def urdf_text(draw) -> str:
-    """A URDF from the format's own vocabulary, with hostile names and values."""
+    """Return a URDF from the format's own vocabulary, with hostile names and values."""
     body = [draw(link_xml()) for _ in range(draw(st.integers(0, 4)))]
     body += [draw(joint_xml()) for _ in range(draw(st.integers(0, 4)))]
     if draw(st.integers(0, 3)) == 0:
@@ -299,7 +304,11 @@ def urdf_text(draw) -> str:
 
 @st.composite
 def valid_urdf(draw) -> str:
-    """A chain of 1–4 links with finite values (so that most examples load), hostile meshes."""
+    """
+    Return a chain of 1–4 links with finite values (so that most examples load).
+
+    Hostile meshes.
+    """
     n = draw(st.integers(1, 4))
     small = st.floats(-0.5, 0.5).map(repr)
     vec = st.lists(small, min_size=3, max_size=3).map(' '.join)
@@ -333,8 +342,12 @@ def valid_urdf(draw) -> str:
 
 @st.composite
 def mutated(draw, seed: bytes, max_ops: int = 4) -> bytes:
-    """``seed`` with a few edits: truncation, flipped/overwritten/inserted/deleted bytes, a
-    32-bit count overwritten, a decimal number replaced by a huge or negative one."""
+    """
+    ``seed`` with a few edits.
+
+    Truncation, flipped/overwritten/inserted/deleted bytes, a 32-bit count overwritten, a decimal
+    number replaced by a huge or negative one.
+    """
     data = bytearray(seed)
     for _ in range(draw(st.integers(1, max_ops))):
         op = draw(st.sampled_from(['truncate', 'flip', 'insert', 'delete', 'int32', 'number',
@@ -469,7 +482,11 @@ NUMBERS3 = st.lists(st.one_of(st.floats(-0.05, 0.05), SCALARS), min_size=0, max_
 
 @st.composite
 def scene_data(draw) -> dict:
-    """A scene mapping: the schema's keys (and some others), each with plausible or hostile values."""
+    """
+    Return a scene mapping.
+
+    The schema's keys (and some others), each with plausible or hostile values.
+    """
     obj = {}
     if draw(st.booleans()):
         obj['type'] = draw(st.one_of(st.sampled_from(['box', 'sphere', 'cylinder', 'cone',
@@ -517,8 +534,11 @@ def test_fuzz_scene_structured(workspace, data, flow):
 
 @st.composite
 def plausible_scene(draw) -> dict:
-    """A scene that mostly makes sense (so that most examples load), one value now and then
-    hostile: the loaded scenes are checked."""
+    """
+    Return a scene that mostly makes sense (so that most examples load).
+
+    One value now and then hostile: the loaded scenes are checked.
+    """
     def odd(strategy):  # a value of the strategy, or (one time in twelve) anything
         return draw(SCALARS) if draw(st.integers(0, 11)) == 0 else draw(strategy)
 

@@ -1,7 +1,10 @@
-"""Hostile and damaged files: URDFs, meshes, scene files and bags are refused with the
-package's own error (HandError / ShapeError / SceneError / BagError) that says what and why —
-promptly, without reading other files, without blocking on a FIFO and without allocating what
-a header claims; `cage-ros` turns each into exit status 2 and one line on stderr.
+"""
+Hostile and damaged files.
+
+URDFs, meshes, scene files and bags are refused with the package's own error (HandError /
+ShapeError / SceneError / BagError) that says what and why — promptly, without reading other files,
+without blocking on a FIFO and without allocating what a header claims; `cage-ros` turns each into
+exit status 2 and one line on stderr.
 
 "Promptly" is checked with a generous bound (:data:`PROMPT_S`) that only a hang or a
 quadratic blow-up exceeds; "without huge memory" by the peak of Python's traced allocations
@@ -82,8 +85,12 @@ def _peak_rss() -> int:
 
 
 def refused(error, fn, *args, match: str | tuple = (), **kwargs) -> str:
-    """Run ``fn``; it must raise ``error`` (a subclass is fine, nothing else), promptly and
-    without large allocations.  Returns the message; each ``match`` must appear in it."""
+    """
+    Run ``fn``.
+
+    It must raise ``error`` (a subclass is fine, nothing else), promptly and without large
+    allocations. Returns the message; each ``match`` must appear in it.
+    """
     rss0 = _peak_rss()
     tracemalloc.start()
     t0 = time.monotonic()
@@ -250,8 +257,11 @@ def test_mesh_files_that_are_not_regular_files(tmp_path):
 
 
 def test_a_mesh_file_opens_no_other_file(tmp_path):
-    """An OBJ's mtllib (here a FIFO next to it: opening it would block) and textures are not
-    read; nor is any file other than the URDF and its mesh."""
+    """
+    An OBJ's mtllib (here a FIFO next to it: opening it would block) and textures are not read.
+
+    Nor is any file other than the URDF and its mesh.
+    """
     (tmp_path / 'evil.mtl').unlink(missing_ok=True)
     os.mkfifo(tmp_path / 'evil.mtl')
     (tmp_path / 'part.obj').write_text('mtllib evil.mtl\nusemtl m\n' + TETRA_OBJ)
@@ -379,8 +389,12 @@ def test_oversized_urdf_text_is_refused():
 
 
 def test_long_mimic_chain_loads_promptly():
-    """3000 joints each mimicking the one before: the chains are resolved in linear time (they
-    were cubic: minutes), and the forward kinematics follows one link per joint."""
+    """
+    3000 joints each mimicking the one before.
+
+    The chains are resolved in linear time (they were cubic: minutes), and the forward kinematics
+    follows one link per joint.
+    """
     t0 = time.monotonic()
     hand = Hand.from_urdf(_chain(3000, mimic=True))
     poses = hand.link_poses({'j0': 0.5})
@@ -584,8 +598,11 @@ def test_bag_chunks_that_would_decompress_too_far_are_refused(monkeypatch):
 
 
 def test_a_message_claiming_a_huge_array_is_refused(tmp_path):
-    """A JointState whose CDR claims 2**31 names in a 40-byte message: refused on decoding,
-    nothing of that size is allocated."""
+    """
+    A JointState whose CDR claims 2**31 names in a 40-byte message.
+
+    Refused on decoding, nothing of that size is allocated.
+    """
     pytest.importorskip('rclpy')
     import rclpy
     from rosbags.rosbag2 import Writer

@@ -1,4 +1,5 @@
-"""Hands from URDF: the paper's hand, URDF semantics, errors and file safety.
+"""
+Hands from URDF: the paper's hand, URDF semantics, errors and file safety.
 
 Expected numbers are computed by hand from docs/MISSION.md (metres, radians):
 with angles 50°, 40°, 40°, 40° the links of a finger point at 50°, 90°, 130°, 170°
@@ -36,7 +37,7 @@ def paper() -> Hand:
 
 
 def finger_segments(geom, k: int) -> list[np.ndarray]:
-    """The four (2, 3) segments of finger k, ordered from the palm, each from its joint."""
+    """Return the four (2, 3) segments of finger k, ordered from the palm, each from its joint."""
     out = []
     for j in range(1, 5):
         (piece,) = [p for p, l in zip(geom.pieces, geom.piece_links) if l == f'finger{k}_link{j}']
@@ -522,7 +523,8 @@ def test_defaults_clamped_into_limits_without_ros2_control():
 
 
 def test_fk_agrees_with_yourdfpy_scene_graph(custom_file, paper):
-    """Our FK against yourdfpy's own (slow) scene-graph FK, mimic joint included.
+    """
+    Our FK against yourdfpy's own (slow) scene-graph FK, mimic joint included.
 
     yourdfpy does not normalise a prismatic axis (ROS does: KDL's Joint normalises it),
     so the comparison uses a unit axis.

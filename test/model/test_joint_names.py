@@ -1,4 +1,8 @@
-"""cage_ros.model.joint_names: the joint-name mapping (ROS-free; no rclpy here) and its use in scene files."""
+"""
+cage_ros.model.joint_names.
+
+The joint-name mapping (ROS-free; no rclpy here) and its use in scene files.
+"""
 
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ URDF = ('<robot name="r"><link name="a"><collision><geometry><mesh filename="{}"
 
 
 def package(folder, name, mesh=True):
-    """A ROS package folder: package.xml naming ``name`` and meshes/m.obj."""
+    """Return a ROS package folder: package.xml naming ``name`` and meshes/m.obj."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / 'package.xml').write_text("<package format='3'>\n  "
                                         f'<name>{name}</name>\n</package>\n')

@@ -1,5 +1,9 @@
-"""xacro hands (cage_ros.model.description): arguments, $(find) through the package lookup, includes,
-and the errors `cage-ros check` gives for them."""
+"""
+xacro hands (cage_ros.model.description).
+
+Arguments, $(find) through the package lookup, includes, and the errors `cage-ros check` gives for
+them.
+"""
 
 import json
 from pathlib import Path
@@ -145,8 +149,12 @@ def test_cli_bad_option_is_a_usage_error(tmp_path):
 
 
 def test_batch_base_scene_with_packages(tmp_path):
-    """`cage-ros batch`: the base scene's packages (relative to the scene) and xacro_args hold for
-    every row, also when the rows' paths are relative to another folder (JSON Lines)."""
+    """
+    `cage-ros batch`.
+
+    The base scene's packages (relative to the scene) and xacro_args hold for every row, also when
+    the rows' paths are relative to another folder (JSON Lines).
+    """
     scene_dir, rows_dir = tmp_path / 'scenes', tmp_path / 'rows'
     scene_dir.mkdir()
     rows_dir.mkdir()

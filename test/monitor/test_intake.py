@@ -1,5 +1,9 @@
-"""The monitor's intake rules and its configuration, without ROS (cage_ros.monitor.intake,
-cage_ros.monitor.params): joint-state checks and clamping, prismatic joints, tolerances."""
+"""
+The monitor's intake rules and its configuration.
+
+Without ROS (cage_ros.monitor.intake, cage_ros.monitor.params): joint-state checks and clamping,
+prismatic joints, tolerances.
+"""
 
 from __future__ import annotations
 
@@ -29,8 +33,12 @@ def test_joint_update_rules():
 
 
 def test_joint_update_clamps_noise_and_refuses_readings_far_outside_the_limits():
-    """Issue 15: within the tolerance of a limit a reading is clamped (encoder noise); beyond
-    it (1e300, a unit mistake) the whole message is refused, for rad and m tolerances alike."""
+    """
+    Issue 15.
+
+    Within the tolerance of a limit a reading is clamped (encoder noise); beyond it (1e300, a unit
+    mistake) the whole message is refused, for rad and m tolerances alike.
+    """
     limits = {'hinge': (-1.0, 1.0), 'slide': (0.0, 0.02), 'spin': (-math.inf, math.inf)}
     tol = {'hinge': 0.05, 'slide': 0.005, 'spin': 0.05}
     up = joint_update(['hinge', 'slide', 'spin'], [1.04, -0.004, 1e6], limits, tolerance=tol)

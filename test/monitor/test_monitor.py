@@ -1,4 +1,5 @@
-"""The live monitor without ROS (cage_ros.monitor.core.CageMonitor), constructed directly.
+"""
+The live monitor without ROS (cage_ros.monitor.core.CageMonitor), constructed directly.
 
 Joint states are fed as plain names, positions and stamps; the outputs are recorded.  The
 merging and stamp rules, the statistics and the service's validation are checked on the
@@ -223,7 +224,11 @@ def test_node_config_is_typed():
 
 
 def _request(**kw):
-    """A request at the configured object pose, in nominal mode (the monitor's fixture mode)."""
+    """
+    Return a request at the configured object pose, in nominal mode.
+
+    (the monitor's fixture mode).
+    """
     return Request(np.array([0.0, 0.0, 0.015]), np.array([0.0, 0.0, 0.0, 1.0]),
                    **{'nominal': True, **kw})
 

@@ -1,4 +1,5 @@
-"""`cage-ros call`: YAML requests as `ros2 service call` takes them, responses as YAML.
+"""
+`cage-ros call`: YAML requests as `ros2 service call` takes them, responses as YAML.
 
 The YAML → message filling is checked on the CheckCage request (nested messages, arrays,
 defaults, every kind of mistake named by its field path); then `cage-ros call` runs as its

@@ -1,4 +1,5 @@
-"""The foundation: interfaces, package manifests, console scripts (colcon: test_colcon.py).
+"""
+The foundation: interfaces, package manifests, console scripts (colcon: test_colcon.py).
 
 These fail when the set-up is broken (msg_defs not built or not importable, a manifest that
 catkin_pkg rejects, a console script that points nowhere), before any caging test runs.
@@ -230,7 +231,11 @@ def test_console_script_target_is_importable_and_callable(name):
 
 
 def _installed_exe(name):
-    """The console script as installed: <venv>/bin (pip), else <prefix>/lib/cage_ros (colcon)."""
+    """
+    Return the console script as installed.
+
+    <venv>/bin (pip), else <prefix>/lib/cage_ros (colcon).
+    """
     candidates = [Path(sys.prefix) / 'bin' / name]
     try:
         from ament_index_python.packages import get_package_prefix

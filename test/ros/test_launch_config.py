@@ -1,5 +1,7 @@
-"""What a full ROS install gets (issue 8): the parameter files, the launch file, the RViz
-config and their installation through setup.py.
+"""
+What a full ROS install gets (issue 8).
+
+The parameter files, the launch file, the RViz config and their installation through setup.py.
 
 `launch` is not installable here, so the launch file is checked as Python source (it parses,
 starts `cage_ros`/`cage_node`, and names files that exist); the parameter files are loaded
@@ -196,7 +198,7 @@ def test_the_set_up_venv_registers_the_package_with_files_where_ros2launch_looks
 
 
 def _fake_prefix(tmp_path, with_rviz: bool) -> Path:
-    """An ament prefix that has (or lacks) the package rviz2 with its executable."""
+    """Return an ament prefix that has (or lacks) the package rviz2 with its executable."""
     prefix = tmp_path / ('with_rviz' if with_rviz else 'without_rviz')
     index = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages'
     index.mkdir(parents=True)
@@ -235,8 +237,12 @@ class _LaunchConfiguration(_Recorded):
 
 
 def _fake_launch_modules():
-    """Modules named as the launch file imports them, whose classes record what the launch file
-    asks for (the `launch` library itself is not installable from PyPI here)."""
+    """
+    Modules named as the launch file imports them.
+
+    Whose classes record what the launch file asks for (the `launch` library itself is not
+    installable from PyPI here).
+    """
     import types
 
     def evaluate_condition_expression(context, expression):  # launch's rule: true/1, false/0
@@ -274,9 +280,13 @@ def _fake_launch_modules():
 ])
 def test_launch_file_starts_rviz_only_when_it_can_be_found(tmp_path, monkeypatch, rviz_arg,
                                                            with_rviz, expect):
-    """Issue 15, item 6: `rviz:=true` without rviz2 used to abort the launch and leave
-    cage_node running.  Now RViz is decided before cage_node starts, a missing rviz2 is one
-    log line, and either process exiting shuts the launch down."""
+    """
+    Issue 15, item 6.
+
+    `rviz:=true` without rviz2 used to abort the launch and leave cage_node running. Now RViz is
+    decided before cage_node starts, a missing rviz2 is one log line, and either process exiting
+    shuts the launch down.
+    """
     import types
 
     from cage_ros.ros.launch_support import rviz_missing_message

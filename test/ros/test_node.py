@@ -1,4 +1,5 @@
-"""cage_node in-process: intake, outputs, the CheckCage service and its refusals, parameters.
+"""
+cage_node in-process: intake, outputs, the CheckCage service and its refusals, parameters.
 
 Each test gets a fresh CageNode (its own name and joint_states topic) in one rclpy context
 spinning in a background thread; waits are bounded and fail with what they waited for.
@@ -42,7 +43,7 @@ def cage(make_cage) -> Cage:
 
 @pytest.fixture
 def closed_cage(make_cage) -> Cage:
-    """A node that has received the closed posture and published CAGED for it."""
+    """Return a node that has received the closed posture and published CAGED for it."""
     c = make_cage()
     v = c.verdict_for(c.publish(CLOSED))
     assert v.verdict == CAGED, v.detail
@@ -54,8 +55,11 @@ def closed_cage(make_cage) -> Cage:
 
 
 def test_markers_of_every_kind():
-    """Escape path as a LINE_STRIP when there is one; meshes and cones as triangles; the caged
-    region subsampled to max_voxels."""
+    """
+    Escape path as a LINE_STRIP when there is one.
+
+    Meshes and cones as triangles; the caged region subsampled to max_voxels.
+    """
     from builtin_interfaces.msg import Time
     from cage_ros.engine import objects
     from cage_ros.engine.result import CageResult, Verdict
@@ -190,8 +194,12 @@ def test_small_motions_below_tolerance_do_not_recompute(make_cage):
 
 
 def test_monitor_in_certified_mode_publishes_proofs(make_cage):
-    """The node's default mode: CAGED proved for the closed hand, ESCAPES with a checked path
-    for the open one, and the path on ~/verdict."""
+    """
+    The node's default mode.
+
+    CAGED proved for the closed hand, ESCAPES with a checked path for the open one, and the path on
+    ~/verdict.
+    """
     from cage_ros.ros.node import PARAMETERS
 
     assert {p.name: p.default for p in PARAMETERS}['mode'] == 'certified'
@@ -513,9 +521,13 @@ def test_bad_parameters_are_refused_and_the_old_value_kept(cage, name, value, re
 
 
 def test_verdict_latency_is_measured_from_the_input_that_caused_it(closed_cage):
-    """Issue 15: after a parameter change (or an object pose) the verdict's latency on
-    /diagnostics is the time from that change to the verdict — never the age of the joint
-    state (which here is older than the whole exchange)."""
+    """
+    Issue 15.
+
+    After a parameter change (or an object pose) the verdict's latency on /diagnostics is the time
+    from that change to the verdict — never the age of the joint state (which here is older than
+    the whole exchange).
+    """
     import time
 
     from geometry_msgs.msg import PoseStamped

@@ -1,4 +1,5 @@
-"""joint_states at about 1 kHz: the verdict follows the newest state, with no backlog.
+"""
+joint_states at about 1 kHz: the verdict follows the newest state, with no backlog.
 
 The intake only merges positions; the monitor worker takes the newest state whenever it is
 free.  So while the hand flips between open and closed a thousand times a second, the node

@@ -1,5 +1,7 @@
-"""Fuzzing cage_node's entry points with hypothesis: joint_states, ~/object_pose, ~/check_cage
-and parameters set at run time.
+"""
+Fuzzing cage_node's entry points with hypothesis.
+
+Joint_states, ~/object_pose, ~/check_cage and parameters set at run time.
 
 Every input must be used or refused with a reason; nothing may raise, hang, or change the
 state other than as the rules say.  The tests keep their own model of the rules (written
@@ -80,7 +82,7 @@ positions = st.one_of(st.floats(-2.0, 2.0), st.floats(-2.0, 2.0), st.sampled_fro
 
 
 def _near(n: int):
-    """A length: mostly ``n`` (a well-formed message), sometimes anything near it."""
+    """Return a length: mostly ``n`` (a well-formed message), sometimes anything near it."""
     return st.one_of(st.just(n), st.just(n), st.just(n), st.integers(0, n + 2))
 
 
@@ -206,8 +208,12 @@ def intake_node(g):
 @fuzz_settings(40)
 @given(msgs=joint_state_sequences())
 def test_fuzz_joint_states(intake_node, msgs):
-    """Sequences of joint_states: each used, ignored or refused exactly as the rules say, the
-    merged state always equal to the model's, every refusal with its reason."""
+    """
+    Sequences of joint_states.
+
+    Each used, ignored or refused exactly as the rules say, the merged state always equal to the
+    model's, every refusal with its reason.
+    """
     node = intake_node
     # each sequence starts from no state at all: a new model, the node's state cleared
     node.monitor.clear_joints()
@@ -235,8 +241,12 @@ def test_fuzz_joint_states(intake_node, msgs):
 @given(n=st.sampled_from([MAX_JOINT_NAMES, MAX_JOINT_NAMES + 1, 50_000]),
        hand_first=st.booleans(), dup=st.booleans())
 def test_fuzz_huge_joint_states(intake_node, n, hand_first, dup):
-    """Messages at and over the size limit: the limit holds exactly, and checking costs
-    a single pass (a duplicate among 50 000 names is found at once)."""
+    """
+    Messages at and over the size limit.
+
+    The limit holds exactly, and checking costs a single pass (a duplicate among 50 000 names is
+    found at once).
+    """
     _count('huge joint_states (10 000 to 50 000 names)')
     names = [f'other_{i}' for i in range(n)]
     if hand_first:
@@ -292,7 +302,7 @@ def pose_msg(frame, position, q) -> PoseStamped:
 
 
 def pose_reasons(frame, position, q) -> list[str]:
-    """The refusal reasons that apply to a pose (the documented rules)."""
+    """Return the refusal reasons that apply to a pose (the documented rules)."""
     reasons = []
     if frame not in ('', BASE):
         reasons.append(r'frame_id is .*base frame')
@@ -425,7 +435,7 @@ FAULTS = [_fault_pose, _fault_joints, _fault_object, _fault_orientations, _fault
 
 @st.composite
 def requests(draw) -> CheckCage.Request:
-    """A request that can be answered, then 0 to 2 fields set to edge or bad values."""
+    """Return a request that can be answered, then 0 to 2 fields set to edge or bad values."""
     req = CheckCage.Request()
     req.object_pose.header.frame_id = draw(st.sampled_from(['', BASE]))
     p = req.object_pose.pose.position
@@ -457,8 +467,11 @@ def requests(draw) -> CheckCage.Request:
 
 
 def request_reasons(req: CheckCage.Request) -> list[str]:
-    """The refusal reasons that apply to a request (the documented rules); [] when it can be
-    answered as far as the node's own checks go."""
+    """
+    Return the refusal reasons that apply to a request (the documented rules).
+
+    [] when it can be answered as far as the node's own checks go.
+    """
     pose = req.object_pose.pose
     position = (pose.position.x, pose.position.y, pose.position.z)
     o = pose.orientation
@@ -544,8 +557,11 @@ def service_cage(g):
 @fuzz_settings(40)
 @given(req=requests())
 def test_fuzz_service_requests(service_cage, req):
-    """Requests at and beyond every field's edge, answered in this thread as the service does:
-    answered, or refused with the reason the rules give; never an internal error."""
+    """
+    Requests at and beyond every field's edge, answered in this thread as the service does.
+
+    Answered, or refused with the reason the rules give; never an internal error.
+    """
     node = service_cage.node
     before = node.joint_positions()
     r = node.answer(req)
@@ -599,8 +615,11 @@ TYPED = {
 
 @st.composite
 def parameter_changes(draw):
-    """(name, value): mostly a value of the parameter's type (edge values included), sometimes
-    one of any type."""
+    """
+    (name, value).
+
+    Mostly a value of the parameter's type (edge values included), sometimes one of any type.
+    """
     name = draw(st.sampled_from(sorted(SPECS)))
     typed = TYPED[SPECS[name].type]  # the table's types are these names
     return name, draw(st.one_of(typed, typed, typed, any_value))
@@ -614,8 +633,11 @@ def param_node(g):
 @fuzz_settings(40)
 @given(changes=st.lists(parameter_changes(), min_size=1, max_size=3))
 def test_fuzz_parameters(param_node, changes):
-    """Any value for any parameter: accepted and in effect, or refused with a reason and the
-    old configuration kept whole."""
+    """
+    Any value for any parameter.
+
+    Accepted and in effect, or refused with a reason and the old configuration kept whole.
+    """
     node = param_node
     _count('parameter sets')
     expected = dict(node.config.values)

@@ -1,5 +1,9 @@
-"""cage_node's joint-name mapping parameters: joint_renames, joint_renames_file,
-joint_strip_prefix, joint_add_prefix (the mapping itself: test_joint_names.py)."""
+"""
+cage_node's joint-name mapping parameters.
+
+Joint_renames, joint_renames_file, joint_strip_prefix, joint_add_prefix (the mapping itself:
+test_joint_names.py).
+"""
 
 from __future__ import annotations
 

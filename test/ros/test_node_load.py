@@ -1,5 +1,7 @@
-"""cage_node under load: joint_states at 1 kHz for a few seconds while four clients call
-~/check_cage back to back.
+"""
+cage_node under load.
+
+Joint_states at 1 kHz for a few seconds while four clients call ~/check_cage back to back.
 
 Every call is answered, or refused as busy, within its timeout; answers about the latest
 state use a state at least as new as the newest one accepted before the call; the monitor's

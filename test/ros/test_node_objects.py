@@ -1,5 +1,8 @@
-"""cage_node and objects from perception: a shape_msgs/Mesh in the CheckCage request, the
-~/object and ~/object_mesh topics that replace the monitored object, poses in other frames.
+"""
+cage_node and objects from perception.
+
+A shape_msgs/Mesh in the CheckCage request, the ~/object and ~/object_mesh topics that replace the
+monitored object, poses in other frames.
 
 The mesh what-if queries go over DDS (the helper's client); the paper hand and the 0.020 m
 cube given as a 12-triangle mesh must get the verdicts of the box.  The tf2 path is tested
@@ -36,7 +39,7 @@ CAGED, ESCAPES, UNKNOWN = CageVerdict.CAGED, CageVerdict.ESCAPES, CageVerdict.UN
 
 
 def cube_mesh(edge: float = 0.02) -> Mesh:
-    """The cube as 8 vertices and 12 triangles (trimesh's box), centred on its origin."""
+    """Return the cube as 8 vertices and 12 triangles (trimesh's box), centred on its origin."""
     box = trimesh.creation.box(extents=(edge, edge, edge))
     return mesh_to_msg(np.asarray(box.vertices), np.asarray(box.faces))
 
@@ -58,8 +61,12 @@ IN_COLLISION = CageVerdict.IN_COLLISION
 
 
 def test_mesh_what_if_agrees_with_the_box(make_cage):
-    """Over DDS: the paper hand, closed and open, with the cube as a box and as a 12-triangle
-    mesh: the same certified verdicts."""
+    """
+    Over DDS.
+
+    The paper hand, closed and open, with the cube as a box and as a 12-triangle mesh: the same
+    certified verdicts.
+    """
     c = make_cage(**CERTIFIED)
     for joints, want in ((CLOSED, CAGED), (OPEN, ESCAPES)):
         as_box = c.call(c.request(joints=joints, object=box_primitive(), nominal=False))
@@ -125,10 +132,13 @@ def _subscribed(prim_pub, mesh_pub):
 
 
 def test_mesh_on_the_topic_replaces_the_monitored_object(make_cage, helper):
-    """The node monitors a 0.03 m sphere (it overlaps the closed hand); the 0.020 m cube arrives
-    as a mesh on ~/object_mesh: the verdict becomes CAGED; a parameter change other than the
-    object's keeps the mesh; a SolidPrimitive on ~/object replaces it; the object parameters
-    win again once they are set."""
+    """
+    The node monitors a 0.03 m sphere (it overlaps the closed hand).
+
+    The 0.020 m cube arrives as a mesh on ~/object_mesh: the verdict becomes CAGED; a parameter
+    change other than the object's keeps the mesh; a SolidPrimitive on ~/object replaces it; the
+    object parameters win again once they are set.
+    """
     c = make_cage(object_type='sphere', object_dimensions=[0.03], **CERTIFIED)
     prim_pub, mesh_pub = _object_publishers(helper, c.name)
     try:
@@ -223,9 +233,13 @@ def test_bad_objects_on_the_topics_are_refused_and_the_state_kept(make_cage, hel
 
 
 class StandInBuffer:
-    """What tf2_ros.Buffer offers the node: ``lookup_transform(target_frame, source_frame,
-    time, timeout)`` → ``geometry_msgs/TransformStamped``; it knows ``camera`` in
-    ``hand_base`` (0.015 m above the palm, turned a quarter about z) and records each call."""
+    """
+    What tf2_ros.Buffer offers the node.
+
+    ``lookup_transform(target_frame, source_frame, time, timeout)`` →
+    ``geometry_msgs/TransformStamped``; it knows ``camera`` in ``hand_base`` (0.015 m above the
+    palm, turned a quarter about z) and records each call.
+    """
 
     def __init__(self):
         self.calls = []

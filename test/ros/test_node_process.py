@@ -1,4 +1,5 @@
-"""cage_node as its own process, as a user starts it, talked to over DDS on localhost.
+"""
+cage_node as its own process, as a user starts it, talked to over DDS on localhost.
 
 The console script ``cage_node`` (what ``ros2 run cage_ros cage_node`` starts on a full
 install) runs with ``--ros-args`` parameters; this process publishes joint_states like
@@ -37,8 +38,11 @@ from sensor_msgs.msg import JointState  # noqa: E402
 
 
 def start_node(*params: str) -> subprocess.Popen:
-    """``cage_node`` in a process group of its own (so that a failed test can end it and the
-    engine's worker processes together)."""
+    """
+    ``cage_node`` in a process group of its own.
+
+    (so that a failed test can end it and the engine's worker processes together).
+    """
     return start_process(node_command(*params))
 
 

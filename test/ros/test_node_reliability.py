@@ -1,7 +1,9 @@
-"""cage_node under bad input and faults: every entry point refuses what it cannot use with a
-reason and keeps its state; a computation that raises (any exception) is reported and the
-node keeps serving; a client that disappears mid-call wedges nothing; SIGINT and SIGTERM
-end the process within a second, even mid-computation.
+"""
+cage_node under bad input and faults.
+
+Every entry point refuses what it cannot use with a reason and keeps its state; a computation that
+raises (any exception) is reported and the node keeps serving; a client that disappears mid-call
+wedges nothing; SIGINT and SIGTERM end the process within a second, even mid-computation.
 
 In-process like test_node.py (one rclpy context spinning in a thread, a fresh node per test,
 the 2 mm grid), except the signal test, which starts ``cage_node`` as its own process.
@@ -111,8 +113,12 @@ BAD_JOINT_STATES = {
 
 
 def test_bad_joint_states_over_the_topic_are_refused_and_the_state_kept(closed_cage):
-    """Each bad message, sent on joint_states: refused (counted, with its reason on
-    /diagnostics), the state and the verdict unchanged; then a good message is computed."""
+    """
+    Each bad message, sent on joint_states.
+
+    Refused (counted, with its reason on /diagnostics), the state and the verdict unchanged; then a
+    good message is computed.
+    """
     c = closed_cage
     before = c.node.joint_positions()
     verdicts = len(c.verdicts.snapshot())
@@ -157,10 +163,14 @@ def test_other_robots_joints_are_ignored_and_limits_clamped(make_cage):
 
 
 def test_readings_far_outside_the_limits_are_refused_not_clamped(closed_cage):
-    """Issue 15: 1e300 (or 0.06 rad past a limit, beyond joint_limit_tolerance) is not a
-    posture: clamping it would close the hand and change the verdict.  The message is refused
-    as a whole, counted on /diagnostics, the state and the verdict kept; a larger tolerance
-    set at run time clamps the 0.06 rad reading again."""
+    """
+    Issue 15.
+
+    1e300 (or 0.06 rad past a limit, beyond joint_limit_tolerance) is not a posture: clamping it
+    would close the hand and change the verdict. The message is refused as a whole, counted on
+    /diagnostics, the state and the verdict kept; a larger tolerance set at run time clamps the
+    0.06 rad reading again.
+    """
     c = closed_cage
     before = c.node.joint_positions()
     n_verdicts = len(c.verdicts.snapshot())
@@ -191,9 +201,12 @@ def test_readings_far_outside_the_limits_are_refused_not_clamped(closed_cage):
 
 
 def test_stamp_policy(make_cage):
-    """Late messages (older than the newest stamp of the same joints by up to 1 s) are refused;
-    larger steps back are clock resets and are accepted; order is per joint; stamps ahead of
-    the node's clock are accepted with a warning; invalid times are refused."""
+    """
+    Late messages (older than the newest stamp of the same joints by up to 1 s) are refused.
+
+    Larger steps back are clock resets and are accepted; order is per joint; stamps ahead of the
+    node's clock are accepted with a warning; invalid times are refused.
+    """
     c = make_cage()
     n = c.node
 
@@ -466,8 +479,12 @@ def faulty(monkeypatch):
                                    KeyError('finger9'), SystemExit(3)],
                          ids=['RuntimeError', 'IndexError', 'KeyError', 'SystemExit'])
 def test_monitor_survives_any_exception(make_cage, faulty, error):
-    """A computation that raises: UNKNOWN with the reason, ERROR on /diagnostics, the worker
-    alive; the next state — even the same posture again — gets a real verdict."""
+    """
+    A computation that raises.
+
+    UNKNOWN with the reason, ERROR on /diagnostics, the worker alive; the next state — even the
+    same posture again — gets a real verdict.
+    """
     c = make_cage()
     faulty.error = error
     v = c.verdict_for(c.publish(CLOSED))
@@ -517,8 +534,11 @@ def test_a_failing_marker_build_keeps_the_verdict(make_cage, monkeypatch):
 
 
 def test_a_bug_in_a_callback_does_not_reach_the_executor(make_cage, monkeypatch):
-    """An exception in the intake (here: the converter breaks) is counted and logged; the
-    executor keeps spinning, so the next message is taken."""
+    """
+    An exception in the intake (here: the converter breaks) is counted and logged.
+
+    The executor keeps spinning, so the next message is taken.
+    """
     c = make_cage()
 
     def broken(*_a, **_k):
@@ -537,7 +557,11 @@ SLOW = dict(orientation_samples=4608)  # about 1-3 s on the 2 mm grid
 
 
 def _novel_closed() -> dict:
-    """The closed posture, moved a little: a posture no cache (the node's, the engine's) has seen."""
+    """
+    Return the closed posture, moved a little.
+
+    A posture no cache (the node's, the engine's) has seen.
+    """
     return {**CLOSED, J0: CLOSED[J0] + 1e-4 * (1 + next(_ids))}
 
 
@@ -546,8 +570,11 @@ def _slow_request(c):
 
 
 def test_client_destroyed_mid_call(closed_cage, g):
-    """A client that goes away before its answer: the node finishes, drops the answer, and
-    serves the others."""
+    """
+    A client that goes away before its answer.
+
+    The node finishes, drops the answer, and serves the others.
+    """
     c = closed_cage
     doomed = g.helper(f'doomed_{next(_ids)}')
     client = doomed.create_client(CheckCage, f'/{c.name}/check_cage')
@@ -623,8 +650,11 @@ def test_client_process_killed_mid_call(closed_cage):
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_signal_mid_computation_ends_the_process_within_a_second(sig):
-    """SIGINT/SIGTERM while the monitor computes and a service call is being answered: the
-    process exits (status 0, no traceback) within 1 s of the signal."""
+    """
+    SIGINT/SIGTERM while the monitor computes and a service call is being answered.
+
+    The process exits (status 0, no traceback) within 1 s of the signal.
+    """
     proc = start_process(node_command('voxel_size:=0.002', 'orientation_samples:=4608',
                                       'mode:=nominal', 'diagnostics_period:=0.1'))
     try:

@@ -1,5 +1,8 @@
-"""Objects from perception, without a ROS graph: shape_msgs/Mesh → object (the checks of mesh
-files), poses moved between frames by a transform, and `cage-ros call`'s object_mesh_file.
+"""
+Objects from perception, without a ROS graph.
+
+Shape_msgs/Mesh → object (the checks of mesh files), poses moved between frames by a transform, and
+`cage-ros call`'s object_mesh_file.
 
 The node's side (the service, the ~/object and ~/object_mesh topics, tf2) is in
 test_node_objects.py.
@@ -28,7 +31,11 @@ import trimesh  # noqa: E402
 
 
 def cube_msg(edge: float = 0.02, centre=(0.0, 0.0, 0.0)) -> Mesh:
-    """A closed cube of 8 vertices and 12 triangles (trimesh's box, an independent maker)."""
+    """
+    Return a closed cube of 8 vertices and 12 triangles.
+
+    (trimesh's box, an independent maker).
+    """
     box = trimesh.creation.box(extents=(edge, edge, edge))
     return mesh_to_msg(np.asarray(box.vertices) + np.asarray(centre), np.asarray(box.faces))
 

@@ -1,4 +1,5 @@
-"""Bag replay: the recorded hand closing and opening around the 0.020 m cube, into cage_node.
+"""
+Bag replay: the recorded hand closing and opening around the 0.020 m cube, into cage_node.
 
 The bags (test/data/bags/, written by scripts/make_bags.py, sqlite3 and MCAP) follow the
 story of make_bags.TIMELINE.  Played into a node at twice the recorded speed, every verdict
@@ -76,9 +77,12 @@ def test_bags_match_their_generator(tmp_path):
 
 
 def _story_verdicts(c, play):
-    """Run ``play(on_publish)`` (a replay of the story into cage ``c``), wait for the verdict of
-    the final phase; the ``(verdict, time received)`` pairs of the bag's stamps, and the
-    replay's result."""
+    """
+    Run ``play(on_publish)`` (a replay of the story into cage ``c``).
+
+    Wait for the verdict of the final phase; the ``(verdict, time received)`` pairs of the bag's
+    stamps, and the replay's result.
+    """
     published: dict[int, float] = {}
 
     def on_publish(topic, msg):
@@ -98,8 +102,11 @@ def _story_verdicts(c, play):
 
 
 def _check_story(what: str, c, pairs, published) -> None:
-    """Every verdict stamped in a hold phase is that phase's answer, each hold has one, and
-    ~/free_components follows the verdicts."""
+    """
+    Every verdict stamped in a hold phase is that phase's answer, each hold has one.
+
+    And ~/free_components follows the verdicts.
+    """
     verdicts = [m for m, _ in pairs]
     by_phase: dict[str, list] = {label: [] for label in HOLDS}
     for m in verdicts:
@@ -371,9 +378,12 @@ def _report_line(lines, start):
 @pytest.mark.parametrize('version', VERSIONS)
 @pytest.mark.parametrize('storage', make_bags.STORAGES)
 def test_replayed_recording_gives_the_verdict_sequence(tmp_path, storage, version):
-    """A recording with the joint states on /servo/out/state named q0…q31, replayed into the
-    node with a remap and a rename table: the story's verdicts, and a report that counts what
-    was played, skipped and refused (the one late joint state)."""
+    """
+    A recording with the joint states on /servo/out/state named q0…q31.
+
+    Replayed into the node with a remap and a rename table: the story's verdicts, and a report that
+    counts what was played, skipped and refused (the one late joint state).
+    """
     path = _recording(tmp_path, storage, version)
     names = build_map(rename_file=_renames_file(tmp_path))
     with graph() as g:
@@ -409,9 +419,12 @@ def test_replayed_recording_gives_the_verdict_sequence(tmp_path, storage, versio
 
 
 def _check_intake(counts: dict, lines: list[str]) -> None:
-    """The node's counts of the recording's 106 joint states, as the report gives them: the
-    late one (the last message, so never pushed out of the node's best-effort queue) refused,
-    the others accepted — but for any the queue dropped, which the report counts too."""
+    """
+    The node's counts of the recording's 106 joint states, as the report gives them.
+
+    The late one (the last message, so never pushed out of the node's best-effort queue) refused,
+    the others accepted — but for any the queue dropped, which the report counts too.
+    """
     accepted, refused = counts['joint_states_accepted'], counts['joint_states_refused']
     assert refused == counts['joint_states_late'] == 1 and counts['joint_states_ignored'] == 0, (
         lines
@@ -467,8 +480,11 @@ def test_replay_command_line_with_a_recording():
 
 
 def test_unmapped_names_are_reported_by_the_node_and_in_the_report(tmp_path):
-    """Without the rename table the node takes none of the q names: the report says the node
-    ignored them and quotes its warning (once, with the closest names)."""
+    """
+    Without the rename table the node takes none of the q names.
+
+    The report says the node ignored them and quotes its warning (once, with the closest names).
+    """
     path = _recording(tmp_path, 'sqlite3', 9)
     with graph() as g:
         helper = g.helper('unmapped_player')
@@ -489,8 +505,12 @@ def test_unmapped_names_are_reported_by_the_node_and_in_the_report(tmp_path):
 
 @pytest.mark.parametrize('signame', ['SIGINT', 'SIGTERM'])
 def test_an_interrupted_replay_puts_the_object_back(signame):
-    """Issue 15, item 8: interrupted while the bag holds the cube above the hand (z = 0.06 m),
-    `cage-ros replay` reports and puts the node's object back to its parameters on the way out."""
+    """
+    Issue 15, item 8.
+
+    Interrupted while the bag holds the cube above the hand (z = 0.06 m), `cage-ros replay` reports
+    and puts the node's object back to its parameters on the way out.
+    """
     import signal
 
     with graph() as g:

@@ -1,4 +1,5 @@
-"""Memory stays bounded over a long replay (a few loops here; bench/replay_rss.py runs many).
+"""
+Memory stays bounded over a long replay (a few loops here; bench/replay_rss.py runs many).
 
 The shipped sqlite3 bag is played again and again through cage_ros.ros.replay.play into an
 in-process cage_node (bench/replay_rss.py's :func:`measure`).  From loop 2 (after the warm-up)

@@ -1,4 +1,5 @@
-"""`cage-ros pose` and `cage-ros verdict` (issue 15): the README's first five minutes.
+"""
+`cage-ros pose` and `cage-ros verdict` (issue 15): the README's first five minutes.
 
 `cage-ros pose paper-closed` runs as its own process and puts the paper hand's posture on an
 in-process node's joint_states; `cage-ros verdict` (another process) prints the latched

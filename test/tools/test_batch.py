@@ -1,4 +1,5 @@
-"""The public Python API (cage_ros.api) and `cage-ros batch` on this machine (no cluster).
+"""
+The public Python API (cage_ros.api) and `cage-ros batch` on this machine (no cluster).
 
 Paper hand at 2 mm voxels / 576 orientations (cheap), certified mode.
 """
@@ -240,8 +241,12 @@ def test_cli_sigint_leaves_readable_output(tmp_path):
 
 
 def test_local_pool_survives_a_killed_worker(tmp_path):
-    """A worker process of the local pool killed mid-run: the pool restarts, the chunks not
-    yet answered are sent again, and every row is in the table exactly once."""
+    """
+    A worker process of the local pool killed mid-run.
+
+    The pool restarts, the chunks not yet answered are sent again, and every row is in the table
+    exactly once.
+    """
     from cage_ros.engine import parallel
 
     objects = {k: (obj, scales[::4]) for k,
@@ -268,8 +273,11 @@ def test_local_pool_survives_a_killed_worker(tmp_path):
 
 
 def test_serial_batch_leaves_the_callers_process_alone(tmp_path):
-    """`--workers 1` checks in the calling process: Ctrl-C must still work there, and the
-    engine keeps its worker setting."""
+    """
+    `--workers 1` checks in the calling process.
+
+    Ctrl-C must still work there, and the engine keeps its worker setting.
+    """
     before = (signal.getsignal(signal.SIGINT), os.environ.get('CAGE_ROS_WORKERS'))
     write_jsonl(tmp_path / 'q.jsonl', {'box20': (CUBE, [0.3])})
     s = run_batch(tmp_path / 'q.jsonl', tmp_path / 'o.parquet', workers=1, progress=False)

@@ -1,4 +1,5 @@
-"""`cage-ros batch --cluster` on a real Dask cluster: 2 worker processes on 127.0.0.1.
+"""
+`cage-ros batch --cluster` on a real Dask cluster: 2 worker processes on 127.0.0.1.
 
 200 rows (paper hand, postures from open to closed, four objects; 2 mm voxels, 576
 orientations, certified): the cluster's table equals the serial run's row by row; then one

@@ -1,4 +1,8 @@
-"""`cage-ros render`: the pictures of the paper's cubes, the slice mode, and the errors users see."""
+"""
+`cage-ros render`.
+
+The pictures of the paper's cubes, the slice mode, and the errors users see.
+"""
 
 import matplotlib
 
@@ -18,7 +22,7 @@ PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 
 
 def assert_picture(path, min_width=500, min_height=400):
-    """A real PNG of sensible size with something drawn on it (not one flat colour)."""
+    """Return a real PNG of sensible size with something drawn on it (not one flat colour)."""
     assert path.is_file(), path
     assert path.read_bytes()[:8] == PNG_MAGIC
     img = mpimg.imread(str(path))
