@@ -25,7 +25,7 @@ from scipy import ndimage, signal
 
 def robot_points(hand_geometry, spacing: float) -> np.ndarray:
     """
-    Representative points.
+    Return representative points of the hand.
 
     Limb segments sampled every ``spacing`` m (joints included), the palm plate sampled on its
     mid-plane at ``spacing`` (thinner than any object here).
@@ -70,7 +70,7 @@ class _UnionFind:
 def baseline_check(hand_geometry, half_extents, position, orientation, quaternions, edges,
                    voxel_size=0.001, box_size=0.1):
     """
-    Return the paper's method done plainly.
+    Run the paper's method plainly.
 
     Returns ``(verdict, seconds)`` ('CAGED' | 'ESCAPES' | 'UNCERTAIN' when the start voxel is
     blocked).

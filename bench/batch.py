@@ -117,9 +117,9 @@ def _rss_self() -> int:
 
 def _tables(rows: int, workers: int) -> tuple[Path, Path, Path, Path]:
     """
-    Return a folder, the 1 mm / 4608 scene.
+    Return a folder, the 1 mm / 4608 scene, a warm-up table and the main table.
 
-    A warm-up table (4 rows a worker) and the main table.
+    The warm-up table has 4 rows a worker.
     """
     folder = Path(tempfile.mkdtemp(prefix='cage_batch_'))
     return (folder, write_scene(folder),

@@ -129,9 +129,13 @@ def phases(scene: str) -> dict:
 
 
 def baseline_commands(rev: str, folder: Path) -> dict[str, list[str]]:
-    """Return the two checks as the code of git revision ``rev`` runs them (extracted into
+    """
+    Return the two checks' commands: at git revision ``rev`` and in this tree.
+
+    Return the two checks as the code of git revision ``rev`` runs them (extracted into
     ``folder``, run from there with this venv), and as this tree runs them, both through
-    ``python -m cage_ros.tools.cli`` so that the two differ only in the code."""
+    ``python -m cage_ros.tools.cli`` so that the two differ only in the code.
+    """
     import io
     import tarfile
 

@@ -151,8 +151,12 @@ def _object(shape):
 
 def _extrude(polygon_xy: np.ndarray, triangles_xy: list[tuple[int, int, int]],
              thickness: float) -> np.ndarray:
-    """Return a prism over a simple polygon (counter-clockwise ``polygon_xy``, triangulated by
-    ``triangles_xy``), ``thickness`` along z, centred on z = 0: (T, 3, 3) triangles."""
+    """
+    Return a prism over a simple polygon: (T, 3, 3) triangles.
+
+    Return a prism over a simple polygon (counter-clockwise ``polygon_xy``, triangulated by
+    ``triangles_xy``), ``thickness`` along z, centred on z = 0: (T, 3, 3) triangles.
+    """
     t = thickness / 2
     top = np.column_stack([polygon_xy, np.full(len(polygon_xy), t)])
     bot = np.column_stack([polygon_xy, np.full(len(polygon_xy), -t)])
@@ -181,7 +185,7 @@ def mesh_triangles(name: str, params: tuple) -> np.ndarray:
 
 def _raw_triangles(name: str, params: tuple) -> np.ndarray:
     """
-    Closed triangle meshes made in code, centred on their bounding box (metres).
+    Return the closed triangle meshes made in code, centred on their bounding box (metres).
 
     * ``bracket`` ``(leg_a, leg_b, width, thickness)``: an L-shaped angle bracket — two
       legs of ``leg_a`` and ``leg_b`` (outer lengths) and ``thickness``, ``width`` deep;
@@ -266,12 +270,16 @@ def finger_polyline(angles4, palm_radius=PALM_RADIUS, links=LINKS) -> np.ndarray
 
 
 def slab_window(angles_a, angles_b, thickness: float, samples: int = 2000) -> tuple[float, float]:
-    """Heights ``(z_lo, z_hi)`` (m) of the band in which a slab of ``thickness`` centred on
+    """
+    Return the heights of the band in which a slab through a window misses the fingers.
+
+    Heights ``(z_lo, z_hi)`` (m) of the band in which a slab of ``thickness`` centred on
     the bisector plane of two neighbouring fingers misses both fingers' links below and
     above the window (the part of each finger within ``thickness/2`` of the bisector plane:
     radius ``ρ <= thickness / (2 sin 22.5°)``).  ``z_lo``: highest such finger point below
     the window's widest place; ``z_hi``: lowest one above it.  ``(nan, nan)`` if the slab
-    touches the fingers everywhere."""
+    touches the fingers everywhere.
+    """
     rho_max = thickness / (2 * math.sin(math.pi / 8))
     lo, hi = 0.0, math.inf
     for angles in (angles_a, angles_b):
@@ -388,7 +396,7 @@ ORIENTATION_CAGED = (
 
 
 def family(seed: int = SEED) -> list[Scene]:
-    """Return the benchmark family (≥ 40 collision-free scenes), a pure function of ``seed``."""
+    """Return the benchmark family of at least 40 collision-free scenes, a pure function of ``seed``."""
     rng = np.random.default_rng(seed)
     scenes: list[Scene] = []
     counts: dict[str, int] = {}

@@ -92,10 +92,14 @@ def _unit(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class SolidSAT:
-    """Exact collision and a distance lower bound between a hand (segments and convex
+    """
+    Exact collision and a distance lower bound between a hand and a convex-piece object.
+
+    Exact collision and a distance lower bound between a hand (segments and convex
     polytopes) and an object given as convex solid pieces (object frame vertices).
 
-    The arithmetic is :func:`_sat_clearance` (numba); this class packs the arrays."""
+    The arithmetic is :func:`_sat_clearance` (numba); this class packs the arrays.
+    """
 
     def __init__(self, hand, pieces: list[np.ndarray]):
         from scipy.spatial import ConvexHull

@@ -57,11 +57,7 @@ def rss_bytes(pid: int | str = 'self') -> int:
 
 
 def worker_pids() -> list[int]:
-    """
-    PIDs of the engine's worker processes (cage_ros.engine.parallel's pool).
-
-    If it is running.
-    """
+    """Return the PIDs of the engine's worker processes (cage_ros.engine.parallel's pool), if any."""
     from cage_ros.engine import parallel
 
     with parallel._pool_lock:  # noqa: SLF001 - read-only look at the pool's processes

@@ -229,8 +229,12 @@ def answer(hand, joints: Mapping[str, float] | None, obj, position, orientation,
 
 
 def prepare_grid(grid: GridSpec, obj) -> None:
-    """Load (and cache in this process) the orientation grid of ``grid`` reduced by the
-    object's symmetry; a grid the engine would refuse is left to it to refuse."""
+    """
+    Load (and cache) the orientation grid of ``grid`` reduced by the object's symmetry.
+
+    Load (and cache in this process) the orientation grid of ``grid`` reduced by the
+    object's symmetry; a grid the engine would refuse is left to it to refuse.
+    """
     from .engine import orientations
 
     try:
@@ -361,7 +365,7 @@ class CageChecker:
 
 
 def chunked(items: Iterable, size: int) -> Iterator[list]:
-    """Lists of ``size`` consecutive items (the last may be shorter), read lazily."""
+    """Yield lists of ``size`` consecutive items (the last may be shorter), read lazily."""
     chunk: list = []
     for item in items:
         chunk.append(item)

@@ -34,7 +34,7 @@ RVIZ_FILE = ('rviz', 'cage.rviz')
 
 
 def _rviz(context, share):
-    """RViz when ``rviz:=true`` and it can be found; a log line when it cannot."""
+    """Return the RViz node when ``rviz:=true`` and it can be found; a log line when it cannot."""
     if not evaluate_condition_expression(context, [LaunchConfiguration('rviz')]):
         return []
     if find_node_executable(RVIZ_PACKAGE, RVIZ_EXECUTABLE) is None:

@@ -1,5 +1,8 @@
 #!/usr/bin/env python3
-"""Precompute the convex-hull data (neighbour graph, covering radius) of the Hopf
+"""
+Precompute the convex-hull data of the Hopf orientation grids.
+
+Precompute the convex-hull data (neighbour graph, covering radius) of the Hopf
 orientation grids and of their symmetry reductions, and write it to ``cage_ros/data/grids/``.
 
 ``cage_ros.engine.orientations`` looks for ``<name>.npz`` there before computing a hull (or

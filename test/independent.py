@@ -29,7 +29,11 @@ def convex_overlap(va: np.ndarray, vb: np.ndarray) -> bool:
 
 
 def segment_box_overlap(a, b, half_extents, position, rotation) -> bool:
-    """Does segment [a, b] (world) meet the box of ``half_extents`` at ``position``/``rotation``?"""
+    """
+    Tell whether segment [a, b] (world) meets the box of ``half_extents`` at a pose.
+
+    Does segment [a, b] (world) meet the box of ``half_extents`` at ``position``/``rotation``?
+    """
     r = np.asarray(rotation, float)
     p0 = (np.asarray(a, float) - position) @ r
     d = (np.asarray(b, float) - np.asarray(a, float)) @ r

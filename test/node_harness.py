@@ -45,7 +45,7 @@ FUZZ_FACTOR = max(1, int(os.environ.get('CAGE_ROS_FUZZ_FACTOR', '1')))
 
 def fuzz_settings(examples: int):
     """
-    hypothesis ``settings`` for a fuzz test of ``examples`` inputs (times :data:`FUZZ_FACTOR`).
+    Return hypothesis ``settings`` for a fuzz test of ``examples`` inputs (times :data:`FUZZ_FACTOR`).
 
     Other settings come from the loaded profile.
     """
@@ -214,9 +214,10 @@ def helper(g, request):
 @pytest.fixture
 def make_cage(g, helper):
     """
-    ``make_cage(**params)``.
+    Return a factory of fresh :class:`Cage` nodes, each closed after the test.
 
-    A fresh :class:`Cage` (a node name of its own), closed after the test.
+    ``make_cage(**params)`` makes a fresh :class:`Cage` (a node name of its own), closed after the
+    test.
     """
     made = []
 
@@ -249,8 +250,12 @@ def joint_state(positions: dict, stamp_ns: int = 0, extra: dict | None = None):
 
 
 def node_command(*params: str) -> list[str]:
-    """Return the command line of ``cage_node`` (the console script, as ``ros2 run`` starts it) with
-    ``-p`` parameters."""
+    """
+    Return the command line of ``cage_node`` with ``-p`` parameters.
+
+    Return the command line of ``cage_node`` (the console script, as ``ros2 run`` starts it) with
+    ``-p`` parameters.
+    """
     from pathlib import Path
     import shutil
 

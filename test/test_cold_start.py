@@ -203,8 +203,12 @@ def test_shipped_hull_equals_the_computed_one(n, group):
 
 @pytest.mark.parametrize('group', list(GROUPS))
 def test_shipped_4608_hulls_are_valid_for_the_current_grid(group):
-    """(Recomputing them takes ~2 s each: the points and labels are checked instead; the
-    72/576 test above shows that the entries are what the hull computation gives.)"""
+    """
+    The shipped 4608 hulls are checked by their points and labels.
+
+    (Recomputing them takes ~2 s each: the points and labels are checked instead; the
+    72/576 test above shows that the entries are what the hull computation gives.)
+    """
     name, points, labels = _hull_input(4608, GROUPS[group])
     assert o._load_entry(o._DATA_DIR / f'{name}.npz', points, labels) is not None  # noqa: SLF001
 

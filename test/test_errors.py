@@ -22,8 +22,11 @@ ROS_LAYER = ('ros',)
 
 
 def error_classes() -> list[tuple[str, str]]:
-    """``(module, class)`` of every class of the package whose name ends in Error or
-    Exception or that derives from one of those."""
+    """
+    Return ``(module, class)`` of every error or exception class of the package.
+
+    Every class whose name ends in Error or Exception or that derives from one of those.
+    """
     out = []
     for path in sorted(PACKAGE_DIR.rglob('*.py')):
         module = '.'.join(path.relative_to(PACKAGE_DIR.parent).with_suffix('').parts)

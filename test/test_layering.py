@@ -35,9 +35,9 @@ KNOWN_LAZY_CYCLES: list[set[str]] = []
 
 def module_files(package_dir: Path) -> dict[str, Path]:
     """
-    ``{module name: file}`` of every Python module of the package, plus its C extensions.
+    Return ``{module name: file}`` of every Python module of the package and its C extensions.
 
-    (``name.c`` built into module ``name``, see setup.py).
+    (``name.c`` built into module ``name``, see setup.py.)
     """
     out = {}
     for path in sorted(package_dir.rglob('*')):
@@ -52,7 +52,7 @@ def module_files(package_dir: Path) -> dict[str, Path]:
 
 def _imports(path: Path, name: str, modules: dict) -> list[tuple[str, bool, int]]:
     """
-    ``(imported module, runs at import time, line)`` of every import in one module.
+    Return ``(imported module, runs at import time, line)`` of every import in one module.
 
     The cage_ros modules it names, and any other top-level package as its bare name.
     """

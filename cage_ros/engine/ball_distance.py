@@ -19,6 +19,8 @@ from .geometry import ConvexPiece, facet_normals, hull_ring_2d
 
 def _piece_description(piece: ConvexPiece):
     """
+    Describe a convex piece with three or more vertices by half-spaces, facets and edges.
+
     ``(normals, offsets, facet normals, edges)`` of a convex piece with three or more vertices.
 
     Half-spaces whose intersection is exactly the piece, the normals of its facets (a flat polygon:
@@ -60,7 +62,10 @@ def _piece_description(piece: ConvexPiece):
 
 def within_distance(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, piece: ConvexPiece,
                     radius: float) -> np.ndarray:
-    """``d(p, piece) <= radius`` for each point ``p`` of the lattice ``xs × ys × zs``
+    """
+    Tell which points of a lattice lie within ``radius`` of a convex piece, exactly.
+
+    ``d(p, piece) <= radius`` for each point ``p`` of the lattice ``xs × ys × zs``
     (a bool array of shape (len(xs), len(ys), len(zs))), exactly up to rounding.
 
     ``piece ⊕ ball`` is the union of the piece, the facet slabs (points whose projection on

@@ -42,7 +42,10 @@ class identity:  # noqa: N801 - used like a function: identity(hand, obj)
 
 
 class Cache:
-    """A least-recently-used map with at most ``max_items`` entries and at most ``max_bytes``
+    """
+    A bounded, thread-safe least-recently-used map.
+
+    A least-recently-used map with at most ``max_items`` entries and at most ``max_bytes``
     declared bytes (``None``: no such bound); thread-safe.
 
     :meth:`put` declares an entry's size; an entry larger than ``max_bytes`` alone is not

@@ -495,7 +495,7 @@ class CertifiedCheck:
 
     def straight(self) -> None:
         """
-        The cheapest escape.
+        Try the cheapest escape.
 
         One straight translation out of the hand at the start orientation.
         """
@@ -506,9 +506,13 @@ class CertifiedCheck:
         self.attempts.append(Attempt('straight escape (26 directions)', 1, self.h, note))
 
     def sampling(self, share: float, cap: float = math.inf, more_nodes: int | None = None) -> None:
-        """Grow the sampling-based search (one tree for the whole query) for ``share`` of
+        """
+        Grow the sampling-based search for a share of the time left.
+
+        Grow the sampling-based search (one tree for the whole query) for ``share`` of
         the time left (at most ``cap`` seconds) or by ``more_nodes`` poses, whichever comes
-        first; proved when it found a path that the final check proves."""
+        first; proved when it found a path that the final check proves.
+        """
         search = self.search
         if search is None or self.remaining() <= 0:
             return
@@ -521,7 +525,7 @@ class CertifiedCheck:
             self.escaped(path, note)
 
     def ball(self, level: int) -> bool:
-        """Return the ball test at voxel h/2^level; False when skipped (predicted not to fit)."""
+        """Run the ball test at voxel h/2^level; False when skipped (predicted not to fit)."""
         hand, obj, fine = self.hand, self.obj, self.h / 2 ** level
         if self.ball_cost is not None:
             predicted = self.ball_cost * 8 ** (level - self.ball_timed_level)
@@ -551,7 +555,7 @@ class CertifiedCheck:
         return True
 
     def refined_ball(self) -> None:
-        """The ball test with the voxels near the passages sub-divided (``refine``)."""
+        """Run the ball test with the voxels near the passages sub-divided (``refine``)."""
         grid, blocked, h = self.ball_grid, self.ball_blocked, self.h
         if blocked is None or self.ball_cost is None:
             return
@@ -590,7 +594,7 @@ class CertifiedCheck:
             self.escaped(path, dnote)
 
     def direct_once(self, red) -> None:
-        """The direct escape search, the first time it is asked for while time is left."""
+        """Run the direct escape search, the first time it is asked for while time is left."""
         if self.direct_tried or self.remaining() <= 0:
             return
         self.direct_tried = True
@@ -658,9 +662,9 @@ class CertifiedCheck:
 
     def chain_escape(self, lv: _Level, start_voxel) -> None:
         """
-        An escape path along the chain of the level's cell graph.
+        Look for an escape path along the chain of the level's cell graph.
 
-        Evaluating orientations lazily until ``lv.until``.
+        Orientations are evaluated lazily until ``lv.until``.
         """
         store, red, oi, until = lv.store, lv.red, lv.oi, lv.until
 
@@ -704,9 +708,9 @@ class CertifiedCheck:
 
     def polytope(self, lv: _Level, start_voxel, nominal_cost: float) -> tuple[float, bool]:
         """
-        Return the shrunken-polytope CAGED test (boxes).
+        Run the shrunken-polytope CAGED test (boxes).
 
-        And an escape path along its over-approximated chain; ``(cost, ran)``.
+        And look for an escape path along its over-approximated chain; ``(cost, ran)``.
         """
         red = lv.red
         if nominal_cost > self.remaining():

@@ -85,8 +85,12 @@ def _group(pieces) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
 
 
 def _flatten(polys) -> tuple:
-    """Vertices, facet normals (up to sign) and edge directions of convex polytopes as
-    stacked rows with start indices (the compiled kernel's layout)."""
+    """
+    Return convex polytopes in the compiled kernel's layout.
+
+    Vertices, facet normals (up to sign) and edge directions of convex polytopes as
+    stacked rows with start indices (the compiled kernel's layout).
+    """
     rows: list[list[np.ndarray]] = [[], [], []]
     starts = [[0], [0], [0]]
     for p in polys:
@@ -119,9 +123,13 @@ class PairKernel:
     # ------------------------------------------------------------------ the bound
 
     def clearances(self, positions, rotations) -> np.ndarray:
-        """Clearance lower bounds (metres) of the poses ``positions`` (K, 3) /
+        """
+        Return clearance lower bounds (metres) of many poses.
+
+        Clearance lower bounds (metres) of the poses ``positions`` (K, 3) /
         ``rotations`` (K, 3, 3) or unit quaternions (K, 4); the hand's
-        ``under_approximation`` is subtracted."""
+        ``under_approximation`` is subtracted.
+        """
         x = np.ascontiguousarray(positions, dtype=float).reshape(-1, 3)
         r = np.ascontiguousarray(rotations, dtype=float)
         quats = r.ndim == 2 and r.shape[-1] == 4
@@ -151,10 +159,14 @@ class PairKernel:
         return best
 
     def segment_hits(self, xa, xb, rotation, grow: float) -> bool:
-        """Does the translation of reference points ``[xa, xb]`` at ``rotation`` (a matrix or a
-        unit quaternion) meet some
-        pair's C-obstacle with every half-space grown by ``grow`` (metres)?  The Cyrus–Beck
-        clip of :meth:`cage_ros.engine.geometry.PairTable.segment_hits`, over the same rows."""
+        """
+        Tell whether a translation meets some pair's grown C-obstacle.
+
+        Does the translation of reference points ``[xa, xb]`` at ``rotation`` (a matrix or a
+        unit quaternion) meet some pair's C-obstacle with every half-space grown by ``grow``
+        (metres)?  The Cyrus–Beck clip of :meth:`cage_ros.engine.geometry.PairTable.segment_hits`,
+        over the same rows.
+        """
         xa = np.ascontiguousarray(xa, dtype=float)
         xb = np.ascontiguousarray(xb, dtype=float)
         r = np.ascontiguousarray(rotation, dtype=float)
@@ -167,7 +179,7 @@ class PairKernel:
         return pair_table(self.hand, self.obj, r).segment_hits(xa, xb, grow)
 
     def _block(self, pg, wg, x, r) -> np.ndarray:
-        """min over the block's pairs of max over candidate axes of the gap, per pose."""
+        """Return the min over the block's pairs of max over candidate axes of the gap, per pose."""
         v, f, e = pg              # (G, nv, 3), (G, nf, 3), (G, ne, 3)
         w, fw, ew = wg            # (P, nw, 3), (P, nfw, 3), (P, new, 3)
         g, p = len(v), len(w)
@@ -236,8 +248,12 @@ _PAIR_TABLES = Cache(max_items=_PAIR_TABLE_CACHE_SIZE, max_bytes=_PAIR_TABLE_CAC
 
 
 def pair_table(hand: HandGeometry, obj: ObjectShape, rotation) -> PairTable:
-    """Return the :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
-    (cached by rotation: a leg, its shortcuts and its checks share one)."""
+    """
+    Return the :class:`~cage_ros.engine.geometry.PairTable` of a hand and an object at a rotation.
+
+    Return the :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
+    (cached by rotation: a leg, its shortcuts and its checks share one).
+    """
     r = np.ascontiguousarray(rotation, dtype=float)
     key = (identity(hand, obj), r.tobytes())
     hit = _PAIR_TABLES.get(key)

@@ -117,7 +117,7 @@ class VoxelGrid:
         return int(idx[0]), int(idx[1]), int(idx[2])
 
     def index_range(self, lo: float, hi: float, axis: int) -> tuple[int, int]:
-        """Indices ``[a, b)`` of voxels whose centres lie in ``[lo, hi]`` along ``axis``."""
+        """Return the indices ``[a, b)`` of voxels whose centres lie in ``[lo, hi]`` along ``axis``."""
         o, h, n = self.origin[axis], self.voxel_size, self.shape[axis]
         a = max(0, int(math.ceil((lo - o) / h - 0.5)))
         b = min(n, int(math.floor((hi - o) / h - 0.5)) + 1)
@@ -189,10 +189,14 @@ def _compiled_intervals():
 
 def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectShape,
                             rotation: np.ndarray, grid: VoxelGrid, grow: float) -> None:
-    """:func:`_add_polytope_intervals` for every (piece, part) pair of the stacked half-space
+    """
+    Add the intervals of every (piece, part) pair at once, compiled.
+
+    :func:`_add_polytope_intervals` for every (piece, part) pair of the stacked half-space
     table at once, compiled (``_kernels.polytope_intervals``: the same arithmetic, column by
     column; the Python cost was per pair — 27 000 mesh triangles took seconds per
-    orientation)."""
+    orientation).
+    """
     table = pair_halfspace_table(hand.pieces, obj.parts, rotation)
     pbox = piece_set(hand).box
     n_parts = len(obj.parts)
@@ -343,7 +347,8 @@ def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid)
 
 
 def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation) -> bool:
-    """Exact test: does the object at ``position`` / ``rotation`` overlap the hand?
+    """
+    Tell exactly whether the object at ``position`` / ``rotation`` overlaps the hand.
 
     Touching counts as overlap (closed sets), as in the rasteriser.
     """

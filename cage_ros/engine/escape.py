@@ -189,7 +189,7 @@ def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> floa
 def _segment_hits_polytope(xa: np.ndarray, xb: np.ndarray, n: np.ndarray, h: np.ndarray,
                            margin: float = 0.0) -> bool:
     """
-    Does the segment [xa, xb] meet {x : n·x <= h + margin + CONTACT_TOL}?  (Cyrus–Beck.).
+    Tell whether the segment [xa, xb] meets {x : n·x <= h + margin + CONTACT_TOL} (Cyrus–Beck).
 
     Conservative: a parallel constraint is treated as satisfied unless the segment lies
     clearly outside it, and the tolerance only grows the polytope.
@@ -211,7 +211,8 @@ def _segment_hits_polytope(xa: np.ndarray, xb: np.ndarray, n: np.ndarray, h: np.
 
 def translation_is_free(hand: HandGeometry, obj: ObjectShape, xa, xb, rotation,
                         max_evals: int = MAX_STEP_EVALS, margin: float = 0.0) -> bool:
-    """Is the straight translation from ``xa`` to ``xb`` at fixed ``rotation`` collision-free?
+    """
+    Tell whether the straight translation from ``xa`` to ``xb`` at fixed ``rotation`` is free.
 
     ``margin >= 0`` (metres) demands at least that much clearance (planning uses it to
     keep paths off the obstacles; a larger margin only makes the test stricter).
@@ -259,7 +260,7 @@ _REACH_RADIUS = Cache(max_items=64)
 
 def rotation_is_free(hand: HandGeometry, obj: ObjectShape, x, qa, qb,
                      max_evals: int = MAX_STEP_EVALS) -> bool:
-    """Is the slerp rotation from ``qa`` to ``qb`` at fixed position ``x`` collision-free?"""
+    """Tell whether the slerp rotation from ``qa`` to ``qb`` at fixed position ``x`` is free."""
     if obj.is_sphere:  # a rotation of a sphere about its centre moves nothing
         return clearance(hand, obj, x, np.eye(3)) > CONTACT_TOL
     reach = reach_radius(obj) * rotation_angle(qa, qb) * _REACH_SAFETY + 1e-15
@@ -303,7 +304,7 @@ def _bisect(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS) -> bool:
 
 
 def final_pose_is_clear(hand: HandGeometry, obj: ObjectShape, position) -> bool:
-    """Is the object's bounding sphere at ``position`` clear of the hand's bounding box?"""
+    """Tell whether the object's bounding sphere at ``position`` clears the hand's bounding box."""
     x = np.asarray(position, float)
     lo, hi = hand.bounds()
     gap = np.maximum(np.maximum(lo - x, x - hi), 0.0)
@@ -440,7 +441,10 @@ def local_grid(anchor, h: float, lo, hi) -> tuple[VoxelGrid, tuple[int, int, int
 
 def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelGrid,
                     cap: float, check=None) -> np.ndarray:
-    """Return the clearance lower bound (metres, as :func:`clearance` without the hand's
+    """
+    Return the clearance lower bound at every voxel centre of ``grid``.
+
+    Return the clearance lower bound (metres, as :func:`clearance` without the hand's
     ``under_approximation``) at every voxel centre of ``grid`` for the object at
     ``rotation``, capped at ``cap``.  Negative inside the C-obstacle.  A planning aid.
     """
@@ -499,11 +503,15 @@ def _connected(mask: np.ndarray, start: int, goal: np.ndarray) -> bool:
 
 def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = True,
                 roomy: float | None = None, check=None):
-    """Return the largest ``τ`` such that ``start`` and some ``goal`` voxel are 26-connected through
+    """
+    Find the widest voxel path from ``start`` to a goal voxel.
+
+    Return the largest ``τ`` such that ``start`` and some ``goal`` voxel are 26-connected through
     voxels with ``field >= τ``, and a voxel path through them: the shortest, or with
     ``roomy`` (metres) the cheapest when steps near the obstacles cost more.  ``None``
     without a goal.  ``check()`` runs at every step of the searches (it may raise: a
-    deadline)."""
+    deadline).
+    """
     shape = fieldv.shape
     s = int(np.ravel_multi_index(start, shape))
     if not goal.any():
@@ -770,8 +778,12 @@ class EscapePlanner:
         return res[0], grid, f, start, goal, res[1]
 
     def plan_translation(self, q, leg: Leg, h: float, depth: int = 0, pre=None):
-        """Return a checked polyline of positions at orientation ``q`` from ``leg.start`` to its goal,
-        or ``None``.  Failing stretches are re-planned on grids of ``h/2`` (recursively)."""
+        """
+        Return a checked polyline of positions along the leg, or ``None``.
+
+        Return a checked polyline of positions at orientation ``q`` from ``leg.start`` to its goal,
+        or ``None``.  Failing stretches are re-planned on grids of ``h/2`` (recursively).
+        """
         rot = quat_to_matrix(q)
         if pre is None:
             tau, grid, f, start, goal, vox = self.leg_bottleneck(q, leg, h)
@@ -1003,9 +1015,13 @@ class EscapePlanner:
         return self.x0 + np.round((np.asarray(p, float) - self.x0) / self.h) * self.h
 
     def straight_exit(self):
-        """Return a straight translation at the start orientation from the start to outside the
+        """
+        Return a checked straight translation out of the hand's bounding box, or ``None``.
+
+        Return a straight translation at the start orientation from the start to outside the
         hand's bounding box (one of the 26 lattice directions, those pointing away from the
-        hand's centre first), checked exactly: ``[(x0, q0), (x1, q0)]`` or ``None``."""
+        hand's centre first), checked exactly: ``[(x0, q0), (x1, q0)]`` or ``None``.
+        """
         rot = quat_to_matrix(self.q0)
         clear = reach_radius(self.obj) + self.hand.under_approximation + self.h
         centre = (self.hand_lo + self.hand_hi) / 2

@@ -118,7 +118,7 @@ class ConvexPiece:
         return len(self.vertices) == 2 and len(self.face_normals) == 0
 
     def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> 'ConvexPiece':
-        """This piece moved by ``p -> rotation @ p + translation``."""
+        """Return this piece moved by ``p -> rotation @ p + translation``."""
         r = np.asarray(rotation, dtype=float)
         t = np.asarray(translation, dtype=float)
         return ConvexPiece(self.vertices @ r.T + t, self.face_normals @ r.T, self.edge_dirs @ r.T)
@@ -134,7 +134,10 @@ SMALL_HULL_POINTS = 48
 
 
 def facet_normals(points: np.ndarray) -> np.ndarray:
-    """Return unit outward normals (F, 3) of the facets of the convex hull of ``points`` (N, 3),
+    """
+    Return the unit outward facet normals of the convex hull of ``points``.
+
+    Return unit outward normals (F, 3) of the facets of the convex hull of ``points`` (N, 3),
     each facet once; the points must span 3-D.
 
     Small sets (:data:`SMALL_HULL_POINTS`) are done by brute force — every plane through
@@ -161,9 +164,9 @@ def facet_normals(points: np.ndarray) -> np.ndarray:
 
 def hull_ring_2d(uv: np.ndarray) -> np.ndarray:
     """
-    Indices of the convex hull's vertices of the 2-D points ``uv`` (N, 2), counter-clockwise.
+    Return the indices of the convex hull's vertices of the 2-D points ``uv`` (N, 2).
 
-    (Andrew's monotone chain; collinear points on an edge are dropped).
+    Counter-clockwise (Andrew's monotone chain; collinear points on an edge are dropped).
     """
     uv = np.asarray(uv, dtype=float)
     order = sorted(range(len(uv)), key=lambda a: (uv[a, 0], uv[a, 1]))
@@ -270,9 +273,12 @@ def minkowski_halfspaces(piece: ConvexPiece, part: ConvexPiece, rotation: np.nda
 
     Parameters
     ----------
-    piece : a convex robot piece, hand base frame.
-    part : a convex object part, object frame.
-    rotation : (3, 3) object orientation ``R``.
+    piece
+        a convex robot piece, hand base frame.
+    part
+        a convex object part, object frame.
+    rotation
+        (3, 3) object orientation ``R``.
 
     Returns
     -------
@@ -330,9 +336,13 @@ class PairTable:
         return np.maximum.reduceat(self.normals @ x - self.offsets, self.starts)
 
     def segment_hits(self, xa: np.ndarray, xb: np.ndarray, grow: float = 0.0) -> bool:
-        """Does the segment ``[xa, xb]`` meet any pair's polytope with every half-space
-        grown by ``grow`` (metres)?  Cyrus–Beck clipping for all pairs at once; a row
-        parallel to the segment excludes it only when the segment lies outside it."""
+        """
+        Tell whether the segment ``[xa, xb]`` meets any pair's grown polytope.
+
+        Does the segment ``[xa, xb]`` meet any pair's polytope with every half-space grown by
+        ``grow`` (metres)?  Cyrus–Beck clipping for all pairs at once; a row parallel to the
+        segment excludes it only when the segment lies outside it.
+        """
         n, starts = self.normals, self.starts
         num = self.offsets + grow - n @ xa
         den = n @ (xb - xa)
@@ -618,7 +628,10 @@ class PieceSet:
         return out
 
     def raster(self, grid, reach: float, thr: float, mode: int, out: np.ndarray) -> None:
-        """Fill ``out`` over ``grid`` (a :class:`cage_ros.engine.cobstacle.VoxelGrid`):
+        """
+        Fill ``out`` over ``grid`` by one of three distance tests.
+
+        Fill ``out`` over ``grid`` (a :class:`cage_ros.engine.cobstacle.VoxelGrid`):
 
         * mode 0: ``out`` (float64) ``= min(out, d)`` at the voxel centres within ``reach``
           of each piece's bounding box;

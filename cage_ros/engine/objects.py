@@ -321,7 +321,7 @@ def from_indexed_mesh(vertices, faces, source: str = 'mesh') -> tuple[ObjectShap
 def check_mesh_arrays(verts: np.ndarray, faces: np.ndarray, name: str,
                       max_triangles: int | None = None, max_vertices: int | None = None) -> None:
     """
-    The structure of an indexed triangle mesh.
+    Check the structure of an indexed triangle mesh.
 
     Raises :class:`ShapeError` (naming ``name``) unless ``faces`` is (T, 3) integers with 1 <= T <=
     :data:`MAX_MESH_TRIANGLES`, ``verts`` (V, 3) with V <= :data:`MAX_MESH_VERTICES`, every index
@@ -352,9 +352,13 @@ def check_mesh_arrays(verts: np.ndarray, faces: np.ndarray, name: str,
 
 
 def _checked_triangles(vertices, faces, name: str, scale: float) -> np.ndarray:
-    """(T, 3, 3) triangles in metres (times ``scale``) of a checked indexed mesh
+    """
+    Return the scaled, checked triangles of an indexed mesh.
+
+    (T, 3, 3) triangles in metres (times ``scale``) of a checked indexed mesh
     (:func:`check_mesh_arrays`), refused when non-finite after scaling, more than
-    :data:`MAX_DIMENSION` across or flat."""
+    :data:`MAX_DIMENSION` across or flat.
+    """
     verts = np.asarray(vertices, dtype=float)
     idx = np.asarray(faces)
     check_mesh_arrays(verts, idx, name)

@@ -269,8 +269,12 @@ def _simplex_pairs(simplices: np.ndarray) -> np.ndarray:
 
 def _cospherical_pairs(pts: np.ndarray, centres: np.ndarray, facet_cos: np.ndarray,
                        tol: float) -> np.ndarray:
-    """Pairs of points lying within ``tol`` (chord) on the circumsphere of a facet with
-    more co-spherical points than its own vertices."""
+    """
+    Return the pairs of points co-spherical with a facet beyond its own vertices.
+
+    Pairs of points lying within ``tol`` (chord) on the circumsphere of a facet with
+    more co-spherical points than its own vertices.
+    """
     from scipy.spatial import cKDTree
 
     tree = cKDTree(pts)
@@ -304,8 +308,12 @@ def _cache_dir() -> Path:
 
 
 def _load_entry(path: Path, points: np.ndarray, labels: np.ndarray) -> SphereHull | None:
-    """Return the hull stored in ``path`` if it was computed for exactly these points and labels
-    (points within 1e-12, labels equal) and is well formed; else None (never an error)."""
+    """
+    Return the hull stored in ``path`` if it matches, else None.
+
+    Return the hull stored in ``path`` if it was computed for exactly these points and labels
+    (points within 1e-12, labels equal) and is well formed; else None (never an error).
+    """
     try:
         with np.load(path, allow_pickle=False) as f:
             stored = f['points']
@@ -365,7 +373,10 @@ def hull_cache_digest(points: np.ndarray, labels: np.ndarray) -> str:
 
 
 def _cached_sphere_hull(name: str, points: np.ndarray, labels: np.ndarray) -> SphereHull:
-    """:func:`sphere_hull_graph` of ``points`` (the N sample quaternions or directions; the
+    """
+    Return the :func:`sphere_hull_graph` of ``points``, cached on disk.
+
+    :func:`sphere_hull_graph` of ``points`` (the N sample quaternions or directions; the
     hull is built on ``±points`` when ``labels`` has length 2N), cached on disk.
 
     Looked up first in the shipped ``data/grids/<name>.npz``, then in the user cache entry
@@ -440,7 +451,7 @@ class _GraphMixin:
         return _adjacency(len(self.quaternions), self.edges)
 
     def neighbours(self, i: int) -> np.ndarray:
-        """Indices of the neighbours of sample ``i`` (sorted)."""
+        """Return the indices of the neighbours of sample ``i`` (sorted)."""
         indptr, indices = self._csr
         return indices[indptr[i]:indptr[i + 1]]
 
@@ -485,7 +496,7 @@ class OrientationGrid(_GraphMixin):
 
     @property
     def n(self) -> int:
-        """Return number of samples N."""
+        """Return the number of samples N."""
         return len(self.quaternions)
 
     def __repr__(self) -> str:
@@ -503,8 +514,12 @@ class OrientationGrid(_GraphMixin):
 
     @property
     def covering_radius(self) -> float:
-        """Rigorous upper bound (rad) of the rotation angle from any orientation to its
-        nearest sample (twice the covering angle of ``{±q}`` on S³)."""
+        """
+        Return a rigorous upper bound of the distance to the nearest sample.
+
+        Rigorous upper bound (rad) of the rotation angle from any orientation to its
+        nearest sample (twice the covering angle of ``{±q}`` on S³).
+        """
         return 2.0 * self._hull.covering_angle
 
     @functools.cached_property
@@ -546,7 +561,10 @@ def _proper_signed_permutations() -> np.ndarray:
 
 
 def box_group(dims) -> np.ndarray:
-    """Quaternions (G, 4) of the proper rotation symmetry group of a box with edge lengths
+    """
+    Return the rotation symmetry group of a box.
+
+    Quaternions (G, 4) of the proper rotation symmetry group of a box with edge lengths
     ``dims = (a, b, c)`` along the object x, y, z axes, centred at the reference point.
 
     4 elements (identity and the three half-turns) for distinct edges, 8 when two edges are
@@ -572,8 +590,12 @@ def cube_group() -> np.ndarray:
 
 
 def _check_group(group: np.ndarray, tol: float = 1e-6) -> np.ndarray:
-    """Validate a finite rotation group given as unit quaternions (closure, identity, no
-    repeats, up to sign) and return it canonically signed."""
+    """
+    Validate a finite rotation group and return it canonically signed.
+
+    Validate a finite rotation group given as unit quaternions (closure, identity, no
+    repeats, up to sign) and return it canonically signed.
+    """
     g = np.asarray(group, dtype=float).reshape(-1, 4)
     g = canonical_sign(g / np.linalg.norm(g, axis=1, keepdims=True))
     gram = np.abs(g @ g.T)
@@ -653,7 +675,7 @@ class ReducedGrid(_GraphMixin):
 
     @property
     def n(self) -> int:
-        """Return number of representatives M."""
+        """Return the number of representatives M."""
         return len(self.quaternions)
 
     def __repr__(self) -> str:
@@ -672,12 +694,12 @@ class ReducedGrid(_GraphMixin):
 
     def nearest(self, q: np.ndarray) -> np.ndarray:
         """
-        Representative index of the class nearest to each orientation ``(4,)``/``(M, 4)``.
+        Return the representative index of the class nearest to each orientation.
 
-        Finite group: canonicalise ``q`` over the group, take the nearest member of P,
-        return its representative (so ``nearest(q·s) == nearest(q)`` for every s).  Axial:
-        the base direction nearest to ``R(q) @ z`` (or to ``±R(q) @ z`` for 'axial_flip').
-        'full': always 0.
+        Orientations ``(4,)``/``(M, 4)``.  Finite group: canonicalise ``q`` over the group, take the
+        nearest member of P, return its representative (so ``nearest(q·s) == nearest(q)`` for every
+        s).  Axial: the base direction nearest to ``R(q) @ z`` (or to ``±R(q) @ z`` for
+        'axial_flip').  'full': always 0.
         """
         q = np.asarray(q, dtype=float)
         single = q.ndim == 1
@@ -762,7 +784,7 @@ def reduced_cache_name(n: int, group: np.ndarray) -> str:
 def finite_class_members(quaternions: np.ndarray, group: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    Representatives and effective sample set of a grid under a finite group.
+    Return the representatives and effective sample set of a grid under a finite group.
 
     Returns ``(reps (M, 4), members (M·G, 4), member_rep (M·G,))``: ``reps`` are the samples
     that are their own canonical representative, ``members[i·G + g] = reps[i]·group[g]``

@@ -74,8 +74,12 @@ def pool_started() -> bool:
 
 
 def get_pool(workers: int | None = None) -> ProcessPoolExecutor:
-    """Return the engine's worker pool (started on first use with ``workers`` processes, default
-    :func:`worker_count`, and kept); :mod:`cage_ros.api` sends whole queries to it."""
+    """
+    Return the engine's worker pool.
+
+    Return the engine's worker pool (started on first use with ``workers`` processes, default
+    :func:`worker_count`, and kept); :mod:`cage_ros.api` sends whole queries to it.
+    """
     return _get_pool(worker_count() if workers is None else workers)
 
 

@@ -137,14 +137,22 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
 
     Parameters
     ----------
-    hand : the hand's geometry at the joint configuration of interest (base frame).
-    obj : the object.
-    position, orientation : the object's start pose in the hand's base frame.
-    grid : the discretisation.
-    mode : ``'nominal'`` (the paper's centre-sample test) or ``'certified'``.
-    progress : called as ``progress(done, total)`` while orientations are evaluated.
-    memory_budget : refuse (``QueryError``) a query whose estimate exceeds this many bytes.
-    time_budget : certified mode refines the orientation grid while the predicted cost
+    hand
+        the hand's geometry at the joint configuration of interest (base frame).
+    obj
+        the object.
+    position, orientation
+        the object's start pose in the hand's base frame.
+    grid
+        the discretisation.
+    mode
+        ``'nominal'`` (the paper's centre-sample test) or ``'certified'``.
+    progress
+        called as ``progress(done, total)`` while orientations are evaluated.
+    memory_budget
+        refuse (``QueryError``) a query whose estimate exceeds this many bytes.
+    time_budget
+        certified mode refines the orientation grid while the predicted cost
         fits in this many seconds.
 
     """

@@ -74,8 +74,12 @@ class RefinedBall:
 
 
 def _lattice_box(origin, step, shape, lo, hi, cell_offset=0.5):
-    """Index range ``[a, b)`` of lattice points ``origin + (i + cell_offset)·step`` (i <
-    shape) that may lie in ``[lo, hi]`` (one point of slack each side)."""
+    """
+    Return the index range of lattice points that may lie in ``[lo, hi]``.
+
+    Index range ``[a, b)`` of lattice points ``origin + (i + cell_offset)·step`` (i <
+    shape) that may lie in ``[lo, hi]`` (one point of slack each side).
+    """
     o = np.asarray(origin)
     shape = np.asarray(shape)
     a = np.clip(np.floor((lo - o) / step - cell_offset).astype(int) - 1, 0, shape)
@@ -306,9 +310,13 @@ def may_close(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.nd
 def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.ndarray,
                        x0, factor: int, deadline: float | None = None,
                        max_fine_cells: int = 24_000_000) -> RefinedBall:
-    """CAGED by the inscribed ball with a patch of ``grid``'s voxels sub-divided ``factor``
+    """
+    Prove CAGED by the inscribed ball with a patch of voxels sub-divided.
+
+    CAGED by the inscribed ball with a patch of ``grid``'s voxels sub-divided ``factor``
     times per axis (see the module docstring).  ``blocked`` is the coarse ball test on
-    ``grid`` (:func:`cage_ros.engine.certify.ball_blocked`)."""
+    ``grid`` (:func:`cage_ros.engine.certify.ball_blocked`).
+    """
     h = grid.voxel_size
     m = int(factor)
     start = grid.index_of(x0)

@@ -50,10 +50,12 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Return unit quaternions ``(..., 4)`` (x, y, z, w, canonical sign) of rotation matrices ``(..., 3, 3)``.
+    """
+    Return unit quaternions of rotation matrices.
 
-    Shepperd's method: use the largest of the four squared components, so the result is
-    accurate for every rotation.
+    Unit quaternions ``(..., 4)`` (x, y, z, w, canonical sign) of rotation matrices
+    ``(..., 3, 3)``.  Shepperd's method: use the largest of the four squared components, so the
+    result is accurate for every rotation.
     """
     m = np.asarray(m, dtype=float)
     shape = m.shape[:-2]
@@ -149,10 +151,14 @@ def quat_to_matrix(q) -> np.ndarray:
 
 
 def rotation_angle(q1, q2):
-    """Rotation angle (rad, in ``[0, π]``) of ``q1⁻¹·q2`` for quaternions ``(..., 4)``
+    """
+    Return the rotation angle between quaternions, accurate at every angle.
+
+    Rotation angle (rad, in ``[0, π]``) of ``q1⁻¹·q2`` for quaternions ``(..., 4)``
     (broadcasts; normalised first): ``2·atan2(|v|, |w|)`` of ``(v, w) = q1⁻¹·q2``, accurate
     for small angles and near π alike (``2·acos|q1·q2|`` is not near 0).  A float64 scalar
-    for two single quaternions, else an array."""
+    for two single quaternions, else an array.
+    """
     a = np.asarray(q1, dtype=float)
     b = np.asarray(q2, dtype=float)
     a = a / np.linalg.norm(a, axis=-1, keepdims=True)

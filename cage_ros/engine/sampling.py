@@ -293,8 +293,12 @@ def hand_windows(hand: HandGeometry, origins, reach: float, count: int = WINDOW_
 
 
 def window_orientations(obj: ObjectShape, window: Window) -> list[np.ndarray]:
-    """Orientations (unit quaternions) that present the object's smallest extent across the
-    window's narrow way and its largest one along the way out, or its middle one."""
+    """
+    Return the orientations that fit the object through a window.
+
+    Orientations (unit quaternions) that present the object's smallest extent across the
+    window's narrow way and its largest one along the way out, or its middle one.
+    """
     pts = np.concatenate([p.vertices for p in obj.parts]) if obj.parts else np.zeros((1, 3))
     ext = pts.max(axis=0) - pts.min(axis=0)
     a_min, a_mid, a_max = (int(i) for i in np.argsort(ext, kind='stable'))
@@ -372,8 +376,12 @@ class EscapeSearch:
         return not self.kernel.segment_hits(xa, xb, q, self.hand.under_approximation + CONTACT_TOL)
 
     def _edge(self, xa, qa, xb, qb) -> int | None:
-        """Return the kind of a free motion ``(xa, qa) → (xb, qb)`` (rotation in place at ``xa``
-        then translation, or translation then rotation at ``xb``), or ``None``."""
+        """
+        Return the kind of a free motion, or ``None``.
+
+        Return the kind of a free motion ``(xa, qa) → (xb, qb)`` (rotation in place at ``xa``
+        then translation, or translation then rotation at ``xb``), or ``None``.
+        """
         if self._rotation_free(xa, qa, qb) and self._translation_free(xa, xb, qb):
             return ROTATE_FIRST
         if self._translation_free(xa, xb, qa) and self._rotation_free(xb, qa, qb):
@@ -385,9 +393,9 @@ class EscapeSearch:
 
     def _extend(self, i: int, x, q, way_out=None) -> None:
         """
-        Steps from node ``i`` toward ``(x, q)`` while they are free.
+        Step from node ``i`` toward ``(x, q)`` while the steps are free.
 
-        Trying an exit from each new pose (along ``way_out`` first, when given); sets
+        An exit is tried from each new pose (along ``way_out`` first, when given); sets
         ``self._found`` when one is free.
         """
         t = self.tree
@@ -420,9 +428,13 @@ class EscapeSearch:
         return math.sqrt(float(gap @ gap)) > self.rho + self.hand.under_approximation + CONTACT_TOL
 
     def _exit(self, x, q, way_out=None):
-        """Return a free straight translation from ``x`` (orientation ``q``) to a pose clear of the
+        """
+        Return a free straight translation out of the hand, or ``None``.
+
+        Return a free straight translation from ``x`` (orientation ``q``) to a pose clear of the
         hand, or ``None``; ``way_out`` (a unit vector) first, then the direction away from
-        the hand's centre and random ones in its half-space."""
+        the hand's centre and random ones in its half-space.
+        """
         away = x - self.centre
         norm = float(np.linalg.norm(away))
         dirs = [away / norm] if norm > 1e-12 else []
@@ -475,10 +487,14 @@ class EscapeSearch:
         return x, random_quaternions(1, self.rng)[0], None
 
     def _find_windows(self) -> None:
-        """The hand's windows (:func:`hand_windows`, seen from the start and, when it is
-        off-centre, from the hand's centre), each with the object turned to pass
+        """
+        Find the hand's windows, each with the object turned to pass.
+
+        The hand's windows (:func:`hand_windows`, seen from the start and, when it is off-centre,
+        from the hand's centre), each with the object turned to pass
         (:func:`window_orientations`): candidates, moved to the most room nearby
-        (:meth:`_retract`) when first drawn."""
+        (:meth:`_retract`) when first drawn.
+        """
         origins = [self.x0]
         if float(np.linalg.norm(self.x0 - self.centre)) > 0.25 * self.rho:
             origins.append(self.centre)

@@ -52,9 +52,13 @@ def is_xacro(path: str | os.PathLike) -> bool:
 
 
 def parse_xacro_args(items: str | Iterable[str] | Mapping[str, object]) -> dict[str, str]:
-    """``{name: value}`` from ``name:=value`` items (a list, or one string of items separated
+    """
+    Return the xacro arguments ``{name: value}`` of items or a mapping.
+
+    ``{name: value}`` from ``name:=value`` items (a list, or one string of items separated
     by white space, as the node's ``xacro_args`` parameter holds them), or from a mapping
-    (a scene file's ``xacro_args``; values become text as xacro takes them)."""
+    (a scene file's ``xacro_args``; values become text as xacro takes them).
+    """
     out: dict[str, str] = {}
     if isinstance(items, Mapping):
         pairs = []
@@ -285,8 +289,12 @@ def _xacro_item(text: str) -> tuple[str, str]:
 
 
 def add_arguments(parser) -> None:
-    """``--package NAME=DIR`` and ``--xacro-arg NAME:=VALUE`` (both repeatable) on an argparse
-    parser of a subcommand that reads a scene."""
+    """
+    Add the description options to a subcommand's argparse parser.
+
+    ``--package NAME=DIR`` and ``--xacro-arg NAME:=VALUE`` (both repeatable) on an argparse
+    parser of a subcommand that reads a scene.
+    """
     parser.add_argument('--package', dest='packages', action='append', type=_package_item,
                         default=[],
                         metavar='NAME=DIR',

@@ -291,8 +291,12 @@ class Hand:
 
     @property
     def under_approximation(self) -> float:
-        """Largest distance (m) from a point of the URDF collision geometry to the
-        obstacle primitives (0 unless a cylinder of radius > 0 became a prism)."""
+        """
+        Return the largest distance from the URDF collision geometry to the primitives.
+
+        Largest distance (m) from a point of the URDF collision geometry to the
+        obstacle primitives (0 unless a cylinder of radius > 0 became a prism).
+        """
         return self._under_approximation
 
     def default_positions(self) -> dict[str, float]:
@@ -462,8 +466,12 @@ def _prebuilt_key() -> dict:
 
 
 def save_prebuilt(hand: Hand, path: str | os.PathLike, sources: list[str | os.PathLike]) -> None:
-    """Write ``hand`` (as built from ``sources``: the URDF first, then its mesh files, all
-    in the folder of ``path``) to the prebuilt file ``path`` (.npz), atomically."""
+    """
+    Write ``hand`` to the prebuilt file ``path`` (.npz), atomically.
+
+    Write ``hand`` (as built from ``sources``: the URDF first, then its mesh files, all
+    in the folder of ``path``) to the prebuilt file ``path`` (.npz), atomically.
+    """
     import json
 
     path = Path(path)
@@ -506,9 +514,13 @@ def save_prebuilt(hand: Hand, path: str | os.PathLike, sources: list[str | os.Pa
 
 
 def load_prebuilt(path: str | os.PathLike, urdf_path: str | os.PathLike) -> Hand | None:
-    """Return the Hand stored in the prebuilt file ``path`` if it was built from ``urdf_path`` as it
+    """
+    Return the Hand of a prebuilt file if it is up to date, else None.
+
+    Return the Hand stored in the prebuilt file ``path`` if it was built from ``urdf_path`` as it
     is now (and from the same meshes, format and builder settings); else None.  A missing,
-    damaged or stale file gives None, never an error."""
+    damaged or stale file gives None, never an error.
+    """
     import json
 
     path, urdf_path = Path(path), Path(urdf_path).resolve()
@@ -577,7 +589,7 @@ def _show(value, limit: int = 80) -> str:
 
 
 def _names(names, limit: int = 8) -> str:
-    """``'a', 'b', … (N in all)``: a list of names for an error message, cut after ``limit``."""
+    """Return ``'a', 'b', … (N in all)``: a list of names for an error message, cut after ``limit``."""
     names = list(names)
     shown = ', '.join(_show(n, 60) for n in names[:limit])
     return shown if len(names) <= limit else f'{shown}, … ({len(names)} in all)'
@@ -585,7 +597,7 @@ def _names(names, limit: int = 8) -> str:
 
 def _is_xml_text(text: str) -> bool:
     """
-    Return a string is URDF text (not a file name) when it starts with '<'.
+    Return True when a string is URDF text (not a file name): it starts with '<'.
 
     (after white space and a byte-order mark).
     """
@@ -667,7 +679,7 @@ def _parse_xml(xml_bytes: bytes, label: str):
 
 
 def _parse_with_yourdfpy(root_el, label: str):
-    """yourdfpy's Robot model of the (already validated) XML tree; no file is read."""
+    """Return yourdfpy's Robot model of the (already validated) XML tree; no file is read."""
     from lxml import etree
     import yourdfpy
 
@@ -942,7 +954,7 @@ def _collision_shapes(link, label: str, roots: _MeshRoots, solid_convex: bool,
 
 
 def _check_lengths(values, what: str) -> None:
-    """HandError unless every value is at most MAX_URDF_LENGTH (m) in magnitude."""
+    """Raise HandError unless every value is at most MAX_URDF_LENGTH (m) in magnitude."""
     a = np.abs(np.asarray(values, dtype=float))
     if a.size and not float(a.max()) <= MAX_URDF_LENGTH:
         raise HandError(f'{what}: {float(a.max()):g} m is larger than {MAX_URDF_LENGTH:g} m '

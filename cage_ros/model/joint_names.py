@@ -226,14 +226,18 @@ IDENTITY = JointNameMap()
 def build_map(renames: Iterable[str] = (), rename_file=None, strip_prefix: str = '',
               add_prefix: str = '', table: Mapping[str, str] | None = None) -> JointNameMap:
     """
-    Return the one place a :class:`JointNameMap` is validated and built.
+    Validate and build a :class:`JointNameMap` (the one place this is done).
 
     Parameters
     ----------
-    renames : ``'FROM:=TO'`` items; they override ``rename_file``'s and ``table``'s entries.
-    rename_file : a YAML rename file (``None`` or ``''``: none).
-    strip_prefix, add_prefix : the prefix rule.
-    table : a rename mapping already parsed (a scene file's ``joint_names.renames``).
+    renames
+        ``'FROM:=TO'`` items; they override ``rename_file``'s and ``table``'s entries.
+    rename_file
+        a YAML rename file (``None`` or ``''``: none).
+    strip_prefix, add_prefix
+        the prefix rule.
+    table
+        a rename mapping already parsed (a scene file's ``joint_names.renames``).
 
     Raises
     ------

@@ -106,8 +106,12 @@ def _package_xml_name(folder: Path) -> str | None:
 
 
 def enclosing_package(path: str | os.PathLike, max_levels: int = 8) -> Path | None:
-    """Return the nearest folder at or above ``path``'s folder holding a ``package.xml`` (at most
-    ``max_levels`` up), or None: a URDF inside a package may use ``../meshes/...``."""
+    """
+    Return the package folder holding ``path``'s folder, or None.
+
+    Return the nearest folder at or above ``path``'s folder holding a ``package.xml`` (at most
+    ``max_levels`` up), or None: a URDF inside a package may use ``../meshes/...``.
+    """
     folder = Path(path).resolve()
     if not folder.is_dir():
         folder = folder.parent

@@ -155,9 +155,13 @@ def load_yaml_text(text: str, what: str = 'YAML', max_bytes: int = MAX_YAML_BYTE
 
 def read_yaml_file(path: str | Path, what: str = 'YAML file', max_bytes: int = MAX_YAML_BYTES,
                    error: type = None):
-    """Read a small YAML file safely (see the module docstring: a regular file of at most
+    """
+    Read a small YAML file safely.
+
+    Read a small YAML file safely (see the module docstring: a regular file of at most
     ``max_bytes``, UTF-8, parsed by :func:`load_yaml_text`); ``error`` (default
-    :class:`YamlError`) saying what."""
+    :class:`YamlError`) saying what.
+    """
     import stat
 
     error = YamlError if error is None else error

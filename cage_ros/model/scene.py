@@ -86,8 +86,12 @@ def _is_file(path: Path) -> bool:
 
 
 def read_yaml_file(path: str | Path, what: str = 'scene file', max_bytes: int = MAX_SCENE_BYTES):
-    """Read a small YAML file safely (:func:`cage_ros.model.safe_yaml.read_yaml_file`: a
-    regular file of at most ``max_bytes``, UTF-8, no aliases or tags); :class:`SceneError`."""
+    """
+    Read a small YAML file safely; raises :class:`SceneError`.
+
+    Read a small YAML file safely (:func:`cage_ros.model.safe_yaml.read_yaml_file`: a
+    regular file of at most ``max_bytes``, UTF-8, no aliases or tags); :class:`SceneError`.
+    """
     return safe_yaml.read_yaml_file(path, what, max_bytes, error=SceneError)
 
 
@@ -274,7 +278,6 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
     ``options`` are the scene's ``packages`` / ``xacro_args`` and ``description`` (the
     command line's ``--package`` / ``--xacro-arg``), when given.
     """
-
     if not isinstance(data, dict):
         raise SceneError("a scene must be a YAML mapping with at least 'object' and 'pose'")
     unknown = sorted(_cut(k) for k in data if not isinstance(k, str) or k not in TOP_KEYS)

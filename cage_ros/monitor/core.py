@@ -336,7 +336,7 @@ class CageMonitor:
 
     def _mark_dirty(self) -> None:
         """
-        An input changed (under ``_cond``).
+        Note that an input changed (under ``_cond``).
 
         The worker computes again; the verdict's latency is measured from the newest input it
         answers, not from the last joint state.
@@ -348,9 +348,13 @@ class CageMonitor:
     # ------------------------------------------------------------------ configuration
 
     def set_config(self, cfg: NodeConfig, changed: Sequence[str] = ()) -> None:
-        """Use ``cfg`` (from :func:`cage_ros.monitor.params.build_config`; ``changed``: the
+        """
+        Use a new configuration.
+
+        Use ``cfg`` (from :func:`cage_ros.monitor.params.build_config`; ``changed``: the
         parameters that changed): joints the new hand does not have are forgotten, and a
-        changed ``object_position`` / ``object_orientation`` moves the object there."""
+        changed ``object_position`` / ``object_orientation`` moves the object there.
+        """
         with self._cond:
             hand_changed = cfg.hand is not self._config.hand
             if hand_changed or cfg.names != self._config.names:
@@ -553,7 +557,7 @@ class CageMonitor:
     # ------------------------------------------------------------------ the monitor worker
 
     def _worker_loop(self) -> None:
-        """The monitor worker: compute the newest state whenever there is one; never dies."""
+        """Run the monitor worker: compute the newest state whenever there is one; never die."""
         while not self._stopping.is_set():
             try:
                 snap = self._next_snapshot()
@@ -647,8 +651,12 @@ class CageMonitor:
         self._answer_snapshot(snap, joints, cancel_refinement, None)
 
     def _moved_since(self, cfg: NodeConfig, joints: dict, snap: Snapshot) -> bool:
-        """Has a state arrived since ``snap`` that differs from it by more than the
-        tolerances (a hand holding still keeps publishing the same joint states)?"""
+        """
+        Tell whether a state that differs from ``snap`` arrived since.
+
+        Has a state arrived since ``snap`` that differs from it by more than the tolerances (a hand
+        holding still keeps publishing the same joint states)?
+        """
         with self._cond:
             if not self._dirty_flag:
                 return False

@@ -146,7 +146,7 @@ def shown(text, limit: int = MAX_SHOWN_CHARS) -> str:
 
 def short_list(items, limit: int = 6) -> str:
     """
-    ``'a, b, c, … (40 in all)'``.
+    Return ``'a, b, c, … (40 in all)'``.
 
     At most ``limit`` items of ``items`` (strings as they are, each cut to
     :data:`MAX_SHOWN_CHARS`).
@@ -177,7 +177,7 @@ def check_joint_arrays(names: Sequence[str], positions: Sequence[float],
                        velocity: Sequence[float] = (), effort: Sequence[float] = (),
                        what: str = '') -> None:
     """
-    The structure of a ``sensor_msgs/JointState``.
+    Check the structure of a ``sensor_msgs/JointState``.
 
     Raises :class:`IntakeError` unless there are 1 to :data:`MAX_JOINT_NAMES` distinct, non-empty
     names, as many positions, and ``velocity`` / ``effort`` are empty or as long as ``name``. Costs
@@ -218,11 +218,15 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
 
     Parameters
     ----------
-    names, positions : the message's ``name`` and ``position`` arrays.
-    limits : the hand's actuated joints → ``(lower, upper)`` (``Hand.limits()``).
-    velocity, effort : the message's ``velocity`` and ``effort`` arrays (only their lengths
+    names, positions
+        the message's ``name`` and ``position`` arrays.
+    limits
+        the hand's actuated joints → ``(lower, upper)`` (``Hand.limits()``).
+    velocity, effort
+        the message's ``velocity`` and ``effort`` arrays (only their lengths
         are checked; their values are not used).
-    tolerance : joint → how far (rad or m, >= 0) outside its limits a position is still
+    tolerance
+        joint → how far (rad or m, >= 0) outside its limits a position is still
         clamped; further out refuses the message.  ``None`` (or a joint not in it):
         every finite position is clamped.
 
@@ -273,10 +277,14 @@ def joint_update(names: Sequence[str], positions: Sequence[float],
 
 
 def prismatic_joints(urdf_xml: str, joint_names: Sequence[str]) -> frozenset[str]:
-    """Return the names among ``joint_names`` of the URDF's prismatic joints (their positions are
+    """
+    Return the names among ``joint_names`` of the URDF's prismatic joints.
+
+    Return the names among ``joint_names`` of the URDF's prismatic joints (their positions are
     metres, the others' radians), from the URDF text a :class:`cage_ros.model.hand.Hand` was
     loaded from (``Hand.urdf_xml``: already checked, no DTD or entities).  Empty when the
-    text cannot be read."""
+    text cannot be read.
+    """
     import xml.etree.ElementTree as ET
 
     wanted = set(joint_names)
@@ -340,7 +348,10 @@ def check_pose(position, orientation, what: str) -> tuple[np.ndarray, np.ndarray
 
 def pose_in_base(frame: str, position, orientation, base_frame: str, what: str,
                  transform: Callable | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Return a pose given in ``frame`` as ``(position (3,), unit quaternion (4,))`` in ``base_frame``
+    """
+    Return a pose given in ``frame`` in ``base_frame``; raises :class:`Refusal`.
+
+    Return a pose given in ``frame`` as ``(position (3,), unit quaternion (4,))`` in ``base_frame``
     (see the module docstring); raises :class:`Refusal`.
 
     ``transform(position, orientation)``: the pose in the base frame (the node's tf2 lookup;

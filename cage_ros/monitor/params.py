@@ -348,8 +348,12 @@ def build_config(values: dict, previous: NodeConfig | None = None,
 
 
 def _limit_tolerance(hand: Hand, values: dict) -> dict:
-    """Joint → how far (rad, or m for prismatic joints) outside its limits a joint_states
-    position is still clamped (the two tolerance parameters)."""
+    """
+    Return how far outside its limits each joint's position is still clamped.
+
+    Joint → how far (rad, or m for prismatic joints) outside its limits a joint_states
+    position is still clamped (the two tolerance parameters).
+    """
     prismatic = prismatic_joints(hand.urdf_xml, hand.joint_names)
     rad, metres = (
         float(values['joint_limit_tolerance']),

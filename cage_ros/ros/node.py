@@ -338,9 +338,9 @@ class CageNode(Node):
 
     def _on_robot_description(self, msg: String) -> None:
         """
-        A new description on the robot_description topic becomes the robot_description parameter.
+        Make a new description on the robot_description topic the robot_description parameter.
 
-        (validated like any change: a bad one is refused and the old hand kept).
+        It is validated like any change: a bad one is refused and the old hand kept.
         """
         self._guard('robot_description callback', self._take_robot_description, msg)
 
@@ -380,8 +380,12 @@ class CageNode(Node):
         self._guard('~/object_mesh callback', self.take_object, msg)
 
     def take_object(self, msg) -> tuple[str, str]:
-        """Forward ``msg`` (``shape_msgs/SolidPrimitive`` from ``~/object`` or ``shape_msgs/Mesh``
-        from ``~/object_mesh``) as the monitored object (:meth:`CageMonitor.take_object`)."""
+        """
+        Forward an object message as the monitored object.
+
+        Forward ``msg`` (``shape_msgs/SolidPrimitive`` from ``~/object`` or ``shape_msgs/Mesh``
+        from ``~/object_mesh``) as the monitored object (:meth:`CageMonitor.take_object`).
+        """
         if isinstance(msg, Mesh):
             def convert():
                 obj, report, key = mesh_from_msg(msg, '~/object_mesh')
@@ -394,8 +398,12 @@ class CageNode(Node):
         return self.monitor.take_object(convert_primitive, '~/object')
 
     def _pose_in_base(self, msg: PoseStamped, cfg: NodeConfig, what: str):
-        """Return the pose of ``msg`` in the base frame (:func:`cage_ros.monitor.intake.pose_in_base`,
-        transformed with tf2 from another frame); raises :class:`Refusal`."""
+        """
+        Return the pose of ``msg`` in the base frame; raises :class:`Refusal`.
+
+        Return the pose of ``msg`` in the base frame (:func:`cage_ros.monitor.intake.pose_in_base`,
+        transformed with tf2 from another frame); raises :class:`Refusal`.
+        """
         def transform(position, orientation):
             return self._transform_to_base(msg, position, orientation, cfg, what)
 
@@ -478,8 +486,12 @@ class CageNode(Node):
         return response
 
     def _request(self, req: CheckCage.Request, cfg: NodeConfig) -> Request:
-        """Return a :class:`~cage_ros.monitor.core.Request` from the message (the pose transformed
-        into the base frame first); raises :class:`Refusal`."""
+        """
+        Return a monitor request from the message; raises :class:`Refusal`.
+
+        Return a :class:`~cage_ros.monitor.core.Request` from the message (the pose transformed
+        into the base frame first); raises :class:`Refusal`.
+        """
         position, orientation = self._pose_in_base(req.object_pose, cfg, 'object_pose')
         js = req.joint_state
         def mesh_object():

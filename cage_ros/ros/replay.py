@@ -396,19 +396,33 @@ def play(node, path, rate: float = 1.0, loop: bool = False, remaps: dict[str, st
 
     Parameters
     ----------
-    node : an rclpy node (it need not be spinning: publishing needs no executor).
-    rate : playback speed factor (2.0 = twice as fast).
-    loop : start again at the end until ``stop`` is set.
-    remaps, joint_states_topic : which topics, published where (:func:`plan_bag`).
-    names : the joint-name mapping applied to every JointState's ``name`` before it is
+    node
+        an rclpy node (it need not be spinning: publishing needs no executor).
+    path
+        the bag (see :func:`plan_bag`).
+    rate
+        playback speed factor (2.0 = twice as fast).
+    loop
+        start again at the end until ``stop`` is set.
+    remaps, joint_states_topic
+        which topics, published where (:func:`plan_bag`).
+    names
+        the joint-name mapping applied to every JointState's ``name`` before it is
         published (:mod:`cage_ros.model.joint_names`); a message it cannot map (two names would
         become one) is not published and counted in ``stats.not_published``.
-    wait_for_subscribers : wait up to this many seconds for a subscriber on the
+    wait_for_subscribers
+        wait up to this many seconds for a subscriber on the
         joint_states topic before playing (messages sent before discovery are lost).
-    stop : set it to end the playback early (``stats.interrupted`` tells).
-    on_publish : called as ``on_publish(out_topic, msg)`` after each message.
-    stats : filled in place as the replay goes (read it after ``stop``), else a new one.
-    plan : :func:`plan_bag`'s result, if already made (``remaps``/``joint_states_topic`` unused).
+    stop
+        set it to end the playback early (``stats.interrupted`` tells).
+    on_publish
+        called as ``on_publish(out_topic, msg)`` after each message.
+    qos_depth
+        the history depth of the publishers' QoS (reliable).
+    stats
+        filled in place as the replay goes (read it after ``stop``), else a new one.
+    plan
+        :func:`plan_bag`'s result, if already made (``remaps``/``joint_states_topic`` unused).
 
     Raises
     ------
@@ -694,9 +708,13 @@ class NodeWatch:
     def wait_reading(self, name: str, after: float, timeout: float,
                      stop: threading.Event | None = None,
                      until=None):
-        """Wait up to ``timeout`` s for a reading of ``name`` after ``after`` (and, if given,
+        """
+        Wait for a reading of ``name`` after ``after``; the newest such reading, or None.
+
+        Wait up to ``timeout`` s for a reading of ``name`` after ``after`` (and, if given,
         for which ``until(values)`` holds); the newest such reading, or the newest after
-        ``after`` at the deadline, or None."""
+        ``after`` at the deadline, or None.
+        """
         deadline = time.monotonic() + max(0.0, timeout)
         with self._lock:
             while True:
@@ -745,9 +763,9 @@ def _int(text) -> int | None:
 
 def intake_delta(before: dict | None, after: dict) -> dict[str, int]:
     """
-    Changes of the intake counters between two /diagnostics readings.
+    Return the changes of the intake counters between two /diagnostics readings.
 
-    (``before`` None: the counters of ``after`` as they are).
+    ``before`` None: the counters of ``after`` as they are.
     """
     out = {}
     for key, value in after.items():
@@ -795,10 +813,14 @@ def _call(client, request, timeout: float):
 
 
 def restore_object_pose(node, target: NodeId, timeout: float = 3.0) -> PoseRestore | None:
-    """Put ``target``'s object back where its parameters say (``object_position``,
+    """
+    Put ``target``'s object back where its parameters say.
+
+    Put ``target``'s object back where its parameters say (``object_position``,
     ``object_orientation``): read them and set them again, both at once — cage_node moves the
     monitored object to them whenever they are set.  ``None`` when ``target`` has no such parameters
-    (not a cage node); needs ``node`` to be spun by an executor."""
+    (not a cage node); needs ``node`` to be spun by an executor.
+    """
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import GetParameters, SetParametersAtomically
     from rclpy.parameter import Parameter
@@ -863,7 +885,10 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False,
            hurry: threading.Event | None = None, report_wait: float = 3.0,
            restore_pose: bool = True,
            on_publish=None, plan: BagPlan | None = None, on_verdict=None) -> ReplayReport:
-    """:func:`play` the bag, then report what the receiving nodes did with it and put their
+    """
+    Play the bag, then report what the receiving nodes did with it.
+
+    :func:`play` the bag, then report what the receiving nodes did with it and put their
     object pose back (what ``cage-ros replay`` runs; ``node`` must be spun by an executor).
 
     Before playing, a /diagnostics reading of each node subscribed to the joint states is
@@ -880,6 +905,7 @@ def replay(node, path, *, rate: float = 1.0, loop: bool = False,
     BagError : as :func:`plan_bag` (before anything is published).  A BagError while playing
         (a damaged message) ends the playback; it is in ``report.error``, and the report and
         the restoring still happen.
+
     """
     plan = plan or plan_bag(path, remaps, joint_states_topic)
     names = names or IDENTITY

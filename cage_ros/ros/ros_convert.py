@@ -285,7 +285,7 @@ def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
                   result: CageResult | None, frame_id: str, stamp: Time,
                   max_voxels: int = DEFAULT_MAX_MARKER_VOXELS) -> MarkerArray:
     """
-    RViz markers of one answer, all in ``frame_id`` (the hand's base frame).
+    Build the RViz markers of one answer, all in ``frame_id`` (the hand's base frame).
 
     The array starts with a ``DELETEALL`` so that markers of an earlier answer (an escape
     path, a caged region) disappear.  Namespaces: ``hand`` (segments as a LINE_LIST,

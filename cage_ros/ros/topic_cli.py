@@ -35,7 +35,7 @@ class TopicError(CageError):
 
 
 def posture(name: str) -> dict[str, float]:
-    """Return the joint positions (rad) of a named posture (:data:`POSTURES`), in URDF order."""
+    """Return the joint positions (rad, URDF order) of the named one of :data:`POSTURES`."""
     from ..model.hand import Hand
 
     if name not in POSTURES:
@@ -55,11 +55,15 @@ def joint_state_yaml(positions: dict[str, float]) -> str:
 def publish_posture(positions: dict[str, float], topic: str = DEFAULT_JOINT_STATES,
                     rate: float = 10.0, duration: float = 1.0, wait: float = 10.0,
                     log=None) -> int:
-    """Publish ``positions`` as a JointState on ``topic`` (reliable, depth 10, as
+    """
+    Publish ``positions`` as a JointState on ``topic`` at ``rate``.
+
+    Publish ``positions`` as a JointState on ``topic`` (reliable, depth 10, as
     joint_state_publisher does) every ``1/rate`` s, ``duration * rate`` times (at least once;
     ``duration`` 0: until interrupted),
     after waiting up to ``wait`` s for a subscriber.  Stamps are the current time.  Returns
-    the number of messages sent; raises :class:`TopicError` when nobody subscribes."""
+    the number of messages sent; raises :class:`TopicError` when nobody subscribes.
+    """
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rclpy.signals import SignalHandlerOptions
@@ -100,9 +104,13 @@ def publish_posture(positions: dict[str, float], topic: str = DEFAULT_JOINT_STAT
 
 def wait_verdicts(topic: str = DEFAULT_VERDICT, count: int = 1, timeout: float = 10.0,
                   on_message=None):
-    """Receive ``count`` messages (0: until interrupted) of ``topic`` (a CageVerdict) with the
+    """
+    Receive ``count`` CageVerdict messages of ``topic``.
+
+    Receive ``count`` messages (0: until interrupted) of ``topic`` (a CageVerdict) with the
     node's latest-state QoS; calls ``on_message(msg)`` for each.  Raises :class:`TopicError`
-    when none arrives within ``timeout`` s."""
+    when none arrives within ``timeout`` s.
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions

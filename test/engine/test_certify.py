@@ -42,7 +42,7 @@ def certified(hand, obj, position=START, orientation=ID, grid=GridSpec(), **kw):
 
 
 def assert_path_checked(result, scene, start=(START, ID)):
-    """The path starts at the start pose and passes the independent checker."""
+    """Check that the path starts at the start pose and passes the independent checker."""
     path = result.escape_path
     assert len(path) >= 2
     assert np.array_equal(path[0][0], start[0])
@@ -291,9 +291,13 @@ def test_shrunken_polytope_stays_inside_under_the_cell_motions():
 
 
 def test_polytope_proof_stops_at_its_deadline(paper):
-    """The shrunken-polytope pass over a whole orientation grid stops between batches once
+    """
+    The shrunken-polytope pass stops between batches once the deadline has passed.
+
+    The shrunken-polytope pass over a whole orientation grid stops between batches once
     the deadline has passed (it used to run to the end, past the query's budget under
-    load), and then proves nothing."""
+    load), and then proves nothing.
+    """
     from cage_ros.engine import orientations
     from cage_ros.engine.certify import polytope_proof
     from cage_ros.engine.nominal import clear_cache

@@ -44,7 +44,7 @@ def test_convex_piece_degenerate_cases():
 
 @pytest.mark.parametrize('trial', range(6))
 def test_minkowski_halfspaces_agree_with_independent_overlap(trial):
-    """x is in piece ⊕ (−R·part) exactly when the part placed at x meets the piece."""
+    """Check: x is in piece ⊕ (−R·part) exactly when the part placed at x meets the piece."""
     rng = np.random.default_rng(trial)
     piece = ConvexPiece.from_points(rng.normal(size=(2 + 3 * (trial % 3), 3)) * 0.01)
     part = ConvexPiece.from_points(rng.normal(size=(4 + trial, 3)) * 0.006)

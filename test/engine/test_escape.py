@@ -55,7 +55,7 @@ def one_segment(a, b, under=0.0):
 
 
 def oracle_ok(scene, path, start=None, require_exit=True):
-    """Return the oracle at decreasing sample spacing (a near-contact path needs a fine one)."""
+    """Ask the oracle at decreasing sample spacing (a near-contact path needs a fine one)."""
     why = ''
     for spacing in (2e-5, 2e-6, 2e-7):
         ok, why = check_path(scene, path, start=start, spacing=spacing, require_exit=require_exit)

@@ -235,8 +235,12 @@ def test_certified_escape_of_the_15mm_cube_evaluates_part_of_the_grid(paper, n, 
 
 
 def test_two_threads_on_one_store_do_not_wait_for_each_other(paper):
-    """A query that needs one orientation is not held up while another thread completes
-    the same store (the monitor and a service call share stores)."""
+    """
+    A query is not held up while another thread completes the same store.
+
+    A query that needs one orientation is not held up while another thread completes
+    the same store (the monitor and a service call share stores).
+    """
     import threading
 
     cube = objects.box([0.02] * 3)

@@ -1,4 +1,7 @@
-"""The general-shape benchmark family (bench/general_family.py) and its OMPL peer
+"""
+The general-shape benchmark family and its OMPL peer, as tests of the engine's soundness.
+
+The general-shape benchmark family (bench/general_family.py) and its OMPL peer
 (bench/ompl_peer.py), as tests of the engine's soundness.
 
 * the generator: seeded determinism, ≥ 40 scenes, no colliding start (by the engine's exact

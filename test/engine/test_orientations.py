@@ -162,8 +162,12 @@ def test_invalid_size_names_valid_sizes():
 
 @pytest.mark.parametrize('n', (72, 576))
 def test_grid_is_isometric_to_the_paper_formula(n):
-    """Yershova et al.'s own map (w, x, y, z) = (cos θ/2 cos ψ/2, cos θ/2 sin ψ/2,
-    sin θ/2 cos(φ + ψ/2), sin θ/2 sin(φ + ψ/2)) gives the same pairwise distances."""
+    """
+    Yershova et al.'s own map gives the same pairwise distances.
+
+    Yershova et al.'s own map (w, x, y, z) = (cos θ/2 cos ψ/2, cos θ/2 sin ψ/2,
+    sin θ/2 cos(φ + ψ/2), sin θ/2 sin(φ + ψ/2)) gives the same pairwise distances.
+    """
     h = o.hopf_grid(n)
     d = h.base_points[h.base_index]
     th, ph = np.arccos(np.clip(d[:, 2], -1, 1)), np.arctan2(d[:, 1], d[:, 0])

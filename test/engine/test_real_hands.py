@@ -96,8 +96,12 @@ def psyonic_text(robots):
 
 
 def test_psyonic_vendor_mimic_names_are_refused_clearly(psyonic_text, resolver):
-    """alex_psyonic_hands.urdf's <mimic joint="index_q1"> names a joint that does not exist
-    (the joint is Right_index_q1): refused, naming both."""
+    """
+    A <mimic> naming a joint that does not exist is refused, naming both.
+
+    alex_psyonic_hands.urdf's <mimic joint="index_q1"> names a joint that does not exist
+    (the joint is Right_index_q1): refused, naming both.
+    """
     with pytest.raises(HandError, match=r"joint 'Right_index_q2' mimics unknown joint 'index_q1'"):
         Hand.from_urdf(psyonic_text, package_dirs=resolver)
 

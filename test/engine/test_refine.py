@@ -156,8 +156,12 @@ def _wire_cube(edge: float, centre=(0.0, 0.0, 0.0)) -> HandGeometry:
 
 @pytest.mark.parametrize('offset, caged', [(+0.00015, True), (-0.0001, False), (-0.0002, False)])
 def test_wire_cube_cage_holds_a_ball_just_larger_than_its_faces(offset, caged):
-    """A ball passes a square face of edge L iff its radius is below L/2 (the face centre is
-    L/2 from the edges); just above, only the refined test proves it at 1 mm voxels."""
+    """
+    A ball through a square face: only the refined test proves it just above L/2.
+
+    A ball passes a square face of edge L iff its radius is below L/2 (the face centre is
+    L/2 from the edges); just above, only the refined test proves it at 1 mm voxels.
+    """
     edge = 0.0203
     hand = _wire_cube(edge, centre=(0.0003, -0.0001, 0.0002))
     radius = edge / 2 + offset

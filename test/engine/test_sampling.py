@@ -56,7 +56,7 @@ def l_bracket() -> objects.ObjectShape:
 
 def oracle_accepts(scene, path, start) -> tuple[bool, str]:
     """
-    Return the independent dense check, step by step.
+    Run the independent dense check, step by step.
 
     Each step at the coarsest spacing that accepts it (2e-5, 2e-6, 2e-7 m: a grazing step needs
     fine samples), and the exit.
@@ -149,8 +149,12 @@ def test_slerp_and_quaternion_matrices_match_the_engine():
 
 
 def test_batched_bisection_proves_what_the_sequential_one_proves():
-    """motion_is_free (breadth first, batched) and escape._bisect (depth first) decide the
-    same rotations, and what they call free the independent dense check calls free."""
+    """
+    The two rotation checks decide alike, and the dense check agrees.
+
+    motion_is_free (breadth first, batched) and escape._bisect (depth first) decide the
+    same rotations, and what they call free the independent dense check calls free.
+    """
     hand, obj = scaled_hand(1.0), objects.box((0.008, 0.010, 0.012))
     scene = paper_hand_scene(PAPER_ANGLES, half=np.asarray(obj.dimensions) / 2)
     xs, qs = random_poses(40, seed=21, spread=0.006)

@@ -1,6 +1,10 @@
-"""The qhull-free hulls of small point sets (geometry.facet_normals, hull_ring_2d) against
+"""
+The qhull-free hulls of small point sets against scipy's qhull.
+
+The qhull-free hulls of small point sets (geometry.facet_normals, hull_ring_2d) against
 scipy's qhull: same facet planes, same 2-D rings, on random sets and on degenerate ones
-(coplanar points on facets, boxes, prisms, duplicated points)."""
+(coplanar points on facets, boxes, prisms, duplicated points).
+"""
 
 from cage_ros.engine.ball_distance import _piece_description
 from cage_ros.engine.geometry import ConvexPiece, facet_normals, hull_ring_2d, SMALL_HULL_POINTS

@@ -113,7 +113,7 @@ class Workspace(dict):
 
 
 def check_hand(hand: Hand) -> None:
-    """A loaded hand is usable: defaults inside the limits, finite geometry."""
+    """Check that a loaded hand is usable: defaults inside the limits, finite geometry."""
     assert isinstance(hand, Hand)
     q = hand.default_positions()
     hand.positions(q, check_limits=True)
@@ -412,7 +412,7 @@ def test_fuzz_mesh_bytes(workspace, blob, ext):
 
 @given(text=urdf_text())
 def test_fuzz_urdf_structured(workspace, text):
-    """URDFs built from the format's vocabulary with hostile values: a usable Hand or HandError."""
+    """Structured URDFs from the format's vocabulary with hostile values give a usable Hand or HandError."""
     load_hand(text, base_dir=workspace['inside'])
 
 

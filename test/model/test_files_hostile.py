@@ -71,7 +71,7 @@ sys.addaudithook(_audit)
 
 @contextmanager
 def files_opened():
-    """Collects the paths of the files opened inside the block (Python's audit hook)."""
+    """Collect the paths of the files opened inside the block (Python's audit hook)."""
     global _opened
     _opened = []
     try:

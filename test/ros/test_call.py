@@ -148,8 +148,12 @@ def test_call_command_against_a_node():
 
 
 def test_call_sends_a_mesh_file(tmp_path):
-    """`object_mesh_file: cube.stl` (in millimetres, with object_mesh_scale) is read by the CLI
-    and sent as the request's object_mesh: the closed hand cages it, certified."""
+    """
+    A mesh file named in a request file is read by the CLI and caged, certified.
+
+    `object_mesh_file: cube.stl` (in millimetres, with object_mesh_scale) is read by the CLI
+    and sent as the request's object_mesh: the closed hand cages it, certified.
+    """
     import trimesh
 
     path = tmp_path / 'cube_mm.stl'

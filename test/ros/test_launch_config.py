@@ -62,8 +62,12 @@ def _same(a, b):
 
 @pytest.mark.parametrize('path', CONFIGS, ids=lambda p: p.name)
 def test_parameter_file_loads_into_the_node(path):
-    """`--params-file` (what `launch` passes) and `parameter_overrides` both give a node whose
-    parameters and configuration are the file's."""
+    """
+    A parameters file and parameter overrides give the file's configuration.
+
+    `--params-file` (what `launch` passes) and `parameter_overrides` both give a node whose
+    parameters and configuration are the file's.
+    """
     from cage_ros.ros.node import CageNode
     from rclpy.parameter import Parameter
 
@@ -172,10 +176,14 @@ def test_rviz_config_shows_the_markers_in_the_hand_frame():
 
 
 def test_the_set_up_venv_registers_the_package_with_files_where_ros2launch_looks():
-    """`ros2 launch cage_ros cage.launch.py` finds the file by walking the package's share
+    """
+    The launch file and the node executable are installed as real files.
+
+    `ros2 launch cage_ros cage.launch.py` finds the file by walking the package's share
     folder with os.walk (ros2launch's get_share_file_path_from_package), which does not enter
     linked folders; launch_ros starts `<prefix>/lib/cage_ros/cage_node`.  `make setup`
-    (which `make test` runs first) must leave real files there, equal to the sources."""
+    (which `make test` runs first) must leave real files there, equal to the sources.
+    """
     import os
 
     from ament_index_python.packages import get_package_share_directory

@@ -216,9 +216,13 @@ def test_monitor_in_certified_mode_publishes_proofs(make_cage):
 
 
 def test_quick_uncertain_answer_is_refined_when_the_state_holds(make_cage):
-    """A quick first answer (here a budget too short to prove anything) that is UNCERTAIN is
+    """
+    An UNCERTAIN quick answer is computed again with the time budget.
+
+    A quick first answer (here a budget too short to prove anything) that is UNCERTAIN is
     computed again with time_budget while the state holds, and the proof published with the
-    same stamp; a hand that keeps publishing the same posture does not prevent that."""
+    same stamp; a hand that keeps publishing the same posture does not prevent that.
+    """
     c = make_cage(mode='certified', object_dimensions=[0.015] * 3, quick_time_budget=0.001,
                   time_budget=30.0)
     stamp = c.publish(CLOSED)

@@ -120,8 +120,12 @@ def _js_fault(draw, msg: JointState) -> None:
 
 @st.composite
 def joint_state_sequences(draw, max_len: int = 25) -> list[JointState]:
-    """Messages as publishers send them (some of the hand's joints, maybe an arm's, stamps
-    mostly increasing, sometimes stepping back a little or a lot), with 0 to 2 faults each."""
+    """
+    Return a list of messages as publishers send them, with 0 to 2 faults each.
+
+    Messages as publishers send them (some of the hand's joints, maybe an arm's, stamps
+    mostly increasing, sometimes stepping back a little or a lot), with 0 to 2 faults each.
+    """
     t = draw(st.integers(0, 5 * 10**9))
     out = []
     for _ in range(draw(st.integers(1, max_len))):

@@ -618,8 +618,12 @@ CLIENT_SCRIPT = textwrap.dedent("""
 
 
 def test_client_process_killed_mid_call(closed_cage):
-    """The client's process is killed (SIGKILL: no goodbye on the DDS graph) while its call is
-    computed: nothing waits for it, and the node answers the next clients."""
+    """
+    A client killed during its call holds nothing up.
+
+    The client's process is killed (SIGKILL: no goodbye on the DDS graph) while its call is
+    computed: nothing waits for it, and the node answers the next clients.
+    """
     c = closed_cage
     posture = _novel_closed()
     proc = start_process([sys.executable, '-c', CLIENT_SCRIPT, f'/{c.name}/check_cage',

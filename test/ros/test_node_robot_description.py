@@ -1,7 +1,11 @@
-"""cage_node takes its hand from the robot_description topic (std_msgs/String, reliable, transient
+"""
+cage_node takes its hand from the robot_description topic.
+
+cage_node takes its hand from the robot_description topic (std_msgs/String, reliable, transient
 local, as robot_state_publisher publishes it): a description published before the node starts
 arrives, a new one rebuilds the hand, a bad one is refused on /diagnostics and the old hand kept;
-joint_states must then carry the description's joint names."""
+joint_states must then carry the description's joint names.
+"""
 
 from __future__ import annotations
 

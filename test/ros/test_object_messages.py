@@ -128,8 +128,12 @@ def test_size_limits_are_checked_before_converting():
 
 
 def test_mesh_file_arrays_are_the_file_object(tmp_path):
-    """read_mesh_arrays (what cage-ros call sends) is exactly the object the node's object_mesh
-    parameter makes: scaled, centred on its bounding box."""
+    """
+    read_mesh_arrays gives exactly the object of the object_mesh parameter.
+
+    read_mesh_arrays (what cage-ros call sends) is exactly the object the node's object_mesh
+    parameter makes: scaled, centred on its bounding box.
+    """
     box = trimesh.creation.box(extents=(20.0, 10.0, 5.0))
     box.apply_translation([100.0, 0.0, 0.0])
     path = tmp_path / 'part.stl'

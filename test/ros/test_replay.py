@@ -420,7 +420,7 @@ def test_replayed_recording_gives_the_verdict_sequence(tmp_path, storage, versio
 
 def _check_intake(counts: dict, lines: list[str]) -> None:
     """
-    The node's counts of the recording's 106 joint states, as the report gives them.
+    Check the node's counts of the recording's 106 joint states, as the report gives them.
 
     The late one (the last message, so never pushed out of the node's best-effort queue) refused,
     the others accepted — but for any the queue dropped, which the report counts too.

@@ -81,8 +81,12 @@ def test_memory_is_bounded_over_a_replay_loop():
 
 
 def test_the_check_sees_a_per_message_leak():
-    """The same measurement with every played message kept (what `self._seen.append(msg)` in an
-    intake callback would do): the object count crosses the bound."""
+    """
+    With every played message kept, the object count crosses the bound.
+
+    The same measurement with every played message kept (what `self._seen.append(msg)` in an
+    intake callback would do): the object count crosses the bound.
+    """
     kept = []
     samples = _measure(4, on_publish=lambda _topic, msg: kept.append(msg))
     assert len(kept) == 4 * 210

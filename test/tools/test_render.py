@@ -22,7 +22,7 @@ PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 
 
 def assert_picture(path, min_width=500, min_height=400):
-    """Return a real PNG of sensible size with something drawn on it (not one flat colour)."""
+    """Check a real PNG of sensible size with something drawn on it (not one flat colour)."""
     assert path.is_file(), path
     assert path.read_bytes()[:8] == PNG_MAGIC
     img = mpimg.imread(str(path))
@@ -82,8 +82,12 @@ def test_object_wireframe_is_a_box_not_triangles():
 
 @pytest.mark.parametrize('scene,several', [(CUBE20, True), (CUBE15, False)])
 def test_slice_components(scene, several):
-    """At the start orientation the 20 mm cube's start component is enclosed (a second,
-    separate component in the cut); the 15 mm cube's reaches the box boundary."""
+    """
+    The 20 mm cube's start component is enclosed, the 15 mm cube's is not.
+
+    At the start orientation the 20 mm cube's start component is enclosed (a second,
+    separate component in the cut); the 15 mm cube's reaches the box boundary.
+    """
     s = load_scene(scene)
     grid, blocked, labels, k, start_label, start_escapes = render.slice_labels(s, 0.015)
     assert blocked.shape == labels.shape == grid.shape[:2]
