@@ -51,6 +51,7 @@ def robot_points(hand_geometry, spacing: float) -> np.ndarray:
 
 
 class _UnionFind:
+
     def __init__(self):
         self.parent = {}
 
@@ -122,4 +123,3 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
         return 'UNCERTAIN', time.perf_counter() - t0
     caged = uf.find((start_orientation, start_label)) != uf.find(('inf',))
     return ('CAGED' if caged else 'ESCAPES'), time.perf_counter() - t0
-

@@ -138,10 +138,18 @@ def part_local(rows: int, workers: int) -> dict:
     cpu0 = _cpu_seconds(_pool_pids())
     s = run_batch(main, folder / 'main.out.parquet', scene=scene, workers=workers, progress=False)
     cpu = _cpu_seconds(_pool_pids()) - cpu0
-    return dict(rows=s.checked, seconds=s.seconds, rows_per_s=s.rate, counts=s.counts, cpu_s=cpu,
-                load=os.getloadavg()[0],
-                warmup_s=cold_s, cold_rows_per_s=(s.checked + 4 * workers) / (cold_s + s.seconds),
-                worker_rss=parallel.worker_peak_rss(), driver_rss=_rss_self())
+    return {
+        'rows': s.checked,
+        'seconds': s.seconds,
+        'rows_per_s': s.rate,
+        'counts': s.counts,
+        'cpu_s': cpu,
+        'load': os.getloadavg()[0],
+        'warmup_s': cold_s,
+        'cold_rows_per_s': (s.checked + 4 * workers) / (cold_s + s.seconds),
+        'worker_rss': parallel.worker_peak_rss(),
+        'driver_rss': _rss_self(),
+    }
 
 
 def part_cluster(rows: int, workers: int) -> dict:
@@ -170,9 +178,17 @@ def part_cluster(rows: int, workers: int) -> dict:
                 )
 
         rss = max(client.run(hwm).values())
-    return dict(rows=s.checked, seconds=s.seconds, rows_per_s=s.rate, counts=s.counts,
-                workers=workers,
-                startup_s=startup, worker_rss=rss, cpu_s=cpu, load=os.getloadavg()[0])
+    return {
+        'rows': s.checked,
+        'seconds': s.seconds,
+        'rows_per_s': s.rate,
+        'counts': s.counts,
+        'workers': workers,
+        'startup_s': startup,
+        'worker_rss': rss,
+        'cpu_s': cpu,
+        'load': os.getloadavg()[0],
+    }
 
 
 def part_driver_rss(rows: int) -> dict:
@@ -184,9 +200,16 @@ def part_driver_rss(rows: int) -> dict:
     base = _rss_self()
     s = run_batch(queries, folder / 'big.out.parquet', scene=scene, progress=False, chunk_size=64)
     table = read_table(folder / 'big.out.parquet')
-    return dict(rows=s.checked, seconds=s.seconds, rows_per_s=s.rate, out_rows=table.num_rows,
-                out_unique_ids=len(set(table.column('id').to_pylist())), driver_rss=_rss_self(),
-                rss_before_batch=base, input_bytes=queries.stat().st_size)
+    return {
+        'rows': s.checked,
+        'seconds': s.seconds,
+        'rows_per_s': s.rate,
+        'out_rows': table.num_rows,
+        'out_unique_ids': len(set(table.column('id').to_pylist())),
+        'driver_rss': _rss_self(),
+        'rss_before_batch': base,
+        'input_bytes': queries.stat().st_size,
+    }
 
 
 def _run_part(name: str, **kwargs) -> dict:

@@ -80,10 +80,17 @@ def measure_dask() -> dict:
     per_worker = max(psutil.Process(p).memory_info().rss for p in worker_pids)
     client.close()
     cluster.close()
-    return dict(engine='dask', startup_s=startup, rss_idle=idle, rss_after=busy,
-                worker_rss=per_worker,
-                processes=len(procs), tasks_per_s=tasks, rows_per_s=rate,
-                verdicts=sorted({r.verdict for c in out for r in c}))
+    return {
+        'engine': 'dask',
+        'startup_s': startup,
+        'rss_idle': idle,
+        'rss_after': busy,
+        'worker_rss': per_worker,
+        'processes': len(procs),
+        'tasks_per_s': tasks,
+        'rows_per_s': rate,
+        'verdicts': sorted({r.verdict for c in out for r in c}),
+    }
 
 
 def measure_ray() -> dict:
@@ -117,10 +124,18 @@ def measure_ray() -> dict:
         except psutil.Error:
             pass
     ray.shutdown()
-    return dict(engine='ray', startup_s=startup, rss_idle=idle, rss_after=busy,
-                worker_rss=per_worker,
-                processes=len(procs2), tasks_per_s=tasks, rows_per_s=rate, worker_pids=len(pids),
-                verdicts=sorted({r.verdict for c in out for r in c}))
+    return {
+        'engine': 'ray',
+        'startup_s': startup,
+        'rss_idle': idle,
+        'rss_after': busy,
+        'worker_rss': per_worker,
+        'processes': len(procs2),
+        'tasks_per_s': tasks,
+        'rows_per_s': rate,
+        'worker_pids': len(pids),
+        'verdicts': sorted({r.verdict for c in out for r in c}),
+    }
 
 
 def main() -> int:

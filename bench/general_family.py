@@ -48,7 +48,7 @@ The scene ids are stable: ``<kind>-<n>``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 import math
 import sys
@@ -86,7 +86,7 @@ class Scene:
     orientation_caged : caged only because the object cannot turn to pass.
     """
 
-    id: str
+    id: str  # noqa: A003 - the scene's name in the tables
     kind: str
     shape: tuple
     joints: tuple[tuple[str, float], ...]
@@ -104,7 +104,7 @@ class Scene:
     def hand_geometry(self):
         return _hand_geometry(self.joints)
 
-    def object(self):
+    def object(self):  # noqa: A003 - the scene's object, as in a scene file
         return _object(self.shape)
 
     def describe_object(self) -> str:
@@ -396,7 +396,7 @@ ORIENTATION_CAGED = (
 
 
 def family(seed: int = SEED) -> list[Scene]:
-    """Return the benchmark family of at least 40 collision-free scenes, a pure function of ``seed``."""
+    """Return the benchmark family: 40+ collision-free scenes, a pure function of ``seed``."""
     rng = np.random.default_rng(seed)
     scenes: list[Scene] = []
     counts: dict[str, int] = {}

@@ -2,11 +2,11 @@
 Node latency: joint_states at 100 Hz from a hand that closes and opens, into cage_node.
 
 Starts ``cage_node`` as its own process (paper hand, 0.020 m cube, 0.001 m voxels, 4608
-orientations, certified mode), publishes the paper hand's posture scaled from open to
-closed and back at 100 Hz for ``DURATION_S`` seconds with ``header.stamp`` = the wall clock
-at publication, and records when each verdict arrives.  Latency = arrival − the stamp of the
-joint state it answers.  Printed: median and p95 latency of the first verdict for each state, the verdicts, how many
-were refined afterwards (an UNCERTAIN first answer refined when no newer state came), and
+orientations, certified mode), publishes the paper hand's posture scaled from open to closed and
+back at 100 Hz for ``DURATION_S`` seconds with ``header.stamp`` = the wall clock at publication,
+and records when each verdict arrives.  Latency = arrival − the stamp of the joint state it
+answers.  Printed: median and p95 latency of the first verdict for each state, the verdicts, how
+many were refined afterwards (an UNCERTAIN first answer refined when no newer state came), and
 whether the verdict for the last state arrived (no backlog: the node takes the newest state).
 """
 

@@ -65,7 +65,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import general_family  # noqa: E402
+import general_family  # noqa: E402, I100
 
 PLANNERS = ('RRT', 'KPIECE1')
 #: a pose whose clearance bound is at most this (m) counts as touching
@@ -465,6 +465,7 @@ def plan_run(scene, planner: str, seed: int, budget: float,
     ss.setStateValidityChecker(valid)
 
     class Motion(ob.MotionValidator):
+
         def checkMotion(self, s1, s2, *rest):
             (x1, q1), (x2, q2) = xq(s1), xq(s2)
             return motion.edge_free(x1, q1, x2, q2)
@@ -812,7 +813,7 @@ def main(argv=None) -> int:
                m['balls'])
         return 0
     ids = [s for s in a.scenes.split(',') if s] or (list(QUICK_SCENES) if a.quick
-                                                   else [s.id for s in general_family.family()])
+                                                    else [s.id for s in general_family.family()])
     known = general_family.by_id()
     bad = [s for s in ids if s not in known]
     if bad:
@@ -837,11 +838,26 @@ def main(argv=None) -> int:
                      budget if budget is not None else DEFAULT_TIME_BUDGET, balls)
     print(f'(bench wall time {time.perf_counter() - t0:.0f} s)')
     if a.json:
-        meta = dict(scenes=ids, planners=planners, seeds=seeds, peer_budget=peer_budget,
-                    budget=budget if budget is not None else DEFAULT_TIME_BUDGET, balls=balls)
-        Path(a.json).write_text(json.dumps({'meta': meta, 'ours': [asdict(o) for o in ours],
-                                            'peer': [asdict(r) for r in runs],
-                                            'summary': summary}, indent=1, default=str))
+        meta = {
+            'scenes': ids,
+            'planners': planners,
+            'seeds': seeds,
+            'peer_budget': peer_budget,
+            'budget': budget if budget is not None else DEFAULT_TIME_BUDGET,
+            'balls': balls,
+        }
+        Path(a.json).write_text(
+            json.dumps(
+                {
+                    'meta': meta,
+                    'ours': [asdict(o) for o in ours],
+                    'peer': [asdict(r) for r in runs],
+                    'summary': summary,
+                },
+                indent=1,
+                default=str,
+            )
+        )
     return 0
 
 

@@ -109,7 +109,7 @@ if __name__ == "__main__":
     res = check_cage(g, obj, x, np.array([0, 0, 0, 1.0]), grid=grid, mode=mode, memory_budget=budget)
     peak = status("VmHWM")
     print(json.dumps({"budget": budget, "before": before, "peak": peak, "verdict": res.verdict.name}))
-"""
+"""  # noqa: E501 - the child's code, as it runs
 
 
 def resolver():

@@ -1,13 +1,14 @@
 """
 Memory over a long replay: the shipped bag played again and again into an in-process cage_node.
 
-    .venv/bin/python bench/replay_rss.py [--loops 50] [--rate 20] [--bag test/data/bags/paper_close_open_sqlite3]
+    .venv/bin/python bench/replay_rss.py [--loops 50] [--rate 20]
+        [--bag test/data/bags/paper_close_open_sqlite3]
 
 Plays ``test/data/bags/paper_close_open_sqlite3`` (105 joint states and 105 object poses, the hand
 closing and opening around the 0.020 m cube) ``--loops`` times through
-:func:`cage_ros.ros.replay.play` — as ``cage-ros replay`` does — into a ``CageNode`` in this process
-(the paper hand, 2 mm voxels, 576 orientations, nominal mode: the tests' fast grid), waits after
-each loop until the node has answered the last state, and prints one line per loop: this
+:func:`cage_ros.ros.replay.play` — as ``cage-ros replay`` does — into a ``CageNode`` in this
+process (the paper hand, 2 mm voxels, 576 orientations, nominal mode: the tests' fast grid), waits
+after each loop until the node has answered the last state, and prints one line per loop: this
 process's resident memory (``VmRSS`` of /proc/self/status), the engine's worker processes'
 (their ``VmRSS`` summed, and the largest peak, ``parallel.worker_peak_rss``), and the node's
 counters.  At the end: the growth from loop 2 (after the warm-up: the pool, the caches, the
@@ -57,7 +58,7 @@ def rss_bytes(pid: int | str = 'self') -> int:
 
 
 def worker_pids() -> list[int]:
-    """Return the PIDs of the engine's worker processes (cage_ros.engine.parallel's pool), if any."""
+    """Return the PIDs of the engine's worker processes (``parallel``'s pool), if any."""
     from cage_ros.engine import parallel
 
     with parallel._pool_lock:  # noqa: SLF001 - read-only look at the pool's processes

@@ -265,8 +265,8 @@ class CageChecker:
 
     """
 
-    def __init__(self, hand: HandLike = 'paper', object: Any = None,
-                 *,  # noqa: A002 - the issue's name
+    def __init__(self, hand: HandLike = 'paper', object: Any = None,  # noqa: A002 - issue's name
+                 *,
                  grid: GridSpec | Mapping | None = None, mode: str = DEFAULT_MODE,
                  time_budget: float = DEFAULT_TIME_BUDGET,
                  memory_budget: int = DEFAULT_MEMORY_BUDGET, workers: int | None = None):

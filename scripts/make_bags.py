@@ -2,7 +2,7 @@
 """
 Write the rosbag2 bags of the paper's hand closing and opening around the 0.020 m cube.
 
-    .venv/bin/python scripts/make_bags.py            # -> test/data/bags/paper_close_open_{sqlite3,mcap}/
+    .venv/bin/python scripts/make_bags.py    # -> test/data/bags/paper_close_open_{sqlite3,mcap}/
     .venv/bin/python scripts/make_bags.py --out DIR
 
 Both bags hold the same messages, one in each rosbag2 storage (sqlite3 ``.db3`` and MCAP),
@@ -248,7 +248,7 @@ def downgrade_to_v5(path: Path, storage: str) -> None:
             conn.close()
 
 
-# ----------------------------------------------------------------------------- a recording as real ones look
+# ------------------------------------------------------------------- a recording as real ones look
 
 RECORDING_NAME = 'servo_q_names_sqlite3_v5'
 RECORDING_JOINT_TOPIC = '/servo/out/state'

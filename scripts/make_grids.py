@@ -33,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cage_ros.engine import orientations as o  # noqa: E402
+from cage_ros.engine import orientations as o  # noqa: E402, I100
 
 OUT = ROOT / 'cage_ros' / 'data' / 'grids'
 #: the finite groups of the built-in box objects

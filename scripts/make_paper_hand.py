@@ -153,7 +153,7 @@ def paper_hand_urdf() -> str:
         parent = 'hand_base'
         # joint 1 at the palm vertex, x axis radially outward
         origin = (
-            f'<origin xyz="{_vec(PALM_RADIUS * math.cos(theta), PALM_RADIUS * math.sin(theta), 0)}"'
+            f'<origin xyz="{_vec(PALM_RADIUS * math.cos(theta), PALM_RADIUS * math.sin(theta), 0)}"'  # noqa: E501
             f' rpy="{_vec(0, 0, theta)}"/>'
         )
         for j, length in enumerate(LINK_LENGTHS, start=1):
@@ -189,7 +189,7 @@ effort="{_fmt(EFFORT)}" velocity="{_fmt(VELOCITY)}"/>
       <command_interface name="position"/>
       <state_interface name="position"><param name="initial_value">{_fmt(math.radians(deg))}</param></state_interface>
     </joint>
-""")
+""")  # noqa: E501 - the XML lines as written
     out.append('  </ros2_control>\n</robot>\n')
     return ''.join(out)
 

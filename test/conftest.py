@@ -54,6 +54,9 @@ def pytest_configure(config):
                             "ignore:module 'sre_parse' is deprecated:DeprecationWarning")
     config.addinivalue_line('filterwarnings',
                             "ignore:module 'sre_constants' is deprecated:DeprecationWarning")
+    # flake8-import-order (test_flake8.py) still imports pkg_resources
+    config.addinivalue_line('filterwarnings',
+                            'ignore:pkg_resources is deprecated as an API:DeprecationWarning')
     # the linter tests (test_flake8.py, test_pep257.py) are marked as in ROS 2 packages; the
     # pytest plugins of ament_lint, ament_flake8 and ament_pep257 register these markers, and
     # the lines below only where a plugin is not loaded (pytest -p no:...)
@@ -106,7 +109,7 @@ def _register_profiles() -> None:
         from hypothesis import HealthCheck, settings
     except ImportError:  # hypothesis is in requirements.lock; without it only its tests fail
         return
-    common = dict(deadline=FUZZ_DEADLINE, suppress_health_check=[HealthCheck.too_slow])
+    common = {'deadline': FUZZ_DEADLINE, 'suppress_health_check': [HealthCheck.too_slow]}
     settings.register_profile('ci', max_examples=PROFILE_EXAMPLES['ci'] * FUZZ_FACTOR,
                               derandomize=True,
                               database=None, print_blob=False, **common)

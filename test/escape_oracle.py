@@ -79,8 +79,13 @@ def point_polytope_distance(p, vertices) -> float:
 
     v = np.asarray(vertices, float)
     k = len(v)
-    fun = lambda lam: float(np.sum((lam @ v - p) ** 2))
-    jac = lambda lam: 2 * v @ (lam @ v - p)
+
+    def fun(lam):
+        return float(np.sum((lam @ v - p) ** 2))
+
+    def jac(lam):
+        return 2 * v @ (lam @ v - p)
+
     res = minimize(fun, np.full(k, 1.0 / k), jac=jac, method='SLSQP', bounds=[(0, 1)] * k,
                    constraints=[{'type': 'eq', 'fun': lambda lam: lam.sum() - 1,
                                  'jac': lambda lam: np.ones(k)}],

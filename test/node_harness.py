@@ -45,7 +45,7 @@ FUZZ_FACTOR = max(1, int(os.environ.get('CAGE_ROS_FUZZ_FACTOR', '1')))
 
 def fuzz_settings(examples: int):
     """
-    Return hypothesis ``settings`` for a fuzz test of ``examples`` inputs (times :data:`FUZZ_FACTOR`).
+    Return hypothesis ``settings`` for a fuzz test of ``examples`` inputs (x :data:`FUZZ_FACTOR`).
 
     Other settings come from the loaded profile.
     """
@@ -261,7 +261,7 @@ def node_command(*params: str) -> list[str]:
 
     exe = Path(sys.executable).with_name('cage_node')
     cmd = [str(exe)] if exe.exists() else ([shutil.which('cage_node')] if shutil.which('cage_node')
-                                            else [sys.executable, '-m', 'cage_ros.ros.node'])
+                                           else [sys.executable, '-m', 'cage_ros.ros.node'])
     cmd.append('--ros-args')
     for p in params:
         cmd += ['-p', p]

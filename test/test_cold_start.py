@@ -81,16 +81,14 @@ def test_a_urdf_hand_still_goes_through_the_urdf_parser(tmp_path):
 
 def _assert_same_hand(a: Hand, b: Hand) -> None:
     assert (a.name, a.base_frame, a.joint_names, a.link_names) == (b.name, b.base_frame,
-                                                                   b.joint_names,
-                                                                    b.link_names)
+                                                                   b.joint_names, b.link_names)
     assert a.limits() == b.limits() and a.default_positions() == b.default_positions()
     assert a.under_approximation == b.under_approximation and a.urdf_xml == b.urdf_xml
     assert repr(a) == repr(b)
     assert len(a._joints) == len(b._joints)  # noqa: SLF001 - the kinematic tree, field by field
     for ja, jb in zip(a._joints, b._joints):  # noqa: SLF001
         assert (ja.name, ja.type, ja.parent, ja.child, ja.mimic) == (jb.name, jb.type, jb.parent,
-                                                                     jb.child,
-                                                                      jb.mimic)
+                                                                     jb.child, jb.mimic)
         assert np.array_equal(ja.origin, jb.origin) and np.array_equal(ja.axis, jb.axis)
     assert a._shapes.keys() == b._shapes.keys()  # noqa: SLF001
     for link in a._shapes:  # noqa: SLF001
@@ -167,7 +165,7 @@ def test_prebuilt_roundtrip_of_a_hand_with_spheres_mimic_and_prisms(tmp_path):
         <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
       <joint name="j2" type="prismatic"><parent link="a"/><child link="b"/><axis xyz="1 0 0"/>
         <limit lower="0" upper="0.01" effort="1" velocity="1"/><mimic joint="j1" multiplier="0.5"
-        offset="0.001"/></joint></robot>""")
+        offset="0.001"/></joint></robot>""")  # noqa: E501 - the XML as written
     built = Hand.from_urdf(urdf)
     save_prebuilt(built, tmp_path / 'h.npz', [urdf])
     _assert_same_hand(load_prebuilt(tmp_path / 'h.npz', urdf), built)

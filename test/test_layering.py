@@ -219,7 +219,7 @@ def test_the_checker_and_the_cli_cycles_are_gone():
     assert ('cage_ros.tools.cli', 'cage_ros.tools.render') in pairs
 
 
-# ----------------------------------------------------------------------------- the checks themselves
+# ------------------------------------------------------------------------- the checks themselves
 
 def _package(tmp_path: Path, files: dict[str, str]) -> Path:
     root = tmp_path / 'cage_ros'

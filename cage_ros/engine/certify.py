@@ -93,7 +93,8 @@ class Attempt:
     outcome: str
 
     def __str__(self) -> str:
-        return f'{self.test} @ {self.orientations} orientations, {self.voxel_size:g} m: {self.outcome}'
+        return (f'{self.test} @ {self.orientations} orientations, {self.voxel_size:g} m: '
+                f'{self.outcome}')
 
 
 def voxel_error(voxel_size: float) -> float:

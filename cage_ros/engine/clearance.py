@@ -179,7 +179,7 @@ class PairKernel:
         return pair_table(self.hand, self.obj, r).segment_hits(xa, xb, grow)
 
     def _block(self, pg, wg, x, r) -> np.ndarray:
-        """Return the min over the block's pairs of max over candidate axes of the gap, per pose."""
+        """Return per pose the min over the block's pairs of max over candidate axes of the gap."""
         v, f, e = pg              # (G, nv, 3), (G, nf, 3), (G, ne, 3)
         w, fw, ew = wg            # (P, nw, 3), (P, nfw, 3), (P, new, 3)
         g, p = len(v), len(w)
@@ -195,7 +195,6 @@ class PairKernel:
     def _block_chunk(v, f, e, w, fw, ew, x, r) -> np.ndarray:
         """Per pose, min over the block's (piece, part) pairs of the largest gap."""
         k, g, p = len(x), len(v), len(w)
-        nv, nw = v.shape[1], w.shape[1]
         best = np.full((k, g, p), -np.inf)
         # the object's vertices rotated (world orientation, reference point at the origin)
         wr = np.matmul(w[None], np.swapaxes(r, 1, 2)[:, None])             # (K, P, nw, 3)
@@ -329,4 +328,3 @@ def motion_is_free(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS,
         a, b, ca, cb = np.concatenate([a, m]), np.concatenate([m, b]), \
             np.concatenate([ca, cm]), np.concatenate([cm, cb])
     return True
-

@@ -117,7 +117,7 @@ class VoxelGrid:
         return int(idx[0]), int(idx[1]), int(idx[2])
 
     def index_range(self, lo: float, hi: float, axis: int) -> tuple[int, int]:
-        """Return the indices ``[a, b)`` of voxels whose centres lie in ``[lo, hi]`` along ``axis``."""
+        """Return the indices ``[a, b)`` of the voxels centred in ``[lo, hi]`` along ``axis``."""
         o, h, n = self.origin[axis], self.voxel_size, self.shape[axis]
         a = max(0, int(math.ceil((lo - o) / h - 0.5)))
         b = min(n, int(math.floor((hi - o) / h - 0.5)) + 1)

@@ -485,7 +485,7 @@ def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelG
         for part in obj.parts:
             pr = part.vertices @ r.T
             sl, pts = box_slices(grid, s[:3] - pr.max(axis=0) - s[3] - cap,
-                                   s[:3] - pr.min(axis=0) + s[3] + cap)
+                                 s[:3] - pr.min(axis=0) + s[3] + cap)
             if sl is None:
                 continue
             d = point_piece_distance((s[:3] - pts) @ r, part) - s[3]

@@ -446,6 +446,7 @@ def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     w = vc / safe
     closest = a + ab * v[..., None] + ac * w[..., None]  # interior
     # edge regions
+
     def _edge(origin, direction, t):
         return origin + direction * np.clip(t, 0.0, 1.0)[..., None]
 

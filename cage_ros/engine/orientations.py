@@ -696,9 +696,9 @@ class ReducedGrid(_GraphMixin):
         """
         Return the representative index of the class nearest to each orientation.
 
-        Orientations ``(4,)``/``(M, 4)``.  Finite group: canonicalise ``q`` over the group, take the
-        nearest member of P, return its representative (so ``nearest(q·s) == nearest(q)`` for every
-        s).  Axial: the base direction nearest to ``R(q) @ z`` (or to ``±R(q) @ z`` for
+        Orientations ``(4,)``/``(M, 4)``.  Finite group: canonicalise ``q`` over the group, take
+        the nearest member of P, return its representative (so ``nearest(q·s) == nearest(q)``
+        for every s).  Axial: the base direction nearest to ``R(q) @ z`` (or to ``±R(q) @ z`` for
         'axial_flip').  'full': always 0.
         """
         q = np.asarray(q, dtype=float)

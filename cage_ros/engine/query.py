@@ -166,9 +166,14 @@ def check_cage(hand: HandGeometry, obj: ObjectShape, position, orientation,
     if plan.memory > memory_budget:
         raise QueryError(plan.memory_message(memory_budget))
     box, vgrid, start_voxel, reduced = plan.box, plan.region, plan.start_voxel, plan.reduced
-    base = dict(orientation_samples=int(reduced.samples_represented), voxel_size=vgrid.voxel_size,
-                mode=mode, box_origin=box.origin, box_size=box.edge_length,
-                covering_radius=float(reduced.covering_radius))
+    base = {
+        'orientation_samples': int(reduced.samples_represented),
+        'voxel_size': vgrid.voxel_size,
+        'mode': mode,
+        'box_origin': box.origin,
+        'box_size': box.edge_length,
+        'covering_radius': float(reduced.covering_radius),
+    }
 
     if point_in_collision(hand, obj, x, rot):
         return CageResult(Verdict.IN_COLLISION, True, 0, 0.0, orientations_evaluated=0,

@@ -60,6 +60,7 @@ REFINE_FACTORS = (4,)
 #: radius reduction (m) absorbing rounding in the corner-distance comparisons
 _ROUNDING = 1e-9
 
+
 @dataclass
 class RefinedBall:
     """Outcome of one refined inscribed-ball attempt."""
@@ -129,7 +130,7 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray,
         in_union[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= test(*corners, r)
         bb = np.minimum(b, shape)
         near[a[0]:bb[0], a[1]:bb[1], a[2]:bb[2]] |= test(*[c_[:bb[k] - a[k]] for k, c_ in
-                                                          enumerate(centres)], r + eps)
+                                                           enumerate(centres)], r + eps)
     c = in_union
     crease = (c[:-1, :-1, :-1] & c[1:, :-1, :-1] & c[:-1, 1:, :-1] & c[:-1, :-1, 1:]
               & c[1:, 1:, :-1] & c[1:, :-1, 1:] & c[:-1, 1:, 1:] & c[1:, 1:, 1:]) & free
@@ -178,8 +179,8 @@ def fine_ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid, patch:
     sphere, tested only inside ``patch`` voxels (False elsewhere). Shape ``(hi − lo)·m``.
 
     Corners are the fine lattice points, tested exactly per piece
-    (:func:`cage_ros.engine.ball_distance.within_distance`) on the part of the lattice that a piece can
-    reach; a sub-voxel is blocked when its corners are all in one piece's set (that set is
+    (:func:`cage_ros.engine.ball_distance.within_distance`) on the part of the lattice that a piece
+    can reach; a sub-voxel is blocked when its corners are all in one piece's set (that set is
     convex, so the whole sub-voxel is in it).
     """
     m = int(factor)
@@ -374,4 +375,3 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     return RefinedBall(True, f'reference point confined to {n_fine} cells of {hf:g} m and '
                        f'{len(cvox)} of {h:g} m ({count} voxels near passages refined)',
                        m, count, volume, components, centres)
-

@@ -612,7 +612,7 @@ class EscapeSearch:
                 # the start must be free by the exact test (a mesh's interior included): from
                 # there on, checked motions keep the surfaces apart, so they stay free
                 exact = self.start_free or not point_in_collision(self.hand, self.obj, self.x0,
-                                                                   quat_to_matrix(self.q0))
+                                                                  quat_to_matrix(self.q0))
                 if not exact or \
                         float(self.kernel.clearances(self.x0[None],
                                                      self.q0[None])[0]) <= CONTACT_TOL:

@@ -142,7 +142,7 @@ def expand_xacro(path: str | os.PathLike, args: Mapping[str, str] | None = None,
             text = doc.toxml()
         except RecursionError:
             raise DescriptionError(f'{path.name}: xacro: macros nested too deeply') from None
-        except Exception as e:  # noqa: BLE001 - xacro raises XacroException, ExpatError, NameError …
+        except Exception as e:  # noqa: BLE001 - XacroException, ExpatError, NameError …
             if missing:
                 raise DescriptionError(f'{path.name}: xacro $(find): {missing[0]}') from None
             msg = str(e) or type(e).__name__
@@ -356,7 +356,7 @@ def hand_from_parameters(hand: str, robot_description: str = '', packages: str =
         raise DescriptionError(f'{which}: {e}') from None
 
 
-# --------------------------------------------------------------------------- a hand of a whole robot
+# ------------------------------------------------------------------------ a hand of a whole robot
 
 
 def subtree(urdf_text: str, root_link: str, name: str | None = None) -> str:

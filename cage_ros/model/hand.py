@@ -139,7 +139,7 @@ class _Joint:
     """One joint of the kinematic tree, as used by the forward kinematics."""
 
     name: str
-    type: str  # revolute | continuous | prismatic | fixed
+    type: str  # noqa: A003 - the URDF's name; revolute | continuous | prismatic | fixed
     parent: str
     child: str
     origin: np.ndarray  # (4, 4) parent → joint frame at q = 0
@@ -559,7 +559,7 @@ def load_prebuilt(path: str | os.PathLike, urdf_path: str | os.PathLike) -> Hand
                     iv, inn, ie = iv + nv, inn + nn, ie + ne
                 ip += n_pieces
                 s.spheres.extend(
-                    tuple(float(c) for c in row) for row in spheres[isph : isph + n_spheres]
+                    tuple(float(c) for c in row) for row in spheres[isph:isph + n_spheres]
                 )
                 isph += n_spheres
                 shapes[link] = s
@@ -589,7 +589,7 @@ def _show(value, limit: int = 80) -> str:
 
 
 def _names(names, limit: int = 8) -> str:
-    """Return ``'a', 'b', … (N in all)``: a list of names for an error message, cut after ``limit``."""
+    """Return ``'a', 'b', … (N in all)``: names for an error message, cut after ``limit``."""
     names = list(names)
     shown = ', '.join(_show(n, 60) for n in names[:limit])
     return shown if len(names) <= limit else f'{shown}, … ({len(names)} in all)'
@@ -1016,7 +1016,7 @@ def _build_hand(robot, root_el, label: str, roots: _MeshRoots, xml_bytes: bytes,
     links = list(robot.links)
     if not links:
         raise HandError(f'{label}: the URDF has no <link>')
-    link_names = [l.name for l in links]
+    link_names = [link.name for link in links]
     dup = sorted(str(n) for n, k in Counter(link_names).items() if k > 1)
     if dup:
         raise HandError(f'{label}: duplicate link name(s) {_names(dup)}')

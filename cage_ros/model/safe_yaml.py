@@ -52,7 +52,7 @@ class _NoAliasLoader(yaml.SafeLoader):
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
             raise _Refused(f'YAML aliases are not allowed (alias *{_show(event.anchor, 40)[1:-1]} '
-                             f'at line {event.start_mark.line + 1})')
+                           f'at line {event.start_mark.line + 1})')
         depth = getattr(self, '_cage_depth', 0)
         if depth >= MAX_YAML_DEPTH:
             mark = self.peek_event().start_mark
@@ -89,11 +89,11 @@ def _compose(text: str):
         if id(n) in seen:
             raise _Refused('YAML aliases are not allowed (the node at line '
                            f'{n.start_mark.line + 1}, '
-                             f'column {n.start_mark.column + 1} is used again through an alias)')
+                           f'column {n.start_mark.column + 1} is used again through an alias)')
         seen.add(id(n))
         if depth > MAX_YAML_DEPTH:
             raise _Refused(f'YAML nested deeper than {MAX_YAML_DEPTH} levels '
-                             f'(line {n.start_mark.line + 1})')
+                           f'(line {n.start_mark.line + 1})')
         if isinstance(n, yaml.SequenceNode):
             stack.extend((child, depth + 1) for child in n.value)
         elif isinstance(n, yaml.MappingNode):

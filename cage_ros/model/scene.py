@@ -10,13 +10,14 @@ Schema (every key but ``object`` and ``pose`` optional; paths relative to the fi
     joints: {finger0_joint1: 0.8727}   # rad (m for prismatic); others keep the defaults
     joint_names: {renames: {q0: finger0_joint1}, renames_file: names.yaml,
                   strip_prefix: right_hand_, add_prefix: ''}   # the joints' names -> the hand's
-                                # (cage_ros.model.joint_names: a name in renames becomes its target,
-                                # the others go through the prefix rule)
+                                # (cage_ros.model.joint_names: a name in renames becomes its
+                                # target, the others go through the prefix rule)
     object: {type: box, dimensions: [0.02, 0.02, 0.02]}
             # box|sphere|cylinder|cone (SolidPrimitive dimensions, metres),
             # or {type: mesh, file: part.stl, scale: 1.0}
     pose: {position: [0.0, 0.0, 0.015], orientation: [0.0, 0.0, 0.0, 1.0]}  # x, y, z, w
-    grid: {voxel_size: 0.001, box_size: 0.1, orientations: 576}   # box_size: auto = smallest sound box
+    grid: {voxel_size: 0.001, box_size: 0.1, orientations: 576}
+                                # box_size: auto = smallest sound box
     mode: nominal               # or certified
 
 Errors are :class:`SceneError` with a message that names the offending key.
@@ -36,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from . import safe_yaml
-from .safe_yaml import _show, MAX_YAML_DEPTH, YamlError  # noqa: F401 - MAX_YAML_DEPTH: documented here
+from .safe_yaml import _show, MAX_YAML_DEPTH, YamlError  # noqa: F401 - MAX_YAML_DEPTH: documented
 from ..engine import objects
 from ..engine.result import DEFAULT_MODE, GridSpec, MODES
 
@@ -325,4 +326,3 @@ def parse_scene(data, base_dir: Path | None = None, source: Path | None = None,
     if not isinstance(mode, str) or mode not in MODES:
         raise SceneError(f"'mode' must be one of {', '.join(MODES)}, got {_show(mode)}")
     return Scene(hand, joints, obj, position, orientation / norm, grid, mode, source, data)
-

@@ -191,11 +191,11 @@ class Request:
     A ``~/check_cage`` request in plain terms (the node converts the message).
 
     ``position`` / ``orientation``: the object's pose in the base frame, checked
-    (:func:`~cage_ros.monitor.intake.pose_in_base`).  ``names``, ``positions``, ``velocity``, ``effort``: the request's
-    ``joint_state`` arrays; ``stamp``: its ``header.stamp`` (returned as it is for a what-if
-    query).  ``make_object``: ``None`` for the monitored object, else a function returning
-    ``(ObjectShape, key, note)`` (it may raise :class:`Refusal`).  ``orientation_samples`` and
-    ``voxel_size``: 0 for the node's setting.
+    (:func:`~cage_ros.monitor.intake.pose_in_base`).  ``names``, ``positions``, ``velocity``,
+    ``effort``: the request's ``joint_state`` arrays; ``stamp``: its ``header.stamp`` (returned as
+    it is for a what-if query).  ``make_object``: ``None`` for the monitored object, else a
+    function returning ``(ObjectShape, key, note)`` (it may raise :class:`Refusal`).
+    ``orientation_samples`` and ``voxel_size``: 0 for the node's setting.
     """
 
     position: np.ndarray

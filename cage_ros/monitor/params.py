@@ -40,7 +40,7 @@ class ParamSpec:
 
     name: str
     default: object
-    type: str  # 'string', 'double', 'integer', 'bool' or 'double_array'
+    type: str  # noqa: A003 - 'string', 'double', 'integer', 'bool' or 'double_array'
     description: str
     unit: str = ''
     read_only: bool = False
@@ -180,6 +180,7 @@ PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
 OBJECT_PARAMETERS = ('object_type', 'object_dimensions', 'object_mesh', 'object_mesh_scale')
 #: the parameters that define the hand (cage_ros.model.description.hand_from_parameters, in order)
 HAND_PARAMETERS = ('hand', 'robot_description', 'packages', 'xacro_args')
+
 
 class ConfigError(CageError, ValueError):
     """A parameter set that cannot be used; the message names the parameter."""

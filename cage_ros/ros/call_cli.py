@@ -1,4 +1,4 @@
-"""
+r"""
 ``cage-ros call SERVICE [YAML]``: call a ROS 2 service with a request written in YAML.
 
 The request is written as ``ros2 service call`` takes it: YAML (flow syntax on one line, or
@@ -8,7 +8,8 @@ lists; fields not given keep their defaults.  An unknown field is an error that 
 standard output.  One key is the CLI's own: ``object_mesh_file: part.stl`` (with an optional
 ``object_mesh_scale``) reads a mesh file safely and sends it as the request's ``object_mesh``.
 
-    cage-ros call /cage_node/check_cage "{object_pose: {pose: {position: {z: 0.015}}}, nominal: true}"
+    cage-ros call /cage_node/check_cage \
+        "{object_pose: {pose: {position: {z: 0.015}}}, nominal: true}"
 
 The service type is taken from the graph (``--type`` names it explicitly, as
 ``ros2 service call`` needs: ``cage_ros_interfaces/srv/CheckCage``).

@@ -33,7 +33,7 @@ VERDICT_TOPIC = '/cage_node/verdict'
 
 
 def live_demo_available(bag: Path | str = DEMO_BAG) -> tuple[bool, str]:
-    """Return ``(True, '')`` when rclpy, the interfaces and the demo bag are there, else why not."""
+    """Return ``(True, '')`` if rclpy, the interfaces and the demo bag are there, else why not."""
     try:
         import cage_ros_interfaces.msg  # noqa: F401
         import rclpy  # noqa: F401

@@ -105,7 +105,8 @@ from ..monitor.params import (
     ParamSpec,
 )
 
-try:  # a full ROS install has tf2_ros; the PyPI wheels do not (poses must then be in the base frame)
+# a full ROS install has tf2_ros; the PyPI wheels do not (poses must then be in the base frame)
+try:
     import tf2_ros
 except ImportError:
     tf2_ros = None
@@ -430,7 +431,7 @@ class CageNode(Node):
                 RosTime(nanoseconds=stamp_ns, clock_type=self.get_clock().clock_type),
                 Duration(seconds=timeout))
             return apply_transform(*transform_to_arrays(tf.transform), position, orientation)
-        except Exception as exc:  # noqa: BLE001 - tf2's TransformException and kin, a bad transform
+        except Exception as exc:  # noqa: BLE001 - tf2's TransformException and kin, bad transform
             raise Refusal(
                 f'{what}: cannot transform the pose from {shown(frame)} into the base '
                 'frame '
@@ -494,6 +495,7 @@ class CageNode(Node):
         """
         position, orientation = self._pose_in_base(req.object_pose, cfg, 'object_pose')
         js = req.joint_state
+
         def mesh_object():
             try:
                 obj, report, key = mesh_from_msg(req.object_mesh, 'object_mesh')

@@ -157,7 +157,6 @@ def _open_reader(path: Path):
     return reader
 
 
-
 # ----------------------------------------------------------------------------- choosing topics
 
 
@@ -595,7 +594,8 @@ class VerdictChange:
         when = (f't={(self.stamp_ns - first_stamp_ns) / 1e9:6.2f} s' if first_stamp_ns is not None
                 and self.stamp_ns >= first_stamp_ns else 't=   -    ')
         cert = ' (certified)' if self.certified else ''
-        return f'{self.node.fqn}: {when}  {self.verdict}{cert}, {self.free_components} free components'
+        return (f'{self.node.fqn}: {when}  {self.verdict}{cert}, '
+                f'{self.free_components} free components')
 
 
 class NodeWatch:
@@ -818,8 +818,8 @@ def restore_object_pose(node, target: NodeId, timeout: float = 3.0) -> PoseResto
 
     Put ``target``'s object back where its parameters say (``object_position``,
     ``object_orientation``): read them and set them again, both at once — cage_node moves the
-    monitored object to them whenever they are set.  ``None`` when ``target`` has no such parameters
-    (not a cage node); needs ``node`` to be spun by an executor.
+    monitored object to them whenever they are set.  ``None`` when ``target`` has no such
+    parameters (not a cage node); needs ``node`` to be spun by an executor.
     """
     from rcl_interfaces.msg import ParameterType
     from rcl_interfaces.srv import GetParameters, SetParametersAtomically
@@ -861,7 +861,7 @@ def restore_object_pose(node, target: NodeId, timeout: float = 3.0) -> PoseResto
         node.destroy_client(put)
 
 
-# ----------------------------------------------------------------------------- a replay with its report
+# ------------------------------------------------------------------------ a replay with its report
 
 
 @dataclass

@@ -428,4 +428,3 @@ def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | N
     m.scale.x = m.scale.y = m.scale.z = 1.0
     m.points = _points(tris)
     return m
-

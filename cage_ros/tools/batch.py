@@ -103,7 +103,7 @@ class BatchRow:
     Its id, its 0-based number, and the scene keys it sets (or the error that made it unreadable).
     """
 
-    id: str
+    id: str  # noqa: A003 - the query table's id column
     row: int
     scene: dict = field(default_factory=dict)
     error: str = ''
@@ -113,7 +113,7 @@ class BatchRow:
 class BatchRecord:
     """One output row (the columns of :data:`COLUMNS`)."""
 
-    id: str
+    id: str  # noqa: A003 - the query table's id column
     row: int
     verdict: str
     certified: bool
@@ -448,7 +448,7 @@ def output_format(path: Path, fmt: str | None) -> str:
 
 
 def read_table(path: str | Path):
-    """Return an output table (Parquet or CSV) as a ``pyarrow.Table`` with :func:`_schema`'s types."""
+    """Return an output table (Parquet or CSV) as a ``pyarrow.Table`` of :func:`_schema` types."""
     import pyarrow.csv as pacsv
     import pyarrow.parquet as pq
 
@@ -627,7 +627,8 @@ class LocalRunner:
         return f"{self.workers} local worker process{'es' if self.workers > 1 else ''}" \
             if self.workers > 1 else 'this process'
 
-    def map(self, job: BatchJob, chunks: Iterable[list[BatchRow]]) -> Iterator[list[BatchRecord]]:
+    def map(self, job: BatchJob,  # noqa: A003 - like Executor.map
+            chunks: Iterable[list[BatchRow]]) -> Iterator[list[BatchRecord]]:
         if self.workers <= 1:
             for chunk in chunks:
                 yield check_rows(job, chunk)
@@ -667,7 +668,8 @@ class DaskRunner:
         n = sum(self.client.nthreads().values())
         return f'Dask cluster {self.address} ({len(self.client.nthreads())} workers, {n} threads)'
 
-    def map(self, job: BatchJob, chunks: Iterable[list[BatchRow]]) -> Iterator[list[BatchRecord]]:
+    def map(self, job: BatchJob,  # noqa: A003 - like Executor.map
+            chunks: Iterable[list[BatchRow]]) -> Iterator[list[BatchRecord]]:
         from collections import deque
         from itertools import islice
 

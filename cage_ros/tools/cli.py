@@ -110,7 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run the paper's two cubes (and the live node demo when ROS is "
                             'present)')
     p.set_defaults(func=cmd_demo)
-    # --- ROS subcommands (issue 4): `call` (cage_ros/ros/call_cli.py), `replay` (cage_ros/ros/replay.py) ---
+    # --- ROS subcommands (issue 4): `call` (cage_ros/ros/call_cli.py),
+    # `replay` (cage_ros/ros/replay.py) ---
     from ..ros import call_cli, replay
 
     call_cli.add_parser(sub)

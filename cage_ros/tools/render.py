@@ -125,7 +125,7 @@ def _sample_path(path, count: int = 5) -> list[int]:
     if not path:
         return []
     n = len(path)
-    return sorted(set(int(round(i)) for i in np.linspace(0, n - 1, min(count, n))))
+    return sorted({int(round(i)) for i in np.linspace(0, n - 1, min(count, n))})
 
 
 # --------------------------------------------------------------------------------------
@@ -295,7 +295,8 @@ def slice_labels(scene, z: float):
     ``labels2d`` holds 6-connected labels of its 3-D free space (0 = blocked), cut at the
     voxel layer ``k`` that holds ``z``.  ``start_label`` is the 3-D label of the start
     position's voxel (``None`` outside the box, 0 if blocked) and ``start_escapes`` whether
-    that component touches the box boundary at this one orientation.  Raises :class:`RenderError` if z is outside the box.
+    that component touches the box boundary at this one orientation.  Raises :class:`RenderError`
+    if z is outside the box.
     """
     from ..engine.cobstacle import rasterize
     from ..engine.rotations import quat_to_matrix
@@ -424,7 +425,11 @@ def cmd_render(args) -> int:
 
 
 def add_parser(sub) -> argparse.ArgumentParser:
-    """Register ``cage-ros render`` on the subparsers ``sub`` of :func:`cage_ros.tools.cli.build_parser`."""
+    """
+    Register ``cage-ros render`` on the subparsers ``sub``.
+
+    ``sub``: those of :func:`cage_ros.tools.cli.build_parser`.
+    """
     p = sub.add_parser('render',
                        help='draw the hand, the object, the caged region and the escape path to a '
                             'PNG')

@@ -224,7 +224,7 @@ def test_oracle_catches_collisions(paper):
        st.floats(-0.01, 0.01), st.floats(-0.01, 0.01), st.floats(-0.01, 0.01),
        st.booleans(), st.floats(0.006, 0.014))
 def test_whatever_the_engine_accepts_the_oracle_accepts(x, y, z, ax, ay, az, deg, dx, dy, dz,
-                                                         rotate, edge):
+                                                        rotate, edge):
     hand = Hand.paper().geometry()
     cube = objects.box([edge] * 3)
     scene = paper_hand_scene(half=[edge / 2] * 3)

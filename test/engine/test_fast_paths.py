@@ -30,7 +30,7 @@ from cage_ros.engine.result import GridSpec, Verdict
 from cage_ros.engine.rotations import quat_to_matrix
 from cage_ros.model.hand import Hand
 from escape_oracle import check_path, paper_hand_scene
-from hypothesis import given, HealthCheck, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 import numpy as np
 import pytest

@@ -19,7 +19,6 @@ The general-shape benchmark family (bench/general_family.py) and its OMPL peer
   it too.
 """
 
-import math
 import os
 from pathlib import Path
 import sys
@@ -29,7 +28,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / 'bench'))
 
-from cage_ros.engine.cobstacle import point_in_collision  # noqa: E402
+from cage_ros.engine.cobstacle import point_in_collision  # noqa: E402, I100
 from cage_ros.engine.escape import verify_path  # noqa: E402
 from cage_ros.engine.query import check_cage  # noqa: E402
 from cage_ros.engine.result import GridSpec  # noqa: E402

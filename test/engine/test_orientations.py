@@ -233,7 +233,6 @@ def test_graph_is_the_voronoi_touching_graph():
     linked.
     """
     g = o.grid(576)
-    n = g.n
     from scipy.spatial import ConvexHull
 
     pts = np.concatenate([g.quaternions, -g.quaternions])

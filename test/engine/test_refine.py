@@ -28,7 +28,6 @@ from cage_ros.engine.refine import (
 from cage_ros.engine.result import GridSpec, Verdict
 from cage_ros.engine.rotations import quat_to_matrix, random_quaternions
 from cage_ros.model.hand import Hand
-import cc3d
 import numpy as np
 import pytest
 

@@ -38,7 +38,7 @@ def scaled_hand(scale: float):
 
 
 def l_bracket() -> objects.ObjectShape:
-    """Return an L-shaped bracket 24 x 18 x 4 mm (the L polygon extruded) as a closed triangle mesh."""
+    """Return an L-shaped bracket 24 x 18 x 4 mm (the L polygon extruded), a closed mesh."""
     ring = np.array([[0, 0], [24, 0], [24, 6], [6, 6], [6, 18], [0, 18]], float) * 1e-3
     ring -= ring.mean(axis=0)
     bottom = np.c_[ring, np.full(6, -0.002)]

@@ -276,7 +276,7 @@ def joint_xml(draw) -> str:
         )
     if draw(st.integers(0, 3)) == 0:
         parts.append(
-            f'<mimic{attrs(joint=draw(maybe(NAME)), multiplier=draw(maybe(NUMBER_TEXT)), offset=draw(maybe(NUMBER_TEXT)))}/>'
+            f'<mimic{attrs(joint=draw(maybe(NAME)), multiplier=draw(maybe(NUMBER_TEXT)), offset=draw(maybe(NUMBER_TEXT)))}/>'  # noqa: E501
         )
     return f"<joint{attrs(name=draw(maybe(NAME)), type=jtype)}>{''.join(parts)}</joint>"
 
@@ -316,7 +316,7 @@ def valid_urdf(draw) -> str:
     for i in range(n):
         geom = draw(st.sampled_from(['box', 'cylinder', 'sphere', 'mesh']))
         g = {
-            'box': f"<box size='{draw(st.lists(st.floats(0, 0.1).map(repr), min_size=3, max_size=3).map(' '.join))}'/>",
+            'box': f"<box size='{draw(st.lists(st.floats(0, 0.1).map(repr), min_size=3, max_size=3).map(' '.join))}'/>",  # noqa: E501
             'cylinder': f"<cylinder radius='{draw(st.floats(0, 0.05))!r}' "
             f"length='{draw(st.floats(0, 0.1))!r}'/>",
             'sphere': f"<sphere radius='{draw(st.floats(0, 0.05))!r}'/>",
@@ -412,7 +412,7 @@ def test_fuzz_mesh_bytes(workspace, blob, ext):
 
 @given(text=urdf_text())
 def test_fuzz_urdf_structured(workspace, text):
-    """Structured URDFs from the format's vocabulary with hostile values give a usable Hand or HandError."""
+    """Structured URDFs with hostile values give a usable Hand or a HandError."""
     load_hand(text, base_dir=workspace['inside'])
 
 

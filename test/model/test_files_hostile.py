@@ -632,7 +632,6 @@ def test_a_message_claiming_a_huge_array_is_refused(tmp_path):
 def test_yaml_guards_hold_with_and_without_libyaml(monkeypatch, libyaml):
     """The C parser is used when PyYAML has it; the pure-Python fallback refuses the same."""
     from cage_ros.model.scene import load_yaml_text
-    import yaml
 
     if libyaml and not yaml.__with_libyaml__:
         pytest.skip('PyYAML without libyaml')

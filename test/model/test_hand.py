@@ -353,7 +353,8 @@ def test_custom_primitives_at_hand_computed_poses(custom_file):
     h = Hand.from_urdf(custom_file, convex_mesh_as_solid=False)
     g = h.geometry({'slide': 0.1, 'hinge': math.pi / 2})
 
-    # box rotated 90° about z, centred at (0.1, 0, 0): extents 0.02 (x) × 0.01 (y) × 0.03 (z) halves
+    # box rotated 90° about z, centred at (0.1, 0, 0): extents 0.02 (x) × 0.01 (y) × 0.03 (z)
+    # halves
     (box,) = pieces_of(g, 'base')
     corners = [[x, y, z] for x in (0.08, 0.12) for y in (-0.01, 0.01) for z in (-0.03, 0.03)]
     assert same_point_set(box.vertices, corners)
@@ -400,7 +401,7 @@ def test_cylinder_radius_zero_is_segment_and_degenerate_box(tmp_path):
     urdf = """<robot name="r"><link name="a">
       <collision><origin xyz="1 2 3" rpy="0 0 0"/><geometry><cylinder radius="0" length="0.4"/></geometry></collision>
       <collision><geometry><box size="0.1 0.2 0"/></geometry></collision>
-    </link></robot>"""
+    </link></robot>"""  # noqa: E501 - the XML as written
     g = Hand.from_urdf(urdf).geometry()
     seg, flat = g.pieces
     assert seg.is_segment and same_point_set(seg.vertices, [[1, 2, 2.8], [1, 2, 3.2]])
@@ -421,7 +422,8 @@ def test_mesh_outside_allowed_folders_is_refused(tmp_path):
     inside = tmp_path / 'robot'
     inside.mkdir()
     (tmp_path / 'outside.obj').write_text(TETRA_OBJ)
-    template = '<robot name="r"><link name="a"><collision><geometry><mesh filename="{}"/></geometry></collision></link></robot>'
+    template = ('<robot name="r"><link name="a"><collision><geometry><mesh filename="{}"/>'
+                '</geometry></collision></link></robot>')
     for name in ('../outside.obj', str(tmp_path / 'outside.obj'),
                  f"file://{tmp_path / 'outside.obj'}",
                  '/etc/passwd', 'package://other_pkg/meshes/x.stl',

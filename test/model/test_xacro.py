@@ -46,7 +46,8 @@ def test_expand_with_arguments_find_and_include():
                      xacro_args={'prefix': 'r_', 'finger_length': '0.03'})
     assert hand.joint_names == tuple(f'r_finger{i}_joint1' for i in range(4))  # joint2 are mimic
     assert hand.base_frame == 'r_palm'
-    # flat hand: finger tips at 0.014 + 2 * 0.03 from the centre (joint2 = 0.5 * 0 + 0.1 rad, mimic)
+    # flat hand: finger tips at 0.014 + 2 * 0.03 from the centre
+    # (joint2 = 0.5 * 0 + 0.1 rad, mimic)
     lo, hi = hand.geometry({j: 0.0 for j in hand.joint_names}).bounds()
     reach = 0.014 + 0.03 + 0.03 * np.cos(0.1)
     assert hi[0] == pytest.approx(reach, abs=1e-9)

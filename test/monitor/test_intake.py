@@ -67,7 +67,7 @@ SLIDE_HINGE_URDF = """<robot name="slide_hinge">
     <origin xyz="0 0 0.02"/><axis xyz="0 1 0"/><limit lower="-1" upper="1" effort="1" velocity="1"/>
   </joint>
   <link name="finger"><collision><geometry><box size="0.005 0.005 0.03"/></geometry></collision></link>
-</robot>"""
+</robot>"""  # noqa: E501 - the XML as written
 
 
 def test_prismatic_joints_are_read_from_the_urdf():

@@ -436,6 +436,7 @@ def test_waiting_for_every_joint(monitor):
 
 def test_markers_failing_keep_the_verdict(clock, monkeypatch):
     class Broken(Recorder):
+
         def markers(self, *a):
             raise ValueError('QhullError')
 

@@ -18,7 +18,7 @@ import pytest
 import yaml
 
 pytest.importorskip('rclpy')
-from cage_ros.ros.call_cli import (  # noqa: E402
+from cage_ros.ros.call_cli import (  # noqa: E402, I100
     fill_message,
     import_type,
     message_to_data,

@@ -240,6 +240,7 @@ class _Recorded:
 
 
 class _LaunchConfiguration(_Recorded):
+
     def perform(self, context):
         return context.launch_configurations[self.args[0]]
 

@@ -16,11 +16,8 @@ from cage_ros.ros.ros_convert import stamp_to_ns
 from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
     Cage,
     CLOSED,
-    g,
     HALF,
-    helper,
     joint_state,
-    make_cage,
     OPEN,
     PAPER_JOINTS,
     wait_until,
@@ -29,7 +26,7 @@ from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
 import pytest
 
 rclpy = pytest.importorskip('rclpy')
-from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
+from cage_ros_interfaces.msg import CageVerdict  # noqa: E402, I100
 from rclpy.parameter import Parameter  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -22,12 +22,13 @@ import re
 import pytest
 
 hypothesis = pytest.importorskip('hypothesis')
-from hypothesis import given, note  # noqa: E402
+from hypothesis import given, note  # noqa: E402, I100
 from hypothesis import strategies as st  # noqa: E402
-from node_harness import Cage, CLOSED, fuzz_settings, g, joint_state, PAPER, PAPER_JOINTS, watchdog  # noqa: E402, F401 (watchdog: an autouse fixture)
+from node_harness import (  # noqa: E402, F401 (watchdog: an autouse fixture)
+    Cage, CLOSED, fuzz_settings, joint_state, PAPER, PAPER_JOINTS, watchdog)
 
 pytest.importorskip('rclpy')
-from builtin_interfaces.msg import Time  # noqa: E402
+from builtin_interfaces.msg import Time  # noqa: E402, I100
 from cage_ros.monitor.intake import MAX_JOINT_NAMES  # noqa: E402
 from cage_ros.ros.node import PARAMETERS  # noqa: E402
 from cage_ros_interfaces.msg import CageVerdict  # noqa: E402

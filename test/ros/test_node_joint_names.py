@@ -9,10 +9,7 @@ from __future__ import annotations
 
 from node_harness import (  # noqa: F401
     CLOSED,
-    g,
-    helper,
     joint_state,
-    make_cage,
     PAPER_JOINTS,
     Recorder,
     reliable,
@@ -21,7 +18,7 @@ from node_harness import (  # noqa: F401
 import pytest
 
 pytest.importorskip('rclpy')
-from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
+from cage_ros_interfaces.msg import CageVerdict  # noqa: E402, I100
 from rcl_interfaces.msg import Log  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 

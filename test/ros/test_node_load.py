@@ -14,11 +14,11 @@ from __future__ import annotations
 import threading
 import time
 
-from node_harness import Cage, CLOSED, graph, OPEN, wait_until, watchdog  # noqa: F401 (watchdog: an autouse fixture)
+from node_harness import Cage, CLOSED, graph, OPEN, wait_until, watchdog  # noqa: F401 (autouse)
 import pytest
 
 pytest.importorskip('rclpy')
-from cage_ros.ros.ros_convert import stamp_to_ns  # noqa: E402
+from cage_ros.ros.ros_convert import stamp_to_ns  # noqa: E402, I100
 from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
 from cage_ros_interfaces.srv import CheckCage  # noqa: E402
 

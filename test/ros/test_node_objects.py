@@ -15,9 +15,6 @@ from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
     Cage,
     CLOSED,
     diagnostics_values,
-    g,
-    helper,
-    make_cage,
     OPEN,
     wait_until,
     watchdog,
@@ -26,9 +23,9 @@ import numpy as np
 import pytest
 
 pytest.importorskip('rclpy')
-from cage_ros.ros import node as node_module  # noqa: E402
+from cage_ros.ros import node as node_module  # noqa: E402, I100
 from cage_ros.ros.node import OBJECT_QOS  # noqa: E402
-from cage_ros.ros.ros_convert import mesh_to_msg, stamp_to_ns  # noqa: E402
+from cage_ros.ros.ros_convert import mesh_to_msg  # noqa: E402
 from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
 from geometry_msgs.msg import Point, PoseStamped, TransformStamped  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402

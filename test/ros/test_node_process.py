@@ -29,7 +29,7 @@ from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
 import pytest
 
 pytest.importorskip('rclpy')
-from cage_ros.ros.node import LATEST_STATE_QOS  # noqa: E402
+from cage_ros.ros.node import LATEST_STATE_QOS  # noqa: E402, I100
 from cage_ros.ros.ros_convert import stamp_to_ns  # noqa: E402
 from cage_ros_interfaces.msg import CageVerdict  # noqa: E402
 from cage_ros_interfaces.srv import CheckCage  # noqa: E402

@@ -24,12 +24,9 @@ from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
     Cage,
     CLOSED,
     diagnostics_values,
-    g,
     graph,
-    helper,
     joint_state,
     kill_process_group,
-    make_cage,
     node_command,
     OPEN,
     PAPER_JOINTS,
@@ -42,7 +39,7 @@ from node_harness import (  # noqa: F401 (watchdog: an autouse fixture)
 import pytest
 
 pytest.importorskip('rclpy')
-import cage_ros.monitor.core as monitor_core  # noqa: E402
+import cage_ros.monitor.core as monitor_core  # noqa: E402, I100
 from cage_ros.monitor.intake import MAX_JOINT_NAMES  # noqa: E402
 import cage_ros.ros.node as node_module  # noqa: E402
 from cage_ros.ros.node import LATEST_STATE_QOS  # noqa: E402
@@ -553,7 +550,7 @@ def test_a_bug_in_a_callback_does_not_reach_the_executor(make_cage, monkeypatch)
     assert v.verdict == CAGED
 
 
-SLOW = dict(orientation_samples=4608)  # about 1-3 s on the 2 mm grid
+SLOW = {'orientation_samples': 4608}  # about 1-3 s on the 2 mm grid
 
 
 def _novel_closed() -> dict:

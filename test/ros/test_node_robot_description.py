@@ -14,8 +14,6 @@ from pathlib import Path
 from node_harness import (  # noqa: F401
     diagnostics_values,
     FAST_PARAMS,
-    g,
-    helper,
     joint_state,
     wait_until,
     watchdog,
@@ -23,7 +21,7 @@ from node_harness import (  # noqa: F401
 import pytest
 
 pytest.importorskip('rclpy')
-from cage_ros.model.description import expand_xacro  # noqa: E402
+from cage_ros.model.description import expand_xacro  # noqa: E402, I100
 from cage_ros.model.packages import PackageResolver  # noqa: E402
 from cage_ros.ros.node import CageNode, ROBOT_DESCRIPTION_QOS  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402

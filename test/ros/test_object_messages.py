@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip('shape_msgs')
-from cage_ros.engine import objects  # noqa: E402
+from cage_ros.engine import objects  # noqa: E402, I100
 from cage_ros.engine.objects import MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, ShapeError  # noqa: E402
 from cage_ros.ros.ros_convert import (  # noqa: E402
     apply_transform,

@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 pytest.importorskip('rclpy')
-from cage_ros.model.joint_names import build_map  # noqa: E402
+from cage_ros.model.joint_names import build_map  # noqa: E402, I100
 from cage_ros.ros import replay  # noqa: E402
 from cage_ros.ros.ros_convert import stamp_to_ns  # noqa: E402
 from cage_ros.tools.cli import main as cli_main  # noqa: E402
@@ -252,7 +252,7 @@ def test_replay_refuses_undecodable_messages(tmp_path):
             replay.play(node, bad, wait_for_subscribers=0.0)
 
 
-# ----------------------------------------------------------------------------- real recordings (issue 17)
+# ---------------------------------------------------------------------- real recordings (issue 17)
 
 VERSIONS = (5, 8, 9)
 REC = make_bags.RECORDING_JOINT_TOPIC

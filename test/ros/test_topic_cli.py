@@ -13,13 +13,13 @@ import os
 import subprocess
 import sys
 
-from node_harness import Cage, CLOSED, graph, OPEN, PAPER_JOINTS, watchdog  # noqa: F401 (autouse fixture)
+from node_harness import Cage, CLOSED, graph, OPEN, PAPER_JOINTS, watchdog  # noqa: F401 (autouse)
 import pytest
 import yaml
 
 pytest.importorskip('rclpy')
 
-from cage_ros.ros.call_cli import fill_message, parse_yaml  # noqa: E402
+from cage_ros.ros.call_cli import fill_message, parse_yaml  # noqa: E402, I100
 from cage_ros.ros.topic_cli import posture, POSTURES  # noqa: E402
 
 

@@ -19,7 +19,8 @@ import time
 import pytest
 
 pa = pytest.importorskip('pyarrow')  # in requirements.lock: present in every `make setup`
-from batch_rows import GRID, JOINTS, OBJECTS, posture, table_rows, write_jsonl, write_scene  # noqa: E402
+from batch_rows import (  # noqa: E402, I100
+    GRID, JOINTS, OBJECTS, posture, table_rows, write_jsonl, write_scene)
 from cage_ros import CageChecker, CheckResult, Query  # noqa: E402
 from cage_ros.engine.result import QueryError, Verdict  # noqa: E402
 from cage_ros.tools.batch import BatchError, read_table, run_batch  # noqa: E402

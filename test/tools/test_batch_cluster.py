@@ -15,7 +15,7 @@ import signal
 import pytest
 
 pytest.importorskip('distributed')  # in requirements.lock: present in every `make setup`
-from batch_rows import table_rows, write_jsonl  # noqa: E402
+from batch_rows import table_rows, write_jsonl  # noqa: E402, I100
 from cage_ros.tools.batch import read_table, run_batch  # noqa: E402
 from distributed import Client, LocalCluster  # noqa: E402
 

@@ -8,7 +8,7 @@ import matplotlib
 
 matplotlib.use('Agg')
 
-from cage_ros.model.scene import load_scene  # noqa: E402
+from cage_ros.model.scene import load_scene  # noqa: E402, I100
 from cage_ros.tools import render  # noqa: E402
 from cage_ros.tools.cli import EXAMPLES, main  # noqa: E402
 from cage_ros.tools.common import run_scene  # noqa: E402

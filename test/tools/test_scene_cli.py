@@ -1,7 +1,6 @@
 """Scene files and `cage-ros check`: the schema, the examples, and the errors users see."""
 
 import json
-from pathlib import Path
 import subprocess
 import sys
 
