@@ -58,9 +58,7 @@ def measure(orientations: int = 4608, voxel: float = 0.001, mode: str = 'certifi
     names = list(hand.joint_names)
     try:
         t_wait = time.time() + 30
-        while (
-            not arrivals and time.time() < t_wait
-        ):  # the node is up when its latched verdict arrives
+        while not arrivals and time.time() < t_wait:  # up when its latched verdict arrives
             ex.spin_once(timeout_sec=0.1)
         sent: list[int] = []
         t0 = time.time()

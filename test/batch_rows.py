@@ -14,9 +14,8 @@ from pathlib import Path
 import numpy as np
 
 JOINTS = [f'finger{f}_joint{j}' for f in range(8) for j in range(1, 5)]
-PAPER = np.array(
-    [0.8727 if j == 1 else 0.6981 for f in range(8) for j in range(1, 5)]
-)  # 50/40/40/40 deg
+# 50/40/40/40 deg
+PAPER = np.array([0.8727 if j == 1 else 0.6981 for f in range(8) for j in range(1, 5)])
 GRID = {'voxel_size': 0.002, 'box_size': 0.1, 'orientations': 576}
 
 #: object -> the posture scales (of the paper's posture) screened for it

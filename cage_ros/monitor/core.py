@@ -567,9 +567,8 @@ class CageMonitor:
                     self._monitor_step(snap)
                 except Cancelled:
                     continue
-                except (
-                    BaseException
-                ) as exc:  # a bug (any exception, SystemExit too): report, keep serving
+                except BaseException as exc:
+                    # a bug (any exception, SystemExit too): report, keep serving
                     if self._stopping.is_set():
                         return
                     text = self.internal_error('monitor', exc)
@@ -852,9 +851,8 @@ class CageMonitor:
             return self._refuse(cfg, 'the node is shutting down')
         except MemoryError:
             return self._refuse(cfg, 'out of memory while answering; use a coarser grid')
-        except (
-            ValueError
-        ) as exc:  # the engine refusing a grid (e.g. fewer than 3 voxels in the box)
+        except ValueError as exc:
+            # the engine refusing a grid (e.g. fewer than 3 voxels in the box)
             return self._refuse(cfg, exc_text(exc, with_type=False))
         except BaseException as exc:  # a bug (SystemExit too) must not reach the executor
             text = self.internal_error('check_cage', exc)

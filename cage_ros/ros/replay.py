@@ -361,9 +361,8 @@ class PlayStats:
     not_published: dict = field(default_factory=dict)  # reason -> count (e.g. a mapping collision)
     loops: int = 0
     wall_time: float = 0.0
-    last_stamp_ns: dict = field(
-        default_factory=dict
-    )  # out_topic -> header stamp (ns) of the last message
+    # out_topic -> header stamp (ns) of the last message
+    last_stamp_ns: dict = field(default_factory=dict)
     interrupted: bool = False  # ``stop`` was set before the end
     subscriber_found: bool = False  # a joint_states subscriber was there before playing
 
@@ -574,9 +573,8 @@ class NodeIntake:
     baseline: bool = False  # a reading from before the replay was there (else: counts since start)
     last_refusal: str = ''
     warnings: list = field(default_factory=list)  # distinct WARN/ERROR log lines of the node
-    verdicts: list = field(
-        default_factory=list
-    )  # VerdictChange on its ~/verdict during the replay
+    # VerdictChange on its ~/verdict during the replay
+    verdicts: list = field(default_factory=list)
 
 
 @dataclass(frozen=True)

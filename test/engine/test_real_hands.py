@@ -324,9 +324,8 @@ def test_closed_allegro_never_gives_a_false_certificate(allegro, kind):
                             [0.012]) if kind == 'sphere' else objects.from_name('box', [0.016] * 3)
     res = check_cage(g, obj, x0, IDENTITY, grid=GRID, mode='certified')
     assert res.verdict in (Verdict.CAGED, Verdict.ESCAPES, Verdict.UNCERTAIN), res.detail
-    palm = g.pieces[0].vertices.mean(
-        axis=0
-    )  # a point segment inside the palm box (the oracle needs one)
+    # a point segment inside the palm box (the oracle needs one)
+    palm = g.pieces[0].vertices.mean(axis=0)
     scene = Scene([(palm, palm + 1e-6)], [p.vertices for p in g.pieces],
                   radius=obj.radius if obj.is_sphere else None,
                   half=None if obj.is_sphere else np.asarray(obj.dimensions) / 2)

@@ -240,9 +240,8 @@ def test_service_requests_are_validated_in_the_monitor(monitor):
     assert not answer.success and "unknown joint name(s) 'nope'" in answer.message
     j = JOINTS[0]
     answer = monitor.answer(lambda cfg: _request(names=[j], positions=[5.0]))
-    assert (
-        not answer.success and 'outside the joint limits' in answer.message
-    )  # refused, not clamped
+    # refused, not clamped
+    assert not answer.success and 'outside the joint limits' in answer.message
     answer = monitor.answer(lambda cfg: _request(names=[j], positions=[0.1]))
     assert not answer.success and 'neither in the request nor received' in answer.message
     feed(monitor, CLOSED, 10)
