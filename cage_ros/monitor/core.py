@@ -59,6 +59,7 @@ from .intake import (
 )
 from .params import build_config, ConfigError, NodeConfig, VOXEL_RANGE
 from ..engine.cache import Cache
+from ..engine.errors import CageError
 from ..engine.objects import ShapeError
 from ..engine.query import check_cage
 from ..engine.result import CageResult, GridSpec, QueryError
@@ -680,7 +681,7 @@ class CageMonitor:
         except Cancelled:
             self._last_inputs = None
             raise
-        except (QueryError, HandError, ShapeError, ValueError, MemoryError) as exc:
+        except (CageError, ValueError, MemoryError) as exc:
             self._record_failure(str(exc), snap)
             return None
         latency = time.monotonic() - snap.changed

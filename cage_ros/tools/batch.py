@@ -40,7 +40,7 @@ from typing import Callable, Iterable, Iterator
 
 from ..api import answer, CheckResult, chunked, map_in_pool, worker_setup
 from ..engine.errors import CageError
-from ..engine.result import DEFAULT_MEMORY_BUDGET, QueryError
+from ..engine.result import DEFAULT_MEMORY_BUDGET
 
 #: rows of input read at once (one Arrow record batch)
 READ_BATCH = 1024
@@ -192,9 +192,7 @@ def check_rows(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
     once per process) and answered by :func:`cage_ros.api.answer`.  A row that cannot be
     answered gets its error in ``detail``; no exception leaves this function for one row.
     """
-    from ..engine.objects import ShapeError
-    from ..model.hand import HandError
-    from ..model.scene import parse_scene, SceneError
+    from ..model.scene import parse_scene
 
     base_dir = None if job.base_dir is None else Path(job.base_dir)
     out = []
@@ -208,7 +206,7 @@ def check_rows(job: BatchJob, rows: list[BatchRow]) -> list[BatchRecord]:
             r = answer(scene.hand, scene.joints, scene.obj, scene.position, scene.orientation,
                        scene.grid, scene.mode, job.time_budget, job.memory_budget)
             out.append(BatchRecord.of(row, r))
-        except (SceneError, QueryError, HandError, ShapeError, ValueError, TypeError) as exc:
+        except (CageError, ValueError, TypeError) as exc:
             out.append(BatchRecord.failed(row, exc, time.perf_counter() - t0))
         except MemoryError:
             out.append(BatchRecord.failed(row, 'out of memory', time.perf_counter() - t0))

@@ -155,19 +155,12 @@ def main(argv: list[str] | None = None) -> int:
     """
     import os
 
-    from .batch import BatchError
-    from ..engine.objects import ShapeError
-    from ..engine.result import QueryError
-    from ..model.description import DescriptionError
-    from ..model.hand import HandError
-    from ..model.scene import SceneError
-    from ..ros.replay import BagError
+    from ..engine.errors import CageError
 
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (SceneError, QueryError, HandError, ShapeError, BagError, BatchError,
-            DescriptionError) as exc:
+    except CageError as exc:
         print(f'cage-ros {args.command}: error: {one_line(exc)}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
