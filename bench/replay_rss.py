@@ -172,9 +172,10 @@ def measure(loops: int = 50, rate: float = 20.0, bag: str | Path = DEFAULT_BAG, 
 
 def growth(samples: list[LoopSample], start_loop: int = 2) -> tuple[int, int]:
     """
-    (growth of this process's RSS, growth of the workers' RSS) from ``start_loop`` to the last.
+    Return the growth of this process's RSS and of the workers' RSS, bytes.
 
-    Bytes.
+    ``(growth of this process's RSS, growth of the workers' RSS)`` from ``start_loop`` to the
+    last loop, in bytes.
     """
     first = samples[start_loop - 1]
     last = samples[-1]

@@ -474,9 +474,10 @@ def _regular_file_size(path: Path, what: str = 'mesh file') -> int:
 
 def read_mesh_bytes(path: str | Path) -> tuple[bytes, str]:
     """
-    ``(bytes, format)`` of a mesh file, refused before reading if it is not a regular file, empty.
+    Return ``(bytes, format)`` of a mesh file, refused before reading if it is unfit.
 
-    Larger than :data:`MAX_MESH_BYTES` or not of a format in :data:`MESH_FORMATS`.
+    ``(bytes, format)`` of a mesh file, refused before reading if it is not a regular file,
+    empty, larger than :data:`MAX_MESH_BYTES` or not of a format in :data:`MESH_FORMATS`.
     """
     path = Path(path)
     fmt = path.suffix.lower().lstrip('.')

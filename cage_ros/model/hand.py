@@ -963,10 +963,9 @@ def _check_lengths(values, what: str) -> None:
 
 def _hull(points: np.ndarray, where: str, what: str) -> ConvexPiece:
     """
-    ``ConvexPiece.from_points``.
+    Return ``ConvexPiece.from_points``, with Qhull's failures refused as HandError.
 
-    With Qhull's failures (a shape too thin or too large for its floating-point precision) refused
-    as HandError.
+    Qhull fails for a shape too thin or too large for its floating-point precision.
     """
     try:
         return ConvexPiece.from_points(points)

@@ -282,10 +282,10 @@ def closest_names(name: str, known: Sequence[str], n: int = 3) -> list[str]:
 
 def unknown_names_message(unknown: Sequence[str], known: Sequence[str], limit: int = 6) -> str:
     """
-    ``'q0 (closest: none).
+    Return the unknown names with the closest known ones, for a message.
 
-    Finger0_joint_1 (closest: finger0_joint1)'`` for the first ``limit`` of ``unknown`` (and how
-    many more).
+    ``'q0 (closest: none), finger0_joint_1 (closest: finger0_joint1)'`` for the first
+    ``limit`` of ``unknown`` (and how many more).
     """
     parts = []
     for name in list(unknown)[:limit]:

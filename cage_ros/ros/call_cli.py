@@ -61,9 +61,10 @@ MESH_SCALE_KEY = 'object_mesh_scale'
 
 def take_mesh_file(values: dict) -> tuple[dict, object | None]:
     """
-    ``values`` without the keys :data:`MESH_FILE_KEY` / :data:`MESH_SCALE_KEY`.
+    Take the mesh file keys out of ``values`` and read the file they name.
 
-    And the ``shape_msgs/Mesh`` of the file they name (``None`` without one).
+    Returns ``values`` without the keys :data:`MESH_FILE_KEY` / :data:`MESH_SCALE_KEY`, and the
+    ``shape_msgs/Mesh`` of the file they name (``None`` without one).
 
     The file is read as the node reads its ``object_mesh`` parameter
     (:func:`cage_ros.engine.objects.read_mesh_arrays`: scaled to metres, re-centred on its bounding
