@@ -1,4 +1,5 @@
-"""A straightforward implementation of the paper's method, for comparison only.
+"""
+A straightforward implementation of the paper's method, for comparison only.
 
 What the paper describes, done directly: the hand as representative points (its joints,
 points along each limb at voxel spacing, and points over the palm plate), each rounded to
@@ -23,8 +24,12 @@ from scipy import ndimage, signal
 
 
 def robot_points(hand_geometry, spacing: float) -> np.ndarray:
-    """Representative points: limb segments sampled every ``spacing`` m (joints included),
-    the palm plate sampled on its mid-plane at ``spacing`` (thinner than any object here)."""
+    """
+    Return representative points of the hand.
+
+    Limb segments sampled every ``spacing`` m (joints included), the palm plate sampled on its
+    mid-plane at ``spacing`` (thinner than any object here).
+    """
     pts = []
     for piece in hand_geometry.pieces:
         v = piece.vertices
@@ -36,14 +41,17 @@ def robot_points(hand_geometry, spacing: float) -> np.ndarray:
             lo, hi = v.min(axis=0), v.max(axis=0)
             mid = (lo[2] + hi[2]) / 2
             axes = [np.arange(lo[k], hi[k] + spacing / 2, spacing) for k in range(2)]
-            xy = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 2)
+            xy = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 2)
             cand = np.column_stack([xy, np.full(len(xy), mid)])
-            inside = np.all(cand @ piece.face_normals.T <= piece.support(piece.face_normals) + 1e-12, axis=1)
+            inside = np.all(
+                cand @ piece.face_normals.T <= piece.support(piece.face_normals) + 1e-12, axis=1
+            )
             pts.append(np.concatenate([cand[inside], v]))
     return np.concatenate(pts)
 
 
 class _UnionFind:
+
     def __init__(self):
         self.parent = {}
 
@@ -62,8 +70,12 @@ class _UnionFind:
 
 def baseline_check(hand_geometry, half_extents, position, orientation, quaternions, edges,
                    voxel_size=0.001, box_size=0.1):
-    """The paper's method done plainly.  Returns ``(verdict, seconds)`` ('CAGED' | 'ESCAPES' |
-    'UNCERTAIN' when the start voxel is blocked)."""
+    """
+    Run the paper's method plainly.
+
+    Returns ``(verdict, seconds)`` ('CAGED' | 'ESCAPES' | 'UNCERTAIN' when the start voxel is
+    blocked).
+    """
     from cage_ros.engine.rotations import quat_to_matrix
 
     t0 = time.perf_counter()
@@ -79,33 +91,35 @@ def baseline_check(hand_geometry, half_extents, position, orientation, quaternio
     reach = float(np.linalg.norm(half))
     m = int(np.ceil(reach / voxel_size))
     offsets = np.arange(-m, m + 1) * voxel_size
-    off = np.stack(np.meshgrid(offsets, offsets, offsets, indexing="ij"), axis=-1)
+    off = np.stack(np.meshgrid(offsets, offsets, offsets, indexing='ij'), axis=-1)
     labels = np.zeros((len(quaternions), n, n, n), dtype=np.uint16)
     boundary_labels = []
     for i, q in enumerate(quaternions):
         r = quat_to_matrix(q)
         # voxel x is blocked when a point p has x - p in -R·O, i.e. |R^T (p - x)| <= half
         stamp = np.all(np.abs((-off) @ r) <= half, axis=-1).astype(np.float32)
-        blocked = signal.fftconvolve(occupied, stamp, mode="same") > 0.5
+        blocked = signal.fftconvolve(occupied, stamp, mode='same') > 0.5
         lab, _ = ndimage.label(~blocked, structure=np.ones((3, 3, 3)))
         labels[i] = lab
-        faces = np.concatenate([lab[0].ravel(), lab[-1].ravel(), lab[:, 0].ravel(), lab[:, -1].ravel(),
+        faces = np.concatenate([lab[0].ravel(), lab[-1].ravel(), lab[:, 0].ravel(),
+                                lab[:, -1].ravel(),
                                 lab[:, :, 0].ravel(), lab[:, :, -1].ravel()])
         boundary_labels.append(set(np.unique(faces[faces > 0]).tolist()))
     uf = _UnionFind()
     for i in range(len(quaternions)):
         for b in boundary_labels[i]:
-            uf.union(("inf",), (i, b))
+            uf.union(('inf',), (i, b))
     for i, j in edges:
         both = (labels[i] > 0) & (labels[j] > 0)
         keys = np.unique(labels[i][both].astype(np.int64) * 65536 + labels[j][both])
         for key in keys:
             uf.union((int(i), int(key) // 65536), (int(j), int(key) % 65536))
-    start_orientation = int(np.argmax(np.abs(np.asarray(quaternions) @ np.asarray(orientation, float))))
+    start_orientation = int(
+        np.argmax(np.abs(np.asarray(quaternions) @ np.asarray(orientation, float)))
+    )
     idx = tuple(int(np.floor((position[k] - origin[k]) / voxel_size)) for k in range(3))
     start_label = int(labels[start_orientation][idx])
     if start_label == 0:
-        return "UNCERTAIN", time.perf_counter() - t0
-    caged = uf.find((start_orientation, start_label)) != uf.find(("inf",))
-    return ("CAGED" if caged else "ESCAPES"), time.perf_counter() - t0
-
+        return 'UNCERTAIN', time.perf_counter() - t0
+    caged = uf.find((start_orientation, start_label)) != uf.find(('inf',))
+    return ('CAGED' if caged else 'ESCAPES'), time.perf_counter() - t0

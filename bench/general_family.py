@@ -1,5 +1,8 @@
-"""The general-shape benchmark family of issue 12: plates, rods, bricks, a cylinder, meshes
-and near-critical cubes in the paper hand with perturbed joints.
+"""
+The general-shape benchmark family of issue 12.
+
+Plates, rods, bricks, a cylinder, meshes and near-critical cubes in the paper hand with perturbed
+joints.
 
     .venv/bin/python bench/general_family.py           # list the scenes (id, object, hand, label)
 
@@ -47,10 +50,10 @@ The scene ids are stable: ``<kind>-<n>``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import lru_cache
 import math
 import sys
-from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -66,12 +69,15 @@ CRITICAL_GAP = 2 * (PALM_RADIUS + LINKS[0] * math.cos(PAPER_ANGLES[0])) * math.s
 #: cubes within this distance (m) of the critical gap are reported separately
 NEAR_THRESHOLD = 0.0003
 
-LABELS = ("escapes", "caged", "unknown")
+LABELS = ('escapes', 'caged', 'unknown')
 
 
 @dataclass(frozen=True)
 class Scene:
-    """One benchmark query.  Units: metres, radians; quaternion (x, y, z, w).
+    """
+    One benchmark query.
+
+    Units: metres, radians; quaternion (x, y, z, w).
 
     kind : ``plate | rod | brick | cylinder | bracket | ring | cube | brick-oc``.
     shape : ``('box', (x, y, z))``, ``('cylinder', (h, r))`` or ``('mesh', name, params)``.
@@ -82,15 +88,15 @@ class Scene:
     orientation_caged : caged only because the object cannot turn to pass.
     """
 
-    id: str
+    id: str  # noqa: A003 - the scene's name in the tables
     kind: str
     shape: tuple
     joints: tuple[tuple[str, float], ...]
     hand_note: str
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float]
-    expected: str = "unknown"
-    basis: str = ""
+    expected: str = 'unknown'
+    basis: str = ''
     near_threshold: bool = False
     orientation_caged: bool = False
 
@@ -100,26 +106,26 @@ class Scene:
     def hand_geometry(self):
         return _hand_geometry(self.joints)
 
-    def object(self):
+    def object(self):  # noqa: A003 - the scene's object, as in a scene file
         return _object(self.shape)
 
     def describe_object(self) -> str:
-        if self.shape[0] == "box":
-            return "box " + "x".join(f"{d * 1000:g}" for d in self.shape[1]) + " mm"
-        if self.shape[0] == "cylinder":
+        if self.shape[0] == 'box':
+            return 'box ' + 'x'.join(f'{d * 1000:g}' for d in self.shape[1]) + ' mm'
+        if self.shape[0] == 'cylinder':
             h, r = self.shape[1]
-            return f"cylinder h {h * 1000:g} r {r * 1000:g} mm"
-        return f"mesh {self.shape[1]}"
+            return f'cylinder h {h * 1000:g} r {r * 1000:g} mm'
+        return f'mesh {self.shape[1]}'
 
 
 def joint_names() -> list[str]:
-    return [f"finger{f}_joint{j}" for f in range(8) for j in range(1, 5)]
+    return [f'finger{f}_joint{j}' for f in range(8) for j in range(1, 5)]
 
 
 def finger_angles(joints) -> np.ndarray:
     """(8, 4) joint angles (rad) of a scene's ``joints``."""
     m = dict(joints)
-    return np.array([[m[f"finger{f}_joint{j}"] for j in range(1, 5)] for f in range(8)])
+    return np.array([[m[f'finger{f}_joint{j}'] for j in range(1, 5)] for f in range(8)])
 
 
 @lru_cache(maxsize=256)
@@ -133,21 +139,26 @@ def _hand_geometry(joints):
 def _object(shape):
     from cage_ros.engine import objects
 
-    if shape[0] == "box":
+    if shape[0] == 'box':
         return objects.box(list(shape[1]))
-    if shape[0] == "cylinder":
+    if shape[0] == 'cylinder':
         return objects.cylinder(list(shape[1]))
-    if shape[0] == "mesh":
+    if shape[0] == 'mesh':
         return objects.from_triangles(mesh_triangles(shape[1], shape[2]), closed=True,
-                                      source=f"{shape[1]} (bench/general_family.py)")
-    raise ValueError(f"unknown shape {shape!r}")
+                                      source=f'{shape[1]} (bench/general_family.py)')
+    raise ValueError(f'unknown shape {shape!r}')
 
 
 # ----------------------------------------------------------------------- meshes in code
 
-def _extrude(polygon_xy: np.ndarray, triangles_xy: list[tuple[int, int, int]], thickness: float) -> np.ndarray:
-    """A prism over a simple polygon (counter-clockwise ``polygon_xy``, triangulated by
-    ``triangles_xy``), ``thickness`` along z, centred on z = 0: (T, 3, 3) triangles."""
+def _extrude(polygon_xy: np.ndarray, triangles_xy: list[tuple[int, int, int]],
+             thickness: float) -> np.ndarray:
+    """
+    Return a prism over a simple polygon: (T, 3, 3) triangles.
+
+    Return a prism over a simple polygon (counter-clockwise ``polygon_xy``, triangulated by
+    ``triangles_xy``), ``thickness`` along z, centred on z = 0: (T, 3, 3) triangles.
+    """
     t = thickness / 2
     top = np.column_stack([polygon_xy, np.full(len(polygon_xy), t)])
     bot = np.column_stack([polygon_xy, np.full(len(polygon_xy), -t)])
@@ -164,26 +175,31 @@ def _extrude(polygon_xy: np.ndarray, triangles_xy: list[tuple[int, int, int]], t
 
 
 def mesh_triangles(name: str, params: tuple) -> np.ndarray:
-    """The closed mesh ``name`` (see :func:`_raw_triangles`), centred on its bounding box."""
+    """
+    Return the closed mesh ``name`` (see :func:`_raw_triangles`).
+
+    Centred on its bounding box.
+    """
     tris = _raw_triangles(name, params)
     pts = tris.reshape(-1, 3)
     return tris - (pts.min(axis=0) + pts.max(axis=0)) / 2
 
 
 def _raw_triangles(name: str, params: tuple) -> np.ndarray:
-    """Closed triangle meshes made in code, centred on their bounding box (metres).
+    """
+    Return the closed triangle meshes made in code, centred on their bounding box (metres).
 
     * ``bracket`` ``(leg_a, leg_b, width, thickness)``: an L-shaped angle bracket — two
       legs of ``leg_a`` and ``leg_b`` (outer lengths) and ``thickness``, ``width`` deep;
     * ``ring`` ``(outer_radius, inner_radius, thickness, sides)``: a thin flat ring (a
       polygonal annulus extruded by ``thickness``).
     """
-    if name == "bracket":
+    if name == 'bracket':
         la, lb, w, t = params
         poly = np.array([[0, 0], [la, 0], [la, t], [t, t], [t, lb], [0, lb]], float)
         tris_xy = [(0, 1, 2), (0, 2, 3), (0, 3, 4), (0, 4, 5)]
         tris = _extrude(poly, tris_xy, w)
-    elif name == "ring":
+    elif name == 'ring':
         ro, ri, t, sides = params
         a = np.arange(int(sides)) * 2 * math.pi / int(sides)
         outer = np.column_stack([ro * np.cos(a), ro * np.sin(a)])
@@ -202,16 +218,19 @@ def _raw_triangles(name: str, params: tuple) -> np.ndarray:
             tris += [[dn(i_i), up(i_j), dn(i_j)], [dn(i_i), up(i_i), up(i_j)]]      # inner wall
         tris = np.array(tris, float)
     else:
-        raise ValueError(f"unknown mesh {name!r}")
+        raise ValueError(f'unknown mesh {name!r}')
     return tris
 
 
 def solid_pieces(shape) -> list[np.ndarray]:
-    """Vertex sets (object frame, m) of convex pieces whose union is exactly the object's
-    solid — the same solid as :func:`mesh_triangles` bounds, centred the same way.  Used by
-    the OMPL peer's collision check (bench/ompl_peer.py); boxes and cylinders are one
-    piece (the engine's own polytope: ``ObjectShape.parts``)."""
-    if shape[0] != "mesh":
+    """
+    Vertex sets (object frame, m) of convex pieces whose union is exactly the object's solid.
+
+    The same solid as :func:`mesh_triangles` bounds, centred the same way. Used by the OMPL peer's
+    collision check (bench/ompl_peer.py); boxes and cylinders are one piece (the engine's own
+    polytope: ``ObjectShape.parts``).
+    """
+    if shape[0] != 'mesh':
         return [p.vertices for p in _object(shape).parts]
     name, params = shape[1], shape[2]
     tris = mesh_triangles(name, params)
@@ -219,19 +238,21 @@ def solid_pieces(shape) -> list[np.ndarray]:
     shift = (raw.min(axis=0) + raw.max(axis=0)) / 2
     assert np.allclose(tris.reshape(-1, 3), raw - shift)
     pieces = []
-    if name == "bracket":
+    if name == 'bracket':
         la, lb, w, t = params
         for (x0, x1, y0, y1) in ((0, la, 0, t), (0, t, 0, lb)):
             pieces.append(np.array([[x, y, z] for x in (x0, x1) for y in (y0, y1)
                                     for z in (-w / 2, w / 2)], float))
-    elif name == "ring":
+    elif name == 'ring':
         ro, ri, t, sides = params
         n = int(sides)
         a = np.arange(n) * 2 * math.pi / n
         for i in range(n):
             j = (i + 1) % n
-            ring = [(ro * math.cos(a[i]), ro * math.sin(a[i])), (ro * math.cos(a[j]), ro * math.sin(a[j])),
-                    (ri * math.cos(a[j]), ri * math.sin(a[j])), (ri * math.cos(a[i]), ri * math.sin(a[i]))]
+            ring = [(ro * math.cos(a[i]), ro * math.sin(a[i])),
+                    (ro * math.cos(a[j]), ro * math.sin(a[j])),
+                    (ri * math.cos(a[j]), ri * math.sin(a[j])),
+                    (ri * math.cos(a[i]), ri * math.sin(a[i]))]
             pieces.append(np.array([[u, v, z] for u, v in ring for z in (-t / 2, t / 2)], float))
     return [p - shift for p in pieces]
 
@@ -251,12 +272,16 @@ def finger_polyline(angles4, palm_radius=PALM_RADIUS, links=LINKS) -> np.ndarray
 
 
 def slab_window(angles_a, angles_b, thickness: float, samples: int = 2000) -> tuple[float, float]:
-    """Heights ``(z_lo, z_hi)`` (m) of the band in which a slab of ``thickness`` centred on
+    """
+    Return the heights of the band in which a slab through a window misses the fingers.
+
+    Heights ``(z_lo, z_hi)`` (m) of the band in which a slab of ``thickness`` centred on
     the bisector plane of two neighbouring fingers misses both fingers' links below and
     above the window (the part of each finger within ``thickness/2`` of the bisector plane:
     radius ``ρ <= thickness / (2 sin 22.5°)``).  ``z_lo``: highest such finger point below
     the window's widest place; ``z_hi``: lowest one above it.  ``(nan, nan)`` if the slab
-    touches the fingers everywhere."""
+    touches the fingers everywhere.
+    """
     rho_max = thickness / (2 * math.sin(math.pi / 8))
     lo, hi = 0.0, math.inf
     for angles in (angles_a, angles_b):
@@ -277,8 +302,11 @@ def slab_window(angles_a, angles_b, thickness: float, samples: int = 2000) -> tu
 
 
 def widest_gap(angles: np.ndarray) -> float:
-    """The largest distance between two neighbouring fingers at the same radius (m):
-    ``max over neighbouring pairs of 2·min(ρ_a, ρ_b)·sin 22.5°`` at their widest radii."""
+    """
+    Return the largest distance between two neighbouring fingers at the same radius (m).
+
+    ``max over neighbouring pairs of 2·min(ρ_a, ρ_b)·sin 22.5°`` at their widest radii.
+    """
     best = 0.0
     for f in range(8):
         ra = finger_polyline(angles[f])[:, 0].max()
@@ -307,16 +335,25 @@ def _joints_fingers(rng) -> tuple[tuple[tuple[str, float], ...], str]:
     deltas = {}
     for f in fingers:
         for j in range(1, 5):
-            deltas[f"finger{f}_joint{j}"] = math.radians(float(rng.uniform(-15.0, 15.0)))
+            deltas[f'finger{f}_joint{j}'] = math.radians(float(rng.uniform(-15.0, 15.0)))
     joints = tuple((n, PAPER_ANGLES[int(n[-1]) - 1] + deltas.get(n, 0.0)) for n in joint_names())
-    note = "fingers " + ",".join(map(str, fingers)) + " changed by " + ", ".join(
-        f"{math.degrees(deltas[f'finger{f}_joint{j}']):+.0f}" for f in fingers for j in range(1, 5)) + "°"
+    note = (
+        'fingers '
+        + ','.join(map(str, fingers))
+        + ' changed by '
+        + ', '.join(
+            f"{math.degrees(deltas[f'finger{f}_joint{j}']):+.0f}"
+            for f in fingers
+            for j in range(1, 5)
+        )
+        + '°'
+    )
     return joints, note
 
 
 def _place(rng, joints, shape, centre_z: float, spread: float, random_orientation=True,
            tries: int = 400):
-    """A collision-free start near ``(0, 0, centre_z)`` (exact test), or None."""
+    """Return a collision-free start near ``(0, 0, centre_z)`` (exact test), or None."""
     from cage_ros.engine.cobstacle import point_in_collision
     from cage_ros.engine.rotations import quat_to_matrix
 
@@ -332,23 +369,23 @@ def _place(rng, joints, shape, centre_z: float, spread: float, random_orientatio
 def _hand_draw(rng) -> tuple[tuple, str]:
     if rng.random() < 0.5:
         factor = float(rng.uniform(0.7, 1.15))
-        return _joints_scaled(factor), f"all joints x{factor:.2f}"
+        return _joints_scaled(factor), f'all joints x{factor:.2f}'
     return _joints_fingers(rng)
 
 
 #: (kind, shape, how many) of the randomly posed general shapes
 GENERAL = (
-    ("plate", ("box", (0.030, 0.030, 0.004)), 5),
-    ("plate", ("box", (0.025, 0.020, 0.006)), 5),
-    ("rod", ("box", (0.006, 0.006, 0.035)), 4),
-    ("rod", ("box", (0.008, 0.008, 0.030)), 4),
-    ("brick", ("box", (0.012, 0.018, 0.024)), 4),
-    ("brick", ("box", (0.010, 0.015, 0.020)), 3),
-    ("brick", ("box", (0.014, 0.016, 0.020)), 3),
-    ("cylinder", ("cylinder", (0.024, 0.006)), 2),
-    ("cylinder", ("cylinder", (0.030, 0.004)), 1),
-    ("bracket", ("mesh", "bracket", (0.020, 0.016, 0.010, 0.003)), 2),
-    ("ring", ("mesh", "ring", (0.010, 0.008, 0.002, 16)), 2),
+    ('plate', ('box', (0.030, 0.030, 0.004)), 5),
+    ('plate', ('box', (0.025, 0.020, 0.006)), 5),
+    ('rod', ('box', (0.006, 0.006, 0.035)), 4),
+    ('rod', ('box', (0.008, 0.008, 0.030)), 4),
+    ('brick', ('box', (0.012, 0.018, 0.024)), 4),
+    ('brick', ('box', (0.010, 0.015, 0.020)), 3),
+    ('brick', ('box', (0.014, 0.016, 0.020)), 3),
+    ('cylinder', ('cylinder', (0.024, 0.006)), 2),
+    ('cylinder', ('cylinder', (0.030, 0.004)), 1),
+    ('bracket', ('mesh', 'bracket', (0.020, 0.016, 0.010, 0.003)), 2),
+    ('ring', ('mesh', 'ring', (0.010, 0.008, 0.002, 16)), 2),
 )
 #: cube edges (m), paper hand unperturbed
 CUBES = tuple(round(0.0160 + 0.0002 * k, 4) for k in range(7))
@@ -361,20 +398,21 @@ ORIENTATION_CAGED = (
 
 
 def family(seed: int = SEED) -> list[Scene]:
-    """The benchmark family (≥ 40 collision-free scenes), a pure function of ``seed``."""
+    """Return the benchmark family: 40+ collision-free scenes, a pure function of ``seed``."""
     rng = np.random.default_rng(seed)
     scenes: list[Scene] = []
     counts: dict[str, int] = {}
 
     def next_id(kind):
         counts[kind] = counts.get(kind, 0) + 1
-        return f"{kind}-{counts[kind]}"
+        return f'{kind}-{counts[kind]}'
 
     for kind, shape, n in GENERAL:
         made = 0
         while made < n:
             joints, note = _hand_draw(rng)
-            spot = _place(rng, joints, shape, centre_z=float(rng.uniform(0.015, 0.019)), spread=0.003)
+            spot = _place(rng, joints, shape, centre_z=float(rng.uniform(0.015, 0.019)),
+                          spread=0.003)
             if spot is None:
                 continue  # this hand leaves no room near the centre: draw another hand
             scenes.append(Scene(next_id(kind), kind, shape, joints, note, *spot))
@@ -385,7 +423,7 @@ def family(seed: int = SEED) -> list[Scene]:
     from cage_ros.engine.cobstacle import point_in_collision
 
     for a in CUBES:
-        shape = ("box", (a, a, a))
+        shape = ('box', (a, a, a))
         circum = objects.sphere([a * math.sqrt(3) / 2])
         while True:
             spot = _place(rng, paper, shape, centre_z=0.018, spread=0.0005)
@@ -393,17 +431,19 @@ def family(seed: int = SEED) -> list[Scene]:
                                                            np.array(spot[0]), np.eye(3)):
                 break
         near = abs(a - CRITICAL_GAP) <= NEAR_THRESHOLD
-        label = "escapes" if a < CRITICAL_GAP else "caged"
-        basis = (f"geometry: edge {a * 1000:.1f} mm {'<' if a < CRITICAL_GAP else '>'} the paper hand's "
-                 f"widest gap {CRITICAL_GAP * 1000:.3f} mm between two vertical second links "
-                 + ("(face-on it passes)" if a < CRITICAL_GAP else "(its inscribed ball cannot pass)")
+        label = 'escapes' if a < CRITICAL_GAP else 'caged'
+        basis = (f"geometry: edge {a * 1000:.1f} mm {'<' if a < CRITICAL_GAP else '>'} the paper "
+                 "hand's "
+                 f'widest gap {CRITICAL_GAP * 1000:.3f} mm between two vertical second links '
+                 + ('(face-on it passes)' if a < CRITICAL_GAP else '(its inscribed ball cannot '
+                                                                   'pass)')
                  + "; the start's circumscribed sphere is free, so every orientation is reachable")
-        scenes.append(Scene(next_id("cube"), "cube", shape, paper, "paper hand", *spot,
+        scenes.append(Scene(next_id('cube'), 'cube', shape, paper, 'paper hand', *spot,
                             expected=label, basis=basis, near_threshold=near))
 
     for dims, factor in ORIENTATION_CAGED:
         joints = _joints_scaled(factor)
-        shape = ("box", dims)
+        shape = ('box', dims)
         angles = finger_angles(joints)
         gap = widest_gap(angles)
         z_lo, z_hi = slab_window(angles[0], angles[1], dims[0])
@@ -411,13 +451,18 @@ def family(seed: int = SEED) -> list[Scene]:
             spot = _place(rng, joints, shape, centre_z=0.017, spread=0.001)
             if spot is not None:
                 break
-        basis = (f"inscribed ball (diameter {dims[0] * 1000:.1f} mm) < widest gap {gap * 1000:.2f} mm, "
-                 f"so the ball escapes; a {dims[0] * 1000:.1f} mm slab between two fingers clears them "
-                 f"only for z in [{z_lo * 1000:.1f}, {z_hi * 1000:.1f}] mm ({(z_hi - z_lo) * 1000:.1f} mm), "
-                 f"less than the brick's other edges {dims[1] * 1000:.1f} and {dims[2] * 1000:.1f} mm; "
+        basis = (f'inscribed ball (diameter {dims[0] * 1000:.1f} mm) < widest gap '
+                 f'{gap * 1000:.2f} mm, '
+                 f'so the ball escapes; a {dims[0] * 1000:.1f} mm slab between two fingers clears '
+                 'them '
+                 f'only for z in [{z_lo * 1000:.1f}, {z_hi * 1000:.1f}] mm '
+                 f'({(z_hi - z_lo) * 1000:.1f} mm), '
+                 f"less than the brick's other edges {dims[1] * 1000:.1f} and "
+                 f'{dims[2] * 1000:.1f} mm; '
                  "evidence: the OMPL peer's long attack finds no escape")
-        scenes.append(Scene(next_id("brick-oc"), "brick-oc", shape, joints, f"all joints x{factor:.2f}",
-                            *spot, expected="caged", basis=basis, orientation_caged=True))
+        scenes.append(Scene(next_id('brick-oc'), 'brick-oc', shape, joints,
+                            f'all joints x{factor:.2f}',
+                            *spot, expected='caged', basis=basis, orientation_caged=True))
     return scenes
 
 
@@ -427,13 +472,16 @@ def by_id(scenes=None) -> dict[str, Scene]:
 
 def main() -> int:
     scenes = family()
-    print(f"{len(scenes)} scenes (seed {SEED}); critical gap {CRITICAL_GAP * 1000:.3f} mm")
+    print(f'{len(scenes)} scenes (seed {SEED}); critical gap {CRITICAL_GAP * 1000:.3f} mm')
     for s in scenes:
-        flags = ("near-threshold " if s.near_threshold else "") + ("orientation-caged" if s.orientation_caged else "")
-        print(f"{s.id:12s} {s.describe_object():30s} {s.hand_note:55s} z={s.position[2] * 1000:5.1f} mm "
-              f"{s.expected:8s} {flags}")
+        flags = ('near-threshold ' if s.near_threshold else '') + (
+            'orientation-caged' if s.orientation_caged else ''
+        )
+        print(f'{s.id:12s} {s.describe_object():30s} {s.hand_note:55s} '
+              f'z={s.position[2] * 1000:5.1f} mm '
+              f'{s.expected:8s} {flags}')
     return 0
 
 
-if __name__ == "__main__":
+if __name__ == '__main__':
     sys.exit(main())

@@ -1,4 +1,5 @@
-"""Collision tests written independently of the engine, for checking it in tests.
+"""
+Collision tests written independently of the engine, for checking it in tests.
 
 * :func:`convex_overlap` — do two convex hulls (vertex sets) intersect?  A linear
   programme (scipy.optimize.linprog): find convex weights with equal combinations.
@@ -13,7 +14,7 @@ from scipy.optimize import linprog
 
 
 def convex_overlap(va: np.ndarray, vb: np.ndarray) -> bool:
-    """True when conv(va) and conv(vb) share a point (touching counts)."""
+    """Return True when conv(va) and conv(vb) share a point (touching counts)."""
     va, vb = np.asarray(va, float), np.asarray(vb, float)
     na, nb = len(va), len(vb)
     # variables: lambda (na), mu (nb) >= 0; sum lambda = 1, sum mu = 1; va^T l - vb^T m = 0
@@ -23,12 +24,16 @@ def convex_overlap(va: np.ndarray, vb: np.ndarray) -> bool:
     a_eq[3, :na] = 1
     a_eq[4, na:] = 1
     b_eq = np.array([0, 0, 0, 1, 1], float)
-    res = linprog(np.zeros(na + nb), A_eq=a_eq, b_eq=b_eq, bounds=(0, None), method="highs")
+    res = linprog(np.zeros(na + nb), A_eq=a_eq, b_eq=b_eq, bounds=(0, None), method='highs')
     return res.status == 0
 
 
 def segment_box_overlap(a, b, half_extents, position, rotation) -> bool:
-    """Does segment [a, b] (world) meet the box of ``half_extents`` at ``position``/``rotation``?"""
+    """
+    Tell whether segment [a, b] (world) meets the box of ``half_extents`` at a pose.
+
+    Does segment [a, b] (world) meet the box of ``half_extents`` at ``position``/``rotation``?
+    """
     r = np.asarray(rotation, float)
     p0 = (np.asarray(a, float) - position) @ r
     d = (np.asarray(b, float) - np.asarray(a, float)) @ r

@@ -1,4 +1,5 @@
-"""Which points of a lattice lie within a distance of a convex piece: ``piece ⊕ ball``, exactly.
+"""
+Which points of a lattice lie within a distance of a convex piece: ``piece ⊕ ball``, exactly.
 
 :func:`within_distance` decides ``d(p, piece) <= r`` for a whole lattice ``xs × ys × zs``
 at once, up to rounding: the piece's half-spaces, its facet slabs and its edge capsules,
@@ -17,9 +18,13 @@ from .geometry import ConvexPiece, facet_normals, hull_ring_2d
 
 
 def _piece_description(piece: ConvexPiece):
-    """``(normals, offsets, facet normals, edges)`` of a convex piece with three or more
-    vertices: half-spaces whose intersection is exactly the piece, the normals of its facets
-    (a flat polygon: its two sides) and its edges as vertex pairs (E, 2, 3).
+    """
+    Describe a convex piece with three or more vertices by half-spaces, facets and edges.
+
+    ``(normals, offsets, facet normals, edges)`` of a convex piece with three or more vertices.
+
+    Half-spaces whose intersection is exactly the piece, the normals of its facets (a flat polygon:
+    its two sides) and its edges as vertex pairs (E, 2, 3).
 
     Computed from the vertices alone (convex hulls), not from the piece's stored normals,
     so that the exactness the ball test relies on does not depend on how the piece was
@@ -57,7 +62,10 @@ def _piece_description(piece: ConvexPiece):
 
 def within_distance(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, piece: ConvexPiece,
                     radius: float) -> np.ndarray:
-    """``d(p, piece) <= radius`` for each point ``p`` of the lattice ``xs × ys × zs``
+    """
+    Tell which points of a lattice lie within ``radius`` of a convex piece, exactly.
+
+    ``d(p, piece) <= radius`` for each point ``p`` of the lattice ``xs × ys × zs``
     (a bool array of shape (len(xs), len(ys), len(zs))), exactly up to rounding.
 
     ``piece ⊕ ball`` is the union of the piece, the facet slabs (points whose projection on
@@ -91,7 +99,9 @@ def within_distance(xs: np.ndarray, ys: np.ndarray, zs: np.ndarray, piece: Conve
 
 def _linear(xs, ys, zs, n, h):
     """``n·p − h`` on the lattice (separable)."""
-    return ((n[0] * xs - h)[:, None, None] + (n[1] * ys)[None, :, None]) + (n[2] * zs)[None, None, :]
+    return ((n[0] * xs - h)[:, None, None] + (n[1] * ys)[None, :, None]) + (n[2] * zs)[
+        None, None, :
+    ]
 
 
 def _capsule(xs, ys, zs, a, b, radius):

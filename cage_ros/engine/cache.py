@@ -1,4 +1,5 @@
-"""One small cache for the engine's in-process caches: bounded, thread-safe, keyed safely.
+"""
+One small cache for the engine's in-process caches: bounded, thread-safe, keyed safely.
 
 :class:`Cache` is a least-recently-used map bounded by a number of entries and/or by the
 bytes its entries declare; every method takes a lock, so the executor's threads, the
@@ -12,15 +13,18 @@ CPython gives a freed object's address to the next one).
 
 from __future__ import annotations
 
-import threading
 from collections import OrderedDict
+import threading
 
 
 class identity:  # noqa: N801 - used like a function: identity(hand, obj)
-    """A key part equal to another only for the very same objects (``is``); it keeps them
-    alive, so an ``id()`` in its hash always belongs to them."""
+    """
+    A key part equal to another only for the very same objects (``is``).
 
-    __slots__ = ("objects", "_hash")
+    It keeps them alive, so an ``id()`` in its hash always belongs to them.
+    """
+
+    __slots__ = ('objects', '_hash')
 
     def __init__(self, *objects):
         self.objects = objects
@@ -38,7 +42,10 @@ class identity:  # noqa: N801 - used like a function: identity(hand, obj)
 
 
 class Cache:
-    """A least-recently-used map with at most ``max_items`` entries and at most ``max_bytes``
+    """
+    A bounded, thread-safe least-recently-used map.
+
+    A least-recently-used map with at most ``max_items`` entries and at most ``max_bytes``
     declared bytes (``None``: no such bound); thread-safe.
 
     :meth:`put` declares an entry's size; an entry larger than ``max_bytes`` alone is not
@@ -53,7 +60,7 @@ class Cache:
         self._lock = threading.Lock()
 
     def get(self, key, default=None):
-        """The value under ``key`` (now the most recent), or ``default``."""
+        """Return the value under ``key`` (now the most recent), or ``default``."""
         with self._lock:
             item = self._items.get(key)
             if item is None:
@@ -94,7 +101,7 @@ class Cache:
 
     @property
     def nbytes(self) -> int:
-        """The declared bytes of the entries kept."""
+        """Return the declared bytes of the entries kept."""
         with self._lock:
             return self._bytes
 

@@ -1,4 +1,5 @@
-"""Certified verdicts (see ``docs/method.md`` and the README's "Certified verdicts").
+"""
+Certified verdicts (see ``docs/method.md`` and the README's "Certified verdicts").
 
 * **CAGED is proved** with an over-approximation of free space: a cell (voxel of edge
   ``h``, orientation cell of covering radius ``θ``) is marked blocked only when *every*
@@ -40,14 +41,14 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from . import orientations
-from .cobstacle import VoxelGrid, rasterize
+from .cobstacle import rasterize, VoxelGrid
 from .connectivity import summarize
 from .escape import EscapePlanner, Leg, PlanTimeout, verify_path
 from .geometry import ConvexPiece, HandGeometry
@@ -56,7 +57,7 @@ from .nominal import evaluate_all, slice_store
 from .objects import ObjectShape
 from .parallel import MIN_PARALLEL, worker_count
 from .refine import REFINE_FACTORS, refined_ball_proof
-from .result import DEFAULT_TIME_BUDGET, CageResult, Verdict
+from .result import CageResult, DEFAULT_TIME_BUDGET, Verdict
 from .rotations import quat_to_matrix
 from .sampling import EscapeSearch
 
@@ -97,7 +98,8 @@ class Attempt:
     outcome: str
 
     def __str__(self) -> str:
-        return f"{self.test} @ {self.orientations} orientations, {self.voxel_size:g} m: {self.outcome}"
+        return (f'{self.test} @ {self.orientations} orientations, {self.voxel_size:g} m: '
+                f'{self.outcome}')
 
 
 def voxel_error(voxel_size: float) -> float:
@@ -106,7 +108,8 @@ def voxel_error(voxel_size: float) -> float:
 
 
 def shrunken_polytope(part: ConvexPiece, theta: float, eps: float, group) -> ConvexPiece | None:
-    """A convex polytope inside ``K(θ, ε)`` for the convex part (see module docstring).
+    """
+    Return a convex polytope inside ``K(θ, ε)`` for the convex part (see module docstring).
 
     Every point ``a`` of the result satisfies ``S·a + e ∈ part`` for every rotation ``S`` by
     at most ``theta`` (rad) and every ``|e| <= eps`` (metres).  ``None`` when nothing is left.
@@ -127,7 +130,8 @@ def shrunken_polytope(part: ConvexPiece, theta: float, eps: float, group) -> Con
     g = np.asarray(group, dtype=float).reshape(-1, 4)
     if len(g) > 1:  # make K invariant under the symmetry group: intersect its images
         mats = orientations.quat_to_matrix(g)
-        rows = np.concatenate([np.concatenate([rows[:, :3] @ m.T, rows[:, 3:]], axis=1) for m in mats])
+        rows = np.concatenate([np.concatenate([rows[:, :3] @ m.T, rows[:, 3:]],
+                                              axis=1) for m in mats])
         rows = np.unique(np.round(rows, 12), axis=0)
     if np.any(rows[:, 3] >= 0):
         return None
@@ -142,7 +146,8 @@ def shrunken_polytope(part: ConvexPiece, theta: float, eps: float, group) -> Con
 
 
 def _cap_cover(n: np.ndarray, theta: float, sides: int = RING_SIDES) -> np.ndarray:
-    """Vectors whose convex hull contains every unit vector within ``theta`` of ``n``.
+    """
+    Vectors whose convex hull contains every unit vector within ``theta`` of ``n``.
 
     The cap lies in the prism (regular polygon circumscribing the circle of radius
     ``sin θ``) × (heights ``cos θ`` … 1) along ``n``; its 2·sides corners are returned.
@@ -150,7 +155,7 @@ def _cap_cover(n: np.ndarray, theta: float, sides: int = RING_SIDES) -> np.ndarr
     if theta <= 0:
         return n[None].copy()
     if not theta < math.pi / 2:
-        raise ValueError("the cap cover needs theta < 90°")
+        raise ValueError('the cap cover needs theta < 90°')
     u = np.cross(n, [1.0, 0.0, 0.0])
     if np.linalg.norm(u) < 0.5:
         u = np.cross(n, [0.0, 1.0, 0.0])
@@ -167,7 +172,8 @@ _BALL_ROUNDING = 1e-9
 
 
 def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarray:
-    """Voxels every point of which lies within ``radius`` of one hand piece or sphere.
+    """
+    Voxels every point of which lies within ``radius`` of one hand piece or sphere.
 
     A voxel (a closed cube) lies in the convex set ``{x : d(x, P) <= radius}`` of a convex
     piece ``P`` iff its eight corners do, so the corners are tested.  Pieces
@@ -189,7 +195,7 @@ def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarr
 
     def corners(a, b):
         axes = [o[k] + np.arange(a[k], b[k] + 1) * h for k in range(3)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        pts = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
         return pts, tuple(int(b[k] - a[k] + 1) for k in range(3))
 
     def fill(a, b, inside):
@@ -212,9 +218,13 @@ def ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid) -> np.ndarr
 
 
 def ball_grid(hand: HandGeometry, x0, h: float) -> VoxelGrid:
-    """A box for the inscribed-ball test: the hand's bounding box (and the start) plus two
-    voxels.  Any box is sound for CAGED (a component that does not touch its boundary is
-    enclosed); this one holds every pocket inside the hand."""
+    """
+    Return a box for the inscribed-ball test.
+
+    The hand's bounding box (and the start) plus two voxels. Any box is sound for CAGED (a
+    component that does not touch its boundary is enclosed); this one holds every pocket inside the
+    hand.
+    """
     lo, hi = hand.bounds()
     x0 = np.asarray(x0, float)
     lo = np.minimum(lo, x0) - 2 * h
@@ -225,7 +235,8 @@ def ball_grid(hand: HandGeometry, x0, h: float) -> VoxelGrid:
 
 def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_voxel,
                want_voxels: bool = False, blocked: np.ndarray | None = None):
-    """Orientation-free CAGED proof by the inscribed ball.
+    """
+    Orientation-free CAGED proof by the inscribed ball.
 
     A voxel is blocked when every position in it puts a hand point within the object's
     inscribed radius of the reference point (:func:`ball_blocked`), whatever the
@@ -235,29 +246,36 @@ def ball_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, start_vox
     ``blocked``: :func:`ball_blocked` of this grid when already computed.
     """
     if obj.inradius <= 0:
-        return False, 0.0, 0, "the object has no inscribed ball about its reference point"
+        return False, 0.0, 0, 'the object has no inscribed ball about its reference point'
     if blocked is None:
         blocked = ball_blocked(hand, obj.inradius, vgrid)
     s = summarize(blocked)
     flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
     if not s.is_free(flat)[0]:
-        return False, 0.0, 0, "start cell blocked (inconsistent: the start pose is free)"
+        return False, 0.0, 0, 'start cell blocked (inconsistent: the start pose is free)'
     label = int(s.label_at(flat)[0])
     components = s.n_bounded + int(s.has_unbounded)
     if label < 0:
-        return False, 0.0, components, "the reference point can reach the boundary"
+        return False, 0.0, components, 'the reference point can reach the boundary'
     voxels = s.bounded_index[s.bounded_label == label]
     count = len(voxels)
     if want_voxels:
         centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
         return (True, count * vgrid.voxel_size ** 3, components,
-                f"reference point confined to {count} voxels", centres)
-    return True, count * vgrid.voxel_size ** 3, components, f"reference point confined to {count} voxels"
+                f'reference point confined to {count} voxels', centres)
+    return (
+        True,
+        count * vgrid.voxel_size**3,
+        components,
+        f'reference point confined to {count} voxels',
+    )
 
 
-def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced, start_voxel, q0,
+def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced, start_voxel,
+                   q0,
                    progress=None, deadline: float | None = None):
-    """Per-orientation CAGED proof with the shrunken polytope.
+    """
+    Per-orientation CAGED proof with the shrunken polytope.
 
     Returns ``(proved, volume, free_components, note, extra)`` (components of the linked
     over-approximated free space).  ``extra``: on a proof the centres (K, 3) of the
@@ -266,14 +284,14 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
     evaluation stops between batches of orientations once ``deadline`` (a
     ``time.perf_counter()`` value) has passed: then nothing is proved.
     """
-    if obj.kind != "box":
-        return False, 0.0, 0, "only for convex polytopes (boxes)", None
+    if obj.kind != 'box':
+        return False, 0.0, 0, 'only for convex polytopes (boxes)', None
     k = shrunken_polytope(obj.parts[0], reduced.covering_radius, voxel_error(vgrid.voxel_size),
                           obj.symmetry)
     if k is None:
-        return False, 0.0, 0, "the shrunken polytope is empty", None
-    shrunk = ObjectShape("shrunken", obj.dimensions, (k,), obj.circumradius, 0.0, obj.symmetry,
-                         f"shrunken {obj.source}")
+        return False, 0.0, 0, 'the shrunken polytope is empty', None
+    shrunk = ObjectShape('shrunken', obj.dimensions, (k,), obj.circumradius, 0.0, obj.symmetry,
+                         f'shrunken {obj.source}')
     store = slice_store(hand, shrunk, vgrid, reduced)
 
     def past_deadline():
@@ -283,31 +301,34 @@ def polytope_proof(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduc
     try:
         store.ensure(range(len(store)), progress, check=past_deadline)
     except PlanTimeout:
-        return (False, 0.0, 0, f"time budget spent ({store.evaluated} of {reduced.n} orientations "
-                "evaluated)", None)
+        return (False, 0.0, 0, f'time budget spent ({store.evaluated} of {reduced.n} orientations '
+                'evaluated)', None)
     graph, slices = evaluate_all(hand, shrunk, vgrid, reduced, progress, store=store)
     oi = int(reduced.nearest(q0[None])[0])
     s = slices[oi]
     flat = np.array([np.ravel_multi_index(start_voxel, vgrid.shape)])
     if not s.is_free(flat)[0]:
-        return False, 0.0, 0, "start cell blocked (inconsistent: the start pose is free)", None
+        return False, 0.0, 0, 'start cell blocked (inconsistent: the start pose is free)', None
     label = int(s.label_at(flat)[0])
     node = graph.node(oi, label)
     count = graph.component_count()
     if graph.same(node, graph.infinity):
-        return (False, 0.0, count, "the over-approximated free space reaches the boundary",
+        return (False, 0.0, count, 'the over-approximated free space reaches the boundary',
                 (slices, label))
     members = graph.members(node)
     voxels = np.unique(np.concatenate([slices[i].bounded_index[slices[i].bounded_label == lab]
                                        for i, lab in members]))
     centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
     return True, len(voxels) * vgrid.voxel_size ** 3, count, (
-        f"bounded over {len({i for i, _ in members})} orientations, {len(voxels)} voxels"), centres
+        f'bounded over {len({i for i, _ in members})} orientations, {len(voxels)} voxels'), centres
 
 
 def _start_label(slices, vgrid: VoxelGrid, oi: int, start_voxel):
-    """Label of the start cell in slice ``oi`` (a free neighbour's when its centre is blocked);
-    ``None`` when it cannot be placed.  -1 means the unbounded free space."""
+    """
+    Label of the start cell in slice ``oi`` (a free neighbour's when its centre is blocked).
+
+    ``None`` when it cannot be placed. -1 means the unbounded free space.
+    """
     s = slices[oi]
     for v in [tuple(start_voxel)] + _neighbours(vgrid, start_voxel):
         flat = np.array([np.ravel_multi_index(v, vgrid.shape)])
@@ -330,7 +351,8 @@ def _neighbours(vgrid: VoxelGrid, voxel):
 def certified_check(hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGrid,
                     n_orientations: int, base: dict, t0: float, progress=None,
                     time_budget: float = DEFAULT_TIME_BUDGET) -> CageResult:
-    """Prove CAGED or ESCAPES, refining until one proof holds or the budget is spent.
+    """
+    Prove CAGED or ESCAPES, refining until one proof holds or the budget is spent.
 
     Attempts, in order (each one is recorded in the result's ``detail``):
 
@@ -394,10 +416,13 @@ class _Level:
 
 
 class CertifiedCheck:
-    """One certified query (:func:`certified_check`): the attempts made so far, the deadline,
-    the ball test's levels and cost, the counts for the result, and one method per proof
-    step.  :meth:`run` tries them in the documented order; a step that proves something
-    raises :class:`_Proved` with the result."""
+    """
+    One certified query (:func:`certified_check`).
+
+    The attempts made so far, the deadline, the ball test's levels and cost, the counts for the
+    result, and one method per proof step. :meth:`run` tries them in the documented order; a step
+    that proves something raises :class:`_Proved` with the result.
+    """
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, vgrid: VoxelGrid,
                  n_orientations: int, base: dict, t0: float, progress=None,
@@ -431,15 +456,16 @@ class CertifiedCheck:
     def remaining(self) -> float:
         return self.deadline - time.perf_counter()
 
-    def result(self, verdict, certified, volume=0.0, path=(), extra="") -> CageResult:
-        tried = "; ".join(str(a) for a in self.attempts)
-        detail = f"certified: {extra}" if certified else f"not proved: {tried}"
+    def result(self, verdict, certified, volume=0.0, path=(), extra='') -> CageResult:
+        tried = '; '.join(str(a) for a in self.attempts)
+        detail = f'certified: {extra}' if certified else f'not proved: {tried}'
         if certified and len(self.attempts) > 1:
-            detail += f" (tried: {tried})"
+            detail += f' (tried: {tried})'
         return CageResult(verdict, certified, self.count, volume,
                           orientations_evaluated=self.evaluated,
                           compute_time=time.perf_counter() - self.t0, detail=detail,
-                          escape_path=[(np.asarray(p, float), np.asarray(q, float)) for p, q in path],
+                          escape_path=[(np.asarray(p, float), np.asarray(q, float)) for p,
+                                       q in path],
                           **self.fields)
 
     def escaped(self, path, extra: str):
@@ -454,74 +480,87 @@ class CertifiedCheck:
         try:
             path, note, stats = run()
         except PlanTimeout:
-            return None, "time budget spent while planning"
+            return None, 'time budget spent while planning'
         if path is not None:
             ok, why = verify_path(self.hand, self.obj, path, start=(self.x0, self.q0))
             if not ok:  # the planner checks as it goes; this is the final, independent pass
-                return None, f"planned path rejected by the final check: {why}"
-            return path, (f"path of {len(path)} poses checked as a continuous motion"
-                          + (f" ({stats})" if stats else ""))
-        return None, note + (f" ({stats})" if stats else "")
+                return None, f'planned path rejected by the final check: {why}'
+            return path, (f'path of {len(path)} poses checked as a continuous motion'
+                          + (f' ({stats})' if stats else ''))
+        return None, note + (f' ({stats})' if stats else '')
 
     def chain_planner(self, red, oi, slices, label, ensure=None, until=None):
-        """A :meth:`plan` job: an escape path along a chain of free cells of ``slices``
-        (planning stops at ``until``, default the query's deadline)."""
+        """
+        Return a :meth:`plan` job.
+
+        An escape path along a chain of free cells of ``slices`` (planning stops at ``until``,
+        default the query's deadline).
+        """
         def run():
             pl = self.planner(red.covering_radius, until=until)
             path, note = pl.plan_chain(slices, red, self.vgrid, oi, label, ensure=ensure)
-            return path, note, pl.stats.summary() if pl.stats.legs else ""
+            return path, note, pl.stats.summary() if pl.stats.legs else ''
         return run
 
     # ------------------------------------------------------------------ proof steps
 
     def straight(self) -> None:
-        """The cheapest escape: one straight translation out of the hand at the start
-        orientation."""
+        """
+        Try the cheapest escape.
+
+        One straight translation out of the hand at the start orientation.
+        """
         path, note = self.plan(lambda: (self.planner(0.0).straight_exit(),
-                                        "no straight translation out is free", ""))
+                                        'no straight translation out is free', ''))
         if path is not None:
-            self.escaped(path, f"a straight translation out of the hand: {note}")
-        self.attempts.append(Attempt("straight escape (26 directions)", 1, self.h, note))
+            self.escaped(path, f'a straight translation out of the hand: {note}')
+        self.attempts.append(Attempt('straight escape (26 directions)', 1, self.h, note))
 
     def sampling(self, share: float, cap: float = math.inf, more_nodes: int | None = None) -> None:
-        """Grow the sampling-based search (one tree for the whole query) for ``share`` of
+        """
+        Grow the sampling-based search for a share of the time left.
+
+        Grow the sampling-based search (one tree for the whole query) for ``share`` of
         the time left (at most ``cap`` seconds) or by ``more_nodes`` poses, whichever comes
-        first; proved when it found a path that the final check proves."""
+        first; proved when it found a path that the final check proves.
+        """
         search = self.search
         if search is None or self.remaining() <= 0:
             return
         until = time.perf_counter() + min(share * self.remaining(), cap)
         nodes = None if more_nodes is None else search.tree.n + more_nodes
-        path, note = self.plan(lambda: (search.run(until, nodes), "no path found yet", ""))
-        note = f"{note} ({search.stats.summary()})"
-        self.attempts.append(Attempt("sampling-based escape search", 1, self.h, note))
+        path, note = self.plan(lambda: (search.run(until, nodes), 'no path found yet', ''))
+        note = f'{note} ({search.stats.summary()})'
+        self.attempts.append(Attempt('sampling-based escape search', 1, self.h, note))
         if path is not None:
             self.escaped(path, note)
 
     def ball(self, level: int) -> bool:
-        """The ball test at voxel h/2^level; False when skipped (predicted not to fit)."""
+        """Run the ball test at voxel h/2^level; False when skipped (predicted not to fit)."""
         hand, obj, fine = self.hand, self.obj, self.h / 2 ** level
         if self.ball_cost is not None:
             predicted = self.ball_cost * 8 ** (level - self.ball_timed_level)
             if predicted > self.remaining():
-                self.attempts.append(Attempt("inscribed ball", 1, fine,
-                                             f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                self.attempts.append(Attempt('inscribed ball', 1, fine,
+                                             f'skipped: predicted {predicted:.1f} s exceeds the '
+                                             'budget left'))
                 return False
         t_ball = time.perf_counter()
         earlier = self.rasters[level][2] if level in self.rasters else 0.0  # computed before
         grid, blocked = self.raster(level)
         if level == 0:
             self.ball_grid, self.ball_blocked = grid, blocked
-        out = ball_proof(hand, obj, grid, grid.index_of(self.x0), want_voxels=True, blocked=blocked)
+        out = ball_proof(hand, obj, grid, grid.index_of(self.x0), want_voxels=True,
+                         blocked=blocked)
         proved, volume, count, note = out[:4]
         self.ball_cost, self.ball_timed_level = time.perf_counter() - t_ball + earlier, level
         if obj.is_sphere and count:
             self.count = count  # for a sphere this is its (over-approximated) free space
-        self.attempts.append(Attempt("inscribed ball", 1, fine, note))
+        self.attempts.append(Attempt('inscribed ball', 1, fine, note))
         if proved:
             self.count = count
             res = self.result(Verdict.CAGED, True, volume,
-                              extra=f"inscribed-ball test at {fine:g} m voxels: {note}")
+                              extra=f'inscribed-ball test at {fine:g} m voxels: {note}')
             res.caged_voxels = _on_lattice(out[4], self.vgrid)
             raise _Proved(res)
         return True
@@ -556,24 +595,26 @@ class CertifiedCheck:
             raise _Proved(res)
 
     def refined_ball(self) -> None:
-        """The ball test with the voxels near the passages sub-divided (``refine``)."""
+        """Run the ball test with the voxels near the passages sub-divided (``refine``)."""
         grid, blocked, h = self.ball_grid, self.ball_blocked, self.h
         if blocked is None or self.ball_cost is None:
             return
         for factor in REFINE_FACTORS:
             predicted = self.ball_cost * factor ** 2
             if predicted > self.remaining():
-                self.attempts.append(Attempt("refined inscribed ball", 1, h / factor,
-                                             f"skipped: predicted {predicted:.1f} s exceeds the budget left"))
+                self.attempts.append(Attempt('refined inscribed ball', 1, h / factor,
+                                             f'skipped: predicted {predicted:.1f} s exceeds the '
+                                             'budget left'))
                 return
             out = refined_ball_proof(self.hand, self.obj.inradius, grid, blocked, self.x0, factor,
                                      deadline=self.deadline)
-            self.attempts.append(Attempt("refined inscribed ball", 1, h / factor, out.note))
+            self.attempts.append(Attempt('refined inscribed ball', 1, h / factor, out.note))
             if out.proved:
                 self.count = out.components
                 res = self.result(Verdict.CAGED, True, out.volume,
-                                  extra=f"inscribed-ball test, voxels near the passages refined to "
-                                        f"{h / factor:g} m: {out.note}")
+                                  extra='inscribed-ball test, voxels near the passages refined '
+                                        'to '
+                                        f'{h / factor:g} m: {out.note}')
                 res.caged_voxels = _on_lattice(out.caged_centres, self.vgrid)
                 raise _Proved(res)
             if out.patch_voxels == 0:
@@ -584,24 +625,27 @@ class CertifiedCheck:
         def run():
             pl = self.planner(theta)
             path, note = _direct_escape(pl, self.vgrid)
-            return path, note, pl.stats.summary() if pl.stats.legs else ""
+            return path, note, pl.stats.summary() if pl.stats.legs else ''
 
         path, dnote = self.plan(run)
-        self.attempts.append(Attempt("direct escape (orientation search from the start)", samples,
+        self.attempts.append(Attempt('direct escape (orientation search from the start)', samples,
                                      self.h, dnote))
         if path is not None:
             self.escaped(path, dnote)
 
     def direct_once(self, red) -> None:
-        """The direct escape search, the first time it is asked for while time is left."""
+        """Run the direct escape search, the first time it is asked for while time is left."""
         if self.direct_tried or self.remaining() <= 0:
             return
         self.direct_tried = True
         self.direct(red.covering_radius, red.samples_represented)
 
     def orientation_free(self) -> CageResult:
-        """Spheres and fully symmetric objects: escape paths on finer local voxels,
-        alternating with the ball test at finer voxels."""
+        """
+        Spheres and fully symmetric objects.
+
+        Escape paths on finer local voxels, alternating with the ball test at finer voxels.
+        """
         for k in range(1, 5):
             if self.remaining() <= 0:
                 break
@@ -612,7 +656,7 @@ class CertifiedCheck:
                 return path, note, pl.stats.summary()
 
             path, note = self.plan(run)
-            self.attempts.append(Attempt("escape path", 1, self.h / 2 ** k, note))
+            self.attempts.append(Attempt('escape path', 1, self.h / 2 ** k, note))
             if path is not None:
                 self.escaped(path, note)
             if not self.ball(k):
@@ -622,12 +666,16 @@ class CertifiedCheck:
     # ------------------------------------------------------------------ orientation levels
 
     def _level(self, n: int) -> _Level:
-        """Set up the orientation level of ``n`` samples: its grid, and whether its
-        evaluation is predicted to fit (timing one orientation on the first level)."""
+        """
+        Set up the orientation level of ``n`` samples.
+
+        Its grid, and whether its evaluation is predicted to fit (timing one orientation on the
+        first level).
+        """
         obj, hand, vgrid = self.obj, self.hand, self.vgrid
         t_reduce = time.perf_counter()
         red = orientations.reduce(orientations.grid(n), obj.symmetry)
-        passes = 2 if obj.kind == "box" else 1
+        passes = 2 if obj.kind == 'box' else 1
         level_start = time.perf_counter()
         store = slice_store(hand, obj, vgrid, red)
         oi = int(red.nearest(self.q0[None])[0])
@@ -640,10 +688,10 @@ class CertifiedCheck:
                 summarize(rasterize(hand, obj, quat_to_matrix(self.q0), vgrid))
             self.per_orientation = (time.perf_counter() - t_one) / max(1, min(worker_count(), 4))
             predicted = self.per_orientation * red.n
-            label = "nominal graph"
+            label = 'nominal graph'
         else:
             predicted = self.per_orientation * red.n * passes + (time.perf_counter() - t_reduce)
-            label = "refinement"
+            label = 'refinement'
         fits = predicted <= self.remaining()
         # The chain search evaluates orientations lazily: only those its breadth-first
         # search reaches (all of them only when the start's component is bounded).  When
@@ -653,8 +701,11 @@ class CertifiedCheck:
         return _Level(red, store, oi, predicted, label, fits, until, level_start)
 
     def chain_escape(self, lv: _Level, start_voxel) -> None:
-        """An escape path along the chain of the level's cell graph, evaluating orientations
-        lazily until ``lv.until``."""
+        """
+        Look for an escape path along the chain of the level's cell graph.
+
+        Orientations are evaluated lazily until ``lv.until``.
+        """
         store, red, oi, until = lv.store, lv.red, lv.oi, lv.until
 
         def past_until():
@@ -673,15 +724,16 @@ class CertifiedCheck:
         store.ensure([oi], self.progress)
         label = _start_label(store, self.vgrid, oi, start_voxel)
         if label is None:
-            self.attempts.append(Attempt("escape path", red.samples_represented, self.h,
-                                         "the start cell cannot be placed at this resolution"))
+            self.attempts.append(Attempt('escape path', red.samples_represented, self.h,
+                                         'the start cell cannot be placed at this resolution'))
             return
         t_plan = time.perf_counter()
         path, note = self.plan(self.chain_planner(red, oi, store, label, ensure, until))
         # planning time without the orientations the search evaluated on the way
         lv.plan_time = time.perf_counter() - t_plan - (store.eval_seconds - eval_start)
-        self.attempts.append(Attempt("escape path", red.samples_represented, self.h,
-                                     f"{note} ({store.evaluated} of {red.n} orientations evaluated)"))
+        self.attempts.append(Attempt('escape path', red.samples_represented, self.h,
+                                     f'{note} ({store.evaluated} of {red.n} orientations '
+                                     'evaluated)'))
         if path is not None:
             self.evaluated += store.evaluated
             self.count = store.partial_graph().component_count()
@@ -695,12 +747,16 @@ class CertifiedCheck:
             self.ball_level += 1
 
     def polytope(self, lv: _Level, start_voxel, nominal_cost: float) -> tuple[float, bool]:
-        """The shrunken-polytope CAGED test (boxes), and an escape path along its
-        over-approximated chain; ``(cost, ran)``."""
+        """
+        Run the shrunken-polytope CAGED test (boxes).
+
+        And look for an escape path along its over-approximated chain; ``(cost, ran)``.
+        """
         red = lv.red
         if nominal_cost > self.remaining():
-            self.attempts.append(Attempt("shrunken polytope", red.samples_represented, self.h,
-                                         f"skipped: predicted {nominal_cost:.0f} s exceeds the budget left"))
+            self.attempts.append(Attempt('shrunken polytope', red.samples_represented, self.h,
+                                         f'skipped: predicted {nominal_cost:.0f} s exceeds the '
+                                         'budget left'))
             return 0.0, False
         t_poly = time.perf_counter()
         ok, volume, pcount, pnote, guide = polytope_proof(self.hand, self.obj, self.vgrid, red,
@@ -708,16 +764,17 @@ class CertifiedCheck:
                                                           deadline=self.deadline)
         cost = time.perf_counter() - t_poly
         self.evaluated += red.n
-        self.attempts.append(Attempt("shrunken polytope", red.samples_represented, self.h, pnote))
+        self.attempts.append(Attempt('shrunken polytope', red.samples_represented, self.h, pnote))
         if ok:
             self.count = pcount
-            res = self.result(Verdict.CAGED, True, volume, extra=f"shrunken-polytope test: {pnote}")
+            res = self.result(Verdict.CAGED, True, volume,
+                              extra=f'shrunken-polytope test: {pnote}')
             res.caged_voxels = guide  # on a proof, the last item holds the region's voxels
             raise _Proved(res)
         if guide is not None and self.remaining() > 0:
             gslices, glabel = guide
             path, gnote = self.plan(self.chain_planner(red, lv.oi, gslices, glabel))
-            self.attempts.append(Attempt("escape path along the over-approximated chain",
+            self.attempts.append(Attempt('escape path along the over-approximated chain',
                                          red.samples_represented, self.h, gnote))
             if path is not None:
                 self.escaped(path, gnote)
@@ -745,8 +802,8 @@ class CertifiedCheck:
             self.fields = previous
         if not fits:
             self.attempts.append(Attempt(lv.label, red.samples_represented, self.h,
-                                         f"skipped: predicted {predicted:.0f} s exceeds the "
-                                         f"{max(self.remaining(), 0):.0f} s left of the budget"))
+                                         f'skipped: predicted {predicted:.0f} s exceeds the '
+                                         f'{max(self.remaining(), 0):.0f} s left of the budget'))
             self.direct_once(red)
             self.finer_balls()
             return False
@@ -763,7 +820,8 @@ class CertifiedCheck:
         self.ball_level += int(self.ball(self.ball_level))
         if self.remaining() <= 0:
             return False
-        poly_cost, poly_ran = (self.polytope(lv, start_voxel, nominal_cost) if self.obj.kind == "box"
+        poly_cost, poly_ran = (self.polytope(lv, start_voxel,
+                                             nominal_cost) if self.obj.kind == 'box'
                                else (0.0, False))
         # cost of evaluating one orientation (both passes), for predicting the next level
         self.per_orientation = (nominal_cost + poly_cost) / (red.n * (1 + int(poly_ran)))
@@ -775,7 +833,7 @@ class CertifiedCheck:
     # ------------------------------------------------------------------ the order
 
     def run(self) -> CageResult:
-        """The proof steps in the documented order (:func:`certified_check`)."""
+        """Return the proof steps in the documented order (:func:`certified_check`)."""
         try:
             return self._steps()
         except _Proved as proved:
@@ -794,7 +852,8 @@ class CertifiedCheck:
         self.refined_ball()
         self.sampling(SAMPLING_FIRST_SHARE, SAMPLING_FIRST_CAP, SAMPLING_FIRST_NODES)
         self.window_layer()
-        if self.obj.is_sphere or (isinstance(self.obj.symmetry, str) and self.obj.symmetry == "full"):
+        if self.obj.is_sphere or (isinstance(self.obj.symmetry,
+                                             str) and self.obj.symmetry == 'full'):
             return self.orientation_free()
         for i, n in enumerate(s for s in orientations.VALID_SIZES if s >= self.n_orientations):
             if self.remaining() <= 0:
@@ -808,8 +867,11 @@ class CertifiedCheck:
 
 
 def _on_lattice(centres: np.ndarray, vgrid: VoxelGrid) -> np.ndarray:
-    """Centres of the voxels of ``vgrid``'s lattice that hold any of ``centres`` (for drawing
-    a region found on a finer grid with the query's voxel size)."""
+    """
+    Centres of the voxels of ``vgrid``'s lattice that hold any of ``centres``.
+
+    (for drawing a region found on a finer grid with the query's voxel size).
+    """
     o, h = np.asarray(vgrid.origin), vgrid.voxel_size
     idx = np.unique(np.floor((np.asarray(centres) - o) / h).astype(np.int64), axis=0)
     return o + (idx + 0.5) * h
@@ -819,11 +881,11 @@ def _direct_escape(pl, vgrid: VoxelGrid):
     """One leg from the start to the outside at an orientation searched near the start's."""
     trivial = pl.trivial_exit()
     if trivial is not None:
-        return trivial, ""
+        return trivial, ''
     lo = np.asarray(vgrid.origin)
     hi = lo + np.asarray(vgrid.shape) * vgrid.voxel_size
     leg = Leg(pl.x0.copy(), None, lo, hi)
     res = pl.run_leg(pl.q0, pl.q0, leg, optimise=True)
     if res is None:
-        return None, "no checked path"
-    return [(pl.x0.copy(), pl.q0.copy())] + res[1], ""
+        return None, 'no checked path'
+    return [(pl.x0.copy(), pl.q0.copy())] + res[1], ''

@@ -1,4 +1,5 @@
-"""Clearance lower bounds for many object poses at once (no ROS here).
+"""
+Clearance lower bounds for many object poses at once (no ROS here).
 
 :class:`PairKernel` evaluates, for a batch of poses ``(x_k, R_k)``, the same clearance
 lower bound as :func:`cage_ros.engine.escape.clearance` computes one pose at a time for convex
@@ -33,7 +34,7 @@ import math
 import numpy as np
 
 from .cache import Cache, identity
-from .geometry import HandGeometry, PairTable, pair_halfspace_table, point_piece_distance
+from .geometry import HandGeometry, pair_halfspace_table, PairTable, point_piece_distance
 from .objects import ObjectShape
 from .rotations import quat_to_matrix
 
@@ -69,8 +70,11 @@ def _sign_unique(dirs: np.ndarray, tol: float = 1e-12) -> np.ndarray:
 
 
 def _group(pieces) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Pieces grouped by their vertex, facet (up to sign) and edge counts:
-    ``(V (G, nv, 3), F (G, nf, 3), E (G, ne, 3))`` stacked arrays."""
+    """
+    Pieces grouped by their vertex, facet (up to sign) and edge counts.
+
+    ``(V (G, nv, 3), F (G, nf, 3), E (G, ne, 3))`` stacked arrays.
+    """
     groups: dict[tuple, list] = {}
     for p in pieces:
         f = _sign_unique(p.face_normals)
@@ -81,8 +85,12 @@ def _group(pieces) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
 
 
 def _flatten(polys) -> tuple:
-    """Vertices, facet normals (up to sign) and edge directions of convex polytopes as
-    stacked rows with start indices (the compiled kernel's layout)."""
+    """
+    Return convex polytopes in the compiled kernel's layout.
+
+    Vertices, facet normals (up to sign) and edge directions of convex polytopes as
+    stacked rows with start indices (the compiled kernel's layout).
+    """
     rows: list[list[np.ndarray]] = [[], [], []]
     starts = [[0], [0], [0]]
     for p in polys:
@@ -98,14 +106,15 @@ def _flatten(polys) -> tuple:
 
 
 class PairKernel:
-    """Batched clearance lower bounds between ``hand`` and ``obj`` (polytope objects).
+    """
+    Batched clearance lower bounds between ``hand`` and ``obj`` (polytope objects).
 
     Build it once per (hand geometry, object); :func:`kernel` caches them.
     """
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape):
         if obj.is_sphere:
-            raise ValueError("PairKernel handles polytope objects; spheres need no rotation")
+            raise ValueError('PairKernel handles polytope objects; spheres need no rotation')
         self.hand, self.obj = hand, obj
         self.piece_groups = _group(hand.pieces)
         self.part_groups = _group(obj.parts)
@@ -114,9 +123,13 @@ class PairKernel:
     # ------------------------------------------------------------------ the bound
 
     def clearances(self, positions, rotations) -> np.ndarray:
-        """Clearance lower bounds (metres) of the poses ``positions`` (K, 3) /
+        """
+        Return clearance lower bounds (metres) of many poses.
+
+        Clearance lower bounds (metres) of the poses ``positions`` (K, 3) /
         ``rotations`` (K, 3, 3) or unit quaternions (K, 4); the hand's
-        ``under_approximation`` is subtracted."""
+        ``under_approximation`` is subtracted.
+        """
         x = np.ascontiguousarray(positions, dtype=float).reshape(-1, 3)
         r = np.ascontiguousarray(rotations, dtype=float)
         quats = r.ndim == 2 and r.shape[-1] == 4
@@ -128,13 +141,17 @@ class PairKernel:
             best = self.clearances_numpy(x, r)
         if len(self.hand.spheres):
             # one pose at a time (hands with spheres are rare; this is the exact code)
-            sph = np.array([_sphere_clearance(self.hand, self.obj, xi, ri) for xi, ri in zip(x, r)])
+            sph = np.array([_sphere_clearance(self.hand, self.obj, xi, ri) for xi,
+                            ri in zip(x, r)])
             best = np.minimum(best, sph + self.hand.under_approximation)
         return best - self.hand.under_approximation
 
     def clearances_numpy(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """The polytope part of :meth:`clearances` in numpy (the reference; no spheres, no
-        ``under_approximation``)."""
+        """
+        Return the polytope part of :meth:`clearances` in numpy.
+
+        (the reference; no spheres, no ``under_approximation``).
+        """
         best = np.full(len(x), np.inf)
         for pg in self.piece_groups:
             for wg in self.part_groups:
@@ -142,10 +159,14 @@ class PairKernel:
         return best
 
     def segment_hits(self, xa, xb, rotation, grow: float) -> bool:
-        """Does the translation of reference points ``[xa, xb]`` at ``rotation`` (a matrix or a
-        unit quaternion) meet some
-        pair's C-obstacle with every half-space grown by ``grow`` (metres)?  The Cyrus–Beck
-        clip of :meth:`cage_ros.engine.geometry.PairTable.segment_hits`, over the same rows."""
+        """
+        Tell whether a translation meets some pair's grown C-obstacle.
+
+        Does the translation of reference points ``[xa, xb]`` at ``rotation`` (a matrix or a
+        unit quaternion) meet some pair's C-obstacle with every half-space grown by ``grow``
+        (metres)?  The Cyrus–Beck clip of :meth:`cage_ros.engine.geometry.PairTable.segment_hits`,
+        over the same rows.
+        """
         xa = np.ascontiguousarray(xa, dtype=float)
         xb = np.ascontiguousarray(xb, dtype=float)
         r = np.ascontiguousarray(rotation, dtype=float)
@@ -158,7 +179,7 @@ class PairKernel:
         return pair_table(self.hand, self.obj, r).segment_hits(xa, xb, grow)
 
     def _block(self, pg, wg, x, r) -> np.ndarray:
-        """min over the block's pairs of max over candidate axes of the gap, per pose."""
+        """Return per pose the min over the block's pairs of max over candidate axes of the gap."""
         v, f, e = pg              # (G, nv, 3), (G, nf, 3), (G, ne, 3)
         w, fw, ew = wg            # (P, nw, 3), (P, nfw, 3), (P, new, 3)
         g, p = len(v), len(w)
@@ -174,7 +195,6 @@ class PairKernel:
     def _block_chunk(v, f, e, w, fw, ew, x, r) -> np.ndarray:
         """Per pose, min over the block's (piece, part) pairs of the largest gap."""
         k, g, p = len(x), len(v), len(w)
-        nv, nw = v.shape[1], w.shape[1]
         best = np.full((k, g, p), -np.inf)
         # the object's vertices rotated (world orientation, reference point at the origin)
         wr = np.matmul(w[None], np.swapaxes(r, 1, 2)[:, None])             # (K, P, nw, 3)
@@ -185,7 +205,7 @@ class PairKernel:
             proj = np.matmul(wr, fn.T)                                      # (K, P, nw, G·nf)
             omin = proj.min(axis=2) + (x @ fn.T)[:, None]                   # (K, P, G·nf)
             omax = proj.max(axis=2) + (x @ fn.T)[:, None]
-            pv = np.einsum("gvd,gfd->gfv", v, f)                            # (G, nf, nv)
+            pv = np.einsum('gvd,gfd->gfv', v, f)                            # (G, nf, nv)
             pmin, pmax = pv.min(axis=2).reshape(-1), pv.max(axis=2).reshape(-1)
             gap = np.maximum(omin - pmax, pmin - omax)                      # (K, P, G·nf)
             best = np.maximum(best, gap.reshape(k, p, g, nf).max(axis=3).transpose(0, 2, 1))
@@ -194,7 +214,7 @@ class PairKernel:
         # (B) the parts' facet normals (object frame, fixed)
         if fw.shape[1]:
             nfw = fw.shape[1]
-            ow = np.einsum("pwd,pfd->pfw", w, fw)                           # (P, nfw, nw)
+            ow = np.einsum('pwd,pfd->pfw', w, fw)                           # (P, nfw, nw)
             omin, omax = ow.min(axis=2).reshape(-1), ow.max(axis=2).reshape(-1)
             proj = np.matmul(vo, fw.reshape(-1, 3).T)                       # (K, G, nv, P·nfw)
             gap = np.maximum(omin - proj.max(axis=2), proj.min(axis=2) - omax)
@@ -227,8 +247,12 @@ _PAIR_TABLES = Cache(max_items=_PAIR_TABLE_CACHE_SIZE, max_bytes=_PAIR_TABLE_CAC
 
 
 def pair_table(hand: HandGeometry, obj: ObjectShape, rotation) -> PairTable:
-    """The :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
-    (cached by rotation: a leg, its shortcuts and its checks share one)."""
+    """
+    Return the :class:`~cage_ros.engine.geometry.PairTable` of a hand and an object at a rotation.
+
+    Return the :class:`~cage_ros.engine.geometry.PairTable` of ``hand`` and ``obj`` at ``rotation``
+    (cached by rotation: a leg, its shortcuts and its checks share one).
+    """
     r = np.ascontiguousarray(rotation, dtype=float)
     key = (identity(hand, obj), r.tobytes())
     hit = _PAIR_TABLES.get(key)
@@ -256,7 +280,7 @@ _KERNELS = Cache(max_items=16)
 
 
 def kernel(hand: HandGeometry, obj: ObjectShape) -> PairKernel:
-    """The :class:`PairKernel` of ``hand`` and ``obj`` (a few are kept)."""
+    """Return the :class:`PairKernel` of ``hand`` and ``obj`` (a few are kept)."""
     hit = _KERNELS.get(identity(hand, obj))
     if hit is not None:
         return hit
@@ -269,7 +293,8 @@ def kernel(hand: HandGeometry, obj: ObjectShape) -> PairKernel:
 
 def motion_is_free(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS,
                    first: int = 9) -> bool:
-    """True when a motion with parameter ``t ∈ [0, 1]`` is proved collision-free.
+    """
+    Return True when a motion with parameter ``t ∈ [0, 1]`` is proved collision-free.
 
     ``clear_at(ts)`` returns clearance lower bounds at the parameters ``ts`` (an array);
     ``reach`` bounds how far any object point moves per unit of ``t``.  An interval
@@ -303,4 +328,3 @@ def motion_is_free(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS,
         a, b, ca, cb = np.concatenate([a, m]), np.concatenate([m, b]), \
             np.concatenate([ca, cm]), np.concatenate([cm, cb])
     return True
-

@@ -1,4 +1,5 @@
-"""Rasterising the C-obstacle of one object orientation into a voxel grid.
+"""
+Rasterising the C-obstacle of one object orientation into a voxel grid.
 
 For a fixed orientation ``R`` the C-obstacle (the reference-point positions at which the
 object overlaps the hand) is the union over robot pieces ``P`` and object parts ``O_k`` of
@@ -21,13 +22,20 @@ half-spaces (used by callers that want an under- or over-approximation).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
-from .geometry import (ConvexPiece, HandGeometry, PieceSet, minkowski_halfspaces, pair_halfspace_table,
-                       piece_set, point_piece_distance)
+from .geometry import (
+    ConvexPiece,
+    HandGeometry,
+    minkowski_halfspaces,
+    pair_halfspace_table,
+    piece_set,
+    PieceSet,
+    point_piece_distance,
+)
 from .objects import ObjectShape
 
 _NZ_EPS = 1e-12
@@ -35,7 +43,8 @@ _NZ_EPS = 1e-12
 
 @dataclass(frozen=True)
 class VoxelGrid:
-    """A cubic box of cubic voxels in the hand's base frame.
+    """
+    A cubic box of cubic voxels in the hand's base frame.
 
     Voxel ``(i, j, k)`` has its centre at ``origin + (i + 0.5, j + 0.5, k + 0.5) * voxel_size``
     (metres); arrays over the grid are indexed ``[i, j, k]`` = ``[x, y, z]``.
@@ -46,15 +55,19 @@ class VoxelGrid:
     shape: tuple[int, int, int]
 
     @staticmethod
-    def cube(center, box_size: float, voxel_size: float) -> "VoxelGrid":
-        """A cube of edge ``box_size`` centred on ``center``, ``round(box/voxel)`` voxels a side."""
+    def cube(center, box_size: float, voxel_size: float) -> 'VoxelGrid':
+        """
+        Return a cube of edge ``box_size`` centred on ``center``.
+
+        ``round(box/voxel)`` voxels a side.
+        """
         if not (math.isfinite(voxel_size) and voxel_size > 0):
-            raise ValueError(f"voxel_size must be finite and > 0 (metres), got {voxel_size}")
+            raise ValueError(f'voxel_size must be finite and > 0 (metres), got {voxel_size}')
         if not (math.isfinite(box_size) and box_size > 0):
-            raise ValueError(f"box_size must be finite and > 0 (metres), got {box_size}")
+            raise ValueError(f'box_size must be finite and > 0 (metres), got {box_size}')
         n = int(round(box_size / voxel_size))
         if n < 3:
-            raise ValueError(f"box_size {box_size} m holds fewer than 3 voxels of {voxel_size} m")
+            raise ValueError(f'box_size {box_size} m holds fewer than 3 voxels of {voxel_size} m')
         c = np.asarray(center, dtype=float)
         edge = n * voxel_size
         return VoxelGrid(tuple(float(v) for v in c - edge / 2), float(voxel_size), (n, n, n))
@@ -70,14 +83,20 @@ class VoxelGrid:
 
     @property
     def upper(self) -> np.ndarray:
-        """The box's corner opposite ``origin`` (metres)."""
+        """Return the box's corner opposite ``origin`` (metres)."""
         return np.asarray(self.origin) + np.asarray(self.shape) * self.voxel_size
 
-    def crop(self, lo, hi) -> "VoxelGrid":
-        """The sub-grid on the same voxel lattice that covers ``[lo, hi]`` (clipped to this box)."""
+    def crop(self, lo, hi) -> 'VoxelGrid':
+        """
+        Return the sub-grid on the same voxel lattice that covers ``[lo, hi]``.
+
+        (clipped to this box).
+        """
         o, h = np.asarray(self.origin), self.voxel_size
-        a = np.clip(np.floor((np.asarray(lo, float) - o) / h).astype(int), 0, np.asarray(self.shape))
-        b = np.clip(np.ceil((np.asarray(hi, float) - o) / h).astype(int), 0, np.asarray(self.shape))
+        a = np.clip(np.floor((np.asarray(lo, float) - o) / h).astype(int), 0,
+                    np.asarray(self.shape))
+        b = np.clip(np.ceil((np.asarray(hi, float) - o) / h).astype(int), 0,
+                    np.asarray(self.shape))
         b = np.maximum(b, a + 1)
         return VoxelGrid(tuple(float(v) for v in o + a * h), h, tuple(int(v) for v in b - a))
 
@@ -90,14 +109,15 @@ class VoxelGrid:
         return np.asarray(self.origin) + (idx + 0.5) * self.voxel_size
 
     def index_of(self, point) -> tuple[int, int, int] | None:
-        """The voxel holding ``point``, or ``None`` outside the box."""
-        idx = np.floor((np.asarray(point, dtype=float) - self.origin) / self.voxel_size).astype(int)
+        """Return the voxel holding ``point``, or ``None`` outside the box."""
+        idx = np.floor((np.asarray(point,
+                                   dtype=float) - self.origin) / self.voxel_size).astype(int)
         if np.any(idx < 0) or np.any(idx >= np.asarray(self.shape)):
             return None
         return int(idx[0]), int(idx[1]), int(idx[2])
 
     def index_range(self, lo: float, hi: float, axis: int) -> tuple[int, int]:
-        """Indices ``[a, b)`` of voxels whose centres lie in ``[lo, hi]`` along ``axis``."""
+        """Return the indices ``[a, b)`` of the voxels centred in ``[lo, hi]`` along ``axis``."""
         o, h, n = self.origin[axis], self.voxel_size, self.shape[axis]
         a = max(0, int(math.ceil((lo - o) / h - 0.5)))
         b = min(n, int(math.floor((hi - o) / h - 0.5)) + 1)
@@ -115,7 +135,10 @@ PAIR_TABLE_MAX_PARTS = 4
 
 def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: VoxelGrid,
               grow: float = 0.0) -> np.ndarray:
-    """The C-obstacle of ``obj`` at orientation ``rotation`` as a boolean grid (True = blocked).
+    """
+    Return the C-obstacle of ``obj`` at orientation ``rotation`` as a boolean grid.
+
+    (True = blocked).
 
     A voxel is blocked when its centre lies in the C-obstacle grown by ``grow`` metres
     (``grow = 0``: the paper's cell-centre test).
@@ -160,15 +183,20 @@ def rasterize(hand: HandGeometry, obj: ObjectShape, rotation: np.ndarray, grid: 
 def _compiled_intervals():
     from . import geometry
 
-    return None if geometry._compiled is None else getattr(geometry._compiled, "polytope_intervals", None)
+    return None if geometry._compiled is None else getattr(geometry._compiled,
+                                                           'polytope_intervals', None)
 
 
 def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectShape,
                             rotation: np.ndarray, grid: VoxelGrid, grow: float) -> None:
-    """:func:`_add_polytope_intervals` for every (piece, part) pair of the stacked half-space
+    """
+    Add the intervals of every (piece, part) pair at once, compiled.
+
+    :func:`_add_polytope_intervals` for every (piece, part) pair of the stacked half-space
     table at once, compiled (``_kernels.polytope_intervals``: the same arithmetic, column by
     column; the Python cost was per pair — 27 000 mesh triangles took seconds per
-    orientation)."""
+    orientation).
+    """
     table = pair_halfspace_table(hand.pieces, obj.parts, rotation)
     pbox = piece_set(hand).box
     n_parts = len(obj.parts)
@@ -182,7 +210,8 @@ def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectS
     ends = np.asarray(table.ends, dtype=np.int64) - 6  # the last six rows: the bounding box
     assert len(box) == len(ends) == len(hand.pieces) * n_parts
     _compiled_intervals()(np.ascontiguousarray(table.normals), np.ascontiguousarray(table.offsets),
-                          np.asarray(table.starts, dtype=np.int64), np.ascontiguousarray(ends), box,
+                          np.asarray(table.starts, dtype=np.int64), np.ascontiguousarray(ends),
+                          box,
                           np.asarray(grid.origin, dtype=float), float(grid.voxel_size),
                           np.asarray(grid.shape, dtype=np.int64), float(grow), counts)
 
@@ -190,9 +219,12 @@ def _all_polytope_intervals(counts: np.ndarray, hand: HandGeometry, obj: ObjectS
 def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: ConvexPiece,
                             rotation: np.ndarray, grid: VoxelGrid, grow: float,
                             halfspaces=None) -> None:
-    """Add the z intervals of the C-obstacle ``piece ⊕ (−R·part)`` (grown by ``grow``) to
-    ``counts``; ``halfspaces``: its ``(normals, offsets)`` if already computed (rows with
-    an infinite offset constrain nothing)."""
+    """
+    Add the z intervals of the C-obstacle ``piece ⊕ (−R·part)`` (grown by ``grow``) to ``counts``.
+
+    ``halfspaces``: its ``(normals, offsets)`` if already computed (rows with an infinite offset
+    constrain nothing).
+    """
     normals, offsets = (minkowski_halfspaces(piece, part, rotation) if halfspaces is None
                         else halfspaces)
     offsets = offsets + grow
@@ -206,14 +238,19 @@ def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: Convex
     xs = grid.axis_centres(0)[ia:ib]
     ys = grid.axis_centres(1)[ja:jb]
     # rhs[c, m] = h_m - n_m,x * x_c - n_m,y * y_c ; the constraint is n_m,z * z <= rhs
-    rhs = offsets[None, None, :] - xs[:, None, None] * normals[:, 0] - ys[None, :, None] * normals[:, 1]
+    rhs = (
+        offsets[None, None, :]
+        - xs[:, None, None] * normals[:, 0]
+        - ys[None, :, None] * normals[:, 1]
+    )
     nz = normals[:, 2]
     up, down, flat = nz > _NZ_EPS, nz < -_NZ_EPS, np.abs(nz) <= _NZ_EPS
     zhi = np.min(rhs[..., up] / nz[up], axis=2) if up.any() else np.full(rhs.shape[:2], np.inf)
-    zlo = np.max(rhs[..., down] / nz[down], axis=2) if down.any() else np.full(rhs.shape[:2], -np.inf)
+    zlo = np.max(rhs[..., down] / nz[down],
+                 axis=2) if down.any() else np.full(rhs.shape[:2], -np.inf)
     feasible = np.all(rhs[..., flat] >= 0, axis=2) if flat.any() else np.ones(rhs.shape[:2], bool)
     o, h, n = grid.origin[2], grid.voxel_size, grid.shape[2]
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid='ignore'):
         klo = np.ceil((zlo - o) / h - 0.5)
         khi = np.floor((zhi - o) / h - 0.5)
     klo = np.clip(np.nan_to_num(klo, nan=n, posinf=n, neginf=0), 0, n).astype(np.int64)
@@ -228,14 +265,17 @@ def _add_polytope_intervals(counts: np.ndarray, piece: ConvexPiece, part: Convex
 
 
 def box_slices(grid: VoxelGrid, lo, hi):
-    """Index slices and centres (N, 3) of the voxels of ``grid`` whose centres lie in
-    ``[lo, hi]``; ``(None, None)`` when there are none."""
+    """
+    Index slices and centres (N, 3) of the voxels of ``grid`` whose centres lie in ``[lo, hi]``.
+
+    ``(None, None)`` when there are none.
+    """
     ranges = [grid.index_range(lo[a], hi[a], a) for a in range(3)]
     if any(a >= b for a, b in ranges):
         return None, None
     sl = tuple(slice(a, b) for a, b in ranges)
     axes = [grid.axis_centres(a)[ranges[a][0]:ranges[a][1]] for a in range(3)]
-    pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    pts = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1).reshape(-1, 3)
     return sl, pts
 
 
@@ -251,7 +291,8 @@ def _robot_sphere(blocked, centre, radius, part: ConvexPiece, rotation, grid) ->
     """Positions x where the ball (centre, radius) meets ``x + R·part``."""
     c = np.asarray(centre, dtype=float)
     part_rot = part.vertices @ rotation.T
-    sl, pts = box_slices(grid, c - part_rot.max(axis=0) - radius, c - part_rot.min(axis=0) + radius)
+    sl, pts = box_slices(grid, c - part_rot.max(axis=0) - radius,
+                         c - part_rot.min(axis=0) + radius)
     if sl is None:
         return
     local = (c - pts) @ rotation  # R^T (c - x), row-vector form
@@ -261,7 +302,8 @@ def _robot_sphere(blocked, centre, radius, part: ConvexPiece, rotation, grid) ->
 
 
 def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid) -> None:
-    """Positions x at which the robot ``point`` lies inside the closed mesh ``x + R·tris``.
+    """
+    Positions x at which the robot ``point`` lies inside the closed mesh ``x + R·tris``.
 
     That set is the mesh reflected, rotated and moved: ``point − R·solid``; it is filled
     column by column by ray parity.
@@ -284,7 +326,7 @@ def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid)
         xa, xb, ya, yb = max(xa, ia), min(xb, ib), max(ya, ja), min(yb, jb)
         if xa >= xb or ya >= yb:
             continue
-        X, Y = np.meshgrid(grid.axis_centres(0)[xa:xb], grid.axis_centres(1)[ya:yb], indexing="ij")
+        X, Y = np.meshgrid(grid.axis_centres(0)[xa:xb], grid.axis_centres(1)[ya:yb], indexing='ij')
         # barycentric coordinates of (X, Y) in the projected triangle
         d = (b[k, 1] - c[k, 1]) * (a[k, 0] - c[k, 0]) + (c[k, 0] - b[k, 0]) * (a[k, 1] - c[k, 1])
         if abs(d) < 1e-30:
@@ -305,7 +347,8 @@ def _solid_interior(blocked, point, tris: np.ndarray, rotation, grid: VoxelGrid)
 
 
 def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation) -> bool:
-    """Exact test: does the object at ``position`` / ``rotation`` overlap the hand?
+    """
+    Tell exactly whether the object at ``position`` / ``rotation`` overlaps the hand.
 
     Touching counts as overlap (closed sets), as in the rasteriser.
     """
@@ -323,7 +366,8 @@ def point_in_collision(hand: HandGeometry, obj: ObjectShape, position, rotation)
         box = piece_set(hand).box
         for part in obj.parts:
             pr = part.vertices @ r.T
-            near = np.all((box[:, :3] - pr.max(axis=0) <= x) & (x <= box[:, 3:] - pr.min(axis=0)), axis=1)
+            near = np.all((box[:, :3] - pr.max(axis=0) <= x) & (x <= box[:, 3:] - pr.min(axis=0)),
+                          axis=1)
             for i in np.flatnonzero(near):
                 n, h = minkowski_halfspaces(hand.pieces[i], part, r)
                 if np.all(n @ x <= h):

@@ -1,4 +1,5 @@
-"""Free-space components per orientation, and their linking across orientations.
+"""
+Free-space components per orientation, and their linking across orientations.
 
 Per orientation the free voxels are labelled into 26-connected components (cc3d).  A
 component that touches the box boundary reaches "infinity"; all of those are one node,
@@ -22,7 +23,8 @@ import numpy as np
 
 @dataclass(frozen=True)
 class OrientationSlice:
-    """The free space of one orientation, summarised.
+    """
+    The free space of one orientation, summarised.
 
     Attributes
     ----------
@@ -32,6 +34,7 @@ class OrientationSlice:
     n_bounded : number of bounded components.
     has_unbounded : whether some free voxel touches the box boundary.
     free_count : number of free voxels.
+
     """
 
     free_bits: np.ndarray
@@ -80,7 +83,8 @@ def summarize(blocked: np.ndarray) -> OrientationSlice:
     else:
         index = np.zeros(0, dtype=np.int64)
         label = np.zeros(0, dtype=np.int32)
-    return OrientationSlice(np.packbits(free.ravel()), index.astype(np.int64), label.astype(np.int32),
+    return OrientationSlice(np.packbits(free.ravel()), index.astype(np.int64),
+                            label.astype(np.int32),
                             n_bounded, bool(len(boundary)), int(free.sum()))
 
 
@@ -112,7 +116,8 @@ class UnionFind:
 
 
 class ComponentGraph:
-    """Nodes ``(orientation, bounded component)`` plus one ``infinity`` node, and their links.
+    """
+    Nodes ``(orientation, bounded component)`` plus one ``infinity`` node, and their links.
 
     ``slices[i]`` is the :class:`OrientationSlice` of orientation ``i`` (``None`` when it was
     not evaluated; such orientations take part in no link).

@@ -1,4 +1,5 @@
-"""Escape paths: checking a motion against the exact geometry, and finding one.
+"""
+Escape paths: checking a motion against the exact geometry, and finding one.
 
 A path is a list of poses ``(position (3,), quaternion (x, y, z, w))``.  Consecutive poses
 differ either in position only (a straight translation at fixed orientation) or in
@@ -56,15 +57,15 @@ around their convex hull (cautious) and checked with their real triangles.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from .cache import Cache, identity
 from .clearance import _sphere_clearance, kernel, motion_is_free, pair_table
-from .cobstacle import VoxelGrid, box_slices, point_in_collision
+from .cobstacle import box_slices, point_in_collision, VoxelGrid
 from .geometry import HandGeometry, minkowski_halfspaces, piece_set, point_piece_distance
 from .objects import ObjectShape
 from .rotations import quat_multiply, quat_to_matrix, rotation_angle, slerp, slerp_many
@@ -91,7 +92,8 @@ _AXES = np.concatenate([np.eye(3), -np.eye(3)])
 # ======================================================================================
 
 def pair_halfspaces(piece, part, rotation):
-    """Supporting half-spaces ``n·x <= h`` (unit ``n``) of the C-obstacle ``piece ⊕ (−R·part)``.
+    """
+    Supporting half-spaces ``n·x <= h`` (unit ``n``) of the C-obstacle ``piece ⊕ (−R·part)``.
 
     :func:`~cage_ros.engine.geometry.minkowski_halfspaces` plus the six coordinate directions
     (exact support values), so that the set is never empty and always bounded.
@@ -119,7 +121,8 @@ def _part_spheres(obj: ObjectShape):
 
 
 def clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float:
-    """A lower bound on the distance between the object at this pose and the hand (metres).
+    """
+    Return a lower bound on the distance between the object at this pose and the hand (metres).
 
     Zero or negative means the two may touch or overlap.  The hand's
     ``under_approximation`` (true geometry beyond its pieces) is subtracted.
@@ -132,18 +135,23 @@ def clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float
 
 
 def _kernel_bound(obj: ObjectShape) -> bool:
-    """Is :func:`clearance` computed by the compiled kernel?  For every polytope object.  For
-    objects of a few convex parts it is the same bound as :func:`_clearance`; for a mesh the
-    one-pose code also takes each part's bounding sphere (a second lower bound, tighter far
-    from the hand), which the kernel leaves out: its bound is never higher, so a motion it
-    proves is proved by the one-pose bound too (it may need more, much cheaper, bisection
-    steps)."""
+    """
+    Is :func:`clearance` computed by the compiled kernel?  For every polytope object.
+
+    For objects of a few convex parts it is the same bound as :func:`_clearance`; for a mesh the
+    one-pose code also takes each part's bounding sphere (a second lower bound, tighter far from
+    the hand), which the kernel leaves out: its bound is never higher, so a motion it proves is
+    proved by the one-pose bound too (it may need more, much cheaper, bisection steps).
+    """
     return not obj.is_sphere
 
 
 def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> float:
-    """The one-pose reference of :func:`clearance` (before ``under_approximation``); for
-    polytope objects :class:`cage_ros.engine.clearance.PairKernel` computes the same bound."""
+    """
+    Return the one-pose reference of :func:`clearance` (before ``under_approximation``).
+
+    For polytope objects :class:`cage_ros.engine.clearance.PairKernel` computes the same bound.
+    """
     x = np.asarray(position, dtype=float)
     r = np.asarray(rotation, dtype=float)
     best = math.inf
@@ -180,7 +188,8 @@ def _clearance(hand: HandGeometry, obj: ObjectShape, position, rotation) -> floa
 
 def _segment_hits_polytope(xa: np.ndarray, xb: np.ndarray, n: np.ndarray, h: np.ndarray,
                            margin: float = 0.0) -> bool:
-    """Does the segment [xa, xb] meet {x : n·x <= h + margin + CONTACT_TOL}?  (Cyrus–Beck.)
+    """
+    Tell whether the segment [xa, xb] meets {x : n·x <= h + margin + CONTACT_TOL} (Cyrus–Beck).
 
     Conservative: a parallel constraint is treated as satisfied unless the segment lies
     clearly outside it, and the tolerance only grows the polytope.
@@ -202,7 +211,8 @@ def _segment_hits_polytope(xa: np.ndarray, xb: np.ndarray, n: np.ndarray, h: np.
 
 def translation_is_free(hand: HandGeometry, obj: ObjectShape, xa, xb, rotation,
                         max_evals: int = MAX_STEP_EVALS, margin: float = 0.0) -> bool:
-    """Is the straight translation from ``xa`` to ``xb`` at fixed ``rotation`` collision-free?
+    """
+    Tell whether the straight translation from ``xa`` to ``xb`` at fixed ``rotation`` is free.
 
     ``margin >= 0`` (metres) demands at least that much clearance (planning uses it to
     keep paths off the obstacles; a larger margin only makes the test stricter).
@@ -228,8 +238,11 @@ def normalize(q) -> np.ndarray:
 
 
 def reach_radius(obj: ObjectShape) -> float:
-    """Largest distance (m) from the reference point to a point of the object's parts,
-    computed from the parts themselves (not trusting ``obj.circumradius`` alone)."""
+    """
+    Largest distance (m) from the reference point to a point of the object's parts.
+
+    Computed from the parts themselves (not trusting ``obj.circumradius`` alone).
+    """
     hit = _REACH_RADIUS.get(identity(obj))
     if hit is not None:
         return hit
@@ -247,7 +260,7 @@ _REACH_RADIUS = Cache(max_items=64)
 
 def rotation_is_free(hand: HandGeometry, obj: ObjectShape, x, qa, qb,
                      max_evals: int = MAX_STEP_EVALS) -> bool:
-    """Is the slerp rotation from ``qa`` to ``qb`` at fixed position ``x`` collision-free?"""
+    """Tell whether the slerp rotation from ``qa`` to ``qb`` at fixed position ``x`` is free."""
     if obj.is_sphere:  # a rotation of a sphere about its centre moves nothing
         return clearance(hand, obj, x, np.eye(3)) > CONTACT_TOL
     reach = reach_radius(obj) * rotation_angle(qa, qb) * _REACH_SAFETY + 1e-15
@@ -264,7 +277,8 @@ def rotation_is_free(hand: HandGeometry, obj: ObjectShape, x, qa, qb,
 
 
 def _bisect(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS) -> bool:
-    """True when a motion with parameter ``t ∈ [0, 1]`` is proved collision-free.
+    """
+    Return True when a motion with parameter ``t ∈ [0, 1]`` is proved collision-free.
 
     ``clear_at(t)`` is a clearance lower bound at ``t``; ``reach`` bounds how far any object
     point moves per unit of ``t`` (see the module docstring).  An interval ``[a, b]`` is
@@ -290,7 +304,7 @@ def _bisect(clear_at, reach: float, max_evals: int = MAX_STEP_EVALS) -> bool:
 
 
 def final_pose_is_clear(hand: HandGeometry, obj: ObjectShape, position) -> bool:
-    """Is the object's bounding sphere at ``position`` clear of the hand's bounding box?"""
+    """Tell whether the object's bounding sphere at ``position`` clears the hand's bounding box."""
     x = np.asarray(position, float)
     lo, hi = hand.bounds()
     gap = np.maximum(np.maximum(lo - x, x - hi), 0.0)
@@ -303,45 +317,54 @@ def verify_step(hand: HandGeometry, obj: ObjectShape, pa, pb,
     (xa, qa), (xb, qb) = pa, pb
     xa, xb = np.asarray(xa, float), np.asarray(xb, float)
     moved = bool(np.any(xa != xb))
-    turned = bool(np.any(np.asarray(qa, float) != np.asarray(qb, float))) and rotation_angle(qa, qb) > 0
+    turned = (
+        bool(np.any(np.asarray(qa, float) != np.asarray(qb, float))) and rotation_angle(qa, qb) > 0
+    )
     if moved and turned:
-        return "changes position and orientation at once"
-    if moved and not translation_is_free(hand, obj, xa, xb, quat_to_matrix(normalize(qa)), max_evals):
-        return "translation collides"
+        return 'changes position and orientation at once'
+    if moved and not translation_is_free(hand, obj, xa, xb, quat_to_matrix(normalize(qa)),
+                                         max_evals):
+        return 'translation collides'
     if turned and not rotation_is_free(hand, obj, xa, normalize(qa), normalize(qb), max_evals):
-        return "rotation could not be proved free"
-    return ""
+        return 'rotation could not be proved free'
+    return ''
 
 
 def verify_path(hand: HandGeometry, obj: ObjectShape, poses, start=None) -> tuple[bool, str]:
-    """Check a path as a continuous motion; returns ``(ok, why_not)``.
+    """
+    Check a path as a continuous motion; returns ``(ok, why_not)``.
 
     ``start``: optional ``(position, quaternion)`` the path must begin with.
     """
     if len(poses) < 2:
-        return False, "a path needs at least two poses"
+        return False, 'a path needs at least two poses'
     for k, (x, q) in enumerate(poses):
         x, q = np.asarray(x, float), np.asarray(q, float)
-        if x.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(x)) and np.all(np.isfinite(q))):
-            return False, f"pose {k} is not a finite position and quaternion"
+        if (
+            x.shape != (3,)
+            or q.shape != (4,)
+            or not (np.all(np.isfinite(x)) and np.all(np.isfinite(q)))
+        ):
+            return False, f'pose {k} is not a finite position and quaternion'
         if abs(float(np.linalg.norm(q)) - 1.0) > 1e-6:
-            return False, f"pose {k} has a non-unit quaternion"
+            return False, f'pose {k} has a non-unit quaternion'
     if start is not None:
         x0, q0 = np.asarray(start[0], float), normalize(start[1])
         if np.any(np.asarray(poses[0][0], float) != x0) or rotation_angle(poses[0][1], q0) > 1e-12:
-            return False, "the path does not begin at the start pose"
+            return False, 'the path does not begin at the start pose'
     x_first, q_first = poses[0]
-    if point_in_collision(hand, obj, np.asarray(x_first, float), quat_to_matrix(normalize(q_first))):
-        return False, "the first pose collides"
+    if point_in_collision(hand, obj, np.asarray(x_first, float),
+                          quat_to_matrix(normalize(q_first))):
+        return False, 'the first pose collides'
     if clearance(hand, obj, x_first, quat_to_matrix(normalize(q_first))) <= CONTACT_TOL:
-        return False, "the first pose touches the hand"
+        return False, 'the first pose touches the hand'
     for k in range(len(poses) - 1):
         why = verify_step(hand, obj, poses[k], poses[k + 1])
         if why:
-            return False, f"step {k}: {why}"
+            return False, f'step {k}: {why}'
     if not final_pose_is_clear(hand, obj, poses[-1][0]):
         return False, "the last pose is not clear of the hand's bounding box"
-    return True, ""
+    return True, ''
 
 
 # ======================================================================================
@@ -364,15 +387,15 @@ def perturb(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def nearest_member(reduced, rep: int, q_current) -> np.ndarray:
-    """The orientation of class ``rep`` nearest to ``q_current`` (same hemisphere)."""
+    """Return the orientation of class ``rep`` nearest to ``q_current`` (same hemisphere)."""
     q = normalize(q_current)
-    if reduced.symmetry == "full":
+    if reduced.symmetry == 'full':
         return q.copy()
-    if reduced.symmetry in ("axial", "axial_flip"):
+    if reduced.symmetry in ('axial', 'axial_flip'):
         r = quat_to_matrix(q)
         axis = r[:, 2]
         target = quat_to_matrix(reduced.quaternions[rep])[:, 2]
-        if reduced.symmetry == "axial_flip" and float(axis @ target) < 0:
+        if reduced.symmetry == 'axial_flip' and float(axis @ target) < 0:
             target = -target
         out = quat_multiply(_shortest_arc(axis, target), q)
     else:
@@ -398,7 +421,8 @@ def _shortest_arc(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 # ======================================================================================
 
 def local_grid(anchor, h: float, lo, hi) -> tuple[VoxelGrid, tuple[int, int, int]]:
-    """A grid of voxel ``h`` covering ``[lo, hi]`` whose voxel centres include ``anchor``.
+    """
+    Return a grid of voxel ``h`` covering ``[lo, hi]`` whose voxel centres include ``anchor``.
 
     Returns the grid and the index of the voxel centred on ``anchor``.  Grids built with
     the same anchor and voxel sizes ``h / 2^k`` are nested: every centre of the coarser
@@ -411,12 +435,16 @@ def local_grid(anchor, h: float, lo, hi) -> tuple[VoxelGrid, tuple[int, int, int
     kmax = np.ceil((hi - anchor) / h - 1e-9).astype(int)
     shape = tuple(int(v) for v in kmax - kmin + 1)
     origin = anchor + (kmin - 0.5) * h
-    return VoxelGrid(tuple(float(v) for v in origin), float(h), shape), tuple(int(v) for v in -kmin)
+    return VoxelGrid(tuple(float(v) for v in origin), float(h),
+                     shape), tuple(int(v) for v in -kmin)
 
 
 def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelGrid,
                     cap: float, check=None) -> np.ndarray:
-    """The clearance lower bound (metres, as :func:`clearance` without the hand's
+    """
+    Return the clearance lower bound at every voxel centre of ``grid``.
+
+    Return the clearance lower bound (metres, as :func:`clearance` without the hand's
     ``under_approximation``) at every voxel centre of ``grid`` for the object at
     ``rotation``, capped at ``cap``.  Negative inside the C-obstacle.  A planning aid.
     """
@@ -429,7 +457,8 @@ def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelG
             piece_set(hand).raster(grid, obj.radius + cap, obj.radius + cap, 0, dist)
             np.minimum(f, dist - obj.radius, out=f)
         for s in hand.spheres:
-            sl, pts = box_slices(grid, s[:3] - s[3] - obj.radius - cap, s[:3] + s[3] + obj.radius + cap)
+            sl, pts = box_slices(grid, s[:3] - s[3] - obj.radius - cap,
+                                 s[:3] + s[3] + obj.radius + cap)
             if sl is None:
                 continue
             d = np.linalg.norm(pts - s[:3], axis=1) - s[3] - obj.radius
@@ -456,7 +485,7 @@ def clearance_field(hand: HandGeometry, obj: ObjectShape, rotation, grid: VoxelG
         for part in obj.parts:
             pr = part.vertices @ r.T
             sl, pts = box_slices(grid, s[:3] - pr.max(axis=0) - s[3] - cap,
-                                   s[:3] - pr.min(axis=0) + s[3] + cap)
+                                 s[:3] - pr.min(axis=0) + s[3] + cap)
             if sl is None:
                 continue
             d = point_piece_distance((s[:3] - pts) @ r, part) - s[3]
@@ -474,11 +503,15 @@ def _connected(mask: np.ndarray, start: int, goal: np.ndarray) -> bool:
 
 def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = True,
                 roomy: float | None = None, check=None):
-    """The largest ``τ`` such that ``start`` and some ``goal`` voxel are 26-connected through
+    """
+    Find the widest voxel path from ``start`` to a goal voxel.
+
+    Return the largest ``τ`` such that ``start`` and some ``goal`` voxel are 26-connected through
     voxels with ``field >= τ``, and a voxel path through them: the shortest, or with
     ``roomy`` (metres) the cheapest when steps near the obstacles cost more.  ``None``
     without a goal.  ``check()`` runs at every step of the searches (it may raise: a
-    deadline)."""
+    deadline).
+    """
     shape = fieldv.shape
     s = int(np.ravel_multi_index(start, shape))
     if not goal.any():
@@ -508,8 +541,11 @@ def widest_path(fieldv: np.ndarray, start, goal: np.ndarray, want_path: bool = T
 
 
 def _free_neighbours(nodes: np.ndarray, shape, flat_free: np.ndarray):
-    """The free 26-neighbours ``nbf`` of flat voxel indices ``nodes`` in a grid of ``shape``,
-    with the node ``src`` each one was reached from (both flat, one entry per pair)."""
+    """
+    Return the free 26-neighbours ``nbf`` of flat voxel indices ``nodes`` in a grid of ``shape``.
+
+    With the node ``src`` each one was reached from (both flat, one entry per pair).
+    """
     coords = np.stack(np.unravel_index(nodes, shape), axis=1)
     nb = coords[:, None, :] + _OFFSETS26[None]
     ok = np.all((nb >= 0) & (nb < np.asarray(shape)), axis=2)
@@ -520,8 +556,11 @@ def _free_neighbours(nodes: np.ndarray, shape, flat_free: np.ndarray):
 
 
 def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray, check=None):
-    """Cheapest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel,
-    entering voxel ``v`` costing ``cost[v]`` (small positive integers; Dial's buckets)."""
+    """
+    Cheapest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel.
+
+    Entering voxel ``v`` costing ``cost[v]`` (small positive integers; Dial's buckets).
+    """
     shape = free.shape
     flat_free, flat_goal, flat_cost = free.ravel(), goal.ravel(), cost.ravel()
     s = int(np.ravel_multi_index(start, shape))
@@ -560,7 +599,7 @@ def weighted_bfs(free: np.ndarray, cost: np.ndarray, start, goal: np.ndarray, ch
 
 
 def _trace_back(parent: np.ndarray, node: int, shape) -> list[tuple[int, int, int]]:
-    """The voxel path from the search's root (its own parent) to ``node``."""
+    """Return the voxel path from the search's root (its own parent) to ``node``."""
     path = [node]
     while parent[node] != node:
         node = int(parent[node])
@@ -570,8 +609,11 @@ def _trace_back(parent: np.ndarray, node: int, shape) -> list[tuple[int, int, in
 
 def bfs_voxels(free: np.ndarray, start: tuple[int, int, int], goal: np.ndarray | None = None,
                check=None):
-    """Shortest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel
-    (default: any voxel on the box boundary).  Returns a list of index triples or None."""
+    """
+    Shortest 26-connected voxel path through ``free`` from ``start`` to a ``goal`` voxel.
+
+    (default: any voxel on the box boundary). Returns a list of index triples or None.
+    """
     shape = free.shape
     if goal is None:
         goal = np.zeros(shape, dtype=bool)
@@ -640,15 +682,16 @@ class PlanStats:
     def summary(self) -> str:
         parts = [f"{self.legs} translation leg{'s' if self.legs != 1 else ''}"]
         if self.refined_stretches:
-            parts.append(f"{self.refined_stretches} stretch{'es' if self.refined_stretches != 1 else ''} "
-                         f"re-planned on finer voxels "
-                         f"(down to {self.finest_voxel * 1000:g} mm)")
+            parts.append(f'{self.refined_stretches} '
+                         f"stretch{'es' if self.refined_stretches != 1 else ''} "
+                         f're-planned on finer voxels '
+                         f'(down to {self.finest_voxel * 1000:g} mm)')
         if self.orientation_searches:
-            moved = ", ".join(f"{m:.1f}°" for m in self.orientation_moves)
-            parts.append(f"{self.orientation_searches} local orientation "
+            moved = ', '.join(f'{m:.1f}°' for m in self.orientation_moves)
+            parts.append(f'{self.orientation_searches} local orientation '
                          f"search{'es' if self.orientation_searches != 1 else ''} "
-                         f"({self.orientation_evals} orientations tried; moved {moved})")
-        return ", ".join(parts)
+                         f'({self.orientation_evals} orientations tried; moved {moved})')
+        return ', '.join(parts)
 
 
 class PlanTimeout(Exception):
@@ -656,7 +699,8 @@ class PlanTimeout(Exception):
 
 
 class EscapePlanner:
-    """Turns a chain of cells into a checked escape path (see the module docstring).
+    """
+    Turns a chain of cells into a checked escape path (see the module docstring).
 
     Parameters
     ----------
@@ -666,6 +710,7 @@ class EscapePlanner:
     covering_radius : of the orientation grid (rad); bounds local orientation searches.
     deadline : ``time.perf_counter()`` value after which planning gives up.
     max_refine : how many halvings of the voxel size local re-planning may use.
+
     """
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, h: float,
@@ -710,7 +755,7 @@ class EscapePlanner:
                 goal[tuple(idx)] = True
             return goal
         axes = [grid.axis_centres(a) for a in range(3)]
-        pts = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+        pts = np.stack(np.meshgrid(*axes, indexing='ij'), axis=-1)
         return self.outside(pts, h)
 
     def field(self, q, grid: VoxelGrid) -> np.ndarray:
@@ -733,8 +778,12 @@ class EscapePlanner:
         return res[0], grid, f, start, goal, res[1]
 
     def plan_translation(self, q, leg: Leg, h: float, depth: int = 0, pre=None):
-        """A checked polyline of positions at orientation ``q`` from ``leg.start`` to its goal,
-        or ``None``.  Failing stretches are re-planned on grids of ``h/2`` (recursively)."""
+        """
+        Return a checked polyline of positions along the leg, or ``None``.
+
+        Return a checked polyline of positions at orientation ``q`` from ``leg.start`` to its goal,
+        or ``None``.  Failing stretches are re-planned on grids of ``h/2`` (recursively).
+        """
         rot = quat_to_matrix(q)
         if pre is None:
             tau, grid, f, start, goal, vox = self.leg_bottleneck(q, leg, h)
@@ -804,7 +853,8 @@ class EscapePlanner:
                 j += 1
             if not translation_is_free(self.hand, self.obj, pts[k], pts[j], rot, margin=margin):
                 for a in range(k, j):
-                    if j - k == 1 or not translation_is_free(self.hand, self.obj, pts[a], pts[a + 1],
+                    if j - k == 1 or not translation_is_free(self.hand, self.obj, pts[a],
+                                                             pts[a + 1],
                                                              rot, margin=margin):
                         bad[a] = True
             k = j
@@ -821,7 +871,8 @@ class EscapePlanner:
             self._check_time()
             best = i + 1
             for cand in sorted({last, i + 32, i + 16, i + 8, i + 4, i + 2}, reverse=True):
-                if i + 1 < cand <= last and translation_is_free(self.hand, self.obj, pts[i], pts[cand],
+                if i + 1 < cand <= last and translation_is_free(self.hand, self.obj, pts[i],
+                                                                pts[cand],
                                                                 rot, margin=margin):
                     best = cand
                     break
@@ -874,7 +925,8 @@ class EscapePlanner:
     # ---------------------------------------------------------------- one leg
 
     def run_leg(self, q_prev, q_nominal, leg: Leg, optimise: bool):
-        """Rotate ``q_prev → q`` at the leg's start, then translate to the goal.
+        """
+        Rotate ``q_prev → q`` at the leg's start, then translate to the goal.
 
         Returns ``(q, poses after the start)`` or ``None``.  ``q`` is ``q_nominal`` or, when
         the leg's bottleneck clearance is small there, an orientation near it with a wider
@@ -906,19 +958,23 @@ class EscapePlanner:
         return self._try_orientation(q_prev, q_nominal, leg, pre) if search_first else None
 
     def _try_orientation(self, q_prev, q, leg: Leg, res):
-        """The leg at orientation ``q`` (its :meth:`leg_bottleneck` is ``res``), rotating
-        there from ``q_prev`` at the leg's start: ``(q, poses)`` or ``None``."""
+        """
+        Return the leg at orientation ``q`` (its :meth:`leg_bottleneck` is ``res``).
+
+        Rotating there from ``q_prev`` at the leg's start: ``(q, poses)`` or ``None``.
+        """
         if res[5] is None:
             return None
         turn = rotation_angle(q_prev, q) > 0
         if turn and not self.rotation_ok(leg.start, q_prev, q):
-            self.stats.notes.append("rotation at a leg start failed")
+            self.stats.notes.append('rotation at a leg start failed')
             return None
         self.margins = []
         pts = self.plan_translation(q, leg, self.h, 0, res)
         if pts is None:
             return None
-        pts = self.shortcut(pts, quat_to_matrix(q), max(min(self.margins, default=0.0), 0.25 * self.h))
+        pts = self.shortcut(pts, quat_to_matrix(q),
+                            max(min(self.margins, default=0.0), 0.25 * self.h))
         poses = []
         if turn:
             poses.append((np.asarray(leg.start, float), q))
@@ -931,7 +987,11 @@ class EscapePlanner:
         return 0.6 * self.h
 
     def _narrow_part(self, pre, leg: Leg, h: float) -> Leg:
-        """The stretch of a leg's widest path around its bottleneck, between roomy points."""
+        """
+        Return the stretch of a leg's widest path around its bottleneck.
+
+        Between roomy points.
+        """
         tau, grid, f, start, goal, vox = pre
         if vox is None or len(vox) < 3:
             return leg
@@ -951,21 +1011,25 @@ class EscapePlanner:
     # ---------------------------------------------------------------- the chain
 
     def snap(self, p) -> np.ndarray:
-        """The point of the start pose's lattice (spacing ``h``) nearest to ``p``."""
+        """Return the point of the start pose's lattice (spacing ``h``) nearest to ``p``."""
         return self.x0 + np.round((np.asarray(p, float) - self.x0) / self.h) * self.h
 
     def straight_exit(self):
-        """A straight translation at the start orientation from the start to outside the
+        """
+        Return a checked straight translation out of the hand's bounding box, or ``None``.
+
+        Return a straight translation at the start orientation from the start to outside the
         hand's bounding box (one of the 26 lattice directions, those pointing away from the
-        hand's centre first), checked exactly: ``[(x0, q0), (x1, q0)]`` or ``None``."""
+        hand's centre first), checked exactly: ``[(x0, q0), (x1, q0)]`` or ``None``.
+        """
         rot = quat_to_matrix(self.q0)
         clear = reach_radius(self.obj) + self.hand.under_approximation + self.h
         centre = (self.hand_lo + self.hand_hi) / 2
         dirs = _OFFSETS26 / np.linalg.norm(_OFFSETS26, axis=1, keepdims=True)
-        for d in dirs[np.argsort(-(dirs @ (self.x0 - centre)), kind="stable")]:
+        for d in dirs[np.argsort(-(dirs @ (self.x0 - centre)), kind='stable')]:
             self._check_time()
             # leave the box grown by `clear` through the first slab face along d
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide='ignore', invalid='ignore'):
                 exits = np.where(d > 0, (self.hand_hi + clear - self.x0) / d,
                                  np.where(d < 0, (self.hand_lo - clear - self.x0) / d, np.inf))
             t = float(np.min(exits))
@@ -996,19 +1060,21 @@ class EscapePlanner:
 
     def plan_chain(self, slices, reduced, vgrid: VoxelGrid, start_orientation: int,
                    start_label: int, n_witnesses: int = 3, ensure=None):
-        """A checked escape path along the nominal chain of cells, or ``(None, why)``.
+        """
+        Return a checked escape path along the nominal chain of cells, or ``(None, why)``.
 
-        ``slices`` may be a lazy store (see :func:`node_chain` for ``ensure``)."""
+        ``slices`` may be a lazy store (see :func:`node_chain` for ``ensure``).
+        """
         trivial = self.trivial_exit()
         if trivial is not None:
-            return trivial, ""
+            return trivial, ''
         adjacency = [[] for _ in range(len(slices))]
         for i, j in np.asarray(reduced.edges).reshape(-1, 2):
             adjacency[int(i)].append(int(j))
             adjacency[int(j)].append(int(i))
         hops = node_chain(slices, adjacency, start_orientation, start_label, ensure)
         if hops is None:
-            return None, "no chain of free cells reaches the boundary"
+            return None, 'no chain of free cells reaches the boundary'
         nodes = [(start_orientation, start_label)] + [(j, b) for j, b, _ in hops]
         masks = [_component_mask(slices[i], a, vgrid.shape) for i, a in nodes]
         # the orientation of each node: the nearest member of its class to the previous one
@@ -1023,8 +1089,8 @@ class EscapePlanner:
         result = self._descend(0, nodes, masks, witnesses, reduced, vgrid, x_start, self.q0,
                                self.q0, poses)
         if result is None:
-            return None, "the chain of cells could not be turned into a checked path"
-        return result, ""
+            return None, 'the chain of cells could not be turned into a checked path'
+        return result, ''
 
     def _descend(self, k, nodes, masks, witnesses, reduced, vgrid, x_cur, q_prev, q_nominal,
                  poses):
@@ -1083,8 +1149,12 @@ class EscapePlanner:
 
 
 def _planning_proxy(obj: ObjectShape) -> ObjectShape:
-    """The object for clearance fields: itself, or for many parts (a mesh) its convex hull
-    (which contains it: planning around the hull is cautious; checks use the real parts)."""
+    """
+    Return the object for clearance fields.
+
+    Itself, or for many parts (a mesh) its convex hull (which contains it: planning around the hull
+    is cautious; checks use the real parts).
+    """
     if obj.is_sphere or len(obj.parts) <= 4:
         return obj
     from .geometry import ConvexPiece
@@ -1132,7 +1202,8 @@ def _top_witnesses(inter: np.ndarray, vgrid: VoxelGrid, k: int, spread: float):
 
 
 def node_chain(slices, adjacency, start_orientation: int, start_label: int, ensure=None):
-    """Breadth-first search over (orientation, bounded label) nodes to infinity.
+    """
+    Breadth-first search over (orientation, bounded label) nodes to infinity.
 
     Returns the hops ``[(orientation, label, witness_flat_voxel), …]`` after the start; the
     last hop has label -1 (an unbounded component of that orientation).  ``[]`` when the

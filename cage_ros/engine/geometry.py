@@ -1,4 +1,5 @@
-"""Convex pieces and the Minkowski-sum half-space test that the C-obstacle is built from.
+"""
+Convex pieces and the Minkowski-sum half-space test that the C-obstacle is built from.
 
 Conventions
 -----------
@@ -16,11 +17,11 @@ Conventions
 
 from __future__ import annotations
 
+from collections import OrderedDict
+from dataclasses import dataclass, field
 import itertools
 import math
 import threading
-from collections import OrderedDict
-from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,7 +34,7 @@ _EPS = 1e-12
 
 
 def _unique_directions(dirs: np.ndarray, tol: float = 1e-9) -> np.ndarray:
-    """Unit directions with duplicates removed, ``d`` and ``-d`` counted as one."""
+    """Return unit directions with duplicates removed, ``d`` and ``-d`` counted as one."""
     dirs = np.asarray(dirs, dtype=float).reshape(-1, 3)
     if len(dirs) == 0:
         return np.zeros((0, 3))
@@ -52,7 +53,8 @@ def _unique_directions(dirs: np.ndarray, tol: float = 1e-9) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ConvexPiece:
-    """A convex polytope (possibly degenerate: a point, a segment, a flat polygon).
+    """
+    A convex polytope (possibly degenerate: a point, a segment, a flat polygon).
 
     Attributes
     ----------
@@ -60,6 +62,7 @@ class ConvexPiece:
     face_normals : (F, 3) unit outward normals of the facets.  A flat polygon has its two
         normals ``±n``; a segment or a point has none.
     edge_dirs : (E, 3) unit edge directions, each listed once (sign is irrelevant).
+
     """
 
     vertices: np.ndarray
@@ -67,8 +70,9 @@ class ConvexPiece:
     edge_dirs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     @staticmethod
-    def from_points(points: np.ndarray, tol: float = 1e-10) -> "ConvexPiece":
-        """The convex hull of ``points`` (N, 3), with its facet normals and edge directions.
+    def from_points(points: np.ndarray, tol: float = 1e-10) -> 'ConvexPiece':
+        """
+        Return the convex hull of ``points`` (N, 3), with its facet normals and edge directions.
 
         Handles the degenerate cases: one point, collinear points (a segment) and coplanar
         points (a flat convex polygon).
@@ -77,7 +81,7 @@ class ConvexPiece:
 
         pts = np.asarray(points, dtype=float).reshape(-1, 3)
         if len(pts) == 0:
-            raise ValueError("a convex piece needs at least one point")
+            raise ValueError('a convex piece needs at least one point')
         centred = pts - pts.mean(axis=0)
         scale = max(float(np.abs(centred).max()), _EPS)
         _, s, vt = np.linalg.svd(centred / scale, full_matrices=False)
@@ -106,15 +110,15 @@ class ConvexPiece:
         return ConvexPiece(verts, normals, _unique_directions(edges))
 
     @staticmethod
-    def segment(a, b) -> "ConvexPiece":
+    def segment(a, b) -> 'ConvexPiece':
         return ConvexPiece.from_points(np.array([a, b], dtype=float))
 
     @property
     def is_segment(self) -> bool:
         return len(self.vertices) == 2 and len(self.face_normals) == 0
 
-    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "ConvexPiece":
-        """This piece moved by ``p -> rotation @ p + translation``."""
+    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> 'ConvexPiece':
+        """Return this piece moved by ``p -> rotation @ p + translation``."""
         r = np.asarray(rotation, dtype=float)
         t = np.asarray(translation, dtype=float)
         return ConvexPiece(self.vertices @ r.T + t, self.face_normals @ r.T, self.edge_dirs @ r.T)
@@ -130,7 +134,10 @@ SMALL_HULL_POINTS = 48
 
 
 def facet_normals(points: np.ndarray) -> np.ndarray:
-    """Unit outward normals (F, 3) of the facets of the convex hull of ``points`` (N, 3),
+    """
+    Return the unit outward facet normals of the convex hull of ``points``.
+
+    Return unit outward normals (F, 3) of the facets of the convex hull of ``points`` (N, 3),
     each facet once; the points must span 3-D.
 
     Small sets (:data:`SMALL_HULL_POINTS`) are done by brute force — every plane through
@@ -149,15 +156,18 @@ def facet_normals(points: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(n, axis=1)
     good = norm > 1e-9
     n = n[good] / norm[good, None]
-    d = c @ n.T - np.einsum("ij,ij->i", c[i[good]], n)  # (N, planes): signed distances
+    d = c @ n.T - np.einsum('ij,ij->i', c[i[good]], n)  # (N, planes): signed distances
     tol = 1e-9
     out = np.concatenate([n[np.all(d <= tol, axis=0)], -n[np.all(d >= -tol, axis=0)]])
     return _unique_facet_normals(out)
 
 
 def hull_ring_2d(uv: np.ndarray) -> np.ndarray:
-    """Indices of the convex hull's vertices of the 2-D points ``uv`` (N, 2), counter-clockwise
-    (Andrew's monotone chain; collinear points on an edge are dropped)."""
+    """
+    Return the indices of the convex hull's vertices of the 2-D points ``uv`` (N, 2).
+
+    Counter-clockwise (Andrew's monotone chain; collinear points on an edge are dropped).
+    """
     uv = np.asarray(uv, dtype=float)
     order = sorted(range(len(uv)), key=lambda a: (uv[a, 0], uv[a, 1]))
     if len(order) < 3:
@@ -211,7 +221,8 @@ def _true_edges(pts: np.ndarray, hull, tol: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class HandGeometry:
-    """The hand's collision geometry at one joint configuration, in the hand's base frame.
+    """
+    The hand's collision geometry at one joint configuration, in the hand's base frame.
 
     Attributes
     ----------
@@ -222,6 +233,7 @@ class HandGeometry:
     under_approximation : how far (metres) the true geometry may reach beyond the pieces
         (e.g. a cylinder represented by its inscribed prism); checks of escape paths
         demand this much extra clearance.
+
     """
 
     pieces: tuple[ConvexPiece, ...] = ()
@@ -237,11 +249,11 @@ class HandGeometry:
             c, r = self.spheres[:, :3], self.spheres[:, 3:]
             pts += [c - r, c + r]
         if not pts:
-            raise ValueError("the hand has no collision geometry")
+            raise ValueError('the hand has no collision geometry')
         allp = np.concatenate(pts, axis=0)
         return allp.min(axis=0), allp.max(axis=0)
 
-    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> "HandGeometry":
+    def transformed(self, rotation: np.ndarray, translation: np.ndarray) -> 'HandGeometry':
         r = np.asarray(rotation, dtype=float)
         t = np.asarray(translation, dtype=float)
         sph = self.spheres.copy()
@@ -256,31 +268,38 @@ class HandGeometry:
 # --------------------------------------------------------------------------------------
 
 def minkowski_halfspaces(piece: ConvexPiece, part: ConvexPiece, rotation: np.ndarray):
-    """Half-spaces ``n·x <= h`` whose intersection is the C-obstacle ``piece ⊕ (−R·part)``.
+    """
+    Half-spaces ``n·x <= h`` whose intersection is the C-obstacle ``piece ⊕ (−R·part)``.
 
     Parameters
     ----------
-    piece : a convex robot piece, hand base frame.
-    part : a convex object part, object frame.
-    rotation : (3, 3) object orientation ``R``.
+    piece
+        a convex robot piece, hand base frame.
+    part
+        a convex object part, object frame.
+    rotation
+        (3, 3) object orientation ``R``.
 
     Returns
     -------
     normals : (N, 3) unit normals; offsets : (N,) support values ``h`` (metres).
     The object's reference point ``x`` puts the part in contact or overlap with the piece
     iff ``normals @ x <= offsets`` holds row by row.
+
     """
     r = np.asarray(rotation, dtype=float)
     part_vertices = part.vertices @ r.T
     candidates = [piece.face_normals, part.face_normals @ r.T]
     if len(piece.edge_dirs) and len(part.edge_dirs):
-        cross = np.cross(piece.edge_dirs[:, None, :], (part.edge_dirs @ r.T)[None, :, :]).reshape(-1, 3)
+        cross = np.cross(piece.edge_dirs[:, None, :],
+                         (part.edge_dirs @ r.T)[None, :, :]).reshape(-1, 3)
         norms = np.linalg.norm(cross, axis=1)
         keep = norms > 1e-9
         candidates.append(cross[keep] / norms[keep, None])
     normals = np.concatenate(candidates, axis=0)
     normals = np.concatenate([normals, -normals], axis=0)
-    offsets = np.max(normals @ piece.vertices.T, axis=1) + np.max(-normals @ part_vertices.T, axis=1)
+    offsets = np.max(normals @ piece.vertices.T, axis=1) + np.max(-normals @ part_vertices.T,
+                                                                  axis=1)
     return normals, offsets
 
 
@@ -289,16 +308,17 @@ _AXES = np.concatenate([np.eye(3), -np.eye(3)])
 
 
 class PairTable:
-    """The half-spaces of every (piece, part) C-obstacle of a hand and an object at one
-    rotation, stacked (:func:`pair_halfspace_table`): rows ``starts[k]:ends[k]`` belong to
-    pair ``k`` (piece-major: pair ``k`` is piece ``k // n_parts``, part ``k % n_parts``).
-    Each pair's rows are those of :func:`minkowski_halfspaces`, then the six axis
-    directions (exact support values: the polytope's bounding box).  Rows that
-    :func:`minkowski_halfspaces` drops (a degenerate edge cross product) have offset
-    ``+inf``: they constrain nothing.
+    """
+    The half-spaces of every (piece, part) C-obstacle of a hand and an object at one rotation.
+
+    Stacked (:func:`pair_halfspace_table`): rows ``starts[k]:ends[k]`` belong to pair ``k``
+    (piece-major: pair ``k`` is piece ``k // n_parts``, part ``k % n_parts``). Each pair's rows are
+    those of :func:`minkowski_halfspaces`, then the six axis directions (exact support values: the
+    polytope's bounding box).  Rows that :func:`minkowski_halfspaces` drops (a degenerate edge
+    cross product) have offset ``+inf``: they constrain nothing.
     """
 
-    __slots__ = ("normals", "offsets", "starts", "ends", "n_parts")
+    __slots__ = ('normals', 'offsets', 'starts', 'ends', 'n_parts')
 
     def __init__(self, normals, offsets, starts, n_parts):
         self.normals = normals
@@ -316,14 +336,18 @@ class PairTable:
         return np.maximum.reduceat(self.normals @ x - self.offsets, self.starts)
 
     def segment_hits(self, xa: np.ndarray, xb: np.ndarray, grow: float = 0.0) -> bool:
-        """Does the segment ``[xa, xb]`` meet any pair's polytope with every half-space
-        grown by ``grow`` (metres)?  Cyrus–Beck clipping for all pairs at once; a row
-        parallel to the segment excludes it only when the segment lies outside it."""
+        """
+        Tell whether the segment ``[xa, xb]`` meets any pair's grown polytope.
+
+        Does the segment ``[xa, xb]`` meet any pair's polytope with every half-space grown by
+        ``grow`` (metres)?  Cyrus–Beck clipping for all pairs at once; a row parallel to the
+        segment excludes it only when the segment lies outside it.
+        """
         n, starts = self.normals, self.starts
         num = self.offsets + grow - n @ xa
         den = n @ (xb - xa)
         pos, neg = den > 1e-18, den < -1e-18
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide='ignore', invalid='ignore'):
             ratio = num / den
         t1 = np.minimum(np.minimum.reduceat(np.where(pos, ratio, np.inf), starts), 1.0)
         t0 = np.maximum(np.maximum.reduceat(np.where(neg, ratio, -np.inf), starts), 0.0)
@@ -332,7 +356,8 @@ class PairTable:
 
 
 def pair_halfspace_table(pieces, parts, rotation) -> PairTable:
-    """The :class:`PairTable` of robot ``pieces`` and object ``parts`` at ``rotation``.
+    """
+    Return the :class:`PairTable` of robot ``pieces`` and object ``parts`` at ``rotation``.
 
     Pieces with the same numbers of vertices, facets and edges (the segments of a hand's
     limbs, say) are computed together, as :func:`minkowski_halfspaces` would one by one.
@@ -366,10 +391,10 @@ def pair_halfspace_table(pieces, parts, rotation) -> PairTable:
             normals = np.concatenate(cand, axis=1)
             normals = np.concatenate([normals, -normals], axis=1)            # (G, K, 3)
             degenerate = np.concatenate([degenerate, degenerate], axis=1)
-            offsets = (np.einsum("gkc,gvc->gkv", normals, v).max(axis=2)
+            offsets = (np.einsum('gkc,gvc->gkv', normals, v).max(axis=2)
                        + (-normals @ pv.T).max(axis=2))
             offsets[degenerate] = np.inf
-            hax = (np.einsum("kc,gvc->gkv", _AXES, v).max(axis=2) + part_axes[None, :])
+            hax = (np.einsum('kc,gvc->gkv', _AXES, v).max(axis=2) + part_axes[None, :])
             for row, i in enumerate(idx):
                 blocks[(i, j)] = (np.concatenate([normals[row], _AXES]),
                                   np.concatenate([offsets[row], hax[row]]))
@@ -398,7 +423,8 @@ def point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> 
 
 
 def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
-    """Distance from each point (P, 3) to each triangle (T, 3, 3): a (P, T) array.
+    """
+    Distance from each point (P, 3) to each triangle (T, 3, 3): a (P, T) array.
 
     Closest-point computation of Ericson, *Real-Time Collision Detection*, §5.1.5,
     vectorised; exact up to rounding.
@@ -420,6 +446,7 @@ def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     w = vc / safe
     closest = a + ab * v[..., None] + ac * w[..., None]  # interior
     # edge regions
+
     def _edge(origin, direction, t):
         return origin + direction * np.clip(t, 0.0, 1.0)[..., None]
 
@@ -431,7 +458,8 @@ def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
     on_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
     # Ericson tests the regions in the order a, b, ab, c, ac, bc, interior and returns at
     # the first that holds; apply them in reverse so that earlier tests win.
-    closest = np.where(on_bc[..., None], _edge(b, c - b, _tparam(d4 - d3, (d4 - d3) + (d5 - d6))), closest)
+    closest = np.where(on_bc[..., None], _edge(b, c - b, _tparam(d4 - d3, (d4 - d3) + (d5 - d6))),
+                       closest)
     closest = np.where(on_ac[..., None], _edge(a, ac, _tparam(d2, d2 - d6)), closest)
     closest = np.where(((d6 >= 0) & (d5 <= d6))[..., None], c, closest)
     closest = np.where(on_ab[..., None], _edge(a, ab, _tparam(d1, d1 - d3)), closest)
@@ -444,13 +472,14 @@ def point_triangle_distance(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
         pts = np.asarray(points, float)
         for t in np.flatnonzero(degenerate.any(axis=0)):
             tri = np.asarray(tris, float)[t]
-            e = np.minimum.reduce([point_segment_distance(pts, tri[i], tri[(i + 1) % 3]) for i in range(3)])
+            e = np.minimum.reduce([point_segment_distance(pts, tri[i],
+                                                          tri[(i + 1) % 3]) for i in range(3)])
             dist[:, t] = np.where(degenerate[:, t], e, dist[:, t])
     return dist
 
 
 def _dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return np.einsum("...k,...k->...", u, v)
+    return np.einsum('...k,...k->...', u, v)
 
 
 def point_piece_distance(points: np.ndarray, piece: ConvexPiece) -> np.ndarray:
@@ -471,9 +500,12 @@ def point_piece_distance(points: np.ndarray, piece: ConvexPiece) -> np.ndarray:
 
 
 def piece_triangles(piece: ConvexPiece) -> np.ndarray:
-    """A triangulation (T, 3, 3) of the boundary of a flat or solid convex piece, each
-    triangle wound counter-clockwise seen from outside (small solids without qhull: a fan
-    over each facet of :func:`facet_normals`)."""
+    """
+    Return a triangulation (T, 3, 3) of the boundary of a flat or solid convex piece.
+
+    Each triangle wound counter-clockwise seen from outside (small solids without qhull: a fan over
+    each facet of :func:`facet_normals`).
+    """
     v = piece.vertices
     if len(piece.face_normals) == 2 and np.allclose(piece.face_normals[0], -piece.face_normals[1]):
         # flat convex polygon, vertices in hull order: a fan
@@ -500,7 +532,8 @@ def piece_triangles(piece: ConvexPiece) -> np.ndarray:
 # ---------------------------------------------------------------------- sphere objects
 
 class PieceSet:
-    """The hand's convex pieces laid out for point-to-hand distances (sphere objects).
+    """
+    The hand's convex pieces laid out for point-to-hand distances (sphere objects).
 
     :meth:`distances` is ``min over pieces of`` :func:`point_piece_distance`
     for many points: the same closest-point formulas on the same triangles (the pieces'
@@ -544,7 +577,9 @@ class PieceSet:
         self.kind = kinds
         self.v = np.ascontiguousarray(np.concatenate([p.vertices for p in self.pieces])
                                       if n else np.zeros((0, 3)), dtype=float)
-        self.vs = np.concatenate([[0], np.cumsum([len(p.vertices) for p in self.pieces])]).astype(np.int64)
+        self.vs = np.concatenate([[0], np.cumsum([len(p.vertices) for p in self.pieces])]).astype(
+            np.int64
+        )
         self.t = np.ascontiguousarray(np.concatenate(tris) if tris else np.zeros((0, 9)))
         self.ts = np.asarray(ts, dtype=np.int64)
         self.hn = np.ascontiguousarray(np.concatenate(normals) if normals else np.zeros((0, 3)))
@@ -556,15 +591,19 @@ class PieceSet:
             self.box = np.ascontiguousarray(np.concatenate([lo, hi], axis=1))
         else:
             self.box = np.zeros((0, 6))
-        self._args = (self.kind, self.v, self.vs, self.t, self.ts, self.hn, self.hh, self.hs, self.box)
+        self._args = (self.kind, self.v, self.vs, self.t, self.ts, self.hn, self.hh, self.hs,
+                      self.box)
 
     @property
     def nbytes(self) -> int:
         return int(sum(a.nbytes for a in self._args))
 
     def distances(self, points) -> np.ndarray:
-        """Distance (metres) from each of ``points`` (N, 3) to the nearest piece (``inf``
-        without pieces)."""
+        """
+        Distance (metres) from each of ``points`` (N, 3) to the nearest piece.
+
+        (``inf`` without pieces).
+        """
         pts = np.ascontiguousarray(points, dtype=float).reshape(-1, 3)
         out = np.empty(len(pts))
         if _compiled is not None:
@@ -580,7 +619,7 @@ class PieceSet:
             return out
         for i, p in enumerate(pts):
             gap = np.maximum(np.maximum(self.box[:, :3] - p, p - self.box[:, 3:]), 0.0)
-            lower = np.sqrt(np.einsum("ij,ij->i", gap, gap))
+            lower = np.sqrt(np.einsum('ij,ij->i', gap, gap))
             best = math.inf
             for k in np.argsort(lower):
                 if lower[k] > best:
@@ -590,7 +629,10 @@ class PieceSet:
         return out
 
     def raster(self, grid, reach: float, thr: float, mode: int, out: np.ndarray) -> None:
-        """Fill ``out`` over ``grid`` (a :class:`cage_ros.engine.cobstacle.VoxelGrid`):
+        """
+        Fill ``out`` over ``grid`` by one of three distance tests.
+
+        Fill ``out`` over ``grid`` (a :class:`cage_ros.engine.cobstacle.VoxelGrid`):
 
         * mode 0: ``out`` (float64) ``= min(out, d)`` at the voxel centres within ``reach``
           of each piece's bounding box;
@@ -636,10 +678,13 @@ class PieceSet:
 
 
 def _lattice_distance(axes, piece) -> np.ndarray:
-    """Distances from the lattice ``axes[0] × axes[1] × axes[2]`` to ``piece``, computed
-    :data:`_POINT_PAIRS` (point, triangle) pairs at a time: the closest-point temporaries
-    stay near 40 MiB whatever the lattice (issue 14: one call over a whole box at 1 mm
-    voxels took gigabytes)."""
+    """
+    Distances from the lattice ``axes[0] × axes[1] × axes[2]`` to ``piece``.
+
+    Computed :data:`_POINT_PAIRS` (point, triangle) pairs at a time: the closest-point temporaries
+    stay near 40 MiB whatever the lattice (issue 14: one call over a whole box at 1 mm voxels took
+    gigabytes).
+    """
     xs, ys, zs = axes
     shape = (len(xs), len(ys), len(zs))
     total = shape[0] * shape[1] * shape[2]
@@ -660,12 +705,12 @@ def _lattice_within(axes, piece, thr) -> np.ndarray:
     return _lattice_distance(axes, piece) <= thr
 
 
-_PIECE_SETS: "OrderedDict[int, tuple]" = OrderedDict()
+_PIECE_SETS: 'OrderedDict[int, tuple]' = OrderedDict()
 _PIECE_SETS_LOCK = threading.Lock()
 
 
 def piece_set(hand: HandGeometry) -> PieceSet:
-    """The :class:`PieceSet` of ``hand``'s pieces (a few are kept, by identity)."""
+    """Return the :class:`PieceSet` of ``hand``'s pieces (a few are kept, by identity)."""
     key = id(hand)
     with _PIECE_SETS_LOCK:
         hit = _PIECE_SETS.get(key)

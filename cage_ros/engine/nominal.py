@@ -1,4 +1,5 @@
-"""The nominal evaluation of a query's C-space (no ROS here).
+"""
+The nominal evaluation of a query's C-space (no ROS here).
 
 Each representative orientation is rasterised and labelled (:func:`evaluate_all`, lazily
 through the cached :class:`SliceStore` of :func:`slice_store`, which certified mode also
@@ -26,8 +27,10 @@ from .rotations import quat_to_matrix
 
 def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
                  progress=None, grow: float = 0.0,
-                 store: "SliceStore | None" = None) -> tuple[ComponentGraph, list[OrientationSlice]]:
-    """Rasterise and label every representative orientation, then link neighbours.
+                 store: 'SliceStore | '
+                        'None' = None) -> tuple[ComponentGraph, list[OrientationSlice]]:
+    """
+    Rasterise and label every representative orientation, then link neighbours.
 
     Free components that touch the boundary of ``vgrid`` count as unbounded, so ``vgrid``
     may be a :func:`region_of_interest` of the user's box.  ``store``: the lazy store of
@@ -48,8 +51,10 @@ def evaluate_all(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced
 
 
 class SliceStore:
-    """The orientation slices of one (hand, object, region, orientation grid), evaluated
-    lazily: only the orientations a search asks for (:meth:`ensure`), in parallel batches.
+    """
+    The orientation slices of one (hand, object, region, orientation grid), evaluated lazily.
+
+    Only the orientations a search asks for (:meth:`ensure`), in parallel batches.
 
     ``store[i]`` is slice ``i`` (evaluated on demand); :meth:`complete` evaluates the rest.
     Thread-safe; kept in the evaluation cache, so a later query reuses what is done.
@@ -60,7 +65,9 @@ class SliceStore:
         self.hand, self.obj, self.vgrid, self.reduced, self.grow = hand, obj, vgrid, reduced, grow
         self.slices: list[OrientationSlice | None] = [None] * reduced.n
         self.cache_key = None  # set by slice_store: the evaluation cache's key
-        self.seconds_per_orientation: float | None = None  # wall time of the last batch, per orientation
+        self.seconds_per_orientation: float | None = (
+            None  # wall time of the last batch, per orientation
+        )
         self.eval_seconds = 0.0  # wall time spent evaluating, in all
         self._lock = threading.Lock()
 
@@ -86,8 +93,10 @@ class SliceStore:
     BATCH = 32
 
     def ensure(self, indices, progress=None, check=None, batch_size=None) -> None:
-        """Evaluate the orientations ``indices`` that are not evaluated yet (in parallel
-        batches; what a batch computed is kept even if a later one fails).
+        """
+        Evaluate the orientations ``indices`` that are not evaluated yet.
+
+        (in parallel batches; what a batch computed is kept even if a later one fails).
 
         ``progress(done, total)`` counts evaluated orientations of the whole grid;
         ``check()`` runs before each batch and may raise to stop (a deadline);
@@ -137,7 +146,7 @@ class SliceStore:
         return list(self.slices)
 
     def partial_graph(self) -> ComponentGraph:
-        """The component graph of the orientations evaluated so far."""
+        """Return the component graph of the orientations evaluated so far."""
         slices = list(self.slices)
         done = np.array([s is not None for s in slices])
         edges = np.asarray(self.reduced.edges, dtype=np.int64).reshape(-1, 2)
@@ -146,7 +155,7 @@ class SliceStore:
 
 def slice_store(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid, reduced,
                 grow: float = 0.0) -> SliceStore:
-    """The (cached) :class:`SliceStore` of this hand, object, region and grid."""
+    """Return the (cached) :class:`SliceStore` of this hand, object, region and grid."""
     key = (_fingerprint(hand, obj), vgrid, identity(reduced), float(grow))
     hit = _EVALUATIONS.get(key)
     if hit is not None and hit[0] is reduced:
@@ -168,7 +177,7 @@ def clear_cache() -> None:
 
 
 def _fingerprint(hand: HandGeometry, obj: ObjectShape) -> str:
-    """A digest of the geometry that determines the C-obstacle."""
+    """Return a digest of the geometry that determines the C-obstacle."""
     h = hashlib.sha1()
     for piece in hand.pieces:
         h.update(np.ascontiguousarray(piece.vertices).tobytes())
@@ -182,7 +191,8 @@ def _fingerprint(hand: HandGeometry, obj: ObjectShape) -> str:
 
 def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_index: int,
                voxel: tuple[int, int, int]) -> tuple[int | None, str]:
-    """The graph node of the start cell.
+    """
+    Return the graph node of the start cell.
 
     When the start cell's centre is blocked (the object is free but the voxel centre is
     not), the free 26-neighbours decide if they all lie in one component; otherwise the
@@ -191,7 +201,7 @@ def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_inde
     s = slices[orientation_index]
     flat = np.ravel_multi_index(voxel, vgrid.shape)
     if s.is_free(np.array([flat]))[0]:
-        return graph.node(orientation_index, int(s.label_at(np.array([flat]))[0])), ""
+        return graph.node(orientation_index, int(s.label_at(np.array([flat]))[0])), ''
     offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)
                         if (a, b, c) != (0, 0, 0)])
     nb = np.asarray(voxel) + offsets
@@ -199,37 +209,41 @@ def start_node(graph: ComponentGraph, slices, vgrid: VoxelGrid, orientation_inde
     flats = np.ravel_multi_index(nb.T, vgrid.shape)
     free = s.is_free(flats)
     if not free.any():
-        return None, "the start cell and all its neighbours are blocked at this resolution"
+        return None, 'the start cell and all its neighbours are blocked at this resolution'
     nodes = {graph.uf.find(graph.node(orientation_index, int(lab)))
              for lab in s.label_at(flats[free])}
     if len(nodes) > 1:
-        return None, "the start cell is blocked and its free neighbours lie in different components"
-    return nodes.pop(), "start cell blocked at this resolution; placed by its free neighbours"
+        return (
+            None,
+            'the start cell is blocked and its free neighbours lie in different components',
+        )
+    return nodes.pop(), 'start cell blocked at this resolution; placed by its free neighbours'
 
 
 def classify(graph: ComponentGraph, slices, vgrid: VoxelGrid, reduced, start_voxel, q,
              base: dict) -> CageResult:
-    """The nominal verdict from a linked component graph."""
+    """Return the nominal verdict from a linked component graph."""
     oi = int(reduced.nearest(q[None])[0])
     node, note = start_node(graph, slices, vgrid, oi, start_voxel)
     count = graph.component_count()
     evaluated = sum(s is not None for s in slices)
     if node is None:
         return CageResult(Verdict.UNCERTAIN, False, count, 0.0, orientations_evaluated=evaluated,
-                          detail=f"nominal: {note}", **base)
+                          detail=f'nominal: {note}', **base)
     if graph.same(node, graph.infinity):
         detail = "nominal: the object's component reaches the box boundary"
         return CageResult(Verdict.ESCAPES, False, count, 0.0, orientations_evaluated=evaluated,
-                          detail=(detail + f" ({note})" if note else detail), **base)
+                          detail=(detail + f' ({note})' if note else detail), **base)
     members = graph.members(node)
     voxels = np.unique(np.concatenate([slices[i].bounded_index[slices[i].bounded_label == lab]
                                        for i, lab in members]))
     volume = len(voxels) * vgrid.voxel_size ** 3
     centres = vgrid.centre(np.stack(np.unravel_index(voxels, vgrid.shape), axis=1))
     detail = (f"nominal: the object's component is bounded ({len(members)} components over "
-              f"{len({i for i, _ in members})} orientations, {len(voxels)} voxels)")
+              f'{len({i for i, _ in members})} orientations, {len(voxels)} voxels)')
     return CageResult(Verdict.CAGED, False, count, volume, orientations_evaluated=evaluated,
-                      detail=(detail + f"; {note}" if note else detail), caged_voxels=centres, **base)
+                      detail=(detail + f'; {note}' if note else detail), caged_voxels=centres,
+                      **base)
 
 
 def sound_box_note(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid) -> str:
@@ -237,10 +251,10 @@ def sound_box_note(hand: HandGeometry, obj: ObjectShape, vgrid: VoxelGrid) -> st
     lo, hi = hand.bounds()
     r = obj.circumradius
     if vgrid.contains_box(lo - r, hi + r):
-        return ""
+        return ''
     return ("the position box does not hold the hand grown by the object's circumradius; "
-            "boundary cells may not really connect to infinity")
+            'boundary cells may not really connect to infinity')
 
 
-__all__ = ["evaluate_all", "SliceStore", "slice_store", "classify", "start_node", "sound_box_note",
-           "clear_cache"]
+__all__ = ['evaluate_all', 'SliceStore', 'slice_store', 'classify', 'start_node', 'sound_box_note',
+           'clear_cache']

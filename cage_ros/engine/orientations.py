@@ -1,4 +1,5 @@
-"""Uniform orientation grids on SO(3), their Delaunay neighbour graphs and symmetry reduction.
+"""
+Uniform orientation grids on SO(3), their Delaunay neighbour graphs and symmetry reduction.
 
 Conventions
 -----------
@@ -47,27 +48,37 @@ cache is not an error.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import functools
 import hashlib
 import math
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
 from .cache import Cache, identity
+
 # the quaternion helpers the grids are built with (defined in rotations; importable from here too)
-from .rotations import (TIE_TOL, axis_angle_quat, canonical_sign, matrix_to_quat,  # noqa: F401
-                        quat_conjugate, quat_multiply, quat_to_matrix, random_quaternions,
-                        rotate_z_axis, rotation_angle)
+from .rotations import (  # noqa: F401
+    axis_angle_quat,
+    canonical_sign,
+    matrix_to_quat,
+    quat_conjugate,
+    quat_multiply,
+    quat_to_matrix,
+    random_quaternions,
+    rotate_z_axis,
+    rotation_angle,
+    TIE_TOL,
+)
 
 __all__ = [
-    "VALID_SIZES", "healpix_centres", "hopf_grid", "HopfGrid", "OrientationGrid", "grid",
-    "ReducedGrid", "reduce", "cube_group", "box_group", "identity_group",
-    "canonicalise", "sphere_hull_graph", "SphereHull", "shortest_arc_quat",
-    "finite_class_members", "reduced_cache_name", "save_hull_entry", "hull_cache_digest",
+    'VALID_SIZES', 'healpix_centres', 'hopf_grid', 'HopfGrid', 'OrientationGrid', 'grid',
+    'ReducedGrid', 'reduce', 'cube_group', 'box_group', 'identity_group',
+    'canonicalise', 'sphere_hull_graph', 'SphereHull', 'shortest_arc_quat',
+    'finite_class_members', 'reduced_cache_name', 'save_hull_entry', 'hull_cache_digest',
 ]
 
 #: The sizes :func:`hopf_grid` accepts: 72·8^k for resolution levels k = 0..3.
@@ -77,7 +88,7 @@ VALID_SIZES = (72, 576, 4608, 36864)
 #: small one costs the import of scipy.spatial (0.3-1 s) in a fresh process.
 DISK_CACHE_MIN_POINTS = 0
 
-_DATA_DIR = Path(__file__).resolve().parents[1] / "data" / "grids"
+_DATA_DIR = Path(__file__).resolve().parents[1] / 'data' / 'grids'
 
 
 # ---------------------------------------------------------------------------------------
@@ -93,7 +104,8 @@ def _identity_quat() -> np.ndarray:
 # ---------------------------------------------------------------------------------------
 
 def healpix_centres(nside: int) -> np.ndarray:
-    """Unit vectors ``(12·nside², 3)`` of the HEALPix pixel centres, ring scheme order.
+    """
+    Return unit vectors ``(12·nside², 3)`` of the HEALPix pixel centres, ring scheme order.
 
     Górski et al. (2005): rings ``i = 1 .. 4·nside − 1`` from the north pole.  Polar caps
     (``i < nside``): ``4i`` pixels at ``z = 1 − i²/(3 nside²)``, ``φ = π/(2i)·(j − ½)``;
@@ -103,7 +115,7 @@ def healpix_centres(nside: int) -> np.ndarray:
     The set is symmetric under ``d → −d``.
     """
     if nside < 1:
-        raise ValueError("nside must be >= 1")
+        raise ValueError('nside must be >= 1')
     z_list, phi_list = [], []
     for i in range(1, 4 * nside):
         if i < nside or i > 3 * nside:
@@ -126,7 +138,8 @@ def healpix_centres(nside: int) -> np.ndarray:
 
 
 def shortest_arc_quat(d: np.ndarray) -> np.ndarray:
-    """``q_min(d)`` ``(..., 4)``: the shortest rotation taking ``[0, 0, 1]`` to unit ``d``.
+    """
+    ``q_min(d)`` ``(..., 4)``: the shortest rotation taking ``[0, 0, 1]`` to unit ``d``.
 
     Its axis ``z × d`` lies in the xy plane.  Undefined for ``d = −z``.
     """
@@ -134,12 +147,13 @@ def shortest_arc_quat(d: np.ndarray) -> np.ndarray:
     q = np.stack([-d[..., 1], d[..., 0], np.zeros(d.shape[:-1]), 1.0 + d[..., 2]], axis=-1)
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
     if np.any(norm < 1e-12):
-        raise ValueError("shortest_arc_quat is undefined for d = -z")
+        raise ValueError('shortest_arc_quat is undefined for d = -z')
     return q / norm
 
 
 class HopfGrid(NamedTuple):
-    """Raw samples of :func:`hopf_grid`.
+    """
+    Raw samples of :func:`hopf_grid`.
 
     quaternions : (N, 4) unit quaternions (x, y, z, w), canonical sign.
     base_index : (N,) index into ``base_points`` (``R(q) @ z == base_points[base_index]``).
@@ -157,12 +171,13 @@ class HopfGrid(NamedTuple):
 
 def _level(n: int) -> int:
     if n not in VALID_SIZES:
-        raise ValueError(f"Hopf grid size must be one of {VALID_SIZES} (72·8^k), got {n}")
+        raise ValueError(f'Hopf grid size must be one of {VALID_SIZES} (72·8^k), got {n}')
     return VALID_SIZES.index(n)
 
 
 def hopf_grid(n: int) -> HopfGrid:
-    """The Hopf-fibration grid with ``n = 72·8^k`` samples (k = 0..3, see :data:`VALID_SIZES`).
+    """
+    Return the Hopf-fibration grid with ``n = 72·8^k`` samples (k = 0..3, see :data:`VALID_SIZES`).
 
     Base: HEALPix with ``nside = 2^k`` (``12·4^k`` points ``d`` on S²).  Fibre: ``6·2^k``
     spins ``ψ_j = (j + ½)·2π/(6·2^k)`` about the object z axis.  Sample
@@ -186,7 +201,8 @@ def hopf_grid(n: int) -> HopfGrid:
 # ---------------------------------------------------------------------------------------
 
 class SphereHull(NamedTuple):
-    """Result of :func:`sphere_hull_graph`.
+    """
+    Result of :func:`sphere_hull_graph`.
 
     edges : (E, 2) int, pairs ``i < j`` of *labels* adjacent in the spherical Delaunay
         triangulation (hull edges), unique, no self-loops.
@@ -200,7 +216,8 @@ class SphereHull(NamedTuple):
 
 def sphere_hull_graph(points: np.ndarray, labels: np.ndarray | None = None,
                       margin: float = 1e-9, cospherical_tol: float = 1e-9) -> SphereHull:
-    """Delaunay graph and covering angle of unit vectors ``points`` (P, D) on S^(D−1).
+    """
+    Delaunay graph and covering angle of unit vectors ``points`` (P, D) on S^(D−1).
 
     The convex hull of points on a sphere is their spherical Delaunay triangulation; each
     facet's unit outward normal ``c`` is the circumcentre of its cell (a Voronoi vertex).
@@ -230,14 +247,14 @@ def sphere_hull_graph(points: np.ndarray, labels: np.ndarray | None = None,
     labels = np.arange(len(pts)) if labels is None else np.asarray(labels)
     hull = ConvexHull(pts)
     if len(hull.vertices) != len(pts):
-        raise ValueError(f"{len(pts) - len(hull.vertices)} points are not hull vertices "
-                         "(duplicates or not on the sphere)")
+        raise ValueError(f'{len(pts) - len(hull.vertices)} points are not hull vertices '
+                         '(duplicates or not on the sphere)')
     simp = hull.simplices
     normals = hull.equations[:, :-1]
     normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
-    facet_cos = np.einsum("fd,fkd->fk", normals, pts[simp]).min(axis=1)
+    facet_cos = np.einsum('fd,fkd->fk', normals, pts[simp]).min(axis=1)
     if float(facet_cos.min()) <= 0.0:
-        raise ValueError("a Delaunay cap reaches a hemisphere: the point set is too sparse")
+        raise ValueError('a Delaunay cap reaches a hemisphere: the point set is too sparse')
     covering = float(np.arccos(min(1.0, float(facet_cos.min())))) + margin
     pairs = np.concatenate([_simplex_pairs(simp),
                             _cospherical_pairs(pts, normals, facet_cos, cospherical_tol)])
@@ -252,8 +269,12 @@ def _simplex_pairs(simplices: np.ndarray) -> np.ndarray:
 
 def _cospherical_pairs(pts: np.ndarray, centres: np.ndarray, facet_cos: np.ndarray,
                        tol: float) -> np.ndarray:
-    """Pairs of points lying within ``tol`` (chord) on the circumsphere of a facet with
-    more co-spherical points than its own vertices."""
+    """
+    Return the pairs of points co-spherical with a facet beyond its own vertices.
+
+    Pairs of points lying within ``tol`` (chord) on the circumsphere of a facet with
+    more co-spherical points than its own vertices.
+    """
     from scipy.spatial import cKDTree
 
     tree = cKDTree(pts)
@@ -271,53 +292,67 @@ def _cospherical_pairs(pts: np.ndarray, centres: np.ndarray, facet_cos: np.ndarr
 
 
 def _label_edges(pairs: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """Unique sorted label pairs ``(i < j)`` of point pairs, self-loops removed."""
+    """Return unique sorted label pairs ``(i < j)`` of point pairs, self-loops removed."""
     lp = np.sort(labels[pairs], axis=1)
     lp = lp[lp[:, 0] != lp[:, 1]]
     return np.unique(lp, axis=0).astype(np.int64)
 
 
 def _cache_dir() -> Path:
-    env = os.environ.get("CAGE_ROS_CACHE_DIR")
+    env = os.environ.get('CAGE_ROS_CACHE_DIR')
     if env:
         return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg) if xdg else Path.home() / ".cache"
-    return base / "cage_ros"
+    xdg = os.environ.get('XDG_CACHE_HOME')
+    base = Path(xdg) if xdg else Path.home() / '.cache'
+    return base / 'cage_ros'
 
 
 def _load_entry(path: Path, points: np.ndarray, labels: np.ndarray) -> SphereHull | None:
-    """The hull stored in ``path`` if it was computed for exactly these points and labels
-    (points within 1e-12, labels equal) and is well formed; else None (never an error)."""
+    """
+    Return the hull stored in ``path`` if it matches, else None.
+
+    Return the hull stored in ``path`` if it was computed for exactly these points and labels
+    (points within 1e-12, labels equal) and is well formed; else None (never an error).
+    """
     try:
         with np.load(path, allow_pickle=False) as f:
-            stored = f["points"]
+            stored = f['points']
             if stored.shape != points.shape or not np.allclose(stored, points, rtol=0, atol=1e-12):
                 return None
-            stored_labels = f["labels"]
+            stored_labels = f['labels']
             if stored_labels.shape != labels.shape or not np.array_equal(stored_labels, labels):
                 return None
-            edges = f["edges"].astype(np.int64)
-            covering = float(f["covering_angle"])
+            edges = f['edges'].astype(np.int64)
+            covering = float(f['covering_angle'])
     except Exception:  # noqa: BLE001 - missing, truncated, corrupt (CRC), foreign: recompute
         return None
     n_labels = int(labels.max()) + 1 if len(labels) else 0
-    if (edges.ndim != 2 or edges.shape[1] != 2 or np.any(edges < 0) or np.any(edges >= n_labels)
-            or np.any(edges[:, 0] >= edges[:, 1]) or not (math.isfinite(covering) and covering >= 0)):
+    if (
+        edges.ndim != 2
+        or edges.shape[1] != 2
+        or np.any(edges < 0)
+        or np.any(edges >= n_labels)
+        or np.any(edges[:, 0] >= edges[:, 1])
+        or not (math.isfinite(covering) and covering >= 0)
+    ):
         return None
     return SphereHull(edges, covering)
 
 
 def save_hull_entry(path: Path, points: np.ndarray, hull: SphereHull, labels: np.ndarray) -> None:
-    """Write a hull cache entry atomically: the points and labels it belongs to, its edges
-    and covering angle (a reader sees the old file, the new one or none, never a part)."""
+    """
+    Write a hull cache entry atomically.
+
+    The points and labels it belongs to, its edges and covering angle (a reader sees the old file,
+    the new one or none, never a part).
+    """
     import tempfile
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as fh:
+        with os.fdopen(fd, 'wb') as fh:
             np.savez_compressed(fh, points=points, labels=np.asarray(labels, dtype=np.int64),
                                 edges=hull.edges.astype(np.int32),
                                 covering_angle=np.float64(hull.covering_angle))
@@ -331,14 +366,17 @@ def save_hull_entry(path: Path, points: np.ndarray, hull: SphereHull, labels: np
 
 
 def hull_cache_digest(points: np.ndarray, labels: np.ndarray) -> str:
-    """The hash that names the user-cache entry of a hull of ``points`` with ``labels``."""
+    """Return the hash that names the user-cache entry of a hull of ``points`` with ``labels``."""
     h = hashlib.sha1(np.ascontiguousarray(points, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(labels, dtype=np.int64).tobytes())
     return h.hexdigest()[:16]
 
 
 def _cached_sphere_hull(name: str, points: np.ndarray, labels: np.ndarray) -> SphereHull:
-    """:func:`sphere_hull_graph` of ``points`` (the N sample quaternions or directions; the
+    """
+    Return the :func:`sphere_hull_graph` of ``points``, cached on disk.
+
+    :func:`sphere_hull_graph` of ``points`` (the N sample quaternions or directions; the
     hull is built on ``±points`` when ``labels`` has length 2N), cached on disk.
 
     Looked up first in the shipped ``data/grids/<name>.npz``, then in the user cache entry
@@ -352,10 +390,10 @@ def _cached_sphere_hull(name: str, points: np.ndarray, labels: np.ndarray) -> Sp
     if len(full) < DISK_CACHE_MIN_POINTS:
         return sphere_hull_graph(full, labels)
     try:
-        user_path = _cache_dir() / f"{name}-{hull_cache_digest(points, labels)}.npz"
+        user_path = _cache_dir() / f'{name}-{hull_cache_digest(points, labels)}.npz'
     except (OSError, RuntimeError):  # no home directory
         user_path = None
-    for path in (_DATA_DIR / f"{name}.npz", user_path):
+    for path in (_DATA_DIR / f'{name}.npz', user_path):
         if path is not None and path.is_file():
             entry = _load_entry(path, points, labels)
             if entry is not None:
@@ -374,7 +412,8 @@ def _cached_sphere_hull(name: str, points: np.ndarray, labels: np.ndarray) -> Sp
 # ---------------------------------------------------------------------------------------
 
 class _AntipodalIndex:
-    """Nearest of a set of unit quaternions under ``q ≡ −q`` (max ``|dot|``).
+    """
+    Nearest of a set of unit quaternions under ``q ≡ −q`` (max ``|dot|``).
 
     A KD-tree on ``{±q}``: for unit vectors the Euclidean nearest is the max dot product.
     """
@@ -412,7 +451,7 @@ class _GraphMixin:
         return _adjacency(len(self.quaternions), self.edges)
 
     def neighbours(self, i: int) -> np.ndarray:
-        """Indices of the neighbours of sample ``i`` (sorted)."""
+        """Return the indices of the neighbours of sample ``i`` (sorted)."""
         indptr, indices = self._csr
         return indices[indptr[i]:indptr[i + 1]]
 
@@ -433,7 +472,8 @@ class _GraphMixin:
 
 @dataclass(frozen=True, eq=False)
 class OrientationGrid(_GraphMixin):
-    """A Hopf orientation grid with its Delaunay neighbour graph (build with :func:`grid`).
+    """
+    A Hopf orientation grid with its Delaunay neighbour graph (build with :func:`grid`).
 
     Attributes
     ----------
@@ -445,6 +485,7 @@ class OrientationGrid(_GraphMixin):
     Lazily computed (from the 4-D convex hull of ``{±q}``, cached):
     ``edges`` (E, 2) int, ``i < j``; ``covering_radius`` (rad, rotation angle);
     ``rotation_matrices`` (N, 3, 3).
+
     """
 
     quaternions: np.ndarray
@@ -455,16 +496,16 @@ class OrientationGrid(_GraphMixin):
 
     @property
     def n(self) -> int:
-        """Number of samples N."""
+        """Return the number of samples N."""
         return len(self.quaternions)
 
     def __repr__(self) -> str:
-        return f"OrientationGrid(n={self.n})"
+        return f'OrientationGrid(n={self.n})'
 
     @functools.cached_property
     def _hull(self) -> SphereHull:
         labels = np.concatenate([np.arange(self.n), np.arange(self.n)])
-        return _cached_sphere_hull(f"hopf_{self.n}", self.quaternions, labels)
+        return _cached_sphere_hull(f'hopf_{self.n}', self.quaternions, labels)
 
     @property
     def edges(self) -> np.ndarray:
@@ -473,8 +514,12 @@ class OrientationGrid(_GraphMixin):
 
     @property
     def covering_radius(self) -> float:
-        """Rigorous upper bound (rad) of the rotation angle from any orientation to its
-        nearest sample (twice the covering angle of ``{±q}`` on S³)."""
+        """
+        Return a rigorous upper bound of the distance to the nearest sample.
+
+        Rigorous upper bound (rad) of the rotation angle from any orientation to its
+        nearest sample (twice the covering angle of ``{±q}`` on S³).
+        """
         return 2.0 * self._hull.covering_angle
 
     @functools.cached_property
@@ -488,7 +533,7 @@ class OrientationGrid(_GraphMixin):
 
 @functools.lru_cache(maxsize=None)
 def grid(n: int) -> OrientationGrid:
-    """The cached :class:`OrientationGrid` of the Hopf grid with ``n`` samples."""
+    """Return the cached :class:`OrientationGrid` of the Hopf grid with ``n`` samples."""
     return OrientationGrid(*hopf_grid(n))
 
 
@@ -497,12 +542,12 @@ def grid(n: int) -> OrientationGrid:
 # ---------------------------------------------------------------------------------------
 
 def identity_group() -> np.ndarray:
-    """The trivial group: ``[[0, 0, 0, 1]]``."""
+    """Return the trivial group: ``[[0, 0, 0, 1]]``."""
     return _identity_quat()[None, :]
 
 
 def _proper_signed_permutations() -> np.ndarray:
-    """The 24 rotation matrices that permute the coordinate axes up to sign (det +1)."""
+    """Return the 24 rotation matrices that permute the coordinate axes up to sign (det +1)."""
     import itertools
 
     mats = []
@@ -516,7 +561,10 @@ def _proper_signed_permutations() -> np.ndarray:
 
 
 def box_group(dims) -> np.ndarray:
-    """Quaternions (G, 4) of the proper rotation symmetry group of a box with edge lengths
+    """
+    Return the rotation symmetry group of a box.
+
+    Quaternions (G, 4) of the proper rotation symmetry group of a box with edge lengths
     ``dims = (a, b, c)`` along the object x, y, z axes, centred at the reference point.
 
     4 elements (identity and the three half-turns) for distinct edges, 8 when two edges are
@@ -525,14 +573,14 @@ def box_group(dims) -> np.ndarray:
     """
     dims = np.asarray(dims, dtype=float).reshape(3)
     if np.any(dims <= 0):
-        raise ValueError("box edge lengths must be positive")
+        raise ValueError('box edge lengths must be positive')
     mats = _proper_signed_permutations()
     # m maps axis `perm[i]`-direction to axis i; the box is invariant iff the permutation
     # only exchanges (numerically) equal edges.
     permuted = np.abs(mats) @ dims
     same = np.all(np.abs(permuted - dims) <= 1e-9 * dims.max(), axis=1)
     q = matrix_to_quat(mats[same])
-    order = np.argsort(-np.abs(q[:, 3]), kind="stable")  # identity first
+    order = np.argsort(-np.abs(q[:, 3]), kind='stable')  # identity first
     return q[order]
 
 
@@ -542,23 +590,29 @@ def cube_group() -> np.ndarray:
 
 
 def _check_group(group: np.ndarray, tol: float = 1e-6) -> np.ndarray:
-    """Validate a finite rotation group given as unit quaternions (closure, identity, no
-    repeats, up to sign) and return it canonically signed."""
+    """
+    Validate a finite rotation group and return it canonically signed.
+
+    Validate a finite rotation group given as unit quaternions (closure, identity, no
+    repeats, up to sign) and return it canonically signed.
+    """
     g = np.asarray(group, dtype=float).reshape(-1, 4)
     g = canonical_sign(g / np.linalg.norm(g, axis=1, keepdims=True))
     gram = np.abs(g @ g.T)
     if np.any(gram[~np.eye(len(g), dtype=bool)] > 1 - tol):
-        raise ValueError("the symmetry group lists a rotation twice")
+        raise ValueError('the symmetry group lists a rotation twice')
     if not np.any(np.abs(g[:, 3]) > 1 - tol):
-        raise ValueError("the symmetry group must contain the identity")
+        raise ValueError('the symmetry group must contain the identity')
     prods = quat_multiply(g[:, None, :], g[None, :, :]).reshape(-1, 4)
     if np.any(np.max(np.abs(prods @ g.T), axis=1) < 1 - tol):
-        raise ValueError("the symmetry quaternions are not closed under multiplication")
+        raise ValueError('the symmetry quaternions are not closed under multiplication')
     return g
 
 
-def canonicalise(q: np.ndarray, group: np.ndarray, tol: float = TIE_TOL) -> tuple[np.ndarray, np.ndarray]:
-    """Canonical class representative of each orientation under ``q ~ q·s`` (s ∈ group).
+def canonicalise(q: np.ndarray, group: np.ndarray,
+                 tol: float = TIE_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Canonical class representative of each orientation under ``q ~ q·s`` (s ∈ group).
 
     The representative is the element of ``{q·s}`` closest to the identity (largest
     ``|w|``); ties within ``tol`` are broken by the largest x, then y, then z of the
@@ -588,7 +642,8 @@ def canonicalise(q: np.ndarray, group: np.ndarray, tol: float = TIE_TOL) -> tupl
 
 @dataclass(frozen=True, eq=False)
 class ReducedGrid(_GraphMixin):
-    """Orientation classes of a symmetric object (build with :func:`reduce`).
+    """
+    Orientation classes of a symmetric object (build with :func:`reduce`).
 
     Attributes
     ----------
@@ -604,6 +659,7 @@ class ReducedGrid(_GraphMixin):
     members : (M·|G|, 4) for 'finite': the effective sample set P, ``P[i·G + g] =
         quaternions[i]·group[g]``; for the axial kinds the source grid samples.
     member_rep : (len(members),) representative of each member.
+
     """
 
     quaternions: np.ndarray
@@ -619,39 +675,40 @@ class ReducedGrid(_GraphMixin):
 
     @property
     def n(self) -> int:
-        """Number of representatives M."""
+        """Return the number of representatives M."""
         return len(self.quaternions)
 
     def __repr__(self) -> str:
-        return (f"ReducedGrid(symmetry={self.symmetry!r}, n={self.n}, "
-                f"samples_represented={self.samples_represented})")
+        return (f'ReducedGrid(symmetry={self.symmetry!r}, n={self.n}, '
+                f'samples_represented={self.samples_represented})')
 
     @functools.cached_property
     def _index(self):
         from scipy.spatial import cKDTree
 
-        if self.symmetry == "finite":
+        if self.symmetry == 'finite':
             return _AntipodalIndex(self.members)
-        if self.symmetry in ("axial", "axial_flip"):
+        if self.symmetry in ('axial', 'axial_flip'):
             return cKDTree(self._axis_dirs)
         return None
 
     def nearest(self, q: np.ndarray) -> np.ndarray:
-        """Representative index of the class nearest to each orientation ``(4,)``/``(M, 4)``.
+        """
+        Return the representative index of the class nearest to each orientation.
 
-        Finite group: canonicalise ``q`` over the group, take the nearest member of P,
-        return its representative (so ``nearest(q·s) == nearest(q)`` for every s).  Axial:
-        the base direction nearest to ``R(q) @ z`` (or to ``±R(q) @ z`` for 'axial_flip').
-        'full': always 0.
+        Orientations ``(4,)``/``(M, 4)``.  Finite group: canonicalise ``q`` over the group, take
+        the nearest member of P, return its representative (so ``nearest(q·s) == nearest(q)``
+        for every s).  Axial: the base direction nearest to ``R(q) @ z`` (or to ``±R(q) @ z`` for
+        'axial_flip').  'full': always 0.
         """
         q = np.asarray(q, dtype=float)
         single = q.ndim == 1
         q = np.atleast_2d(q)
         q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        if self.symmetry == "finite":
+        if self.symmetry == 'finite':
             canon, _ = canonicalise(q, self.group)
             out = self.member_rep[self._index.query(canon)]
-        elif self.symmetry in ("axial", "axial_flip"):
+        elif self.symmetry in ('axial', 'axial_flip'):
             _, idx = self._index.query(rotate_z_axis(q))
             out = self._axis_rep[idx]
         else:
@@ -659,8 +716,12 @@ class ReducedGrid(_GraphMixin):
         return out[0] if single else out
 
     def class_members(self, i: int) -> np.ndarray:
-        """Quaternions (K, 4) of the sample-set members of class ``i`` (finite: the |G|
-        images ``q_i·s``; axial: the source-grid samples on the fibre(s); full: all)."""
+        """
+        Quaternions (K, 4) of the sample-set members of class ``i``.
+
+        (finite: the |G| images ``q_i·s``; axial: the source-grid samples on the fibre(s); full:
+        all).
+        """
         return self.members[self.member_rep == i]
 
 
@@ -668,7 +729,7 @@ def _symmetry_key(symmetry) -> tuple:
     if isinstance(symmetry, str):
         return (symmetry,)
     g = np.asarray(symmetry, dtype=float).reshape(-1, 4)
-    return ("finite", g.shape, hashlib.sha1(np.ascontiguousarray(g).tobytes()).hexdigest())
+    return ('finite', g.shape, hashlib.sha1(np.ascontiguousarray(g).tobytes()).hexdigest())
 
 
 #: reduced grids by (grid, symmetry); unbounded, as the grids themselves (a few of each)
@@ -676,7 +737,8 @@ _REDUCE_CACHE = Cache()
 
 
 def reduce(source: OrientationGrid, symmetry) -> ReducedGrid:
-    """Reduce ``source`` by an object symmetry (cached per grid and symmetry).
+    """
+    Reduce ``source`` by an object symmetry (cached per grid and symmetry).
 
     ``symmetry`` is one of:
 
@@ -699,9 +761,9 @@ def reduce(source: OrientationGrid, symmetry) -> ReducedGrid:
     if hit is not None:
         return hit
     if isinstance(symmetry, str):
-        builders = {"axial": _reduce_axial, "axial_flip": _reduce_axial, "full": _reduce_full}
+        builders = {'axial': _reduce_axial, 'axial_flip': _reduce_axial, 'full': _reduce_full}
         if symmetry not in builders:
-            raise ValueError(f"unknown symmetry {symmetry!r}: use a (G, 4) group, "
+            raise ValueError(f'unknown symmetry {symmetry!r}: use a (G, 4) group, '
                              "'axial', 'axial_flip' or 'full'")
         result = builders[symmetry](source, symmetry)
     else:
@@ -716,12 +778,13 @@ def reduced_cache_name(n: int, group: np.ndarray) -> str:
     g = np.round(g, 9) + 0.0  # +0.0 turns -0.0 into 0.0
     g = g[np.lexsort(g.T[::-1])]
     digest = hashlib.sha1(np.ascontiguousarray(g).tobytes()).hexdigest()[:8]
-    return f"hopf_{n}_g{len(g)}_{digest}"
+    return f'hopf_{n}_g{len(g)}_{digest}'
 
 
 def finite_class_members(quaternions: np.ndarray, group: np.ndarray
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Representatives and effective sample set of a grid under a finite group.
+    """
+    Return the representatives and effective sample set of a grid under a finite group.
 
     Returns ``(reps (M, 4), members (M·G, 4), member_rep (M·G,))``: ``reps`` are the samples
     that are their own canonical representative, ``members[i·G + g] = reps[i]·group[g]``
@@ -742,14 +805,17 @@ def _reduce_finite(source: OrientationGrid, group: np.ndarray) -> ReducedGrid:
     else:
         labels = np.concatenate([member_rep, member_rep])
         hull = _cached_sphere_hull(reduced_cache_name(source.n, group), members, labels)
-    return ReducedGrid(reps, hull.edges, 2.0 * hull.covering_angle, len(members), "finite",
+    return ReducedGrid(reps, hull.edges, 2.0 * hull.covering_angle, len(members), 'finite',
                        group, members, member_rep)
 
 
 def _axis_representatives(dirs: np.ndarray, flip: bool, tol: float = TIE_TOL) -> np.ndarray:
-    """For 'axial_flip': True for the direction of each antipodal pair that represents it:
-    the first of its z, y, x components with ``|c| > tol`` is positive.  All True without
-    flip."""
+    """
+    For 'axial_flip'.
+
+    True for the direction of each antipodal pair that represents it: the first of its z, y, x
+    components with ``|c| > tol`` is positive. All True without flip.
+    """
     if not flip:
         return np.ones(len(dirs), dtype=bool)
     comps = dirs[:, [2, 1, 0]]
@@ -758,7 +824,7 @@ def _axis_representatives(dirs: np.ndarray, flip: bool, tol: float = TIE_TOL) ->
 
 
 def _reduce_axial(source: OrientationGrid, symmetry: str) -> ReducedGrid:
-    flip = symmetry == "axial_flip"
+    flip = symmetry == 'axial_flip'
     dirs = source.base_points
     keep = _axis_representatives(dirs, flip)
     rep_of_dir = np.full(len(dirs), -1)
@@ -769,11 +835,11 @@ def _reduce_axial(source: OrientationGrid, symmetry: str) -> ReducedGrid:
 
         dist, partner = cKDTree(dirs).query(-dirs[~keep])
         if np.max(dist, initial=0.0) > 1e-9:
-            raise ValueError("base points are not antipodally symmetric")
+            raise ValueError('base points are not antipodally symmetric')
         rep_of_dir[~keep] = rep_of_dir[partner]
         if np.any(rep_of_dir < 0):
-            raise ValueError("antipodal pairing failed")
-    hull = _cached_sphere_hull(f"hopf_{source.n}_{symmetry}", dirs, rep_of_dir)
+            raise ValueError('antipodal pairing failed')
+    hull = _cached_sphere_hull(f'hopf_{source.n}_{symmetry}', dirs, rep_of_dir)
     reps = shortest_arc_quat(dirs[keep])
     return ReducedGrid(reps, hull.edges, hull.covering_angle, source.n, symmetry,
                        identity_group(), source.quaternions, rep_of_dir[source.base_index],
@@ -782,5 +848,5 @@ def _reduce_axial(source: OrientationGrid, symmetry: str) -> ReducedGrid:
 
 def _reduce_full(source: OrientationGrid, symmetry: str) -> ReducedGrid:
     return ReducedGrid(_identity_quat()[None, :], np.zeros((0, 2), dtype=np.int64), 0.0,
-                       source.n, "full", identity_group(), source.quaternions,
+                       source.n, 'full', identity_group(), source.quaternions,
                        np.zeros(source.n, dtype=np.int64))

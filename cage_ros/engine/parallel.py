@@ -1,4 +1,5 @@
-"""Evaluating many orientations on both cores.
+"""
+Evaluating many orientations on both cores.
 
 Each orientation's C-obstacle is rasterised and labelled independently, so the work
 splits into chunks of orientations handed to worker processes.  The pool is started with
@@ -25,7 +26,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .cobstacle import VoxelGrid, rasterize
+from .cobstacle import rasterize, VoxelGrid
 from .connectivity import OrientationSlice, summarize
 
 #: below this many orientations the pool's overhead is not worth it
@@ -44,7 +45,7 @@ _inline_evaluated = 0
 
 
 def worker_count() -> int:
-    env = os.environ.get("CAGE_ROS_WORKERS", "").strip()
+    env = os.environ.get('CAGE_ROS_WORKERS', '').strip()
     if env:
         try:
             return max(1, int(env))
@@ -57,10 +58,10 @@ def _get_pool(workers: int) -> ProcessPoolExecutor:
     global _pool
     with _pool_lock:
         if _pool is None:
-            import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
+            import multiprocessing
 
-            ctx = multiprocessing.get_context("forkserver")
+            ctx = multiprocessing.get_context('forkserver')
             _pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
             atexit.register(shutdown)
         return _pool
@@ -73,21 +74,25 @@ def pool_started() -> bool:
 
 
 def get_pool(workers: int | None = None) -> ProcessPoolExecutor:
-    """The engine's worker pool (started on first use with ``workers`` processes, default
-    :func:`worker_count`, and kept); :mod:`cage_ros.api` sends whole queries to it."""
+    """
+    Return the engine's worker pool.
+
+    Return the engine's worker pool (started on first use with ``workers`` processes, default
+    :func:`worker_count`, and kept); :mod:`cage_ros.api` sends whole queries to it.
+    """
     return _get_pool(worker_count() if workers is None else workers)
 
 
 def worker_peak_rss() -> int:
     """Largest peak resident memory (bytes) among the live worker processes (Linux), else 0."""
     with _pool_lock:
-        procs = list(getattr(_pool, "_processes", {}).values()) if _pool is not None else []
+        procs = list(getattr(_pool, '_processes', {}).values()) if _pool is not None else []
     peak = 0
     for proc in procs:
         try:
-            with open(f"/proc/{proc.pid}/status") as fh:
+            with open(f'/proc/{proc.pid}/status') as fh:
                 for line in fh:
-                    if line.startswith("VmHWM:"):
+                    if line.startswith('VmHWM:'):
                         peak = max(peak, int(line.split()[1]) * 1024)
         except OSError:
             continue
@@ -110,7 +115,8 @@ def _chunk(args) -> list[OrientationSlice]:
 
 def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: float = 0.0,
                     progress=None, workers: int | None = None) -> list[OrientationSlice]:
-    """:func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order.
+    """
+    :func:`summarize` ∘ :func:`rasterize` for each rotation (3, 3), in order.
 
     On the worker pool when there are at least :data:`MIN_PARALLEL` rotations and the pool
     is started, or its start pays (:data:`COLD_POOL_MIN` rotations now or evaluated in this
@@ -146,7 +152,8 @@ def evaluate_slices(hand, obj, grid: VoxelGrid, rotations: np.ndarray, grow: flo
             except BrokenProcessPool:
                 shutdown()  # a worker died: finish in this process
                 done = len(out)
-                out.extend(summarize(rasterize(hand, obj, r, grid, grow=grow)) for r in rotations[done:])
+                out.extend(summarize(rasterize(hand, obj, r, grid,
+                                               grow=grow)) for r in rotations[done:])
                 return out
             if progress is not None:
                 progress(len(out), total)

@@ -1,4 +1,5 @@
-"""Local refinement for certified CAGED proofs (see ``docs/method.md``, section 6).
+"""
+Local refinement for certified CAGED proofs (see ``docs/method.md``, section 6).
 
 An *over-approximation of free space* (a cell is marked blocked only when every
 configuration in it overlaps the hand), so a bounded component is a proof.
@@ -42,9 +43,9 @@ time × ``m²``) does not fit the budget left.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -58,6 +59,7 @@ REFINE_FACTORS = (4,)
 
 #: radius reduction (m) absorbing rounding in the corner-distance comparisons
 _ROUNDING = 1e-9
+
 
 @dataclass
 class RefinedBall:
@@ -73,8 +75,12 @@ class RefinedBall:
 
 
 def _lattice_box(origin, step, shape, lo, hi, cell_offset=0.5):
-    """Index range ``[a, b)`` of lattice points ``origin + (i + cell_offset)·step`` (i <
-    shape) that may lie in ``[lo, hi]`` (one point of slack each side)."""
+    """
+    Return the index range of lattice points that may lie in ``[lo, hi]``.
+
+    Index range ``[a, b)`` of lattice points ``origin + (i + cell_offset)·step`` (i <
+    shape) that may lie in ``[lo, hi]`` (one point of slack each side).
+    """
     o = np.asarray(origin)
     shape = np.asarray(shape)
     a = np.clip(np.floor((lo - o) / step - cell_offset).astype(int) - 1, 0, shape)
@@ -82,12 +88,16 @@ def _lattice_box(origin, step, shape, lo, hi, cell_offset=0.5):
     return a, b
 
 
-def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: float) -> np.ndarray:
-    """The coarse voxels to sub-divide (a heuristic, see the module docstring): the free
-    *crease* voxels — every corner within ``radius`` of some hand piece, but not all of them
-    of the same piece (the coarse test leaves them free although the union of the pieces'
-    balls covers their corners; finer cells can each fall inside one ball) — and the free
-    voxels around them whose centre is within ``radius + h·√3/2`` of the hand."""
+def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray,
+                 radius: float) -> np.ndarray:
+    """
+    Return the coarse voxels to sub-divide (a heuristic, see the module docstring).
+
+    The free *crease* voxels — every corner within ``radius`` of some hand piece, but not all of
+    them of the same piece (the coarse test leaves them free although the union of the pieces'
+    balls covers their corners; finer cells can each fall inside one ball) — and the free voxels
+    around them whose centre is within ``radius + h·√3/2`` of the hand.
+    """
     from scipy.ndimage import binary_dilation
 
     h = grid.voxel_size
@@ -101,7 +111,8 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: 
         from .geometry import piece_set
 
         ps = piece_set(hand)
-        corner_grid = VoxelGrid(tuple(float(v) for v in o - h / 2), h, tuple(int(v) for v in shape + 1))
+        corner_grid = VoxelGrid(tuple(float(v) for v in o - h / 2), h,
+                                tuple(int(v) for v in shape + 1))
         ps.raster(corner_grid, r, r, 1, in_union)  # its voxel centres are grid's corners
         ps.raster(grid, r + eps, r + eps, 1, near)
     for sph in hand.spheres:
@@ -119,7 +130,7 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: 
         in_union[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= test(*corners, r)
         bb = np.minimum(b, shape)
         near[a[0]:bb[0], a[1]:bb[1], a[2]:bb[2]] |= test(*[c_[:bb[k] - a[k]] for k, c_ in
-                                                          enumerate(centres)], r + eps)
+                                                           enumerate(centres)], r + eps)
     c = in_union
     crease = (c[:-1, :-1, :-1] & c[1:, :-1, :-1] & c[:-1, 1:, :-1] & c[:-1, :-1, 1:]
               & c[1:, 1:, :-1] & c[1:, :-1, 1:] & c[:-1, 1:, 1:] & c[1:, 1:, 1:]) & free
@@ -131,13 +142,15 @@ def choose_patch(hand: HandGeometry, grid: VoxelGrid, free: np.ndarray, radius: 
 
 
 def within_piece(points: np.ndarray, piece, radius: float) -> np.ndarray:
-    """``d(p, piece) <= radius`` for each point (P, 3), exact up to rounding.
+    """
+    ``d(p, piece) <= radius`` for each point (P, 3), exact up to rounding.
 
     Solids: a point violating no facet (unit normals, from the vertices' hull) is inside; one
     whose largest violation exceeds ``radius`` is farther (the distance is at least every
     violation); one whose projection ``q`` on its most violated facet's plane lies in the
     piece is within that violation (``q`` is a point of the piece); the rest get the exact
-    distance to the boundary triangles."""
+    distance to the boundary triangles.
+    """
     pts = np.asarray(points, float).reshape(-1, 3)
     if len(piece.vertices) <= 2 or len(piece.face_normals) <= 2:
         return point_piece_distance(pts, piece) <= radius
@@ -159,14 +172,17 @@ def within_piece(points: np.ndarray, piece, radius: float) -> np.ndarray:
 
 def fine_ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid, patch: np.ndarray,
                       factor: int, lo_idx, hi_idx) -> np.ndarray:
-    """The fine cells (edge ``h/m``) of the coarse box ``grid[lo_idx:hi_idx]``: blocked where
-    all eight corners of the fine cell lie within ``radius`` of one hand piece or sphere,
-    tested only inside ``patch`` voxels (False elsewhere).  Shape ``(hi − lo)·m``.
+    """
+    Return the fine cells (edge ``h/m``) of the coarse box ``grid[lo_idx:hi_idx]``.
+
+    Blocked where all eight corners of the fine cell lie within ``radius`` of one hand piece or
+    sphere, tested only inside ``patch`` voxels (False elsewhere). Shape ``(hi − lo)·m``.
 
     Corners are the fine lattice points, tested exactly per piece
-    (:func:`cage_ros.engine.ball_distance.within_distance`) on the part of the lattice that a piece can
-    reach; a sub-voxel is blocked when its corners are all in one piece's set (that set is
-    convex, so the whole sub-voxel is in it)."""
+    (:func:`cage_ros.engine.ball_distance.within_distance`) on the part of the lattice that a piece
+    can reach; a sub-voxel is blocked when its corners are all in one piece's set (that set is
+    convex, so the whole sub-voxel is in it).
+    """
     m = int(factor)
     r = radius - _ROUNDING
     lo_idx, hi_idx = np.asarray(lo_idx), np.asarray(hi_idx)
@@ -181,8 +197,8 @@ def fine_ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid, patch:
     pv = np.argwhere(patch[lo_idx[0]:hi_idx[0], lo_idx[1]:hi_idx[1], lo_idx[2]:hi_idx[2]])
     centres = forigin + (pv + 0.5) * h
     sub = np.arange(m + 1) * hf
-    corner_off = np.stack(np.meshgrid(sub, sub, sub, indexing="ij"), axis=-1).reshape(-1, 3)
-    cells = np.stack(np.meshgrid(*(np.arange(m),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    corner_off = np.stack(np.meshgrid(sub, sub, sub, indexing='ij'), axis=-1).reshape(-1, 3)
+    cells = np.stack(np.meshgrid(*(np.arange(m),) * 3, indexing='ij'), axis=-1).reshape(-1, 3)
 
     def corners_full(inside):
         c = inside
@@ -219,8 +235,10 @@ def fine_ball_blocked(hand: HandGeometry, radius: float, grid: VoxelGrid, patch:
 
 def mixed_components(blocked: np.ndarray, patch: np.ndarray, factor: int, fine_blocked,
                      lo_idx, hi_idx):
-    """Components of the mixed tiling: coarse cells outside ``patch``, ``factor³`` fine cells
-    inside it (see the module docstring).
+    """
+    Components of the mixed tiling.
+
+    Coarse cells outside ``patch``, ``factor³`` fine cells inside it (see the module docstring).
 
     Inside the coarse box ``[lo_idx, hi_idx)`` (which holds the patch and a ring of one
     coarse voxel around it) everything is labelled on the fine lattice: patch voxels by
@@ -260,9 +278,12 @@ def mixed_components(blocked: np.ndarray, patch: np.ndarray, factor: int, fine_b
 
 def may_close(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.ndarray,
               start) -> bool:
-    """Whether refinement can plausibly close the leak (a heuristic gate, never a proof):
-    also marking every voxel whose *centre* is within ``radius`` of the hand (what the ball
-    test tends to as the voxels shrink) must enclose the start."""
+    """
+    Whether refinement can plausibly close the leak (a heuristic gate, never a proof).
+
+    Also marking every voxel whose *centre* is within ``radius`` of the hand (what the ball test
+    tends to as the voxels shrink) must enclose the start.
+    """
     h = grid.voxel_size
     o = np.asarray(grid.origin)
     shape = np.asarray(grid.shape)
@@ -276,7 +297,11 @@ def may_close(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.nd
         if np.any(b <= a):
             continue
         axes = [o[k] + (np.arange(a[k], b[k]) + 0.5) * h - sph[k] for k in range(3)]
-        d2 = (axes[0] ** 2)[:, None, None] + (axes[1] ** 2)[None, :, None] + (axes[2] ** 2)[None, None, :]
+        d2 = (
+            (axes[0] ** 2)[:, None, None]
+            + (axes[1] ** 2)[None, :, None]
+            + (axes[2] ** 2)[None, None, :]
+        )
         mask[a[0]:b[0], a[1]:b[1], a[2]:b[2]] |= d2 <= (sph[3] + radius) ** 2
     mask[tuple(start)] = False
     s = summarize(mask)
@@ -286,32 +311,37 @@ def may_close(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.nd
 def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, blocked: np.ndarray,
                        x0, factor: int, deadline: float | None = None,
                        max_fine_cells: int = 24_000_000) -> RefinedBall:
-    """CAGED by the inscribed ball with a patch of ``grid``'s voxels sub-divided ``factor``
+    """
+    Prove CAGED by the inscribed ball with a patch of voxels sub-divided.
+
+    CAGED by the inscribed ball with a patch of ``grid``'s voxels sub-divided ``factor``
     times per axis (see the module docstring).  ``blocked`` is the coarse ball test on
-    ``grid`` (:func:`cage_ros.engine.certify.ball_blocked`)."""
+    ``grid`` (:func:`cage_ros.engine.certify.ball_blocked`).
+    """
     h = grid.voxel_size
     m = int(factor)
     start = grid.index_of(x0)
     if start is None:
         return RefinedBall(False, "the start is outside the ball test's box", m, 0)
     if blocked[start]:
-        return RefinedBall(False, "start cell blocked (inconsistent: the start pose is free)", m, 0)
+        return RefinedBall(False, 'start cell blocked (inconsistent: the start pose is free)', m,
+                           0)
     if not may_close(hand, radius, grid, blocked, start):
-        return RefinedBall(False, "the passage is wider than the inscribed ball even at the "
-                           "finest voxels (voxel centres within the inscribed radius of the "
-                           "hand leave it open)", m, 0)
+        return RefinedBall(False, 'the passage is wider than the inscribed ball even at the '
+                           'finest voxels (voxel centres within the inscribed radius of the '
+                           'hand leave it open)', m, 0)
     patch = choose_patch(hand, grid, ~blocked, radius)
     count = int(patch.sum())
     if count == 0:
-        return RefinedBall(False, "no voxel near a passage to refine", m, 0)
+        return RefinedBall(False, 'no voxel near a passage to refine', m, 0)
     idx = np.argwhere(patch)
     lo_idx = np.maximum(idx.min(axis=0) - 1, 0)
     hi_idx = np.minimum(idx.max(axis=0) + 2, np.asarray(grid.shape))
     if int(np.prod(hi_idx - lo_idx)) * m ** 3 > max_fine_cells:
-        return RefinedBall(False, f"the box of {count} passage voxels is too large at 1/{m}",
+        return RefinedBall(False, f'the box of {count} passage voxels is too large at 1/{m}',
                            m, count)
     if deadline is not None and time.perf_counter() > deadline:
-        return RefinedBall(False, "time budget spent", m, count)
+        return RefinedBall(False, 'time budget spent', m, count)
     fine = fine_ball_blocked(hand, radius, grid, patch, m, lo_idx, hi_idx)
     coarse, labels, fine_root, coarse_root, inf_root = mixed_components(
         blocked, patch, m, fine, lo_idx, hi_idx)
@@ -320,7 +350,7 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     if np.all(p >= 0) and np.all(p < np.asarray(labels.shape)):
         lab = int(labels[tuple(p)])
         if lab == 0:
-            return RefinedBall(False, "start cell blocked (inconsistent: the start pose is free)",
+            return RefinedBall(False, 'start cell blocked (inconsistent: the start pose is free)',
                                m, count)
         root = int(fine_root[lab])
     else:
@@ -328,8 +358,8 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
         root = inf_root if lab < 0 else int(coarse_root[lab])
     components = len(np.unique(np.concatenate([coarse_root, fine_root[1:], [inf_root]])))
     if root == inf_root:
-        return RefinedBall(False, f"the reference point can reach the boundary ({count} voxels "
-                           f"near passages refined to {hf:g} m)", m, count, components=components)
+        return RefinedBall(False, f'the reference point can reach the boundary ({count} voxels '
+                           f'near passages refined to {hf:g} m)', m, count, components=components)
     # the confining cells: fine cells in the box, coarse bounded voxels outside it
     fsel = (fine_root[labels] == root) & (labels > 0)
     n_fine = int(np.count_nonzero(fsel))
@@ -339,9 +369,9 @@ def refined_ball_proof(hand: HandGeometry, radius: float, grid: VoxelGrid, block
     inside_box[lo_idx[0]:hi_idx[0], lo_idx[1]:hi_idx[1], lo_idx[2]:hi_idx[2]] = True
     cvox = coarse.bounded_index[coarse_root[coarse.bounded_label] == root]
     cvox = cvox[~inside_box.ravel()[cvox]]
-    centres = grid.centre(np.concatenate([cin, np.stack(np.unravel_index(cvox, grid.shape), axis=1)]))
+    centres = grid.centre(np.concatenate([cin,
+                                          np.stack(np.unravel_index(cvox, grid.shape), axis=1)]))
     volume = len(cvox) * h ** 3 + n_fine * hf ** 3
-    return RefinedBall(True, f"reference point confined to {n_fine} cells of {hf:g} m and "
-                       f"{len(cvox)} of {h:g} m ({count} voxels near passages refined)",
+    return RefinedBall(True, f'reference point confined to {n_fine} cells of {hf:g} m and '
+                       f'{len(cvox)} of {h:g} m ({count} voxels near passages refined)',
                        m, count, volume, components, centres)
-

@@ -1,4 +1,5 @@
-"""Quaternions and rotations: the one module of them (everything in ``(x, y, z, w)`` order).
+"""
+Quaternions and rotations: the one module of them (everything in ``(x, y, z, w)`` order).
 
 Conventions: unit quaternions in ROS order ``(x, y, z, w)``, float64, Hamilton product;
 ``q`` and ``-q`` are the same rotation.  Functions over ``(..., 4)`` arrays broadcast.
@@ -19,9 +20,9 @@ try:  # built by `pip install -e .` / colcon from _kernels.c; the numpy code is 
 except ImportError:  # pragma: no cover - a build without a C compiler
     _compiled = None
 
-__all__ = ["TIE_TOL", "quat_multiply", "quat_conjugate", "quat_to_matrix", "matrix_to_quat",
-           "canonical_sign", "axis_angle_quat", "rotate_z_axis", "random_quaternions",
-           "rotation_angle", "slerp", "slerp_many"]
+__all__ = ['TIE_TOL', 'quat_multiply', 'quat_conjugate', 'quat_to_matrix', 'matrix_to_quat',
+           'canonical_sign', 'axis_angle_quat', 'rotate_z_axis', 'random_quaternions',
+           'rotation_angle', 'slerp', 'slerp_many']
 
 #: Tolerance used when ranking candidates (ties within it are broken by the next key).
 TIE_TOL = 1e-9
@@ -49,10 +50,12 @@ def quat_conjugate(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(m: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``(..., 4)`` (x, y, z, w, canonical sign) of rotation matrices ``(..., 3, 3)``.
+    """
+    Return unit quaternions of rotation matrices.
 
-    Shepperd's method: use the largest of the four squared components, so the result is
-    accurate for every rotation.
+    Unit quaternions ``(..., 4)`` (x, y, z, w, canonical sign) of rotation matrices
+    ``(..., 3, 3)``.  Shepperd's method: use the largest of the four squared components, so the
+    result is accurate for every rotation.
     """
     m = np.asarray(m, dtype=float)
     shape = m.shape[:-2]
@@ -82,8 +85,12 @@ def matrix_to_quat(m: np.ndarray) -> np.ndarray:
 
 
 def canonical_sign(q: np.ndarray, tol: float = TIE_TOL) -> np.ndarray:
-    """``±q`` with the canonical sign: ``w > 0``; if ``|w| <= tol`` the first of x, y, z
-    with ``|c| > tol`` is positive.  Works on ``(..., 4)``; returns a new array."""
+    """
+    ``±q`` with the canonical sign.
+
+    ``w > 0``; if ``|w| <= tol`` the first of x, y, z with ``|c| > tol`` is positive. Works on
+    ``(..., 4)``; returns a new array.
+    """
     q = np.array(q, dtype=float)
     comps = q[..., [3, 0, 1, 2]]
     big = np.abs(comps) > tol
@@ -94,7 +101,11 @@ def canonical_sign(q: np.ndarray, tol: float = TIE_TOL) -> np.ndarray:
 
 
 def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Quaternions ``(..., 4)`` of rotations by ``angle`` (rad) about unit ``axis`` (broadcasts)."""
+    """
+    Quaternions ``(..., 4)`` of rotations by ``angle`` (rad) about unit ``axis``.
+
+    (broadcasts).
+    """
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis, axis=-1, keepdims=True)
     half = 0.5 * np.asarray(angle, dtype=float)[..., None]
@@ -102,8 +113,11 @@ def axis_angle_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 
 def rotvec_quat(v: np.ndarray) -> np.ndarray:
-    """Quaternions ``(..., 4)`` of rotation vectors ``v`` (..., 3) (axis × angle, rad); the
-    identity where ``|v|`` is below 1e-12."""
+    """
+    Quaternions ``(..., 4)`` of rotation vectors ``v`` (..., 3) (axis × angle, rad).
+
+    The identity where ``|v|`` is below 1e-12.
+    """
     v = np.asarray(v, dtype=float)
     a = np.linalg.norm(v, axis=-1, keepdims=True)
     q = np.concatenate([v / np.maximum(a, 1e-12) * np.sin(a / 2), np.cos(a / 2)], axis=-1)
@@ -137,10 +151,14 @@ def quat_to_matrix(q) -> np.ndarray:
 
 
 def rotation_angle(q1, q2):
-    """Rotation angle (rad, in ``[0, π]``) of ``q1⁻¹·q2`` for quaternions ``(..., 4)``
+    """
+    Return the rotation angle between quaternions, accurate at every angle.
+
+    Rotation angle (rad, in ``[0, π]``) of ``q1⁻¹·q2`` for quaternions ``(..., 4)``
     (broadcasts; normalised first): ``2·atan2(|v|, |w|)`` of ``(v, w) = q1⁻¹·q2``, accurate
     for small angles and near π alike (``2·acos|q1·q2|`` is not near 0).  A float64 scalar
-    for two single quaternions, else an array."""
+    for two single quaternions, else an array.
+    """
     a = np.asarray(q1, dtype=float)
     b = np.asarray(q2, dtype=float)
     a = a / np.linalg.norm(a, axis=-1, keepdims=True)
@@ -167,8 +185,11 @@ def slerp(qa, qb, t: float) -> np.ndarray:
 
 
 def slerp_many(qa: np.ndarray, qb: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """``slerp(qa, qb, t_i)`` for each ``t_i`` (the shortest arc), as :func:`slerp` (in C when
-    the kernel is built)."""
+    """
+    ``slerp(qa, qb, t_i)`` for each ``t_i`` (the shortest arc), as :func:`slerp`.
+
+    (in C when the kernel is built).
+    """
     qa, qb = np.ascontiguousarray(qa, float), np.ascontiguousarray(qb, float)
     t = np.ascontiguousarray(t, dtype=float).reshape(-1)
     if _compiled is not None:
@@ -184,6 +205,7 @@ def slerp_many(qa: np.ndarray, qb: np.ndarray, t: np.ndarray) -> np.ndarray:
     if s < 1e-300:
         return np.broadcast_to(qa, (len(t), 4)).copy()
     half = math.atan2(s, float(rel[3]))
-    steps = np.concatenate([np.outer(np.sin(t * half), rel[:3] / s), np.cos(t * half)[:, None]], axis=1)
+    steps = np.concatenate([np.outer(np.sin(t * half), rel[:3] / s), np.cos(t * half)[:, None]],
+                           axis=1)
     out = quat_multiply(qa[None], steps)
     return out / np.linalg.norm(out, axis=1, keepdims=True)

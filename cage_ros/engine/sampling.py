@@ -1,4 +1,5 @@
-"""A sampling-based escape search in the object's 6-D configuration space (no ROS here).
+"""
+A sampling-based escape search in the object's 6-D configuration space (no ROS here).
 
 :class:`EscapeSearch` grows a rapidly-exploring random tree (RRT, LaValle 1998) of object
 poses from the start pose.  Its edges are exactly the motions that
@@ -45,9 +46,9 @@ halving, 0.08 ρ / 0.22 ρ steps and 2 or 8 exits per pose were each slower or f
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,8 +57,14 @@ from .cobstacle import point_in_collision
 from .escape import normalize, reach_radius
 from .geometry import HandGeometry
 from .objects import ObjectShape
-from .rotations import (matrix_to_quat, quat_multiply, quat_to_matrix, random_quaternions, rotvec_quat,
-                        slerp_many)
+from .rotations import (
+    matrix_to_quat,
+    quat_multiply,
+    quat_to_matrix,
+    random_quaternions,
+    rotvec_quat,
+    slerp_many,
+)
 
 #: most evaluations spent proving one rotation edge (an edge that needs more is dropped)
 _EDGE_EVALS = 400
@@ -88,9 +95,9 @@ class SearchStats:
     windows: int = 0
 
     def summary(self) -> str:
-        return (f"sampling-based search: {self.nodes} poses in the tree, {self.samples} samples, "
-                f"{self.exits_tried} straight exits tried, {self.windows} window poses used, "
-                f"{self.seconds:.3f} s")
+        return (f'sampling-based search: {self.nodes} poses in the tree, {self.samples} samples, '
+                f'{self.exits_tried} straight exits tried, {self.windows} window poses used, '
+                f'{self.seconds:.3f} s')
 
 
 #: edge kinds: how the motion from a node's parent to the node goes
@@ -115,7 +122,8 @@ class _Tree:
 
     def nearest(self, x, q, rho: float) -> int:
         dot = np.abs(self.qs[:self.n] @ q)
-        d = np.linalg.norm(self.xs[:self.n] - x, axis=1) + rho * 2.0 * np.arccos(np.minimum(dot, 1.0))
+        d = np.linalg.norm(self.xs[:self.n] - x,
+                           axis=1) + rho * 2.0 * np.arccos(np.minimum(dot, 1.0))
         return int(np.argmin(d))
 
     def branch(self, i: int) -> list[int]:
@@ -128,9 +136,12 @@ class _Tree:
 
 
 def _angle(qa, qb) -> float:
-    """Rotation angle (rad) between unit quaternions (x, y, z, w), robust near zero: the
-    formula of :func:`cage_ros.engine.rotations.rotation_angle` in scalar arithmetic (this
-    is on the hot path)."""
+    """
+    Rotation angle (rad) between unit quaternions (x, y, z, w), robust near zero.
+
+    The formula of :func:`cage_ros.engine.rotations.rotation_angle` in scalar arithmetic (this is
+    on the hot path).
+    """
     ax, ay, az, aw = (float(v) for v in qa)
     bx, by, bz, bw = (float(v) for v in qb)
     # the vector part of conj(a)·b
@@ -153,9 +164,12 @@ def _fibonacci_directions(n: int) -> np.ndarray:
 
 
 def hand_cloud(hand: HandGeometry, spacing: float, limit: int = 4000) -> np.ndarray:
-    """Points (N, 3) on the hand's pieces and spheres at about ``spacing`` metres: vertices
-    and points along edges (a cheap stand-in for the hand in :func:`hand_windows`; it is
-    guidance only, never part of a proof)."""
+    """
+    Points (N, 3) on the hand's pieces and spheres at about ``spacing`` metres.
+
+    Vertices and points along edges (a cheap stand-in for the hand in :func:`hand_windows`; it is
+    guidance only, never part of a proof).
+    """
     pts = []
     for piece in hand.pieces:
         v = piece.vertices
@@ -183,19 +197,22 @@ def _cloud_distance(points: np.ndarray, cloud: np.ndarray) -> np.ndarray:
     """Distance from each point (P, 3) to the nearest cloud point, in chunks."""
     out = np.empty(len(points))
     step = max(1, 2_000_000 // max(1, len(cloud)))
-    c2 = np.einsum("ij,ij->i", cloud, cloud)
+    c2 = np.einsum('ij,ij->i', cloud, cloud)
     for a in range(0, len(points), step):
         p = points[a:a + step]
-        d2 = np.einsum("ij,ij->i", p, p)[:, None] - 2.0 * p @ cloud.T + c2[None, :]
+        d2 = np.einsum('ij,ij->i', p, p)[:, None] - 2.0 * p @ cloud.T + c2[None, :]
         out[a:a + step] = np.sqrt(np.maximum(d2.min(axis=1), 0.0))
     return out
 
 
 @dataclass(frozen=True)
 class Window:
-    """A way out between the hand's pieces, seen from ``origin``: the ray ``origin + t·d``
-    passes the hand with the most room at ``point`` (``room``: distance to the hand cloud
-    there, metres); ``narrow`` (⊥ d) points across the window's narrow way."""
+    """
+    A way out between the hand's pieces, seen from ``origin``.
+
+    The ray ``origin + t·d`` passes the hand with the most room at ``point`` (``room``: distance to
+    the hand cloud there, metres); ``narrow`` (⊥ d) points across the window's narrow way.
+    """
 
     origin: np.ndarray
     direction: np.ndarray
@@ -206,11 +223,14 @@ class Window:
 
 def hand_windows(hand: HandGeometry, origins, reach: float, count: int = WINDOW_COUNT,
                  directions: int = 96, spacing: float | None = None) -> list[Window]:
-    """The widest straight ways out of the hand from ``origins``: for rays in many
-    directions, the narrowest room along the ray (distance from the ray's points to the hand
-    cloud) until it leaves the hand's box grown by ``reach``; the ``count`` rays with the
-    most room, at least :data:`WINDOW_SEPARATION` apart, each refined by a few local
-    perturbations.  Guidance for the search only (approximate distances)."""
+    """
+    Return the widest straight ways out of the hand from ``origins``.
+
+    For rays in many directions, the narrowest room along the ray (distance from the ray's points
+    to the hand cloud) until it leaves the hand's box grown by ``reach``; the ``count`` rays with
+    the most room, at least :data:`WINDOW_SEPARATION` apart, each refined by a few local
+    perturbations. Guidance for the search only (approximate distances).
+    """
     lo, hi = hand.bounds()
     size = float(np.linalg.norm(hi - lo))
     spacing = spacing or max(size / 36.0, 1e-4)
@@ -222,8 +242,11 @@ def hand_windows(hand: HandGeometry, origins, reach: float, count: int = WINDOW_
     samples = np.linspace(0.0, 1.0, 20)
 
     def bottleneck(o, dirs):
-        """(room, point) of each ray from ``o``: the smallest distance along the part of the
-        ray inside the sphere around the hand."""
+        """
+        (room, point) of each ray from ``o``.
+
+        The smallest distance along the part of the ray inside the sphere around the hand.
+        """
         oc = o - centre
         b = dirs @ oc
         t_end = -b + np.sqrt(np.maximum(b * b - oc @ oc + out_r * out_r, 0.0))
@@ -270,11 +293,15 @@ def hand_windows(hand: HandGeometry, origins, reach: float, count: int = WINDOW_
 
 
 def window_orientations(obj: ObjectShape, window: Window) -> list[np.ndarray]:
-    """Orientations (unit quaternions) that present the object's smallest extent across the
-    window's narrow way and its largest one along the way out, or its middle one."""
+    """
+    Return the orientations that fit the object through a window.
+
+    Orientations (unit quaternions) that present the object's smallest extent across the
+    window's narrow way and its largest one along the way out, or its middle one.
+    """
     pts = np.concatenate([p.vertices for p in obj.parts]) if obj.parts else np.zeros((1, 3))
     ext = pts.max(axis=0) - pts.min(axis=0)
-    a_min, a_mid, a_max = (int(i) for i in np.argsort(ext, kind="stable"))
+    a_min, a_mid, a_max = (int(i) for i in np.argsort(ext, kind='stable'))
     d, n = window.direction, window.narrow
     w = np.cross(d, n)
     out = []
@@ -288,14 +315,18 @@ def window_orientations(obj: ObjectShape, window: Window) -> list[np.ndarray]:
 
 
 class EscapeSearch:
-    """A random tree of checked motions from ``(x0, q0)`` to outside the hand, grown with
-    RRT-Connect's greedy extension (see the module docstring).  ``deadline`` is a ``time.perf_counter()`` value; ``seed`` fixes the
-    samples.  Polytope objects only (a sphere's escape needs no rotation)."""
+    """
+    A random tree of checked motions from ``(x0, q0)`` to outside the hand.
+
+    Grown with RRT-Connect's greedy extension (see the module docstring). ``deadline`` is a
+    ``time.perf_counter()`` value; ``seed`` fixes the samples.  Polytope objects only (a sphere's
+    escape needs no rotation).
+    """
 
     def __init__(self, hand: HandGeometry, obj: ObjectShape, x0, q0, deadline: float,
                  seed: int = 0, max_nodes: int = 20_000, start_free: bool = False):
         if obj.is_sphere:
-            raise ValueError("the sampling-based search is for objects that turn, not spheres")
+            raise ValueError('the sampling-based search is for objects that turn, not spheres')
         self.hand, self.obj = hand, obj
         self.kernel = kernel(hand, obj)
         self.x0 = np.asarray(x0, dtype=float).copy()
@@ -345,8 +376,12 @@ class EscapeSearch:
         return not self.kernel.segment_hits(xa, xb, q, self.hand.under_approximation + CONTACT_TOL)
 
     def _edge(self, xa, qa, xb, qb) -> int | None:
-        """The kind of a free motion ``(xa, qa) → (xb, qb)`` (rotation in place at ``xa``
-        then translation, or translation then rotation at ``xb``), or ``None``."""
+        """
+        Return the kind of a free motion, or ``None``.
+
+        Return the kind of a free motion ``(xa, qa) → (xb, qb)`` (rotation in place at ``xa``
+        then translation, or translation then rotation at ``xb``), or ``None``.
+        """
         if self._rotation_free(xa, qa, qb) and self._translation_free(xa, xb, qb):
             return ROTATE_FIRST
         if self._translation_free(xa, xb, qa) and self._rotation_free(xb, qa, qb):
@@ -357,9 +392,12 @@ class EscapeSearch:
     # ------------------------------------------------------------------ growing
 
     def _extend(self, i: int, x, q, way_out=None) -> None:
-        """Steps from node ``i`` toward ``(x, q)`` while they are free, trying an exit from
-        each new pose (along ``way_out`` first, when given); sets ``self._found`` when one
-        is free."""
+        """
+        Step from node ``i`` toward ``(x, q)`` while the steps are free.
+
+        An exit is tried from each new pose (along ``way_out`` first, when given); sets
+        ``self._found`` when one is free.
+        """
         t = self.tree
         while t.n < self._limit and time.perf_counter() < self.deadline:
             xa, qa = t.xs[i], t.qs[i]
@@ -390,9 +428,13 @@ class EscapeSearch:
         return math.sqrt(float(gap @ gap)) > self.rho + self.hand.under_approximation + CONTACT_TOL
 
     def _exit(self, x, q, way_out=None):
-        """A free straight translation from ``x`` (orientation ``q``) to a pose clear of the
+        """
+        Return a free straight translation out of the hand, or ``None``.
+
+        Return a free straight translation from ``x`` (orientation ``q``) to a pose clear of the
         hand, or ``None``; ``way_out`` (a unit vector) first, then the direction away from
-        the hand's centre and random ones in its half-space."""
+        the hand's centre and random ones in its half-space.
+        """
         away = x - self.centre
         norm = float(np.linalg.norm(away))
         dirs = [away / norm] if norm > 1e-12 else []
@@ -407,7 +449,10 @@ class EscapeSearch:
         for d in dirs:
             self.stats.exits_tried += 1
             # far enough along d to leave the sphere that holds the hand's box and the object
-            t = float(-(away @ d) + math.sqrt(max((away @ d) ** 2 - away @ away + self.exit_radius ** 2, 0.0)))
+            t = float(
+                -(away @ d)
+                + math.sqrt(max((away @ d) ** 2 - away @ away + self.exit_radius**2, 0.0))
+            )
             end = x + t * d
             if self._clear_of_box(end) and self._translation_free(x, end, q):
                 return end
@@ -416,8 +461,12 @@ class EscapeSearch:
     # ------------------------------------------------------------------ the search
 
     def _sample(self):
-        """A target ``(x, q, way_out)``: near the tree, at a window pose (approached from
-        inside along its way out, which is then tried first for the exit), or uniform."""
+        """
+        Return a target ``(x, q, way_out)``.
+
+        Near the tree, at a window pose (approached from inside along its way out, which is then
+        tried first for the exit), or uniform.
+        """
         self.stats.samples += 1
         t = self.tree
         u = self.rng.random()
@@ -438,10 +487,14 @@ class EscapeSearch:
         return x, random_quaternions(1, self.rng)[0], None
 
     def _find_windows(self) -> None:
-        """The hand's windows (:func:`hand_windows`, seen from the start and, when it is
-        off-centre, from the hand's centre), each with the object turned to pass
+        """
+        Find the hand's windows, each with the object turned to pass.
+
+        The hand's windows (:func:`hand_windows`, seen from the start and, when it is off-centre,
+        from the hand's centre), each with the object turned to pass
         (:func:`window_orientations`): candidates, moved to the most room nearby
-        (:meth:`_retract`) when first drawn."""
+        (:meth:`_retract`) when first drawn.
+        """
         origins = [self.x0]
         if float(np.linalg.norm(self.x0 - self.centre)) > 0.25 * self.rho:
             origins.append(self.centre)
@@ -450,8 +503,11 @@ class EscapeSearch:
                              for q in window_orientations(self.obj, w)]
 
     def _window_pose(self, k: int):
-        """Window candidate ``k`` as ``(x, q, way out)``, retracted the first time; ``None``
-        (and dropped) when it has no room."""
+        """
+        Window candidate ``k`` as ``(x, q, way out)``, retracted the first time.
+
+        ``None`` (and dropped) when it has no room.
+        """
         cand = self.window_poses[k]
         if not cand[3]:
             x, q, d, room = self._retract(cand[0], cand[1], cand[2])
@@ -463,10 +519,13 @@ class EscapeSearch:
         return cand[0], cand[1], cand[2]
 
     def _retract(self, x, q, d, rounds: int = 5, batch: int = 32):
-        """Hill-climb of the room in a window: the smallest clearance along the line
-        ``x + t·d`` (t from −0.5 ρ to 1.5 ρ) at orientation ``q``; random moves of ``x``
-        (up to 0.1 ρ), ``q`` (8°) and ``d`` (4°), halved each round, keeping the best.
-        Returns ``(x, q, d, room)``."""
+        """
+        Hill-climb of the room in a window.
+
+        The smallest clearance along the line ``x + t·d`` (t from −0.5 ρ to 1.5 ρ) at orientation
+        ``q``; random moves of ``x`` (up to 0.1 ρ), ``q`` (8°) and ``d`` (4°), halved each round,
+        keeping the best. Returns ``(x, q, d, room)``.
+        """
         ts = np.linspace(-0.5, 1.5, 9) * self.rho
 
         def room(xs, qs, ds):
@@ -494,10 +553,13 @@ class EscapeSearch:
         return best_x, best_q, best_d, best_c
 
     def _shortcut(self, chain: list[int]) -> list[tuple[int, int]]:
-        """``(node, kind of the motion from the previous one)`` along ``chain``, with greedy
-        shortcuts: from each node the farthest later node (of a few tried, halving the
-        distance) that a free direct motion reaches.  Spends at most the search's own time
-        so far, and never passes the deadline."""
+        """
+        ``(node, kind of the motion from the previous one)`` along ``chain``.
+
+        With greedy shortcuts: from each node the farthest later node (of a few tried, halving the
+        distance) that a free direct motion reaches. Spends at most the search's own time so far,
+        and never passes the deadline.
+        """
         t = self.tree
         stop = min(self.deadline, time.perf_counter() + max(self.stats.seconds, 0.005))
         out = [(chain[0], ROTATE_FIRST)]
@@ -530,9 +592,11 @@ class EscapeSearch:
         return poses
 
     def run(self, deadline: float | None = None, nodes: int | None = None):
-        """A path (list of ``(position, quaternion)``) out of the hand, or ``None`` when the
-        deadline (default: the one given at construction), the tree's size ``nodes`` or
-        the node limit comes first.
+        """
+        Return a path (list of ``(position, quaternion)``) out of the hand.
+
+        Or ``None`` when the deadline (default: the one given at construction), the tree's size
+        ``nodes`` or the node limit comes first.
 
         A search may be run again with a later deadline or more nodes: it goes on growing
         the same tree.  Stopped by ``nodes`` (not by the deadline), a search does the same
@@ -548,9 +612,10 @@ class EscapeSearch:
                 # the start must be free by the exact test (a mesh's interior included): from
                 # there on, checked motions keep the surfaces apart, so they stay free
                 exact = self.start_free or not point_in_collision(self.hand, self.obj, self.x0,
-                                                                   quat_to_matrix(self.q0))
+                                                                  quat_to_matrix(self.q0))
                 if not exact or \
-                        float(self.kernel.clearances(self.x0[None], self.q0[None])[0]) <= CONTACT_TOL:
+                        float(self.kernel.clearances(self.x0[None],
+                                                     self.q0[None])[0]) <= CONTACT_TOL:
                     return None
                 root = t.add(self.x0, self.q0, -1)
                 self.stats.nodes = t.n

@@ -1,4 +1,5 @@
-"""Messages ↔ engine types: the edge between ROS and the (ROS-free) caging engine.
+"""
+Messages ↔ engine types: the edge between ROS and the (ROS-free) caging engine.
 
 Everything here is a plain function over message objects and numpy arrays; nothing
 imports rclpy, so it is tested without a ROS graph.  The node (:mod:`cage_ros.ros.node`)
@@ -14,17 +15,23 @@ from __future__ import annotations
 
 import dataclasses
 
-import numpy as np
 from builtin_interfaces.msg import Time
+from cage_ros_interfaces.msg import CageVerdict
 from geometry_msgs.msg import Point, Pose, PoseArray
+import numpy as np
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from cage_ros_interfaces.msg import CageVerdict
-
 from ..engine.geometry import HandGeometry
-from ..engine.objects import (MAX_MESH_TRIANGLES, MAX_MESH_VERTICES, MeshReport, ObjectShape, ShapeError,
-                              from_indexed_mesh, from_primitive)
+from ..engine.objects import (
+    from_indexed_mesh,
+    from_primitive,
+    MAX_MESH_TRIANGLES,
+    MAX_MESH_VERTICES,
+    MeshReport,
+    ObjectShape,
+    ShapeError,
+)
 from ..engine.result import CageResult, Verdict
 from ..engine.rotations import quat_multiply, quat_to_matrix
 
@@ -76,8 +83,9 @@ def object_from_msg(primitive) -> ObjectShape:
     return from_primitive(int(primitive.type), [float(d) for d in primitive.dimensions])
 
 
-def mesh_from_msg(mesh, what: str = "object_mesh") -> tuple[ObjectShape, MeshReport, tuple]:
-    """``shape_msgs/Mesh`` → ``(ObjectShape, MeshReport, key)``, with the checks of a mesh file.
+def mesh_from_msg(mesh, what: str = 'object_mesh') -> tuple[ObjectShape, MeshReport, tuple]:
+    """
+    ``shape_msgs/Mesh`` → ``(ObjectShape, MeshReport, key)``, with the checks of a mesh file.
 
     The vertices (m) are in the object's own frame: its origin is the reference point that
     an object pose places (as a ``moveit_msgs/CollisionObject`` mesh is placed by its pose;
@@ -87,25 +95,28 @@ def mesh_from_msg(mesh, what: str = "object_mesh") -> tuple[ObjectShape, MeshRep
     """
     n_tri, n_vert = len(mesh.triangles), len(mesh.vertices)
     if n_tri == 0:
-        raise ShapeError(f"{what} has no triangles")
+        raise ShapeError(f'{what} has no triangles')
     if n_tri > MAX_MESH_TRIANGLES:
-        raise ShapeError(f"{what} has {n_tri} triangles; at most {MAX_MESH_TRIANGLES} are supported "
-                         "(simplify it first)")
+        raise ShapeError(f'{what} has {n_tri} triangles; at most {MAX_MESH_TRIANGLES} are '
+                         'supported '
+                         '(simplify it first)')
     if n_vert > MAX_MESH_VERTICES:
-        raise ShapeError(f"{what} has {n_vert} vertices; at most {MAX_MESH_VERTICES} are supported "
-                         "(simplify it first)")
+        raise ShapeError(f'{what} has {n_vert} vertices; at most {MAX_MESH_VERTICES} are '
+                         'supported '
+                         '(simplify it first)')
     vertices, faces = mesh_to_arrays(mesh)
     obj, report = from_indexed_mesh(vertices, faces, source=what)
-    shape = "closed" if report.closed else "open"
-    obj = dataclasses.replace(obj, source=f"mesh from {what} ({n_tri} triangles, {shape})")
-    key = ("mesh_msg", vertices.tobytes(), faces.tobytes())
+    shape = 'closed' if report.closed else 'open'
+    obj = dataclasses.replace(obj, source=f'mesh from {what} ({n_tri} triangles, {shape})')
+    key = ('mesh_msg', vertices.tobytes(), faces.tobytes())
     return obj, report, key
 
 
 def mesh_to_arrays(mesh) -> tuple[np.ndarray, np.ndarray]:
     """``shape_msgs/Mesh`` → ``(vertices (V, 3) float, triangles (T, 3) int64)``, unchecked."""
     vertices = np.array([(p.x, p.y, p.z) for p in mesh.vertices], dtype=float).reshape(-1, 3)
-    faces = np.array([tuple(t.vertex_indices) for t in mesh.triangles], dtype=np.int64).reshape(-1, 3)
+    faces = np.array([tuple(t.vertex_indices) for t in mesh.triangles],
+                     dtype=np.int64).reshape(-1, 3)
     return vertices, faces
 
 
@@ -121,10 +132,14 @@ def mesh_to_msg(vertices, faces):
     return msg
 
 
-def mesh_notes(report: MeshReport, what: str = "object_mesh") -> str:
-    """The reply's remark on an accepted mesh: what the engine does with an open mesh and
-    with degenerate triangles; '' for a clean closed mesh."""
-    return "; ".join(f"{what}: {note}" for note in report.notes())
+def mesh_notes(report: MeshReport, what: str = 'object_mesh') -> str:
+    """
+    Return the reply's remark on an accepted mesh.
+
+    What the engine does with an open mesh and with degenerate triangles; '' for a clean closed
+    mesh.
+    """
+    return '; '.join(f'{what}: {note}' for note in report.notes())
 
 
 # ----------------------------------------------------------------------------- frames
@@ -137,9 +152,12 @@ def transform_to_arrays(transform) -> tuple[np.ndarray, np.ndarray]:
 
 
 def apply_transform(translation, rotation, position, orientation) -> tuple[np.ndarray, np.ndarray]:
-    """A pose in frame S expressed in frame T, given the transform T←S (tf2's
-    ``lookup_transform(T, S, …)``: ``translation`` (3,) m and unit ``rotation`` (x, y, z, w)):
-    ``p_T = R·p_S + t``, ``q_T = r·q_S`` (renormalised)."""
+    """
+    Return a pose in frame S expressed in frame T..
+
+    Given the transform T←S (tf2's ``lookup_transform(T, S, …)``: ``translation`` (3,) m and unit
+    ``rotation`` (x, y, z, w)): ``p_T = R·p_S + t``, ``q_T = r·q_S`` (renormalised).
+    """
     r = np.asarray(rotation, float)
     norm = float(np.linalg.norm(r))
     if not (np.all(np.isfinite(r)) and abs(norm - 1.0) <= 1e-3):
@@ -157,7 +175,7 @@ def apply_transform(translation, rotation, position, orientation) -> tuple[np.nd
 
 
 def verdict_to_msg(result: CageResult, frame_id: str, stamp: Time) -> CageVerdict:
-    """A :class:`CageResult` as ``cage_ros_interfaces/CageVerdict``."""
+    """Return a :class:`CageResult` as ``cage_ros_interfaces/CageVerdict``."""
     msg = CageVerdict()
     msg.header.frame_id = frame_id
     msg.header.stamp = stamp
@@ -174,7 +192,7 @@ def verdict_to_msg(result: CageResult, frame_id: str, stamp: Time) -> CageVerdic
 
 
 def unknown_verdict(detail: str, frame_id: str, stamp: Time | None = None) -> CageVerdict:
-    """An ``UNKNOWN`` verdict that says why there is no answer."""
+    """Return an ``UNKNOWN`` verdict that says why there is no answer."""
     msg = CageVerdict()
     msg.header.frame_id = frame_id
     if stamp is not None:
@@ -185,7 +203,7 @@ def unknown_verdict(detail: str, frame_id: str, stamp: Time | None = None) -> Ca
 
 
 def escape_path_msg(path, frame_id: str, stamp: Time) -> PoseArray:
-    """A list of ``(position (3,), quaternion (4,))`` as ``geometry_msgs/PoseArray``."""
+    """Return a list of ``(position (3,), quaternion (4,))`` as ``geometry_msgs/PoseArray``."""
     out = PoseArray()
     out.header.frame_id = frame_id
     out.header.stamp = stamp
@@ -198,7 +216,7 @@ VERDICT_NAMES = {int(v): v.name for v in Verdict}
 
 def verdict_name(value: int) -> str:
     """``2`` → ``'ESCAPES'`` (the name of a CageVerdict constant)."""
-    return VERDICT_NAMES.get(int(value), f"<{int(value)}>")
+    return VERDICT_NAMES.get(int(value), f'<{int(value)}>')
 
 
 # ----------------------------------------------------------------------------- markers
@@ -222,11 +240,13 @@ def _colour(rgba) -> ColorRGBA:
 
 
 def _points(xyz: np.ndarray) -> list[Point]:
-    return [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in np.asarray(xyz, float).reshape(-1, 3)]
+    return [Point(x=float(x), y=float(y),
+                  z=float(z)) for x, y, z in np.asarray(xyz, float).reshape(-1, 3)]
 
 
 def convex_triangles(vertices: np.ndarray) -> np.ndarray:
-    """Triangles (T, 3, 3) of the convex hull of ``vertices`` (V, 3); flat hulls are fanned.
+    """
+    Triangles (T, 3, 3) of the convex hull of ``vertices`` (V, 3); flat hulls are fanned.
 
     Points and segments give no triangles.
     """
@@ -264,7 +284,8 @@ def _marker(ns: str, mid: int, mtype: int, frame_id: str, stamp: Time, rgba) -> 
 def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
                   result: CageResult | None, frame_id: str, stamp: Time,
                   max_voxels: int = DEFAULT_MAX_MARKER_VOXELS) -> MarkerArray:
-    """RViz markers of one answer, all in ``frame_id`` (the hand's base frame).
+    """
+    Build the RViz markers of one answer, all in ``frame_id`` (the hand's base frame).
 
     The array starts with a ``DELETEALL`` so that markers of an earlier answer (an escape
     path, a caged region) disappear.  Namespaces: ``hand`` (segments as a LINE_LIST,
@@ -282,19 +303,19 @@ def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
 
     segments = [p.vertices for p in hand.pieces if p.is_segment]
     if segments:
-        m = _marker("hand", 0, Marker.LINE_LIST, frame_id, stamp, _GREY)
+        m = _marker('hand', 0, Marker.LINE_LIST, frame_id, stamp, _GREY)
         m.scale.x = LINE_WIDTH
         m.points = _points(np.concatenate(segments, axis=0))
         out.markers.append(m)
     solids = [convex_triangles(p.vertices) for p in hand.pieces if not p.is_segment]
     solids = [t for t in solids if len(t)]
     if solids:
-        m = _marker("hand", 1, Marker.TRIANGLE_LIST, frame_id, stamp, _GREY)
+        m = _marker('hand', 1, Marker.TRIANGLE_LIST, frame_id, stamp, _GREY)
         m.scale.x = m.scale.y = m.scale.z = 1.0
         m.points = _points(np.concatenate(solids, axis=0))
         out.markers.append(m)
     for k, (cx, cy, cz, r) in enumerate(np.asarray(hand.spheres, float).reshape(-1, 4)):
-        m = _marker("hand", 2 + k, Marker.SPHERE, frame_id, stamp, _GREY)
+        m = _marker('hand', 2 + k, Marker.SPHERE, frame_id, stamp, _GREY)
         m.pose.position = Point(x=float(cx), y=float(cy), z=float(cz))
         m.scale.x = m.scale.y = m.scale.z = 2.0 * float(r)
         out.markers.append(m)
@@ -305,18 +326,18 @@ def build_markers(hand: HandGeometry, obj: ObjectShape, position, quaternion,
         centres = np.asarray(result.caged_voxels, float).reshape(-1, 3)
         if len(centres) > max_voxels > 0:
             centres = centres[np.linspace(0, len(centres) - 1, max_voxels).astype(int)]
-        m = _marker("caged_region", 0, Marker.CUBE_LIST, frame_id, stamp, _CAGED_REGION)
+        m = _marker('caged_region', 0, Marker.CUBE_LIST, frame_id, stamp, _CAGED_REGION)
         m.scale.x = m.scale.y = m.scale.z = float(result.voxel_size)
         m.points = _points(centres)
         out.markers.append(m)
     if result is not None and len(result.escape_path) >= 2:
-        m = _marker("escape_path", 0, Marker.LINE_STRIP, frame_id, stamp, _ESCAPE_PATH)
+        m = _marker('escape_path', 0, Marker.LINE_STRIP, frame_id, stamp, _ESCAPE_PATH)
         m.scale.x = 2 * LINE_WIDTH
         m.points = _points(np.array([p for p, _ in result.escape_path], dtype=float))
         out.markers.append(m)
         outlines = escape_path_outlines(obj, result.escape_path)
         if len(outlines):
-            m = _marker("escape_path", 1, Marker.LINE_LIST, frame_id, stamp, _ESCAPE_PATH)
+            m = _marker('escape_path', 1, Marker.LINE_LIST, frame_id, stamp, _ESCAPE_PATH)
             m.scale.x = LINE_WIDTH
             m.points = _points(outlines)
             out.markers.append(m)
@@ -328,8 +349,11 @@ PATH_OUTLINES = 5
 
 
 def object_edges(obj: ObjectShape) -> np.ndarray:
-    """Line-segment end points (2K, 3) of the object's outline in its own frame: the edges of
-    its polytope parts (three great circles for a sphere)."""
+    """
+    Line-segment end points (2K, 3) of the object's outline in its own frame.
+
+    The edges of its polytope parts (three great circles for a sphere).
+    """
     from scipy.spatial import ConvexHull
 
     if obj.is_sphere:
@@ -357,7 +381,7 @@ def object_edges(obj: ObjectShape) -> np.ndarray:
 
 
 def escape_path_outlines(obj: ObjectShape, path, count: int = PATH_OUTLINES) -> np.ndarray:
-    """The object's outline (LINE_LIST points) at ``count`` poses spread along ``path``."""
+    """Return the object's outline (LINE_LIST points) at ``count`` poses spread along ``path``."""
     edges = object_edges(obj)
     if not len(edges) or len(path) < 2:
         return np.zeros((0, 3))
@@ -365,22 +389,27 @@ def escape_path_outlines(obj: ObjectShape, path, count: int = PATH_OUTLINES) -> 
     out = []
     for k in picks:
         position, quaternion = path[k]
-        out.append(edges @ quat_to_matrix(np.asarray(quaternion, float)).T + np.asarray(position, float))
+        out.append(edges @ quat_to_matrix(np.asarray(quaternion,
+                                                     float)).T + np.asarray(position, float))
     return np.concatenate(out)
 
 
 def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | None,
                   frame_id: str, stamp: Time) -> Marker:
-    """The object at its pose, coloured by the verdict (green caged, red escapes, yellow otherwise)."""
+    """
+    Return the object at its pose, coloured by the verdict.
+
+    (green caged, red escapes, yellow otherwise).
+    """
     rgba = _UNDECIDED if result is None else _VERDICT_COLOURS.get(result.verdict, _UNDECIDED)
     pose = arrays_to_pose(position, quaternion)
-    primitive = {"box": Marker.CUBE, "sphere": Marker.SPHERE, "cylinder": Marker.CYLINDER}
+    primitive = {'box': Marker.CUBE, 'sphere': Marker.SPHERE, 'cylinder': Marker.CYLINDER}
     if obj.kind in primitive:
-        m = _marker("object", 0, primitive[obj.kind], frame_id, stamp, rgba)
+        m = _marker('object', 0, primitive[obj.kind], frame_id, stamp, rgba)
         m.pose = pose
-        if obj.kind == "box":
+        if obj.kind == 'box':
             m.scale.x, m.scale.y, m.scale.z = (float(d) for d in obj.dimensions)
-        elif obj.kind == "sphere":
+        elif obj.kind == 'sphere':
             m.scale.x = m.scale.y = m.scale.z = 2.0 * float(obj.radius)
         else:  # cylinder: dimensions (height, radius), axis z
             h, r = obj.dimensions
@@ -394,9 +423,8 @@ def object_marker(obj: ObjectShape, position, quaternion, result: CageResult | N
         parts = [convex_triangles(p.vertices) for p in obj.parts]
         parts = [t for t in parts if len(t)]
         tris = np.concatenate(parts, axis=0) if parts else np.zeros((0, 3, 3))
-    m = _marker("object", 0, Marker.TRIANGLE_LIST, frame_id, stamp, rgba)
+    m = _marker('object', 0, Marker.TRIANGLE_LIST, frame_id, stamp, rgba)
     m.pose = pose
     m.scale.x = m.scale.y = m.scale.z = 1.0
     m.points = _points(tris)
     return m
-

@@ -1,4 +1,5 @@
-"""Local refinement for CAGED proofs (cage_ros.engine.refine): the refined inscribed-ball test.
+"""
+Local refinement for CAGED proofs (cage_ros.engine.refine): the refined inscribed-ball test.
 
 * the fine cells it blocks really collide: dense random configurations inside them (any
   orientation) overlap the hand by the exact ``cobstacle.point_in_collision``, and the
@@ -11,28 +12,31 @@
 
 import math
 
-import cc3d
-import numpy as np
-import pytest
-
 from cage_ros.engine import objects
 from cage_ros.engine.certify import ball_blocked, ball_grid
-from cage_ros.engine.cobstacle import VoxelGrid, point_in_collision
+from cage_ros.engine.cobstacle import point_in_collision, VoxelGrid
 from cage_ros.engine.connectivity import summarize
 from cage_ros.engine.geometry import ConvexPiece, HandGeometry
-from cage_ros.engine.rotations import quat_to_matrix, random_quaternions
 from cage_ros.engine.query import check_cage
-from cage_ros.engine.refine import (choose_patch, fine_ball_blocked, mixed_components, refined_ball_proof,
-                                    within_piece)
+from cage_ros.engine.refine import (
+    choose_patch,
+    fine_ball_blocked,
+    mixed_components,
+    refined_ball_proof,
+    within_piece,
+)
 from cage_ros.engine.result import GridSpec, Verdict
+from cage_ros.engine.rotations import quat_to_matrix, random_quaternions
 from cage_ros.model.hand import Hand
+import numpy as np
+import pytest
 
 START = np.array([0.0, 0.0, 0.015])
 LINK2_RADIUS = 0.014 + 0.012 * math.cos(math.radians(50))
 GAP = 2 * LINK2_RADIUS * math.sin(math.pi / 8)  # the paper hand's widest gap, 16.62 mm
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def paper():
     return Hand.paper().geometry()
 
@@ -45,8 +49,12 @@ def _patch_box(patch, shape):
 
 
 def test_refined_blocked_cells_really_collide(paper):
-    """Brute force: configurations sampled densely inside fine cells the test blocks (random
-    positions in the cell, random orientations) all overlap the hand (exact test)."""
+    """
+    Brute force.
+
+    Configurations sampled densely inside fine cells the test blocks (random positions in the cell,
+    random orientations) all overlap the hand (exact test).
+    """
     from escape_oracle import _dist_to_segments, paper_hand_scene
 
     cube = objects.box([0.0169] * 3)
@@ -79,7 +87,10 @@ def test_refined_blocked_cells_really_collide(paper):
         for p in low + corners * hf:  # corners within the radius of a limb (oracle's distances)
             d = float(_dist_to_segments(p, scene.seg_a, scene.seg_b).min())
             if d > cube.inradius:  # or of the palm (octagon x [-1, 1] mm, below the limbs)
-                assert abs(p[2]) - 0.001 <= cube.inradius and math.hypot(p[0], p[1]) <= 0.014 + cube.inradius
+                assert (
+                    abs(p[2]) - 0.001 <= cube.inradius
+                    and math.hypot(p[0], p[1]) <= 0.014 + cube.inradius
+                )
             else:
                 assert d <= cube.inradius + 1e-9
 
@@ -95,11 +106,14 @@ def test_within_piece_matches_exact_distances(paper):
         assert np.array_equal(within_piece(pts, palm, radius), exact)
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize('seed', range(6))
 def test_mixed_linking_equals_a_full_fine_labelling(seed):
-    """Random coarse masks, patches and fine masks: the start's cell is enclosed by the mixed
-    linking iff it is enclosed in the whole box labelled at the fine voxels (coarse cells
-    up-sampled)."""
+    """
+    Random coarse masks, patches and fine masks.
+
+    The start's cell is enclosed by the mixed linking iff it is enclosed in the whole box labelled
+    at the fine voxels (coarse cells up-sampled).
+    """
     rng = np.random.default_rng(seed)
     shape = (9, 8, 7)
     m = 2 + seed % 3
@@ -139,10 +153,14 @@ def _wire_cube(edge: float, centre=(0.0, 0.0, 0.0)) -> HandGeometry:
     return HandGeometry(tuple(ConvexPiece.segment(v[i], v[j]) for i, j in segs))
 
 
-@pytest.mark.parametrize("offset, caged", [(+0.00015, True), (-0.0001, False), (-0.0002, False)])
+@pytest.mark.parametrize('offset, caged', [(+0.00015, True), (-0.0001, False), (-0.0002, False)])
 def test_wire_cube_cage_holds_a_ball_just_larger_than_its_faces(offset, caged):
-    """A ball passes a square face of edge L iff its radius is below L/2 (the face centre is
-    L/2 from the edges); just above, only the refined test proves it at 1 mm voxels."""
+    """
+    A ball through a square face: only the refined test proves it just above L/2.
+
+    A ball passes a square face of edge L iff its radius is below L/2 (the face centre is
+    L/2 from the edges); just above, only the refined test proves it at 1 mm voxels.
+    """
     edge = 0.0203
     hand = _wire_cube(edge, centre=(0.0003, -0.0001, 0.0002))
     radius = edge / 2 + offset
@@ -151,7 +169,8 @@ def test_wire_cube_cage_holds_a_ball_just_larger_than_its_faces(offset, caged):
     blocked = ball_blocked(hand, radius, grid)
     coarse = summarize(blocked)
     start = grid.index_of(x0)
-    assert coarse.label_at(np.array([np.ravel_multi_index(start, grid.shape)]))[0] < 0  # coarse: open
+    assert coarse.label_at(np.array([np.ravel_multi_index(start,
+                                                          grid.shape)]))[0] < 0  # coarse: open
     out = refined_ball_proof(hand, radius, grid, blocked, x0, 4)
     assert out.proved == caged, out.note
     if caged:
@@ -175,9 +194,11 @@ def test_translation_by_whole_voxels_keeps_the_answer(paper):
     cube = objects.box([GAP + 0.0003] * 3)
     a_grid = ball_grid(paper, START, h)
     b_grid = VoxelGrid(tuple(np.asarray(a_grid.origin) + shift), h, a_grid.shape)
-    a = refined_ball_proof(paper, cube.inradius, a_grid, ball_blocked(paper, cube.inradius, a_grid),
+    a = refined_ball_proof(paper, cube.inradius, a_grid,
+                           ball_blocked(paper, cube.inradius, a_grid),
                            START, 4)
-    b = refined_ball_proof(moved, cube.inradius, b_grid, ball_blocked(moved, cube.inradius, b_grid),
+    b = refined_ball_proof(moved, cube.inradius, b_grid,
+                           ball_blocked(moved, cube.inradius, b_grid),
                            START + shift, 4)
     assert a.proved and b.proved
     assert a.patch_voxels == b.patch_voxels
@@ -186,7 +207,8 @@ def test_translation_by_whole_voxels_keeps_the_answer(paper):
 
 def test_certified_mode_proves_the_near_threshold_cube(paper):
     cube = objects.box([GAP + 0.0003] * 3)
-    r = check_cage(paper, cube, START, [0, 0, 0, 1], grid=GridSpec(voxel_size=0.001, orientations=4608),
-                   mode="certified", time_budget=60.0)
+    r = check_cage(paper, cube, START, [0, 0, 0, 1],
+                   grid=GridSpec(voxel_size=0.001, orientations=4608),
+                   mode='certified', time_budget=60.0)
     assert r.verdict == Verdict.CAGED and r.certified, r.detail
-    assert "refined" in r.detail
+    assert 'refined' in r.detail
