@@ -52,7 +52,7 @@ from .cobstacle import rasterize, VoxelGrid
 from .connectivity import summarize
 from .escape import EscapePlanner, Leg, PlanTimeout, verify_path
 from .geometry import ConvexPiece, HandGeometry
-from .layer_proof import ROOT_ORIENTATIONS, layer_proof
+from .layer_proof import layer_proof, ROOT_ORIENTATIONS
 from .nominal import evaluate_all, slice_store
 from .objects import ObjectShape
 from .parallel import MIN_PARALLEL, worker_count
@@ -566,31 +566,37 @@ class CertifiedCheck:
         return True
 
     def raster(self, level: int):
-        """``(grid, blocked)`` of the ball test at voxel h/2^level (``blocked`` is None for an
-        object without an inscribed ball), computed once per query."""
+        """
+        Return the ball test's ``(grid, blocked)`` at voxel h/2^level, computed once per query.
+
+        ``blocked`` is None for an object without an inscribed ball.
+        """
         hit = self.rasters.get(level)
         if hit is None:
             t = time.perf_counter()
             grid = ball_grid(self.hand, self.x0, self.h / 2 ** level)
-            blocked = ball_blocked(self.hand, self.obj.inradius, grid) if self.obj.inradius > 0 else None
+            blocked = None
+            if self.obj.inradius > 0:
+                blocked = ball_blocked(self.hand, self.obj.inradius, grid)
             hit = self.rasters[level] = (grid, blocked, time.perf_counter() - t)
         return hit[:2]
 
     def window_layer(self) -> None:
-        """The window-layer CAGED test (boxes whose reference point the ball test lets out)."""
-        if self.obj.kind != "box" or self.obj.inradius <= 0 or self.remaining() <= 0:
+        """Run the window-layer CAGED test (boxes whose reference point the ball test lets out)."""
+        if self.obj.kind != 'box' or self.obj.inradius <= 0 or self.remaining() <= 0:
             return
         grid, blocked = self.raster(LAYER_LEVEL)
         until = time.perf_counter() + LAYER_SHARE * self.remaining()
         out = layer_proof(self.hand, self.obj, self.x0, grid, blocked, until)
-        self.attempts.append(Attempt("window layer", ROOT_ORIENTATIONS, grid.voxel_size, out.note))
+        self.attempts.append(Attempt('window layer', ROOT_ORIENTATIONS, grid.voxel_size, out.note))
         if out.proved:
             layer = np.zeros(blocked.shape, bool)
             layer[tuple(out.layer_voxels.T)] = True
             s = summarize(blocked | layer)
             self.count = s.n_bounded + int(s.has_unbounded)
             res = self.result(Verdict.CAGED, True, len(out.inside) * grid.voxel_size ** 3,
-                              extra=f"window-layer test at {grid.voxel_size:g} m voxels: {out.note}")
+                              extra=f'window-layer test at {grid.voxel_size:g} m voxels: '
+                                    f'{out.note}')
             res.caged_voxels = _on_lattice(out.inside, self.vgrid)
             raise _Proved(res)
 

@@ -1,4 +1,5 @@
-"""Orientation-dependent CAGED proof for a box: the *window layer* (issue 12, item 4).
+"""
+Orientation-dependent CAGED proof for a box: the *window layer* (issue 12, item 4).
 
 The inscribed-ball test (:func:`cage_ros.engine.certify.ball_blocked`) ignores orientation:
 a brick that cannot *turn* to pass between two fingers still has a ball-free way out for
@@ -56,9 +57,9 @@ cells that escape through it would need the cell graph across layers) is "not pr
 
 from __future__ import annotations
 
-import math
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+import math
 
 import numpy as np
 
@@ -95,7 +96,8 @@ _SEGMENTS = Cache(max_items=16)
 
 @dataclass(frozen=True)
 class LayerProof:
-    """Outcome of :func:`layer_proof`.
+    """
+    Outcome of :func:`layer_proof`.
 
     ``proved``: every pose with its reference point in the layer overlaps the hand.
     ``layer``: the layer's index (``-1``: none found); ``layer_voxels`` (V, 3) its voxel indices;
@@ -114,9 +116,13 @@ class LayerProof:
 
 
 def hand_segments(hand: HandGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(P, U, L)``: start points (M, 3), unit directions (M, 3) and lengths (M,) of the
-    hand's segments: its two-vertex pieces and the edges of its other pieces (points of
-    the hand; spheres are left out, which only proves less).  Cached per hand."""
+    """
+    ``(P, U, L)``.
+
+    Start points (M, 3), unit directions (M, 3) and lengths (M,) of the hand's segments: its
+    two-vertex pieces and the edges of its other pieces (points of the hand; spheres are left out,
+    which only proves less). Cached per hand.
+    """
     key = identity(hand)
     hit = _SEGMENTS.get(key)
     if hit is not None:
@@ -137,17 +143,22 @@ def hand_segments(hand: HandGeometry) -> tuple[np.ndarray, np.ndarray, np.ndarra
     Q = np.asarray(Q, float).reshape(-1, 3)
     L = np.linalg.norm(Q - P, axis=1)
     keep = L > 1e-12
-    out = (np.ascontiguousarray(P[keep]), np.ascontiguousarray((Q[keep] - P[keep]) / L[keep, None]),
+    out = (np.ascontiguousarray(P[keep]),
+           np.ascontiguousarray((Q[keep] - P[keep]) / L[keep, None]),
            np.ascontiguousarray(L[keep]))
     _SEGMENTS.put(key, out)
     return out
 
 
-def bfs_layers(region: np.ndarray, start, stop_at_boundary: bool = False) -> tuple[np.ndarray, int]:
-    """Breadth-first layer of every voxel of ``region`` (bool, 3-D) from ``start`` under
-    26-adjacency: ``(layers (int32; -1 outside the region or not reached), the first layer
-    with a voxel on the grid's boundary (-1: none))``.  With ``stop_at_boundary`` the search
-    ends with that layer (later voxels stay -1)."""
+def bfs_layers(region: np.ndarray, start,
+               stop_at_boundary: bool = False) -> tuple[np.ndarray, int]:
+    """
+    Breadth-first layer of every voxel of ``region`` (bool, 3-D) from ``start`` under 26-adjacency.
+
+    ``(layers (int32; -1 outside the region or not reached), the first layer with a voxel on the
+    grid's boundary (-1: none))``. With ``stop_at_boundary`` the search ends with that layer (later
+    voxels stay -1).
+    """
     shape = np.asarray(region.shape)
     padded = np.zeros(tuple(shape + 2), bool)
     padded[1:-1, 1:-1, 1:-1] = region
@@ -188,10 +199,13 @@ def bfs_layers(region: np.ndarray, start, stop_at_boundary: bool = False) -> tup
 
 
 def window_layer(free: np.ndarray, start) -> tuple[np.ndarray, int, list[int]] | None:
-    """Step 2 of the argument: ``(layer numbers of B up to the first boundary layer, the
-    layer j, the layer sizes)``, or ``None`` when the start's component does not reach the
-    boundary (the ball test proves that case) or has no layer narrower than its pocket
-    before the boundary."""
+    """
+    Step 2 of the argument.
+
+    ``(layer numbers of B up to the first boundary layer, the layer j, the layer sizes)``, or
+    ``None`` when the start's component does not reach the boundary (the ball test proves that
+    case) or has no layer narrower than its pocket before the boundary.
+    """
     dist, touch = bfs_layers(free, start, stop_at_boundary=True)
     if touch < MIN_LAYERS:  # also -1: enclosed
         return None
@@ -204,10 +218,14 @@ def window_layer(free: np.ndarray, start) -> tuple[np.ndarray, int, list[int]] |
 
 
 def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9) -> np.ndarray:
-    """Numpy reference of the compiled cell test: for cells (voxel centre ``C[k]``, nominal
-    rotation ``R[k]`` (3, 3), ``beta[k]``, reference point within ``delta`` of the centre),
-    True where a test proves that every pose of the cell overlaps a hand segment ``(P, U,
-    L)``; box half extents ``e``.  Cells with ``beta >= 1`` are never claimed."""
+    """
+    Numpy reference of the compiled cell test.
+
+    For cells (voxel centre ``C[k]``, nominal rotation ``R[k]`` (3, 3), ``beta[k]``, reference
+    point within ``delta`` of the centre), True where a test proves that every pose of the cell
+    overlaps a hand segment ``(P, U, L)``; box half extents ``e``. Cells with ``beta >= 1`` are
+    never claimed.
+    """
     C, R, beta = np.asarray(C, float), np.asarray(R, float), np.asarray(beta, float)
     K = len(C)
     if np.any(beta >= 1):  # r >= 60°: the pierce reach A / (1 − β) is no bound; claim nothing
@@ -216,8 +234,8 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9) -> np.ndarray:
         if small.any():
             out[small] = blocked_cells(C[small], R[small], beta[small], delta, P, U, L, e, eps)
         return out
-    Pp = np.einsum("kmj,kji->kmi", P[None] - C[:, None], R)  # R^T (p - c)
-    Up = np.einsum("mj,kji->kmi", U, R)
+    Pp = np.einsum('kmj,kji->kmi', P[None] - C[:, None], R)  # R^T (p - c)
+    Up = np.einsum('mj,kji->kmi', U, R)
     out = np.zeros(K, bool)
     for pts in (Pp, Pp + L[None, :, None] * Up):  # deep points: the segment ends
         A = delta + beta[:, None] * np.linalg.norm(pts, axis=2)
@@ -226,17 +244,19 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9) -> np.ndarray:
     s_out = np.broadcast_to(L, Pp.shape[:2]).copy()
     for k in range(3):  # the chord of each segment in the box (nominal pose)
         u = Up[..., k]
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide='ignore', invalid='ignore'):
             t1 = (-e[k] - Pp[..., k]) / u
             t2 = (e[k] - Pp[..., k]) / u
         par = np.abs(u) < 1e-12
         inside = np.abs(Pp[..., k]) < e[k]
-        s_in = np.maximum(s_in, np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)))
-        s_out = np.minimum(s_out, np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)))
+        s_in = np.maximum(s_in,
+                          np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2)))
+        s_out = np.minimum(s_out,
+                           np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2)))
     has = s_in < s_out
     # wedge: two chord points near opposite faces of one axis
     fr = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid='ignore'):
         sp = s_in[..., None] + fr * (s_out - s_in)[..., None]
     pts = (Pp[:, :, None, :] + sp[..., None] * Up[:, :, None, :]).reshape(K, -1, 3)
     valid = np.repeat(has, len(fr), axis=1)
@@ -273,7 +293,7 @@ def blocked_cells(C, R, beta, delta, P, U, L, e, eps=1e-9) -> np.ndarray:
         for k in range(3):  # the planes parallel to the box's faces
             sphi = np.abs(u[:, k])
             cphi = np.sqrt(np.maximum(0, 1 - sphi ** 2))
-            with np.errstate(divide="ignore", invalid="ignore"):
+            with np.errstate(divide='ignore', invalid='ignore'):
                 S = A / (sphi - b)
                 r = A * (cphi + sphi) / (sphi - b)
             good = (sphi > b) & (s0 - S >= 0) & (s0 + S <= L[mi]) & (np.abs(x0[:, k]) < e[k] - eps)
@@ -296,13 +316,17 @@ def compiled_cells(C, R, beta, delta, P, U, L, e) -> np.ndarray:
 
 
 def _root_voxels(grid: VoxelGrid, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """``(centres (V, 3), octant masks (V,) uint8, half-width)`` of the root voxels holding
-    the layer voxels ``idx`` (grid indices): blocks of ROOT_BLOCK³ (2 or 1) voxels."""
+    """
+    Return the root voxels holding the layer voxels ``idx`` (grid indices).
+
+    ``(centres (V, 3), octant masks (V,) uint8, half-width)``: blocks of ROOT_BLOCK³ (2 or 1)
+    voxels.
+    """
     h = grid.voxel_size
     if ROOT_BLOCK == 1:
         return (np.ascontiguousarray(grid.centre(idx)), np.full(len(idx), 255, np.uint8), h / 2)
     if ROOT_BLOCK != 2:
-        raise ValueError("ROOT_BLOCK must be 1 or 2")
+        raise ValueError('ROOT_BLOCK must be 1 or 2')
     blocks, inverse = np.unique(idx // 2, axis=0, return_inverse=True)
     bits = ((idx[:, 0] & 1) | ((idx[:, 1] & 1) << 1) | ((idx[:, 2] & 1) << 2)).astype(np.uint8)
     masks = np.zeros(len(blocks), np.uint8)
@@ -313,20 +337,23 @@ def _root_voxels(grid: VoxelGrid, idx: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def layer_proof(hand: HandGeometry, obj: ObjectShape, x0, grid: VoxelGrid, blocked: np.ndarray,
                 deadline: float, threads: int | None = None) -> LayerProof:
-    """The window-layer proof (module docstring) for a box ``obj`` starting at ``x0``, on
-    the ball test's ``grid`` and its ``blocked`` voxels; stops at ``deadline``
-    (``time.perf_counter()``)."""
-    if obj.kind != "box":
-        return LayerProof(False, "window layer: boxes only")
+    """
+    Return the window-layer proof (module docstring) for a box ``obj`` starting at ``x0``.
+
+    On the ball test's ``grid`` and its ``blocked`` voxels; stops at ``deadline``
+    (``time.perf_counter()``).
+    """
+    if obj.kind != 'box':
+        return LayerProof(False, 'window layer: boxes only')
     if _compiled is None:
-        return LayerProof(False, "window layer: the compiled kernel is not built")
+        return LayerProof(False, 'window layer: the compiled kernel is not built')
     start = grid.index_of(np.asarray(x0, float))
     free = ~blocked
     if not free[start]:
-        return LayerProof(False, "window layer: the start voxel is blocked")
+        return LayerProof(False, 'window layer: the start voxel is blocked')
     found = window_layer(free, start)
     if found is None:
-        return LayerProof(False, "window layer: no narrow layer before the boundary")
+        return LayerProof(False, 'window layer: no narrow layer before the boundary')
     dist, j, sizes = found
     layer_idx = np.argwhere(dist == j)
     C, masks, hv = _root_voxels(grid, layer_idx)
@@ -352,14 +379,17 @@ def layer_proof(hand: HandGeometry, obj: ObjectShape, x0, grid: VoxelGrid, block
             status = list(pool.map(run, range(n)))
     total = np.sum(counts, axis=0).reshape(-1, 2)
     tested = int(total[:, 0].sum())
-    where = (f"layer {j} of the ball-free region ({len(layer_idx)} voxels of {grid.voxel_size:g} m, "
-             f"{len(red.quaternions)} root orientation cells of {math.degrees(theta):.1f} deg)")
+    where = (f'layer {j} of the ball-free region ({len(layer_idx)} voxels of {grid.voxel_size:g} '
+             'm, '
+             f'{len(red.quaternions)} root orientation cells of {math.degrees(theta):.1f} deg)')
     if all(s == 1 for s in status):
         inside = grid.centre(np.argwhere((dist >= 0) & (dist < j)))
-        return LayerProof(True, f"every pose with its reference point in {where} overlaps the hand "
-                                f"({tested} cells tested)", j, layer_idx, inside, total, 1)
+        return LayerProof(True,
+                          f'every pose with its reference point in {where} overlaps the hand '
+                          f'({tested} cells tested)', j, layer_idx, inside, total, 1)
     if any(s == 0 for s in status):
-        return LayerProof(False, f"window layer: a cell of the finest level in {where} is not "
-                                 f"proved blocked ({tested} cells tested)", j, layer_idx, None, total, 0)
-    return LayerProof(False, f"window layer: time budget spent in {where} ({tested} cells tested)",
+        return LayerProof(False, f'window layer: a cell of the finest level in {where} is not '
+                                 f'proved blocked ({tested} cells tested)', j, layer_idx, None,
+                          total, 0)
+    return LayerProof(False, f'window layer: time budget spent in {where} ({tested} cells tested)',
                       j, layer_idx, None, total, -1)

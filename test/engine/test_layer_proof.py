@@ -1,5 +1,8 @@
-"""The window-layer CAGED proof (cage_ros.engine.layer_proof and its compiled kernels
-``_kernels.layer_cells`` / ``layer_refine``), tested the way a sceptical reviewer would.
+"""
+Test the window-layer CAGED proof the way a sceptical reviewer would.
+
+The proof is cage_ros.engine.layer_proof and its compiled kernels ``_kernels.layer_cells`` /
+``layer_refine``.
 
 A CAGED certificate is a proof, so most of this file checks the proof's steps from outside:
 
@@ -28,20 +31,18 @@ A CAGED certificate is a proof, so most of this file checks the proof's steps fr
 import collections
 import itertools
 import math
+from pathlib import Path
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import ndimage
 from scipy.spatial.transform import Rotation, Slerp
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / 'bench'))
 
-import general_family as gf  # noqa: E402
-
-from cage_ros.engine import certify, objects, orientations  # noqa: E402
+from cage_ros.engine import certify, objects, orientations  # noqa: E402, I100
 from cage_ros.engine import layer_proof as lp  # noqa: E402
 from cage_ros.engine.cobstacle import point_in_collision  # noqa: E402
 from cage_ros.engine.escape import verify_path  # noqa: E402
@@ -49,6 +50,7 @@ from cage_ros.engine.geometry import piece_set  # noqa: E402
 from cage_ros.engine.query import check_cage  # noqa: E402
 from cage_ros.engine.result import GridSpec, Verdict  # noqa: E402
 from escape_oracle import check_path, paper_hand_scene  # noqa: E402
+import general_family as gf  # noqa: E402
 
 H = 0.0005  # the layer proof's voxel (certify.LAYER_LEVEL below the 1 mm grid)
 DELTA = H / 2 * math.sqrt(3)  # half-diagonal of a layer voxel: ~0.433 mm
@@ -62,34 +64,46 @@ def beta_of(r):
 # ---------------------------------------------------------------- the independent oracle
 
 def object_frame(x, R, A, D):
-    """Hand segments ``A + t·D`` (t in [0, 1]) in the object frame of poses ``(x[n], R[n])``
-    (R object -> world): starts (N, M, 3) and vectors (N, M, 3)."""
-    a0 = np.einsum("nmj,nji->nmi", A[None] - x[:, None], R)
-    d = np.einsum("mj,nji->nmi", D, R)
+    """
+    Return hand segments ``A + t·D`` (t in [0, 1]) in the object frame of poses.
+
+    Poses ``(x[n], R[n])`` (R object -> world); returns starts (N, M, 3) and vectors (N, M, 3).
+    """
+    a0 = np.einsum('nmj,nji->nmi', A[None] - x[:, None], R)
+    d = np.einsum('mj,nji->nmi', D, R)
     return a0, d
 
 
 def meets_open_box(a0, d, e):
-    """(N, M): does segment m meet the open box |a_k| < e_k at pose n?  Liang–Barsky on
-    open slabs: the set of t in [0, 1] strictly inside every slab is non-empty."""
+    """
+    (N, M).
+
+    Does segment m meet the open box |a_k| < e_k at pose n?  Liang–Barsky on open slabs: the set of
+    t in [0, 1] strictly inside every slab is non-empty.
+    """
     lo = np.zeros(a0.shape[:2])
     hi = np.ones(a0.shape[:2])
     for k in range(3):
         dk, pk = d[..., k], a0[..., k]
         flat = dk == 0
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide='ignore', invalid='ignore'):
             t1, t2 = (-e[k] - pk) / dk, (e[k] - pk) / dk
-        lo = np.where(flat, np.where(np.abs(pk) < e[k], lo, np.inf), np.maximum(lo, np.minimum(t1, t2)))
+        lo = np.where(flat, np.where(np.abs(pk) < e[k], lo, np.inf),
+                      np.maximum(lo, np.minimum(t1, t2)))
         hi = np.where(flat, hi, np.minimum(hi, np.maximum(t1, t2)))
     return lo < hi
 
 
 def depth(a0, d, e):
-    """(N, M): max over t in [0, 1] of min_k (e_k − |a0_k + t·d_k|), exactly: the function
-    is concave and piecewise linear, so its maximum is at t = 0, 1, a kink of one term or a
-    crossing of two terms.  Positive iff the segment meets the open box."""
+    """
+    (N, M).
+
+    Max over t in [0, 1] of min_k (e_k − |a0_k + t·d_k|), exactly: the function is concave and
+    piecewise linear, so its maximum is at t = 0, 1, a kink of one term or a crossing of two terms.
+    Positive iff the segment meets the open box.
+    """
     cand = [np.zeros(a0.shape[:2]), np.ones(a0.shape[:2])]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide='ignore', invalid='ignore'):
         for k in range(3):
             cand.append(-a0[..., k] / d[..., k])
         for k, j in itertools.combinations(range(3), 2):
@@ -124,7 +138,7 @@ class Oracle:
 
 
 def in_ball(rng, n, radius, surface_share=0.5):
-    """n points uniform in balls of ``radius`` (per point), a share of them on the sphere."""
+    """Return n points uniform in balls of ``radius`` (per point), a share on the sphere."""
     radius = np.broadcast_to(np.asarray(radius, float), (n,))
     v = rng.normal(size=(n, 3))
     v /= np.linalg.norm(v, axis=1, keepdims=True)
@@ -139,20 +153,24 @@ def project_ball(v, radius):
     return v * f[:, None]
 
 
-def attack(oracle, rng, c, Rn, r, trans, shape="ball", n0=16, iters=12, k=4):
-    """Look for a free pose in each cell: reference point ``c + τ`` (``|τ| <= trans`` for a
-    ball, ``|τ_k| <= trans`` for a cube), rotation ``Rn·exp(ω)``, ``|ω| <= r``.  ``n0`` random
-    draws per cell (half on the boundary), then ``iters`` rounds of ``k`` random steps from
-    the least-overlapping pose (accepted when the overlap drops).  Returns per cell: the
-    least depth seen, its pose ``(x, R)``, whether any evaluated pose was free, and the
-    least depth of the random draws alone (to see that the climb helps)."""
+def attack(oracle, rng, c, Rn, r, trans, shape='ball', n0=16, iters=12, k=4):
+    """
+    Look for a free pose in each cell.
+
+    Reference point ``c + τ`` (``|τ| <= trans`` for a ball, ``|τ_k| <= trans`` for a cube),
+    rotation ``Rn·exp(ω)``, ``|ω| <= r``. ``n0`` random draws per cell (half on the boundary), then
+    ``iters`` rounds of ``k`` random steps from the least-overlapping pose (accepted when the
+    overlap drops).  Returns per cell: the least depth seen, its pose ``(x, R)``, whether any
+    evaluated pose was free, and the least depth of the random draws alone (to see that the climb
+    helps).
+    """
     nc = len(c)
     r = np.broadcast_to(np.asarray(r, float), (nc,))
     trans = np.broadcast_to(np.asarray(trans, float), (nc,))
 
     def draw_tau(n_each):
         rep = np.repeat(trans, n_each)
-        if shape == "ball":
+        if shape == 'ball':
             return in_ball(rng, len(rep), rep)
         t = rng.uniform(-1, 1, (len(rep), 3))
         u = rng.random(len(rep))
@@ -162,7 +180,7 @@ def attack(oracle, rng, c, Rn, r, trans, shape="ball", n0=16, iters=12, k=4):
         return t * rep[:, None]
 
     def clamp_tau(t, lim):
-        return project_ball(t, lim) if shape == "ball" else np.clip(t, -lim[:, None], lim[:, None])
+        return project_ball(t, lim) if shape == 'ball' else np.clip(t, -lim[:, None], lim[:, None])
 
     def poses(idx, tau, om):
         return c[idx] + tau, Rn[idx] @ Rotation.from_rotvec(om).as_matrix()
@@ -188,22 +206,26 @@ def attack(oracle, rng, c, Rn, r, trans, shape="ball", n0=16, iters=12, k=4):
         j = np.argmin(dp, axis=1)
         better = dp[np.arange(nc), j] < cur_d
         pick = np.arange(nc) * k + j
-        cur_t[better], cur_w[better], cur_d[better] = t[pick][better], w[pick][better], dp[np.arange(nc), j][better]
+        cur_t[better], cur_w[better], cur_d[better] = (
+            t[pick][better],
+            w[pick][better],
+            dp[np.arange(nc), j][better],
+        )
     x, R = poses(np.arange(nc), cur_t, cur_w)
     return cur_d, x, R, free, drawn
 
 
 # ---------------------------------------------------------------- fixtures
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def family():
     return gf.by_id()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope='module')
 def brick(family):
     """brick-oc-1 with its 0.5 mm ball raster, window layer and root orientation cells."""
-    s = family["brick-oc-1"]
+    s = family['brick-oc-1']
     hand, obj = s.hand_geometry(), s.object()
     grid = certify.ball_grid(hand, s.position, H)
     blocked = certify.ball_blocked(hand, obj.inradius, grid)
@@ -211,12 +233,12 @@ def brick(family):
     dist, j, sizes = lp.window_layer(~blocked, start)
     red = orientations.reduce(orientations.grid(lp.ROOT_ORIENTATIONS), obj.symmetry)
     P, U, L = lp.hand_segments(hand)
-    return dict(scene=s, hand=hand, obj=obj, grid=grid, blocked=blocked, start=start, dist=dist,
-                j=j, layer=grid.centre(np.argwhere(dist == j)),
-                inner=grid.centre(np.argwhere((dist >= 0) & (dist < j))),
-                bases=Rotation.from_quat(red.quaternions).as_matrix(), red=red,
-                theta=float(red.covering_radius), P=P, U=U, L=L,
-                e=np.asarray(obj.dimensions, float) / 2)
+    return {'scene': s, 'hand': hand, 'obj': obj, 'grid': grid, 'blocked': blocked,
+            'start': start, 'dist': dist, 'j': j, 'layer': grid.centre(np.argwhere(dist == j)),
+            'inner': grid.centre(np.argwhere((dist >= 0) & (dist < j))),
+            'bases': Rotation.from_quat(red.quaternions).as_matrix(), 'red': red,
+            'theta': float(red.covering_radius), 'P': P, 'U': U, 'L': L,
+            'e': np.asarray(obj.dimensions, float) / 2}
 
 
 def oracle_scene(scene, half):
@@ -227,37 +249,49 @@ def oracle_scene(scene, half):
 # ---------------------------------------------------------------- 0. the proof's inputs
 
 def test_hand_segments_are_points_of_the_hand_and_its_links(brick):
-    """The proof only looks at segments: they must lie in the hand (a segment outside it
-    would prove overlaps that do not exist), and they must be the links of the independent
-    paper hand of escape_oracle.py (so the oracle below is about the real hand)."""
-    P, U, L, hand = brick["P"], brick["U"], brick["L"], brick["hand"]
+    """
+    The proof only looks at segments.
+
+    They must lie in the hand (a segment outside it would prove overlaps that do not exist), and
+    they must be the links of the independent paper hand of escape_oracle.py (so the oracle below
+    is about the real hand).
+    """
+    P, U, L, hand = brick['P'], brick['U'], brick['L'], brick['hand']
     assert np.allclose(np.linalg.norm(U, axis=1), 1.0) and np.all(L > 0)
     t = np.linspace(0, 1, 11)
     pts = (P[:, None] + t[None, :, None] * (U * L[:, None])[:, None]).reshape(-1, 3)
     assert np.max(piece_set(hand).distances(pts)) <= 1e-12
-    links = oracle_scene(brick["scene"], brick["e"])
+    links = oracle_scene(brick['scene'], brick['e'])
     ours = np.concatenate([P, P + U * L[:, None]], axis=1)
     for a, b in zip(links.seg_a, links.seg_b):
-        gap = np.minimum(np.linalg.norm(ours - np.r_[a, b], axis=1), np.linalg.norm(ours - np.r_[b, a], axis=1))
+        gap = np.minimum(np.linalg.norm(ours - np.r_[a, b], axis=1),
+                         np.linalg.norm(ours - np.r_[b, a], axis=1))
         assert gap.min() < 1e-9, "a link of the paper hand is not among the proof's segments"
     assert len(P) > len(links.seg_a)  # and the palm's edges
 
 
 def test_root_cells_cover_every_orientation_up_to_the_box_symmetry(brick):
-    """Every rotation Q lies within θ of some root ``B`` times a symmetry ``G`` of the box
-    (object frame: ``B @ G``), and ``G`` maps the box onto itself; the ω-cube bound (the
-    exponential map does not lengthen) holds on random cubes."""
-    obj, theta, bases = brick["obj"], brick["theta"], brick["bases"]
+    """
+    Every rotation Q lies within θ of some root ``B`` times a box symmetry ``G``.
+
+    (Object frame: ``B @ G``.)  ``G`` maps the box onto itself; the ω-cube bound (the
+    exponential map does not lengthen) holds on random cubes.
+    """
+    obj, theta, bases = brick['obj'], brick['theta'], brick['bases']
     G = Rotation.from_quat(np.asarray(obj.symmetry, float)).as_matrix()
-    corners = np.array(list(itertools.product((-1, 1), repeat=3))) * brick["e"]
+    corners = np.array(list(itertools.product((-1, 1), repeat=3))) * brick['e']
     for g in G:
         moved = corners @ g.T
         assert all(np.min(np.linalg.norm(corners - m, axis=1)) < 1e-12 for m in moved)
-    members = np.einsum("bij,gjk->bgik", bases, G).reshape(-1, 3, 3)
+    members = np.einsum('bij,gjk->bgik', bases, G).reshape(-1, 3, 3)
     rng = np.random.default_rng(7)
     worst = 0.0
-    for Q in Rotation.random(3000, random_state=rng.integers(1 << 30)).as_matrix().reshape(-1, 100, 3, 3):
-        tr = np.einsum("qji,mji->qm", Q, members)  # trace(Q^T M)
+    for Q in (
+        Rotation.random(3000, random_state=rng.integers(1 << 30))
+        .as_matrix()
+        .reshape(-1, 100, 3, 3)
+    ):
+        tr = np.einsum('qji,mji->qm', Q, members)  # trace(Q^T M)
         ang = np.arccos(np.clip((tr.max(axis=1) - 1) / 2, -1, 1))
         worst = max(worst, float(ang.max()))
     assert worst <= theta + 1e-9
@@ -273,10 +307,13 @@ def test_root_cells_cover_every_orientation_up_to_the_box_symmetry(brick):
 # ---------------------------------------------------------------- 1. compiled == reference
 
 def random_cells(brick, rng, n):
-    """Cells near the layer (a third at its voxels, the rest at the voxels below it),
-    random rotations, radii 0.5°–14°."""
-    src = np.concatenate([brick["layer"][rng.integers(len(brick["layer"]), size=n // 3)],
-                          brick["inner"][rng.integers(len(brick["inner"]), size=n - n // 3)]])
+    """
+    Cells near the layer (a third at its voxels, the rest at the voxels below it).
+
+    Random rotations, radii 0.5°–14°.
+    """
+    src = np.concatenate([brick['layer'][rng.integers(len(brick['layer']), size=n // 3)],
+                          brick['inner'][rng.integers(len(brick['inner']), size=n - n // 3)]])
     C = src + rng.uniform(-H, H, (n, 3))
     R = Rotation.random(n, random_state=rng.integers(1 << 30)).as_matrix()
     r = np.radians(rng.choice(RADII_DEG, size=n))
@@ -285,16 +322,18 @@ def random_cells(brick, rng, n):
 
 def test_compiled_cells_equal_the_numpy_reference(brick):
     rng = np.random.default_rng(11)
-    P, U, L, e = brick["P"], brick["U"], brick["L"], brick["e"]
+    P, U, L, e = brick['P'], brick['U'], brick['L'], brick['e']
     C, R, r = random_cells(brick, rng, 12000)
     for delta in (DELTA, 0.0, 2 * DELTA):
         got = lp.compiled_cells(C, R, beta_of(r), delta, P, U, L, e)
         ref = lp.blocked_cells(C, R, beta_of(r), delta, P, U, L, e)
         assert got.dtype == bool and got.shape == (len(C),)
         bad = np.flatnonzero(got != ref)
-        assert len(bad) == 0, f"compiled != reference at cells {bad[:5]} (delta {delta})"
+        assert len(bad) == 0, f'compiled != reference at cells {bad[:5]} (delta {delta})'
         share = got.mean()
-        assert 0.15 < share < 0.85, f"share proved {share:.2f}: the comparison would be near vacuous"
+        assert 0.15 < share < 0.85, (
+            f'share proved {share:.2f}: the comparison would be near vacuous'
+        )
         for rad in np.unique(r):  # and both outcomes at the small and the large radii
             assert got[r == rad].any()
         assert not got[r == r.max()].all()
@@ -303,10 +342,13 @@ def test_compiled_cells_equal_the_numpy_reference(brick):
 # ---------------------------------------------------------------- 2. the soundness oracle
 
 def hard_cells(brick, rng):
-    """Cells the compiled test proves, biased to the hard ones (see the module docstring):
-    ``(C, R, r, kind)``."""
-    P, U, L, e = brick["P"], brick["U"], brick["L"], brick["e"]
-    layer, bases, theta = brick["layer"], brick["bases"], brick["theta"]
+    """
+    Cells the compiled test proves, biased to the hard ones (see the module docstring).
+
+    ``(C, R, r, kind)``.
+    """
+    P, U, L, e = brick['P'], brick['U'], brick['L'], brick['e']
+    layer, bases, theta = brick['layer'], brick['bases'], brick['theta']
 
     def test(C, R, r):
         return lp.compiled_cells(C, R, np.broadcast_to(beta_of(r), (len(C),)), DELTA, P, U, L, e)
@@ -319,7 +361,7 @@ def hard_cells(brick, rng):
     ok0 = test(C0, R0, theta)
     tight = ok0 & ~test(C0, R0, 1.3 * theta)
     pick = rng.permutation(np.flatnonzero(tight))[:100]
-    out.append((C0[pick], R0[pick], np.full(len(pick), theta), "root"))
+    out.append((C0[pick], R0[pick], np.full(len(pick), theta), 'root'))
     # level 1: the 4³ ω-cubes of unproven roots, proved children (border cells)
     m, hw = lp.ROOT_SPLIT, theta / lp.ROOT_SPLIT
     offs = np.array(list(itertools.product(range(m), repeat=3))) * 2 + 1 - m
@@ -330,7 +372,7 @@ def hard_cells(brick, rng):
     r1 = hw * math.sqrt(3)
     ok1 = test(C1, R1, r1)
     pick = rng.permutation(np.flatnonzero(ok1))[:100]
-    out.append((C1[pick], R1[pick], np.full(len(pick), r1), "border-1"))
+    out.append((C1[pick], R1[pick], np.full(len(pick), r1), 'border-1'))
     # level 2: the 8 children of unproven level-1 cubes
     un = np.flatnonzero(~ok1)[:200]
     o2 = np.array(list(itertools.product((-1, 1), repeat=3))) * hw / 2
@@ -340,7 +382,7 @@ def hard_cells(brick, rng):
     r2 = hw / 2 * math.sqrt(3)
     ok2 = test(C2, R2, r2)
     pick = rng.permutation(np.flatnonzero(ok2))[:80]
-    out.append((C2[pick], R2[pick], np.full(len(pick), r2), "border-2"))
+    out.append((C2[pick], R2[pick], np.full(len(pick), r2), 'border-2'))
     # random rotations near the layer, proved at r but not at 1.3 r
     n = 8000
     C = layer[rng.integers(len(layer), size=n)] + rng.uniform(-H / 2, H / 2, (n, 3))
@@ -348,32 +390,36 @@ def hard_cells(brick, rng):
     r = np.radians(rng.choice(RADII_DEG, size=n))
     tight = test(C, R, r) & ~test(C, R, 1.3 * r)
     pick = rng.permutation(np.flatnonzero(tight))[:120]
-    out.append((C[pick], R[pick], r[pick], "tight"))
+    out.append((C[pick], R[pick], r[pick], 'tight'))
     for C, R, r, kind in out:
-        assert len(C) >= 40, f"too few hard cells of kind {kind}: {len(C)}"
+        assert len(C) >= 40, f'too few hard cells of kind {kind}: {len(C)}'
     return out
 
 
 def test_every_pose_of_a_claimed_blocked_cell_overlaps_the_hand(brick):
-    """The most important test: thousands of poses in claimed-blocked hard cells, each must
-    overlap the hand (oracle), a handful cross-checked with the engine's exact test and with
-    escape_oracle's independent hand."""
+    """
+    The most important test.
+
+    Thousands of poses in claimed-blocked hard cells, each must overlap the hand (oracle), a
+    handful cross-checked with the engine's exact test and with escape_oracle's independent hand.
+    """
     rng = np.random.default_rng(2026)
-    oracle = Oracle(brick["P"], brick["U"], brick["L"], brick["e"])
-    scene = oracle_scene(brick["scene"], brick["e"])
+    oracle = Oracle(brick['P'], brick['U'], brick['L'], brick['e'])
+    scene = oracle_scene(brick['scene'], brick['e'])
     hardest, climbed = [], []
     for C, R, r, kind in hard_cells(brick, rng):
         d, x, Rp, free, drawn = attack(oracle, rng, C, R, r, DELTA)
         for i in np.flatnonzero(free | (d <= 0))[:3]:
-            pytest.fail(f"UNSOUND: {kind} cell claimed blocked has a free pose: centre {C[i].tolist()}, "
-                        f"R {R[i].tolist()}, beta {float(beta_of(r[i]))!r}, delta {DELTA!r}; "
-                        f"free pose x {x[i].tolist()} R {Rp[i].tolist()} (depth {d[i]:.3e})")
+            pytest.fail(f'UNSOUND: {kind} cell claimed blocked has a free pose: centre '
+                        f'{C[i].tolist()}, '
+                        f'R {R[i].tolist()}, beta {float(beta_of(r[i]))!r}, delta {DELTA!r}; '
+                        f'free pose x {x[i].tolist()} R {Rp[i].tolist()} (depth {d[i]:.3e})')
         hardest += [(d[i], x[i], Rp[i]) for i in np.argsort(d)[:3]]
         climbed.append(d < drawn)
     assert oracle.poses >= 20000
     hardest.sort(key=lambda t: t[0])
     for dd, x, Rp in hardest[:8]:  # the least-overlapping poses found: the engine agrees
-        assert point_in_collision(brick["hand"], brick["obj"], x, Rp)
+        assert point_in_collision(brick['hand'], brick['obj'], x, Rp)
         assert scene.collides(x, Rp, 0.0)
     # the climb pushes towards the edge (the cells' true margins are what the test's
     # conservatism leaves: ~0.5 mm at the border cells, ~1.4 mm at the roots)
@@ -382,16 +428,20 @@ def test_every_pose_of_a_claimed_blocked_cell_overlaps_the_hand(brick):
 
 
 def test_the_refinement_proves_only_whole_root_cells_that_collide(brick):
-    """``layer_refine`` end to end on single root cells (one layer voxel, one root
-    orientation) that need refinement: where it returns 1, every pose with the reference
-    point in the closed voxel cube and the rotation within θ of the root overlaps the hand.
-    Also with a small ``rho``, which makes it split voxels as well as rotations."""
-    P, U, L, e = brick["P"], brick["U"], brick["L"], brick["e"]
-    layer, bases, theta = brick["layer"], brick["bases"], brick["theta"]
+    """
+    Run ``layer_refine`` end to end on single root cells that need refinement.
+
+    Root cells: one layer voxel, one root orientation.  Where it returns 1, every pose with the
+    reference point in the closed voxel cube and the rotation within θ of the root overlaps
+    the hand.  Also with a small ``rho``, which makes it split voxels as well as rotations.
+    """
+    P, U, L, e = brick['P'], brick['U'], brick['L'], brick['e']
+    layer, bases, theta = brick['layer'], brick['bases'], brick['theta']
     rng = np.random.default_rng(5)
     n = 3000
     vi, bi = rng.integers(len(layer), size=n), rng.integers(len(bases), size=n)
-    unproven = ~lp.compiled_cells(layer[vi], bases[bi], np.full(n, float(beta_of(theta))), DELTA, P, U, L, e)
+    unproven = ~lp.compiled_cells(layer[vi], bases[bi], np.full(n, float(beta_of(theta))), DELTA,
+                                  P, U, L, e)
     oracle = Oracle(P, U, L, e)
     proved = collections.Counter()
     for rho in (lp.RHO_SHARE * float(np.linalg.norm(e)), 0.004):
@@ -399,8 +449,10 @@ def test_the_refinement_proves_only_whole_root_cells_that_collide(brick):
         for k in np.flatnonzero(unproven)[:60]:
             counts = np.zeros(2 * (lp.MAX_DEPTH + 1), np.int64)
             st = lp._compiled.layer_refine(P, U, L, e, np.ascontiguousarray(layer[vi[k]][None]),
-                                           np.ascontiguousarray(bases[bi[k]].reshape(1, 9)), theta, H / 2,
-                                           lp.ROOT_SPLIT, lp.MAX_DEPTH, time.perf_counter() + 30, counts,
+                                           np.ascontiguousarray(bases[bi[k]].reshape(1, 9)), theta,
+                                           H / 2,
+                                           lp.ROOT_SPLIT, lp.MAX_DEPTH, time.perf_counter() + 30,
+                                           counts,
                                            np.zeros(1, np.uint8), rho, np.full(1, 255, np.uint8))
             assert st in (0, 1)
             c = counts.reshape(-1, 2)
@@ -410,26 +462,32 @@ def test_the_refinement_proves_only_whole_root_cells_that_collide(brick):
                 Rs.append(bases[bi[k]])
                 deep.append(int(np.max(np.flatnonzero(c[:, 0]))))
         proved[rho] = len(Cs)
-        assert len(Cs) >= 15, f"too few refined root cells proved (rho {rho})"
+        assert len(Cs) >= 15, f'too few refined root cells proved (rho {rho})'
         assert max(deep) >= 3  # some needed three levels of splits or more
         C, R = np.array(Cs), np.array(Rs)
         for _ in range(2):
-            d, x, Rp, free, drawn = attack(oracle, rng, C, R, theta, H / 2, shape="cube", n0=24, iters=14)
+            d, x, Rp, free, drawn = attack(oracle, rng, C, R, theta, H / 2, shape='cube', n0=24,
+                                           iters=14)
             for i in np.flatnonzero(free | (d <= 0))[:3]:
-                pytest.fail(f"UNSOUND: layer_refine proved the root cell voxel {C[i].tolist()} "
-                            f"(half-width {H / 2}) x base {R[i].tolist()} (theta {theta!r}, rho {rho}), "
-                            f"but the pose x {x[i].tolist()} R {Rp[i].tolist()} is free (depth {d[i]:.3e})")
+                pytest.fail(f'UNSOUND: layer_refine proved the root cell voxel {C[i].tolist()} '
+                            f'(half-width {H / 2}) x base {R[i].tolist()} (theta {theta!r}, rho '
+                            f'{rho}), '
+                            f'but the pose x {x[i].tolist()} R {Rp[i].tolist()} is free (depth '
+                            f'{d[i]:.3e})')
     assert oracle.poses >= 10000
 
 
 def test_the_oracle_catches_planted_violations(brick):
-    """The oracle can fail: cells 'proved' by a broken claim (rotation and translation margins
-    left out: beta and delta passed as zero) while their true radii are the real ones; the
-    attack finds free poses in some of them, several of them free by the engine's exact test
-    and by escape_oracle's hand too."""
-    P, U, L, e = brick["P"], brick["U"], brick["L"], brick["e"]
+    """
+    The oracle can fail.
+
+    Cells 'proved' by a broken claim (rotation and translation margins left out: beta and delta
+    passed as zero) while their true radii are the real ones; the attack finds free poses in some
+    of them, several of them free by the engine's exact test and by escape_oracle's hand too.
+    """
+    P, U, L, e = brick['P'], brick['U'], brick['L'], brick['e']
     rng = np.random.default_rng(99)
-    inner = brick["inner"]  # below the layer: at the layer even the broken claims hold
+    inner = brick['inner']  # below the layer: at the layer even the broken claims hold
     n = 4000
     C = inner[rng.integers(len(inner), size=n)]
     R = Rotation.random(n, random_state=3).as_matrix()
@@ -441,26 +499,35 @@ def test_the_oracle_catches_planted_violations(brick):
     oracle = Oracle(P, U, L, e)
     d, x, Rp, free, drawn = attack(oracle, rng, C[planted], R[planted], r[planted], DELTA)
     caught = np.flatnonzero(free)
-    assert len(caught) >= 20, "the oracle found (almost) no free pose in cells a broken test 'proved'"
-    scene = oracle_scene(brick["scene"], e)
-    really = 0  # free by the segments; the palm's faces may still be hit: the two exact tests agree
+    assert len(caught) >= 20, (
+        "the oracle found (almost) no free pose in cells a broken test 'proved'"
+    )
+    scene = oracle_scene(brick['scene'], e)
+    really = (
+        0  # free by the segments; the palm's faces may still be hit: the two exact tests agree
+    )
     for i in caught[:20]:
-        engine = point_in_collision(brick["hand"], brick["obj"], x[i], Rp[i])
+        engine = point_in_collision(brick['hand'], brick['obj'], x[i], Rp[i])
         assert engine == scene.collides(x[i], Rp[i], 0.0)
         really += not engine
     assert really >= 3
     # and the sound test proves none of the cells where free poses were found
-    assert not lp.compiled_cells(C[planted][caught], R[planted][caught], beta_of(r[planted][caught]),
+    assert not lp.compiled_cells(C[planted][caught], R[planted][caught],
+                                 beta_of(r[planted][caught]),
                                  DELTA, P, U, L, e).any()
 
 
 def test_the_cell_test_claims_nothing_false_at_large_radii(brick):
-    """The cell test is a public function of the kernel: a claim it makes must hold at any
-    radius, not only at the proof's (θ ≈ 14°).  At r > 60° (beta > 1) the across-plane
-    pierce test's reach ``A/(1 − beta)`` turns negative; no claim may follow from that."""
-    P, U, L, e = brick["P"], brick["U"], brick["L"], brick["e"]
+    """
+    The cell test is a public function of the kernel.
+
+    A claim it makes must hold at any radius, not only at the proof's (θ ≈ 14°). At r > 60° (beta >
+    1) the across-plane pierce test's reach ``A/(1 − beta)`` turns negative; no claim may follow
+    from that.
+    """
+    P, U, L, e = brick['P'], brick['U'], brick['L'], brick['e']
     rng = np.random.default_rng(5)
-    src = np.concatenate([brick["layer"], brick["inner"]])
+    src = np.concatenate([brick['layer'], brick['inner']])
     oracle = Oracle(P, U, L, e)
     for deg in (30.0, 61.0, 90.0, 180.0):
         n = 3000
@@ -473,15 +540,20 @@ def test_the_cell_test_claims_nothing_false_at_large_radii(brick):
         d, x, Rp, free, drawn = attack(oracle, rng, C[claimed], R[claimed], r[claimed], DELTA)
         for i in np.flatnonzero(free)[:1]:
             k = claimed[i]
-            pytest.fail(f"UNSOUND at r = {deg}°: cell centre {C[k].tolist()} R {R[k].tolist()} beta "
-                        f"{float(beta_of(r[k]))!r} delta {DELTA!r} claimed blocked; free pose x "
-                        f"{x[i].tolist()} R {Rp[i].tolist()} ({int(free.sum())} of {len(claimed)} "
-                        f"claimed cells have free poses)")
+            pytest.fail(f'UNSOUND at r = {deg}°: cell centre {C[k].tolist()} R {R[k].tolist()} '
+                        'beta '
+                        f'{float(beta_of(r[k]))!r} delta {DELTA!r} claimed blocked; free pose x '
+                        f'{x[i].tolist()} R {Rp[i].tolist()} ({int(free.sum())} of {len(claimed)} '
+                        f'claimed cells have free poses)')
 
 
 def cells_around(rng, x, R, per=6):
-    """Cells that contain the poses ``(x, R)``: centre within DELTA of x, nominal rotation
-    ``R·exp(−ω)`` with ``|ω| <= r`` for radii of RADII_DEG (so the pose is in the cell)."""
+    """
+    Cells that contain the poses ``(x, R)``.
+
+    Centre within DELTA of x, nominal rotation ``R·exp(−ω)`` with ``|ω| <= r`` for radii of
+    RADII_DEG (so the pose is in the cell).
+    """
     n = len(x)
     idx = np.repeat(np.arange(n), per)
     r = np.radians(rng.choice(RADII_DEG, size=len(idx)))
@@ -493,31 +565,37 @@ def cells_around(rng, x, R, per=6):
 
 
 def test_no_free_pose_lies_in_a_cell_claimed_blocked(brick):
-    """The other direction: random poses in the ball-free region around the pocket's walls
-    and outside the window that the oracle finds free (among them the barely free ones),
-    and cells around each that contain it; none may be claimed blocked, by the compiled
-    test or by the reference."""
-    P, U, L, e = brick["P"], brick["U"], brick["L"], brick["e"]
+    """
+    The other direction.
+
+    Random poses in the ball-free region around the pocket's walls and outside the window that the
+    oracle finds free (among them the barely free ones), and cells around each that contain it;
+    none may be claimed blocked, by the compiled test or by the reference.
+    """
+    P, U, L, e = brick['P'], brick['U'], brick['L'], brick['e']
     rng = np.random.default_rng(17)
-    dist, j = brick["dist"], brick["j"]
+    dist, j = brick['dist'], brick['j']
     # the layers of B from the pocket's walls outwards (random poses from ~10 layers below
     # the window layer up to the first boundary layer collide: the free ones are further in
     # or at the outside)
-    beside = brick["grid"].centre(np.argwhere((dist >= j // 3) & (dist != j)))
+    beside = brick['grid'].centre(np.argwhere((dist >= j // 3) & (dist != j)))
     n = 12000
     x = beside[rng.integers(len(beside), size=n)] + rng.uniform(-H / 2, H / 2, (n, 3))
     R = Rotation.random(n, random_state=4).as_matrix()
     ov, dp = Oracle(P, U, L, e).evaluate(x, R)
     free = np.flatnonzero(~ov)
-    assert len(free) >= 200, f"only {len(free)} free poses"
+    assert len(free) >= 200, f'only {len(free)} free poses'
     assert np.sum(dp[free] > -2e-4) >= 20  # some are barely free
     C, Rn, r = cells_around(rng, x[free], R[free])
     for f in (lp.compiled_cells, lp.blocked_cells):
         claimed = np.flatnonzero(f(C, Rn, beta_of(r), DELTA, P, U, L, e))
-        assert len(claimed) == 0, (f"UNSOUND ({f.__name__}): free pose x {x[free][claimed[0] // 6].tolist()} "
-                                   f"R {R[free][claimed[0] // 6].tolist()} lies in the cell centre "
-                                   f"{C[claimed[0]].tolist()} R {Rn[claimed[0]].tolist()} beta "
-                                   f"{float(beta_of(r[claimed[0]]))!r} delta {DELTA!r}, claimed blocked")
+        assert len(claimed) == 0, (f'UNSOUND ({f.__name__}): free pose x '
+                                   f'{x[free][claimed[0] // 6].tolist()} '
+                                   f'R {R[free][claimed[0] // 6].tolist()} lies in the cell '
+                                   'centre '
+                                   f'{C[claimed[0]].tolist()} R {Rn[claimed[0]].tolist()} beta '
+                                   f'{float(beta_of(r[claimed[0]]))!r} delta {DELTA!r}, claimed '
+                                   'blocked')
 
 
 # ---------------------------------------------------------------- 3. breadth-first layers
@@ -540,7 +618,7 @@ def plain_bfs(region, start):
 
 
 def plain_touch(dist):
-    """The first layer with a voxel on the grid's boundary (-1: none)."""
+    """Return the first layer with a voxel on the grid's boundary (-1: none)."""
     edge = np.ones(dist.shape, bool)
     edge[1:-1, 1:-1, 1:-1] = False
     d = dist[edge & (dist >= 0)]
@@ -581,21 +659,25 @@ def test_bfs_layers_equal_a_plain_breadth_first_search():
 
 
 def test_the_layer_is_a_cut_of_the_ball_free_region(brick):
-    """Step 2, checked without the module: the voxels below the layer (``inside``) hold the
-    start, do not touch the grid's boundary, and every free voxel 26-adjacent to them is
-    inside or in the layer; so a chain from the start to the boundary meets the layer."""
-    free, dist, j = ~brick["blocked"], brick["dist"], brick["j"]
+    """
+    Step 2, checked without the module.
+
+    The voxels below the layer (``inside``) hold the start, do not touch the grid's boundary, and
+    every free voxel 26-adjacent to them is inside or in the layer; so a chain from the start to
+    the boundary meets the layer.
+    """
+    free, dist, j = ~brick['blocked'], brick['dist'], brick['j']
     inside, layer = (dist >= 0) & (dist < j), dist == j
-    assert inside[brick["start"]] and layer.sum() > 0
+    assert inside[brick['start']] and layer.sum() > 0
     grown = ndimage.binary_dilation(inside, structure=np.ones((3, 3, 3), bool))
     assert not np.any(grown & free & ~inside & ~layer)
     edge = np.ones(inside.shape, bool)
     edge[1:-1, 1:-1, 1:-1] = False
     assert not np.any((inside | layer) & edge)
-    assert not np.any(layer & brick["blocked"])
+    assert not np.any(layer & brick['blocked'])
 
 
-# ---------------------------------------------------------------- 4. no proof where an escape exists
+# ------------------------------------------------------- 4. no proof where an escape exists
 
 def ball_inputs(hand, obj, x0):
     grid = certify.ball_grid(hand, x0, H)
@@ -615,8 +697,11 @@ def path_poses(path, per_step=60):
 
 
 def check_free_path_not_blocked(hand, obj, path, rng):
-    """Every pose of a verified free path lies in no cell claimed blocked.  Returns how
-    many of its poses come within 1 mm of a segment (the path passes the hand)."""
+    """
+    Every pose of a verified free path lies in no cell claimed blocked.
+
+    Returns how many of its poses come within 1 mm of a segment (the path passes the hand).
+    """
     P, U, L = lp.hand_segments(hand)
     e = np.asarray(obj.dimensions, float) / 2
     x, R = path_poses(path)
@@ -624,22 +709,25 @@ def check_free_path_not_blocked(hand, obj, path, rng):
     assert not ov.any()  # the verified path is free by the oracle too
     C, Rn, r = cells_around(rng, x, R)
     claimed = lp.compiled_cells(C, Rn, beta_of(r), DELTA, P, U, L, e)
-    assert not claimed.any(), f"UNSOUND: a pose of a verified escape lies in a cell claimed blocked: {C[claimed][0]}"
+    assert not claimed.any(), (
+        f'UNSOUND: a pose of a verified escape lies in a cell claimed blocked: {C[claimed][0]}'
+    )
     return int(np.sum(dp > -1e-3))
 
 
-@pytest.mark.parametrize("sid", ["cube-1", "cube-2", "cube-3", "cube-4"])
+@pytest.mark.parametrize('sid', ['cube-1', 'cube-2', 'cube-3', 'cube-4'])
 def test_no_window_layer_proof_for_escaping_cubes(family, sid):
     s = family[sid]
-    assert s.expected == "escapes" and s.shape[1][0] < gf.CRITICAL_GAP
+    assert s.expected == 'escapes' and s.shape[1][0] < gf.CRITICAL_GAP
     hand, obj = s.hand_geometry(), s.object()
     grid, blocked = ball_inputs(hand, obj, s.position)
     out = lp.layer_proof(hand, obj, s.position, grid, blocked, time.perf_counter() + 60)
     assert not out.proved and out.status != 1
     # the proof got as far as the cells (a layer was found) and failed there
     assert out.status == 0 and out.layer > 0 and out.counts[:, 0].sum() > 0
-    res = check_cage(hand, obj, s.position, s.orientation, GridSpec(voxel_size=0.001, orientations=576),
-                     mode="certified", time_budget=6.0)
+    res = check_cage(hand, obj, s.position, s.orientation,
+                     GridSpec(voxel_size=0.001, orientations=576),
+                     mode='certified', time_budget=6.0)
     assert res.verdict != Verdict.CAGED
     if res.verdict == Verdict.ESCAPES:  # the escape's poses are in no blocked cell
         assert verify_path(hand, obj, res.escape_path, start=(s.position, s.orientation))[0]
@@ -649,20 +737,23 @@ def test_no_window_layer_proof_for_escaping_cubes(family, sid):
 
 def test_near_threshold_cube_is_within_the_margin(family):
     """The parametrised cubes include one within 0.3 mm of the critical gap."""
-    gaps = [gf.CRITICAL_GAP - family[s].shape[1][0] for s in ("cube-1", "cube-2", "cube-3", "cube-4")]
+    gaps = [gf.CRITICAL_GAP - family[s].shape[1][0] for s in ('cube-1', 'cube-2', 'cube-3',
+                                                              'cube-4')]
     assert min(gaps) > 0 and min(gaps) < 0.0003
 
 
 def test_no_window_layer_proof_for_a_shrunk_brick_that_escapes(family):
-    s = family["brick-oc-1"]
+    s = family['brick-oc-1']
     hand = s.hand_geometry()
     obj = objects.box([d * 0.75 for d in s.shape[1]])
-    res = check_cage(hand, obj, s.position, s.orientation, GridSpec(voxel_size=0.001, orientations=4608),
-                     mode="certified")
+    res = check_cage(hand, obj, s.position, s.orientation,
+                     GridSpec(voxel_size=0.001, orientations=4608),
+                     mode='certified')
     assert res.verdict == Verdict.ESCAPES and res.certified
     start = (s.position, s.orientation)
-    assert verify_path(hand, obj, res.escape_path, start=start) == (True, "")
-    assert check_path(oracle_scene(s, np.asarray(obj.dimensions) / 2), res.escape_path, start=start)[0]
+    assert verify_path(hand, obj, res.escape_path, start=start) == (True, '')
+    assert check_path(oracle_scene(s, np.asarray(obj.dimensions) / 2), res.escape_path,
+                      start=start)[0]
     grid, blocked = ball_inputs(hand, obj, s.position)
     out = lp.layer_proof(hand, obj, s.position, grid, blocked, time.perf_counter() + 60)
     assert not out.proved and out.status != 1
@@ -672,20 +763,23 @@ def test_no_window_layer_proof_for_a_shrunk_brick_that_escapes(family):
 # ---------------------------------------------------------------- 5. positive, end to end
 
 def test_brick_oc_1_is_certified_caged_by_the_window_layer(brick):
-    s, hand, obj = brick["scene"], brick["hand"], brick["obj"]
-    res = check_cage(hand, obj, s.position, s.orientation, GridSpec(voxel_size=0.001, orientations=4608),
-                     mode="certified")
+    s, hand, obj = brick['scene'], brick['hand'], brick['obj']
+    res = check_cage(hand, obj, s.position, s.orientation,
+                     GridSpec(voxel_size=0.001, orientations=4608),
+                     mode='certified')
     assert res.verdict == Verdict.CAGED and res.certified
-    assert "window-layer" in res.detail
+    assert 'window-layer' in res.detail
     v = np.asarray(res.caged_voxels)
     assert v.ndim == 2 and v.shape[1] == 3 and len(v) > 0
     lo, hi = hand.bounds()
     assert np.all((v > lo) & (v < hi))
     # the region is at the start: within the half-diagonals of a layer voxel and a query voxel
-    assert np.min(np.linalg.norm(v - np.asarray(s.position), axis=1)) <= (H + 0.001) * math.sqrt(3) / 2
+    assert np.min(np.linalg.norm(v - np.asarray(s.position),
+                                 axis=1)) <= (H + 0.001) * math.sqrt(3) / 2
 
-    out = lp.layer_proof(hand, obj, s.position, brick["grid"], brick["blocked"], time.perf_counter() + 120)
-    assert out.proved and out.status == 1 and out.layer == brick["j"]
+    out = lp.layer_proof(hand, obj, s.position, brick['grid'], brick['blocked'],
+                         time.perf_counter() + 120)
+    assert out.proved and out.status == 1 and out.layer == brick['j']
     c = np.asarray(out.counts)
     assert c.shape == (lp.MAX_DEPTH + 1, 2)
     assert np.all(c[:, 0] >= c[:, 1]) and np.all(c >= 0)
@@ -693,61 +787,67 @@ def test_brick_oc_1_is_certified_caged_by_the_window_layer(brick):
     assert last >= 1 and c[last, 1] == 0 and np.all(c[last + 1:] == 0)
     assert np.all(c[:last, 1] > 0)  # each level was reached because the one above left cells
     # every root cell once: the blocks of 2x2x2 layer voxels times the root orientations
-    assert c[0, 0] == len(np.unique(np.asarray(out.layer_voxels) // lp.ROOT_BLOCK, axis=0)) * len(brick["bases"])
+    assert c[0, 0] == len(np.unique(np.asarray(out.layer_voxels) // lp.ROOT_BLOCK,
+                                    axis=0)) * len(brick['bases'])
     assert c[1, 0] <= lp.ROOT_SPLIT ** 3 * c[0, 1]
     assert np.all(c[2:last + 1, 0] <= 8 * c[1:last, 1])
-    assert len(out.inside) == int(np.sum((brick["dist"] >= 0) & (brick["dist"] < brick["j"])))
+    assert len(out.inside) == int(np.sum((brick['dist'] >= 0) & (brick['dist'] < brick['j'])))
 
 
 # ---------------------------------------------------------------- 6. edges
 
 def test_passed_deadline_stops_the_proof_at_once(brick):
-    s = brick["scene"]
+    s = brick['scene']
     for threads in (1, 2):
-        out = lp.layer_proof(brick["hand"], brick["obj"], s.position, brick["grid"], brick["blocked"],
+        out = lp.layer_proof(brick['hand'], brick['obj'], s.position, brick['grid'],
+                             brick['blocked'],
                              time.perf_counter() - 1.0, threads=threads)
         assert not out.proved and out.status == -1
         # the kernel looks at the clock every 256 cells: no more than that per thread
         assert 0 < out.counts[:, 0].sum() <= 256 * threads
 
 
-@pytest.mark.parametrize("obj", [objects.sphere([0.008]), objects.cylinder([0.02, 0.007])],
-                         ids=["sphere", "cylinder"])
+@pytest.mark.parametrize('obj', [objects.sphere([0.008]), objects.cylinder([0.02, 0.007])],
+                         ids=['sphere', 'cylinder'])
 def test_non_box_objects_are_not_attempted(brick, obj):
-    s = brick["scene"]
-    out = lp.layer_proof(brick["hand"], obj, s.position, brick["grid"], brick["blocked"],
+    s = brick['scene']
+    out = lp.layer_proof(brick['hand'], obj, s.position, brick['grid'], brick['blocked'],
                          time.perf_counter() + 60)
     assert not out.proved and out.status == -3 and out.counts is None
 
 
 def test_a_blocked_start_voxel_is_not_proved(brick):
-    s = brick["scene"]
-    blocked = brick["blocked"].copy()
-    blocked[brick["start"]] = True
-    out = lp.layer_proof(brick["hand"], brick["obj"], s.position, brick["grid"], blocked,
+    s = brick['scene']
+    blocked = brick['blocked'].copy()
+    blocked[brick['start']] = True
+    out = lp.layer_proof(brick['hand'], brick['obj'], s.position, brick['grid'], blocked,
                          time.perf_counter() + 60)
-    assert not out.proved and out.status != 1 and "blocked" in out.note
+    assert not out.proved and out.status != 1 and 'blocked' in out.note
 
 
 def test_kernels_reject_malformed_arguments(brick):
-    P, U, L, e = brick["P"], brick["U"], brick["L"], brick["e"]
-    C = np.ascontiguousarray(brick["layer"][:2])
-    B = np.ascontiguousarray(brick["bases"][:3].reshape(-1, 9))
-    theta = brick["theta"]
+    P, U, L, e = brick['P'], brick['U'], brick['L'], brick['e']
+    C = np.ascontiguousarray(brick['layer'][:2])
+    B = np.ascontiguousarray(brick['bases'][:3].reshape(-1, 9))
+    theta = brick['theta']
 
     def refine(**kw):
-        a = dict(P=P, U=U, L=L, e=e, C=C, B=B, theta=theta, hv=H / 2, split=4, depth=lp.MAX_DEPTH,
-                 deadline=time.perf_counter() + 5, counts=np.zeros(2 * (lp.MAX_DEPTH + 1), np.int64),
-                 stop=np.zeros(1, np.uint8), rho=0.04, masks=np.full(len(C), 255, np.uint8))
+        a = {'P': P, 'U': U, 'L': L, 'e': e, 'C': C, 'B': B, 'theta': theta, 'hv': H / 2,
+             'split': 4, 'depth': lp.MAX_DEPTH, 'deadline': time.perf_counter() + 5,
+             'counts': np.zeros(2 * (lp.MAX_DEPTH + 1), np.int64),
+             'stop': np.zeros(1, np.uint8), 'rho': 0.04, 'masks': np.full(len(C), 255, np.uint8)}
         a.update(kw)
         return lp._compiled.layer_refine(*a.values())
 
-    bad = [dict(U=U[:-1]), dict(P=P[:, :2].copy()), dict(e=e[:2].copy()), dict(C=np.zeros(10)),
-           dict(B=np.zeros(8)), dict(counts=np.zeros(5, np.int64)), dict(stop=np.zeros(2, np.uint8)),
-           dict(masks=np.zeros(len(C) + 1, np.uint8)), dict(masks=np.zeros(len(C), np.int64)),
-           dict(split=1), dict(depth=31), dict(depth=-1), dict(P=P.astype(np.float32)),
-           dict(counts=np.zeros(2 * (lp.MAX_DEPTH + 1), np.int32)), dict(L=np.ascontiguousarray(L).astype(int)),
-           dict(P=np.asfortranarray(np.tile(P, (1, 2)))[:, :3]), dict(theta="x"), dict(C=[1.0, 2.0, 3.0])]
+    bad = [{'U': U[:-1]}, {'P': P[:, :2].copy()}, {'e': e[:2].copy()}, {'C': np.zeros(10)},
+           {'B': np.zeros(8)}, {'counts': np.zeros(5, np.int64)},
+           {'stop': np.zeros(2, np.uint8)},
+           {'masks': np.zeros(len(C) + 1, np.uint8)}, {'masks': np.zeros(len(C), np.int64)},
+           {'split': 1}, {'depth': 31}, {'depth': -1}, {'P': P.astype(np.float32)},
+           {'counts': np.zeros(2 * (lp.MAX_DEPTH + 1), np.int32)},
+           {'L': np.ascontiguousarray(L).astype(int)},
+           {'P': np.asfortranarray(np.tile(P, (1, 2)))[:, :3]}, {'theta': 'x'},
+           {'C': [1.0, 2.0, 3.0]}]
     for kw in bad:
         with pytest.raises((ValueError, TypeError)):
             refine(**kw)
