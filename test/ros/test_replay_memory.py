@@ -13,7 +13,7 @@ to the last loop:
   objects, so keeping any per-message state (~200 messages a loop) exceeds the bound within two
   loops.  test_the_check_sees_a_per_message_leak shows that it does.
 
-The engine's evaluation cache (cage_ros.engine.nominal._EVALUATIONS, bounded at 512 MiB by design)
+The engine's evaluation cache (cage_ros.engine.nominal._EVALUATIONS, bounded at 256 MiB by design)
 is cleared after each loop: it keeps C-obstacle slices of recent postures and would otherwise fill
 for a while as the replay's postures come round, hiding a leak of the same size.
 """
