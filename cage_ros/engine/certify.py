@@ -441,11 +441,9 @@ class CertifiedCheck:
         self.evaluated = 0  # orientations evaluated (the result's orientations_evaluated)
         self.count = 0  # free components (the result's free_components)
         self.direct_tried = False
-        # the ball test: cost (s) at the level it was last timed; its query-voxel grid
+        # the ball test: cost (s) at the level it was last timed; its rasters per level
         self.ball_cost: float | None = None
         self.ball_timed_level = 0
-        self.ball_grid = None
-        self.ball_blocked = None
         self.rasters: dict[int, tuple] = {}  # ball test level -> (grid, blocked, seconds)
         self.ball_level = 1  # the next finer ball test of the orientation levels
         self.per_orientation: float | None = None  # seconds to evaluate one orientation
@@ -548,8 +546,6 @@ class CertifiedCheck:
         t_ball = time.perf_counter()
         earlier = self.rasters[level][2] if level in self.rasters else 0.0  # computed before
         grid, blocked = self.raster(level)
-        if level == 0:
-            self.ball_grid, self.ball_blocked = grid, blocked
         out = ball_proof(hand, obj, grid, grid.index_of(self.x0), want_voxels=True,
                          blocked=blocked)
         proved, volume, count, note = out[:4]
@@ -602,8 +598,10 @@ class CertifiedCheck:
 
     def refined_ball(self) -> None:
         """Run the ball test with the voxels near the passages sub-divided (``refine``)."""
-        grid, blocked, h = self.ball_grid, self.ball_blocked, self.h
-        if blocked is None or self.ball_cost is None:
+        if 0 not in self.rasters or self.ball_cost is None:
+            return  # the query-voxel ball test has not run
+        (grid, blocked), h = self.raster(0), self.h
+        if blocked is None:
             return
         for factor in REFINE_FACTORS:
             predicted = self.ball_cost * factor ** 2
